@@ -1,0 +1,414 @@
+//! Reverse-mode automatic differentiation on a tape.
+//!
+//! * [`Tape`]: append-only list of nodes in execution order. Every node holds its value; nodes made
+//!   by ops also hold the op and their input ids. [`Tape::backward`] is one reverse `for` loop.
+//! * [`Var`]: a `Copy` handle (tape reference + node id) with methods for every op.
+//! * [`Op`]: forward + a **required** backward. Backward receives `grad_in[j] = None` for inputs that
+//!   need no gradient (skip that work) and must **accumulate** (`+=`) into the others: the engine owns,
+//!   zero-initialises and frees every gradient buffer; an op never allocates one.
+//! * [`Tape::no_grad`]: the same ops without recording backward information; outputs are
+//!   bit-identical to the recorded path because the forward code is the same.
+//! * Parameters enter through [`Tape::param`] from a [`ParamStore`](crate::nn::ParamStore); each
+//!   parameter is one leaf per tape however often it is used, so shared weights accumulate.
+//!   [`Grads::for_params`] fails with [`Error::MissingGradient`] for a trainable parameter that got
+//!   no gradient.
+//!
+//! Values are read through [`Var::value`], which borrows the tape: drop the borrow before recording
+//! another op on the same tape (a held borrow makes the next op panic with a `RefCell` message).
+
+pub mod gradcheck;
+pub mod ops;
+
+use std::cell::{Ref, RefCell};
+use std::collections::BTreeMap;
+
+use crate::error::{Error, Result};
+use crate::nn::{ParamId, ParamStore};
+use crate::tensor::Tensor;
+
+/// A differentiable operation: forward and its vector–Jacobian product.
+pub trait Op {
+    /// The op's name as listed in [`ops::OPS`].
+    fn name(&self) -> &'static str;
+
+    /// Computes the output. May save what backward needs (indices, statistics) in `self`.
+    fn forward(&mut self, inputs: &[&Tensor]) -> Tensor;
+
+    /// Adds `grad_out · ∂output/∂inputs[j]` into `grad_in[j]` for every `j` that is `Some`.
+    /// Must accumulate (`+=`): the buffer may already hold other contributions.
+    fn backward(
+        &self,
+        inputs: &[&Tensor],
+        output: &Tensor,
+        grad_out: &Tensor,
+        grad_in: &mut [Option<&mut Tensor>],
+    );
+}
+
+struct Node {
+    value: Tensor,
+    op: Option<Box<dyn Op>>,
+    inputs: Vec<usize>,
+    requires_grad: bool,
+}
+
+/// The tape: every value computed in one forward pass, in order.
+pub struct Tape {
+    nodes: RefCell<Vec<Node>>,
+    params: RefCell<BTreeMap<usize, usize>>, // ParamId index → node id
+    recording: bool,
+}
+
+impl Default for Tape {
+    fn default() -> Self {
+        Tape::new()
+    }
+}
+
+/// A handle to a value on a [`Tape`].
+#[derive(Clone, Copy)]
+pub struct Var<'t> {
+    tape: &'t Tape,
+    id: usize,
+}
+
+impl std::fmt::Debug for Var<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Var#{} {:?}", self.id, self.shape())
+    }
+}
+
+impl Tape {
+    /// A recording tape.
+    pub fn new() -> Self {
+        Tape {
+            nodes: RefCell::new(Vec::new()),
+            params: RefCell::new(BTreeMap::new()),
+            recording: true,
+        }
+    }
+
+    /// A tape that runs ops without recording backward information (inference).
+    pub fn no_grad() -> Self {
+        Tape {
+            recording: false,
+            ..Tape::new()
+        }
+    }
+
+    /// True for a recording tape.
+    pub fn is_recording(&self) -> bool {
+        self.recording
+    }
+
+    /// Number of nodes.
+    pub fn len(&self) -> usize {
+        self.nodes.borrow().len()
+    }
+
+    /// True if no value has been recorded.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn push(
+        &self,
+        value: Tensor,
+        op: Option<Box<dyn Op>>,
+        inputs: Vec<usize>,
+        requires_grad: bool,
+    ) -> Var<'_> {
+        let mut nodes = self.nodes.borrow_mut();
+        nodes.push(Node {
+            value,
+            op,
+            inputs,
+            requires_grad,
+        });
+        Var {
+            tape: self,
+            id: nodes.len() - 1,
+        }
+    }
+
+    /// A leaf that gradients flow to (an input of a gradient check, say).
+    pub fn leaf(&self, value: Tensor) -> Var<'_> {
+        let rg = self.recording;
+        self.push(value, None, vec![], rg)
+    }
+
+    /// A constant: no gradient flows to it.
+    pub fn constant(&self, value: Tensor) -> Var<'_> {
+        self.push(value, None, vec![], false)
+    }
+
+    /// The parameter `id` of `store` as a leaf (requires a gradient when trainable). Repeated calls
+    /// return the same leaf, so a shared parameter accumulates one gradient.
+    pub fn param(&self, store: &ParamStore, id: ParamId) -> Var<'_> {
+        if let Some(&node) = self.params.borrow().get(&id.index()) {
+            return Var {
+                tape: self,
+                id: node,
+            };
+        }
+        let rg = self.recording && store.is_trainable(id);
+        let v = self.push(store.get(id).clone(), None, vec![], rg);
+        self.params.borrow_mut().insert(id.index(), v.id);
+        v
+    }
+
+    /// Records `op` applied to `inputs` and returns its output.
+    ///
+    /// # Panics
+    /// If an input belongs to another tape, or if the op panics on its shapes.
+    #[track_caller]
+    pub fn apply(&self, mut op: Box<dyn Op>, inputs: &[Var<'_>]) -> Var<'_> {
+        for v in inputs {
+            assert!(
+                std::ptr::eq(v.tape, self),
+                "{}: input Var#{} belongs to another tape",
+                op.name(),
+                v.id
+            );
+        }
+        let (value, rg) = {
+            let nodes = self.nodes.borrow();
+            let ins: Vec<&Tensor> = inputs.iter().map(|v| &nodes[v.id].value).collect();
+            let value = op.forward(&ins);
+            let rg = self.recording && inputs.iter().any(|v| nodes[v.id].requires_grad);
+            (value, rg)
+        };
+        if rg {
+            self.push(value, Some(op), inputs.iter().map(|v| v.id).collect(), true)
+        } else {
+            self.push(value, None, vec![], false)
+        }
+    }
+
+    /// Gradients of the scalar `loss` with respect to every leaf and parameter.
+    ///
+    /// # Panics
+    /// If `loss` is not a one-element tensor on this tape.
+    #[track_caller]
+    pub fn backward(&self, loss: Var<'_>) -> Grads {
+        let n = loss.shape().iter().product::<usize>();
+        assert_eq!(
+            n,
+            1,
+            "backward: loss has shape {:?}, expected a scalar",
+            loss.shape()
+        );
+        let seed = Tensor::ones(&loss.shape());
+        self.backward_with(loss, seed)
+    }
+
+    /// Gradients of `<output, seed>` (a vector–Jacobian product with cotangent `seed`).
+    ///
+    /// # Panics
+    /// If `seed`'s shape differs from `output`'s or `output` is on another tape.
+    #[track_caller]
+    pub fn backward_with(&self, output: Var<'_>, seed: Tensor) -> Grads {
+        assert!(
+            std::ptr::eq(output.tape, self),
+            "backward: output belongs to another tape"
+        );
+        let nodes = self.nodes.borrow();
+        assert_eq!(
+            nodes[output.id].value.shape(),
+            seed.shape(),
+            "backward: seed shape {:?} differs from output shape {:?}",
+            seed.shape(),
+            nodes[output.id].value.shape()
+        );
+        let mut grads: Vec<Option<Tensor>> = (0..=output.id).map(|_| None).collect();
+        if nodes[output.id].requires_grad {
+            grads[output.id] = Some(seed);
+        }
+        for i in (0..=output.id).rev() {
+            let node = &nodes[i];
+            let Some(op) = node.op.as_ref() else { continue };
+            let Some(g) = grads[i].take() else { continue };
+            // One engine-owned buffer per input slot: the first slot of an input takes that input's
+            // running gradient; a repeated input (x·x) gets a fresh zero buffer added afterwards.
+            let mut bufs: Vec<Option<Tensor>> = Vec::with_capacity(node.inputs.len());
+            let mut first = vec![false; node.inputs.len()];
+            for (j, &k) in node.inputs.iter().enumerate() {
+                if !nodes[k].requires_grad {
+                    bufs.push(None);
+                } else if node.inputs[..j].contains(&k) {
+                    bufs.push(Some(Tensor::zeros(nodes[k].value.shape())));
+                } else {
+                    first[j] = true;
+                    bufs.push(Some(
+                        grads[k]
+                            .take()
+                            .unwrap_or_else(|| Tensor::zeros(nodes[k].value.shape())),
+                    ));
+                }
+            }
+            {
+                let ins: Vec<&Tensor> = node.inputs.iter().map(|&k| &nodes[k].value).collect();
+                let mut slots: Vec<Option<&mut Tensor>> =
+                    bufs.iter_mut().map(|b| b.as_mut()).collect();
+                op.backward(&ins, &node.value, &g, &mut slots);
+            }
+            for (j, b) in bufs.into_iter().enumerate() {
+                let Some(b) = b else { continue };
+                let k = node.inputs[j];
+                if first[j] {
+                    grads[k] = Some(b);
+                } else {
+                    grads[k].as_mut().expect("first slot filled").add_assign(&b);
+                }
+            }
+        }
+        // Keep only leaf gradients (intermediate ones were consumed above).
+        for (i, g) in grads.iter_mut().enumerate() {
+            if nodes[i].op.is_some() {
+                *g = None;
+            }
+        }
+        Grads {
+            grads,
+            params: self.params.borrow().clone(),
+        }
+    }
+
+    /// Names of the ops recorded on this tape, in order (for coverage checks).
+    pub fn op_names(&self) -> Vec<&'static str> {
+        self.nodes
+            .borrow()
+            .iter()
+            .filter_map(|n| n.op.as_ref().map(|o| o.name()))
+            .collect()
+    }
+}
+
+impl<'t> Var<'t> {
+    /// The tape this value lives on.
+    pub fn tape(&self) -> &'t Tape {
+        self.tape
+    }
+
+    /// The node id.
+    pub fn id(&self) -> usize {
+        self.id
+    }
+
+    /// Borrows the value. Drop the borrow before recording another op on this tape.
+    pub fn value(&self) -> Ref<'t, Tensor> {
+        Ref::map(self.tape.nodes.borrow(), |n| &n[self.id].value)
+    }
+
+    /// A copy of the value.
+    pub fn to_tensor(&self) -> Tensor {
+        self.value().clone()
+    }
+
+    /// The shape.
+    pub fn shape(&self) -> Vec<usize> {
+        self.value().shape().to_vec()
+    }
+
+    /// The single value of a one-element tensor.
+    ///
+    /// # Panics
+    /// If the value has more than one element.
+    pub fn item(&self) -> f32 {
+        self.value().item()
+    }
+
+    /// True if gradients flow through this value.
+    pub fn requires_grad(&self) -> bool {
+        self.tape.nodes.borrow()[self.id].requires_grad
+    }
+
+    /// The same value cut off from the graph (`tensor.detach()`): a constant on the same tape.
+    pub fn detach(&self) -> Var<'t> {
+        let v = self.to_tensor();
+        self.tape.constant(v)
+    }
+
+    /// Records `op` with `self` as its first input followed by `others`.
+    #[track_caller]
+    pub fn apply(&self, op: Box<dyn Op>, others: &[Var<'t>]) -> Var<'t> {
+        let mut ins = Vec::with_capacity(1 + others.len());
+        ins.push(*self);
+        ins.extend_from_slice(others);
+        self.tape.apply(op, &ins)
+    }
+}
+
+/// Gradients from one backward pass.
+pub struct Grads {
+    grads: Vec<Option<Tensor>>,
+    params: BTreeMap<usize, usize>,
+}
+
+impl Grads {
+    /// The gradient of a leaf (`None` if no gradient reached it).
+    pub fn get(&self, v: Var<'_>) -> Option<&Tensor> {
+        self.grads.get(v.id).and_then(|g| g.as_ref())
+    }
+
+    /// The gradient of parameter `id` (`None` if it was not used or got no gradient).
+    pub fn param(&self, id: ParamId) -> Option<&Tensor> {
+        self.params
+            .get(&id.index())
+            .and_then(|&n| self.grads.get(n))
+            .and_then(|g| g.as_ref())
+    }
+
+    /// The gradient of every trainable parameter of `store`, in the store's order.
+    ///
+    /// # Errors
+    /// [`Error::MissingGradient`] naming the first trainable parameter that received no gradient.
+    pub fn for_params(&self, store: &ParamStore) -> Result<Vec<(ParamId, &Tensor)>> {
+        let mut out = Vec::new();
+        for id in store.ids() {
+            if !store.is_trainable(id) {
+                continue;
+            }
+            match self.param(id) {
+                Some(g) => out.push((id, g)),
+                None => return Err(Error::MissingGradient(store.name(id).to_string())),
+            }
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shared_parameter_accumulates_and_missing_gradient_is_reported() {
+        let mut store = ParamStore::new();
+        let w = store.add("w", Tensor::from_vec(&[2], vec![1.0, 2.0]), true);
+        let unused = store.add("unused", Tensor::zeros(&[1]), true);
+        let tape = Tape::new();
+        let a = tape.param(&store, w);
+        let b = tape.param(&store, w);
+        assert_eq!(a.id(), b.id());
+        let y = (a * b).sum();
+        let g = tape.backward(y);
+        assert_eq!(g.param(w).unwrap().data(), &[2.0, 4.0]);
+        let e = g.for_params(&store).unwrap_err().to_string();
+        assert!(e.contains("unused"), "{e}");
+        store.set_trainable(unused, false);
+        assert_eq!(g.for_params(&store).unwrap().len(), 1);
+    }
+
+    #[test]
+    fn no_grad_gives_identical_values() {
+        let x = Tensor::rand_uniform(&[3, 5], -1.0, 1.0, 3);
+        let f = |t: &Tape| {
+            let v = t.leaf(x.clone());
+            (v.exp() * v.sigmoid() - v.elu()).softmax(1).to_tensor()
+        };
+        let rec = f(&Tape::new());
+        let ng = f(&Tape::no_grad());
+        assert_eq!(rec, ng);
+    }
+}

@@ -1,0 +1,31 @@
+//! # tcdepth — temporally consistent self-supervised monocular depth (TC-Depth) in pure Rust
+//!
+//! Module map:
+//!
+//! | module | what lives there |
+//! |---|---|
+//! | [`tensor`] | `Tensor` (owned, contiguous f32, NCHW), seeded RNG, image conversion; `kernels/` (SIMD elementwise, reductions, faer GEMM, …) |
+//! | [`autograd`] | the tape, `Var`, the `Op` trait, backward, `Grads`; `ops/` (one file per op family, `OPS`); `gradcheck` helpers |
+//! | [`nn`] | `ParamStore` with PyTorch `state_dict` names; layers, optimisers, safetensors I/O |
+//! | [`geometry`] | intrinsics, back-projection, projection, axis-angle → SE(3), depth warping |
+//! | [`model`] | DRN-C-26 / DRN-D-54, ResNet18, decoders, spatial/temporal attention, pose, TC-Depth |
+//! | [`loss`] | photometric + SSIM, auto-mask, smoothness, cycle mask, geometric, motion, reference |
+//! | [`metrics`] | Eigen depth metrics and the Temporal Consistency Metric (plain tensors in, f64 out) |
+//! | [`data`] | KITTI raw / odometry, own-video folders, split files, velodyne, synthetic world |
+//! | [`train`] | options, trainer, checkpoints, logging |
+//! | [`error`] | the `Error` type for everything touching the outside world |
+
+pub mod autograd;
+pub mod data;
+pub mod error;
+pub mod geometry;
+pub mod loss;
+pub mod metrics;
+pub mod model;
+pub mod nn;
+pub mod tensor;
+pub mod train;
+
+pub use autograd::{Grads, Op, Tape, Var};
+pub use error::{Error, Result};
+pub use tensor::Tensor;

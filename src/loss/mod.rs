@@ -1,0 +1,2 @@
+//! The TC-Depth objective: photometric + SSIM, auto-mask, smoothness, cycle mask, geometric,
+//! motion and reference losses.

@@ -1,0 +1,1 @@
+//! Evaluation metrics: Eigen depth metrics and the Temporal Consistency Metric.

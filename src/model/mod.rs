@@ -1,0 +1,1 @@
+//! The networks of TC-Depth: encoders, decoders, attention, pose, the Monodepth2 teacher.

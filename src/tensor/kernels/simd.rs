@@ -1,0 +1,105 @@
+//! Run-time instruction-set dispatch.
+//!
+//! The kernels are written once as plain loops over slices (`#[inline(always)]` bodies) and
+//! compiled three times: for AVX-512F, for AVX2+FMA, and for baseline x86-64 / any other target.
+//! LLVM vectorises each copy to the width its `#[target_feature]` allows. The choice is made once
+//! per call, never per element, and never with `-C target-cpu=native` (which would build binaries
+//! that crash on older CPUs). None of the bodies use fused multiply-add, so all three copies give
+//! bit-identical results; tests assert exactly that.
+//!
+//! `TCDEPTH_SIMD=scalar|avx2|avx512` forces a path (a request above what the CPU has falls back).
+
+use std::sync::OnceLock;
+
+/// An instruction-set level a kernel can be run at.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Isa {
+    /// Plain code for the baseline target (the oracle).
+    Scalar,
+    /// AVX2 + FMA (256-bit).
+    Avx2,
+    /// AVX-512F (512-bit).
+    Avx512,
+}
+
+impl Isa {
+    /// Every level this CPU can run, lowest first (always includes `Scalar`).
+    pub fn available() -> Vec<Isa> {
+        let mut v = vec![Isa::Scalar];
+        if detect_avx2() {
+            v.push(Isa::Avx2);
+        }
+        if detect_avx512() {
+            v.push(Isa::Avx512);
+        }
+        v
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn detect_avx2() -> bool {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+}
+#[cfg(not(target_arch = "x86_64"))]
+fn detect_avx2() -> bool {
+    false
+}
+#[cfg(target_arch = "x86_64")]
+fn detect_avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+}
+#[cfg(not(target_arch = "x86_64"))]
+fn detect_avx512() -> bool {
+    false
+}
+
+/// `isa`, lowered to what this CPU supports (so a hand-made `Isa::Avx512` can never run AVX-512
+/// code on a CPU without it).
+#[inline]
+pub fn supported(isa: Isa) -> Isa {
+    static BEST: OnceLock<Isa> = OnceLock::new();
+    isa.min(*BEST.get_or_init(|| *Isa::available().last().unwrap()))
+}
+
+/// The level kernels use by default: the best the CPU has, unless `TCDEPTH_SIMD` asks for less.
+pub fn isa() -> Isa {
+    static ISA: OnceLock<Isa> = OnceLock::new();
+    *ISA.get_or_init(|| {
+        let best = *Isa::available().last().unwrap();
+        match std::env::var("TCDEPTH_SIMD").as_deref() {
+            Ok("scalar") => Isa::Scalar,
+            Ok("avx2") if best != Isa::Scalar => Isa::Avx2,
+            _ => best,
+        }
+    })
+}
+
+/// Defines `$name(isa, args…)` that runs the `#[inline(always)]` body `$body(args…)` compiled for
+/// the requested instruction set.
+macro_rules! multiversion {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),*) => $body:path) => {
+        $(#[$m])*
+        $vis fn $name(isa: $crate::tensor::kernels::simd::Isa, $($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                let isa = $crate::tensor::kernels::simd::supported(isa);
+                #[target_feature(enable = "avx512f")]
+                fn v512($($arg: $ty),*) { $body($($arg),*) }
+                #[target_feature(enable = "avx2,fma")]
+                fn v256($($arg: $ty),*) { $body($($arg),*) }
+                match isa {
+                    // SAFETY: `supported` lowered `isa` to what the CPU has.
+                    $crate::tensor::kernels::simd::Isa::Avx512 => unsafe { v512($($arg),*) },
+                    $crate::tensor::kernels::simd::Isa::Avx2 => unsafe { v256($($arg),*) },
+                    $crate::tensor::kernels::simd::Isa::Scalar => $body($($arg),*),
+                }
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            {
+                let _ = isa;
+                $body($($arg),*)
+            }
+        }
+    };
+}
+pub(crate) use multiversion;

@@ -1,0 +1,1 @@
+//! Training: options, the trainer, checkpoints and logging.
