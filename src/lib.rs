@@ -23,6 +23,7 @@ pub mod loss;
 pub mod metrics;
 pub mod model;
 pub mod nn;
+pub mod parity;
 pub mod tensor;
 pub mod train;
 

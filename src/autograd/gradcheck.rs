@@ -223,7 +223,7 @@ pub fn check(case: &Case, seed: u64) -> Result<Report, String> {
     let numeric = (dot(&fp, &v) - dot(&fm, &v)) / (2.0 * eps);
     let err = (analytic - numeric).abs();
     let tol = case.rtol * numeric.abs().max(0.05 * abs_scale) + 1e-9;
-    if !(err <= tol) {
+    if err > tol || err.is_nan() {
         return Err(format!(
             "{ctx}: VJP {analytic:.6e} vs finite difference {numeric:.6e} (error {err:.3e} > tol {tol:.3e})"
         ));

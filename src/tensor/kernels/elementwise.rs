@@ -49,7 +49,7 @@ pub fn exp_f32(x: f32) -> f32 {
     p = p * r + 8.333_452e-3;
     p = p * r + 4.166_579_6e-2;
     p = p * r + 1.666_666_5e-1;
-    p = p * r + 5.000_000_1e-1;
+    p = p * r + 0.5;
     let e = p * r2 + r + 1.0;
     // 2^n split in two factors so that n = -126…-127 (and +128) stay representable.
     let ni = n as i32;

@@ -1,0 +1,73 @@
+//! Parity with the reference PyTorch implementation (see `tcdepth::parity` and
+//! `tests/data/parity/README.md`).
+//!
+//! Reads the case directory from `TCDEPTH_PARITY_DIR` (default: `tests/data/parity`), runs the
+//! Rust function matching each case's kind and compares every stored output and gradient. Prints
+//! one line per case — `parity <case>: ok`, `FAIL (<tensor>, max error …)` or
+//! `skipped (<kind> not implemented yet)` — and fails on any FAIL or error.
+//!
+//! Each family of kinds has a file under `tests/parity/` exposing `runners()`.
+
+use tcdepth::parity::{CaseFile, Check, Manifest, default_dir};
+
+/// Runs one case and returns the comparisons it made.
+pub type Runner = fn(&CaseFile) -> tcdepth::Result<Vec<Check>>;
+
+fn runners() -> Vec<(&'static str, Runner)> {
+    Vec::new()
+}
+
+#[test]
+fn parity_cases() {
+    let dir = default_dir();
+    let manifest = Manifest::open(&dir).expect("parity manifest");
+    let table = runners();
+    let mut failures = Vec::new();
+    for entry in &manifest.cases {
+        let name = entry["name"].as_str().unwrap_or("?");
+        let kind = entry["kind"].as_str().unwrap_or("?");
+        let Some((_, run)) = table.iter().find(|(k, _)| *k == kind) else {
+            println!("parity {name}: skipped ({kind} not implemented yet)");
+            continue;
+        };
+        let file = dir.join(entry["file"].as_str().unwrap_or(""));
+        if !file.exists() {
+            println!("parity {name}: FAIL (case file {} missing)", file.display());
+            failures.push(format!("{name}: case file missing"));
+            continue;
+        }
+        let result = manifest.case(entry).and_then(|c| run(&c));
+        match result {
+            Ok(checks) => {
+                let bad: Vec<&Check> = checks.iter().filter(|c| !c.ok()).collect();
+                if checks.is_empty() {
+                    println!("parity {name}: FAIL (runner compared nothing)");
+                    failures.push(format!("{name}: nothing compared"));
+                } else if bad.is_empty() {
+                    let worst = checks.iter().map(|c| c.rel_err).fold(0.0, f64::max);
+                    println!(
+                        "parity {name}: ok ({} tensors, worst rel error {worst:.2e})",
+                        checks.len()
+                    );
+                } else {
+                    for b in &bad {
+                        println!(
+                            "parity {name}: FAIL ({}, max error {:.3e} > tol {:.1e})",
+                            b.tensor, b.rel_err, b.tol
+                        );
+                    }
+                    failures.push(format!("{name}: {} tensor(s) differ", bad.len()));
+                }
+            }
+            Err(e) => {
+                println!("parity {name}: FAIL (error: {e})");
+                failures.push(format!("{name}: {e}"));
+            }
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "parity failures:\n{}",
+        failures.join("\n")
+    );
+}
