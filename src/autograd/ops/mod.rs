@@ -5,9 +5,13 @@
 //! The methods on [`Var`] below are the public way to record ops.
 
 pub mod binary;
+pub mod conv;
 pub mod elementwise;
 pub mod matmul;
+pub mod norm;
+pub mod pool;
 pub mod reduce;
+pub mod resize;
 pub mod select;
 pub mod shape;
 pub mod softmax;
@@ -60,6 +64,17 @@ pub static OPS: &[&str] = &[
     // select.rs
     "where",
     "mask_mul",
+    // conv.rs
+    "conv2d",
+    // norm.rs
+    "batch_norm_train",
+    "batch_norm_eval",
+    // pool.rs
+    "max_pool2d",
+    "global_avg_pool",
+    // resize.rs
+    "resize_bilinear",
+    "upsample_nearest2x",
 ];
 
 impl<'t> Var<'t> {
@@ -291,6 +306,140 @@ impl<'t> Var<'t> {
     /// `self · mask` with a constant mask (broadcast to `self`).
     pub fn mask_mul(&self, mask: &Tensor) -> Var<'t> {
         self.apply(Box::new(select::MaskMul(mask.clone())), &[])
+    }
+}
+
+/// CNN layers (conv.rs, norm.rs, pool.rs, resize.rs).
+impl<'t> Var<'t> {
+    /// 2-D convolution of this `[N,C,H,W]` value with `weight` `[O,C,kh,kw]` and an optional
+    /// `bias` `[O]` (PyTorch `F.conv2d`, zero padding, groups 1). See [`conv`].
+    ///
+    /// # Panics
+    /// On inconsistent shapes (the message names every shape).
+    #[track_caller]
+    pub fn conv2d(&self, weight: Var<'t>, bias: Option<Var<'t>>, p: conv::Conv2dParams) -> Var<'t> {
+        let op = Box::new(conv::Conv2d { params: p });
+        match bias {
+            Some(b) => self.apply(op, &[weight, b]),
+            None => self.apply(op, &[weight]),
+        }
+    }
+
+    /// Batch norm of this `[N,C,H,W]` value with per-channel `gamma`, `beta` (see [`norm`]).
+    /// Train mode normalises with the batch statistics (biased variance), backpropagates through
+    /// them and returns them so the caller can update the running statistics outside the tape
+    /// ([`norm::update_running_stats`], momentum 0.1); eval mode uses `running_mean`/`running_var`
+    /// and returns `None`.
+    ///
+    /// # Panics
+    /// If the input is not 4-D, a per-channel tensor has the wrong length, or train mode sees a
+    /// single value per channel (like PyTorch).
+    #[track_caller]
+    pub fn batch_norm(
+        &self,
+        gamma: Var<'t>,
+        beta: Var<'t>,
+        running_mean: &Tensor,
+        running_var: &Tensor,
+        mode: norm::BnMode,
+        eps: f32,
+    ) -> (Var<'t>, Option<norm::BnBatchStats>) {
+        let s = self.shape();
+        assert!(
+            s.len() == 4,
+            "batch_norm: expected an [N,C,H,W] input, got {s:?}"
+        );
+        let c = s[1];
+        let (mean, var, stats) = match mode {
+            norm::BnMode::Train => {
+                let m = s[0] * s[2] * s[3];
+                assert!(
+                    m > 1,
+                    "batch_norm: expected more than 1 value per channel when training, got input {s:?}"
+                );
+                let (mean, var) = norm::batch_stats(&self.value());
+                let stats = norm::BnBatchStats {
+                    mean: mean.iter().map(|&v| v as f32).collect(),
+                    var_unbiased: var
+                        .iter()
+                        .map(|&v| (v * m as f64 / (m - 1) as f64) as f32)
+                        .collect(),
+                };
+                (mean, var, Some(stats))
+            }
+            norm::BnMode::Eval => {
+                assert!(
+                    running_mean.numel() == c && running_var.numel() == c,
+                    "batch_norm: input {s:?} has {c} channels but running mean/var are {:?}/{:?}",
+                    running_mean.shape(),
+                    running_var.shape()
+                );
+                let f = |t: &Tensor| t.data().iter().map(|&v| v as f64).collect::<Vec<_>>();
+                (f(running_mean), f(running_var), None)
+            }
+        };
+        let op = norm::BatchNorm {
+            mode,
+            mean: mean.iter().map(|&v| v as f32).collect(),
+            inv_std: var
+                .iter()
+                .map(|&v| (1.0 / (v + eps as f64).sqrt()) as f32)
+                .collect(),
+        };
+        (self.apply(Box::new(op), &[gamma, beta]), stats)
+    }
+
+    /// Max-pool with a square `kernel`, `stride` and −∞ `padding` (PyTorch `F.max_pool2d`);
+    /// gradient to the arg-max, the first one on ties.
+    ///
+    /// # Panics
+    /// If the input is not 4-D or the window is invalid.
+    #[track_caller]
+    pub fn max_pool2d(&self, kernel: usize, stride: usize, padding: usize) -> Var<'t> {
+        self.apply(
+            Box::new(pool::MaxPool2d {
+                kernel,
+                stride,
+                padding,
+                arg: Vec::new(),
+            }),
+            &[],
+        )
+    }
+
+    /// Mean over H and W: `[N,C,H,W] → [N,C,1,1]`.
+    ///
+    /// # Panics
+    /// If the input is not 4-D or empty.
+    #[track_caller]
+    pub fn global_avg_pool(&self) -> Var<'t> {
+        self.apply(Box::new(pool::GlobalAvgPool), &[])
+    }
+
+    /// Bilinear resize to `out_h × out_w`, exactly `F.interpolate(mode='bilinear',
+    /// align_corners=…)` (see [`resize`]).
+    ///
+    /// # Panics
+    /// If the input is not 4-D or a size is zero.
+    #[track_caller]
+    pub fn resize_bilinear(&self, out_h: usize, out_w: usize, align_corners: bool) -> Var<'t> {
+        self.apply(
+            Box::new(resize::ResizeBilinear {
+                out_h,
+                out_w,
+                align_corners,
+            }),
+            &[],
+        )
+    }
+
+    /// Nearest-neighbour ×2 upsampling (`F.interpolate(scale_factor=2, mode='nearest')`).
+    ///
+    /// # Panics
+    /// If the input is not 4-D or empty.
+    #[track_caller]
+    pub fn upsample_nearest2x(&self) -> Var<'t> {
+        self.apply(Box::new(resize::UpsampleNearest2x), &[])
     }
 }
 

@@ -2,9 +2,13 @@
 //! SIMD paths chosen once per call at run time ([`simd::Isa`]); above a measured size the work is
 //! split over rayon in fixed-size chunks, so results never depend on the thread count.
 
+pub mod conv;
 pub mod elementwise;
 pub mod gemm;
+pub mod norm;
+pub mod pool;
 pub mod reduce;
+pub mod resize;
 pub mod simd;
 
 /// Below this many elements elementwise kernels run on the calling thread: measured on the 2-core

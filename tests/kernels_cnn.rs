@@ -1,0 +1,223 @@
+//! The fast CNN kernels (SIMD / GEMM / parallel paths) against the naive references at awkward
+//! channel counts and widths (1, 7, 8, 9, 15, 16, 17, 127, 128, 129), and thread-count
+//! independence (1 vs 2 threads give bit-identical results).
+
+use tcdepth::Tensor;
+use tcdepth::autograd::ops::{pool as pool_ops, resize as resize_ops};
+use tcdepth::tensor::kernels::conv::{self, Algo, Geom};
+use tcdepth::tensor::kernels::simd::Isa;
+use tcdepth::tensor::kernels::{norm, pool, resize};
+
+fn with_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap()
+        .install(f)
+}
+
+fn rand(n: usize, seed: u64) -> Vec<f32> {
+    Tensor::rand_uniform(&[n], -1.0, 1.0, seed).into_vec()
+}
+
+/// Max |a − b| relative to max |b|.
+fn rel_err(a: &[f32], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(1e-6f64, |m, v| m.max(v.abs()));
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |m, (&x, &y)| m.max((x as f64 - y).abs()))
+        / scale
+}
+
+fn to64(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| x as f64).collect()
+}
+
+/// Naive backward of the convolution in f64: (dx, dw).
+fn conv_backward_reference(g: &Geom, x: &[f64], w: &[f64], gy: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let mut dx = vec![0.0; x.len()];
+    let mut dw = vec![0.0; w.len()];
+    for b in 0..g.n {
+        for o in 0..g.o {
+            for oy in 0..g.oh {
+                for ox in 0..g.ow {
+                    let gv = gy[((b * g.o + o) * g.oh + oy) * g.ow + ox];
+                    for c in 0..g.c {
+                        for ky in 0..g.kh {
+                            for kx in 0..g.kw {
+                                let iy =
+                                    (oy * g.stride.0 + ky * g.dil.0) as isize - g.pad.0 as isize;
+                                let ix =
+                                    (ox * g.stride.1 + kx * g.dil.1) as isize - g.pad.1 as isize;
+                                if iy < 0 || ix < 0 || iy >= g.h as isize || ix >= g.w as isize {
+                                    continue;
+                                }
+                                let xi = ((b * g.c + c) * g.h + iy as usize) * g.w + ix as usize;
+                                let wi = ((o * g.c + c) * g.kh + ky) * g.kw + kx;
+                                dx[xi] += w[wi] * gv;
+                                dw[wi] += x[xi] * gv;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    (dx, dw)
+}
+
+fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
+    let g = Geom::new(x, w, (s, s), (p, p), (d, d)).unwrap();
+    let xv = rand(x.iter().product(), 1);
+    let wv = rand(w.iter().product(), 2);
+    let bv = rand(w[0], 3);
+    let gy = rand(g.n * g.o * g.oh * g.ow, 4);
+    let want = conv::reference(&g, &to64(&xv), &to64(&wv), Some(&to64(&bv)));
+    let (wdx, wdw) = conv_backward_reference(&g, &to64(&xv), &to64(&wv), &to64(&gy));
+    for algo in [Algo::Im2col, Algo::Shifted] {
+        let ctx = format!("{algo:?} x {x:?} w {w:?} s{s} p{p} d{d}");
+        let run = || {
+            let y = conv::forward_with(algo, &g, &xv, &wv, Some(&bv));
+            let mut dx = vec![0.5f32; xv.len()];
+            let mut dw = vec![0.25f32; wv.len()];
+            conv::backward_input_with(algo, &g, &gy, &wv, &mut dx);
+            conv::backward_weight_with(algo, &g, &gy, &xv, &mut dw);
+            (y, dx, dw)
+        };
+        let (y1, dx1, dw1) = with_threads(1, run);
+        let (y2, dx2, dw2) = with_threads(2, run);
+        assert!(
+            y1 == y2 && dx1 == dx2 && dw1 == dw2,
+            "{ctx}: 1 vs 2 threads differ"
+        );
+        assert!(
+            rel_err(&y1, &want) < 1e-5,
+            "{ctx}: forward {}",
+            rel_err(&y1, &want)
+        );
+        let wdx1: Vec<f64> = wdx.iter().map(|v| v + 0.5).collect();
+        let wdw1: Vec<f64> = wdw.iter().map(|v| v + 0.25).collect();
+        assert!(
+            rel_err(&dx1, &wdx1) < 1e-5,
+            "{ctx}: dx {}",
+            rel_err(&dx1, &wdx1)
+        );
+        assert!(
+            rel_err(&dw1, &wdw1) < 1e-5,
+            "{ctx}: dw {}",
+            rel_err(&dw1, &wdw1)
+        );
+    }
+}
+
+#[test]
+fn conv_paths_match_reference_at_awkward_channels() {
+    for &c in &[1usize, 7, 8, 9, 15, 16, 17] {
+        let o = [17, 16, 9, 8, 7, 1, 15][c % 7];
+        check_conv([2, c, 9, 11], [o, c, 3, 3], 1, 1, 1);
+    }
+    check_conv([1, 17, 12, 13], [9, 17, 3, 3], 1, 2, 2);
+    check_conv([1, 16, 13, 15], [8, 16, 3, 3], 1, 4, 4);
+    check_conv([2, 9, 11, 17], [7, 9, 3, 3], 2, 1, 1);
+    check_conv([1, 3, 17, 19], [5, 3, 7, 7], 2, 3, 1);
+    check_conv([2, 17, 5, 9], [16, 17, 1, 1], 1, 0, 1);
+    check_conv([1, 16, 7, 9], [8, 16, 1, 1], 2, 0, 1);
+    check_conv([1, 16, 9, 9], [9, 16, 3, 3], 1, 0, 1);
+}
+
+#[test]
+fn conv_paths_match_reference_at_awkward_widths() {
+    for &w in &[1usize, 7, 8, 9, 15, 16, 17, 127, 128, 129] {
+        check_conv([1, 16, 3, w], [3, 16, 3, 3], 1, 1, 1);
+        check_conv([1, 2, 2, w], [2, 2, 1, 1], 1, 0, 1);
+    }
+    check_conv([1, 129, 4, 5], [128, 129, 3, 3], 1, 1, 1);
+    check_conv([1, 127, 4, 5], [129, 127, 3, 3], 1, 2, 2);
+}
+
+#[test]
+fn norm_kernels_are_identical_across_isas() {
+    for &n in &[1usize, 7, 8, 9, 15, 16, 17, 127, 128, 129, 20000] {
+        let x = rand(n, 5);
+        let gv = rand(n, 6);
+        let isas = Isa::available();
+        let base = (
+            norm::sq_dev_with(Isa::Scalar, &x, 0.1),
+            norm::dot_dev_with(Isa::Scalar, &gv, &x, 0.1),
+        );
+        let want: f64 = x.iter().map(|&v| ((v - 0.1) as f64).powi(2)).sum();
+        assert!((base.0 - want).abs() < 1e-4 * want.max(1.0), "sq_dev n={n}");
+        for &isa in &isas {
+            assert_eq!(norm::sq_dev_with(isa, &x, 0.1), base.0, "{isa:?} n={n}");
+            assert_eq!(
+                norm::dot_dev_with(isa, &gv, &x, 0.1),
+                base.1,
+                "{isa:?} n={n}"
+            );
+            let mut y1 = vec![0.0; n];
+            let mut y0 = vec![0.0; n];
+            norm::norm_with(Isa::Scalar, &x, &mut y0, 0.2, 1.5, -0.5);
+            norm::norm_with(isa, &x, &mut y1, 0.2, 1.5, -0.5);
+            assert_eq!(y0, y1, "norm {isa:?} n={n}");
+            let mut d0 = gv.clone();
+            let mut d1 = gv.clone();
+            norm::norm_back_with(Isa::Scalar, &mut d0, &gv, &x, [0.2, 1.5, 0.1, 0.3]);
+            norm::norm_back_with(isa, &mut d1, &gv, &x, [0.2, 1.5, 0.1, 0.3]);
+            assert_eq!(d0, d1, "norm_back {isa:?} n={n}");
+        }
+    }
+}
+
+#[test]
+fn pool_and_resize_match_reference_and_thread_counts() {
+    for &w in &[1usize, 7, 8, 9, 15, 16, 17, 127, 128, 129] {
+        let (planes, h) = (3usize, 5usize);
+        let x = rand(planes * h * w, 7);
+        let shape = [1, planes, h, w];
+        if w >= 2 {
+            let g = pool::PoolGeom::new(h, w, 3, 2, 1).unwrap();
+            let (y, _) = with_threads(1, || pool::max_pool(&g, &x, planes));
+            let (y2, _) = with_threads(2, || pool::max_pool(&g, &x, planes));
+            assert_eq!(y, y2);
+            let want = pool_ops::max_pool_reference(&x, &shape, 3, 2, 1);
+            assert_eq!(y, want, "max_pool w={w}");
+        }
+        let avg = pool::global_avg(&x, h * w);
+        let want = pool_ops::global_avg_pool_reference(&to64(&x), h * w);
+        assert!(rel_err(&avg, &want) < 1e-6);
+        for ac in [false, true] {
+            for (oh, ow) in [(2 * h, 2 * w), (3, (w / 2).max(1)), (7, w + 3)] {
+                let y = with_threads(1, || resize::bilinear(&x, planes, (h, w), (oh, ow), ac));
+                let y2 = with_threads(2, || resize::bilinear(&x, planes, (h, w), (oh, ow), ac));
+                assert_eq!(y, y2);
+                let want =
+                    resize_ops::resize_bilinear_reference(&to64(&x), planes, (h, w), (oh, ow), ac);
+                let e = rel_err(&y, &want);
+                // f32 source coordinates (as PyTorch) vs the f64 reference: λ differs by ~1e-7·size,
+                // times neighbour differences up to 2.
+                assert!(e < 1e-4, "bilinear w={w} → {oh}×{ow} ac={ac}: {e}");
+            }
+        }
+        let y = resize::nearest2x(&x, planes, (h, w));
+        assert_eq!(
+            y,
+            resize_ops::upsample_nearest2x_reference(&x, planes, (h, w))
+        );
+    }
+}
+
+#[test]
+fn bilinear_matches_pytorch_formula_on_known_values() {
+    // F.interpolate(torch.arange(4.).view(1,1,1,4), size=(1,8), mode='bilinear', align_corners=False)
+    // = [0, 0.25, 0.75, 1.25, 1.75, 2.25, 2.75, 3]
+    let x = [0.0f32, 1.0, 2.0, 3.0];
+    let y = resize::bilinear(&x, 1, (1, 4), (1, 8), false);
+    assert_eq!(y, vec![0.0, 0.25, 0.75, 1.25, 1.75, 2.25, 2.75, 3.0]);
+    // align_corners=True, size 7: step 0.5.
+    let y = resize::bilinear(&x, 1, (1, 4), (1, 7), true);
+    assert_eq!(y, vec![0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0]);
+    // Downscale 4 → 2, align_corners=False: src = (d+0.5)·2 − 0.5 = 0.5, 2.5.
+    let y = resize::bilinear(&x, 1, (1, 4), (1, 2), false);
+    assert_eq!(y, vec![0.5, 2.5]);
+}
