@@ -4,6 +4,7 @@
 //!
 //! The methods on [`Var`] below are the public way to record ops.
 
+pub mod attention;
 pub mod binary;
 pub mod elementwise;
 pub mod matmul;
@@ -60,6 +61,9 @@ pub static OPS: &[&str] = &[
     // select.rs
     "where",
     "mask_mul",
+    // attention.rs (its `Var` methods, `attention` and `spatial_aggregate`, live in that file)
+    "attention",
+    "spatial_aggregate",
 ];
 
 impl<'t> Var<'t> {

@@ -1,0 +1,854 @@
+//! Attention kernels: fused softmax attention (forward + backward), the spatial-attention
+//! aggregation `Z = V·A / colsum(A)` with `A = exp(−dist/(2σ))`, and the pairwise 3-D distance
+//! matrix it is built from.
+//!
+//! Layout: every matrix is row-major. Products go through faer on blocks (sequential inside a
+//! block; rayon runs the blocks), the row-wise `exp`/max/sum loops are compiled per instruction
+//! set with [`multiversion!`](super::simd) and use the same polynomial [`exp_f32`] as the `exp`
+//! and `softmax` ops.
+//!
+//! **Softmax attention** (`O = softmax(scale·Q Kᵀ, over keys) V`, per batch item `Q: nq×d`,
+//! `K: nk×d`, `V: nk×dv`):
+//! * forward runs blocks of [`ATTN_ROW_BLOCK`] query rows against all keys: `S = scale·Q_b Kᵀ`
+//!   (one `rows × nk` scratch block), row max `m`, `P = exp(S − m)`, `l = Σ P`,
+//!   `O_b = (P V) / l`, and keeps the row log-sum-exp `lse = m + ln l` for backward. Rows never
+//!   interact, so the result does not depend on the thread count.
+//! * backward (FlashAttention-2 algebra) runs strips of [`ATTN_KEY_BLOCK`] keys against all
+//!   queries: `P = exp(scale·Q K_cᵀ − lse)` (recomputed, never stored), `dV_c += Pᵀ dO`,
+//!   `dP = dO V_cᵀ`, `dS = P ⊙ (dP − D)` with `D = rowsum(dO ⊙ O)`, `dK_c += scale·dSᵀ Q`, and a
+//!   per-strip partial `scale·dS K_c` of `dQ`. A strip owns its rows of `dK`/`dV`; the `dQ`
+//!   partials are added in strip order afterwards, so the result does not depend on the thread
+//!   count either. At most one `nq × ATTN_KEY_BLOCK` pair of blocks (`P`, `dP`) is live per
+//!   worker thread, never the `nq × nk` matrix.
+//!
+//! **Spatial aggregation** (per batch item `V: C×N`, `dist: N×N`): the kernel matrix is recomputed
+//! block by block from `dist` (exp is ~1 % of the product's cost) instead of being stored;
+//! forward runs column blocks `A[:, J]`, backward row blocks `A[I, :]`, each owned by one task.
+//!
+//! Thread-local scratch buffers (at most a few MB per worker) are kept between calls.
+
+use std::cell::RefCell;
+
+use faer::{Accum, MatMut, MatRef, Par};
+use rayon::prelude::*;
+
+use super::elementwise::exp_f32;
+use super::simd::{Isa, isa, multiversion};
+
+/// Query rows per forward block (the `rows × nk` score block is `128 × 1920 × 4 B ≈ 1 MB` at the
+/// model's shape, which stays in the 2 MB L2 next to the `V` panel).
+pub const ATTN_ROW_BLOCK: usize = 128;
+/// Keys per backward strip (two `nq × 128` blocks: `P` and `dP`/`dS`).
+pub const ATTN_KEY_BLOCK: usize = 128;
+/// Columns (forward) / rows (backward) of the kernel matrix per spatial-aggregation block.
+pub const SPATIAL_BLOCK: usize = 128;
+/// Below this many multiply-adds a call runs on the calling thread.
+const PAR_MIN_MACS: usize = 1 << 20;
+
+thread_local! {
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` with a thread-local scratch slice of `len` floats (contents unspecified).
+fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    SCRATCH.with(|s| {
+        let mut s = s.borrow_mut();
+        if s.len() < len {
+            s.resize(len, 0.0);
+        }
+        f(&mut s[..len])
+    })
+}
+
+/// Runs `tasks` on rayon when `parallel`, else in order on this thread.
+fn run<T: Send>(tasks: Vec<T>, parallel: bool, f: impl Fn(T) + Sync + Send) {
+    if parallel && rayon::current_num_threads() > 1 {
+        tasks.into_par_iter().for_each(f);
+    } else {
+        tasks.into_iter().for_each(f);
+    }
+}
+
+/// A row-major `rows × cols` view.
+fn view(data: &[f32], rows: usize, cols: usize) -> MatRef<'_, f32> {
+    MatRef::from_row_major_slice(data, rows, cols)
+}
+
+/// `c (+)= alpha · a · b` on one thread (the callers parallelise over blocks).
+fn mm(
+    c: &mut [f32],
+    rows: usize,
+    cols: usize,
+    a: MatRef<f32>,
+    b: MatRef<f32>,
+    alpha: f32,
+    acc: bool,
+) {
+    debug_assert_eq!(c.len(), rows * cols);
+    if rows == 0 || cols == 0 {
+        return;
+    }
+    if a.ncols() == 0 {
+        if !acc {
+            c.fill(0.0);
+        }
+        return;
+    }
+    let dst = MatMut::from_row_major_slice_mut(c, rows, cols);
+    let beta = if acc { Accum::Add } else { Accum::Replace };
+    faer::linalg::matmul::matmul(dst, beta, a, b, alpha, Par::Seq);
+}
+
+/// Splits an optional buffer into `count` consecutive pieces of `size` (the last may be shorter).
+fn pieces(x: Option<&mut [f32]>, size: usize, count: usize) -> Vec<Option<&mut [f32]>> {
+    match x {
+        Some(x) if size > 0 => x.chunks_mut(size).map(Some).collect(),
+        Some(_) => (0..count).map(|_| Some(&mut [][..])).collect(),
+        None => (0..count).map(|_| None).collect(),
+    }
+}
+
+// ------------------------------------------------------------------ row kernels (multiversioned)
+
+const LANES: usize = 16;
+
+#[inline(always)]
+fn row_max(row: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    let mut it = row.chunks_exact(LANES);
+    for c in &mut it {
+        for l in 0..LANES {
+            acc[l] = if c[l] > acc[l] { c[l] } else { acc[l] };
+        }
+    }
+    let mut m = f32::NEG_INFINITY;
+    for &v in it.remainder().iter().chain(acc.iter()) {
+        m = if v > m { v } else { m };
+    }
+    m
+}
+
+/// `row ← exp(row − sub)`, returning the sum (16 lanes, combined pairwise).
+#[inline(always)]
+fn exp_sub_sum(row: &mut [f32], sub: f32) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let mut it = row.chunks_exact_mut(LANES);
+    for c in &mut it {
+        for l in 0..LANES {
+            let e = exp_f32(c[l] - sub);
+            c[l] = e;
+            acc[l] += e;
+        }
+    }
+    for (l, v) in it.into_remainder().iter_mut().enumerate() {
+        let e = exp_f32(*v - sub);
+        *v = e;
+        acc[l] += e;
+    }
+    let mut w = LANES / 2;
+    while w > 0 {
+        for l in 0..w {
+            acc[l] += acc[l + w];
+        }
+        w /= 2;
+    }
+    acc[0]
+}
+
+/// Row softmax statistics: `s ← exp(s − max)` per row, `lse = max + ln Σ`, `inv = 1 / Σ`.
+#[inline(always)]
+fn softmax_stats_body(s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f32]) {
+    for (r, row) in s.chunks_exact_mut(cols).enumerate() {
+        let m = row_max(row);
+        let l = exp_sub_sum(row, m);
+        lse[r] = m + l.ln();
+        inv[r] = 1.0 / l;
+    }
+}
+multiversion!(fn softmax_stats(s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f32]) => softmax_stats_body);
+
+/// `rows[r] *= inv[r]`.
+#[inline(always)]
+fn scale_rows_body(x: &mut [f32], cols: usize, inv: &[f32]) {
+    for (row, &f) in x.chunks_exact_mut(cols).zip(inv) {
+        for v in row.iter_mut() {
+            *v *= f;
+        }
+    }
+}
+multiversion!(fn scale_rows(x: &mut [f32], cols: usize, inv: &[f32]) => scale_rows_body);
+
+/// `s[r][j] ← exp(s[r][j] − lse[r])`.
+#[inline(always)]
+fn exp_sub_rows_body(s: &mut [f32], cols: usize, lse: &[f32]) {
+    for (row, &m) in s.chunks_exact_mut(cols).zip(lse) {
+        for v in row.iter_mut() {
+            *v = exp_f32(*v - m);
+        }
+    }
+}
+multiversion!(fn exp_sub_rows(s: &mut [f32], cols: usize, lse: &[f32]) => exp_sub_rows_body);
+
+/// `dp[r][j] ← p[r][j] · (dp[r][j] − d[r])`.
+#[inline(always)]
+fn ds_rows_body(p: &[f32], dp: &mut [f32], cols: usize, d: &[f32]) {
+    for ((dp, p), &dr) in dp.chunks_exact_mut(cols).zip(p.chunks_exact(cols)).zip(d) {
+        for (x, &pv) in dp.iter_mut().zip(p) {
+            *x = pv * (*x - dr);
+        }
+    }
+}
+multiversion!(fn ds_rows(p: &[f32], dp: &mut [f32], cols: usize, d: &[f32]) => ds_rows_body);
+
+/// `out[r] = Σ_j a[r][j]·b[r][j]` (16 lanes).
+#[inline(always)]
+fn row_dots_body(a: &[f32], b: &[f32], cols: usize, out: &mut [f32]) {
+    for ((a, b), o) in a
+        .chunks_exact(cols)
+        .zip(b.chunks_exact(cols))
+        .zip(out.iter_mut())
+    {
+        let mut acc = [0.0f32; LANES];
+        let (ac, bc) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+        let (ar, br) = (ac.remainder(), bc.remainder());
+        for (x, y) in ac.zip(bc) {
+            for l in 0..LANES {
+                acc[l] += x[l] * y[l];
+            }
+        }
+        for l in 0..ar.len() {
+            acc[l] += ar[l] * br[l];
+        }
+        let mut w = LANES / 2;
+        while w > 0 {
+            for l in 0..w {
+                acc[l] += acc[l + w];
+            }
+            w /= 2;
+        }
+        *o = acc[0];
+    }
+}
+multiversion!(fn row_dots(a: &[f32], b: &[f32], cols: usize, out: &mut [f32]) => row_dots_body);
+
+/// `dst += src`.
+#[inline(always)]
+fn add_body(dst: &mut [f32], src: &[f32]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d += s;
+    }
+}
+multiversion!(fn add_into(dst: &mut [f32], src: &[f32]) => add_body);
+
+// ------------------------------------------------------------------ softmax attention
+
+/// Sizes of one attention call.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AttnDims {
+    /// Batch items.
+    pub batch: usize,
+    /// Queries per item.
+    pub nq: usize,
+    /// Keys (= values) per item.
+    pub nk: usize,
+    /// Query/key width.
+    pub d: usize,
+    /// Value width.
+    pub dv: usize,
+}
+
+impl AttnDims {
+    fn macs(&self) -> usize {
+        self.batch * self.nq * self.nk * (self.d + self.dv)
+    }
+}
+
+/// Fused attention forward: `out [B,nq,dv] = softmax(scale·q kᵀ) v` and the row log-sum-exp
+/// `lse [B,nq]` (of the scaled scores) that [`attention_backward`] needs.
+///
+/// # Panics
+/// If a buffer length disagrees with `dims`, or `dims.nk == 0` (a softmax over no keys).
+#[track_caller]
+pub fn attention_forward(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    dims: AttnDims,
+    scale: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    attention_forward_with(isa(), q, k, v, dims, scale)
+}
+
+/// [`attention_forward`] at instruction set `isa` (the scalar path is the test oracle).
+///
+/// # Panics
+/// As [`attention_forward`].
+#[track_caller]
+pub fn attention_forward_with(
+    isa: Isa,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    dims: AttnDims,
+    scale: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let AttnDims {
+        batch,
+        nq,
+        nk,
+        d,
+        dv,
+    } = dims;
+    assert!(
+        nk > 0,
+        "attention: no keys (softmax over an empty axis), dims {dims:?}"
+    );
+    assert!(
+        q.len() == batch * nq * d && k.len() == batch * nk * d && v.len() == batch * nk * dv,
+        "attention: buffer lengths q {} k {} v {} disagree with {dims:?}",
+        q.len(),
+        k.len(),
+        v.len()
+    );
+    let mut out = vec![0.0f32; batch * nq * dv];
+    let mut lse = vec![0.0f32; batch * nq];
+    let rb = ATTN_ROW_BLOCK;
+    let mut tasks = Vec::new();
+    if nq > 0 && dv > 0 {
+        for (b, (ob, lb)) in out.chunks_mut(nq * dv).zip(lse.chunks_mut(nq)).enumerate() {
+            for (i, (o, l)) in ob.chunks_mut(rb * dv).zip(lb.chunks_mut(rb)).enumerate() {
+                tasks.push((b, i * rb, o, l));
+            }
+        }
+    } else if nq > 0 {
+        // dv = 0: no output, but lse is still defined.
+        for (b, lb) in lse.chunks_mut(nq).enumerate() {
+            for (i, l) in lb.chunks_mut(rb).enumerate() {
+                tasks.push((b, i * rb, &mut [][..], l));
+            }
+        }
+    }
+    run(tasks, dims.macs() >= PAR_MIN_MACS, |(b, i0, o, l)| {
+        let rows = l.len();
+        let qb = &q[(b * nq + i0) * d..(b * nq + i0 + rows) * d];
+        let kb = &k[b * nk * d..(b + 1) * nk * d];
+        let vb = &v[b * nk * dv..(b + 1) * nk * dv];
+        with_scratch(rows * nk + rows, |buf| {
+            let (s, inv) = buf.split_at_mut(rows * nk);
+            mm(
+                s,
+                rows,
+                nk,
+                view(qb, rows, d),
+                view(kb, nk, d).transpose(),
+                scale,
+                false,
+            );
+            softmax_stats(isa, s, nk, l, inv);
+            if dv > 0 {
+                mm(o, rows, dv, view(s, rows, nk), view(vb, nk, dv), 1.0, false);
+                scale_rows(isa, o, dv, inv);
+            }
+        });
+    });
+    (out, lse)
+}
+
+/// Gradient buffers for [`attention_backward`]; `None` skips that input's work.
+pub struct AttnGrads<'a> {
+    /// `dq [B,nq,d]` (accumulated into).
+    pub dq: Option<&'a mut [f32]>,
+    /// `dk [B,nk,d]` (accumulated into).
+    pub dk: Option<&'a mut [f32]>,
+    /// `dv [B,nk,dv]` (accumulated into).
+    pub dv: Option<&'a mut [f32]>,
+}
+
+/// Fused attention backward: **adds** the VJP of [`attention_forward`] with cotangent `g`
+/// (`[B,nq,dv]`) into the buffers of `grads`. `out` and `lse` are the forward's results.
+///
+/// # Panics
+/// If a buffer length disagrees with `dims`.
+#[allow(clippy::too_many_arguments)]
+#[track_caller]
+pub fn attention_backward(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    out: &[f32],
+    lse: &[f32],
+    g: &[f32],
+    dims: AttnDims,
+    scale: f32,
+    grads: AttnGrads,
+) {
+    attention_backward_with(isa(), q, k, v, out, lse, g, dims, scale, grads)
+}
+
+/// [`attention_backward`] at instruction set `isa`.
+///
+/// # Panics
+/// As [`attention_backward`].
+#[allow(clippy::too_many_arguments)]
+#[track_caller]
+pub fn attention_backward_with(
+    isa: Isa,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    out: &[f32],
+    lse: &[f32],
+    g: &[f32],
+    dims: AttnDims,
+    scale: f32,
+    grads: AttnGrads,
+) {
+    let AttnDims {
+        batch,
+        nq,
+        nk,
+        d,
+        dv,
+    } = dims;
+    assert!(
+        q.len() == batch * nq * d
+            && k.len() == batch * nk * d
+            && v.len() == batch * nk * dv
+            && out.len() == batch * nq * dv
+            && g.len() == batch * nq * dv
+            && lse.len() == batch * nq,
+        "attention backward: buffer lengths q {} k {} v {} out {} lse {} grad {} disagree with {dims:?}",
+        q.len(),
+        k.len(),
+        v.len(),
+        out.len(),
+        lse.len(),
+        g.len()
+    );
+    let AttnGrads { dq, dk, dv: dvv } = grads;
+    for (name, buf, want) in [
+        ("dq", dq.as_deref(), batch * nq * d),
+        ("dk", dk.as_deref(), batch * nk * d),
+        ("dv", dvv.as_deref(), batch * nk * dv),
+    ] {
+        if let Some(buf) = buf {
+            assert_eq!(
+                buf.len(),
+                want,
+                "attention backward: {name} has {} elements, expected {want} for {dims:?}",
+                buf.len()
+            );
+        }
+    }
+    let need_ds = dq.is_some() || dk.is_some();
+    if batch == 0 || nq == 0 || nk == 0 || (!need_ds && dvv.is_none()) {
+        return;
+    }
+    let kb_ = ATTN_KEY_BLOCK;
+    let strips = nk.div_ceil(kb_);
+    let parallel = dims.macs() >= PAR_MIN_MACS / 2;
+    let mut dq_b = pieces(dq, nq * d, batch);
+    let mut dk_b = pieces(dk, nk * d, batch);
+    let mut dv_b = pieces(dvv, nk * dv, batch);
+    // dQ partials of one batch item, one per key strip, summed in strip order.
+    let mut partial = if dq_b[0].is_some() {
+        vec![0.0f32; strips * nq * d]
+    } else {
+        Vec::new()
+    };
+    let mut dvec = vec![0.0f32; nq];
+    for b in 0..batch {
+        let qb = &q[b * nq * d..(b + 1) * nq * d];
+        let kb = &k[b * nk * d..(b + 1) * nk * d];
+        let vb = &v[b * nk * dv..(b + 1) * nk * dv];
+        let gb = &g[b * nq * dv..(b + 1) * nq * dv];
+        let lb = &lse[b * nq..(b + 1) * nq];
+        if need_ds {
+            if dv > 0 {
+                row_dots(isa, gb, &out[b * nq * dv..(b + 1) * nq * dv], dv, &mut dvec);
+            } else {
+                dvec.fill(0.0);
+            }
+        }
+        let dvec = &dvec;
+        let tasks: Vec<_> = pieces(dk_b[b].take(), kb_ * d, strips)
+            .into_iter()
+            .zip(pieces(dv_b[b].take(), kb_ * dv, strips))
+            .zip(pieces(
+                if partial.is_empty() {
+                    None
+                } else {
+                    Some(&mut partial[..])
+                },
+                nq * d,
+                strips,
+            ))
+            .enumerate()
+            .map(|(c, ((dk, dv), p))| (c, dk, dv, p))
+            .collect();
+        run(tasks, parallel, |(c, dk, dvs, part)| {
+            let j0 = c * kb_;
+            let w = kb_.min(nk - j0);
+            let kc = &kb[j0 * d..(j0 + w) * d];
+            let vc = &vb[j0 * dv..(j0 + w) * dv];
+            with_scratch(2 * nq * w, |buf| {
+                let (p, dp) = buf.split_at_mut(nq * w);
+                mm(
+                    p,
+                    nq,
+                    w,
+                    view(qb, nq, d),
+                    view(kc, w, d).transpose(),
+                    scale,
+                    false,
+                );
+                exp_sub_rows(isa, p, w, lb);
+                if let Some(dvs) = dvs {
+                    mm(
+                        dvs,
+                        w,
+                        dv,
+                        view(p, nq, w).transpose(),
+                        view(gb, nq, dv),
+                        1.0,
+                        true,
+                    );
+                }
+                if !need_ds {
+                    return;
+                }
+                mm(
+                    dp,
+                    nq,
+                    w,
+                    view(gb, nq, dv),
+                    view(vc, w, dv).transpose(),
+                    1.0,
+                    false,
+                );
+                ds_rows(isa, p, dp, w, dvec);
+                if let Some(dk) = dk {
+                    mm(
+                        dk,
+                        w,
+                        d,
+                        view(dp, nq, w).transpose(),
+                        view(qb, nq, d),
+                        scale,
+                        true,
+                    );
+                }
+                if let Some(part) = part {
+                    mm(part, nq, d, view(dp, nq, w), view(kc, w, d), scale, false);
+                }
+            });
+        });
+        if let Some(dqb) = dq_b[b].as_deref_mut() {
+            for part in partial.chunks(nq * d) {
+                add_into(isa, dqb, part);
+            }
+        }
+    }
+}
+
+// ------------------------------------------------------------------ spatial aggregation
+
+/// The exponent factor of the spatial kernel `A = exp(a·dist)`, `a = −1/(2σ)`.
+#[inline]
+pub fn spatial_factor(sigma: f32) -> f32 {
+    -1.0 / (2.0 * sigma)
+}
+
+/// `dst[r][..] = exp(a · src[r][..])` for a `rows × w` block read with row stride `stride`.
+#[inline(always)]
+fn kernel_block_body(src: &[f32], stride: usize, dst: &mut [f32], w: usize, a: f32) {
+    for (r, drow) in dst.chunks_exact_mut(w).enumerate() {
+        let srow = &src[r * stride..r * stride + w];
+        for (o, &x) in drow.iter_mut().zip(srow) {
+            *o = exp_f32(x * a);
+        }
+    }
+}
+multiversion!(fn kernel_block(src: &[f32], stride: usize, dst: &mut [f32], w: usize, a: f32) => kernel_block_body);
+
+/// `colsum[j] = Σ_r x[r][j]`, rows added in order (the order `sum_axes` uses).
+#[inline(always)]
+fn col_sums_body(x: &[f32], w: usize, colsum: &mut [f32]) {
+    colsum.fill(0.0);
+    for row in x.chunks_exact(w) {
+        for (s, &v) in colsum.iter_mut().zip(row) {
+            *s += v;
+        }
+    }
+}
+multiversion!(fn col_sums(x: &[f32], w: usize, colsum: &mut [f32]) => col_sums_body);
+
+/// `x[r][j] /= den[j]`.
+#[inline(always)]
+fn div_cols_body(x: &mut [f32], w: usize, den: &[f32]) {
+    for row in x.chunks_exact_mut(w) {
+        for (v, &s) in row.iter_mut().zip(den) {
+            *v /= s;
+        }
+    }
+}
+multiversion!(fn div_cols(x: &mut [f32], w: usize, den: &[f32]) => div_cols_body);
+
+/// Spatial aggregation forward: `z[b,c,j] = Σ_i v[b,c,i]·A[b,i,j] / Σ_i A[b,i,j]` with
+/// `A = exp(−dist/(2σ))`; returns `(z [B,C,N], colsum [B,N])`.
+///
+/// # Panics
+/// If a buffer length disagrees with `(batch, c, n)`.
+#[track_caller]
+pub fn spatial_aggregate_forward(
+    v: &[f32],
+    dist: &[f32],
+    batch: usize,
+    c: usize,
+    n: usize,
+    sigma: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    spatial_aggregate_forward_with(isa(), v, dist, batch, c, n, sigma)
+}
+
+/// [`spatial_aggregate_forward`] at instruction set `isa`.
+///
+/// # Panics
+/// As [`spatial_aggregate_forward`].
+#[track_caller]
+pub fn spatial_aggregate_forward_with(
+    isa: Isa,
+    v: &[f32],
+    dist: &[f32],
+    batch: usize,
+    c: usize,
+    n: usize,
+    sigma: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    assert!(
+        v.len() == batch * c * n && dist.len() == batch * n * n,
+        "spatial_aggregate: buffer lengths v {} dist {} disagree with B={batch} C={c} N={n}",
+        v.len(),
+        dist.len()
+    );
+    let a = spatial_factor(sigma);
+    let bw = SPATIAL_BLOCK;
+    let blocks = n.div_ceil(bw);
+    let mut colsum = vec![0.0f32; batch * n];
+    let mut tasks = Vec::new();
+    if n > 0 {
+        for (b, cs) in colsum.chunks_mut(n).enumerate() {
+            for (j, cs) in cs.chunks_mut(bw).enumerate() {
+                tasks.push((b, j, cs));
+            }
+        }
+    }
+    // Each task returns its `C × w` column block of z; blocks are scattered afterwards.
+    let mut zblocks: Vec<Vec<f32>> = (0..batch * blocks).map(|_| Vec::new()).collect();
+    let work = |(b, j, cs): (usize, usize, &mut [f32])| -> Vec<f32> {
+        let w = cs.len();
+        let j0 = j * bw;
+        let db = &dist[b * n * n..(b + 1) * n * n];
+        let vb = &v[b * c * n..(b + 1) * c * n];
+        let mut z = vec![0.0f32; c * w];
+        with_scratch(n * w, |ab| {
+            kernel_block(isa, &db[j0..], n, ab, w, a);
+            col_sums(isa, ab, w, cs);
+            mm(&mut z, c, w, view(vb, c, n), view(ab, n, w), 1.0, false);
+        });
+        div_cols(isa, &mut z, w, cs);
+        z
+    };
+    let parallel = batch * c * n * n >= PAR_MIN_MACS && rayon::current_num_threads() > 1;
+    let results: Vec<(usize, Vec<f32>)> = if parallel {
+        tasks
+            .into_par_iter()
+            .map(|t| (t.0 * blocks + t.1, work(t)))
+            .collect()
+    } else {
+        tasks
+            .into_iter()
+            .map(|t| (t.0 * blocks + t.1, work(t)))
+            .collect()
+    };
+    for (i, zb) in results {
+        zblocks[i] = zb;
+    }
+    let mut z = vec![0.0f32; batch * c * n];
+    for b in 0..batch {
+        for j in 0..blocks {
+            let j0 = j * bw;
+            let w = bw.min(n - j0);
+            let zb = &zblocks[b * blocks + j];
+            for ch in 0..c {
+                z[(b * c + ch) * n + j0..(b * c + ch) * n + j0 + w]
+                    .copy_from_slice(&zb[ch * w..(ch + 1) * w]);
+            }
+        }
+    }
+    (z, colsum)
+}
+
+/// Spatial aggregation backward: **adds** `dv[b,c,i] += Σ_j g[b,c,j]·A[b,i,j] / colsum[b,j]`
+/// into `dv` (`colsum` from the forward). No gradient flows to `dist` or σ (spec §2.5, §5.12).
+///
+/// # Panics
+/// If a buffer length disagrees with `(batch, c, n)`.
+#[allow(clippy::too_many_arguments)]
+#[track_caller]
+pub fn spatial_aggregate_backward(
+    dist: &[f32],
+    colsum: &[f32],
+    g: &[f32],
+    dv: &mut [f32],
+    batch: usize,
+    c: usize,
+    n: usize,
+    sigma: f32,
+) {
+    spatial_aggregate_backward_with(isa(), dist, colsum, g, dv, batch, c, n, sigma)
+}
+
+/// [`spatial_aggregate_backward`] at instruction set `isa`.
+///
+/// # Panics
+/// As [`spatial_aggregate_backward`].
+#[allow(clippy::too_many_arguments)]
+#[track_caller]
+pub fn spatial_aggregate_backward_with(
+    isa: Isa,
+    dist: &[f32],
+    colsum: &[f32],
+    g: &[f32],
+    dv: &mut [f32],
+    batch: usize,
+    c: usize,
+    n: usize,
+    sigma: f32,
+) {
+    assert!(
+        dist.len() == batch * n * n
+            && colsum.len() == batch * n
+            && g.len() == batch * c * n
+            && dv.len() == batch * c * n,
+        "spatial_aggregate backward: buffer lengths dist {} colsum {} grad {} dv {} disagree with B={batch} C={c} N={n}",
+        dist.len(),
+        colsum.len(),
+        g.len(),
+        dv.len()
+    );
+    if batch == 0 || c == 0 || n == 0 {
+        return;
+    }
+    let a = spatial_factor(sigma);
+    let bw = SPATIAL_BLOCK;
+    let blocks = n.div_ceil(bw);
+    // G' = g / colsum (per column), the only place the normalisation enters.
+    let mut gs = g.to_vec();
+    for (gb, cs) in gs.chunks_mut(c * n).zip(colsum.chunks(n)) {
+        div_cols(isa, gb, n, cs);
+    }
+    let gs = &gs;
+    let work = |(b, i): (usize, usize)| -> Vec<f32> {
+        let i0 = i * bw;
+        let h = bw.min(n - i0);
+        let db = &dist[(b * n + i0) * n..(b * n + i0 + h) * n];
+        let mut out = vec![0.0f32; c * h];
+        with_scratch(h * n, |ab| {
+            kernel_block(isa, db, n, ab, n, a);
+            mm(
+                &mut out,
+                c,
+                h,
+                view(&gs[b * c * n..(b + 1) * c * n], c, n),
+                view(ab, h, n).transpose(),
+                1.0,
+                false,
+            );
+        });
+        out
+    };
+    let tasks: Vec<(usize, usize)> = (0..batch)
+        .flat_map(|b| (0..blocks).map(move |i| (b, i)))
+        .collect();
+    let parallel = batch * c * n * n >= PAR_MIN_MACS && rayon::current_num_threads() > 1;
+    let results: Vec<Vec<f32>> = if parallel {
+        tasks.par_iter().map(|&t| work(t)).collect()
+    } else {
+        tasks.iter().map(|&t| work(t)).collect()
+    };
+    for (&(b, i), blk) in tasks.iter().zip(&results) {
+        let i0 = i * bw;
+        let h = bw.min(n - i0);
+        for ch in 0..c {
+            add_into(
+                isa,
+                &mut dv[(b * c + ch) * n + i0..(b * c + ch) * n + i0 + h],
+                &blk[ch * h..(ch + 1) * h],
+            );
+        }
+    }
+}
+
+// ------------------------------------------------------------------ pairwise distances
+
+/// One row of the distance matrix: `out[j] = √((x_j−xi)² + (y_j−yi)² + (z_j−zi)²)`.
+#[inline(always)]
+fn dist_row_body(x: &[f32], y: &[f32], z: &[f32], p: &[f32], out: &mut [f32]) {
+    let (xi, yi, zi) = (p[0], p[1], p[2]);
+    for j in 0..out.len() {
+        let dx = x[j] - xi;
+        let dy = y[j] - yi;
+        let dz = z[j] - zi;
+        out[j] = (dx * dx + dy * dy + dz * dz).sqrt();
+    }
+}
+multiversion!(fn dist_row(x: &[f32], y: &[f32], z: &[f32], p: &[f32], out: &mut [f32]) => dist_row_body);
+
+/// Pairwise Euclidean distances of 3-D points: `points [B, D, N]` (D ≥ 3 coordinate rows, e.g. the
+/// homogeneous `[B, 4, N]` of back-projection; rows beyond the third are ignored) →
+/// `[B, N, N]` with `out[b,i,j] = ‖P_i − P_j‖₂`, computed as the explicit norm of the difference
+/// (exactly symmetric, exactly zero diagonal), as the reference does (spec §2.5.1).
+///
+/// # Panics
+/// If `points.len() != batch·dims·n` or `dims < 3`.
+#[track_caller]
+pub fn pairwise_distance(points: &[f32], batch: usize, dims: usize, n: usize) -> Vec<f32> {
+    pairwise_distance_with(isa(), points, batch, dims, n)
+}
+
+/// [`pairwise_distance`] at instruction set `isa`.
+///
+/// # Panics
+/// As [`pairwise_distance`].
+#[track_caller]
+pub fn pairwise_distance_with(
+    isa: Isa,
+    points: &[f32],
+    batch: usize,
+    dims: usize,
+    n: usize,
+) -> Vec<f32> {
+    assert!(
+        dims >= 3 && points.len() == batch * dims * n,
+        "pairwise_distance: points have {} elements, expected [B={batch}, D={dims} ≥ 3, N={n}]",
+        points.len()
+    );
+    let mut out = vec![0.0f32; batch * n * n];
+    if n == 0 {
+        return out;
+    }
+    let row = |(r, o): (usize, &mut [f32])| {
+        let (b, i) = (r / n, r % n);
+        let pb = &points[b * dims * n..(b * dims + 3) * n];
+        let (x, rest) = pb.split_at(n);
+        let (y, z) = rest.split_at(n);
+        dist_row(isa, x, y, z, &[x[i], y[i], z[i]], o);
+    };
+    if out.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+        out.par_chunks_mut(n).enumerate().for_each(row);
+    } else {
+        out.chunks_mut(n).enumerate().for_each(row);
+    }
+    out
+}
