@@ -7,6 +7,8 @@
 
 #[path = "gradcheck/cnn.rs"]
 mod cnn_cases;
+#[path = "gradcheck/attention.rs"]
+mod attention_cases;
 #[path = "gradcheck/core.rs"]
 mod core_cases;
 
@@ -18,7 +20,7 @@ use tcdepth::autograd::ops::OPS;
 pub type CaseGen = (&'static str, fn(&mut Gen) -> Case);
 
 fn all_cases() -> Vec<CaseGen> {
-    [core_cases::cases(), cnn_cases::cases()].concat()
+    [core_cases::cases(), cnn_cases::cases(), attention_cases::cases()].concat()
 }
 
 #[test]

@@ -4,6 +4,7 @@
 //!
 //! The methods on [`Var`] below are the public way to record ops.
 
+pub mod attention;
 pub mod binary;
 pub mod conv;
 pub mod elementwise;
@@ -75,6 +76,9 @@ pub static OPS: &[&str] = &[
     // resize.rs
     "resize_bilinear",
     "upsample_nearest2x",
+    // attention.rs (its `Var` methods, `attention` and `spatial_aggregate`, live in that file)
+    "attention",
+    "spatial_aggregate",
 ];
 
 impl<'t> Var<'t> {
