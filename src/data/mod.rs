@@ -1,2 +1,37 @@
-//! Data sets: KITTI raw and odometry layouts, users' own video folders, split files, velodyne
-//! ground truth, augmentation, and the built-in synthetic driving world.
+//! Data sets: KITTI raw and odometry, users' own video folders, split files, velodyne ground
+//! truth, augmentation, and the built-in synthetic driving world.
+//!
+//! | module | what |
+//! |---|---|
+//! | [`calib`] | KITTI calibration files (`key: values`), [`calib::KittiRawCalib`] |
+//! | [`split`] | Monodepth2 split files `folder frame side` |
+//! | [`intrinsics`] | normalised K (§6.4), scaling to any size / scale, K⁻¹ |
+//! | [`velodyne`] | `.bin` scans and `generate_depth_map` (§6.3) |
+//! | [`npy`], [`zip`], [`pickle`] | `.npy` / `.npz` without Python, numpy object arrays |
+//! | [`gt`] | `gt_depths.npz` read/write and the Eigen GT export |
+//! | [`depth_png`] | 16-bit depth PNG (`depth · scale`, 0 = invalid) |
+//! | [`poses`] | KITTI 3×4 / TUM / 4×4 trajectories, relative poses |
+//! | [`dataset`] | the [`Dataset`] trait and [`FrameItem`] every data set kind produces |
+//! | [`kitti_raw`] | KITTI raw (Monodepth2 layout) |
+
+pub mod calib;
+pub mod dataset;
+pub mod depth_png;
+pub mod folder;
+pub mod gt;
+pub mod intrinsics;
+pub mod kitti_odom;
+pub mod kitti_raw;
+pub mod npy;
+pub mod pickle;
+pub mod poses;
+pub mod split;
+pub mod synth;
+pub mod velodyne;
+pub mod visp;
+pub mod zip;
+
+pub use dataset::{Dataset, DepthSource, FRAME_IDS, FrameItem};
+pub use intrinsics::{Intrinsics, KITTI_NORMALISED};
+pub use kitti_raw::KittiRaw;
+pub use split::{Side, SplitEntry};

@@ -1,0 +1,165 @@
+//! Eigen-split ground truth as Monodepth2's `gt_depths.npz` (spec §6.3): key `data`, one float32
+//! depth map per test line at the drive's native resolution, in split order, from camera 2's
+//! velodyne projection with `vel_depth = True`.
+//!
+//! Layout written: Monodepth2 does `np.savez_compressed(path, data=np.array(gt_depths))`, so
+//! * maps of different sizes (the real Eigen split) become a 1-d **object** array of 2-d `<f4`
+//!   arrays — pickled inside the `.npy`, read back by numpy with `allow_pickle=True`;
+//! * maps that all share one size (e.g. a synthetic drive) become one `<f4` array `[N, H, W]`.
+//!
+//! [`GtLayout::Auto`] reproduces exactly that; the reader accepts both layouts (and a single 2-d map).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use rayon::prelude::*;
+
+use crate::data::calib::KittiRawCalib;
+use crate::data::npy::{NpyArray, NpyData, read_npz, write_npz};
+use crate::data::split::read_split;
+use crate::data::velodyne::{DepthMapOptions, generate_depth_map, read_velodyne};
+use crate::error::{Error, Result};
+use crate::tensor::Tensor;
+
+/// How [`write_gt_depths`] stores the maps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GtLayout {
+    /// What `np.array(list_of_maps)` gives: stacked if all shapes agree, else an object array.
+    Auto,
+    /// Always a 1-d object array.
+    Object,
+}
+
+/// Writes depth maps (`[H, W]` each) as a Monodepth2-style `gt_depths.npz` (deflated).
+///
+/// # Panics
+/// If a tensor is not 2-d.
+pub fn write_gt_depths(path: &Path, depths: &[Tensor], layout: GtLayout) -> Result<()> {
+    for d in depths {
+        assert_eq!(d.ndim(), 2, "write_gt_depths: maps must be [H, W], got {:?}", d.shape());
+    }
+    let same = depths.windows(2).all(|w| w[0].shape() == w[1].shape());
+    let arr = if layout == GtLayout::Auto && same && !depths.is_empty() {
+        let (h, w) = (depths[0].shape()[0], depths[0].shape()[1]);
+        let mut data = Vec::with_capacity(depths.len() * h * w);
+        for d in depths {
+            data.extend_from_slice(d.data());
+        }
+        NpyArray::f32(&[depths.len(), h, w], data)
+    } else {
+        NpyArray::object(
+            depths
+                .iter()
+                .map(|d| NpyArray::f32(d.shape(), d.data().to_vec()))
+                .collect(),
+        )
+    };
+    write_npz(path, &[("data", &arr)], true)
+}
+
+/// Reads the maps of a `gt_depths.npz` (either layout) as `[H, W]` tensors.
+pub fn read_gt_depths(path: &Path) -> Result<Vec<Tensor>> {
+    let arrays = read_npz(path)?;
+    let Some((_, a)) = arrays.into_iter().find(|(n, _)| n == "data") else {
+        return Err(Error::Data(format!("{}: no array `data`", path.display())));
+    };
+    let bad = |why: String| Error::Data(format!("{}: `data` {why}", path.display()));
+    match (&a.data, a.shape.len()) {
+        (NpyData::Object(items), _) => items
+            .iter()
+            .enumerate()
+            .map(|(i, it)| {
+                let v = it.to_f32().ok_or_else(|| bad(format!("item {i} is not numeric")))?;
+                match it.shape.as_slice() {
+                    [h, w] => Ok(Tensor::from_vec(&[*h, *w], v)),
+                    [1, h, w] => Ok(Tensor::from_vec(&[*h, *w], v)),
+                    s => Err(bad(format!("item {i} has shape {s:?}, expected [H, W]"))),
+                }
+            })
+            .collect(),
+        (_, 3) => {
+            let (n, h, w) = (a.shape[0], a.shape[1], a.shape[2]);
+            let v = a.to_f32().expect("numeric");
+            Ok((0..n)
+                .map(|i| Tensor::from_vec(&[h, w], v[i * h * w..(i + 1) * h * w].to_vec()))
+                .collect())
+        }
+        (_, 2) => Ok(vec![Tensor::from_vec(
+            &[a.shape[0], a.shape[1]],
+            a.to_f32().expect("numeric"),
+        )]),
+        _ => Err(bad(format!("has shape {:?}", a.shape))),
+    }
+}
+
+/// Computes the LiDAR ground truth of every line of a KITTI-raw split (like Monodepth2's
+/// `export_gt_depth.py --split eigen`): camera and depth kind from `opts` (use
+/// [`DepthMapOptions::eigen_gt`] for the official file). Runs in parallel; keeps split order.
+pub fn eigen_gt_depths(root: &Path, split: &Path, opts: &DepthMapOptions) -> Result<Vec<Tensor>> {
+    let entries = read_split(split)?;
+    let mut calibs: BTreeMap<String, KittiRawCalib> = BTreeMap::new();
+    for e in &entries {
+        let date = date_of(&e.folder);
+        if !calibs.contains_key(date) {
+            calibs.insert(date.to_string(), KittiRawCalib::read(&root.join(date))?);
+        }
+    }
+    entries
+        .par_iter()
+        .map(|e| {
+            let velo = root
+                .join(&e.folder)
+                .join("velodyne_points/data")
+                .join(format!("{:010}.bin", e.frame));
+            if !velo.is_file() {
+                return Err(Error::parse(
+                    split,
+                    e.line,
+                    format!("velodyne file {} does not exist", velo.display()),
+                ));
+            }
+            let pts = read_velodyne(&velo)?;
+            Ok(generate_depth_map(&calibs[date_of(&e.folder)], &pts, opts))
+        })
+        .collect()
+}
+
+/// Exports `gt_depths.npz` for a split; returns the number of maps written.
+pub fn export_gt(root: &Path, split: &Path, out: &Path, opts: &DepthMapOptions) -> Result<usize> {
+    let maps = eigen_gt_depths(root, split, opts)?;
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    write_gt_depths(out, &maps, GtLayout::Auto)?;
+    Ok(maps.len())
+}
+
+/// The date folder of `<date>/<drive>` (the first path component).
+pub fn date_of(folder: &str) -> &str {
+    folder.split('/').next().unwrap_or(folder)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn both_layouts_roundtrip() {
+        let dir = std::env::temp_dir().join("tcdepth_gt_unit");
+        std::fs::create_dir_all(&dir).unwrap();
+        let a = Tensor::from_vec(&[2, 3], vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+        let b = Tensor::from_vec(&[1, 2], vec![7.0, 8.0]);
+        let p = dir.join("obj.npz");
+        write_gt_depths(&p, &[a.clone(), b.clone()], GtLayout::Auto).unwrap();
+        let r = read_gt_depths(&p).unwrap();
+        assert_eq!(r, vec![a.clone(), b]);
+        let p = dir.join("stack.npz");
+        write_gt_depths(&p, &[a.clone(), a.clone()], GtLayout::Auto).unwrap();
+        let arrays = read_npz(&p).unwrap();
+        assert_eq!(arrays[0].1.shape, vec![2, 2, 3]);
+        assert_eq!(read_gt_depths(&p).unwrap(), vec![a.clone(), a.clone()]);
+        write_gt_depths(&p, &[a.clone(), a.clone()], GtLayout::Object).unwrap();
+        assert_eq!(read_npz(&p).unwrap()[0].1.descr(), "|O");
+        assert_eq!(read_gt_depths(&p).unwrap(), vec![a.clone(), a]);
+    }
+}
