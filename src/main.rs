@@ -14,11 +14,31 @@ struct Cli {
 enum Command {
     /// Print what this build can do (instruction sets, threads).
     Info,
+    /// Render a synthetic driving data set in KITTI formats (raw, odometry, splits, LiDAR, GT depth).
+    Synth(tcdepth::data::cli::SynthArgs),
+    /// Export LiDAR ground truth of a split as a Monodepth2-style gt_depths.npz.
+    ExportGt(tcdepth::data::cli::ExportGtArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     match cli.command {
+        Some(Command::Synth(args)) => match args.run() {
+            Ok(s) => println!(
+                "wrote {} drive(s) × {} frames to {}: splits train {} / val {} / test {}",
+                s.drives.len(),
+                s.frames,
+                args.out.display(),
+                s.train,
+                s.val,
+                s.test
+            ),
+            Err(e) => fail(e),
+        },
+        Some(Command::ExportGt(args)) => match args.run() {
+            Ok(n) => println!("wrote {n} depth maps to {}", args.out.display()),
+            Err(e) => fail(e),
+        },
         Some(Command::Info) | None => {
             println!("tcdepth {}", env!("CARGO_PKG_VERSION"));
             println!(
@@ -32,4 +52,9 @@ fn main() {
             println!("rayon threads: {}", rayon::current_num_threads());
         }
     }
+}
+
+fn fail(e: tcdepth::Error) -> ! {
+    eprintln!("error: {e}");
+    std::process::exit(1)
 }

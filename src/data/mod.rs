@@ -13,8 +13,17 @@
 //! | [`poses`] | KITTI 3×4 / TUM / 4×4 trajectories, relative poses |
 //! | [`dataset`] | the [`Dataset`] trait and [`FrameItem`] every data set kind produces |
 //! | [`kitti_raw`] | KITTI raw (Monodepth2 layout) |
+//! | [`kitti_odom`] | KITTI odometry sequences with poses |
+//! | [`folder`] | own videos: frames + `intrinsics.txt` (+ `poses.txt`, `depth/`) |
+//! | [`visp`] | ViSP Castle-simu reader and converter to a folder data set |
+//! | [`resize`], [`augment`] | Lanczos-3 pyramid, nearest depth resize, flip, colour jitter |
+//! | [`pipeline`] | [`pipeline::Sample`], [`pipeline::Batch`], the prefetching [`pipeline::EpochLoader`] |
+//! | [`synth`] | `tcdepth synth`: the procedural driving world and its KITTI-format writer |
+//! | [`cli`] | clap arguments of `synth` and `export-gt` |
 
+pub mod augment;
 pub mod calib;
+pub mod cli;
 pub mod dataset;
 pub mod depth_png;
 pub mod folder;
@@ -24,7 +33,9 @@ pub mod kitti_odom;
 pub mod kitti_raw;
 pub mod npy;
 pub mod pickle;
+pub mod pipeline;
 pub mod poses;
+pub mod resize;
 pub mod split;
 pub mod synth;
 pub mod velodyne;
@@ -33,5 +44,8 @@ pub mod zip;
 
 pub use dataset::{Dataset, DepthSource, FRAME_IDS, FrameItem};
 pub use intrinsics::{Intrinsics, KITTI_NORMALISED};
+pub use folder::FolderDataset;
+pub use kitti_odom::{KittiOdom, OdomSequence};
 pub use kitti_raw::KittiRaw;
+pub use pipeline::{Batch, EpochLoader, LoaderOptions, Sample};
 pub use split::{Side, SplitEntry};

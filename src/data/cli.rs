@@ -1,0 +1,111 @@
+//! Command-line arguments of `tcdepth synth` and `tcdepth export-gt` (the binary only wires them).
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use crate::data::synth::{SynthOptions, SynthSummary, generate};
+use crate::data::velodyne::{DepthMapOptions, DuplicateIndex};
+use crate::error::Result;
+
+/// `tcdepth synth`: render a synthetic KITTI-format driving data set.
+#[derive(Args, Debug, Clone)]
+pub struct SynthArgs {
+    /// Output root (KITTI raw layout + odometry + splits).
+    #[arg(long, default_value = "synth_kitti")]
+    pub out: PathBuf,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 1242)]
+    pub width: usize,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 375)]
+    pub height: usize,
+    /// Frames per drive.
+    #[arg(long, default_value_t = 100)]
+    pub frames: usize,
+    /// Number of drives.
+    #[arg(long, default_value_t = 1)]
+    pub drives: usize,
+    /// Random seed (the output is a pure function of the options).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Metres driven per frame.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Also render the right camera (image_03).
+    #[arg(long)]
+    pub stereo: bool,
+    /// Per-frame exposure jitter j: gain ~ U(1−j, 1+j); 0 = off.
+    #[arg(long, default_value_t = 0.0)]
+    pub exposure_jitter: f64,
+    /// Moving cars per drive.
+    #[arg(long, default_value_t = 4)]
+    pub moving_cars: usize,
+    /// LiDAR azimuth steps per revolution.
+    #[arg(long, default_value_t = 2000)]
+    pub lidar_azimuths: usize,
+    /// Write JPEG colour images instead of PNG.
+    #[arg(long)]
+    pub jpeg: bool,
+}
+
+impl SynthArgs {
+    /// The library options.
+    pub fn options(&self) -> SynthOptions {
+        SynthOptions {
+            out: self.out.clone(),
+            width: self.width,
+            height: self.height,
+            frames: self.frames,
+            drives: self.drives,
+            seed: self.seed,
+            speed: self.speed,
+            stereo: self.stereo,
+            exposure_jitter: self.exposure_jitter,
+            moving_cars: self.moving_cars,
+            lidar_azimuths: self.lidar_azimuths,
+            jpeg: self.jpeg,
+        }
+    }
+
+    /// Runs the command; returns the summary.
+    pub fn run(&self) -> Result<SynthSummary> {
+        generate(&self.options())
+    }
+}
+
+/// `tcdepth export-gt`: LiDAR ground truth of a split as a Monodepth2-style `gt_depths.npz`.
+#[derive(Args, Debug, Clone)]
+pub struct ExportGtArgs {
+    /// KITTI raw root (`--data_path` of Monodepth2).
+    #[arg(long)]
+    pub data_path: PathBuf,
+    /// Split file (`folder frame side` lines), e.g. splits/eigen/test_files.txt.
+    #[arg(long)]
+    pub split: PathBuf,
+    /// Output `.npz`.
+    #[arg(long, default_value = "gt_depths.npz")]
+    pub out: PathBuf,
+    /// Store camera z instead of velodyne x (Monodepth2's file uses velodyne x).
+    #[arg(long)]
+    pub z_depth: bool,
+    /// Use the correct row-major duplicate index instead of Monodepth2's sub2ind quirk.
+    #[arg(long)]
+    pub fix_sub2ind: bool,
+}
+
+impl ExportGtArgs {
+    /// Runs the export; returns the number of maps.
+    pub fn run(&self) -> Result<usize> {
+        let opts = DepthMapOptions {
+            cam: 2,
+            vel_depth: !self.z_depth,
+            duplicates: if self.fix_sub2ind {
+                DuplicateIndex::RowMajor
+            } else {
+                DuplicateIndex::Monodepth2
+            },
+        };
+        crate::data::gt::export_gt(&self.data_path, &self.split, &self.out, &opts)
+    }
+}
