@@ -183,8 +183,13 @@ pub fn read_matrix4_text(path: &Path) -> Result<Matrix4<f64>> {
 }
 
 /// `T_{t→s} = P_s⁻¹ · P_t` for camera-to-world poses (maps target-camera points to the source camera).
+///
+/// Uses the general 4×4 inverse (falling back to the rigid one if singular): KITTI's poses are
+/// printed with 7 digits, so their rotations are orthonormal only to ~1e-6, and with the exact
+/// inverse chained relative poses telescope back to the absolute ones (the transpose would drift
+/// ~6 cm over sequence 00).
 pub fn relative_pose(p_target: &Matrix4<f64>, p_source: &Matrix4<f64>) -> Matrix4<f64> {
-    rigid_inverse(p_source) * p_target
+    p_source.try_inverse().unwrap_or_else(|| rigid_inverse(p_source)) * p_target
 }
 
 /// Inverse of a rigid transform `[R t; 0 1]` as `[Rᵀ −Rᵀt; 0 1]`.
