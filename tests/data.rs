@@ -69,12 +69,15 @@ fn warp_agreement(
             if d <= 0.0 {
                 continue;
             }
-            if let Some((mt, _)) = skip {
-                if mt.at(&[v, u]) > 0.0 {
-                    continue;
-                }
+            if skip.is_some_and(|(mt, _)| mt.at(&[v, u]) > 0.0) {
+                continue;
             }
-            let x = Vector4::new(d * (u as f64 - k.cx) / k.fx, d * (v as f64 - k.cy) / k.fy, d, 1.0);
+            let x = Vector4::new(
+                d * (u as f64 - k.cx) / k.fx,
+                d * (v as f64 - k.cy) / k.fy,
+                d,
+                1.0,
+            );
             let y = t * x;
             if y.z <= 0.1 {
                 continue;
@@ -85,10 +88,8 @@ fn warp_agreement(
                 continue;
             }
             let (us, vs) = (us as usize, vs as usize);
-            if let Some((_, ms)) = skip {
-                if ms.at(&[vs, us]) > 0.0 {
-                    continue;
-                }
+            if skip.is_some_and(|(_, ms)| ms.at(&[vs, us]) > 0.0) {
+                continue;
             }
             let s = ds.at(&[vs, us]) as f64;
             if s > 0.0 {
@@ -112,7 +113,14 @@ fn synth_kitti_raw_loads_with_triplets_and_intrinsics() {
     assert!(ds.len() >= FRAMES / 2);
     let it = ds.item(0).unwrap();
     let f = entries[0].frame;
-    let name = |p: &Path| p.file_stem().unwrap().to_str().unwrap().parse::<usize>().unwrap();
+    let name = |p: &Path| {
+        p.file_stem()
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .parse::<usize>()
+            .unwrap()
+    };
     assert_eq!(
         it.frames.iter().map(|p| name(p)).collect::<Vec<_>>(),
         vec![f, f - 1, f + 1],
@@ -122,7 +130,10 @@ fn synth_kitti_raw_loads_with_triplets_and_intrinsics() {
     assert_eq!(it.intrinsics, KITTI_NORMALISED);
     assert!(it.depth.is_some(), "velodyne exists");
     // Calibrated intrinsics of the synthetic rig equal the default normalised K (cx + 1 for MATLAB).
-    let dsc = KittiRaw::open(root, &split).unwrap().with_calib_intrinsics().unwrap();
+    let dsc = KittiRaw::open(root, &split)
+        .unwrap()
+        .with_calib_intrinsics()
+        .unwrap();
     let kc = dsc.item(0).unwrap().intrinsics;
     assert!((kc.fx - 0.58).abs() < 1e-9 && (kc.fy - 1.92).abs() < 1e-9);
     assert!((kc.cx - (0.5 + 1.0 / W as f64)).abs() < 1e-9);
@@ -158,7 +169,10 @@ fn lidar_gt_agrees_with_rendered_dense_depth() {
     for (e, gt) in entries.iter().zip(&maps) {
         assert_eq!(gt.shape(), &[H, W]);
         let dense = read_depth_png(
-            &root.join(&e.folder).join(format!("proj_depth/groundtruth/image_02/{:010}.png", e.frame)),
+            &root.join(&e.folder).join(format!(
+                "proj_depth/groundtruth/image_02/{:010}.png",
+                e.frame
+            )),
             KITTI_DEPTH_SCALE,
         )
         .unwrap();
@@ -216,7 +230,10 @@ fn synth_is_deterministic_per_seed() {
         .unwrap();
         let f = format!("{}/image_02/data/0000000001.png", drive_folder(1));
         let v = format!("{}/velodyne_points/data/0000000001.bin", drive_folder(1));
-        (std::fs::read(out.join(&f)).unwrap(), std::fs::read(out.join(&v)).unwrap())
+        (
+            std::fs::read(out.join(&f)).unwrap(),
+            std::fs::read(out.join(&v)).unwrap(),
+        )
     };
     let a = mk("det_a", 3);
     let b = mk("det_b", 3);
@@ -240,21 +257,33 @@ fn synth_odometry_poses_are_consistent_with_depth() {
     let t = relative_pose(&poses[5], &poses[6]);
     let step = (t[(0, 3)].powi(2) + t[(1, 3)].powi(2) + t[(2, 3)].powi(2)).sqrt();
     assert!((step - 1.0).abs() < 0.05, "{step}");
-    assert!(t[(2, 3)] < -0.9, "target points are ~1 m closer in the next frame");
+    assert!(
+        t[(2, 3)] < -0.9,
+        "target points are ~1 m closer in the next frame"
+    );
     // Warping the dense depth of frame 8 with the colour-camera poses reproduces frame 9's depth
     // on static pixels.
     let k = synth_intrinsics(W, H);
     assert_eq!(seq.k.fx, k.fx);
     let drive = root.join(drive_folder(1));
     let depth = |i: usize| {
-        read_depth_png(&drive.join(format!("proj_depth/groundtruth/image_02/{i:010}.png")), 256.0).unwrap()
+        read_depth_png(
+            &drive.join(format!("proj_depth/groundtruth/image_02/{i:010}.png")),
+            256.0,
+        )
+        .unwrap()
     };
     let mask = |i: usize| {
-        tcdepth::tensor::image_io::load_gray(&drive.join(format!("moving_mask/image_02/{i:010}.png")))
-            .unwrap()
-            .reshape(&[H, W])
+        tcdepth::tensor::image_io::load_gray(
+            &drive.join(format!("moving_mask/image_02/{i:010}.png")),
+        )
+        .unwrap()
+        .reshape(&[H, W])
     };
-    let tc = relative_pose(&seq.colour_camera_pose(8).unwrap(), &seq.colour_camera_pose(9).unwrap());
+    let tc = relative_pose(
+        &seq.colour_camera_pose(8).unwrap(),
+        &seq.colour_camera_pose(9).unwrap(),
+    );
     let (med, n) = warp_agreement(&depth(8), &depth(9), &k, &tc, Some((&mask(8), &mask(9))));
     assert!(n > W * H / 3, "{n} pairs");
     assert!(med < 0.01, "median relative error {med}");
@@ -273,7 +302,13 @@ fn kitti_odometry_00_gt_poses_parse_and_chain() {
     let mut length = 0.0;
     for i in 0..p.len() - 1 {
         let r = p[i].fixed_view::<3, 3>(0, 0).into_owned();
-        assert!((r.transpose() * r - nalgebra::Matrix3::identity()).abs().max() < 1e-5, "pose {i} not a rotation");
+        assert!(
+            (r.transpose() * r - nalgebra::Matrix3::identity())
+                .abs()
+                .max()
+                < 1e-5,
+            "pose {i} not a rotation"
+        );
         // T_{i+1 → i} = P_i⁻¹ P_{i+1}; chaining the relative motions rebuilds the trajectory.
         let rel = relative_pose(&p[i + 1], &p[i]);
         chained *= rel;
@@ -282,7 +317,10 @@ fn kitti_odometry_00_gt_poses_parse_and_chain() {
         assert!(step < 2.5, "frame {i}: {step} m in 0.1 s");
     }
     let drift = (chained - p[p.len() - 1]).abs().max();
-    assert!(drift < 1e-6, "chained relative poses drift {drift} from the last pose");
+    assert!(
+        drift < 1e-6,
+        "chained relative poses drift {drift} from the last pose"
+    );
     // Sequence 00 is about 3.7 km long.
     assert!(length > 3500.0 && length < 3900.0, "{length}");
 }
@@ -292,7 +330,13 @@ fn kitti_odometry_00_gt_poses_parse_and_chain() {
 #[test]
 fn visp_castle_as_folder_dataset_with_poses_and_depth() {
     let dst = tmp("castle");
-    let n = tcdepth::data::visp::visp_castle_to_folder(&fixtures().join("visp-castle-simu"), &dst, 1, 3).unwrap();
+    let n = tcdepth::data::visp::visp_castle_to_folder(
+        &fixtures().join("visp-castle-simu"),
+        &dst,
+        1,
+        3,
+    )
+    .unwrap();
     assert_eq!(n, 3);
     let ds = FolderDataset::open(&dst, true).unwrap();
     assert_eq!(ds.len(), 3);
@@ -300,9 +344,7 @@ fn visp_castle_as_folder_dataset_with_poses_and_depth() {
     assert_eq!((ds.k.fx, ds.k.cx, ds.k.cy), (700.0, 320.0, 240.0));
     let it = ds.item(1).unwrap();
     let poses = it.poses.unwrap();
-    let d = |i: usize| {
-        ds.item(i).unwrap().depth.unwrap().load().unwrap()
-    };
+    let d = |i: usize| ds.item(i).unwrap().depth.unwrap().load().unwrap();
     let (d1, d2) = (d(1), d(2));
     let valid = d1.data().iter().filter(|&&x| x > 0.0).count();
     assert!(valid > 640 * 480 / 10, "{valid} depth pixels");
@@ -319,10 +361,16 @@ fn visp_castle_as_folder_dataset_with_poses_and_depth() {
         batch_size: 3,
         ..LoaderOptions::eval()
     };
-    let b = EpochLoader::start(Arc::new(ds), opts, 0).unwrap().next().unwrap().unwrap();
+    let b = EpochLoader::start(Arc::new(ds), opts, 0)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap();
     assert_eq!(b.color[0].shape(), &[3, 3, 3, 96, 128]);
     let k0 = b.k[0].data();
-    assert!((k0[0] - 700.0 * 128.0 / 640.0).abs() < 1e-4 && (k0[6] - 240.0 * 96.0 / 480.0).abs() < 1e-4);
+    assert!(
+        (k0[0] - 700.0 * 128.0 / 640.0).abs() < 1e-4 && (k0[6] - 240.0 * 96.0 / 480.0).abs() < 1e-4
+    );
     assert!(b.poses.is_some());
     assert_eq!(b.depth_gt[0].as_ref().unwrap().shape(), &[480, 640]);
 }
@@ -343,7 +391,10 @@ fn pipeline_batches_are_shaped_and_deterministic() {
         ..LoaderOptions::train(11)
     };
     let run = || -> Vec<tcdepth::data::Batch> {
-        EpochLoader::start(ds.clone(), opts.clone(), 1).unwrap().map(|b| b.unwrap()).collect()
+        EpochLoader::start(ds.clone(), opts.clone(), 1)
+            .unwrap()
+            .map(|b| b.unwrap())
+            .collect()
     };
     let a = run();
     assert_eq!(a.len(), ds.len() / 4);
@@ -357,7 +408,11 @@ fn pipeline_batches_are_shaped_and_deterministic() {
     assert!((k[0] - 0.58 * 160.0).abs() < 1e-4 && (k[2] - 80.0).abs() < 1e-4);
     let ik = b0.inv_k[3].data();
     assert!((ik[0] - 1.0 / (0.58 * 20.0)).abs() < 1e-6);
-    assert!(b0.depth_gt.iter().all(|d| d.as_ref().unwrap().shape() == [H, W]));
+    assert!(
+        b0.depth_gt
+            .iter()
+            .all(|d| d.as_ref().unwrap().shape() == [H, W])
+    );
     let b = run();
     for (x, y) in a.iter().zip(&b) {
         assert_eq!(x.indices, y.indices);
@@ -390,13 +445,28 @@ fn bad_inputs_name_file_line_and_value() {
     let c2c = std::fs::read_to_string(root.join("2011_09_26/calib_cam_to_cam.txt")).unwrap();
     let broken: String = c2c
         .lines()
-        .map(|l| if l.starts_with("P_rect_02:") { "P_rect_02: 1 2 3 abc 5 6 7 8 9 10 11 12".to_string() } else { l.to_string() })
+        .map(|l| {
+            if l.starts_with("P_rect_02:") {
+                "P_rect_02: 1 2 3 abc 5 6 7 8 9 10 11 12".to_string()
+            } else {
+                l.to_string()
+            }
+        })
         .collect::<Vec<_>>()
         .join("\n");
     std::fs::write(calib.join("calib_cam_to_cam.txt"), broken).unwrap();
-    std::fs::copy(root.join("2011_09_26/calib_velo_to_cam.txt"), calib.join("calib_velo_to_cam.txt")).unwrap();
-    let e = tcdepth::data::calib::KittiRawCalib::read(&calib).unwrap_err().to_string();
-    assert!(e.contains("calib_cam_to_cam.txt:") && e.contains("\"abc\"") && e.contains("P_rect_02"), "{e}");
+    std::fs::copy(
+        root.join("2011_09_26/calib_velo_to_cam.txt"),
+        calib.join("calib_velo_to_cam.txt"),
+    )
+    .unwrap();
+    let e = tcdepth::data::calib::KittiRawCalib::read(&calib)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("calib_cam_to_cam.txt:") && e.contains("\"abc\"") && e.contains("P_rect_02"),
+        "{e}"
+    );
     // Unreadable image inside the pipeline: path and reason.
     let vid = dir.join("video");
     std::fs::create_dir_all(vid.join("images")).unwrap();
@@ -412,11 +482,18 @@ fn bad_inputs_name_file_line_and_value() {
         width: 8,
         ..LoaderOptions::eval()
     };
-    let r = EpochLoader::start(Arc::new(ds), opts, 0).unwrap().next().unwrap();
+    let r = EpochLoader::start(Arc::new(ds), opts, 0)
+        .unwrap()
+        .next()
+        .unwrap();
     let e = r.unwrap_err().to_string();
     assert!(e.contains("002.png") && e.contains("decode"), "{e}");
     // Malformed poses line.
-    std::fs::write(vid.join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 nan? 0 1 0 0 0 0 1 0\n").unwrap();
+    std::fs::write(
+        vid.join("poses.txt"),
+        "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 nan? 0 1 0 0 0 0 1 0\n",
+    )
+    .unwrap();
     let e = FolderDataset::open(&vid, false).unwrap_err().to_string();
     assert!(e.contains("poses.txt:3") && e.contains("nan?"), "{e}");
     // Truncated velodyne scan in the GT export.
@@ -425,13 +502,22 @@ fn bad_inputs_name_file_line_and_value() {
     std::fs::create_dir_all(&vdir).unwrap();
     std::fs::create_dir_all(vroot.join("2011_09_26")).unwrap();
     for f in ["calib_cam_to_cam.txt", "calib_velo_to_cam.txt"] {
-        std::fs::copy(root.join("2011_09_26").join(f), vroot.join("2011_09_26").join(f)).unwrap();
+        std::fs::copy(
+            root.join("2011_09_26").join(f),
+            vroot.join("2011_09_26").join(f),
+        )
+        .unwrap();
     }
     std::fs::write(vdir.join("0000000001.bin"), [0u8; 10]).unwrap();
     let s2 = dir.join("test.txt");
     std::fs::write(&s2, format!("{folder} 1 l\n{folder} 2 l\n")).unwrap();
-    let e = eigen_gt_depths(&vroot, &s2, &DepthMapOptions::eigen_gt()).unwrap_err().to_string();
-    assert!(e.contains("0000000001.bin") || e.contains("test.txt:2"), "{e}");
+    let e = eigen_gt_depths(&vroot, &s2, &DepthMapOptions::eigen_gt())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("0000000001.bin") || e.contains("test.txt:2"),
+        "{e}"
+    );
     // Not a zip.
     let z = dir.join("x.npz");
     std::fs::write(&z, b"PK nonsense").unwrap();
