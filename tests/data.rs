@@ -524,3 +524,16 @@ fn bad_inputs_name_file_line_and_value() {
     let e = read_gt_depths(&z).unwrap_err().to_string();
     assert!(e.contains("x.npz"), "{e}");
 }
+
+#[test]
+fn reads_gt_depths_written_by_numpy() {
+    let a = Tensor::from_vec(&[2, 3], vec![0.0, 0.5, 1.0, 1.5, 2.0, 2.5]);
+    let b = Tensor::from_vec(&[1, 2], vec![7.0, 80.0]);
+    let dir = fixtures().join("numpy");
+    for f in ["gt_object_np2.npz", "gt_object_pickle2.npz"] {
+        let r = read_gt_depths(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert_eq!(r, vec![a.clone(), b.clone()], "{f}");
+    }
+    let r = read_gt_depths(&dir.join("gt_stacked_np2.npz")).unwrap();
+    assert_eq!(r, vec![a.clone(), a]);
+}
