@@ -55,7 +55,8 @@ fn attention_vs_composite(b: usize, nq: usize, nk: usize, d: usize, dv: usize, s
 
 #[test]
 fn attention_matches_composite_across_block_edges() {
-    // Below, at and above the 128-row / 128-key blocks and the 16-lane width.
+    // Below, at and above the 16-lane width and the block targets (≤ 128 keys: one strip; 129 and
+    // 257 keys: 2 and 4 strips; 300 queries: 2 row blocks).
     attention_vs_composite(1, 7, 16, 1, 1, false);
     attention_vs_composite(2, 17, 33, 9, 5, false);
     attention_vs_composite(2, 128, 128, 16, 17, false);

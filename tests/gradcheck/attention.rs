@@ -1,6 +1,7 @@
 //! Gradient-check cases for the attention ops (fused softmax attention, spatial aggregation).
 //!
-//! Sizes straddle the SIMD lane width (16) and, with 129/130, the kernels' 128-row/128-key blocks.
+//! Sizes straddle the SIMD lane width (16) and, with 129/130, a block edge of the kernels (which
+//! split more than 128 keys into two or more strips).
 
 use tcdepth::Var;
 use tcdepth::autograd::gradcheck::{Case, Gen, Input};

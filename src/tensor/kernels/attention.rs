@@ -4,21 +4,21 @@
 //!
 //! Layout: every matrix is row-major. Products go through faer on blocks (sequential inside a
 //! block; rayon runs the blocks), the row-wise `exp`/max/sum loops are compiled per instruction
-//! set with [`multiversion!`](super::simd) and use the same polynomial [`exp_f32`] as the `exp`
-//! and `softmax` ops.
+//! set with [`multiversion!`](super::simd) and use the same polynomial as the `exp` and `softmax` ops ([`exp_rows_f32`], bit-identical
+//! to [`exp_f32`](super::elementwise::exp_f32)).
 //!
 //! **Softmax attention** (`O = softmax(scale·Q Kᵀ, over keys) V`, per batch item `Q: nq×d`,
 //! `K: nk×d`, `V: nk×dv`):
-//! * forward runs blocks of [`ATTN_ROW_BLOCK`] query rows against all keys: `S = scale·Q_b Kᵀ`
+//! * forward runs blocks of about [`ATTN_ROW_BLOCK`] query rows against all keys: `S = scale·Q_b Kᵀ`
 //!   (one `rows × nk` scratch block), row max `m`, `P = exp(S − m)`, `l = Σ P`,
 //!   `O_b = (P V) / l`, and keeps the row log-sum-exp `lse = m + ln l` for backward. Rows never
 //!   interact, so the result does not depend on the thread count.
-//! * backward (FlashAttention-2 algebra) runs strips of [`ATTN_KEY_BLOCK`] keys against all
+//! * backward (FlashAttention-2 algebra) runs strips of about [`ATTN_KEY_BLOCK`] keys against all
 //!   queries: `P = exp(scale·Q K_cᵀ − lse)` (recomputed, never stored), `dV_c += Pᵀ dO`,
 //!   `dP = dO V_cᵀ`, `dS = P ⊙ (dP − D)` with `D = rowsum(dO ⊙ O)`, `dK_c += scale·dSᵀ Q`, and a
 //!   per-strip partial `scale·dS K_c` of `dQ`. A strip owns its rows of `dK`/`dV`; the `dQ`
 //!   partials are added in strip order afterwards, so the result does not depend on the thread
-//!   count either. At most one `nq × ATTN_KEY_BLOCK` pair of blocks (`P`, `dP`) is live per
+//!   count either. At most one `nq × strip` pair of blocks (`P`, `dP`) is live per
 //!   worker thread, never the `nq × nk` matrix.
 //!
 //! **Spatial aggregation** (per batch item `V: C×N`, `dist: N×N`): the kernel matrix is recomputed
@@ -32,18 +32,31 @@ use std::cell::RefCell;
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
-use super::elementwise::exp_f32;
 use super::simd::{Isa, isa, multiversion};
 
-/// Query rows per forward block (the `rows × nk` score block is `128 × 1920 × 4 B ≈ 1 MB` at the
-/// model's shape, which stays in the 2 MB L2 next to the `V` panel).
-pub const ATTN_ROW_BLOCK: usize = 128;
-/// Keys per backward strip (two `nq × 128` blocks: `P` and `dP`/`dS`).
+/// Target query rows per forward block (see [`balanced_block`]: 240 at N = 1920, a
+/// `240 × 1920 × 4 B ≈ 1.8 MB` score block). 128…512 measured within noise of each other at
+/// 1 thread; fewer, larger blocks repack the `V` panel less often at dv = 512.
+pub const ATTN_ROW_BLOCK: usize = 256;
+/// Target keys per backward strip (120 at N = 1920: two `1920 × 120` blocks, `P` and `dP`/`dS`,
+/// ≈ 1.8 MB). 96…160 measured within noise; 256 was ~15 % slower at dv = 64.
 pub const ATTN_KEY_BLOCK: usize = 128;
-/// Columns (forward) / rows (backward) of the kernel matrix per spatial-aggregation block.
-pub const SPATIAL_BLOCK: usize = 128;
+/// Target columns (forward) / rows (backward) of the kernel matrix per spatial-aggregation block.
+pub const SPATIAL_BLOCK: usize = 256;
 /// Below this many multiply-adds a call runs on the calling thread.
 const PAR_MIN_MACS: usize = 1 << 20;
+
+/// The block width for splitting `n` rows into blocks of about `target`: the block count is
+/// rounded up to an even number, so two workers (this machine) get equal shares — 1920 keys in 16
+/// strips of 120 rather than 15 of 128, which leaves one core idle for a 15th of the time.
+/// Depends on `n` only, never on the thread count, so results do not either.
+pub fn balanced_block(n: usize, target: usize) -> usize {
+    let mut count = n.div_ceil(target.max(1)).max(1);
+    if count > 1 && count % 2 == 1 {
+        count += 1;
+    }
+    n.div_ceil(count).max(1)
+}
 
 thread_local! {
     static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
@@ -110,6 +123,43 @@ fn pieces(x: Option<&mut [f32]>, size: usize, count: usize) -> Vec<Option<&mut [
 
 // ------------------------------------------------------------------ row kernels (multiversioned)
 
+/// [`exp_f32`](super::elementwise::exp_f32), bit for bit, with the exponent taken from the bits
+/// of the rounding sum instead of a saturating `as i32` cast (which LLVM scalarises inside these
+/// row loops: 3× slower). `t = x·log2 e + 1.5·2²³` holds the integer `n` in its low mantissa
+/// bits, so `bits(t) − bits(1.5·2²³) = n` exactly for `|n| < 2²²`. Tested equal to `exp_f32`.
+#[inline(always)]
+pub fn exp_rows_f32(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const MAGIC: f32 = 12_582_912.0;
+    let xc = x.clamp(-103.9, 88.722_84);
+    let t = xc * LOG2E + MAGIC;
+    let n = t - MAGIC;
+    let r = xc - n * LN2_HI - n * LN2_LO;
+    let r2 = r * r;
+    let mut p = 1.987_569_1e-4f32;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    p = p * r + 0.5;
+    let e = p * r2 + r + 1.0;
+    let ni = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+    let h = ni >> 1;
+    // Wrapping: a NaN input gives garbage `ni` here, but `e` is NaN already.
+    let s1 = f32::from_bits((h.wrapping_add(127) as u32) << 23);
+    let s2 = f32::from_bits((ni.wrapping_sub(h).wrapping_add(127) as u32) << 23);
+    let y = e * s1 * s2;
+    if x > 88.722_84 {
+        f32::INFINITY
+    } else if x < -103.97 {
+        0.0
+    } else {
+        y
+    }
+}
+
 const LANES: usize = 16;
 
 #[inline(always)]
@@ -128,22 +178,28 @@ fn row_max(row: &[f32]) -> f32 {
     m
 }
 
-/// `row ← exp(row − sub)`, returning the sum (16 lanes, combined pairwise).
+/// `row ← exp(row − sub)`, returning the sum (16 lanes, combined pairwise). Two passes: the
+/// plain exp loop vectorises best, and the row is still in L1 for the sum.
 #[inline(always)]
 fn exp_sub_sum(row: &mut [f32], sub: f32) -> f32 {
+    for v in row.iter_mut() {
+        *v = exp_rows_f32(*v - sub);
+    }
+    lane_sum(row)
+}
+
+/// Sum with 16 independent lanes, combined pairwise (a fixed order).
+#[inline(always)]
+fn lane_sum(x: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
-    let mut it = row.chunks_exact_mut(LANES);
+    let mut it = x.chunks_exact(LANES);
     for c in &mut it {
         for l in 0..LANES {
-            let e = exp_f32(c[l] - sub);
-            c[l] = e;
-            acc[l] += e;
+            acc[l] += c[l];
         }
     }
-    for (l, v) in it.into_remainder().iter_mut().enumerate() {
-        let e = exp_f32(*v - sub);
-        *v = e;
-        acc[l] += e;
+    for (l, &v) in it.remainder().iter().enumerate() {
+        acc[l] += v;
     }
     let mut w = LANES / 2;
     while w > 0 {
@@ -183,7 +239,7 @@ multiversion!(fn scale_rows(x: &mut [f32], cols: usize, inv: &[f32]) => scale_ro
 fn exp_sub_rows_body(s: &mut [f32], cols: usize, lse: &[f32]) {
     for (row, &m) in s.chunks_exact_mut(cols).zip(lse) {
         for v in row.iter_mut() {
-            *v = exp_f32(*v - m);
+            *v = exp_rows_f32(*v - m);
         }
     }
 }
@@ -312,7 +368,7 @@ pub fn attention_forward_with(
     );
     let mut out = vec![0.0f32; batch * nq * dv];
     let mut lse = vec![0.0f32; batch * nq];
-    let rb = ATTN_ROW_BLOCK;
+    let rb = balanced_block(nq, ATTN_ROW_BLOCK);
     let mut tasks = Vec::new();
     if nq > 0 && dv > 0 {
         for (b, (ob, lb)) in out.chunks_mut(nq * dv).zip(lse.chunks_mut(nq)).enumerate() {
@@ -444,7 +500,7 @@ pub fn attention_backward_with(
     if batch == 0 || nq == 0 || nk == 0 || (!need_ds && dvv.is_none()) {
         return;
     }
-    let kb_ = ATTN_KEY_BLOCK;
+    let kb_ = balanced_block(nk, ATTN_KEY_BLOCK);
     let strips = nk.div_ceil(kb_);
     let parallel = dims.macs() >= PAR_MIN_MACS / 2;
     let mut dq_b = pieces(dq, nq * d, batch);
@@ -565,7 +621,7 @@ fn kernel_block_body(src: &[f32], stride: usize, dst: &mut [f32], w: usize, a: f
     for (r, drow) in dst.chunks_exact_mut(w).enumerate() {
         let srow = &src[r * stride..r * stride + w];
         for (o, &x) in drow.iter_mut().zip(srow) {
-            *o = exp_f32(x * a);
+            *o = exp_rows_f32(x * a);
         }
     }
 }
@@ -632,7 +688,7 @@ pub fn spatial_aggregate_forward_with(
         dist.len()
     );
     let a = spatial_factor(sigma);
-    let bw = SPATIAL_BLOCK;
+    let bw = balanced_block(n, SPATIAL_BLOCK);
     let blocks = n.div_ceil(bw);
     let mut colsum = vec![0.0f32; batch * n];
     let mut tasks = Vec::new();
@@ -741,7 +797,7 @@ pub fn spatial_aggregate_backward_with(
         return;
     }
     let a = spatial_factor(sigma);
-    let bw = SPATIAL_BLOCK;
+    let bw = balanced_block(n, SPATIAL_BLOCK);
     let blocks = n.div_ceil(bw);
     // G' = g / colsum (per column), the only place the normalisation enters.
     let mut gs = g.to_vec();
@@ -851,4 +907,42 @@ pub fn pairwise_distance_with(
         out.chunks_mut(n).enumerate().for_each(row);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tensor::kernels::elementwise::exp_f32;
+
+    #[test]
+    fn balanced_blocks_split_evenly() {
+        assert_eq!(balanced_block(1920, 128), 120);
+        assert_eq!(balanced_block(1920, 256), 240);
+        assert_eq!(balanced_block(128, 128), 128);
+        assert_eq!(balanced_block(129, 128), 65);
+        assert_eq!(balanced_block(7, 128), 7);
+        assert_eq!(balanced_block(0, 128), 1);
+    }
+
+    #[test]
+    fn exp_rows_is_bit_identical_to_exp_f32() {
+        let mut x = -110.0f32;
+        while x < 95.0 {
+            assert_eq!(exp_rows_f32(x).to_bits(), exp_f32(x).to_bits(), "x = {x}");
+            x += 0.000_731;
+        }
+        for x in [
+            0.0,
+            -0.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            88.722_84,
+            -103.9,
+            -103.97,
+            1e-30,
+        ] {
+            assert_eq!(exp_rows_f32(x).to_bits(), exp_f32(x).to_bits(), "x = {x}");
+        }
+        assert!(exp_rows_f32(f32::NAN).is_nan());
+    }
 }
