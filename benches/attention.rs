@@ -5,9 +5,15 @@
 //! `cargo bench --bench attention -- --warm-up-time 1 --measurement-time 3`
 //! (filter e.g. `-- attention/fwd`; set `TCDEPTH_BENCH_BATCH3=1` to add batch 3, and
 //! `TCDEPTH_BENCH_COMPOSITE=1` to add the unfused compositions for comparison).
+//!
+//! `TCDEPTH_BENCH_CPU=1` times the 1-thread cases in *CPU time of the worker thread*
+//! (`/proc/thread-self/schedstat`, updated at scheduler ticks — ±4 ms per ~300 ms sample) instead
+//! of wall time: on the shared 2-core machine, wall time under a load average of ~14 measures the
+//! other jobs more than this code. Multi-thread cases always use wall time.
 
-use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use criterion::{Bencher, BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
+use std::time::{Duration, Instant};
 use tcdepth::autograd::ops::attention as att;
 use tcdepth::{Tape, Tensor};
 
@@ -19,6 +25,32 @@ fn pool(threads: usize) -> rayon::ThreadPool {
         .num_threads(threads)
         .build()
         .unwrap()
+}
+
+/// CPU time consumed so far by the calling thread (Linux), if readable.
+fn thread_cpu() -> Option<Duration> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    Some(Duration::from_nanos(
+        s.split_whitespace().next()?.parse().ok()?,
+    ))
+}
+
+/// Times `f` inside pool `p`: wall time, or worker-thread CPU time for 1-thread pools when
+/// `TCDEPTH_BENCH_CPU=1`.
+fn time_in(bch: &mut Bencher, p: &rayon::ThreadPool, f: impl Fn() + Sync) {
+    let cpu = env("TCDEPTH_BENCH_CPU") && p.current_num_threads() == 1 && thread_cpu().is_some();
+    bch.iter_custom(|iters| {
+        p.install(|| {
+            let (t0, c0) = (Instant::now(), thread_cpu());
+            for _ in 0..iters {
+                f();
+            }
+            match (cpu, c0, thread_cpu()) {
+                (true, Some(a), Some(b)) => b - a,
+                _ => t0.elapsed(),
+            }
+        })
+    });
 }
 
 fn env(name: &str) -> bool {
@@ -74,17 +106,17 @@ fn attention(c: &mut Criterion) {
                     black_box(gr.get(q).unwrap().data()[0]);
                 };
                 g.bench_function(BenchmarkId::new("fwd", &id), |bch| {
-                    bch.iter(|| p.install(|| fwd(true)))
+                    time_in(bch, &p, || fwd(true))
                 });
                 g.bench_function(BenchmarkId::new("fwd_bwd", &id), |bch| {
-                    bch.iter(|| p.install(|| fwd_bwd(true)))
+                    time_in(bch, &p, || fwd_bwd(true))
                 });
                 if composite {
                     g.bench_function(BenchmarkId::new("composite_fwd", &id), |bch| {
-                        bch.iter(|| p.install(|| fwd(false)))
+                        time_in(bch, &p, || fwd(false))
                     });
                     g.bench_function(BenchmarkId::new("composite_fwd_bwd", &id), |bch| {
-                        bch.iter(|| p.install(|| fwd_bwd(false)))
+                        time_in(bch, &p, || fwd_bwd(false))
                     });
                 }
             }
@@ -112,26 +144,24 @@ fn spatial(c: &mut Criterion) {
         let id = format!("c{ch}_n{N}_t{threads}");
         let dist = p.install(|| att::pairwise_distance(&pts));
         g.bench_function(BenchmarkId::new("pairwise_distance", &id), |bch| {
-            bch.iter(|| p.install(|| black_box(att::pairwise_distance(&pts).data()[1])))
+            time_in(bch, &p, || {
+                black_box(att::pairwise_distance(&pts).data()[1]);
+            })
         });
         g.bench_function(BenchmarkId::new("fwd", &id), |bch| {
-            bch.iter(|| {
-                p.install(|| {
-                    let tape = Tape::no_grad();
-                    let (v, d) = (tape.leaf(v.clone()), tape.constant(dist.clone()));
-                    black_box(v.spatial_aggregate(d, 0.25).value().data()[0]);
-                })
+            time_in(bch, &p, || {
+                let tape = Tape::no_grad();
+                let (v, d) = (tape.leaf(v.clone()), tape.constant(dist.clone()));
+                black_box(v.spatial_aggregate(d, 0.25).value().data()[0]);
             })
         });
         g.bench_function(BenchmarkId::new("fwd_bwd", &id), |bch| {
-            bch.iter(|| {
-                p.install(|| {
-                    let tape = Tape::new();
-                    let (vv, d) = (tape.leaf(v.clone()), tape.constant(dist.clone()));
-                    let y = vv.spatial_aggregate(d, 0.25);
-                    let gr = tape.backward_with(y, seed.clone());
-                    black_box(gr.get(vv).unwrap().data()[0]);
-                })
+            time_in(bch, &p, || {
+                let tape = Tape::new();
+                let (vv, d) = (tape.leaf(v.clone()), tape.constant(dist.clone()));
+                let y = vv.spatial_aggregate(d, 0.25);
+                let gr = tape.backward_with(y, seed.clone());
+                black_box(gr.get(vv).unwrap().data()[0]);
             })
         });
     }
