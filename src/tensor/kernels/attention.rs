@@ -19,7 +19,9 @@
 //!   per-strip partial `scale·dS K_c` of `dQ`. A strip owns its rows of `dK`/`dV`; the `dQ`
 //!   partials are added in strip order afterwards, so the result does not depend on the thread
 //!   count either. At most one `nq × strip` pair of blocks (`P`, `dP`) is live per
-//!   worker thread, never the `nq × nk` matrix.
+//!   worker thread, never the `nq × nk` matrix; the `dQ` partials of the batch item being processed
+//!   take `strips · nq · d` floats (16 · 1920 · 64 · 4 B ≈ 7.9 MB at the model's shape, about half
+//!   of one N×N matrix). Batch items are processed one after another, strips in parallel.
 //!
 //! **Spatial aggregation** (per batch item `V: C×N`, `dist: N×N`): the kernel matrix is recomputed
 //! block by block from `dist` (exp is ~1 % of the product's cost) instead of being stored;
