@@ -244,7 +244,9 @@ pub fn check(case: &Case, seed: u64) -> Result<Report, String> {
         let worst = g.data().iter().zip(g2.data()).fold(0.0f64, |m, (&a, &b)| {
             m.max((2.0 * a as f64 - b as f64).abs())
         });
-        if worst > 1e-5 * gs {
+        // Not exact: a broadcast or matmul gradient sums many terms, and the second f(x) adds to
+        // partial sums of the first. An overwrite bug loses a whole f(x) (error = 100 % of g).
+        if worst > 1e-3 * gs {
             return Err(format!(
                 "{ctx}: f(x)+f(x) gradient of input {k} is not twice f(x)'s (max error {worst:.3e}, scale {gs:.3e}) — does a backward overwrite instead of accumulate?"
             ));

@@ -125,41 +125,11 @@ fn pieces(x: Option<&mut [f32]>, size: usize, count: usize) -> Vec<Option<&mut [
 
 // ------------------------------------------------------------------ row kernels (multiversioned)
 
-/// [`exp_f32`](super::elementwise::exp_f32), bit for bit, with the exponent taken from the bits
-/// of the rounding sum instead of a saturating `as i32` cast (which LLVM scalarises inside these
-/// row loops: 3× slower). `t = x·log2 e + 1.5·2²³` holds the integer `n` in its low mantissa
-/// bits, so `bits(t) − bits(1.5·2²³) = n` exactly for `|n| < 2²²`. Tested equal to `exp_f32`.
+/// The row loops' exponential: [`exp_f32`](super::elementwise::exp_f32) itself (which takes its
+/// exponent from the bits of the rounding sum, so it vectorises inside these loops).
 #[inline(always)]
 pub fn exp_rows_f32(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    const MAGIC: f32 = 12_582_912.0;
-    let xc = x.clamp(-103.9, 88.722_84);
-    let t = xc * LOG2E + MAGIC;
-    let n = t - MAGIC;
-    let r = xc - n * LN2_HI - n * LN2_LO;
-    let r2 = r * r;
-    let mut p = 1.987_569_1e-4f32;
-    p = p * r + 1.398_199_9e-3;
-    p = p * r + 8.333_452e-3;
-    p = p * r + 4.166_579_6e-2;
-    p = p * r + 1.666_666_5e-1;
-    p = p * r + 0.5;
-    let e = p * r2 + r + 1.0;
-    let ni = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
-    let h = ni >> 1;
-    // Wrapping: a NaN input gives garbage `ni` here, but `e` is NaN already.
-    let s1 = f32::from_bits((h.wrapping_add(127) as u32) << 23);
-    let s2 = f32::from_bits((ni.wrapping_sub(h).wrapping_add(127) as u32) << 23);
-    let y = e * s1 * s2;
-    if x > 88.722_84 {
-        f32::INFINITY
-    } else if x < -103.97 {
-        0.0
-    } else {
-        y
-    }
+    super::elementwise::exp_f32(x)
 }
 
 const LANES: usize = 16;

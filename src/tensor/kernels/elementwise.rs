@@ -39,9 +39,12 @@ pub fn exp_f32(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
+    const MAGIC: f32 = 12_582_912.0;
     let xc = x.clamp(-103.9, 88.722_84);
-    // Round-to-nearest via the 1.5·2^23 trick (exact for |n| < 2^22).
-    let n = (xc * LOG2E + 12_582_912.0) - 12_582_912.0;
+    // Round-to-nearest via the 1.5·2^23 trick (exact for |n| < 2^22); the integer n is read from
+    // the bits of `t` (a float→int conversion would keep LLVM from vectorising the loop).
+    let t = xc * LOG2E + MAGIC;
+    let n = t - MAGIC;
     let r = xc - n * LN2_HI - n * LN2_LO;
     let r2 = r * r;
     let mut p = 1.987_569_1e-4f32;
@@ -51,11 +54,12 @@ pub fn exp_f32(x: f32) -> f32 {
     p = p * r + 1.666_666_5e-1;
     p = p * r + 0.5;
     let e = p * r2 + r + 1.0;
-    // 2^n split in two factors so that n = -126…-127 (and +128) stay representable.
-    let ni = n as i32;
+    // 2^n split in two factors so that n = -150…-127 (and +128) stay representable. A NaN input
+    // gives a garbage `ni`, but `e` is NaN already.
+    let ni = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
     let h = ni >> 1;
-    let s1 = f32::from_bits(((h + 127) as u32) << 23);
-    let s2 = f32::from_bits(((ni - h + 127) as u32) << 23);
+    let s1 = f32::from_bits((h.wrapping_add(127) as u32) << 23);
+    let s2 = f32::from_bits((ni.wrapping_sub(h).wrapping_add(127) as u32) << 23);
     let y = e * s1 * s2;
     if x > 88.722_84 {
         f32::INFINITY
