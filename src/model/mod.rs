@@ -1,1 +1,264 @@
-//! The networks of TC-Depth: encoders, decoders, attention, pose, the Monodepth2 teacher.
+//! The networks of TC-Depth (§2): DRN-C-26 / DRN-D-54 ([`drn`]), ResNet18 ([`resnet`]), the
+//! decoders ([`decoders`]), spatial/temporal attention ([`attention`]), the pose decoder
+//! ([`pose`]) and [`TcDepth`], the inference path on an image triplet (§1 steps 2–6).
+//!
+//! Every network registers its tensors in a [`ParamStore`](crate::nn::ParamStore) under
+//! `<component>/<reference name>`, where the component is the reference checkpoint's file stem
+//! (`encoder`, `depth`, `ref_depth`, `spa_temp`, `pose_encoder`, `pose`, `teacher_encoder`,
+//! `teacher_depth`); [`crate::nn::weights::load_component`] loads one converted `.pth` into it.
+//!
+//! **Width multiplier** ([`ModelConfig::width`]): every channel count `c` of the published
+//! networks becomes `max(1, round(c · width))` (same topology; the temporal key width stays
+//! `C/8`, the reference decoder keeps its 256 bins). `width = 1.0` (the default) is the
+//! published configuration and the only one the released weights fit.
+
+pub mod attention;
+pub mod decoders;
+pub mod drn;
+pub mod pose;
+pub mod resnet;
+
+use crate::autograd::Var;
+use crate::error::{Error, Result};
+use crate::nn::layers::{Builder, Ctx};
+use crate::tensor::Tensor;
+
+pub use attention::{SpaTempModule, SpaTempOutputs, SpatialAttention, TemporalAttention, pairwise_distance};
+pub use decoders::{DepthDecoder, RefDepthDecoder, TeacherDepthDecoder};
+pub use drn::{DrnArch, DrnEncoder, DrnFeatures};
+pub use pose::{PoseDecoder, PoseOutputs};
+pub use resnet::{ResnetEncoder, ResnetFeatures};
+
+/// Model size and initialisation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelConfig {
+    /// Channel multiplier (1.0 = published).
+    pub width: f64,
+    /// Seed of the initial weights (PyTorch default init, §2.13).
+    pub seed: u64,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig { width: 1.0, seed: 0 }
+    }
+}
+
+/// Frame ids in view order (§0): view 0 = frame 0, view 1 = frame −1, view 2 = frame +1.
+pub const VIEW_FRAMES: [i32; 3] = [0, -1, 1];
+
+/// Sigmoid disparities of every view and scale: `disp[view][scale]`, each (B, 1, H/2^s, W/2^s).
+#[derive(Clone, Copy, Debug)]
+pub struct DepthOutputs<'t> {
+    /// `[view][scale]`, views in [`VIEW_FRAMES`] order.
+    pub disp: [[Var<'t>; 4]; 3],
+}
+
+/// Everything the TC-Depth forward (§1 steps 2–6) produces.
+#[derive(Clone, Debug)]
+pub struct TcDepthOutputs<'t> {
+    /// Encoder features over the B·3 images (sample-major views).
+    pub features: DrnFeatures<'t>,
+    /// Reference disparity r (B·3, 1, H/8, W/8), scaled-disparity space; computed from X.detach().
+    pub ref_disp: Var<'t>,
+    /// Pairwise latent distances (B·3, N, N), no gradient.
+    pub distance: Tensor,
+    /// Spatial-temporal module outputs (fused F and the attention maps).
+    pub spa_temp: SpaTempOutputs<'t>,
+    /// Main-decoder disparities.
+    pub depth: DepthOutputs<'t>,
+}
+
+/// Checks the input size rule of §2.12 for the student (H and W multiples of 8, at least 16).
+///
+/// # Errors
+/// [`Error::Config`] naming the size.
+pub fn check_student_size(h: usize, w: usize) -> Result<()> {
+    if h % 8 != 0 || w % 8 != 0 || h < 16 || w < 16 {
+        return Err(Error::Config(format!(
+            "input {h}×{w}: TC-Depth needs height and width that are multiples of 8 (and ≥ 16); \
+             the teacher/training path needs multiples of 32 (e.g. 192×640, 96×320)"
+        )));
+    }
+    Ok(())
+}
+
+/// Checks the size rule for the ResNet teacher + Monodepth2 decoder (multiples of 32, §2.12).
+///
+/// # Errors
+/// [`Error::Config`] naming the size.
+pub fn check_teacher_size(h: usize, w: usize) -> Result<()> {
+    if h % 32 != 0 || w % 32 != 0 {
+        return Err(Error::Config(format!(
+            "input {h}×{w}: the ResNet18 teacher and Monodepth2 decoder need multiples of 32"
+        )));
+    }
+    Ok(())
+}
+
+/// The TC-Depth depth network: DRN-C-26 encoder, reference decoder, spatial-temporal module and
+/// depth decoder (components `encoder`, `ref_depth`, `spa_temp`, `depth`).
+#[derive(Clone, Debug)]
+pub struct TcDepth {
+    /// DRN encoder (`encoder/encoder.*`).
+    pub encoder: DrnEncoder,
+    /// Reference decoder (`ref_depth/*`).
+    pub ref_depth: RefDepthDecoder,
+    /// Attention module (`spa_temp/module.*`).
+    pub spa_temp: SpaTempModule,
+    /// Main depth decoder (`depth/decoder.*`).
+    pub depth: DepthDecoder,
+    /// The configuration it was built with.
+    pub config: ModelConfig,
+}
+
+impl TcDepth {
+    /// Registers every tensor in `store` (DRN-C-26 encoder).
+    pub fn new(store: &mut crate::nn::ParamStore, config: &ModelConfig) -> Self {
+        Self::with_arch(store, config, DrnArch::C26)
+    }
+
+    /// As [`TcDepth::new`] with a chosen DRN; for D-54 the decoder takes its skip widths
+    /// (32, 256, 512) from the encoder (§2.2 [UNSPECIFIED]).
+    pub fn with_arch(store: &mut crate::nn::ParamStore, config: &ModelConfig, arch: DrnArch) -> Self {
+        let w = config.width;
+        let mut b = Builder::new(store, config.seed);
+        let encoder = DrnEncoder::new(&mut b, "encoder/encoder", arch, w);
+        let [c1, c2, c3, cx] = encoder.out_channels();
+        let ref_depth = RefDepthDecoder::new(&mut b, "ref_depth/", cx, w);
+        let spa_temp = SpaTempModule::new(&mut b, "spa_temp/module", cx);
+        let depth = DepthDecoder::new(&mut b, "depth/decoder", [c1, c2, c3], cx, w);
+        TcDepth {
+            encoder,
+            ref_depth,
+            spa_temp,
+            depth,
+            config: config.clone(),
+        }
+    }
+
+    /// §1 steps 2–6 on `images` (B, 3, 3, H, W) (views [0, −1, +1], RGB in [0, 1]).
+    ///
+    /// # Errors
+    /// [`Error::Config`] if the shape is not (B, 3, 3, H, W) with H, W multiples of 8.
+    pub fn forward<'t>(&self, c: &Ctx<'t, '_>, images: Var<'t>) -> Result<TcDepthOutputs<'t>> {
+        self.forward_with_distance(c, images, None)
+    }
+
+    /// As [`TcDepth::forward`], but with the (detached) distance matrix given instead of computed
+    /// from the reference disparity when `distance` is `Some` — for checks that must hold the
+    /// non-differentiable path fixed (finite differences).
+    ///
+    /// # Errors
+    /// As [`TcDepth::forward`], and [`Error::Config`] if `distance` is not (B·3, N, N).
+    pub fn forward_with_distance<'t>(
+        &self,
+        c: &Ctx<'t, '_>,
+        images: Var<'t>,
+        distance: Option<Tensor>,
+    ) -> Result<TcDepthOutputs<'t>> {
+        let s = images.shape();
+        if s.len() != 5 || s[1] != 3 || s[2] != 3 {
+            return Err(Error::Config(format!(
+                "TC-Depth input has shape {s:?}, expected (B, 3 views, 3 channels, H, W)"
+            )));
+        }
+        check_student_size(s[3], s[4])?;
+        let (b, h, w) = (s[0], s[3], s[4]);
+        let x = images.reshape(&[3 * b, 3, h, w]);
+        let features = self.encoder.forward(c, x);
+        let ref_disp = self.ref_depth.forward(c, features.x.detach());
+        let n = (h / 8) * (w / 8);
+        let distance = match distance {
+            Some(d) if d.shape() == [3 * b, n, n] => d,
+            Some(d) => {
+                return Err(Error::Config(format!(
+                    "distance has shape {:?}, expected [{}, {n}, {n}]",
+                    d.shape(),
+                    3 * b
+                )));
+            }
+            None => pairwise_distance(&ref_disp.value()),
+        };
+        let spa_temp = self.spa_temp.forward(c, features.x, &distance);
+        let d = self.depth.forward(c, features.s1, features.s2, features.s3, spa_temp.fused);
+        let disp = [0, 1, 2].map(|v| {
+            [0, 1, 2, 3].map(|k| {
+                let t = d[k];
+                let ts = t.shape();
+                t.reshape(&[b, 3, 1, ts[2], ts[3]]).slice(1, v, v + 1).reshape(&[b, 1, ts[2], ts[3]])
+            })
+        });
+        Ok(TcDepthOutputs {
+            features,
+            ref_disp,
+            distance,
+            spa_temp,
+            depth: DepthOutputs { disp },
+        })
+    }
+}
+
+/// The Monodepth2 teacher: ResNet18 encoder + depth decoder (components `teacher_encoder`,
+/// `teacher_depth`). Frozen in TC-Depth; its BatchNorms run in train mode there (§2.3 [QUIRK]).
+#[derive(Clone, Debug)]
+pub struct Teacher {
+    /// `teacher_encoder/encoder.*`.
+    pub encoder: ResnetEncoder,
+    /// `teacher_depth/decoder.*`.
+    pub decoder: TeacherDepthDecoder,
+}
+
+impl Teacher {
+    /// Registers the teacher (its parameters are not trainable).
+    pub fn new(store: &mut crate::nn::ParamStore, config: &ModelConfig) -> Self {
+        let first = store.len();
+        let mut b = Builder::new(store, config.seed);
+        let encoder = ResnetEncoder::new(&mut b, "teacher_encoder/encoder", 1, config.width);
+        let decoder = TeacherDepthDecoder::new(&mut b, "teacher_depth/decoder", encoder.num_ch_enc(), config.width);
+        let ids: Vec<_> = store.ids().skip(first).collect();
+        for id in ids {
+            if store.kind(id) == crate::nn::Kind::Param {
+                store.set_trainable(id, false);
+            }
+        }
+        Teacher { encoder, decoder }
+    }
+
+    /// `image` (B, 3, H, W) → sigmoid disparities `[s0, …, s3]`.
+    ///
+    /// # Errors
+    /// [`Error::Config`] unless H and W are multiples of 32.
+    pub fn forward<'t>(&self, c: &Ctx<'t, '_>, image: Var<'t>) -> Result<[Var<'t>; 4]> {
+        let s = image.shape();
+        check_teacher_size(s[2], s[3])?;
+        let f = self.encoder.forward(c, image);
+        Ok(self.decoder.forward(c, &f.f))
+    }
+}
+
+/// The pose network: ResNet18 on two stacked frames + pose decoder (components `pose_encoder`,
+/// `pose`).
+#[derive(Clone, Debug)]
+pub struct PoseNet {
+    /// `pose_encoder/encoder.*`, 6 input channels.
+    pub encoder: ResnetEncoder,
+    /// `pose/net.*`.
+    pub decoder: PoseDecoder,
+}
+
+impl PoseNet {
+    /// Registers the pose network.
+    pub fn new(store: &mut crate::nn::ParamStore, config: &ModelConfig) -> Self {
+        let mut b = Builder::new(store, config.seed);
+        let encoder = ResnetEncoder::new(&mut b, "pose_encoder/encoder", 2, config.width);
+        let decoder = PoseDecoder::new(&mut b, "pose/net", encoder.num_ch_enc()[4], config.width);
+        PoseNet { encoder, decoder }
+    }
+
+    /// `pair` (B, 6, H, W) = two frames in temporal order on channels → axis-angle, translation.
+    pub fn forward<'t>(&self, c: &Ctx<'t, '_>, pair: Var<'t>) -> PoseOutputs<'t> {
+        let f = self.encoder.forward(c, pair);
+        self.decoder.forward(c, f.f[4])
+    }
+}

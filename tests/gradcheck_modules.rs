@@ -1,0 +1,239 @@
+//! Module-level gradient checks: every network end to end through the tape, at tiny widths
+//! (a few channels, 16×32 inputs), including the attention module.
+//!
+//! Why not `tcdepth::autograd::gradcheck::check`: it needs an f64 reference of the function, and
+//! a second, f64 implementation of whole networks would be a large untested copy. Instead each
+//! module is checked against **its own f32 forward**, which is built only from ops that
+//! `tests/gradcheck.rs` already checks against f64 references:
+//!
+//! * VJP: `Σ ⟨∂L/∂θ, u_θ⟩` (inputs *and* every trainable parameter perturbed along random `u`) vs
+//!   the central difference `(⟨f(θ+εu), v⟩ − ⟨f(θ−εu), v⟩) / 2ε` of the f32 forward, with the dot
+//!   products accumulated in f64. ε = 2e-3 (f32 rounding of the outputs, ~1e-7, divided by 2ε
+//!   stays far below the tolerance), relative tolerance 2e-2 (ReLU kinks crossed inside ±ε
+//!   and f32 noise; a wrong backward — a missing term, a transposed index — is off by O(1)).
+//! * `f(x) + f(x)` on one tape gives twice the gradient (shared leaves accumulate, nothing is
+//!   overwritten), to 1e-5.
+//! * the no-grad tape gives bit-identical outputs.
+
+use tcdepth::autograd::{Tape, Var};
+use tcdepth::model::attention::{SpatialAttention, TemporalAttention, pairwise_distance, spatial_kernel};
+use tcdepth::model::decoders::{DepthDecoder, RefDepthDecoder, TeacherDepthDecoder};
+use tcdepth::model::{DrnArch, DrnEncoder, ModelConfig, PoseDecoder, ResnetEncoder, SpaTempModule, TcDepth};
+use tcdepth::nn::{BnMode, Builder, Ctx, ParamStore};
+use tcdepth::tensor::Rng;
+use tcdepth::Tensor;
+
+type Forward = dyn for<'t> Fn(&Ctx<'t, '_>, &[Var<'t>]) -> Var<'t>;
+
+fn randn(shape: &[usize], rng: &mut Rng) -> Tensor {
+    let n = shape.iter().product();
+    Tensor::from_vec(shape, (0..n).map(|_| rng.normal() as f32).collect())
+}
+
+fn dot64(a: &Tensor, b: &Tensor) -> f64 {
+    a.data().iter().zip(b.data()).map(|(&x, &y)| x as f64 * y as f64).sum()
+}
+
+fn axpy(x: &Tensor, u: &Tensor, e: f32) -> Tensor {
+    Tensor::from_vec(x.shape(), x.data().iter().zip(u.data()).map(|(&a, &b)| a + e * b).collect())
+}
+
+fn check_module(name: &str, store: &ParamStore, inputs: &[Tensor], mode: BnMode, f: &Forward) {
+    let mut rng = Rng::new(0x5eed ^ name.len() as u64);
+    // Gradients.
+    let tape = Tape::new();
+    let ctx = Ctx::new(&tape, store, mode);
+    let xs: Vec<Var> = inputs.iter().map(|t| tape.leaf(t.clone())).collect();
+    let y = f(&ctx, &xs);
+    let y_val = y.to_tensor();
+    assert!(y_val.all_finite(), "{name}: non-finite output");
+    let v = randn(y_val.shape(), &mut rng);
+    let grads = tape.backward_with(y, v.clone());
+
+    let u_in: Vec<Tensor> = inputs.iter().map(|t| randn(t.shape(), &mut rng)).collect();
+    let trainable: Vec<_> = store.ids().filter(|&id| store.is_trainable(id)).collect();
+    let u_p: Vec<Tensor> = trainable.iter().map(|&id| randn(store.get(id).shape(), &mut rng)).collect();
+    let mut analytic = 0.0;
+    for ((x, u), t) in xs.iter().zip(&u_in).zip(inputs) {
+        let g = grads.get(*x).cloned().unwrap_or_else(|| Tensor::zeros(t.shape()));
+        analytic += dot64(&g, u);
+    }
+    let mut reached = 0;
+    for (&id, u) in trainable.iter().zip(&u_p) {
+        if let Some(g) = grads.param(id) {
+            analytic += dot64(g, u);
+            reached += 1;
+        }
+    }
+    assert!(reached > 0, "{name}: no parameter received a gradient");
+
+    // Central difference of the f32 forward.
+    let eps = 2e-3f32;
+    let eval = |e: f32| -> f64 {
+        let mut s = store.clone();
+        for (&id, u) in trainable.iter().zip(&u_p) {
+            let t = axpy(s.get(id), u, e);
+            *s.get_mut(id) = t;
+        }
+        let tape = Tape::no_grad();
+        let ctx = Ctx::new(&tape, &s, mode);
+        let xs: Vec<Var> = inputs.iter().zip(&u_in).map(|(x, u)| tape.constant(axpy(x, u, e))).collect();
+        dot64(&f(&ctx, &xs).to_tensor(), &v)
+    };
+    let numeric = (eval(eps) - eval(-eps)) / (2.0 * eps as f64);
+    let err = (analytic - numeric).abs() / analytic.abs().max(numeric.abs()).max(1e-3);
+    assert!(
+        err < 2e-2,
+        "{name}: VJP {analytic:.6e} vs central difference {numeric:.6e} (rel {err:.2e})"
+    );
+
+    // No-grad identity.
+    let tape_ng = Tape::no_grad();
+    let ctx_ng = Ctx::new(&tape_ng, store, mode);
+    let xs_ng: Vec<Var> = inputs.iter().map(|t| tape_ng.constant(t.clone())).collect();
+    assert_eq!(f(&ctx_ng, &xs_ng).to_tensor(), y_val, "{name}: no-grad output differs");
+
+    // f(x) + f(x) doubles every gradient.
+    let tape2 = Tape::new();
+    let ctx2 = Ctx::new(&tape2, store, mode);
+    let xs2: Vec<Var> = inputs.iter().map(|t| tape2.leaf(t.clone())).collect();
+    let y2 = f(&ctx2, &xs2) + f(&ctx2, &xs2);
+    let g2 = tape2.backward_with(y2, v.clone());
+    for (&id, _) in trainable.iter().zip(&u_p) {
+        let (Some(a), Some(b)) = (grads.param(id), g2.param(id)) else { continue };
+        let scale = a.abs_max().max(1e-12);
+        for (&p, &q) in a.data().iter().zip(b.data()) {
+            assert!(
+                ((2.0 * p - q) / scale).abs() < 1e-5,
+                "{name}: f(x)+f(x) gradient of {} is not doubled: {} vs {}",
+                store.name(id),
+                2.0 * p,
+                q
+            );
+        }
+    }
+}
+
+const W: f64 = 1.0 / 64.0; // 512 → 8 channels
+
+fn image(shape: &[usize], seed: u64) -> Tensor {
+    Tensor::rand_uniform(shape, 0.05, 0.95, seed)
+}
+
+#[test]
+fn drn_c26_train_and_eval() {
+    for mode in [BnMode::Train, BnMode::Eval] {
+        let mut store = ParamStore::new();
+        let enc = DrnEncoder::new(&mut Builder::new(&mut store, 1), "encoder/encoder", DrnArch::C26, W);
+        check_module(&format!("drn_c26 {mode:?}"), &store, &[image(&[2, 3, 16, 32], 1)], mode, &move |c, x| {
+            let f = enc.forward(c, x[0]);
+            Var::concat(&[f.x.reshape(&[2, 1, 8 * 2 * 4]), f.s3.reshape(&[2, 1, 2 * 2 * 4])], 2)
+                + f.s1.mean() + f.s2.mean()
+        });
+    }
+}
+
+#[test]
+fn drn_d54() {
+    let mut store = ParamStore::new();
+    let enc = DrnEncoder::new(&mut Builder::new(&mut store, 2), "encoder/encoder", DrnArch::D54, W);
+    check_module("drn_d54", &store, &[image(&[2, 3, 16, 32], 2)], BnMode::Train, &move |c, x| {
+        enc.forward(c, x[0]).x
+    });
+}
+
+#[test]
+fn resnet18_one_and_two_images() {
+    for n in [1, 2] {
+        let mut store = ParamStore::new();
+        let enc = ResnetEncoder::new(&mut Builder::new(&mut store, 3), "e/encoder", n, 1.0 / 16.0);
+        check_module(&format!("resnet18 x{n}"), &store, &[image(&[2, 3 * n, 32, 32], 3)], BnMode::Train, &move |c, x| {
+            let f = enc.forward(c, x[0]).f;
+            f[4].mean_axes(&[2, 3], false) + f[2].mean() + f[0].mean()
+        });
+    }
+}
+
+#[test]
+fn reference_decoder() {
+    let mut store = ParamStore::new();
+    let dec = RefDepthDecoder::new(&mut Builder::new(&mut store, 4), "ref_depth/", 8, W);
+    check_module("ref_depth", &store, &[image(&[3, 8, 2, 4], 4)], BnMode::Eval, &move |c, x| dec.forward(c, x[0]));
+}
+
+fn latent_dist(m: usize, h: usize, w: usize) -> Tensor {
+    pairwise_distance(&Tensor::rand_uniform(&[m, 1, h, w], 0.1, 0.5, 9))
+}
+
+#[test]
+fn spatial_and_temporal_attention() {
+    let dist = latent_dist(3, 2, 4);
+    let (kernel, colsum) = spatial_kernel(&dist, 0.25);
+    let mut store = ParamStore::new();
+    let sa = SpatialAttention::new(&mut Builder::new(&mut store, 5), "s", 8);
+    check_module("spatial_attn", &store, &[image(&[3, 8, 2, 4], 5)], BnMode::Train, &move |c, x| {
+        sa.forward(c, x[0], &kernel, &colsum)
+    });
+    let mut store = ParamStore::new();
+    let ta = TemporalAttention::new(&mut Builder::new(&mut store, 6), "t", 16);
+    check_module("temporal_attn", &store, &[image(&[6, 16, 2, 4], 6)], BnMode::Train, &move |c, x| {
+        let (out, maps) = ta.forward(c, x[0]);
+        out.mean_axes(&[1], false).reshape(&[6 * 8]) + maps.mean()
+    });
+}
+
+#[test]
+fn spatial_temporal_module() {
+    let dist = latent_dist(3, 2, 4);
+    let mut store = ParamStore::new();
+    let m = SpaTempModule::new(&mut Builder::new(&mut store, 7), "spa_temp/module", 8);
+    for mode in [BnMode::Train, BnMode::Eval] {
+        let d = dist.clone();
+        let m = m.clone();
+        check_module(&format!("spa_temp {mode:?}"), &store, &[image(&[3, 8, 2, 4], 7)], mode, &move |c, x| {
+            m.forward(c, x[0], &d).fused
+        });
+    }
+}
+
+#[test]
+fn depth_teacher_and_pose_decoders() {
+    let mut store = ParamStore::new();
+    let dec = DepthDecoder::new(&mut Builder::new(&mut store, 8), "depth/decoder", [2, 4, 8], 8, 1.0 / 16.0);
+    let ins = [image(&[3, 2, 8, 16], 1), image(&[3, 4, 4, 8], 2), image(&[3, 8, 2, 4], 3), image(&[3, 8, 2, 4], 4)];
+    check_module("depth_decoder", &store, &ins, BnMode::Eval, &move |c, x| {
+        let d = dec.forward(c, x[0], x[1], x[2], x[3]);
+        d[0].mean_axes(&[1], false) + d[1].mean() + d[2].mean() + d[3].mean()
+    });
+
+    let mut store = ParamStore::new();
+    let ch = [4, 4, 8, 16, 32];
+    let dec = TeacherDepthDecoder::new(&mut Builder::new(&mut store, 9), "teacher_depth/decoder", ch, 1.0 / 16.0);
+    let ins: Vec<Tensor> = (0..5).map(|k| image(&[2, ch[k], 16 >> k, 32 >> k], k as u64)).collect();
+    check_module("teacher_decoder", &store, &ins, BnMode::Eval, &move |c, x| {
+        let d = dec.forward(c, &[x[0], x[1], x[2], x[3], x[4]]);
+        d[0].mean_axes(&[1], false) + d[1].mean() + d[2].mean() + d[3].mean()
+    });
+
+    let mut store = ParamStore::new();
+    let dec = PoseDecoder::new(&mut Builder::new(&mut store, 10), "pose/net", 32, 1.0 / 16.0);
+    check_module("pose_decoder", &store, &[image(&[2, 32, 2, 4], 5)], BnMode::Eval, &move |c, x| {
+        let o = dec.forward(c, x[0]);
+        Var::concat(&[o.axisangle, o.translation], 3).scale(100.0)
+    });
+}
+
+#[test]
+fn tcdepth_end_to_end() {
+    let mut store = ParamStore::new();
+    let m = TcDepth::new(&mut store, &ModelConfig { width: W, seed: 11 });
+    // The distance matrix and the reference decoder's input are detached by design (§2.4,
+    // §2.5.1); hold the distance fixed and leave r out of the objective, so the finite
+    // difference sees only differentiable paths.
+    let dist = latent_dist(3, 2, 4);
+    check_module("tcdepth", &store, &[image(&[1, 3, 3, 16, 32], 11)], BnMode::Train, &move |c, x| {
+        let o = m.forward_with_distance(c, x[0], Some(dist.clone())).expect("legal size");
+        let d = &o.depth.disp;
+        d[0][0].mean_axes(&[1], false) + d[1][1].mean() + d[2][3].mean()
+    });
+}

@@ -1,0 +1,342 @@
+//! Parity runners for the network kinds (§2): drn_encoder, resnet_encoder, ref_depth_decoder,
+//! spa_temp, depth_decoder, teacher_depth_decoder, pose_decoder, full_forward.
+//!
+//! Weights come from the README formula (`tcdepth::parity::init_store`). Gradient cases build
+//! `L = Σ_t Σ_i objective_weights(t)_i · t_i` on the tape and compare the named `grad.*`.
+
+use tcdepth::autograd::{Grads, Tape, Var};
+use tcdepth::model::attention::latent_intrinsics;
+use tcdepth::model::decoders::{DepthDecoder, RefDepthDecoder, TeacherDepthDecoder};
+use tcdepth::model::{
+    DrnArch, DrnEncoder, ModelConfig, PoseDecoder, ResnetEncoder, SpaTempModule, TcDepth,
+    pairwise_distance,
+};
+use tcdepth::nn::{BnMode, Builder, Ctx, ParamStore};
+use tcdepth::parity::{CaseFile, Check, init_store};
+use tcdepth::{Error, Result, Tensor};
+
+use super::Runner;
+
+/// Outputs compare to 1e-4 of their magnitude, gradients to 1e-3 (README), or 4× the f64 floor.
+const OUT_TOL: f64 = 1e-4;
+const GRAD_TOL: f64 = 1e-3;
+
+pub fn runners() -> Vec<(&'static str, Runner)> {
+    vec![
+        ("drn_encoder", drn_encoder),
+        ("resnet_encoder", resnet_encoder),
+        ("ref_depth_decoder", ref_depth_decoder),
+        ("spa_temp", spa_temp),
+        ("depth_decoder", depth_decoder),
+        ("teacher_depth_decoder", teacher_depth_decoder),
+        ("pose_decoder", pose_decoder),
+        ("full_forward", full_forward),
+    ]
+}
+
+fn bn_mode(case: &CaseFile) -> BnMode {
+    match case.entry["bn_mode"].as_str() {
+        Some("train") => BnMode::Train,
+        _ => BnMode::Eval,
+    }
+}
+
+fn has_grads(case: &CaseFile) -> bool {
+    !case.grad_names().is_empty()
+}
+
+fn tape_for(case: &CaseFile) -> Tape {
+    if has_grads(case) {
+        Tape::new()
+    } else {
+        Tape::no_grad()
+    }
+}
+
+/// Fills every component of the case from the README formula.
+fn init(store: &mut ParamStore, case: &CaseFile) {
+    let comps: Vec<String> = case.entry["components"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|c| c.as_str().map(str::to_string)).collect())
+        .unwrap_or_default();
+    for c in comps {
+        init_store(store, &c, &format!("{c}/"));
+    }
+}
+
+/// Compares the named outputs.
+fn outputs(case: &CaseFile, outs: &[(&str, Tensor)]) -> Result<Vec<Check>> {
+    outs.iter()
+        .map(|(n, t)| case.compare("outputs", n, t, OUT_TOL))
+        .collect()
+}
+
+/// `L = Σ_t <w_t, t>` over the objective's outputs.
+fn objective<'t>(case: &CaseFile, tape: &'t Tape, outs: &[(&str, Var<'t>)]) -> Result<Var<'t>> {
+    let names: Vec<String> = case.entry["objective"]["outputs"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|c| c.as_str().map(str::to_string)).collect())
+        .unwrap_or_default();
+    let mut total: Option<Var<'t>> = None;
+    for n in &names {
+        let (_, v) = outs
+            .iter()
+            .find(|(m, _)| m == n)
+            .ok_or_else(|| Error::Data(format!("objective output `{n}` not produced")))?;
+        let w = case.objective_weights(n)?.reshape(&v.shape());
+        let term = (*v * tape.constant(w)).sum();
+        total = Some(match total {
+            Some(t) => t + term,
+            None => term,
+        });
+    }
+    total.ok_or_else(|| Error::Data("empty objective".into()))
+}
+
+/// Compares every gradient of the manifest: `<component>/<param>` from the store, inputs from
+/// `leaves`. A parameter that received no gradient compares as zeros.
+fn gradients(
+    case: &CaseFile,
+    store: &ParamStore,
+    grads: &Grads,
+    leaves: &[(&str, Var<'_>)],
+) -> Result<Vec<Check>> {
+    let mut checks = Vec::new();
+    for name in case.grad_names() {
+        let g = if let Some(id) = store.find(&name) {
+            grads
+                .param(id)
+                .cloned()
+                .unwrap_or_else(|| Tensor::zeros(store.get(id).shape()))
+        } else if let Some((_, v)) = leaves.iter().find(|(n, _)| *n == name) {
+            grads.get(*v).cloned().unwrap_or_else(|| Tensor::zeros(&v.shape()))
+        } else {
+            return Err(Error::Data(format!("gradient `{name}`: no such parameter or input")));
+        };
+        checks.push(case.compare("grads", &name, &g, GRAD_TOL)?);
+    }
+    Ok(checks)
+}
+
+fn leaf<'t>(tape: &'t Tape, case: &CaseFile, name: &str) -> Result<Var<'t>> {
+    Ok(tape.leaf(case.input(name)?))
+}
+
+fn drn_encoder(case: &CaseFile) -> Result<Vec<Check>> {
+    let mut store = ParamStore::new();
+    let enc = DrnEncoder::new(&mut Builder::new(&mut store, 0), "encoder/encoder", DrnArch::C26, 1.0);
+    init(&mut store, case);
+    let tape = tape_for(case);
+    let image = leaf(&tape, case, "image")?;
+    let s = image.shape();
+    let ctx = Ctx::new(&tape, &store, bn_mode(case));
+    let f = enc.forward(&ctx, image.reshape(&[s[0] * s[1], s[2], s[3], s[4]]));
+    let outs = [("S1", f.s1), ("S2", f.s2), ("S3", f.s3), ("X", f.x)];
+    let mut checks = outputs(case, &outs.map(|(n, v)| (n, v.to_tensor())))?;
+    if has_grads(case) {
+        let l = objective(case, &tape, &outs)?;
+        let g = tape.backward(l);
+        checks.extend(gradients(case, &store, &g, &[("image", image)])?);
+    }
+    Ok(checks)
+}
+
+fn resnet_encoder(case: &CaseFile) -> Result<Vec<Check>> {
+    let n_img = case.option("num_input_images").as_u64().unwrap_or(1) as usize;
+    let comp = case.entry["components"][0].as_str().unwrap_or("teacher_encoder").to_string();
+    let mut store = ParamStore::new();
+    let enc = ResnetEncoder::new(&mut Builder::new(&mut store, 0), &format!("{comp}/encoder"), n_img, 1.0);
+    init(&mut store, case);
+    let tape = tape_for(case);
+    let in_name = if n_img == 1 { "image" } else { "image_pair" };
+    let x = leaf(&tape, case, in_name)?;
+    let ctx = Ctx::new(&tape, &store, bn_mode(case));
+    let f = enc.forward(&ctx, x).f;
+    let outs = [("f0", f[0]), ("f1", f[1]), ("f2", f[2]), ("f3", f[3]), ("f4", f[4])];
+    let mut checks = outputs(case, &outs.map(|(n, v)| (n, v.to_tensor())))?;
+    if has_grads(case) {
+        let l = objective(case, &tape, &outs)?;
+        let g = tape.backward(l);
+        checks.extend(gradients(case, &store, &g, &[(in_name, x)])?);
+    }
+    Ok(checks)
+}
+
+/// (B, 3, C, h, w) → (3B, C, h, w).
+fn flat_views(v: Var<'_>) -> Var<'_> {
+    let s = v.shape();
+    v.reshape(&[s[0] * s[1], s[2], s[3], s[4]])
+}
+
+fn ref_depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
+    let mut store = ParamStore::new();
+    let dec = RefDepthDecoder::new(&mut Builder::new(&mut store, 0), "ref_depth/", 512, 1.0);
+    init(&mut store, case);
+    let tape = tape_for(case);
+    let x = leaf(&tape, case, "X")?;
+    let ctx = Ctx::new(&tape, &store, BnMode::Eval);
+    let r = dec.forward(&ctx, flat_views(x));
+    let bins = store.get(store.find("ref_depth/ref_disp").expect("bins")).clone();
+    let mut checks = outputs(case, &[("ref_disp", r.to_tensor()), ("bins", bins)])?;
+    if has_grads(case) {
+        let l = objective(case, &tape, &[("ref_disp", r)])?;
+        let g = tape.backward(l);
+        checks.extend(gradients(case, &store, &g, &[("X", x)])?);
+    }
+    Ok(checks)
+}
+
+fn inv_k_tensor(h: usize, w: usize) -> Tensor {
+    let (_, ik) = latent_intrinsics(h, w);
+    Tensor::from_vec(&[1, 4, 4], ik.iter().flatten().copied().collect())
+}
+
+fn spa_temp(case: &CaseFile) -> Result<Vec<Check>> {
+    let mut store = ParamStore::new();
+    let m = SpaTempModule::new(&mut Builder::new(&mut store, 0), "spa_temp/module", 512);
+    init(&mut store, case);
+    let tape = tape_for(case);
+    let x = leaf(&tape, case, "X")?;
+    let rd = case.input("ref_disp")?;
+    let s = rd.shape().to_vec();
+    let dist = pairwise_distance(&rd.reshape(&[s[0] * s[1], 1, s[3], s[4]]));
+    let ctx = Ctx::new(&tape, &store, bn_mode(case));
+    let o = m.forward(&ctx, flat_views(x), &dist);
+    let mut checks = outputs(
+        case,
+        &[
+            ("inv_K_latent", inv_k_tensor(s[3], s[4])),
+            ("distance", dist.clone()),
+            ("fused", o.fused.to_tensor()),
+            ("spatial_attn", o.spatial_attn.clone()),
+            ("temp_attn", o.temporal_attn.to_tensor()),
+        ],
+    )?;
+    if has_grads(case) {
+        let l = objective(case, &tape, &[("fused", o.fused)])?;
+        let g = tape.backward(l);
+        checks.extend(gradients(case, &store, &g, &[("X", x)])?);
+    }
+    Ok(checks)
+}
+
+const FRAMES: [&str; 3] = ["0", "m1", "p1"];
+
+fn depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
+    let mut store = ParamStore::new();
+    let dec = DepthDecoder::new(&mut Builder::new(&mut store, 0), "depth/decoder", [32, 64, 128], 512, 1.0);
+    init(&mut store, case);
+    let tape = tape_for(case);
+    let [s1, s2, s3, f] = ["S1", "S2", "S3", "F"].map(|n| leaf(&tape, case, n));
+    let (s1, s2, s3, f) = (s1?, s2?, s3?, f?);
+    let ctx = Ctx::new(&tape, &store, BnMode::Eval);
+    let b = s1.shape()[0];
+    // Shared weights, no BatchNorm: decoding the 3·B images at once equals decoding view by view.
+    let d = dec.forward(&ctx, flat_views(s1), flat_views(s2), flat_views(s3), flat_views(f));
+    let mut named: Vec<(String, Var)> = Vec::new();
+    for (v, fr) in FRAMES.iter().enumerate() {
+        for (k, dk) in d.iter().enumerate() {
+            let ds = dk.shape();
+            let one = dk.reshape(&[b, 3, 1, ds[2], ds[3]]).slice(1, v, v + 1).reshape(&[b, 1, ds[2], ds[3]]);
+            named.push((format!("disp_{fr}_s{k}"), one));
+        }
+    }
+    let outs: Vec<(&str, Var)> = named.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+    let mut checks = outputs(case, &outs.iter().map(|(n, v)| (*n, v.to_tensor())).collect::<Vec<_>>())?;
+    if has_grads(case) {
+        let l = objective(case, &tape, &outs)?;
+        let g = tape.backward(l);
+        checks.extend(gradients(case, &store, &g, &[("S1", s1), ("S2", s2), ("S3", s3), ("F", f)])?);
+    }
+    Ok(checks)
+}
+
+fn teacher_depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
+    let mut store = ParamStore::new();
+    let dec = TeacherDepthDecoder::new(
+        &mut Builder::new(&mut store, 0),
+        "teacher_depth/decoder",
+        [64, 64, 128, 256, 512],
+        1.0,
+    );
+    init(&mut store, case);
+    let tape = tape_for(case);
+    let mut t = Vec::new();
+    for k in 0..5 {
+        t.push(leaf(&tape, case, &format!("T{k}"))?);
+    }
+    let f: [Var; 5] = [t[0], t[1], t[2], t[3], t[4]];
+    let ctx = Ctx::new(&tape, &store, BnMode::Eval);
+    let d = dec.forward(&ctx, &f);
+    let outs = [("disp_s0", d[0]), ("disp_s1", d[1]), ("disp_s2", d[2]), ("disp_s3", d[3])];
+    let mut checks = outputs(case, &outs.map(|(n, v)| (n, v.to_tensor())))?;
+    if has_grads(case) {
+        let l = objective(case, &tape, &outs)?;
+        let g = tape.backward(l);
+        let names = ["T0", "T1", "T2", "T3", "T4"];
+        let leaves: Vec<(&str, Var)> = names.iter().copied().zip(f).collect();
+        checks.extend(gradients(case, &store, &g, &leaves)?);
+    }
+    Ok(checks)
+}
+
+fn pose_decoder(case: &CaseFile) -> Result<Vec<Check>> {
+    let mut store = ParamStore::new();
+    let dec = PoseDecoder::new(&mut Builder::new(&mut store, 0), "pose/net", 512, 1.0);
+    init(&mut store, case);
+    let tape = Tape::no_grad();
+    let p4 = leaf(&tape, case, "P4")?;
+    let ctx = Ctx::new(&tape, &store, BnMode::Eval);
+    let o = dec.forward(&ctx, p4);
+    let outs = [("axisangle", o.axisangle), ("translation", o.translation)];
+    // T_fwd / T_inv (axis-angle → SE(3)) and the gradients through them need the geometry ops;
+    // compared once those are merged.
+    outputs(case, &outs.map(|(n, v)| (n, v.to_tensor())))
+}
+
+fn full_forward(case: &CaseFile) -> Result<Vec<Check>> {
+    let mut store = ParamStore::new();
+    let model = TcDepth::new(&mut store, &ModelConfig::default());
+    init(&mut store, case);
+    // full_forward_eval stores all-zero gradients (the reference ran its eval path without
+    // gradients): only its outputs are compared.
+    let grads_meaningful = case
+        .grad_names()
+        .iter()
+        .any(|n| case.entry["grads"][n]["stats"]["absmax"].as_f64().unwrap_or(0.0) > 0.0);
+    let tape = if grads_meaningful { Tape::new() } else { Tape::no_grad() };
+    let image = leaf(&tape, case, "image")?;
+    let ctx = Ctx::new(&tape, &store, bn_mode(case));
+    let o = model.forward(&ctx, image)?;
+    let b = image.shape()[0];
+    let v5 = |v: Var| {
+        let s = v.shape();
+        v.to_tensor().reshape(&[b, 3, s[1], s[2], s[3]])
+    };
+    let mut named: Vec<(String, Var)> = Vec::new();
+    for (v, fr) in FRAMES.iter().enumerate() {
+        for k in 0..4 {
+            named.push((format!("disp_{fr}_s{k}"), o.depth.disp[v][k]));
+        }
+    }
+    let mut outs: Vec<(&str, Tensor)> = vec![
+        ("S1", v5(o.features.s1)),
+        ("S2", v5(o.features.s2)),
+        ("S3", v5(o.features.s3)),
+        ("X", v5(o.features.x)),
+        ("ref_disp", v5(o.ref_disp)),
+        ("distance", o.distance.clone()),
+        ("fused", v5(o.spa_temp.fused)),
+        ("spatial_attn", o.spa_temp.spatial_attn.clone()),
+        ("temp_attn", o.spa_temp.temporal_attn.to_tensor()),
+    ];
+    outs.extend(named.iter().map(|(n, v)| (n.as_str(), v.to_tensor())));
+    let mut checks = outputs(case, &outs)?;
+    if grads_meaningful {
+        let objs: Vec<(&str, Var)> = named.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+        let l = objective(case, &tape, &objs)?;
+        let g = tape.backward(l);
+        checks.extend(gradients(case, &store, &g, &[("image", image)])?);
+    }
+    Ok(checks)
+}
