@@ -1,2 +1,29 @@
-//! The TC-Depth objective: photometric + SSIM, auto-mask, smoothness, cycle mask, geometric,
-//! motion and reference losses.
+//! The TC-Depth objective, exactly as the reference code computes it (spec §5): photometric error
+//! (SSIM + L1), minimum reprojection and auto-mask, edge-aware smoothness, cycle mask, geometric
+//! consistency, motion mask and motion consistency, reference loss, and the multi-scale total.
+//!
+//! Every loss is a free function over tape values ([`Var`](crate::Var)); masks are plain
+//! [`Tensor`](crate::Tensor)s (detached, like the reference's). Inputs and outputs are named
+//! structs, and the total returns every term separately so a non-finite value can be named.
+//!
+//! | file | spec |
+//! |---|---|
+//! | [`automask`] | §5.4–5.5 min reprojection, identity reprojection + tie noise, auto-mask, masked mean |
+//! | [`smoothness`] | §5.9 edge-aware smoothness on mean-normalised disparity |
+//! | [`cycle`] | §5.7 cycle mask (batch-wide 70th percentile, soft values at ties) |
+//! | [`geometric`] | §5.8 1 − min/max depth ratio, cycle- and auto-masked, averaged over sources |
+//! | [`motion`] | §5.6 teacher motion mask and inverse-depth consistency loss |
+
+pub mod automask;
+pub mod cycle;
+pub mod geometric;
+pub mod motion;
+pub mod smoothness;
+
+pub use automask::{
+    TieNoise, add_tie_noise, auto_mask, masked_mean, min_over_sources, min_over_sources_tensor,
+};
+pub use cycle::{CycleMask, cycle_mask, quantile_linear};
+pub use geometric::{geometric_error, geometric_loss};
+pub use motion::{motion_consistency_loss, motion_mask};
+pub use smoothness::{edge_aware_smoothness, normalise_disp, smooth_loss};

@@ -1,0 +1,165 @@
+//! Minimum reprojection over the sources, the identity reprojection with its tie-breaking noise,
+//! Monodepth2's auto-mask and the masked-mean photometric loss (spec §5.4, §5.5).
+
+use crate::autograd::Var;
+use crate::tensor::kernels::reduce as rk;
+use crate::tensor::{Rng, Tensor};
+
+/// Standard deviation of the identity reprojection's tie-breaking noise (`torch.randn · 1e-5`).
+pub const IDENTITY_NOISE_STD: f32 = 1e-5;
+
+/// Added to the auto-mask's pixel count before dividing (§5.5).
+pub const MASKED_MEAN_EPS: f32 = 1e-7;
+
+/// Per-pixel minimum over the sources' error maps, each (B,1,H,W) → (B,1,H,W)
+/// (`torch.min(torch.cat(errors, 1), dim=1, keepdim=True)`). The gradient goes to the arg-min
+/// source only, the first one on a tie (the reference's order is f = −1, +1; its duplicated
+/// entries under `use_geo` change nothing, §5.4 [QUIRK]).
+///
+/// # Panics
+/// If `errors` is empty or the shapes differ off the channel axis.
+#[track_caller]
+pub fn min_over_sources<'t>(errors: &[Var<'t>]) -> Var<'t> {
+    assert!(!errors.is_empty(), "min_over_sources: no error maps");
+    if errors.len() == 1 {
+        return errors[0];
+    }
+    Var::concat(errors, 1).min_axis(1, true).0
+}
+
+/// The same minimum on plain tensors (identity reprojection: images only, no gradient).
+///
+/// # Panics
+/// If `errors` is empty or the shapes differ.
+#[track_caller]
+pub fn min_over_sources_tensor(errors: &[&Tensor]) -> Tensor {
+    assert!(!errors.is_empty(), "min_over_sources_tensor: no error maps");
+    let mut out = errors[0].clone();
+    for e in &errors[1..] {
+        assert_eq!(
+            e.shape(),
+            out.shape(),
+            "min_over_sources_tensor: shapes {:?} and {:?} differ",
+            e.shape(),
+            out.shape()
+        );
+        for (o, &v) in out.data_mut().iter_mut().zip(e.data()) {
+            // torch.min along a dim: strictly smaller wins, NaN propagates.
+            if v < *o || v.is_nan() && !o.is_nan() {
+                *o = v;
+            }
+        }
+    }
+    out
+}
+
+/// How the identity reprojection's ties are broken.
+#[derive(Debug)]
+pub enum TieNoise<'a> {
+    /// No noise: an exact tie E_rep == E_id selects the reprojection (mask 1). Used by the parity
+    /// vectors, whose generator replaced `torch.randn` by zeros, and by tests.
+    Off,
+    /// `1e-5 · n`, n ~ N(0, 1) i.i.d. per pixel drawn from this generator (the reference).
+    Seeded(&'a mut Rng),
+}
+
+/// `identity + 1e-5 · N(0, 1)` per pixel (or `identity` unchanged with [`TieNoise::Off`]).
+/// The noise is rounded to f32 before the addition, as `torch.randn(...) * 0.00001` is.
+pub fn add_tie_noise(identity: &Tensor, noise: TieNoise<'_>) -> Tensor {
+    match noise {
+        TieNoise::Off => identity.clone(),
+        TieNoise::Seeded(rng) => {
+            let mut out = identity.clone();
+            for v in out.data_mut() {
+                let n = rng.normal() as f32 * IDENTITY_NOISE_STD;
+                *v += n;
+            }
+            out
+        }
+    }
+}
+
+/// Monodepth2's auto-mask (`compute_auto_masks`): 1 where the reprojection error is the arg-min of
+/// {E_rep, E_id} — i.e. E_rep ≤ E_id, ties → 1 — else 0. NaNs follow `torch.argmin`, which treats
+/// NaN as the minimum: a NaN E_rep gives 1, a NaN E_id (with a finite E_rep) gives 0. Detached.
+///
+/// # Panics
+/// If the shapes differ.
+#[track_caller]
+pub fn auto_mask(reprojection: &Tensor, identity: &Tensor) -> Tensor {
+    assert_eq!(
+        reprojection.shape(),
+        identity.shape(),
+        "auto_mask: reprojection {:?} and identity {:?} differ",
+        reprojection.shape(),
+        identity.shape()
+    );
+    let data = reprojection
+        .data()
+        .iter()
+        .zip(identity.data())
+        .map(|(&r, &i)| {
+            let one = r.is_nan() || (!i.is_nan() && r <= i);
+            if one { 1.0 } else { 0.0 }
+        })
+        .collect();
+    Tensor::from_vec(reprojection.shape(), data)
+}
+
+/// `Σ(x · mask) / (Σ mask + 1e-7)` over all elements (§5.5's masked mean; the mask is constant).
+///
+/// # Panics
+/// If `mask` does not broadcast to `x`.
+#[track_caller]
+pub fn masked_mean<'t>(x: Var<'t>, mask: &Tensor) -> Var<'t> {
+    let denom = rk::sum(mask.data()) + MASKED_MEAN_EPS;
+    let d = x.tape().constant(Tensor::scalar(denom));
+    x.mask_mul(mask).sum().div(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::autograd::Tape;
+
+    #[test]
+    fn auto_mask_ties_and_nans() {
+        let r = Tensor::from_vec(&[5], vec![0.1, 0.2, 0.3, f32::NAN, 0.4]);
+        let i = Tensor::from_vec(&[5], vec![0.2, 0.2, 0.1, 0.5, f32::NAN]);
+        assert_eq!(auto_mask(&r, &i).data(), &[1.0, 1.0, 0.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn seeded_noise_is_tiny_and_repeatable() {
+        let id = Tensor::full(&[1, 1, 4, 4], 0.5);
+        let a = add_tie_noise(&id, TieNoise::Seeded(&mut Rng::new(3)));
+        let b = add_tie_noise(&id, TieNoise::Seeded(&mut Rng::new(3)));
+        assert_eq!(a, b);
+        assert!(a.max_abs_diff(&id) < 1e-4 && a != id);
+        assert_eq!(add_tie_noise(&id, TieNoise::Off), id);
+    }
+
+    #[test]
+    fn min_over_sources_routes_gradient_to_first_minimum() {
+        let tape = Tape::new();
+        let a = tape.leaf(Tensor::from_vec(&[1, 1, 1, 3], vec![1.0, 2.0, 3.0]));
+        let b = tape.leaf(Tensor::from_vec(&[1, 1, 1, 3], vec![1.0, 1.0, 4.0]));
+        let m = min_over_sources(&[a, b]);
+        assert_eq!(m.to_tensor().data(), &[1.0, 1.0, 3.0]);
+        let g = tape.backward(m.sum());
+        assert_eq!(g.get(a).unwrap().data(), &[1.0, 0.0, 1.0]);
+        assert_eq!(g.get(b).unwrap().data(), &[0.0, 1.0, 0.0]);
+        let t = min_over_sources_tensor(&[&a.to_tensor(), &b.to_tensor()]);
+        assert_eq!(t.data(), &[1.0, 1.0, 3.0]);
+    }
+
+    #[test]
+    fn masked_mean_of_empty_mask_is_zero() {
+        let tape = Tape::new();
+        let x = tape.leaf(Tensor::full(&[2, 2], 3.0));
+        let m = masked_mean(x, &Tensor::zeros(&[2, 2]));
+        assert_eq!(m.item(), 0.0);
+        let m = masked_mean(x, &Tensor::from_vec(&[2, 2], vec![1.0, 0.0, 1.0, 0.0]));
+        assert!((m.item() - 3.0).abs() < 1e-6);
+    }
+}
