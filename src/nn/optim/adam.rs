@@ -274,8 +274,8 @@ mod tests {
         let mut store = ParamStore::new();
         let w = store.add("w", Tensor::from_vec(&[1], vec![0.0]), true);
         let mut opt = Adam::new(AdamConfig::default());
-        opt.step(&mut store, &grads_of(&store, &[(w, vec![2.0])]))
-            .unwrap();
+        let g = grads_of(&store, &[(w, vec![2.0])]);
+        opt.step(&mut store, &g).unwrap();
         let m = 0.0f32 + 0.1f32 * 2.0;
         let v = 0.0f32 * 0.999f32 + 0.001f32 * 2.0 * 2.0;
         let denom = v.sqrt() / ((1.0f64 - 0.999).sqrt() as f32) + 1e-8f32;
@@ -290,26 +290,19 @@ mod tests {
         let a = store.add("enc.a", Tensor::ones(&[2]), true);
         let b = store.add("enc.b", Tensor::ones(&[2]), true);
         let mut opt = Adam::new(AdamConfig::default());
-        let e = opt
-            .step(&mut store, &grads_of(&store, &[(a, vec![1.0, 1.0])]))
-            .unwrap_err()
-            .to_string();
+        let g = grads_of(&store, &[(a, vec![1.0, 1.0])]);
+        let e = opt.step(&mut store, &g).unwrap_err().to_string();
         assert!(e.contains("enc.b"), "{e}");
-        let e = opt
-            .step(
-                &mut store,
-                &grads_of(&store, &[(a, vec![1.0, 1.0]), (b, vec![f32::NAN, 0.0])]),
-            )
-            .unwrap_err()
-            .to_string();
+        let g = grads_of(&store, &[(a, vec![1.0, 1.0]), (b, vec![f32::NAN, 0.0])]);
+        let e = opt.step(&mut store, &g).unwrap_err().to_string();
         assert!(e.contains("enc.b") && e.contains("non-finite"), "{e}");
         // Nothing moved, no step counted.
         assert_eq!(store.get(a).data(), &[1.0, 1.0]);
         assert_eq!(opt.step_count(), 0);
         // Frozen parameters are skipped.
         store.set_trainable(b, false);
-        opt.step(&mut store, &grads_of(&store, &[(a, vec![1.0, 1.0])]))
-            .unwrap();
+        let g = grads_of(&store, &[(a, vec![1.0, 1.0])]);
+        opt.step(&mut store, &g).unwrap();
         assert_eq!(store.get(b).data(), &[1.0, 1.0]);
         assert!(store.get(a).data()[0] < 1.0);
     }
@@ -321,15 +314,17 @@ mod tests {
         let mut opt = Adam::new(AdamConfig::default());
         let gs = |s: &ParamStore, k: f32| grads_of(s, &[(a, vec![k, -2.0 * k])]);
         for k in 0..3 {
-            opt.step(&mut store, &gs(&store, k as f32 + 0.5)).unwrap();
+            let g = gs(&store, k as f32 + 0.5);
+            opt.step(&mut store, &g).unwrap();
         }
         let state = opt.state(&store);
         assert_eq!(state.step, 3);
         assert_eq!(state.moments.len(), 1);
         let mut store2 = store.clone();
         let mut opt2 = Adam::from_state(AdamConfig::default(), &state, &store2).unwrap();
-        opt.step(&mut store, &gs(&store, 9.0)).unwrap();
-        opt2.step(&mut store2, &gs(&store2, 9.0)).unwrap();
+        let (g1, g2) = (gs(&store, 9.0), gs(&store2, 9.0));
+        opt.step(&mut store, &g1).unwrap();
+        opt2.step(&mut store2, &g2).unwrap();
         assert_eq!(store.get(a), store2.get(a));
         let bad = AdamState {
             step: 1,
