@@ -7,6 +7,8 @@
 
 #[path = "gradcheck/core.rs"]
 mod core_cases;
+#[path = "gradcheck/geometry.rs"]
+mod geometry_cases;
 
 use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestRng, TestRunner};
 use tcdepth::autograd::gradcheck::{Case, Gen, check};
@@ -16,7 +18,7 @@ use tcdepth::autograd::ops::OPS;
 pub type CaseGen = (&'static str, fn(&mut Gen) -> Case);
 
 fn all_cases() -> Vec<CaseGen> {
-    [core_cases::cases()].concat()
+    [core_cases::cases(), geometry_cases::cases()].concat()
 }
 
 #[test]

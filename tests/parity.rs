@@ -8,13 +8,18 @@
 //!
 //! Each family of kinds has a file under `tests/parity/` exposing `runners()`.
 
+#[path = "parity/geometry.rs"]
+mod geometry;
+
 use tcdepth::parity::{CaseFile, Check, Manifest, default_dir};
 
 /// Runs one case and returns the comparisons it made.
 pub type Runner = fn(&CaseFile) -> tcdepth::Result<Vec<Check>>;
 
 fn runners() -> Vec<(&'static str, Runner)> {
-    Vec::new()
+    let mut v: Vec<(&'static str, Runner)> = Vec::new();
+    v.extend(geometry::runners());
+    v
 }
 
 #[test]

@@ -1,2 +1,337 @@
 //! Camera geometry as tape ops: intrinsics, back-projection, projection, axis-angle → SE(3), depth
-//! warping.
+//! warping (spec §2.10, §2.11, §3), plus the non-differentiable mask helpers ([`masks`]).
+//!
+//! | function | spec | reference code |
+//! |---|---|---|
+//! | [`Intrinsics`] | §6.4, §2.12 | `K` / `inv_K` of `mono_dataset.py` (per scale) |
+//! | [`backproject`] | §3.1 | `BackprojectDepth` |
+//! | [`project`] | §3.2 | `Project3D` (grid normalised for `align_corners=True`, eps 1e−7) |
+//! | [`rot_from_axisangle`], [`transformation_from_parameters`] | §2.10 | same names in `layers.py` |
+//! | [`compose`], [`rigid_inverse`] | — | `torch.matmul`, `[Rᵀ, −Rᵀt]` |
+//! | [`depth_warp`] | §3.3 | `DepthWarping` |
+//! | [`warp`] | §5.2 | back-project → project → `F.grid_sample` |
+//! | [`disp_to_depth`] | §2.11 | `disp_to_depth` |
+//!
+//! Everything taking a [`Var`] records checked ops, so gradients reach depth, pose parameters,
+//! `T` and intrinsics. Constant camera math uses nalgebra in f64 ([`Intrinsics::matrix`],
+//! [`matrix_to_tensor`], [`rigid_inverse_f64`]).
+
+pub mod masks;
+
+use nalgebra::Matrix4;
+
+use crate::autograd::Var;
+use crate::autograd::ops::geometry::{Backproject, Project, RotFromAxisAngle};
+pub use crate::autograd::ops::grid_sample::Padding;
+use crate::tensor::Tensor;
+
+/// Pinhole intrinsics in pixels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Intrinsics {
+    /// Focal length along x (pixels).
+    pub fx: f64,
+    /// Focal length along y.
+    pub fy: f64,
+    /// Principal point x.
+    pub cx: f64,
+    /// Principal point y.
+    pub cy: f64,
+}
+
+impl Intrinsics {
+    /// The normalised KITTI intrinsics of Monodepth2 (spec §6.4): fx 0.58, fy 1.92, c 0.5.
+    pub const KITTI_NORMALISED: Intrinsics = Intrinsics {
+        fx: 0.58,
+        fy: 1.92,
+        cx: 0.5,
+        cy: 0.5,
+    };
+
+    /// User-given pixel intrinsics.
+    pub fn new(fx: f64, fy: f64, cx: f64, cy: f64) -> Intrinsics {
+        Intrinsics { fx, fy, cx, cy }
+    }
+
+    /// Pixel intrinsics at `width × height` from normalised ones (row 0 × W, row 1 × H), computed
+    /// in f32 as the reference data loader does (so `0.58·640` gives its 371.19998).
+    pub fn from_normalised(norm: Intrinsics, width: usize, height: usize) -> Intrinsics {
+        let (w, h) = (width as f32, height as f32);
+        Intrinsics {
+            fx: (norm.fx as f32 * w) as f64,
+            fy: (norm.fy as f32 * h) as f64,
+            cx: (norm.cx as f32 * w) as f64,
+            cy: (norm.cy as f32 * h) as f64,
+        }
+    }
+
+    /// The intrinsics of the image downscaled by `2^scale` (monodepth2's per-scale K: the
+    /// normalised K times the scaled size; for pixel K that is a division by `2^scale`).
+    pub fn at_scale(&self, scale: u32) -> Intrinsics {
+        let f = (1u64 << scale) as f64;
+        Intrinsics {
+            fx: self.fx / f,
+            fy: self.fy / f,
+            cx: self.cx / f,
+            cy: self.cy / f,
+        }
+    }
+
+    /// The 4×4 `K` (f64).
+    pub fn matrix(&self) -> Matrix4<f64> {
+        Matrix4::new(
+            self.fx, 0.0, self.cx, 0.0, //
+            0.0, self.fy, self.cy, 0.0, //
+            0.0, 0.0, 1.0, 0.0, //
+            0.0, 0.0, 0.0, 1.0,
+        )
+    }
+
+    /// The 4×4 `K⁻¹` (f64, exact inverse of [`Intrinsics::matrix`]).
+    pub fn inverse_matrix(&self) -> Matrix4<f64> {
+        Matrix4::new(
+            1.0 / self.fx,
+            0.0,
+            -self.cx / self.fx,
+            0.0,
+            0.0,
+            1.0 / self.fy,
+            -self.cy / self.fy,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        )
+    }
+
+    /// `K` as a `[batch, 4, 4]` f32 tensor.
+    pub fn k_tensor(&self, batch: usize) -> Tensor {
+        matrix_to_tensor(&self.matrix(), batch)
+    }
+
+    /// `K⁻¹` as a `[batch, 4, 4]` f32 tensor.
+    pub fn inv_k_tensor(&self, batch: usize) -> Tensor {
+        matrix_to_tensor(&self.inverse_matrix(), batch)
+    }
+}
+
+/// `(K, K⁻¹)` tensors `[batch, 4, 4]` for scales `0..num_scales` of a `width × height` input
+/// (scale s is `width/2^s × height/2^s`), from normalised intrinsics as the reference loader.
+pub fn intrinsics_pyramid(
+    norm: Intrinsics,
+    width: usize,
+    height: usize,
+    num_scales: u32,
+    batch: usize,
+) -> Vec<(Tensor, Tensor)> {
+    (0..num_scales)
+        .map(|s| {
+            let k = Intrinsics::from_normalised(norm, width >> s, height >> s);
+            (k.k_tensor(batch), k.inv_k_tensor(batch))
+        })
+        .collect()
+}
+
+/// A 4×4 f64 matrix repeated into a `[batch, 4, 4]` f32 tensor.
+pub fn matrix_to_tensor(m: &Matrix4<f64>, batch: usize) -> Tensor {
+    let mut d = Vec::with_capacity(16 * batch);
+    for _ in 0..batch {
+        for i in 0..4 {
+            for j in 0..4 {
+                d.push(m[(i, j)] as f32);
+            }
+        }
+    }
+    Tensor::from_vec(&[batch, 4, 4], d)
+}
+
+/// Item `b` of a `[B, 4, 4]` tensor as an f64 matrix.
+///
+/// # Panics
+/// If `t` is not `[B, 4, 4]` with `b < B`.
+#[track_caller]
+pub fn tensor_to_matrix(t: &Tensor, b: usize) -> Matrix4<f64> {
+    let s = t.shape();
+    assert!(
+        s.len() == 3 && s[1] == 4 && s[2] == 4 && b < s[0],
+        "tensor_to_matrix: {s:?} is not [B, 4, 4] with item {b}"
+    );
+    Matrix4::from_fn(|i, j| t.data()[b * 16 + i * 4 + j] as f64)
+}
+
+/// Inverse of a rigid transform `[R t; 0 1]` as `[Rᵀ −Rᵀt; 0 1]` (f64).
+pub fn rigid_inverse_f64(m: &Matrix4<f64>) -> Matrix4<f64> {
+    let r = m.fixed_view::<3, 3>(0, 0).transpose();
+    let t = -(r * m.fixed_view::<3, 1>(0, 3));
+    let mut out = Matrix4::identity();
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+    out
+}
+
+/// `BackprojectDepth` (spec §3.1): depth `[B,1,H,W]`, `K⁻¹` `[B,4,4]` → camera points
+/// `[B,4,H·W]` (homogeneous, last row 1).
+///
+/// # Panics
+/// If the shapes differ from the above.
+#[track_caller]
+pub fn backproject<'t>(depth: Var<'t>, inv_k: Var<'t>) -> Var<'t> {
+    depth.apply(Box::new(Backproject), &[inv_k])
+}
+
+/// `Project3D` (spec §3.2): points `[B,4,H·W]`, `K`, `T` `[B,4,4]` → sampling grid
+/// `[B,H,W,2]`, normalised for `align_corners=True` (`2u/(W−1) − 1`), `z + 1e−7`, no clamping.
+///
+/// # Panics
+/// If the shapes differ from the above or `H·W` does not match the points.
+#[track_caller]
+pub fn project<'t>(
+    points: Var<'t>,
+    k: Var<'t>,
+    t: Var<'t>,
+    height: usize,
+    width: usize,
+) -> Var<'t> {
+    points.apply(Box::new(Project { height, width }), &[k, t])
+}
+
+/// `rot_from_axisangle` (spec §2.10): `[B,1,3]` → `[B,4,4]` (bottom-right 1).
+///
+/// # Panics
+/// If the last axis is not 3.
+#[track_caller]
+pub fn rot_from_axisangle<'t>(axisangle: Var<'t>) -> Var<'t> {
+    axisangle.apply(Box::new(RotFromAxisAngle), &[])
+}
+
+/// `get_translation_matrix`: `[B,1,3]` (or `[B,3]`) → `[B,4,4]` = `[I t; 0 1]`.
+///
+/// # Panics
+/// If the element count is not a multiple of 3.
+#[track_caller]
+pub fn translation_matrix<'t>(translation: Var<'t>) -> Var<'t> {
+    let n: usize = translation.shape().iter().product();
+    assert!(
+        n % 3 == 0 && n > 0,
+        "translation_matrix: {:?} does not hold 3-vectors",
+        translation.shape()
+    );
+    let b = n / 3;
+    let tape = translation.tape();
+    let t = translation.reshape(&[b, 3, 1]);
+    let mut eye = vec![0.0f32; b * 9];
+    for i in 0..b {
+        eye[i * 9] = 1.0;
+        eye[i * 9 + 4] = 1.0;
+        eye[i * 9 + 8] = 1.0;
+    }
+    let eye = tape.constant(Tensor::from_vec(&[b, 3, 3], eye));
+    let top = Var::concat(&[eye, t], 2);
+    let mut last = vec![0.0f32; b * 4];
+    for i in 0..b {
+        last[i * 4 + 3] = 1.0;
+    }
+    let bottom = tape.constant(Tensor::from_vec(&[b, 1, 4], last));
+    Var::concat(&[top, bottom], 1)
+}
+
+/// `transformation_from_parameters(axisangle, translation, invert)` (spec §2.10): `T(t)·R`, or
+/// with `invert` `Rᵀ·T(−t)` (the exact inverse). Inputs `[B,1,3]`, output `[B,4,4]`.
+///
+/// # Panics
+/// If the shapes hold different numbers of 3-vectors.
+#[track_caller]
+pub fn transformation_from_parameters<'t>(
+    axisangle: Var<'t>,
+    translation: Var<'t>,
+    invert: bool,
+) -> Var<'t> {
+    let r = rot_from_axisangle(axisangle);
+    if invert {
+        let t = translation_matrix(translation.neg());
+        r.transpose(1, 2).bmm(t)
+    } else {
+        translation_matrix(translation).bmm(r)
+    }
+}
+
+/// `a · b` for `[B,4,4]` transforms (apply `b` first).
+#[track_caller]
+pub fn compose<'t>(a: Var<'t>, b: Var<'t>) -> Var<'t> {
+    a.bmm(b)
+}
+
+/// Inverse of rigid `[B,4,4]` transforms, `[Rᵀ −Rᵀt; 0 1]`, differentiable.
+///
+/// # Panics
+/// If `m` is not `[B,4,4]`.
+#[track_caller]
+pub fn rigid_inverse<'t>(m: Var<'t>) -> Var<'t> {
+    let s = m.shape();
+    assert!(
+        s.len() == 3 && s[1] == 4 && s[2] == 4,
+        "rigid_inverse: {s:?} is not [B, 4, 4]"
+    );
+    let b = s[0];
+    let rt = m.slice(1, 0, 3).slice(2, 0, 3).transpose(1, 2);
+    let t = m.slice(1, 0, 3).slice(2, 3, 4);
+    let nt = rt.bmm(t).neg();
+    let top = Var::concat(&[rt, nt], 2);
+    let mut last = vec![0.0f32; b * 4];
+    for i in 0..b {
+        last[i * 4 + 3] = 1.0;
+    }
+    let bottom = m.tape().constant(Tensor::from_vec(&[b, 1, 4], last));
+    Var::concat(&[top, bottom], 1)
+}
+
+/// `DepthWarping` (spec §3.3): the z-coordinate of `T · backproject(depth)`, i.e. the target
+/// depth seen from the other camera on the target pixel grid, `[B,1,H,W]`. Not clamped.
+///
+/// # Panics
+/// If the shapes differ from those of [`backproject`] / `T` `[B,4,4]`.
+#[track_caller]
+pub fn depth_warp<'t>(depth: Var<'t>, inv_k: Var<'t>, t: Var<'t>) -> Var<'t> {
+    depth_warp_points(backproject(depth, inv_k), t, &depth.shape())
+}
+
+/// [`depth_warp`] from already back-projected points `[B,4,H·W]`; `depth_shape` = `[B,1,H,W]`.
+#[track_caller]
+pub fn depth_warp_points<'t>(points: Var<'t>, t: Var<'t>, depth_shape: &[usize]) -> Var<'t> {
+    t.slice(1, 2, 3).bmm(points).reshape(depth_shape)
+}
+
+/// View synthesis (spec §5.2): sample `image` `[B,C,Hs,Ws]` at the projections of the target
+/// pixels with `depth` `[B,1,H,W]`, `K`, `K⁻¹` and `T` (target camera → source camera). The
+/// padding and `align_corners` flags are explicit (the reference uses border/true for colour).
+#[allow(clippy::too_many_arguments)]
+#[track_caller]
+pub fn warp<'t>(
+    image: Var<'t>,
+    depth: Var<'t>,
+    k: Var<'t>,
+    inv_k: Var<'t>,
+    t: Var<'t>,
+    padding: Padding,
+    align_corners: bool,
+) -> Var<'t> {
+    let s = depth.shape();
+    let grid = project(backproject(depth, inv_k), k, t, s[2], s[3]);
+    image.grid_sample(grid, padding, align_corners)
+}
+
+/// `disp_to_depth(disp, min_depth, max_depth)` (spec §2.11): `scaled = 1/max + (1/min − 1/max)·disp`,
+/// `depth = 1/scaled`; returns `(scaled_disp, depth)`. The constants are rounded to f32 as
+/// PyTorch does with Python scalars.
+pub fn disp_to_depth<'t>(disp: Var<'t>, min_depth: f64, max_depth: f64) -> (Var<'t>, Var<'t>) {
+    let min_disp = 1.0 / max_depth;
+    let max_disp = 1.0 / min_depth;
+    let scaled = disp.affine((max_disp - min_disp) as f32, min_disp as f32);
+    let one = disp.tape().constant(Tensor::scalar(1.0));
+    let depth = one.div(scaled);
+    (scaled, depth)
+}

@@ -6,11 +6,15 @@
 
 pub mod binary;
 pub mod elementwise;
+pub mod geometry;
+pub mod grid_sample;
 pub mod matmul;
+pub mod pad;
 pub mod reduce;
 pub mod select;
 pub mod shape;
 pub mod softmax;
+pub mod ssim;
 
 use crate::autograd::Var;
 use crate::tensor::Tensor;
@@ -60,6 +64,15 @@ pub static OPS: &[&str] = &[
     // select.rs
     "where",
     "mask_mul",
+    // grid_sample.rs, pad.rs, ssim.rs, geometry.rs (vision / geometry)
+    "grid_sample",
+    "reflection_pad2d",
+    "zero_pad2d",
+    "avg_pool3x3",
+    "ssim",
+    "backproject",
+    "project",
+    "rot_from_axisangle",
 ];
 
 impl<'t> Var<'t> {
@@ -291,6 +304,68 @@ impl<'t> Var<'t> {
     /// `self · mask` with a constant mask (broadcast to `self`).
     pub fn mask_mul(&self, mask: &Tensor) -> Var<'t> {
         self.apply(Box::new(select::MaskMul(mask.clone())), &[])
+    }
+}
+
+impl<'t> Var<'t> {
+    /// Bilinear `F.grid_sample(self, grid, mode="bilinear", padding_mode, align_corners)`:
+    /// `self` `[N,C,Hi,Wi]`, `grid` `[N,Ho,Wo,2]` → `[N,C,Ho,Wo]` (see [`grid_sample`]).
+    ///
+    /// # Panics
+    /// If the shapes are not as above.
+    #[track_caller]
+    pub fn grid_sample(
+        &self,
+        grid: Var<'t>,
+        padding: grid_sample::Padding,
+        align_corners: bool,
+    ) -> Var<'t> {
+        self.apply(
+            Box::new(grid_sample::GridSample {
+                padding,
+                align_corners,
+            }),
+            &[grid],
+        )
+    }
+    /// `nn.ReflectionPad2d(pad)` of `[N,C,H,W]` (see [`pad`]).
+    ///
+    /// # Panics
+    /// If `self` is not 4-D or `pad ≥ H` / `pad ≥ W`.
+    #[track_caller]
+    pub fn reflection_pad2d(&self, pad: usize) -> Var<'t> {
+        self.apply(Box::new(pad::Pad2d { pad, reflect: true }), &[])
+    }
+    /// `nn.ZeroPad2d(pad)` of `[N,C,H,W]`.
+    ///
+    /// # Panics
+    /// If `self` is not 4-D.
+    #[track_caller]
+    pub fn zero_pad2d(&self, pad: usize) -> Var<'t> {
+        self.apply(
+            Box::new(pad::Pad2d {
+                pad,
+                reflect: false,
+            }),
+            &[],
+        )
+    }
+    /// `nn.AvgPool2d(3, 1)` (no padding) of `[N,C,H,W]` → `[N,C,H−2,W−2]`.
+    ///
+    /// # Panics
+    /// If `self` is not 4-D or smaller than 3×3.
+    #[track_caller]
+    pub fn avg_pool3x3(&self) -> Var<'t> {
+        self.apply(Box::new(pad::AvgPool3x3), &[])
+    }
+    /// The fused SSIM term `clamp((1 − SSIM(self, y))/2, 0, 1)` per pixel (spec §5.3, see
+    /// [`ssim`]; equal to [`ssim::ssim_composite`]).
+    ///
+    /// # Panics
+    /// If the shapes differ or are not `[N,C,H,W]` with `H, W ≥ 2`.
+    #[track_caller]
+    pub fn ssim(&self, y: Var<'t>) -> Var<'t> {
+        self.apply(Box::new(ssim::Ssim), &[y])
     }
 }
 

@@ -4,8 +4,10 @@
 
 pub mod elementwise;
 pub mod gemm;
+pub mod grid_sample;
 pub mod reduce;
 pub mod simd;
+pub mod ssim;
 
 /// Below this many elements elementwise kernels run on the calling thread: measured on the 2-core
 /// AVX-512 machine, rayon's fork/join (~5 µs) only pays off beyond ~32 K elements (BENCHMARKS.md).
