@@ -4,6 +4,7 @@
 //! the finite differences never cross a mask decision.
 
 use tcdepth::autograd::gradcheck::{Case, Gen, Input, check};
+use tcdepth::autograd::ops::resize::resize_bilinear_reference;
 use tcdepth::loss;
 use tcdepth::Tensor;
 
@@ -249,6 +250,37 @@ fn photometric_case(g: &mut Gen) -> Case {
             vec![s / (c + 1e-7)]
         }),
     )
+}
+
+fn reference_case(g: &mut Gen) -> Case {
+    let (b, h, w) = (g.size(1, 2), g.size(2, 3), g.size(2, 5));
+    let (oh, ow) = (h * 2 + g.size(0, 2), w * 3);
+    let r = g.uniform(b * h * w, 0.05, 0.5);
+    // Disparities whose scaled value stays away from the upsampled reference (|·| kink).
+    let m = g.uniform(b * oh * ow, 0.06, 0.09);
+    Case::new(
+        "resize_bilinear",
+        format!("reference_loss ref [{b},1,{h},{w}] main [{b},1,{oh},{ow}]"),
+        vec![
+            Input::var(&[b, 1, h, w], r),
+            Input::var(&[b, 1, oh, ow], m),
+        ],
+        Box::new(|v| loss::reference_loss(v[0], v[1], 0.1, 100.0)),
+        Box::new(move |x| {
+            let up = resize_bilinear_reference(&x[0], b, (h, w), (oh, ow), false);
+            let s: f64 = up
+                .iter()
+                .zip(&x[1])
+                .map(|(u, d)| (0.01 + 9.99 * d - u).abs())
+                .sum();
+            vec![s / up.len() as f64]
+        }),
+    )
+}
+
+#[test]
+fn reference() {
+    run(reference_case);
 }
 
 #[test]

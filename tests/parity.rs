@@ -8,6 +8,8 @@
 //!
 //! Each family of kinds has a file under `tests/parity/` exposing `runners()`.
 
+#[path = "parity/geometry.rs"]
+mod geometry;
 #[path = "parity/losses.rs"]
 mod losses;
 
@@ -17,7 +19,8 @@ use tcdepth::parity::{CaseFile, Check, Manifest, default_dir};
 pub type Runner = fn(&CaseFile) -> tcdepth::Result<Vec<Check>>;
 
 fn runners() -> Vec<(&'static str, Runner)> {
-    let mut table = Vec::new();
+    let mut table: Vec<(&'static str, Runner)> = Vec::new();
+    table.extend(geometry::runners());
     table.extend(losses::runners());
     table
 }

@@ -64,8 +64,9 @@ pub enum TieNoise<'a> {
 }
 
 /// `identity + 1e-5 · N(0, 1)` per pixel (or `identity` unchanged with [`TieNoise::Off`]).
-/// The noise is rounded to f32 before the addition, as `torch.randn(...) * 0.00001` is.
-pub fn add_tie_noise(identity: &Tensor, noise: TieNoise<'_>) -> Tensor {
+/// The noise is rounded to f32 before the addition, as `torch.randn(...) * 0.00001` is. A seeded
+/// generator advances by one draw per pixel, so calls for successive scales get fresh noise.
+pub fn add_tie_noise(identity: &Tensor, noise: &mut TieNoise<'_>) -> Tensor {
     match noise {
         TieNoise::Off => identity.clone(),
         TieNoise::Seeded(rng) => {
@@ -132,11 +133,11 @@ mod tests {
     #[test]
     fn seeded_noise_is_tiny_and_repeatable() {
         let id = Tensor::full(&[1, 1, 4, 4], 0.5);
-        let a = add_tie_noise(&id, TieNoise::Seeded(&mut Rng::new(3)));
-        let b = add_tie_noise(&id, TieNoise::Seeded(&mut Rng::new(3)));
+        let a = add_tie_noise(&id, &mut TieNoise::Seeded(&mut Rng::new(3)));
+        let b = add_tie_noise(&id, &mut TieNoise::Seeded(&mut Rng::new(3)));
         assert_eq!(a, b);
         assert!(a.max_abs_diff(&id) < 1e-4 && a != id);
-        assert_eq!(add_tie_noise(&id, TieNoise::Off), id);
+        assert_eq!(add_tie_noise(&id, &mut TieNoise::Off), id);
     }
 
     #[test]

@@ -21,7 +21,8 @@ pub struct CycleMask {
 /// `torch.quantile(values, q)` with linear interpolation, exactly as PyTorch evaluates it in f32:
 /// rank r = q·(n − 1) in f32, below = sorted[⌊r⌋], above = sorted[⌈r⌉], result =
 /// `below.lerp(above, r − ⌊r⌋)` with PyTorch's two-sided lerp formula. NaN if any value is NaN or
-/// `values` is empty. O(n) (selection, not a full sort).
+/// `values` is empty. O(n) (selection, not a full sort); equal to
+/// [`geometry::masks::quantile`](crate::geometry::masks::quantile), which sorts.
 ///
 /// # Panics
 /// If `q` is outside [0, 1].
@@ -42,12 +43,7 @@ pub fn quantile_linear(values: &[f32], q: f32) -> f32 {
     } else {
         right.iter().copied().fold(f32::INFINITY, f32::min)
     };
-    let w = rank - lo as f32;
-    if w.abs() < 0.5 {
-        below + w * (above - below)
-    } else {
-        above - (above - below) * (1.0 - w)
-    }
+    crate::geometry::masks::lerp(below, above, rank - lo as f32)
 }
 
 /// `Trainer.compute_cycle_masks(cycle_weight, ratio)`: m = 1 − E_cyc (f32), q = quantile of m at
@@ -105,6 +101,15 @@ mod tests {
         let v: Vec<f32> = (0..1001).map(|i| ((i * 7919) % 1001) as f32 * 0.37).collect();
         for q in [0.0, 0.1, 0.3, 0.77, 1.0] {
             assert_eq!(quantile_linear(&v, q), quantile_by_sort(&v, q));
+        }
+    }
+
+    #[test]
+    fn selection_equals_the_sorting_quantile() {
+        let v: Vec<f32> = (0..4099).map(|i| ((i * 2654435761u64 as usize) % 10007) as f32 / 10007.0).collect();
+        let t = Tensor::from_vec(&[v.len()], v.clone());
+        for q in [0.0, 0.3, 0.5, 0.9, 1.0] {
+            assert_eq!(quantile_linear(&v, q), crate::geometry::masks::quantile(&t, q));
         }
     }
 

@@ -1,7 +1,8 @@
 //! Parity runners for the loss kinds (MANIFEST.md §3: ssim, reprojection_loss, smooth_loss,
 //! geometric_loss, cycle_mask, motion_mask, auto_mask, reference_loss, full_loss).
 
-use tcdepth::loss;
+use tcdepth::geometry::transformation_from_parameters;
+use tcdepth::loss::{self, LossInputs, LossOptions, SourcePose, TieNoise};
 use tcdepth::parity::{CaseFile, Check};
 use tcdepth::{Tape, Tensor, Var};
 
@@ -18,6 +19,9 @@ pub fn runners() -> Vec<(&'static str, Runner)> {
         ("cycle_mask", cycle_mask),
         ("motion_mask", motion_mask),
         ("auto_mask", auto_mask),
+        ("reference_loss", reference_loss),
+        ("reprojection_loss", reprojection_loss),
+        ("full_loss", full_loss),
     ]
 }
 
@@ -35,27 +39,34 @@ fn objective<'t>(case: &CaseFile, outs: &[(&str, Var<'t>)]) -> tcdepth::Result<V
     Ok(total.expect("objective over at least one output"))
 }
 
-/// Counts elements that differ from the stored 0/1 (or soft) mask; allowed: `max_flips`.
+/// Counts elements that differ from the stored 0/1 (or soft) mask, full or sampled; allowed:
+/// `max_flips` (MANIFEST §4: a decision within rounding of its threshold may flip).
 fn compare_mask(
     case: &CaseFile,
     name: &str,
     ours: &Tensor,
     max_flips: usize,
 ) -> tcdepth::Result<Check> {
-    let tname = case.entry["outputs"][name]["tensor"]
-        .as_str()
-        .unwrap_or_default()
-        .to_string();
+    let e = &case.entry["outputs"][name];
+    let tname = e["tensor"].as_str().unwrap_or_default().to_string();
+    let stride = if e["stored"] == "sample" {
+        e["stride"].as_u64().unwrap_or(1) as usize
+    } else {
+        1
+    };
     let reference = case.raw(&tname)?;
-    assert_eq!(reference.numel(), ours.numel(), "{name}: element count");
     let flips = reference
         .data()
         .iter()
-        .zip(ours.data())
-        .filter(|(a, b)| a != b)
+        .enumerate()
+        .filter(|&(j, r)| ours.data()[j * stride] != *r)
         .count();
     if flips > 0 {
-        println!("  {}: {name}: {flips} mask element(s) differ", case.name());
+        println!(
+            "  {}: {name}: {flips} of {} stored mask elements differ",
+            case.name(),
+            reference.numel()
+        );
     }
     Ok(Check {
         tensor: tname,
@@ -138,4 +149,169 @@ fn auto_mask(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
             tol: 0.0,
         },
     ])
+}
+
+fn reference_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    let tape = Tape::new();
+    let r = tape.leaf(case.input("reference_disp")?);
+    let m = tape.leaf(case.input("main_disp")?);
+    let min_depth = case.option("min_depth").as_f64().unwrap_or(0.1);
+    let max_depth = case.option("max_depth").as_f64().unwrap_or(100.0);
+    let l = loss::reference_loss(r, m, min_depth, max_depth);
+    let (h, w) = (m.shape()[2], m.shape()[3]);
+    let up = r.resize_bilinear(h, w, false).to_tensor();
+    let g = tape.backward(objective(case, &[("reference_loss", l)])?);
+    Ok(vec![
+        case.compare("outputs", "reference_loss", &l.to_tensor(), TOL)?,
+        case.compare("outputs", "upsampled_reference_disp", &up, TOL)?,
+        case.compare("grads", "reference_disp", g.get(r).unwrap(), GRAD_TOL)?,
+        case.compare("grads", "main_disp", g.get(m).unwrap(), GRAD_TOL)?,
+    ])
+}
+
+fn reprojection_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    let tape = Tape::new();
+    let pred = tape.leaf(case.input("pred")?);
+    let target = tape.leaf(case.input("target")?);
+    let e = loss::photometric_error(pred, target);
+    let g = tape.backward(objective(case, &[("reprojection_loss", e)])?);
+    Ok(vec![
+        case.compare("outputs", "reprojection_loss", &e.to_tensor(), TOL)?,
+        case.compare("grads", "pred", g.get(pred).unwrap(), GRAD_TOL)?,
+        case.compare("grads", "target", g.get(target).unwrap(), GRAD_TOL)?,
+    ])
+}
+
+/// Mask elements allowed to differ in full_loss (MANIFEST §4 counts up to 4 flips per mask between
+/// the float32 and float64 reference runs at full resolution; the stored masks are samples).
+const FULL_LOSS_MASK_FLIPS: usize = 4;
+
+fn full_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    const FRAMES: [&str; 3] = ["0", "m1", "p1"];
+    let tape = Tape::new();
+    let colors: Vec<Tensor> = FRAMES
+        .iter()
+        .map(|f| case.input(&format!("color_{f}_s0")))
+        .collect::<tcdepth::Result<_>>()?;
+    let pyramid: Vec<Tensor> = (0..4)
+        .map(|s| case.input(&format!("color_0_s{s}")))
+        .collect::<tcdepth::Result<_>>()?;
+    let k = case.input("K")?;
+    let inv_k = case.input("inv_K")?;
+    let teacher = case.input("teacher_disp_s0")?;
+    let disp: [[Var<'_>; 4]; 3] = std::array::from_fn(|f| {
+        std::array::from_fn(|s| {
+            tape.leaf(
+                case.input(&format!("disp_{}_s{s}", FRAMES[f]))
+                    .expect("disparity input"),
+            )
+        })
+    });
+    let ref_disp: [Var<'_>; 3] = std::array::from_fn(|f| {
+        tape.leaf(
+            case.input(&format!("ref_disp_{}", FRAMES[f]))
+                .expect("ref_disp input"),
+        )
+    });
+    let mut pose_leaves = Vec::new();
+    let mut poses = Vec::new();
+    for (i, f) in ["m1", "p1"].iter().enumerate() {
+        let aa = tape.leaf(case.input(&format!("axisangle_{f}"))?);
+        let t = tape.leaf(case.input(&format!("translation_{f}"))?);
+        // predict_poses: cam_T_cam(0, f) inverts for f < 0, cam_T_cam(f, 0) for f > 0.
+        let negative = i == 0;
+        poses.push(SourcePose {
+            target_to_source: transformation_from_parameters(aa, t, negative),
+            source_to_target: transformation_from_parameters(aa, t, !negative),
+        });
+        pose_leaves.push((format!("axisangle_{f}"), aa));
+        pose_leaves.push((format!("translation_{f}"), t));
+    }
+    let inputs = LossInputs {
+        color: [&colors[0], &colors[1], &colors[2]],
+        target_pyramid: [&pyramid[0], &pyramid[1], &pyramid[2], &pyramid[3]],
+        k: &k,
+        inv_k: &inv_k,
+        disp,
+        teacher_disp: Some(&teacher),
+        ref_disp,
+        poses: [poses[0], poses[1]],
+    };
+    let epoch = case.option("epoch").as_u64().unwrap_or(0);
+    let opt = LossOptions {
+        motion_masking: epoch <= 19,
+        ..LossOptions::default()
+    };
+    let out = loss::full_loss(&inputs, &opt, TieNoise::Off);
+    out.check_finite()?;
+    let g = tape.backward(out.total);
+
+    let mut checks = Vec::new();
+    let mut cmp = |name: &str, v: &Tensor| -> tcdepth::Result<()> {
+        checks.push(case.compare("outputs", name, v, TOL)?);
+        Ok(())
+    };
+    cmp("loss", &out.total.to_tensor())?;
+    cmp("reference", &out.reference.to_tensor())?;
+    for (f, p) in ["m1", "p1"].iter().zip(&poses) {
+        cmp(&format!("T_0_{f}"), &p.target_to_source.to_tensor())?;
+        cmp(&format!("T_{f}_0"), &p.source_to_target.to_tensor())?;
+    }
+    for (s, sc) in out.scales.iter().enumerate() {
+        cmp(&format!("loss_s{s}"), &sc.total.to_tensor())?;
+        cmp(&format!("photometric_s{s}"), &sc.photometric.to_tensor())?;
+        cmp(&format!("geometric_s{s}"), &sc.geometric.to_tensor())?;
+        cmp(&format!("smooth_s{s}"), &sc.smoothness.to_tensor())?;
+        if let Some(c) = sc.consistency {
+            cmp(&format!("consistency_s{s}"), &c.to_tensor())?;
+        }
+        cmp(&format!("depth_0_s{s}"), &sc.depth.to_tensor())?;
+        for (so, f) in sc.sources.iter().zip(["m1", "p1"]) {
+            cmp(&format!("color_pred_{f}_s{s}"), &so.color_pred.to_tensor())?;
+            cmp(&format!("depth_warped_{f}_s{s}"), &so.depth_warped.to_tensor())?;
+            cmp(&format!("depth_interp_{f}_s{s}"), &so.depth_interp.to_tensor())?;
+            cmp(&format!("color_back_{f}_s{s}"), &so.color_back.to_tensor())?;
+            cmp(&format!("cycle_weighting_{f}_s{s}"), &so.cycle_weighting)?;
+            cmp(
+                &format!("cycle_threshold_{f}_s{s}"),
+                &Tensor::scalar(so.cycle_mask.threshold),
+            )?;
+        }
+    }
+    for (s, sc) in out.scales.iter().enumerate() {
+        for (so, f) in sc.sources.iter().zip(["m1", "p1"]) {
+            checks.push(compare_mask(
+                case,
+                &format!("cycle_mask_{f}_s{s}"),
+                &so.cycle_mask.mask,
+                FULL_LOSS_MASK_FLIPS,
+            )?);
+        }
+        checks.push(compare_mask(
+            case,
+            &format!("auto_mask_s{s}"),
+            &sc.auto_mask,
+            FULL_LOSS_MASK_FLIPS,
+        )?);
+        if let Some(mm) = &sc.motion_mask {
+            checks.push(compare_mask(
+                case,
+                &format!("motion_mask_s{s}"),
+                mm,
+                FULL_LOSS_MASK_FLIPS,
+            )?);
+        }
+    }
+    for f in 0..3 {
+        for s in 0..4 {
+            let name = format!("disp_{}_s{s}", FRAMES[f]);
+            checks.push(case.compare("grads", &name, g.get(disp[f][s]).unwrap(), GRAD_TOL)?);
+        }
+        let name = format!("ref_disp_{}", FRAMES[f]);
+        checks.push(case.compare("grads", &name, g.get(ref_disp[f]).unwrap(), GRAD_TOL)?);
+    }
+    for (name, v) in &pose_leaves {
+        checks.push(case.compare("grads", name, g.get(*v).unwrap(), GRAD_TOL)?);
+    }
+    Ok(checks)
 }

@@ -6,11 +6,13 @@ pub mod conv;
 pub mod attention;
 pub mod elementwise;
 pub mod gemm;
+pub mod grid_sample;
 pub mod norm;
 pub mod pool;
 pub mod reduce;
 pub mod resize;
 pub mod simd;
+pub mod ssim;
 
 /// Below this many elements elementwise kernels run on the calling thread: measured on the 2-core
 /// AVX-512 machine, rayon's fork/join (~5 µs) only pays off beyond ~32 K elements (BENCHMARKS.md).
