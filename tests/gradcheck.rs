@@ -11,6 +11,8 @@ mod cnn_cases;
 mod attention_cases;
 #[path = "gradcheck/core.rs"]
 mod core_cases;
+#[path = "gradcheck/geometry.rs"]
+mod geometry_cases;
 
 use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestRng, TestRunner};
 use tcdepth::autograd::gradcheck::{Case, Gen, check};
@@ -20,7 +22,13 @@ use tcdepth::autograd::ops::OPS;
 pub type CaseGen = (&'static str, fn(&mut Gen) -> Case);
 
 fn all_cases() -> Vec<CaseGen> {
-    [core_cases::cases(), cnn_cases::cases(), attention_cases::cases()].concat()
+    [
+        core_cases::cases(),
+        cnn_cases::cases(),
+        attention_cases::cases(),
+        geometry_cases::cases(),
+    ]
+    .concat()
 }
 
 #[test]

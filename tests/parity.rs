@@ -10,6 +10,10 @@
 
 #[path = "parity/networks.rs"]
 mod networks;
+#[path = "parity/geometry.rs"]
+mod geometry;
+#[path = "parity/losses.rs"]
+mod losses;
 
 use tcdepth::parity::{CaseFile, Check, Manifest, default_dir};
 
@@ -17,9 +21,11 @@ use tcdepth::parity::{CaseFile, Check, Manifest, default_dir};
 pub type Runner = fn(&CaseFile) -> tcdepth::Result<Vec<Check>>;
 
 fn runners() -> Vec<(&'static str, Runner)> {
-    let mut v = Vec::new();
-    v.extend(networks::runners());
-    v
+    let mut table: Vec<(&'static str, Runner)> = Vec::new();
+    table.extend(networks::runners());
+    table.extend(geometry::runners());
+    table.extend(losses::runners());
+    table
 }
 
 #[test]

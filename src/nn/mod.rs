@@ -7,6 +7,7 @@
 
 mod fallback;
 pub mod layers;
+pub mod optim;
 mod params;
 pub mod weights;
 

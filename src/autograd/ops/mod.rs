@@ -8,14 +8,18 @@ pub mod attention;
 pub mod binary;
 pub mod conv;
 pub mod elementwise;
+pub mod geometry;
+pub mod grid_sample;
 pub mod matmul;
 pub mod norm;
 pub mod pool;
+pub mod pad;
 pub mod reduce;
 pub mod resize;
 pub mod select;
 pub mod shape;
 pub mod softmax;
+pub mod ssim;
 
 use crate::autograd::Var;
 use crate::tensor::Tensor;
@@ -79,6 +83,15 @@ pub static OPS: &[&str] = &[
     // attention.rs (its `Var` methods, `attention` and `spatial_aggregate`, live in that file)
     "attention",
     "spatial_aggregate",
+    // grid_sample.rs, pad.rs, ssim.rs, geometry.rs (vision / geometry)
+    "grid_sample",
+    "reflection_pad2d",
+    "zero_pad2d",
+    "avg_pool3x3",
+    "ssim",
+    "backproject",
+    "project",
+    "rot_from_axisangle",
 ];
 
 impl<'t> Var<'t> {
@@ -444,6 +457,69 @@ impl<'t> Var<'t> {
     #[track_caller]
     pub fn upsample_nearest2x(&self) -> Var<'t> {
         self.apply(Box::new(resize::UpsampleNearest2x), &[])
+    }
+}
+
+/// Vision ops (grid_sample.rs, pad.rs, ssim.rs).
+impl<'t> Var<'t> {
+    /// Bilinear `F.grid_sample(self, grid, mode="bilinear", padding_mode, align_corners)`:
+    /// `self` `[N,C,Hi,Wi]`, `grid` `[N,Ho,Wo,2]` → `[N,C,Ho,Wo]` (see [`grid_sample`]).
+    ///
+    /// # Panics
+    /// If the shapes are not as above.
+    #[track_caller]
+    pub fn grid_sample(
+        &self,
+        grid: Var<'t>,
+        padding: grid_sample::Padding,
+        align_corners: bool,
+    ) -> Var<'t> {
+        self.apply(
+            Box::new(grid_sample::GridSample {
+                padding,
+                align_corners,
+            }),
+            &[grid],
+        )
+    }
+    /// `nn.ReflectionPad2d(pad)` of `[N,C,H,W]` (see [`pad`]).
+    ///
+    /// # Panics
+    /// If `self` is not 4-D or `pad ≥ H` / `pad ≥ W`.
+    #[track_caller]
+    pub fn reflection_pad2d(&self, pad: usize) -> Var<'t> {
+        self.apply(Box::new(pad::Pad2d { pad, reflect: true }), &[])
+    }
+    /// `nn.ZeroPad2d(pad)` of `[N,C,H,W]`.
+    ///
+    /// # Panics
+    /// If `self` is not 4-D.
+    #[track_caller]
+    pub fn zero_pad2d(&self, pad: usize) -> Var<'t> {
+        self.apply(
+            Box::new(pad::Pad2d {
+                pad,
+                reflect: false,
+            }),
+            &[],
+        )
+    }
+    /// `nn.AvgPool2d(3, 1)` (no padding) of `[N,C,H,W]` → `[N,C,H−2,W−2]`.
+    ///
+    /// # Panics
+    /// If `self` is not 4-D or smaller than 3×3.
+    #[track_caller]
+    pub fn avg_pool3x3(&self) -> Var<'t> {
+        self.apply(Box::new(pad::AvgPool3x3), &[])
+    }
+    /// The fused SSIM term `clamp((1 − SSIM(self, y))/2, 0, 1)` per pixel (spec §5.3, see
+    /// [`ssim`]; equal to [`ssim::ssim_composite`]).
+    ///
+    /// # Panics
+    /// If the shapes differ or are not `[N,C,H,W]` with `H, W ≥ 2`.
+    #[track_caller]
+    pub fn ssim(&self, y: Var<'t>) -> Var<'t> {
+        self.apply(Box::new(ssim::Ssim), &[y])
     }
 }
 

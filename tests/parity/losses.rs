@@ -1,0 +1,317 @@
+//! Parity runners for the loss kinds (MANIFEST.md §3: ssim, reprojection_loss, smooth_loss,
+//! geometric_loss, cycle_mask, motion_mask, auto_mask, reference_loss, full_loss).
+
+use tcdepth::geometry::transformation_from_parameters;
+use tcdepth::loss::{self, LossInputs, LossOptions, SourcePose, TieNoise};
+use tcdepth::parity::{CaseFile, Check};
+use tcdepth::{Tape, Tensor, Var};
+
+use crate::Runner;
+
+/// Output/gradient tolerance of the standalone loss cases (MANIFEST §4: well conditioned).
+const TOL: f64 = 1e-4;
+const GRAD_TOL: f64 = 1e-3;
+
+pub fn runners() -> Vec<(&'static str, Runner)> {
+    vec![
+        ("smooth_loss", smooth_loss),
+        ("geometric_loss", geometric_loss),
+        ("cycle_mask", cycle_mask),
+        ("motion_mask", motion_mask),
+        ("auto_mask", auto_mask),
+        ("reference_loss", reference_loss),
+        ("reprojection_loss", reprojection_loss),
+        ("full_loss", full_loss),
+    ]
+}
+
+/// `L = Σ_t ⟨wave("objective/<t>"), t⟩` over the case's objective outputs, on the tape.
+fn objective<'t>(case: &CaseFile, outs: &[(&str, Var<'t>)]) -> tcdepth::Result<Var<'t>> {
+    let mut total: Option<Var<'t>> = None;
+    for (name, v) in outs {
+        let w = case.objective_weights(name)?.reshape(&v.shape());
+        let term = v.mask_mul(&w).sum();
+        total = Some(match total {
+            None => term,
+            Some(t) => t + term,
+        });
+    }
+    Ok(total.expect("objective over at least one output"))
+}
+
+/// Counts elements that differ from the stored 0/1 (or soft) mask, full or sampled; allowed:
+/// `max_flips` (MANIFEST §4: a decision within rounding of its threshold may flip).
+fn compare_mask(
+    case: &CaseFile,
+    name: &str,
+    ours: &Tensor,
+    max_flips: usize,
+) -> tcdepth::Result<Check> {
+    let e = &case.entry["outputs"][name];
+    let tname = e["tensor"].as_str().unwrap_or_default().to_string();
+    let stride = if e["stored"] == "sample" {
+        e["stride"].as_u64().unwrap_or(1) as usize
+    } else {
+        1
+    };
+    let reference = case.raw(&tname)?;
+    let flips = reference
+        .data()
+        .iter()
+        .enumerate()
+        .filter(|&(j, r)| ours.data()[j * stride] != *r)
+        .count();
+    if flips > 0 {
+        println!(
+            "  {}: {name}: {flips} of {} stored mask elements differ",
+            case.name(),
+            reference.numel()
+        );
+    }
+    Ok(Check {
+        tensor: tname,
+        rel_err: flips as f64,
+        tol: max_flips as f64,
+    })
+}
+
+fn smooth_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    let tape = Tape::new();
+    let disp = tape.leaf(case.input("disp")?);
+    let img = tape.leaf(case.input("img")?);
+    let smooth = loss::smooth_loss(disp, img);
+    let smooth_norm = loss::edge_aware_smoothness(disp, img);
+    let obj = objective(case, &[("smooth", smooth), ("smooth_norm", smooth_norm)])?;
+    let g = tape.backward(obj);
+    Ok(vec![
+        case.compare("outputs", "smooth", &smooth.to_tensor(), TOL)?,
+        case.compare("outputs", "smooth_norm", &smooth_norm.to_tensor(), TOL)?,
+        case.compare("grads", "disp", g.get(disp).unwrap(), GRAD_TOL)?,
+        case.compare("grads", "img", g.get(img).unwrap(), GRAD_TOL)?,
+    ])
+}
+
+fn geometric_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    let tape = Tape::new();
+    let dw = tape.leaf(case.input("depth_warped")?);
+    let di = tape.leaf(case.input("depth_interp")?);
+    let e = loss::geometric_error(dw, di);
+    let g = tape.backward(objective(case, &[("geometric_loss", e)])?);
+    Ok(vec![
+        case.compare("outputs", "geometric_loss", &e.to_tensor(), TOL)?,
+        case.compare("grads", "depth_warped", g.get(dw).unwrap(), GRAD_TOL)?,
+        case.compare("grads", "depth_interp", g.get(di).unwrap(), GRAD_TOL)?,
+    ])
+}
+
+fn cycle_mask(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    let cw = case.input("cycle_weight")?;
+    let ratio = case.option("ratio").as_f64().unwrap_or(0.3) as f32;
+    let c = loss::cycle_mask(&cw, ratio);
+    let n_eq = case.option("n_equal_to_threshold").as_u64().unwrap_or(0) as usize;
+    let mut checks = vec![
+        case.compare("outputs", "threshold", &Tensor::scalar(c.threshold), 0.0)?,
+        compare_mask(case, "mask", &c.mask, 0)?,
+    ];
+    checks.push(Check {
+        tensor: "options.n_equal_to_threshold".into(),
+        rel_err: c.n_at_threshold.abs_diff(n_eq) as f64,
+        tol: 0.0,
+    });
+    Ok(checks)
+}
+
+fn motion_mask(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    let tape = Tape::new();
+    let s = tape.leaf(case.input("student_depth")?);
+    let t = case.input("teacher_depth")?;
+    let m = loss::motion_mask(&s.to_tensor(), &t);
+    let l = loss::motion_consistency_loss(s, &t, &m);
+    let g = tape.backward(objective(case, &[("consistency_loss", l)])?);
+    Ok(vec![
+        compare_mask(case, "mask", &m, 0)?,
+        case.compare("outputs", "consistency_loss", &l.to_tensor(), TOL)?,
+        case.compare("grads", "student_depth", g.get(s).unwrap(), GRAD_TOL)?,
+    ])
+}
+
+fn auto_mask(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    let r = case.input("reprojection_loss")?;
+    let i = case.input("identity_reprojection_loss")?;
+    let m = loss::auto_mask(&r, &i);
+    let n_ties = r.data().iter().zip(i.data()).filter(|(a, b)| a == b).count();
+    let expect = case.option("n_ties").as_u64().unwrap_or(0) as usize;
+    Ok(vec![
+        compare_mask(case, "mask", &m, 0)?,
+        Check {
+            tensor: "options.n_ties".into(),
+            rel_err: n_ties.abs_diff(expect) as f64,
+            tol: 0.0,
+        },
+    ])
+}
+
+fn reference_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    let tape = Tape::new();
+    let r = tape.leaf(case.input("reference_disp")?);
+    let m = tape.leaf(case.input("main_disp")?);
+    let min_depth = case.option("min_depth").as_f64().unwrap_or(0.1);
+    let max_depth = case.option("max_depth").as_f64().unwrap_or(100.0);
+    let l = loss::reference_loss(r, m, min_depth, max_depth);
+    let (h, w) = (m.shape()[2], m.shape()[3]);
+    let up = r.resize_bilinear(h, w, false).to_tensor();
+    let g = tape.backward(objective(case, &[("reference_loss", l)])?);
+    Ok(vec![
+        case.compare("outputs", "reference_loss", &l.to_tensor(), TOL)?,
+        case.compare("outputs", "upsampled_reference_disp", &up, TOL)?,
+        case.compare("grads", "reference_disp", g.get(r).unwrap(), GRAD_TOL)?,
+        case.compare("grads", "main_disp", g.get(m).unwrap(), GRAD_TOL)?,
+    ])
+}
+
+fn reprojection_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    let tape = Tape::new();
+    let pred = tape.leaf(case.input("pred")?);
+    let target = tape.leaf(case.input("target")?);
+    let e = loss::photometric_error(pred, target);
+    let g = tape.backward(objective(case, &[("reprojection_loss", e)])?);
+    Ok(vec![
+        case.compare("outputs", "reprojection_loss", &e.to_tensor(), TOL)?,
+        case.compare("grads", "pred", g.get(pred).unwrap(), GRAD_TOL)?,
+        case.compare("grads", "target", g.get(target).unwrap(), GRAD_TOL)?,
+    ])
+}
+
+/// Mask elements allowed to differ in full_loss (MANIFEST §4 counts up to 4 flips per mask between
+/// the float32 and float64 reference runs at full resolution; the stored masks are samples).
+const FULL_LOSS_MASK_FLIPS: usize = 4;
+
+fn full_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
+    const FRAMES: [&str; 3] = ["0", "m1", "p1"];
+    let tape = Tape::new();
+    let colors: Vec<Tensor> = FRAMES
+        .iter()
+        .map(|f| case.input(&format!("color_{f}_s0")))
+        .collect::<tcdepth::Result<_>>()?;
+    let pyramid: Vec<Tensor> = (0..4)
+        .map(|s| case.input(&format!("color_0_s{s}")))
+        .collect::<tcdepth::Result<_>>()?;
+    let k = case.input("K")?;
+    let inv_k = case.input("inv_K")?;
+    let teacher = case.input("teacher_disp_s0")?;
+    let disp: [[Var<'_>; 4]; 3] = std::array::from_fn(|f| {
+        std::array::from_fn(|s| {
+            tape.leaf(
+                case.input(&format!("disp_{}_s{s}", FRAMES[f]))
+                    .expect("disparity input"),
+            )
+        })
+    });
+    let ref_disp: [Var<'_>; 3] = std::array::from_fn(|f| {
+        tape.leaf(
+            case.input(&format!("ref_disp_{}", FRAMES[f]))
+                .expect("ref_disp input"),
+        )
+    });
+    let mut pose_leaves = Vec::new();
+    let mut poses = Vec::new();
+    for (i, f) in ["m1", "p1"].iter().enumerate() {
+        let aa = tape.leaf(case.input(&format!("axisangle_{f}"))?);
+        let t = tape.leaf(case.input(&format!("translation_{f}"))?);
+        // predict_poses: cam_T_cam(0, f) inverts for f < 0, cam_T_cam(f, 0) for f > 0.
+        let negative = i == 0;
+        poses.push(SourcePose {
+            target_to_source: transformation_from_parameters(aa, t, negative),
+            source_to_target: transformation_from_parameters(aa, t, !negative),
+        });
+        pose_leaves.push((format!("axisangle_{f}"), aa));
+        pose_leaves.push((format!("translation_{f}"), t));
+    }
+    let inputs = LossInputs {
+        color: [&colors[0], &colors[1], &colors[2]],
+        target_pyramid: [&pyramid[0], &pyramid[1], &pyramid[2], &pyramid[3]],
+        k: &k,
+        inv_k: &inv_k,
+        disp,
+        teacher_disp: Some(&teacher),
+        ref_disp,
+        poses: [poses[0], poses[1]],
+    };
+    let epoch = case.option("epoch").as_u64().unwrap_or(0);
+    let opt = LossOptions {
+        motion_masking: epoch <= 19,
+        ..LossOptions::default()
+    };
+    let out = loss::full_loss(&inputs, &opt, TieNoise::Off);
+    out.check_finite()?;
+    let g = tape.backward(out.total);
+
+    let mut checks = Vec::new();
+    let mut cmp = |name: &str, v: &Tensor| -> tcdepth::Result<()> {
+        checks.push(case.compare("outputs", name, v, TOL)?);
+        Ok(())
+    };
+    cmp("loss", &out.total.to_tensor())?;
+    cmp("reference", &out.reference.to_tensor())?;
+    for (f, p) in ["m1", "p1"].iter().zip(&poses) {
+        cmp(&format!("T_0_{f}"), &p.target_to_source.to_tensor())?;
+        cmp(&format!("T_{f}_0"), &p.source_to_target.to_tensor())?;
+    }
+    for (s, sc) in out.scales.iter().enumerate() {
+        cmp(&format!("loss_s{s}"), &sc.total.to_tensor())?;
+        cmp(&format!("photometric_s{s}"), &sc.photometric.to_tensor())?;
+        cmp(&format!("geometric_s{s}"), &sc.geometric.to_tensor())?;
+        cmp(&format!("smooth_s{s}"), &sc.smoothness.to_tensor())?;
+        if let Some(c) = sc.consistency {
+            cmp(&format!("consistency_s{s}"), &c.to_tensor())?;
+        }
+        cmp(&format!("depth_0_s{s}"), &sc.depth.to_tensor())?;
+        for (so, f) in sc.sources.iter().zip(["m1", "p1"]) {
+            cmp(&format!("color_pred_{f}_s{s}"), &so.color_pred.to_tensor())?;
+            cmp(&format!("depth_warped_{f}_s{s}"), &so.depth_warped.to_tensor())?;
+            cmp(&format!("depth_interp_{f}_s{s}"), &so.depth_interp.to_tensor())?;
+            cmp(&format!("color_back_{f}_s{s}"), &so.color_back.to_tensor())?;
+            cmp(&format!("cycle_weighting_{f}_s{s}"), &so.cycle_weighting)?;
+            cmp(
+                &format!("cycle_threshold_{f}_s{s}"),
+                &Tensor::scalar(so.cycle_mask.threshold),
+            )?;
+        }
+    }
+    for (s, sc) in out.scales.iter().enumerate() {
+        for (so, f) in sc.sources.iter().zip(["m1", "p1"]) {
+            checks.push(compare_mask(
+                case,
+                &format!("cycle_mask_{f}_s{s}"),
+                &so.cycle_mask.mask,
+                FULL_LOSS_MASK_FLIPS,
+            )?);
+        }
+        checks.push(compare_mask(
+            case,
+            &format!("auto_mask_s{s}"),
+            &sc.auto_mask,
+            FULL_LOSS_MASK_FLIPS,
+        )?);
+        if let Some(mm) = &sc.motion_mask {
+            checks.push(compare_mask(
+                case,
+                &format!("motion_mask_s{s}"),
+                mm,
+                FULL_LOSS_MASK_FLIPS,
+            )?);
+        }
+    }
+    for f in 0..3 {
+        for s in 0..4 {
+            let name = format!("disp_{}_s{s}", FRAMES[f]);
+            checks.push(case.compare("grads", &name, g.get(disp[f][s]).unwrap(), GRAD_TOL)?);
+        }
+        let name = format!("ref_disp_{}", FRAMES[f]);
+        checks.push(case.compare("grads", &name, g.get(ref_disp[f]).unwrap(), GRAD_TOL)?);
+    }
+    for (name, v) in &pose_leaves {
+        checks.push(case.compare("grads", name, g.get(*v).unwrap(), GRAD_TOL)?);
+    }
+    Ok(checks)
+}
