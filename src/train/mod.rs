@@ -1,1 +1,12 @@
-//! Training: options, the trainer, checkpoints and logging.
+//! Training: options ([`TrainOptions`], every field documented, reference defaults), the trainer
+//! ([`train`]: TC-Depth or the Monodepth2 baseline/teacher), checkpoints (atomic, exact resume),
+//! logging (CSV + PNG plot + progress bar) and per-epoch validation.
+
+pub mod baseline;
+pub mod checkpoint;
+pub mod log;
+pub mod options;
+pub mod trainer;
+
+pub use options::{ModelKind, TrainOptions};
+pub use trainer::{Networks, TrainSummary, predict_disp, train};

@@ -1,0 +1,180 @@
+//! Training checkpoints: the whole state of a run in one safetensors file — every parameter and
+//! buffer (`model/<name>`), Adam's moments (`adam.m/<name>`, `adam.v/<name>`), and in the metadata
+//! the step, epoch, Adam's step count and the options as JSON.
+//!
+//! Writing goes to `<file>.tmp` first and is renamed over the old file only when complete, so an
+//! error (or a kill) during a save leaves the previous checkpoint intact.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use crate::error::{Error, Result};
+use crate::nn::ParamStore;
+use crate::nn::optim::adam::AdamState;
+use crate::tensor::Tensor;
+
+use super::options::TrainOptions;
+
+/// Where training stands.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Progress {
+    /// Optimiser steps done.
+    pub step: u64,
+    /// Current epoch.
+    pub epoch: usize,
+    /// Batches of `epoch` already consumed.
+    pub batch_in_epoch: usize,
+}
+
+fn bytes_of(t: &Tensor) -> Vec<u8> {
+    t.data().iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// Writes `tensors` with `meta` to `path` atomically (temp file + rename).
+///
+/// # Errors
+/// [`Error::Io`] / [`Error::Weights`] naming the file.
+pub fn write_tensors(path: &Path, tensors: &[(String, &Tensor)], meta: HashMap<String, String>) -> Result<()> {
+    let raw: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+        .iter()
+        .map(|(n, t)| (n.clone(), t.shape().to_vec(), bytes_of(t)))
+        .collect();
+    let views = raw
+        .iter()
+        .map(|(n, s, b)| {
+            TensorView::new(Dtype::F32, s.clone(), b)
+                .map(|v| (n.clone(), v))
+                .map_err(|e| Error::Weights(format!("{}: tensor `{n}`: {e}", path.display())))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let buf = safetensors::tensor::serialize(views, Some(meta))
+        .map_err(|e| Error::Weights(format!("{}: {e}", path.display())))?;
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    std::fs::write(&tmp, &buf).map_err(|e| Error::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Saves a full training checkpoint.
+///
+/// # Errors
+/// As [`write_tensors`].
+pub fn save(path: &Path, store: &ParamStore, adam: &AdamState, progress: &Progress, options: &TrainOptions) -> Result<()> {
+    let mut list: Vec<(String, &Tensor)> = store
+        .ids()
+        .map(|id| (format!("model/{}", store.name(id)), store.get(id)))
+        .collect();
+    for (name, m, v) in &adam.moments {
+        list.push((format!("adam.m/{name}"), m));
+        list.push((format!("adam.v/{name}"), v));
+    }
+    let meta: HashMap<String, String> = [
+        ("format".to_string(), "tcdepth-checkpoint-1".to_string()),
+        ("step".to_string(), progress.step.to_string()),
+        ("epoch".to_string(), progress.epoch.to_string()),
+        ("batch_in_epoch".to_string(), progress.batch_in_epoch.to_string()),
+        ("adam_step".to_string(), adam.step.to_string()),
+        (
+            "options".to_string(),
+            serde_json::to_string(options).map_err(|e| Error::Config(e.to_string()))?,
+        ),
+    ]
+    .into();
+    write_tensors(path, &list, meta)
+}
+
+/// A checkpoint read back.
+pub struct Loaded {
+    /// Where the run stood.
+    pub progress: Progress,
+    /// Adam's state.
+    pub adam: AdamState,
+    /// The options the run was started with.
+    pub options: TrainOptions,
+}
+
+/// Loads a checkpoint into `store` (every entry must be present with its shape) and returns the
+/// rest of the state. `store` is unchanged on error.
+///
+/// # Errors
+/// [`Error::Weights`] naming the file and the missing / unexpected / mis-shaped tensor.
+pub fn load(path: &Path, store: &mut ParamStore) -> Result<Loaded> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let werr = |m: String| Error::Weights(format!("{}: {m}", path.display()));
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| werr(e.to_string()))?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some("tcdepth-checkpoint-1") {
+        return Err(werr("not a tcdepth training checkpoint (metadata `format` missing)".into()));
+    }
+    let num = |k: &str| -> Result<u64> {
+        meta.get(k)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| werr(format!("metadata `{k}` missing or not a number")))
+    };
+    let progress = Progress {
+        step: num("step")?,
+        epoch: num("epoch")? as usize,
+        batch_in_epoch: num("batch_in_epoch")? as usize,
+    };
+    let options: TrainOptions = serde_json::from_str(meta.get("options").map(String::as_str).unwrap_or(""))
+        .map_err(|e| werr(format!("metadata `options`: {e}")))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| werr(e.to_string()))?;
+    let read = |name: &str| -> Result<Tensor> {
+        let v = st.tensor(name).map_err(|_| werr(format!("tensor `{name}` missing")))?;
+        if v.dtype() != Dtype::F32 {
+            return Err(werr(format!("tensor `{name}` is {:?}, expected F32", v.dtype())));
+        }
+        let data = v
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        Ok(Tensor::from_vec(v.shape(), data))
+    };
+    let mut values = Vec::with_capacity(store.len());
+    for id in store.ids() {
+        let name = store.name(id);
+        let t = read(&format!("model/{name}"))?;
+        if t.shape() != store.get(id).shape() {
+            return Err(werr(format!(
+                "tensor `model/{name}` has shape {:?}, the model expects {:?}",
+                t.shape(),
+                store.get(id).shape()
+            )));
+        }
+        values.push(t);
+    }
+    let mut model_names = 0;
+    let mut moments = Vec::new();
+    for name in st.names() {
+        if let Some(n) = name.strip_prefix("model/") {
+            if store.find(n).is_none() {
+                return Err(werr(format!("unexpected tensor `{name}` (not part of this model)")));
+            }
+            model_names += 1;
+        } else if let Some(n) = name.strip_prefix("adam.m/") {
+            moments.push((n.to_string(), read(name)?, read(&format!("adam.v/{n}"))?));
+        }
+    }
+    debug_assert_eq!(model_names, store.len());
+    // Deterministic order: the store's.
+    moments.sort_by_key(|(n, _, _)| store.find(n).map(|i| i.index()).unwrap_or(usize::MAX));
+    let ids: Vec<_> = store.ids().collect();
+    for (id, v) in ids.into_iter().zip(values) {
+        *store.get_mut(id) = v;
+    }
+    Ok(Loaded {
+        progress,
+        adam: AdamState {
+            step: num("adam_step")?,
+            moments,
+        },
+        options,
+    })
+}

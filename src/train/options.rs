@@ -1,0 +1,183 @@
+//! Training options: one struct, every field documented, reference defaults (spec §4.1), saved as
+//! JSON next to every checkpoint.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Which network is trained.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelKind {
+    /// TC-Depth: DRN-C-26 + reference decoder + spatial-temporal attention + depth decoder, with
+    /// the pose network and (when given) the Monodepth2 teacher for the motion mask.
+    TcDepth,
+    /// The Monodepth2 baseline (ResNet18 + Monodepth2 decoder + pose network), which is also the
+    /// teacher of TC-Depth (spec §4.4).
+    Monodepth2,
+}
+
+/// Every option of a training run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainOptions {
+    /// Network to train.
+    pub model: ModelKind,
+    /// KITTI-raw root (the layout `tcdepth synth` writes).
+    pub data: PathBuf,
+    /// Folder with `train_files.txt` / `val_files.txt` (default `<data>/splits/synth`).
+    pub split_dir: Option<PathBuf>,
+    /// Output folder: checkpoints, per-epoch weights, `options.json`, `log.csv`, `loss.png`.
+    pub out: PathBuf,
+    /// Input height (multiple of 32; the reference uses 192).
+    pub height: usize,
+    /// Input width (multiple of 32; the reference uses 640).
+    pub width: usize,
+    /// Triplets per batch (reference 6).
+    pub batch_size: usize,
+    /// Epochs (reference 30).
+    pub epochs: usize,
+    /// Stop after this many optimiser steps in total (for quick runs); `None` = all epochs.
+    pub max_steps: Option<u64>,
+    /// Adam learning rate (reference 1e-4).
+    pub learning_rate: f64,
+    /// Epochs at which the learning rate is multiplied by `lr_gamma` (reference [15, 20]).
+    pub lr_milestones: Vec<usize>,
+    /// Learning-rate factor at each milestone (reference 0.25).
+    pub lr_gamma: f64,
+    /// Channel multiplier of every network (1.0 = the published configuration).
+    pub width_multiplier: f64,
+    /// Seed of initial weights, data order, augmentation and auto-mask noise.
+    pub seed: u64,
+    /// Minimum depth of `disp_to_depth` (0.1).
+    pub min_depth: f64,
+    /// Maximum depth of `disp_to_depth` (100).
+    pub max_depth: f64,
+    /// Smoothness weight (1e-3).
+    pub disparity_smoothness: f32,
+    /// λ_geo (0.1).
+    pub geo_weight: f32,
+    /// First epoch with motion masking (0).
+    pub motion_masking_begin: usize,
+    /// Last epoch with motion masking, inclusive (19).
+    pub motion_masking_end: usize,
+    /// Teacher weights for TC-Depth: the output folder of a Monodepth2 run. At epoch e the teacher
+    /// is loaded from `<teacher>/weights_<min(e, last)>/model.safetensors` (the reference's
+    /// per-epoch reload, without its cumulative-path bug). `None`: no motion masking.
+    pub teacher: Option<PathBuf>,
+    /// Flip and colour-jitter augmentation (reference: on).
+    pub augment: bool,
+    /// Batches prepared ahead by the loader thread.
+    pub prefetch: usize,
+    /// Save the full checkpoint every this many steps (and at every epoch end).
+    pub checkpoint_every: u64,
+    /// Validate on `val_files.txt` (Eigen metrics when ground truth exists) at every epoch end.
+    pub validate: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        TrainOptions {
+            model: ModelKind::TcDepth,
+            data: PathBuf::from("data/synth"),
+            split_dir: None,
+            out: PathBuf::from("runs/tcdepth"),
+            height: 192,
+            width: 640,
+            batch_size: 6,
+            epochs: 30,
+            max_steps: None,
+            learning_rate: 1e-4,
+            lr_milestones: vec![15, 20],
+            lr_gamma: 0.25,
+            width_multiplier: 1.0,
+            seed: 0,
+            min_depth: 0.1,
+            max_depth: 100.0,
+            disparity_smoothness: 1e-3,
+            geo_weight: 0.1,
+            motion_masking_begin: 0,
+            motion_masking_end: 19,
+            teacher: None,
+            augment: true,
+            prefetch: 2,
+            checkpoint_every: 500,
+            validate: true,
+            progress: true,
+        }
+    }
+}
+
+impl TrainOptions {
+    /// The folder with the split files.
+    pub fn split_dir(&self) -> PathBuf {
+        self.split_dir
+            .clone()
+            .unwrap_or_else(|| self.data.join("splits").join("synth"))
+    }
+
+    /// Checks the options before any work is done.
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the first bad value.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Config(m));
+        if self.height % 32 != 0 || self.width % 32 != 0 || self.height == 0 || self.width == 0 {
+            return bad(format!(
+                "--height {} / --width {}: both must be positive multiples of 32 (e.g. 192×640, 96×320)",
+                self.height, self.width
+            ));
+        }
+        if self.batch_size == 0 {
+            return bad("--batch-size must be at least 1".into());
+        }
+        if self.epochs == 0 {
+            return bad("--epochs must be at least 1".into());
+        }
+        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
+            return bad(format!("--learning-rate {} must be positive", self.learning_rate));
+        }
+        if !(self.width_multiplier > 0.0 && self.width_multiplier <= 1.0) {
+            return bad(format!("--width-multiplier {} must be in (0, 1]", self.width_multiplier));
+        }
+        if !(self.min_depth > 0.0 && self.max_depth > self.min_depth) {
+            return bad(format!("depth range {}..{} is empty", self.min_depth, self.max_depth));
+        }
+        if self.checkpoint_every == 0 {
+            return bad("--checkpoint-every must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    /// The learning rate of `epoch` (MultiStepLR).
+    pub fn lr_at(&self, epoch: usize) -> f64 {
+        let k = self.lr_milestones.iter().filter(|&&m| epoch >= m).count();
+        self.learning_rate * self.lr_gamma.powi(k as i32)
+    }
+
+    /// Whether epoch `e` uses the motion mask (needs a teacher).
+    pub fn motion_masking(&self, epoch: usize) -> bool {
+        self.teacher.is_some() && (self.motion_masking_begin..=self.motion_masking_end).contains(&epoch)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedule_and_validation() {
+        let o = TrainOptions::default();
+        assert_eq!(o.lr_at(0), 1e-4);
+        assert!((o.lr_at(15) - 2.5e-5).abs() < 1e-18);
+        assert!((o.lr_at(29) - 6.25e-6).abs() < 1e-18);
+        assert!(o.validate().is_ok());
+        let e = TrainOptions { height: 100, ..o.clone() }.validate().unwrap_err().to_string();
+        assert!(e.contains("100"), "{e}");
+        let json = serde_json::to_string(&o).unwrap();
+        assert_eq!(serde_json::from_str::<TrainOptions>(&json).unwrap(), o);
+    }
+}

@@ -1,0 +1,473 @@
+//! The training loop: data → networks → objective → backward → Adam, with checkpoints, resume,
+//! logging, validation and a guard against non-finite values.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, sync_channel};
+use std::time::Instant;
+
+use crate::autograd::{Tape, Var};
+use crate::data::pipeline::{Batch, LoaderOptions, batches_per_epoch, epoch_order, make_batch};
+use crate::data::{Dataset, KittiRaw};
+use crate::error::{Error, Result};
+use crate::geometry::transformation_from_parameters;
+use crate::loss::{LossInputs, LossOptions, SourcePose, TieNoise, full_loss};
+use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen};
+use crate::model::{ModelConfig, PoseNet, TcDepth, Teacher};
+use crate::nn::layers::Ctx;
+use crate::nn::optim::adam::{Adam, AdamConfig};
+use crate::nn::{BnMode, ParamStore, weights};
+use crate::tensor::{Rng, Tensor};
+
+use super::baseline::monodepth2_loss;
+use super::checkpoint::{self, Progress};
+use super::log::{LossLog, plot_losses};
+use super::options::{ModelKind, TrainOptions};
+
+/// The networks of a run and the store holding their tensors.
+pub struct Networks {
+    /// Every parameter and buffer.
+    pub store: ParamStore,
+    /// The TC-Depth depth network (TC-Depth runs).
+    pub tcdepth: Option<TcDepth>,
+    /// The Monodepth2 depth network: the student of a baseline run, or the frozen teacher of a
+    /// TC-Depth run with `--teacher`.
+    pub monodepth2: Option<Teacher>,
+    /// The pose network.
+    pub pose: PoseNet,
+}
+
+impl Networks {
+    /// Builds the networks `opts` asks for, with seeded initial weights.
+    pub fn build(opts: &TrainOptions) -> Networks {
+        let cfg = ModelConfig {
+            width: opts.width_multiplier,
+            seed: opts.seed,
+        };
+        let mut store = ParamStore::new();
+        let (tcdepth, monodepth2) = match opts.model {
+            ModelKind::TcDepth => {
+                let tc = TcDepth::new(&mut store, &cfg);
+                let teacher = opts.teacher.as_ref().map(|_| Teacher::new(&mut store, &cfg));
+                (Some(tc), teacher)
+            }
+            ModelKind::Monodepth2 => {
+                let first = store.len();
+                let md2 = Teacher::new(&mut store, &cfg);
+                // The baseline trains what TC-Depth later freezes.
+                let ids: Vec<_> = store.ids().skip(first).collect();
+                for id in ids {
+                    if store.kind(id) == crate::nn::Kind::Param {
+                        store.set_trainable(id, true);
+                    }
+                }
+                (None, Some(md2))
+            }
+        };
+        let pose = PoseNet::new(&mut store, &cfg);
+        Networks {
+            store,
+            tcdepth,
+            monodepth2,
+            pose,
+        }
+    }
+
+    /// The components (name prefixes before `/`) in store order.
+    pub fn components(&self) -> Vec<String> {
+        let mut out: Vec<String> = Vec::new();
+        for id in self.store.ids() {
+            let c = self.store.name(id).split('/').next().unwrap_or("").to_string();
+            if !out.contains(&c) {
+                out.push(c);
+            }
+        }
+        out
+    }
+}
+
+/// View `v` of a `[B, 3, C, h, w]` stack as `[B, C, h, w]`.
+pub fn view(t: &Tensor, v: usize) -> Tensor {
+    let s = t.shape();
+    t.slice(1, v, v + 1).into_reshape(&[s[0], s[2], s[3], s[4]])
+}
+
+/// T_{0→f} and T_{f→0} for f = −1 (index 0) and f = +1 (index 1) from the pose network (§2.10).
+fn poses<'t>(net: &PoseNet, tape: &'t Tape, c: &Ctx<'t, '_>, aug: &Tensor) -> [SourcePose<'t>; 2] {
+    let frames: Vec<Tensor> = (0..3).map(|v| view(aug, v)).collect();
+    let pairs = [(&frames[1], &frames[0], true), (&frames[0], &frames[2], false)];
+    pairs.map(|(a, b, inverted)| {
+        let pair = tape.constant(Tensor::concat(&[a, b], 1));
+        let out = net.forward(c, pair);
+        let bsz = a.shape()[0];
+        let aa = out.axisangle.slice(1, 0, 1).reshape(&[bsz, 1, 3]);
+        let tr = out.translation.slice(1, 0, 1).reshape(&[bsz, 1, 3]);
+        SourcePose {
+            target_to_source: transformation_from_parameters(aa, tr, inverted),
+            source_to_target: transformation_from_parameters(aa, tr, !inverted),
+        }
+    })
+}
+
+/// One optimiser step's scalar terms (name, value), `loss` last.
+pub type Terms = Vec<(String, f32)>;
+
+/// Runs the networks and the objective on one batch and returns the loss and its terms. The
+/// caller differentiates `loss`.
+///
+/// # Errors
+/// [`Error::Numeric`] naming the first non-finite term; [`Error::Config`] for bad input sizes.
+#[allow(clippy::too_many_arguments)]
+pub fn forward_loss<'t>(
+    nets: &Networks,
+    tape: &'t Tape,
+    ctx: &Ctx<'t, '_>,
+    teacher_ctx: Option<&Ctx<'t, '_>>,
+    batch: &Batch,
+    opts: &TrainOptions,
+    motion: bool,
+    rng: &mut Rng,
+) -> Result<(Var<'t>, Terms)> {
+    let color0: Vec<Tensor> = (0..3).map(|v| view(&batch.color[0], v)).collect();
+    let pyramid: Vec<Tensor> = (0..4).map(|s| view(&batch.color[s], 0)).collect();
+    let pose = poses(&nets.pose, tape, ctx, &batch.color_aug[0]);
+    match opts.model {
+        ModelKind::TcDepth => {
+            let tc = nets.tcdepth.as_ref().expect("TC-Depth run has the TC-Depth network");
+            let out = tc.forward(ctx, tape.constant(batch.color_aug[0].clone()))?;
+            let teacher_disp = match (motion, nets.monodepth2.as_ref(), teacher_ctx) {
+                (true, Some(t), Some(tc_ctx)) => {
+                    let img = tape.constant(view(&batch.color_aug[0], 0));
+                    Some(t.forward(tc_ctx, img)?[0].to_tensor())
+                }
+                _ => None,
+            };
+            let b = color0[0].shape()[0];
+            let rs = out.ref_disp.shape();
+            let ref5 = out.ref_disp.reshape(&[b, 3, 1, rs[2], rs[3]]);
+            let ref_disp = [0, 1, 2].map(|v| ref5.slice(1, v, v + 1).reshape(&[b, 1, rs[2], rs[3]]));
+            let inputs = LossInputs {
+                color: [&color0[0], &color0[1], &color0[2]],
+                target_pyramid: [&pyramid[0], &pyramid[1], &pyramid[2], &pyramid[3]],
+                k: &batch.k[0],
+                inv_k: &batch.inv_k[0],
+                disp: out.depth.disp,
+                teacher_disp: teacher_disp.as_ref(),
+                ref_disp,
+                poses: pose,
+            };
+            let lopts = LossOptions {
+                min_depth: opts.min_depth,
+                max_depth: opts.max_depth,
+                smoothness_weight: opts.disparity_smoothness,
+                geo_weight: opts.geo_weight,
+                motion_masking: teacher_disp.is_some(),
+                ..LossOptions::default()
+            };
+            let lo = full_loss(&inputs, &lopts, TieNoise::Seeded(rng));
+            lo.check_finite()?;
+            Ok((lo.total, lo.terms()))
+        }
+        ModelKind::Monodepth2 => {
+            let net = nets.monodepth2.as_ref().expect("baseline run has the Monodepth2 network");
+            let disp = net.forward(ctx, tape.constant(view(&batch.color_aug[0], 0)))?;
+            let lo = monodepth2_loss(
+                [&color0[0], &color0[1], &color0[2]],
+                [&pyramid[0], &pyramid[1], &pyramid[2], &pyramid[3]],
+                disp,
+                [pose[0].target_to_source, pose[1].target_to_source],
+                &batch.k[0],
+                &batch.inv_k[0],
+                opts.min_depth,
+                opts.max_depth,
+                opts.disparity_smoothness,
+                TieNoise::Seeded(rng),
+            );
+            let terms = lo.terms();
+            if let Some((name, v)) = terms.iter().find(|(_, v)| !v.is_finite()) {
+                return Err(Error::Numeric(format!("loss term `{name}` is {v}")));
+            }
+            Ok((lo.total, terms))
+        }
+    }
+}
+
+/// The scale-0 disparity of the centre frame for each sample of `batch`, without recording
+/// (BatchNorm in eval mode): `[B, 1, H, W]` sigmoid disparities.
+///
+/// # Errors
+/// As the networks' forward.
+pub fn predict_disp(nets: &Networks, batch: &Batch) -> Result<Tensor> {
+    let tape = Tape::no_grad();
+    let ctx = Ctx::new(&tape, &nets.store, BnMode::Eval);
+    if let Some(tc) = nets.tcdepth.as_ref() {
+        let out = tc.forward(&ctx, tape.constant(batch.color[0].clone()))?;
+        Ok(out.depth.disp[0][0].to_tensor())
+    } else {
+        let net = nets.monodepth2.as_ref().expect("a depth network");
+        let d = net.forward(&ctx, tape.constant(view(&batch.color[0], 0)))?;
+        Ok(d[0].to_tensor())
+    }
+}
+
+/// Batches of one epoch from `first` on, decoded by a background thread ahead of the trainer.
+struct BatchStream {
+    rx: Receiver<(usize, Result<Batch>)>,
+}
+
+impl BatchStream {
+    fn start(ds: Arc<dyn Dataset>, opts: LoaderOptions, epoch: u64, first: usize) -> BatchStream {
+        let (tx, rx) = sync_channel(opts.prefetch.max(1));
+        std::thread::spawn(move || {
+            let order = epoch_order(ds.len(), &opts, epoch);
+            for b in first..batches_per_epoch(ds.len(), &opts) {
+                let r = make_batch(ds.as_ref(), &order, b, &opts, epoch);
+                let stop = r.is_err();
+                if tx.send((b, r)).is_err() || stop {
+                    return;
+                }
+            }
+        });
+        BatchStream { rx }
+    }
+}
+
+impl Iterator for BatchStream {
+    type Item = (usize, Result<Batch>);
+    fn next(&mut self) -> Option<Self::Item> {
+        self.rx.recv().ok()
+    }
+}
+
+/// What a finished (or stopped) run reports.
+#[derive(Debug)]
+pub struct TrainSummary {
+    /// Steps done in total.
+    pub steps: u64,
+    /// The last full checkpoint.
+    pub checkpoint: PathBuf,
+    /// Validation reports, one per finished epoch (when ground truth exists).
+    pub validation: Vec<(usize, EigenReport)>,
+    /// First and last logged total loss.
+    pub first_loss: Option<f32>,
+    /// Last logged total loss.
+    pub last_loss: Option<f32>,
+}
+
+/// Path of the full checkpoint of a run.
+pub fn checkpoint_path(out: &Path) -> PathBuf {
+    out.join("checkpoint.safetensors")
+}
+
+/// Loads teacher weights for epoch `epoch` from a baseline run folder (the last available
+/// epoch at or below `epoch`).
+fn load_teacher(store: &mut ParamStore, dir: &Path, epoch: usize) -> Result<()> {
+    let mut e = epoch as i64;
+    while e >= 0 {
+        let d = dir.join(format!("weights_{e}"));
+        if d.join("teacher_encoder.safetensors").exists() {
+            weights::load_component(store, "teacher_encoder/", d.join("teacher_encoder.safetensors"))?;
+            return weights::load_component(store, "teacher_depth/", d.join("teacher_depth.safetensors"));
+        }
+        e -= 1;
+    }
+    Err(Error::Data(format!(
+        "teacher folder {}: no weights_<e>/teacher_encoder.safetensors for epoch ≤ {epoch} (train the baseline with `tcdepth train --model monodepth2` first)",
+        dir.display()
+    )))
+}
+
+/// Trains from scratch, or resumes from `<out>/checkpoint.safetensors` when `resume` is set.
+///
+/// # Errors
+/// Data, configuration, numeric (naming the term or parameter) and I/O errors. A failed step
+/// never writes a checkpoint; the last good one stays.
+pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
+    opts.validate()?;
+    let mut nets = Networks::build(opts);
+    let ckpt = checkpoint_path(&opts.out);
+    let acfg = AdamConfig {
+        lr: opts.learning_rate,
+        ..AdamConfig::default()
+    };
+    let (mut adam, mut progress) = if resume {
+        let loaded = checkpoint::load(&ckpt, &mut nets.store)?;
+        if loaded.options.model != opts.model || loaded.options.width_multiplier != opts.width_multiplier {
+            return Err(Error::Config(format!(
+                "{}: checkpoint was made for model {:?} at width {}, not {:?} at {}",
+                ckpt.display(),
+                loaded.options.model,
+                loaded.options.width_multiplier,
+                opts.model,
+                opts.width_multiplier
+            )));
+        }
+        (Adam::from_state(acfg, &loaded.adam, &nets.store)?, loaded.progress)
+    } else {
+        (
+            Adam::new(acfg),
+            Progress {
+                step: 0,
+                epoch: 0,
+                batch_in_epoch: 0,
+            },
+        )
+    };
+    std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
+    let opts_path = opts.out.join("options.json");
+    std::fs::write(&opts_path, serde_json::to_string_pretty(opts).map_err(|e| Error::Config(e.to_string()))?)
+        .map_err(|e| Error::io(&opts_path, e))?;
+
+    let split = opts.split_dir();
+    let train_ds: Arc<dyn Dataset> = Arc::new(KittiRaw::open(&opts.data, &split.join("train_files.txt"))?);
+    if train_ds.is_empty() {
+        return Err(Error::Data(format!("{}: the training split is empty", split.display())));
+    }
+    let val_split = split.join("val_files.txt");
+    let val_ds: Option<Arc<dyn Dataset>> = if opts.validate && val_split.exists() {
+        Some(Arc::new(KittiRaw::open(&opts.data, &val_split)?))
+    } else {
+        None
+    };
+    let lopts = LoaderOptions {
+        height: opts.height,
+        width: opts.width,
+        batch_size: opts.batch_size,
+        augment: opts.augment,
+        seed: opts.seed,
+        prefetch: opts.prefetch,
+        ..LoaderOptions::train(opts.seed)
+    };
+    let per_epoch = batches_per_epoch(train_ds.len(), &lopts);
+    if per_epoch == 0 {
+        return Err(Error::Data(format!(
+            "{} training samples are fewer than one batch of {}",
+            train_ds.len(),
+            opts.batch_size
+        )));
+    }
+    let total_steps = opts.max_steps.unwrap_or(u64::MAX).min((opts.epochs * per_epoch) as u64);
+    let mut log = LossLog::open(&opts.out.join("log.csv"), resume)?;
+    let bar = super::log::progress_bar(opts.progress, total_steps, progress.step);
+    let mut validation = Vec::new();
+    let mut first_loss = None;
+    let mut last_loss = None;
+    let started = Instant::now();
+    let start_step = progress.step;
+
+    'epochs: while progress.epoch < opts.epochs && progress.step < total_steps {
+        let epoch = progress.epoch;
+        adam.set_lr(opts.lr_at(epoch));
+        let motion = opts.motion_masking(epoch);
+        if let (Some(dir), true) = (opts.teacher.as_ref(), nets.monodepth2.is_some() && opts.model == ModelKind::TcDepth) {
+            load_teacher(&mut nets.store, dir, epoch)?;
+        }
+        let stream = BatchStream::start(train_ds.clone(), lopts.clone(), epoch as u64, progress.batch_in_epoch);
+        for (b, batch) in stream {
+            let batch = batch?;
+            let mut rng = Rng::new(opts.seed ^ 0x7ead_5eed).fork(progress.step);
+            let tape = Tape::new();
+            let ctx = Ctx::new(&tape, &nets.store, BnMode::Train);
+            // The frozen teacher's BatchNorms run on batch statistics (§2.3 [QUIRK]); its running
+            // statistics are never used and are reloaded every epoch, so their updates are dropped.
+            let tctx = Ctx::new(&tape, &nets.store, BnMode::Train);
+            let (loss, terms) = forward_loss(&nets, &tape, &ctx, Some(&tctx), &batch, opts, motion, &mut rng)
+                .map_err(|e| step_error(e, progress.step, &ckpt))?;
+            let grads = tape.backward(loss);
+            let updates = ctx.into_updates();
+            drop(tctx);
+            adam.step(&mut nets.store, &grads).map_err(|e| step_error(e, progress.step, &ckpt))?;
+            updates.apply(&mut nets.store);
+            progress.step += 1;
+            progress.batch_in_epoch = b + 1;
+            let total = terms.last().map(|t| t.1).unwrap_or(f32::NAN);
+            first_loss.get_or_insert(total);
+            last_loss = Some(total);
+            let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+            let rate = (progress.step - start_step) as f64 * opts.batch_size as f64 / elapsed;
+            log.append(progress.step, epoch, adam.lr(), rate, &terms)?;
+            bar.set_position(progress.step);
+            bar.set_message(format!("epoch {epoch} loss {total:.4} {rate:.2} ex/s"));
+            if progress.step % opts.checkpoint_every == 0 {
+                checkpoint::save(&ckpt, &nets.store, &adam.state(&nets.store), &progress, opts)?;
+            }
+            if progress.step >= total_steps {
+                break 'epochs;
+            }
+        }
+        // Epoch finished.
+        save_epoch_weights(&nets, &opts.out, epoch)?;
+        progress.epoch += 1;
+        progress.batch_in_epoch = 0;
+        checkpoint::save(&ckpt, &nets.store, &adam.state(&nets.store), &progress, opts)?;
+        if let Some(v) = val_ds.as_ref() {
+            if let Some(r) = validate(&nets, v.clone(), opts)? {
+                bar.println(format!("epoch {epoch} validation: abs_rel {:.4}", r.mean.abs_rel));
+                validation.push((epoch, r));
+            }
+        }
+    }
+    checkpoint::save(&ckpt, &nets.store, &adam.state(&nets.store), &progress, opts)?;
+    bar.finish_and_clear();
+    log.flush()?;
+    plot_losses(&opts.out.join("log.csv"), &opts.out.join("loss.png"))?;
+    Ok(TrainSummary {
+        steps: progress.step,
+        checkpoint: ckpt,
+        validation,
+        first_loss,
+        last_loss,
+    })
+}
+
+fn step_error(e: Error, step: u64, ckpt: &Path) -> Error {
+    match e {
+        Error::Numeric(m) | Error::MissingGradient(m) => Error::Numeric(format!(
+            "step {}: {m}; training stopped, the last good checkpoint {} is kept",
+            step + 1,
+            ckpt.display()
+        )),
+        e => e,
+    }
+}
+
+/// Writes `<out>/weights_<epoch>/<component>.safetensors` for every component.
+///
+/// # Errors
+/// I/O errors naming the file.
+pub fn save_epoch_weights(nets: &Networks, out: &Path, epoch: usize) -> Result<()> {
+    let dir = out.join(format!("weights_{epoch}"));
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    for c in nets.components() {
+        weights::save_component(&nets.store, &format!("{c}/"), dir.join(format!("{c}.safetensors")))?;
+    }
+    Ok(())
+}
+
+/// Eigen metrics of the current weights on a validation set, when its samples have ground truth.
+///
+/// # Errors
+/// Data and metric errors.
+pub fn validate(nets: &Networks, ds: Arc<dyn Dataset>, opts: &TrainOptions) -> Result<Option<EigenReport>> {
+    let lopts = LoaderOptions {
+        height: opts.height,
+        width: opts.width,
+        ..LoaderOptions::eval()
+    };
+    let order: Vec<usize> = (0..ds.len()).collect();
+    let mut gts = Vec::new();
+    let mut preds = Vec::new();
+    for b in 0..batches_per_epoch(ds.len(), &lopts) {
+        let batch = make_batch(ds.as_ref(), &order, b, &lopts, 0)?;
+        let Some(Some(gt)) = batch.depth_gt.first().cloned() else { return Ok(None) };
+        let disp = predict_disp(nets, &batch)?;
+        let s = disp.shape().to_vec();
+        let scaled = crate::metrics::disp_to_depth(&disp.reshape(&[s[2], s[3]]), opts.min_depth, opts.max_depth).0;
+        gts.push(gt);
+        preds.push(scaled);
+    }
+    if gts.is_empty() {
+        return Ok(None);
+    }
+    evaluate_eigen(&gts, &preds, &EigenOptions::default()).map(Some)
+}
