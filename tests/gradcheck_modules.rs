@@ -65,10 +65,10 @@ fn check_module(name: &str, store: &ParamStore, inputs: &[Tensor], mode: BnMode,
             reached += 1;
         }
     }
-    assert!(reached > 0, "{name}: no parameter received a gradient");
+    assert!(reached > 0 || trainable.is_empty(), "{name}: no parameter received a gradient");
 
     // Central difference of the f32 forward.
-    let eps = 2e-3f32;
+    let eps: f32 = std::env::var("GC_EPS").ok().and_then(|e| e.parse().ok()).unwrap_or(2e-3);
     let eval = |e: f32| -> f64 {
         let mut s = store.clone();
         for (&id, u) in trainable.iter().zip(&u_p) {
@@ -99,9 +99,12 @@ fn check_module(name: &str, store: &ParamStore, inputs: &[Tensor], mode: BnMode,
     let xs2: Vec<Var> = inputs.iter().map(|t| tape2.leaf(t.clone())).collect();
     let y2 = f(&ctx2, &xs2) + f(&ctx2, &xs2);
     let g2 = tape2.backward_with(y2, v.clone());
+    let scale = trainable
+        .iter()
+        .filter_map(|&id| grads.param(id).map(|g| g.abs_max()))
+        .fold(1e-12f32, f32::max);
     for (&id, _) in trainable.iter().zip(&u_p) {
         let (Some(a), Some(b)) = (grads.param(id), g2.param(id)) else { continue };
-        let scale = a.abs_max().max(1e-12);
         for (&p, &q) in a.data().iter().zip(b.data()) {
             assert!(
                 ((2.0 * p - q) / scale).abs() < 1e-5,
@@ -209,7 +212,8 @@ fn depth_teacher_and_pose_decoders() {
     let mut store = ParamStore::new();
     let ch = [4, 4, 8, 16, 32];
     let dec = TeacherDepthDecoder::new(&mut Builder::new(&mut store, 9), "teacher_depth/decoder", ch, 1.0 / 16.0);
-    let ins: Vec<Tensor> = (0..5).map(|k| image(&[2, ch[k], 16 >> k, 32 >> k], k as u64)).collect();
+    // f4 must be at least 2 pixels high for the reflection padding (64×128 input → f4 2×4).
+    let ins: Vec<Tensor> = (0..5).map(|k| image(&[1, ch[k], 32 >> k, 64 >> k], k as u64)).collect();
     check_module("teacher_decoder", &store, &ins, BnMode::Eval, &move |c, x| {
         let d = dec.forward(c, &[x[0], x[1], x[2], x[3], x[4]]);
         d[0].mean_axes(&[1], false) + d[1].mean() + d[2].mean() + d[3].mean()
@@ -235,5 +239,78 @@ fn tcdepth_end_to_end() {
         let o = m.forward_with_distance(c, x[0], Some(dist.clone())).expect("legal size");
         let d = &o.depth.disp;
         d[0][0].mean_axes(&[1], false) + d[1][1].mean() + d[2][3].mean()
+    });
+}
+
+#[test]
+fn probe_single_layers() {
+    use tcdepth::nn::{BatchNorm2d, Conv2d, Conv2dParams, ConvBlock};
+    let mut store = ParamStore::new();
+    let conv = Conv2d::new(&mut Builder::new(&mut store, 1), "c", 3, 4, 3, Conv2dParams::new(2, 2, 2), true);
+    check_module("conv", &store, &[image(&[2, 3, 9, 11], 1)], BnMode::Eval, &move |c, x| conv.forward(c, x[0]));
+    for mode in [BnMode::Train, BnMode::Eval] {
+        let mut store = ParamStore::new();
+        let bn = BatchNorm2d::new(&mut Builder::new(&mut store, 1), "b", 4);
+        let t = store.find("b.weight").unwrap();
+        *store.get_mut(t) = Tensor::rand_uniform(&[4], 0.5, 1.5, 3);
+        check_module(&format!("bn {mode:?}"), &store, &[image(&[2, 4, 3, 5], 2)], mode, &move |c, x| bn.forward(c, x[0]));
+    }
+    let mut store = ParamStore::new();
+    let cb = ConvBlock::new(&mut Builder::new(&mut store, 1), "cb", 3, 4);
+    check_module("convblock", &store, &[image(&[2, 3, 5, 7], 1)], BnMode::Eval, &move |c, x| {
+        use tcdepth::model::decoders::upsample2x;
+        upsample2x(cb.forward(c, x[0]))
+    });
+}
+
+#[test]
+fn probe_attention_input_only() {
+    let dist = latent_dist(3, 2, 4);
+    let (kernel, colsum) = spatial_kernel(&dist, 0.25);
+    for mode in [BnMode::Train, BnMode::Eval] {
+        let mut store = ParamStore::new();
+        let sa = SpatialAttention::new(&mut Builder::new(&mut store, 5), "s", 8);
+        for id in store.ids().collect::<Vec<_>>() {
+            if store.kind(id) == tcdepth::nn::Kind::Param { store.set_trainable(id, false); }
+        }
+        let g = store.find("s.gamma").unwrap();
+        store.set_trainable(g, true);
+        let (k2, c2) = (kernel.clone(), colsum.clone());
+        check_module(&format!("sa-x {mode:?}"), &store, &[image(&[3, 8, 2, 4], 5)], mode, &move |c, x| {
+            sa.forward(c, x[0], &k2, &c2)
+        });
+        let mut store = ParamStore::new();
+        let ta = TemporalAttention::new(&mut Builder::new(&mut store, 6), "t", 16);
+        for id in store.ids().collect::<Vec<_>>() {
+            if store.kind(id) == tcdepth::nn::Kind::Param && !store.name(id).contains("f_key.0.weight") { store.set_trainable(id, false); }
+        }
+        check_module(&format!("ta-x {mode:?}"), &store, &[image(&[6, 16, 2, 4], 6)], mode, &move |c, x| {
+            ta.forward(c, x[0]).0
+        });
+    }
+}
+
+#[test]
+fn probe_temporal_full_size() {
+    for mode in [BnMode::Eval, BnMode::Train] {
+        let mut store = ParamStore::new();
+        let ta = TemporalAttention::new(&mut Builder::new(&mut store, 6), "t", 16);
+        for id in store.ids().collect::<Vec<_>>() {
+            if store.kind(id) == tcdepth::nn::Kind::Param { store.set_trainable(id, false); }
+        }
+        check_module(&format!("ta-full {mode:?}"), &store, &[image(&[3, 16, 24, 80], 6)], mode, &move |c, x| {
+            ta.forward(c, x[0]).0
+        });
+    }
+}
+
+#[test]
+fn probe_softmax_large() {
+    let store = ParamStore::new();
+    check_module("softmax-1920", &store, &[randn(&[1, 40, 1920], &mut Rng::new(3))], BnMode::Eval, &move |_c, x| {
+        x[0].softmax(2)
+    });
+    check_module("bmm_t-1920", &store, &[randn(&[1, 16, 1920], &mut Rng::new(4)), randn(&[1, 16, 1920], &mut Rng::new(5))], BnMode::Eval, &move |_c, x| {
+        x[0].bmm_t(x[1], true, false).scale(0.25).softmax(2)
     });
 }

@@ -79,6 +79,10 @@ pub fn pairwise_distance(ref_disp: &Tensor) -> Tensor {
 }
 
 /// The spatial kernel A = exp(−Dist / (2σ)) and its column sums Σ_i A[i, j] (M, 1, N).
+///
+/// The column sums are accumulated in f64: Z = V·A / colsum is nearly constant per channel (the
+/// kernel is broad), and the BatchNorm after it divides by Z's small spread, so a column-dependent
+/// f32 summation error (~√N·ε relative) would be amplified into a visible difference.
 pub fn spatial_kernel(dist: &Tensor, sigma: f32) -> (Tensor, Tensor) {
     let s = dist.shape();
     let (m, n) = (s[0], s[1]);
@@ -86,11 +90,14 @@ pub fn spatial_kernel(dist: &Tensor, sigma: f32) -> (Tensor, Tensor) {
     let a = dist.map(|d| (-d / two_sigma).exp());
     let mut colsum = Tensor::zeros(&[m, 1, n]);
     for b in 0..m {
-        let cs = &mut colsum.data_mut()[b * n..(b + 1) * n];
+        let mut acc = vec![0.0f64; n];
         for i in 0..n {
-            for (c, &v) in cs.iter_mut().zip(&a.data()[(b * n + i) * n..(b * n + i + 1) * n]) {
-                *c += v;
+            for (c, &v) in acc.iter_mut().zip(&a.data()[(b * n + i) * n..(b * n + i + 1) * n]) {
+                *c += v as f64;
             }
+        }
+        for (d, &v) in colsum.data_mut()[b * n..(b + 1) * n].iter_mut().zip(&acc) {
+            *d = v as f32;
         }
     }
     (a, colsum)
@@ -198,6 +205,8 @@ impl TemporalAttention {
         let mut outs = Vec::with_capacity(3);
         let mut maps = Vec::new();
         for i in 0..3 {
+            // f_query is f_key: one conv + BN, invoked separately on the query and on each key
+            // (in train mode each call normalises with its own statistics, §2.6 [QUIRK]).
             let q = self.f_key.forward(c, views[i]).reshape(&[b, self.dk, n]);
             let mut m: Option<Var<'t>> = None;
             for j in (0..3).filter(|&j| j != i) {

@@ -66,9 +66,16 @@ fn init(store: &mut ParamStore, case: &CaseFile) {
 
 /// Compares the named outputs.
 fn outputs(case: &CaseFile, outs: &[(&str, Tensor)]) -> Result<Vec<Check>> {
-    outs.iter()
+    let checks: Vec<Check> = outs
+        .iter()
         .map(|(n, t)| case.compare("outputs", n, t, OUT_TOL))
-        .collect()
+        .collect::<Result<_>>()?;
+    if std::env::var_os("TCDEPTH_PARITY_DEBUG").is_some() {
+        for c in &checks {
+            println!("  {}: rel {:.3e} (tol {:.1e})", c.tensor, c.rel_err, c.tol);
+        }
+    }
+    Ok(checks)
 }
 
 /// `L = Σ_t <w_t, t>` over the objective's outputs.
@@ -113,6 +120,13 @@ fn gradients(
         } else {
             return Err(Error::Data(format!("gradient `{name}`: no such parameter or input")));
         };
+        if std::env::var_os("TCDEPTH_PARITY_DEBUG").is_some() {
+            let e = &case.entry["grads"][&name];
+            let r = case.raw(e["tensor"].as_str().unwrap_or_default())?;
+            let stride = e["stride"].as_u64().unwrap_or(1) as usize;
+            let ours: Vec<f32> = (0..r.numel().min(6)).map(|j| g.data()[j * stride]).collect();
+            println!("  {name}: ours {ours:?}\n  {name}: ref  {:?}", &r.data()[..r.numel().min(6)]);
+        }
         checks.push(case.compare("grads", &name, &g, GRAD_TOL)?);
     }
     Ok(checks)
