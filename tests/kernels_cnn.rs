@@ -75,7 +75,13 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
     let gy = rand(g.n * g.o * g.oh * g.ow, 4);
     let want = conv::reference(&g, &to64(&xv), &to64(&wv), Some(&to64(&bv)));
     let (wdx, wdw) = conv_backward_reference(&g, &to64(&xv), &to64(&wv), &to64(&gy));
-    for algo in [Algo::Im2col, Algo::Shifted] {
+    for algo in [
+        Algo::Im2col,
+        Algo::Shifted,
+        Algo::Direct(Isa::Scalar),
+        Algo::Direct(Isa::Avx2),
+        Algo::Direct(Isa::Avx512),
+    ] {
         let ctx = format!("{algo:?} x {x:?} w {w:?} s{s} p{p} d{d}");
         let run = || {
             let y = conv::forward_with(algo, &g, &xv, &wv, Some(&bv));

@@ -26,21 +26,30 @@
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
+use super::conv_direct;
 use super::gemm::{Operand, gemm};
+use super::simd::{Isa, isa, supported};
 
 /// Convolution algorithm (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Algo {
     /// Copy patches, then GEMM.
     Im2col,
-    /// Implicit GEMM on shifted views of the padded input (stride 1 only).
+    /// Implicit GEMM through faer on shifted views of the padded input (stride 1 only).
     Shifted,
+    /// Register-blocked direct convolution ([`super::conv_direct`]) at the given instruction set
+    /// (backward-data for strides > 1 falls back to `Im2col`).
+    Direct(Isa),
 }
 
 impl Algo {
-    /// The algorithm used for `g` by [`forward`] and the backward kernels.
+    /// The algorithm used for `g` by [`forward`] and the backward kernels: the AVX-512 direct
+    /// kernels when the CPU has them (faer's GEMM runs at AVX2 width on stable Rust), otherwise
+    /// faer on shifted views (stride 1, ≥ 16 channels) or im2col.
     pub fn choose(g: &Geom) -> Algo {
-        if g.stride == (1, 1) && g.c >= 16 && !is_pointwise(g) {
+        if isa() == Isa::Avx512 {
+            Algo::Direct(Isa::Avx512)
+        } else if g.stride == (1, 1) && g.c >= 16 && !is_pointwise(g) {
             Algo::Shifted
         } else {
             Algo::Im2col
@@ -352,6 +361,7 @@ pub fn forward_with(algo: Algo, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[
     match algo.usable(g) {
         Algo::Im2col => forward_im2col(g, x, wt, bias),
         Algo::Shifted => forward_shifted(g, x, wt, bias),
+        Algo::Direct(i) => conv_direct::forward(supported(i), g, x, wt, bias),
     }
 }
 
@@ -564,6 +574,8 @@ pub fn backward_input_with(algo: Algo, g: &Geom, gy: &[f32], wt: &[f32], dx: &mu
     match algo.usable(g) {
         Algo::Im2col => backward_input_im2col(g, gy, wt, dx),
         Algo::Shifted => backward_input_shifted(g, gy, wt, dx),
+        Algo::Direct(_) if g.stride != (1, 1) => backward_input_im2col(g, gy, wt, dx),
+        Algo::Direct(i) => conv_direct::backward_input(supported(i), g, gy, wt, dx),
     }
 }
 
@@ -608,6 +620,7 @@ pub fn backward_weight_with(algo: Algo, g: &Geom, gy: &[f32], x: &[f32], dw: &mu
     match algo.usable(g) {
         Algo::Im2col => backward_weight_im2col(g, gy, x, dw),
         Algo::Shifted => backward_weight_shifted(g, gy, x, dw),
+        Algo::Direct(i) => conv_direct::backward_weight(supported(i), g, gy, x, dw),
     }
 }
 

@@ -3,6 +3,7 @@
 //! split over rayon in fixed-size chunks, so results never depend on the thread count.
 
 pub mod conv;
+pub mod conv_direct;
 pub mod elementwise;
 pub mod gemm;
 pub mod norm;

@@ -1,0 +1,565 @@
+//! Direct (implicit-GEMM) convolution with register-blocked micro-kernels: an AVX-512 one chosen
+//! at run time and a portable scalar one with the same blocking (the oracle for the SIMD one).
+//!
+//! # Layout
+//! The input image is zero-padded and, for strides > 1, split into `sh·sw` *phase* planes
+//! (`Xph[a][b][i][j] = Xp[i·sh + a][j·sw + b]`), each `Hq×Wq`. On the output grid
+//! `q = oy·Wq + ox` (width `Wq ≥ OW`; columns `ox ≥ OW` are garbage and dropped), tap `(ky, kx)`
+//! of channel `c` reads `buf[c·cs + off(ky,kx) + q]` — one constant offset per tap. So
+//! `Y[o, q] = Σ_{c,t} W[o,c,t] · buf[c·cs + off_t + q]` is a GEMM whose B operand is never copied.
+//!
+//! * Forward: tiles of `MR = 4` output channels × `NR·16 = 96` grid positions held in 24 zmm
+//!   accumulators; the reduction runs over input-channel blocks of [`KC`] channels × all taps.
+//! * Backward-data (stride 1): the same kernel on the zero-extended cotangent grid with
+//!   transposed weights and mirrored offsets (a "full" correlation).
+//! * Backward-weight: `dW[o,c,t] = Σ_q G[o,q] · buf[c·cs + off_t + q]`, a tile of 4 output
+//!   channels × 6 (channel, tap) pairs accumulated over chunks of `q` and reduced horizontally.
+//!
+//! Every output element is reduced by one task in a fixed order, so results do not depend on the
+//! thread count. Buffers are zero-initialised and sized so that every (garbage-lane) read stays
+//! in bounds; no masks are needed.
+
+use rayon::prelude::*;
+
+use super::conv::Geom;
+use super::simd::Isa;
+
+/// Output channels per micro-tile.
+const MR: usize = 4;
+/// 16-float vectors per micro-tile row.
+const NR: usize = 6;
+/// Grid positions per micro-tile.
+const QT: usize = NR * 16;
+/// Input channels per reduction block (keeps a tile's input rows in L1).
+const KC: usize = 32;
+/// Micro-tiles of output channels per task.
+const OM: usize = 16;
+/// Grid tiles per task.
+const QM: usize = 4;
+/// (channel, tap) pairs per backward-weight micro-tile.
+const NJ: usize = 6;
+/// Grid positions per backward-weight chunk.
+const QC: usize = 1024;
+
+fn round_up(a: usize, b: usize) -> usize {
+    a.div_ceil(b) * b
+}
+
+/// A raw pointer that may be shared between rayon tasks writing disjoint regions.
+#[derive(Clone, Copy)]
+struct SyncPtr(*mut f32);
+// SAFETY: only used for writes to disjoint regions (each task owns its tiles).
+unsafe impl Send for SyncPtr {}
+unsafe impl Sync for SyncPtr {}
+
+/// The phased, padded input layout.
+struct Layout {
+    hq: usize,
+    wq: usize,
+    /// Channel stride (all phase planes of one channel).
+    cs: usize,
+    /// Tap offsets within a channel, `ky`-major.
+    offs: Vec<usize>,
+    /// Grid length `OH·Wq`, and rounded up to a whole number of tiles.
+    q: usize,
+    qpad: usize,
+    /// Buffer length (with tail slack for garbage-lane reads).
+    len: usize,
+}
+
+impl Layout {
+    fn new(g: &Geom, c: usize) -> Layout {
+        let (sh, sw) = g.stride;
+        let (hp, wp) = (g.h + 2 * g.pad.0, g.w + 2 * g.pad.1);
+        let (hq, wq) = (hp.div_ceil(sh), wp.div_ceil(sw));
+        let plane = hq * wq;
+        let mut offs = Vec::with_capacity(g.kh * g.kw);
+        for ky in 0..g.kh {
+            for kx in 0..g.kw {
+                let (ry, rx) = (ky * g.dil.0, kx * g.dil.1);
+                let phase = (ry % sh) * sw + rx % sw;
+                offs.push(phase * plane + (ry / sh) * wq + rx / sw);
+            }
+        }
+        let q = g.oh * wq;
+        let qpad = round_up(q, QT * QM);
+        let cs = sh * sw * plane;
+        let maxoff = *offs.iter().max().unwrap();
+        Layout {
+            hq,
+            wq,
+            cs,
+            q,
+            qpad,
+            len: c * cs + maxoff + qpad + 16,
+            offs,
+        }
+    }
+
+    /// Writes image `x` (`[c, h, w]`) into `buf` (zeroed: padding stays zero).
+    fn fill(&self, g: &Geom, x: &[f32], buf: &mut [f32]) {
+        let (sh, sw) = g.stride;
+        let plane = self.hq * self.wq;
+        let f = |(c, dst): (usize, &mut [f32])| {
+            for y in 0..g.h {
+                let py = y + g.pad.0;
+                let row = &x[(c * g.h + y) * g.w..][..g.w];
+                let base = (py % sh) * sw * plane + (py / sh) * self.wq;
+                if sw == 1 {
+                    dst[base + g.pad.1..][..g.w].copy_from_slice(row);
+                } else {
+                    for (xi, &v) in row.iter().enumerate() {
+                        let px = xi + g.pad.1;
+                        dst[base + (px % sw) * plane + px / sw] = v;
+                    }
+                }
+            }
+        };
+        let chans = &mut buf[..g.c * self.cs];
+        if chans.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+            chans.par_chunks_mut(self.cs).enumerate().for_each(f);
+        } else {
+            chans.chunks_mut(self.cs).enumerate().for_each(f);
+        }
+    }
+}
+
+/// Packs weights `w[o][c][t]` (o < `no`, c < `nc`, t < `nt`; element at
+/// `w[o·so + c·sc + t·st]`) as `[o-tile][c][t][MR]`, zero rows for `o ≥ no`.
+fn pack_a(w: &[f32], no: usize, nc: usize, nt: usize, so: usize, sc: usize, st: usize) -> Vec<f32> {
+    let tiles = no.div_ceil(MR);
+    let mut a = vec![0.0f32; tiles * nc * nt * MR];
+    for ot in 0..tiles {
+        for c in 0..nc {
+            for t in 0..nt {
+                for i in 0..MR {
+                    let o = ot * MR + i;
+                    if o < no {
+                        a[((ot * nc + c) * nt + t) * MR + i] = w[o * so + c * sc + t * st];
+                    }
+                }
+            }
+        }
+    }
+    a
+}
+
+// ------------------------------------------------------------------------------- micro-kernels
+
+/// Forward micro-kernel arguments: `y[i·ldy + q] (+)= Σ_{c<kc, t} a[(c·T + t)·MR + i] ·
+/// b[c·cs + offs[t] + q]` for `i < MR`, `q < QT`.
+struct Tile<'a> {
+    a: *const f32,
+    b: *const f32,
+    cs: usize,
+    kc: usize,
+    offs: &'a [usize],
+    y: *mut f32,
+    ldy: usize,
+    accumulate: bool,
+}
+
+/// # Safety
+/// Every address described by `t` must be valid (reads of `a`, `b`; reads/writes of `y`).
+unsafe fn tile_scalar(t: &Tile) {
+    let nt = t.offs.len();
+    let mut acc = [[0.0f32; QT]; MR];
+    unsafe {
+        if t.accumulate {
+            for (i, r) in acc.iter_mut().enumerate() {
+                for (q, v) in r.iter_mut().enumerate() {
+                    *v = *t.y.add(i * t.ldy + q);
+                }
+            }
+        }
+        for c in 0..t.kc {
+            for (k, &off) in t.offs.iter().enumerate() {
+                let bp = t.b.add(c * t.cs + off);
+                let ap = t.a.add((c * nt + k) * MR);
+                for (i, r) in acc.iter_mut().enumerate() {
+                    let w = *ap.add(i);
+                    for (q, v) in r.iter_mut().enumerate() {
+                        *v += w * *bp.add(q);
+                    }
+                }
+            }
+        }
+        for (i, r) in acc.iter().enumerate() {
+            for (q, v) in r.iter().enumerate() {
+                *t.y.add(i * t.ldy + q) = *v;
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+/// # Safety
+/// As [`tile_scalar`], and the CPU must support AVX-512F.
+unsafe fn tile_avx512(t: &Tile) {
+    use std::arch::x86_64::*;
+    let nt = t.offs.len();
+    let mut acc = [[_mm512_setzero_ps(); NR]; MR];
+    unsafe {
+        if t.accumulate {
+            for (i, r) in acc.iter_mut().enumerate() {
+                for (j, v) in r.iter_mut().enumerate() {
+                    *v = _mm512_loadu_ps(t.y.add(i * t.ldy + 16 * j));
+                }
+            }
+        }
+        for c in 0..t.kc {
+            let bc = t.b.add(c * t.cs);
+            let ac = t.a.add(c * nt * MR);
+            for (k, &off) in t.offs.iter().enumerate() {
+                let bp = bc.add(off);
+                let ap = ac.add(k * MR);
+                let mut xv = [_mm512_setzero_ps(); NR];
+                for (j, v) in xv.iter_mut().enumerate() {
+                    *v = _mm512_loadu_ps(bp.add(16 * j));
+                }
+                for (i, r) in acc.iter_mut().enumerate() {
+                    let w = _mm512_set1_ps(*ap.add(i));
+                    for (j, v) in r.iter_mut().enumerate() {
+                        *v = _mm512_fmadd_ps(w, xv[j], *v);
+                    }
+                }
+            }
+        }
+        for (i, r) in acc.iter().enumerate() {
+            for (j, v) in r.iter().enumerate() {
+                _mm512_storeu_ps(t.y.add(i * t.ldy + 16 * j), *v);
+            }
+        }
+    }
+}
+
+/// # Safety
+/// As [`tile_scalar`]; `isa` must be supported (it is lowered by the caller).
+#[inline]
+unsafe fn tile(isa: Isa, t: &Tile) {
+    unsafe {
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx512 {
+            return tile_avx512(t);
+        }
+        let _ = isa;
+        tile_scalar(t)
+    }
+}
+
+/// Backward-weight micro-kernel: `out[i·NJ + j] = Σ_{q<nq} g[i·ldg + q] · b[boffs[j] + q]`,
+/// `nq` a multiple of 16.
+struct DotTile {
+    g: *const f32,
+    ldg: usize,
+    b: *const f32,
+    boffs: [usize; NJ],
+    nq: usize,
+}
+
+/// # Safety
+/// Every address described by `t` must be valid for reads.
+unsafe fn dot_scalar(t: &DotTile, out: &mut [f32; MR * NJ]) {
+    let mut acc = [[[0.0f32; 16]; NJ]; MR];
+    unsafe {
+        for q0 in (0..t.nq).step_by(16) {
+            for (i, r) in acc.iter_mut().enumerate() {
+                for (j, v) in r.iter_mut().enumerate() {
+                    for l in 0..16 {
+                        v[l] += *t.g.add(i * t.ldg + q0 + l) * *t.b.add(t.boffs[j] + q0 + l);
+                    }
+                }
+            }
+        }
+    }
+    for (i, r) in acc.iter().enumerate() {
+        for (j, v) in r.iter().enumerate() {
+            out[i * NJ + j] = v.iter().sum();
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+/// # Safety
+/// As [`dot_scalar`], and the CPU must support AVX-512F.
+unsafe fn dot_avx512(t: &DotTile, out: &mut [f32; MR * NJ]) {
+    use std::arch::x86_64::*;
+    let mut acc = [[_mm512_setzero_ps(); NJ]; MR];
+    unsafe {
+        for q0 in (0..t.nq).step_by(16) {
+            let mut gv = [_mm512_setzero_ps(); MR];
+            for (i, v) in gv.iter_mut().enumerate() {
+                *v = _mm512_loadu_ps(t.g.add(i * t.ldg + q0));
+            }
+            for j in 0..NJ {
+                let xv = _mm512_loadu_ps(t.b.add(t.boffs[j] + q0));
+                for i in 0..MR {
+                    acc[i][j] = _mm512_fmadd_ps(gv[i], xv, acc[i][j]);
+                }
+            }
+        }
+    }
+    for (i, r) in acc.iter().enumerate() {
+        for (j, v) in r.iter().enumerate() {
+            out[i * NJ + j] = _mm512_reduce_add_ps(*v);
+        }
+    }
+}
+
+/// # Safety
+/// As [`dot_scalar`]; `isa` must be supported.
+#[inline]
+unsafe fn dot(isa: Isa, t: &DotTile, out: &mut [f32; MR * NJ]) {
+    unsafe {
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx512 {
+            return dot_avx512(t, out);
+        }
+        let _ = isa;
+        dot_scalar(t, out)
+    }
+}
+
+// ------------------------------------------------------------------------------- drivers
+
+/// `y[o][q] = Σ_{c,t} a · b` over the whole grid: `y` is `round_up(no, MR) × qpad`, `a` packed
+/// by [`pack_a`] for `nc` channels, `b` holds `nc` channels of stride `cs` with tap `offs`.
+#[allow(clippy::too_many_arguments)]
+fn gemm_grid(
+    isa: Isa,
+    a: &[f32],
+    no: usize,
+    nc: usize,
+    offs: &[usize],
+    b: &[f32],
+    cs: usize,
+    qpad: usize,
+    y: &mut [f32],
+) {
+    let nt = offs.len();
+    let otiles = no.div_ceil(MR);
+    assert!(
+        a.len() >= otiles * nc * nt * MR
+            && y.len() >= otiles * MR * qpad
+            && qpad % (QT * QM) == 0
+            && b.len() >= (nc.max(1) - 1) * cs + offs.iter().max().unwrap() + qpad,
+        "conv_direct: buffer sizes"
+    );
+    let ytr = SyncPtr(y.as_mut_ptr());
+    let tasks_o = otiles.div_ceil(OM);
+    let tasks_q = qpad / (QT * QM);
+    let run = |task: usize| {
+        let ytr = ytr;
+        let (tm, tq) = (task / tasks_q, task % tasks_q);
+        let (ot0, ot1) = (tm * OM, ((tm + 1) * OM).min(otiles));
+        for c0 in (0..nc).step_by(KC) {
+            let kc = KC.min(nc - c0);
+            for qt in 0..QM {
+                let q0 = (tq * QM + qt) * QT;
+                for ot in ot0..ot1 {
+                    let t = Tile {
+                        a: a[(ot * nc + c0) * nt * MR..].as_ptr(),
+                        b: b[c0 * cs + q0..].as_ptr(),
+                        cs,
+                        kc,
+                        offs,
+                        // SAFETY: rows ot·MR..+MR, columns q0..q0+QT of y are inside y
+                        // (asserted above) and owned by this task alone.
+                        y: unsafe { ytr.0.add(ot * MR * qpad + q0) },
+                        ldy: qpad,
+                        accumulate: c0 > 0,
+                    };
+                    // SAFETY: a tile reads a[.. + kc·nt·MR], b up to c0·cs + (kc−1)·cs +
+                    // max(offs) + q0 + QT ≤ b.len(), and writes its own y region.
+                    unsafe { tile(isa, &t) };
+                }
+            }
+        }
+    };
+    let tasks = tasks_o * tasks_q;
+    let work = otiles * MR * qpad * nc * nt;
+    if tasks > 1 && work >= 1 << 18 && rayon::current_num_threads() > 1 {
+        (0..tasks).into_par_iter().for_each(run);
+    } else {
+        (0..tasks).for_each(run);
+    }
+}
+
+/// Forward convolution (any stride), see the module docs.
+pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    let lay = Layout::new(g, g.c);
+    let kk = g.kh * g.kw;
+    let a = pack_a(wt, g.o, g.c, kk, g.c * kk, kk, 1);
+    let (ip, op) = (g.h * g.w, g.oh * g.ow);
+    let mut out = vec![0.0f32; g.n * g.o * op];
+    let mut buf = vec![0.0f32; lay.len];
+    let mut y = vec![0.0f32; round_up(g.o, MR) * lay.qpad];
+    for b in 0..g.n {
+        lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
+        gemm_grid(isa, &a, g.o, g.c, &lay.offs, &buf, lay.cs, lay.qpad, &mut y);
+        let ob = &mut out[b * g.o * op..][..g.o * op];
+        let crop = |(o, dst): (usize, &mut [f32])| {
+            let bv = bias.map_or(0.0, |bb| bb[o]);
+            for oy in 0..g.oh {
+                let src = &y[o * lay.qpad + oy * lay.wq..][..g.ow];
+                for (d, &s) in dst[oy * g.ow..][..g.ow].iter_mut().zip(src) {
+                    *d = s + bv;
+                }
+            }
+        };
+        if ob.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+            ob.par_chunks_mut(op).enumerate().for_each(crop);
+        } else {
+            ob.chunks_mut(op).enumerate().for_each(crop);
+        }
+    }
+    out
+}
+
+/// Input gradient for stride 1: `dx += convᵀ(gy)`.
+///
+/// # Panics
+/// If the stride is not 1.
+pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
+    assert_eq!(
+        g.stride,
+        (1, 1),
+        "conv_direct::backward_input: stride 1 only"
+    );
+    let wp = g.w + 2 * g.pad.1;
+    let kk = g.kh * g.kw;
+    // Forward shifts and the largest one.
+    let shift: Vec<usize> = (0..kk)
+        .map(|t| (t / g.kw) * g.dil.0 * wp + (t % g.kw) * g.dil.1)
+        .collect();
+    let s_max = *shift.iter().max().unwrap();
+    let base = g.pad.0 * wp;
+    // Mirrored offsets into the zero-extended cotangent rows.
+    let offs: Vec<usize> = shift.iter().map(|&s| base + s_max - s).collect();
+    let jlen = g.h * wp;
+    let jpad = round_up(jlen, QT * QM);
+    let lg = base + s_max + jpad + 16;
+    // Weights as [c][o][t]: w[o][c][t] at o·(C·kk) + c·kk + t.
+    let a = pack_a(wt, g.c, g.o, kk, kk, g.c * kk, 1);
+    let (ip, op) = (g.h * g.w, g.oh * g.ow);
+    let mut gbuf = vec![0.0f32; g.o * lg + 16];
+    let mut y = vec![0.0f32; round_up(g.c, MR) * jpad];
+    for b in 0..g.n {
+        let gb = &gy[b * g.o * op..][..g.o * op];
+        let fill = |(o, dst): (usize, &mut [f32])| {
+            for oy in 0..g.oh {
+                dst[s_max + oy * wp..][..g.ow].copy_from_slice(&gb[o * op + oy * g.ow..][..g.ow]);
+            }
+        };
+        let rows = &mut gbuf[..g.o * lg];
+        if rows.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+            rows.par_chunks_mut(lg).enumerate().for_each(fill);
+        } else {
+            rows.chunks_mut(lg).enumerate().for_each(fill);
+        }
+        gemm_grid(isa, &a, g.c, g.o, &offs, &gbuf, lg, jpad, &mut y);
+        let db = &mut dx[b * g.c * ip..][..g.c * ip];
+        let crop = |(c, dst): (usize, &mut [f32])| {
+            for iy in 0..g.h {
+                let src = &y[c * jpad + iy * wp + g.pad.1..][..g.w];
+                for (d, &s) in dst[iy * g.w..][..g.w].iter_mut().zip(src) {
+                    *d += s;
+                }
+            }
+        };
+        if db.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+            db.par_chunks_mut(ip).enumerate().for_each(crop);
+        } else {
+            db.chunks_mut(ip).enumerate().for_each(crop);
+        }
+    }
+}
+
+/// Weight gradient (any stride): `dw += Σ_b Σ_q G_b[o,q] · buf_b[c·cs + off_t + q]`.
+pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
+    let lay = Layout::new(g, g.c);
+    let kk = g.kh * g.kw;
+    let npairs = g.c * kk;
+    let jtiles = npairs.div_ceil(NJ);
+    let otiles = g.o.div_ceil(MR);
+    let qlen = round_up(lay.q, 16);
+    let (ip, op) = (g.h * g.w, g.oh * g.ow);
+    // Cotangent on the grid, rows padded to whole tiles of output channels.
+    let ldg = qlen + 16;
+    let mut gbuf = vec![0.0f32; otiles * MR * ldg];
+    let mut buf = vec![0.0f32; lay.len];
+    // Pair offsets (c·cs + off_t); padding pairs read channel 0 tap 0 (results dropped).
+    let poff: Vec<usize> = (0..jtiles * NJ)
+        .map(|p| {
+            if p < npairs {
+                (p / kk) * lay.cs + lay.offs[p % kk]
+            } else {
+                0
+            }
+        })
+        .collect();
+    // Tasks: (o-tile block, j-tile block); each owns its part of the tap-major accumulator.
+    const OB: usize = 8;
+    const JB: usize = 8;
+    let (to, tj) = (otiles.div_ceil(OB), jtiles.div_ceil(JB));
+    let mut acc = vec![0.0f32; otiles * MR * jtiles * NJ];
+    let ldacc = jtiles * NJ;
+    for b in 0..g.n {
+        let gb = &gy[b * g.o * op..][..g.o * op];
+        for o in 0..g.o {
+            for oy in 0..g.oh {
+                gbuf[o * ldg + oy * lay.wq..][..g.ow]
+                    .copy_from_slice(&gb[o * op + oy * g.ow..][..g.ow]);
+            }
+        }
+        lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
+        let accp = SyncPtr(acc.as_mut_ptr());
+        let (gbuf, buf, poff) = (&gbuf, &buf, &poff);
+        let run = |task: usize| {
+            let accp = accp;
+            let (bo, bj) = (task / tj, task % tj);
+            for q0 in (0..qlen).step_by(QC) {
+                let nq = QC.min(qlen - q0);
+                for jt in bj * JB..((bj + 1) * JB).min(jtiles) {
+                    let mut boffs = [0usize; NJ];
+                    boffs.copy_from_slice(&poff[jt * NJ..(jt + 1) * NJ]);
+                    for ot in bo * OB..((bo + 1) * OB).min(otiles) {
+                        let t = DotTile {
+                            g: gbuf[ot * MR * ldg + q0..].as_ptr(),
+                            ldg,
+                            b: buf[q0..].as_ptr(),
+                            boffs,
+                            nq,
+                        };
+                        let mut out = [0.0f32; MR * NJ];
+                        // SAFETY: reads rows ot·MR..+MR of gbuf up to q0 + nq ≤ ldg, and buf up
+                        // to max(poff) + qlen ≤ lay.len.
+                        unsafe { dot(isa, &t, &mut out) };
+                        for i in 0..MR {
+                            for j in 0..NJ {
+                                // SAFETY: this (o-tile, j-tile) block belongs to this task only.
+                                unsafe {
+                                    *accp.0.add((ot * MR + i) * ldacc + jt * NJ + j) +=
+                                        out[i * NJ + j];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        };
+        let tasks = to * tj;
+        if tasks > 1 && g.o * npairs * qlen >= 1 << 18 && rayon::current_num_threads() > 1 {
+            (0..tasks).into_par_iter().for_each(run);
+        } else {
+            (0..tasks).for_each(run);
+        }
+    }
+    for o in 0..g.o {
+        for p in 0..npairs {
+            dw[o * npairs + p] += acc[o * ldacc + p];
+        }
+    }
+}
