@@ -31,15 +31,15 @@ const NR: usize = 6;
 /// Grid positions per micro-tile.
 const QT: usize = NR * 16;
 /// Input channels per reduction block (keeps a tile's input rows in L1).
-const KC: usize = 32;
+const KC: usize = 16;
 /// Micro-tiles of output channels per task.
-const OM: usize = 16;
+const OM: usize = 8;
 /// Grid tiles per task.
 const QM: usize = 4;
 /// (channel, tap) pairs per backward-weight micro-tile.
 const NJ: usize = 6;
 /// Grid positions per backward-weight chunk.
-const QC: usize = 1024;
+const QC: usize = 256;
 
 fn round_up(a: usize, b: usize) -> usize {
     a.div_ceil(b) * b
@@ -248,8 +248,8 @@ unsafe fn tile(isa: Isa, t: &Tile) {
     }
 }
 
-/// Backward-weight micro-kernel: `out[i·NJ + j] = Σ_{q<nq} g[i·ldg + q] · b[boffs[j] + q]`,
-/// `nq` a multiple of 16.
+/// Backward-weight micro-kernel: `acc[(i·NJ + j)·16 + l] += Σ_{q0} g[i·ldg + q0 + l] ·
+/// b[boffs[j] + q0 + l]` over `q0 = 0, 16, …, nq − 16` (lane-wise partial sums, reduced later).
 struct DotTile {
     g: *const f32,
     ldg: usize,
@@ -260,22 +260,17 @@ struct DotTile {
 
 /// # Safety
 /// Every address described by `t` must be valid for reads.
-unsafe fn dot_scalar(t: &DotTile, out: &mut [f32; MR * NJ]) {
-    let mut acc = [[[0.0f32; 16]; NJ]; MR];
+unsafe fn dot_scalar(t: &DotTile, acc: &mut [f32; MR * NJ * 16]) {
     unsafe {
         for q0 in (0..t.nq).step_by(16) {
-            for (i, r) in acc.iter_mut().enumerate() {
-                for (j, v) in r.iter_mut().enumerate() {
+            for i in 0..MR {
+                for j in 0..NJ {
                     for l in 0..16 {
-                        v[l] += *t.g.add(i * t.ldg + q0 + l) * *t.b.add(t.boffs[j] + q0 + l);
+                        acc[(i * NJ + j) * 16 + l] +=
+                            *t.g.add(i * t.ldg + q0 + l) * *t.b.add(t.boffs[j] + q0 + l);
                     }
                 }
             }
-        }
-    }
-    for (i, r) in acc.iter().enumerate() {
-        for (j, v) in r.iter().enumerate() {
-            out[i * NJ + j] = v.iter().sum();
         }
     }
 }
@@ -284,10 +279,15 @@ unsafe fn dot_scalar(t: &DotTile, out: &mut [f32; MR * NJ]) {
 #[target_feature(enable = "avx512f")]
 /// # Safety
 /// As [`dot_scalar`], and the CPU must support AVX-512F.
-unsafe fn dot_avx512(t: &DotTile, out: &mut [f32; MR * NJ]) {
+unsafe fn dot_avx512(t: &DotTile, accm: &mut [f32; MR * NJ * 16]) {
     use std::arch::x86_64::*;
-    let mut acc = [[_mm512_setzero_ps(); NJ]; MR];
     unsafe {
+        let mut acc = [[_mm512_setzero_ps(); NJ]; MR];
+        for (i, r) in acc.iter_mut().enumerate() {
+            for (j, v) in r.iter_mut().enumerate() {
+                *v = _mm512_loadu_ps(accm.as_ptr().add((i * NJ + j) * 16));
+            }
+        }
         for q0 in (0..t.nq).step_by(16) {
             let mut gv = [_mm512_setzero_ps(); MR];
             for (i, v) in gv.iter_mut().enumerate() {
@@ -300,10 +300,10 @@ unsafe fn dot_avx512(t: &DotTile, out: &mut [f32; MR * NJ]) {
                 }
             }
         }
-    }
-    for (i, r) in acc.iter().enumerate() {
-        for (j, v) in r.iter().enumerate() {
-            out[i * NJ + j] = _mm512_reduce_add_ps(*v);
+        for (i, r) in acc.iter().enumerate() {
+            for (j, v) in r.iter().enumerate() {
+                _mm512_storeu_ps(accm.as_mut_ptr().add((i * NJ + j) * 16), *v);
+            }
         }
     }
 }
@@ -311,14 +311,14 @@ unsafe fn dot_avx512(t: &DotTile, out: &mut [f32; MR * NJ]) {
 /// # Safety
 /// As [`dot_scalar`]; `isa` must be supported.
 #[inline]
-unsafe fn dot(isa: Isa, t: &DotTile, out: &mut [f32; MR * NJ]) {
+unsafe fn dot(isa: Isa, t: &DotTile, acc: &mut [f32; MR * NJ * 16]) {
     unsafe {
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx512 {
-            return dot_avx512(t, out);
+            return dot_avx512(t, acc);
         }
         let _ = isa;
-        dot_scalar(t, out)
+        dot_scalar(t, acc)
     }
 }
 
@@ -520,12 +520,16 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
         let run = |task: usize| {
             let accp = accp;
             let (bo, bj) = (task / tj, task % tj);
+            let (ot0, ot1) = (bo * OB, ((bo + 1) * OB).min(otiles));
+            let (jt0, jt1) = (bj * JB, ((bj + 1) * JB).min(jtiles));
+            // Lane-wise partial sums of this task's tiles, reduced once per image.
+            let mut vacc = vec![[0.0f32; MR * NJ * 16]; (ot1 - ot0) * (jt1 - jt0)];
             for q0 in (0..qlen).step_by(QC) {
                 let nq = QC.min(qlen - q0);
-                for jt in bj * JB..((bj + 1) * JB).min(jtiles) {
-                    let mut boffs = [0usize; NJ];
-                    boffs.copy_from_slice(&poff[jt * NJ..(jt + 1) * NJ]);
-                    for ot in bo * OB..((bo + 1) * OB).min(otiles) {
+                for ot in ot0..ot1 {
+                    for jt in jt0..jt1 {
+                        let mut boffs = [0usize; NJ];
+                        boffs.copy_from_slice(&poff[jt * NJ..(jt + 1) * NJ]);
                         let t = DotTile {
                             g: gbuf[ot * MR * ldg + q0..].as_ptr(),
                             ldg,
@@ -533,17 +537,30 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
                             boffs,
                             nq,
                         };
-                        let mut out = [0.0f32; MR * NJ];
                         // SAFETY: reads rows ot·MR..+MR of gbuf up to q0 + nq ≤ ldg, and buf up
                         // to max(poff) + qlen ≤ lay.len.
-                        unsafe { dot(isa, &t, &mut out) };
-                        for i in 0..MR {
-                            for j in 0..NJ {
-                                // SAFETY: this (o-tile, j-tile) block belongs to this task only.
-                                unsafe {
-                                    *accp.0.add((ot * MR + i) * ldacc + jt * NJ + j) +=
-                                        out[i * NJ + j];
+                        unsafe { dot(isa, &t, &mut vacc[(ot - ot0) * (jt1 - jt0) + jt - jt0]) };
+                    }
+                }
+            }
+            for ot in ot0..ot1 {
+                for jt in jt0..jt1 {
+                    let v = &vacc[(ot - ot0) * (jt1 - jt0) + jt - jt0];
+                    for i in 0..MR {
+                        for j in 0..NJ {
+                            // Fixed pairwise order over the 16 lanes.
+                            let mut l = [0.0f32; 16];
+                            l.copy_from_slice(&v[(i * NJ + j) * 16..][..16]);
+                            let mut w = 8;
+                            while w > 0 {
+                                for k in 0..w {
+                                    l[k] += l[k + w];
                                 }
+                                w /= 2;
+                            }
+                            // SAFETY: this (o-tile, j-tile) block belongs to this task only.
+                            unsafe {
+                                *accp.0.add((ot * MR + i) * ldacc + jt * NJ + j) += l[0];
                             }
                         }
                     }
