@@ -41,6 +41,58 @@ const NJ: usize = 6;
 /// Grid positions per backward-weight chunk.
 const QC: usize = 256;
 
+/// A zeroed scratch buffer borrowed from a per-thread pool (large fresh allocations cost a page
+/// fault per 4 KiB on every call; reusing them costs one `memset`).
+struct Scratch(Vec<f32>);
+
+thread_local! {
+    static POOL: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+impl Scratch {
+    fn zeroed(n: usize) -> Scratch {
+        let mut v = POOL
+            .with(|p| {
+                let mut p = p.borrow_mut();
+                // The smallest pooled buffer that is large enough, else the largest one.
+                let i = (0..p.len())
+                    .filter(|&i| p[i].capacity() >= n)
+                    .min_by_key(|&i| p[i].capacity())
+                    .or_else(|| (0..p.len()).max_by_key(|&i| p[i].capacity()));
+                i.map(|i| p.swap_remove(i))
+            })
+            .unwrap_or_default();
+        v.clear();
+        v.resize(n, 0.0);
+        Scratch(v)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let v = std::mem::take(&mut self.0);
+        POOL.with(|p| {
+            let mut p = p.borrow_mut();
+            if p.len() < 4 {
+                p.push(v);
+            }
+        });
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = Vec<f32>;
+    fn deref(&self) -> &Vec<f32> {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Scratch {
+    fn deref_mut(&mut self) -> &mut Vec<f32> {
+        &mut self.0
+    }
+}
+
 fn round_up(a: usize, b: usize) -> usize {
     a.div_ceil(b) * b
 }
@@ -394,8 +446,8 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     let a = pack_a(wt, g.o, g.c, kk, g.c * kk, kk, 1);
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
     let mut out = vec![0.0f32; g.n * g.o * op];
-    let mut buf = vec![0.0f32; lay.len];
-    let mut y = vec![0.0f32; round_up(g.o, MR) * lay.qpad];
+    let mut buf = Scratch::zeroed(lay.len);
+    let mut y = Scratch::zeroed(round_up(g.o, MR) * lay.qpad);
     for b in 0..g.n {
         lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
         gemm_grid(isa, &a, g.o, g.c, &lay.offs, &buf, lay.cs, lay.qpad, &mut y);
@@ -444,8 +496,8 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
     // Weights as [c][o][t]: w[o][c][t] at o·(C·kk) + c·kk + t.
     let a = pack_a(wt, g.c, g.o, kk, kk, g.c * kk, 1);
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
-    let mut gbuf = vec![0.0f32; g.o * lg + 16];
-    let mut y = vec![0.0f32; round_up(g.c, MR) * jpad];
+    let mut gbuf = Scratch::zeroed(g.o * lg + 16);
+    let mut y = Scratch::zeroed(round_up(g.c, MR) * jpad);
     for b in 0..g.n {
         let gb = &gy[b * g.o * op..][..g.o * op];
         let fill = |(o, dst): (usize, &mut [f32])| {
@@ -488,8 +540,8 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
     // Cotangent on the grid, rows padded to whole tiles of output channels.
     let ldg = qlen + 16;
-    let mut gbuf = vec![0.0f32; otiles * MR * ldg];
-    let mut buf = vec![0.0f32; lay.len];
+    let mut gbuf = Scratch::zeroed(otiles * MR * ldg);
+    let mut buf = Scratch::zeroed(lay.len);
     // Pair offsets (c·cs + off_t); padding pairs read channel 0 tap 0 (results dropped).
     let poff: Vec<usize> = (0..jtiles * NJ)
         .map(|p| {
