@@ -227,3 +227,45 @@ fn bilinear_matches_pytorch_formula_on_known_values() {
     let y = resize::bilinear(&x, 1, (1, 4), (1, 2), false);
     assert_eq!(y, vec![0.5, 2.5]);
 }
+
+#[test]
+#[should_panic(
+    expected = "conv2d: input [2, 16, 32, 64] has 16 channels but weight [32, 8, 3, 3] expects 8"
+)]
+fn conv2d_names_shapes_on_misuse() {
+    use tcdepth::Tape;
+    use tcdepth::autograd::ops::conv::Conv2dParams;
+    let tape = Tape::new();
+    let x = tape.leaf(Tensor::zeros(&[2, 16, 32, 64]));
+    let w = tape.leaf(Tensor::zeros(&[32, 8, 3, 3]));
+    x.conv2d(w, None, Conv2dParams::new(1, 1, 1));
+}
+
+#[test]
+fn batch_norm_train_returns_stats_and_updates_running_stats() {
+    use tcdepth::Tape;
+    use tcdepth::autograd::ops::norm::{BnMode, update_running_stats};
+    let tape = Tape::new();
+    // Two images, two channels, 1×2 planes: channel 0 holds 1,2,3,4 and channel 1 holds 0,0,0,8.
+    let x = tape.leaf(Tensor::from_vec(
+        &[2, 2, 1, 2],
+        vec![1.0, 2.0, 0.0, 0.0, 3.0, 4.0, 0.0, 8.0],
+    ));
+    let gamma = tape.leaf(Tensor::ones(&[2]));
+    let beta = tape.leaf(Tensor::zeros(&[2]));
+    let (mut rm, mut rv) = (Tensor::zeros(&[2]), Tensor::ones(&[2]));
+    let (y, stats) = x.batch_norm(gamma, beta, &rm, &rv, BnMode::Train, 1e-5);
+    let stats = stats.expect("train mode returns batch statistics");
+    assert_eq!(stats.mean, vec![2.5, 2.0]);
+    // Unbiased: Σ(x−μ)²/(M−1) = 5/3 and 48/3.
+    assert!((stats.var_unbiased[0] - 5.0 / 3.0).abs() < 1e-6);
+    assert!((stats.var_unbiased[1] - 16.0).abs() < 1e-5);
+    // Normalised with the biased variance 1.25: (1 − 2.5)/√1.25.
+    let y0 = y.value().data()[0];
+    assert!((y0 - (-1.5 / (1.25f32 + 1e-5).sqrt())).abs() < 1e-6);
+    update_running_stats(&mut rm, &mut rv, &stats, 0.1);
+    assert!((rm.data()[0] - 0.25).abs() < 1e-7);
+    assert!((rv.data()[1] - (0.9 + 1.6)).abs() < 1e-5);
+    let (_, none) = x.batch_norm(gamma, beta, &rm, &rv, BnMode::Eval, 1e-5);
+    assert!(none.is_none());
+}

@@ -6,8 +6,12 @@
 //!   the backward kernels **accumulate** into their destination.
 //! * [`reference`] is the naive seven-loop definition (the oracle), generic over the float type.
 //!
-//! Two algorithms ([`Algo`], chosen per shape by [`Algo::choose`]):
+//! Three algorithms ([`Algo`], chosen per shape by [`Algo::choose`]):
 //!
+//! * **Direct** (default on AVX-512 CPUs): register-blocked implicit GEMM with hand-written
+//!   AVX-512 micro-kernels, any stride for forward and weight gradient (strided inputs are split
+//!   into phase planes), stride 1 for the input gradient — see [`super::conv_direct`]. faer's
+//!   GEMM only runs at AVX2 width on stable Rust, which is why this path exists.
 //! * **Shifted** (implicit GEMM, stride 1): the input is zero-padded once into `Xp` (channel planes
 //!   `Hp×Wp`, each followed by some slack). On the padded-width output grid `q = oy·Wp + ox`, tap
 //!   `(ky, kx)` reads `Xp[c, q + ky·dh·Wp + kx·dw]` — a *constant shift* per tap, so the tap's
@@ -19,7 +23,9 @@
 //!   image; col2im for the input gradient. Used for strides > 1 and few input channels (the stem),
 //!   where the shifted GEMMs would have a tiny inner dimension.
 //!
-//! 1×1 stride-1 unpadded convolutions use the input planes directly as the GEMM operand.
+//! Without AVX-512, **Shifted** is used for stride 1 with ≥ 16 input channels and **Im2col**
+//! otherwise; 1×1 stride-1 unpadded convolutions then use the input planes directly as the GEMM
+//! operand. All paths are checked against [`reference`] in `tests/kernels_cnn.rs`.
 //! Images are processed in order and each GEMM reduces in a fixed order, so results do not depend
 //! on the thread count (faer parallelises over output blocks only).
 
