@@ -216,7 +216,7 @@ pub fn rot_from_axisangle<'t>(axisangle: Var<'t>) -> Var<'t> {
 pub fn translation_matrix<'t>(translation: Var<'t>) -> Var<'t> {
     let n: usize = translation.shape().iter().product();
     assert!(
-        n % 3 == 0 && n > 0,
+        n.is_multiple_of(3) && n > 0,
         "translation_matrix: {:?} does not hold 3-vectors",
         translation.shape()
     );

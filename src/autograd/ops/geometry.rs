@@ -324,8 +324,8 @@ impl Op for RotFromAxisAngle {
             let gg = &g.data()[bi * 16..(bi + 1) * 16];
             let gr = |i: usize, j: usize| gg[i * 4 + j] as f64;
             let grad = rodrigues_vjp(v, &gr);
-            for i in 0..3 {
-                dv.data_mut()[bi * 3 + i] += grad[i] as f32;
+            for (i, gv) in grad.iter().enumerate() {
+                dv.data_mut()[bi * 3 + i] += *gv as f32;
             }
         }
     }

@@ -200,6 +200,7 @@ fn tap(plane: &[f32], t: &Taps, k: usize, p: usize) -> f32 {
     }
 }
 
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
 fn gather_body(plane: &[f32], t: &Taps, out: &mut [f32]) {
     for p in 0..out.len() {
@@ -252,6 +253,9 @@ fn check(d: &Dims, input: usize, grid: usize) {
         "grid_sample: input plane too large"
     );
 }
+
+/// The optional image- and grid-gradient slices of one batch item.
+type GradSlots<'a> = (Option<&'a mut [f32]>, Option<&'a mut [f32]>);
 
 struct SendPtr(*mut f32);
 // SAFETY: used only to write disjoint ranges from different rayon tasks.
@@ -310,10 +314,7 @@ pub fn forward_with(
     };
     let jobs = d.n * blocks_per_img;
     if d.n * d.c * hw >= super::PAR_MIN_ELEMS {
-        (0..jobs)
-            .into_par_iter()
-            .with_min_len(16)
-            .for_each(|j| run(j));
+        (0..jobs).into_par_iter().with_min_len(16).for_each(run);
     } else {
         (0..jobs).for_each(run);
     }
@@ -470,7 +471,7 @@ pub fn backward_with(
         Some(g) => g.chunks_mut(hw * 2).map(Some).collect(),
         None => (0..d.n).map(|_| None).collect(),
     };
-    let jobs: Vec<(usize, (Option<&mut [f32]>, Option<&mut [f32]>))> =
+    let jobs: Vec<(usize, GradSlots<'_>)> =
         gi_chunks.into_iter().zip(gg_chunks).enumerate().collect();
     if parallel {
         jobs.into_par_iter()

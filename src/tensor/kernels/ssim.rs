@@ -24,6 +24,21 @@ pub const C1: f32 = (0.01f64 * 0.01f64) as f32;
 /// `C2 = 0.03²`.
 pub const C2: f32 = (0.03f64 * 0.03f64) as f32;
 
+/// The optional `dx`, `dy` slices of one plane.
+type GradSlots<'a> = (Option<&'a mut [f32]>, Option<&'a mut [f32]>);
+
+/// Read-only inputs of the pool-adjoint pass of one plane.
+struct AdjointIn<'a> {
+    /// Reflection-padded x, `(h+2)×(w+2)`.
+    xp: &'a [f32],
+    /// Reflection-padded y.
+    yp: &'a [f32],
+    /// The five zero-bordered gradient maps, `(h+4)×(w+4)` each.
+    gm: &'a [f32],
+    h: usize,
+    w: usize,
+}
+
 /// Reflection-pads one plane by 1: `(h, w) → (h+2, w+2)`.
 fn pad1(x: &[f32], h: usize, w: usize, out: &mut [f32]) {
     let wp = w + 2;
@@ -89,7 +104,7 @@ fn forward_row_body(xp: &[f32], yp: &[f32], wp: usize, i: usize, s: &mut [f32], 
         let sig_xy = s[4 * w + j] - mx * my;
         let n = (2.0 * mx * my + C1) * (2.0 * sig_xy + C2);
         let d = (mx * mx + my * my + C1) * (sig_x + sig_y + C2);
-        let v = (-1.0 * (n / d) + 1.0) * 0.5;
+        let v = (-(n / d) + 1.0) * 0.5;
         out[j] = v.clamp(0.0, 1.0);
     }
 }
@@ -114,7 +129,7 @@ fn grad_row_body(xp: &[f32], yp: &[f32], wp: usize, i: usize, g: &[f32], s: &mut
         let n = a1 * a2;
         let d = b1 * b2;
         let ssim = n / d;
-        let pre = (-1.0 * ssim + 1.0) * 0.5;
+        let pre = (-ssim + 1.0) * 0.5;
         // clamp passes the gradient on [0, 1] inclusive (PyTorch).
         let gpre = if (0.0..=1.0).contains(&pre) {
             g[j]
@@ -140,17 +155,8 @@ multiversion!(fn grad_row_isa(xp: &[f32], yp: &[f32], wp: usize, i: usize, g: &[
 /// Padded-domain gradient of padded row `q` from the zero-bordered maps `gm` (5 maps of
 /// `(h+4)×(w+4)`): `dxp`, `dyp` of length `w+2`.
 #[inline(always)]
-fn adjoint_row_body(
-    xp: &[f32],
-    yp: &[f32],
-    gm: &[f32],
-    h: usize,
-    w: usize,
-    q: usize,
-    acc: &mut [f32],
-    dxp: &mut [f32],
-    dyp: &mut [f32],
-) {
+fn adjoint_row_body(a_in: &AdjointIn, q: usize, acc: &mut [f32], dxp: &mut [f32], dyp: &mut [f32]) {
+    let AdjointIn { xp, yp, gm, h, w } = *a_in;
     let (wp, wg) = (w + 2, w + 4);
     let map = (h + 4) * wg;
     for k in 0..5 {
@@ -174,12 +180,12 @@ fn adjoint_row_body(
         dyp[j] = gmy + 2.0 * yr[j] * gyy + xr[j] * gxy;
     }
 }
-multiversion!(fn adjoint_row_isa(xp: &[f32], yp: &[f32], gm: &[f32], h: usize, w: usize, q: usize, acc: &mut [f32], dxp: &mut [f32], dyp: &mut [f32]) => adjoint_row_body);
+multiversion!(fn adjoint_row_isa(a_in: &AdjointIn, q: usize, acc: &mut [f32], dxp: &mut [f32], dyp: &mut [f32]) => adjoint_row_body);
 
 #[track_caller]
 fn check(x: &[f32], y: &[f32], h: usize, w: usize) {
     assert!(
-        h >= 2 && w >= 2 && x.len() == y.len() && x.len() % (h * w) == 0,
+        h >= 2 && w >= 2 && x.len() == y.len() && x.len().is_multiple_of(h * w),
         "ssim: slices of {} and {} elements are not whole {h}×{w} planes (at least 2×2)",
         x.len(),
         y.len()
@@ -268,12 +274,19 @@ fn backward_plane(
     let mut acc = vec![0.0f32; 5 * wp];
     let mut dxp = vec![0.0f32; hp * wp];
     let mut dyp = vec![0.0f32; hp * wp];
+    let a_in = AdjointIn {
+        xp: &xp,
+        yp: &yp,
+        gm: &gm,
+        h,
+        w,
+    };
     for q in 0..hp {
         let (a, b) = (
             &mut dxp[q * wp..(q + 1) * wp],
             &mut dyp[q * wp..(q + 1) * wp],
         );
-        adjoint_row_isa(isa, &xp, &yp, &gm, h, w, q, &mut acc, a, b);
+        adjoint_row_isa(isa, &a_in, q, &mut acc, a, b);
     }
     for (d, dp) in [(dx, &dxp), (dy, &dyp)] {
         let Some(d) = d else { continue };
@@ -325,7 +338,7 @@ pub fn backward_with(
         None => (0..planes).map(|_| None).collect(),
     };
     let jobs: Vec<_> = dxs.into_iter().zip(dys).enumerate().collect();
-    let run = |(pl, (a, b)): (usize, (Option<&mut [f32]>, Option<&mut [f32]>))| {
+    let run = |(pl, (a, b)): (usize, GradSlots<'_>)| {
         let r = pl * hw..(pl + 1) * hw;
         backward_plane(isa, &x[r.clone()], &y[r.clone()], &g[r], h, w, a, b);
     };
