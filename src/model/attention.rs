@@ -9,8 +9,6 @@ use rayon::prelude::*;
 
 use crate::autograd::Var;
 use crate::nn::Conv2dParams;
-#[allow(unused_imports)]
-use crate::nn::fallback_ops::*;
 use crate::nn::layers::{BatchNorm2d, Builder, Conv2d, Ctx, join, scaled};
 use crate::nn::ParamId;
 use crate::tensor::Tensor;

@@ -5,8 +5,6 @@
 //! the Monodepth2 decoder, §2.9 [QUIRK]).
 
 use crate::autograd::Var;
-#[allow(unused_imports)]
-use crate::nn::fallback_ops::*;
 use crate::nn::layers::{Builder, Conv3x3, ConvBlock, Ctx, join, scaled};
 use crate::tensor::Tensor;
 

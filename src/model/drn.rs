@@ -13,8 +13,6 @@
 use crate::autograd::Var;
 use crate::nn::layers::{BatchNorm2d, Builder, Conv2d, Ctx, join, normalize_input, scaled};
 use crate::nn::Conv2dParams;
-#[allow(unused_imports)]
-use crate::nn::fallback_ops::*;
 
 /// The four feature maps TC-Depth takes from the DRN, each `(N, C, h, w)`.
 #[derive(Clone, Copy, Debug)]

@@ -7,8 +7,6 @@
 
 use crate::autograd::Var;
 use crate::nn::Conv2dParams;
-#[allow(unused_imports)]
-use crate::nn::fallback_ops::*;
 use crate::nn::layers::{Builder, Conv2d, Ctx, join, scaled};
 
 /// Frames predicted per pair (Monodepth2 `num_frames_to_predict_for`).

@@ -6,7 +6,6 @@
 
 use crate::autograd::Var;
 use crate::nn::Conv2dParams;
-use crate::nn::fallback_ops::*;
 use crate::nn::layers::{BatchNorm2d, Builder, Conv2d, Ctx, join, normalize_input, scaled};
 
 /// The five ResNet feature maps `f0 … f4` (64@H/2, 64@H/4, 128@H/8, 256@H/16, 512@H/32).

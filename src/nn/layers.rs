@@ -13,8 +13,6 @@ use std::cell::RefCell;
 
 use crate::autograd::{Tape, Var};
 use crate::nn::compat::{BnBatchStats, BnMode, Conv2dParams, update_running_stats};
-#[allow(unused_imports)]
-use crate::nn::fallback_ops::*;
 use crate::nn::{ParamId, ParamStore};
 use crate::parity::fnv1a64;
 use crate::tensor::Tensor;

@@ -5,6 +5,7 @@
 //! `L = Σ_t Σ_i objective_weights(t)_i · t_i` on the tape and compare the named `grad.*`.
 
 use tcdepth::autograd::{Grads, Tape, Var};
+use tcdepth::geometry::transformation_from_parameters;
 use tcdepth::model::attention::latent_intrinsics;
 use tcdepth::model::decoders::{DepthDecoder, RefDepthDecoder, TeacherDepthDecoder};
 use tcdepth::model::{
@@ -298,14 +299,29 @@ fn pose_decoder(case: &CaseFile) -> Result<Vec<Check>> {
     let mut store = ParamStore::new();
     let dec = PoseDecoder::new(&mut Builder::new(&mut store, 0), "pose/net", 512, 1.0);
     init(&mut store, case);
-    let tape = Tape::no_grad();
+    let tape = tape_for(case);
     let p4 = leaf(&tape, case, "P4")?;
     let ctx = Ctx::new(&tape, &store, BnMode::Eval);
     let o = dec.forward(&ctx, p4);
-    let outs = [("axisangle", o.axisangle), ("translation", o.translation)];
-    // T_fwd / T_inv (axis-angle → SE(3)) and the gradients through them need the geometry ops;
-    // compared once those are merged.
-    outputs(case, &outs.map(|(n, v)| (n, v.to_tensor())))
+    let b = p4.shape()[0];
+    // The first of the two predicted transforms (§2.10), (B, 1, 3) each.
+    let aa = o.axisangle.slice(1, 0, 1).reshape(&[b, 1, 3]);
+    let tr = o.translation.slice(1, 0, 1).reshape(&[b, 1, 3]);
+    let t_fwd = transformation_from_parameters(aa, tr, false);
+    let t_inv = transformation_from_parameters(aa, tr, true);
+    let outs = [
+        ("axisangle", o.axisangle),
+        ("translation", o.translation),
+        ("T_fwd", t_fwd),
+        ("T_inv", t_inv),
+    ];
+    let mut checks = outputs(case, &outs.map(|(n, v)| (n, v.to_tensor())))?;
+    if has_grads(case) {
+        let l = objective(case, &tape, &outs)?;
+        let g = tape.backward(l);
+        checks.extend(gradients(case, &store, &g, &[("P4", p4)])?);
+    }
+    Ok(checks)
 }
 
 fn full_forward(case: &CaseFile) -> Result<Vec<Check>> {
