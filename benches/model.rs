@@ -9,10 +9,10 @@
 //! Run: `cargo bench --bench model` (criterion; 10 samples each).
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use tcdepth::Tensor;
 use tcdepth::autograd::{Tape, Var};
 use tcdepth::model::{ModelConfig, PoseNet, TcDepth, Teacher};
 use tcdepth::nn::{BnMode, Ctx, ParamStore};
-use tcdepth::Tensor;
 
 fn infer(c: &mut Criterion) {
     let mut store = ParamStore::new();
@@ -55,7 +55,9 @@ fn fwd_bwd(c: &mut Criterion) {
             let p_p1 = pose.forward(&ctx, Var::concat(&[f0, fp1], 1));
             let t_tape = Tape::no_grad();
             let t_ctx = Ctx::new(&t_tape, &store, BnMode::Train);
-            let _t = teacher.forward(&t_ctx, t_tape.constant(f0.to_tensor())).unwrap();
+            let _t = teacher
+                .forward(&t_ctx, t_tape.constant(f0.to_tensor()))
+                .unwrap();
             let mut loss = o.ref_disp.mean();
             for v in 0..3 {
                 for s in 0..4 {

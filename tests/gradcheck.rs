@@ -20,7 +20,12 @@ use tcdepth::autograd::ops::OPS;
 pub type CaseGen = (&'static str, fn(&mut Gen) -> Case);
 
 fn all_cases() -> Vec<CaseGen> {
-    [core_cases::cases(), cnn_cases::cases(), geometry_cases::cases()].concat()
+    [
+        core_cases::cases(),
+        cnn_cases::cases(),
+        geometry_cases::cases(),
+    ]
+    .concat()
 }
 
 #[test]

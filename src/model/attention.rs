@@ -9,8 +9,8 @@ use rayon::prelude::*;
 
 use crate::autograd::Var;
 use crate::nn::Conv2dParams;
-use crate::nn::layers::{BatchNorm2d, Builder, Conv2d, Ctx, join, scaled};
 use crate::nn::ParamId;
+use crate::nn::layers::{BatchNorm2d, Builder, Conv2d, Ctx, join, scaled};
 use crate::tensor::Tensor;
 
 /// Initial value of the spatial-attention residual weight γ (§2.13).
@@ -26,7 +26,12 @@ pub const TEMPORAL_SCALE: usize = 8;
 pub fn latent_intrinsics(h: usize, w: usize) -> ([[f32; 4]; 4], [[f32; 4]; 4]) {
     let (fx, fy) = (0.58f32 * w as f32, 1.92f32 * h as f32);
     let (cx, cy) = (0.5f32 * w as f32, 0.5f32 * h as f32);
-    let k = [[fx, 0.0, cx, 0.0], [0.0, fy, cy, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let k = [
+        [fx, 0.0, cx, 0.0],
+        [0.0, fy, cy, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ];
     let (fx, fy, cx, cy) = (fx as f64, fy as f64, cx as f64, cy as f64);
     let inv = [
         [(1.0 / fx) as f32, 0.0, (-cx / fx) as f32, 0.0],
@@ -45,34 +50,40 @@ pub fn latent_intrinsics(h: usize, w: usize) -> ([[f32; 4]; 4], [[f32; 4]; 4]) {
 /// If `ref_disp` is not (M, 1, h, w).
 pub fn pairwise_distance(ref_disp: &Tensor) -> Tensor {
     let s = ref_disp.shape();
-    assert!(s.len() == 4 && s[1] == 1, "pairwise_distance: ref_disp {s:?} is not (M,1,h,w)");
+    assert!(
+        s.len() == 4 && s[1] == 1,
+        "pairwise_distance: ref_disp {s:?} is not (M,1,h,w)"
+    );
     let (m, h, w) = (s[0], s[2], s[3]);
     let n = h * w;
     let (_, ik) = latent_intrinsics(h, w);
     let mut out = Tensor::zeros(&[m, n, n]);
     let rd = ref_disp.data();
-    out.data_mut().par_chunks_mut(n * n).enumerate().for_each(|(b, dst)| {
-        let pts: Vec<[f32; 3]> = (0..n)
-            .map(|p| {
-                let (u, v) = ((p % w) as f32, (p / w) as f32);
-                let d = 1.0 / rd[b * n + p];
-                let cam = [
-                    ik[0][0] * u + ik[0][1] * v + ik[0][2],
-                    ik[1][0] * u + ik[1][1] * v + ik[1][2],
-                    ik[2][0] * u + ik[2][1] * v + ik[2][2],
-                ];
-                [d * cam[0], d * cam[1], d * cam[2]]
-            })
-            .collect();
-        dst.par_chunks_mut(n).enumerate().for_each(|(i, row)| {
-            let a = pts[i];
-            for (j, o) in row.iter_mut().enumerate() {
-                let q = pts[j];
-                let (dx, dy, dz) = (a[0] - q[0], a[1] - q[1], a[2] - q[2]);
-                *o = (dx * dx + dy * dy + dz * dz).sqrt();
-            }
+    out.data_mut()
+        .par_chunks_mut(n * n)
+        .enumerate()
+        .for_each(|(b, dst)| {
+            let pts: Vec<[f32; 3]> = (0..n)
+                .map(|p| {
+                    let (u, v) = ((p % w) as f32, (p / w) as f32);
+                    let d = 1.0 / rd[b * n + p];
+                    let cam = [
+                        ik[0][0] * u + ik[0][1] * v + ik[0][2],
+                        ik[1][0] * u + ik[1][1] * v + ik[1][2],
+                        ik[2][0] * u + ik[2][1] * v + ik[2][2],
+                    ];
+                    [d * cam[0], d * cam[1], d * cam[2]]
+                })
+                .collect();
+            dst.par_chunks_mut(n).enumerate().for_each(|(i, row)| {
+                let a = pts[i];
+                for (j, o) in row.iter_mut().enumerate() {
+                    let q = pts[j];
+                    let (dx, dy, dz) = (a[0] - q[0], a[1] - q[1], a[2] - q[2]);
+                    *o = (dx * dx + dy * dy + dz * dz).sqrt();
+                }
+            });
         });
-    });
     out
 }
 
@@ -90,7 +101,10 @@ pub fn spatial_kernel(dist: &Tensor, sigma: f32) -> (Tensor, Tensor) {
     for b in 0..m {
         let mut acc = vec![0.0f64; n];
         for i in 0..n {
-            for (c, &v) in acc.iter_mut().zip(&a.data()[(b * n + i) * n..(b * n + i + 1) * n]) {
+            for (c, &v) in acc
+                .iter_mut()
+                .zip(&a.data()[(b * n + i) * n..(b * n + i + 1) * n])
+            {
                 *c += v as f64;
             }
         }
@@ -151,7 +165,13 @@ impl SpatialAttention {
     }
 
     /// `x` (M, C, h, w), kernel A (M, N, N) and its column sums (M, 1, N) → γ·Y + x.
-    pub fn forward<'t>(&self, c: &Ctx<'t, '_>, x: Var<'t>, kernel: &Tensor, colsum: &Tensor) -> Var<'t> {
+    pub fn forward<'t>(
+        &self,
+        c: &Ctx<'t, '_>,
+        x: Var<'t>,
+        kernel: &Tensor,
+        colsum: &Tensor,
+    ) -> Var<'t> {
         let s = x.shape();
         let (m, ch, n) = (s[0], s[1], s[2] * s[3]);
         let v = self.value_conv.forward(c, x).reshape(&[m, ch, n]);
@@ -194,11 +214,17 @@ impl TemporalAttention {
     /// If the batch is not a multiple of 3.
     pub fn forward<'t>(&self, c: &Ctx<'t, '_>, x: Var<'t>) -> (Var<'t>, Var<'t>) {
         let s = x.shape();
-        assert!(s[0] % 3 == 0, "temporal attention: batch {} is not a multiple of 3 views", s[0]);
+        assert!(
+            s[0] % 3 == 0,
+            "temporal attention: batch {} is not a multiple of 3 views",
+            s[0]
+        );
         let (b, ch, h, w) = (s[0] / 3, s[1], s[2], s[3]);
         let n = h * w;
         let x5 = x.reshape(&[b, 3, ch, h, w]);
-        let views: Vec<Var<'t>> = (0..3).map(|i| x5.slice(1, i, i + 1).reshape(&[b, ch, h, w])).collect();
+        let views: Vec<Var<'t>> = (0..3)
+            .map(|i| x5.slice(1, i, i + 1).reshape(&[b, ch, h, w]))
+            .collect();
         let scale = 1.0 / (self.dk as f32).sqrt();
         let mut outs = Vec::with_capacity(3);
         let mut maps = Vec::new();

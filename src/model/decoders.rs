@@ -99,7 +99,12 @@ impl DepthDecoder {
         let mut heads: Vec<DispHead> = (0..4)
             .map(|k| {
                 let s = 3 - k; // decoder.8 is the head of scale 3
-                DispHead(Conv3x3::new(b, &join(prefix, &(8 + k).to_string()), d[s], 1))
+                DispHead(Conv3x3::new(
+                    b,
+                    &join(prefix, &(8 + k).to_string()),
+                    d[s],
+                    1,
+                ))
             })
             .collect();
         heads.reverse();
@@ -156,7 +161,14 @@ impl TeacherDepthDecoder {
             k += 2;
         }
         let heads = (0..4)
-            .map(|s| DispHead(Conv3x3::new(b, &join(prefix, &(10 + s).to_string()), dec[s], 1)))
+            .map(|s| {
+                DispHead(Conv3x3::new(
+                    b,
+                    &join(prefix, &(10 + s).to_string()),
+                    dec[s],
+                    1,
+                ))
+            })
             .collect();
         TeacherDepthDecoder { up, heads }
     }

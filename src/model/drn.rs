@@ -11,8 +11,8 @@
 //! layer8 (1, 1); layers 7 and 8 have no residual ("de-gridding").
 
 use crate::autograd::Var;
-use crate::nn::layers::{BatchNorm2d, Builder, Conv2d, Ctx, join, normalize_input, scaled};
 use crate::nn::Conv2dParams;
+use crate::nn::layers::{BatchNorm2d, Builder, Conv2d, Ctx, join, normalize_input, scaled};
 
 /// The four feature maps TC-Depth takes from the DRN, each `(N, C, h, w)`.
 #[derive(Clone, Copy, Debug)]
@@ -51,7 +51,15 @@ impl BasicBlock {
     fn new(b: &mut Builder, name: &str, s: &BlockSpec) -> Self {
         let (d1, d2) = s.dilation;
         let conv = |b: &mut Builder, n: &str, cin, stride, d| {
-            Conv2d::new(b, &join(name, n), cin, s.planes, 3, Conv2dParams::new(stride, d, d), false)
+            Conv2d::new(
+                b,
+                &join(name, n),
+                cin,
+                s.planes,
+                3,
+                Conv2dParams::new(stride, d, d),
+                false,
+            )
         };
         let conv1 = conv(b, "conv1", s.cin, s.stride, d1);
         let bn1 = BatchNorm2d::new(b, &join(name, "bn1"), s.planes);
@@ -60,7 +68,15 @@ impl BasicBlock {
         let downsample = (s.stride != 1 || s.cin != s.planes).then(|| {
             let ds = join(name, "downsample");
             (
-                Conv2d::new(b, &join(&ds, "0"), s.cin, s.planes, 1, Conv2dParams::new(s.stride, 0, 1), false),
+                Conv2d::new(
+                    b,
+                    &join(&ds, "0"),
+                    s.cin,
+                    s.planes,
+                    1,
+                    Conv2dParams::new(s.stride, 0, 1),
+                    false,
+                ),
                 BatchNorm2d::new(b, &join(&ds, "1"), s.planes),
             )
         });
@@ -102,16 +118,48 @@ impl Bottleneck {
     fn new(b: &mut Builder, name: &str, s: &BlockSpec) -> Self {
         let p = s.planes;
         let d = s.dilation.1;
-        let c1 = Conv2d::new(b, &join(name, "conv1"), s.cin, p, 1, Conv2dParams::new(1, 0, 1), false);
+        let c1 = Conv2d::new(
+            b,
+            &join(name, "conv1"),
+            s.cin,
+            p,
+            1,
+            Conv2dParams::new(1, 0, 1),
+            false,
+        );
         let b1 = BatchNorm2d::new(b, &join(name, "bn1"), p);
-        let c2 = Conv2d::new(b, &join(name, "conv2"), p, p, 3, Conv2dParams::new(s.stride, d, d), false);
+        let c2 = Conv2d::new(
+            b,
+            &join(name, "conv2"),
+            p,
+            p,
+            3,
+            Conv2dParams::new(s.stride, d, d),
+            false,
+        );
         let b2 = BatchNorm2d::new(b, &join(name, "bn2"), p);
-        let c3 = Conv2d::new(b, &join(name, "conv3"), p, 4 * p, 1, Conv2dParams::new(1, 0, 1), false);
+        let c3 = Conv2d::new(
+            b,
+            &join(name, "conv3"),
+            p,
+            4 * p,
+            1,
+            Conv2dParams::new(1, 0, 1),
+            false,
+        );
         let b3 = BatchNorm2d::new(b, &join(name, "bn3"), 4 * p);
         let downsample = (s.stride != 1 || s.cin != 4 * p).then(|| {
             let ds = join(name, "downsample");
             (
-                Conv2d::new(b, &join(&ds, "0"), s.cin, 4 * p, 1, Conv2dParams::new(s.stride, 0, 1), false),
+                Conv2d::new(
+                    b,
+                    &join(&ds, "0"),
+                    s.cin,
+                    4 * p,
+                    1,
+                    Conv2dParams::new(s.stride, 0, 1),
+                    false,
+                ),
                 BatchNorm2d::new(b, &join(&ds, "1"), 4 * p),
             )
         });
@@ -143,7 +191,15 @@ pub struct ConvBnRelu {
 
 impl ConvBnRelu {
     #[allow(clippy::too_many_arguments)]
-    fn new(b: &mut Builder, conv_name: &str, bn_name: &str, cin: usize, cout: usize, k: usize, p: Conv2dParams) -> Self {
+    fn new(
+        b: &mut Builder,
+        conv_name: &str,
+        bn_name: &str,
+        cin: usize,
+        cout: usize,
+        k: usize,
+        p: Conv2dParams,
+    ) -> Self {
         ConvBnRelu {
             conv: Conv2d::new(b, conv_name, cin, cout, k, p, false),
             bn: BatchNorm2d::new(b, bn_name, cout),
@@ -203,7 +259,15 @@ impl DrnEncoder {
         let out_channels;
         match arch {
             DrnArch::C26 => {
-                stem = ConvBnRelu::new(b, &join(prefix, "conv1"), &join(prefix, "bn1"), 3, ch[0], 7, Conv2dParams::new(1, 3, 1));
+                stem = ConvBnRelu::new(
+                    b,
+                    &join(prefix, "conv1"),
+                    &join(prefix, "bn1"),
+                    3,
+                    ch[0],
+                    7,
+                    Conv2dParams::new(1, 3, 1),
+                );
                 // (blocks, stride, dilation, new_level, residual) per layer, DRN's _make_layer.
                 let cfg = [
                     (1, 1, 1, true, true),
@@ -232,7 +296,11 @@ impl DrnEncoder {
                             dilation,
                             residual,
                         };
-                        v.push(Block::Basic(BasicBlock::new(b, &join(&n(l + 1), &k.to_string()), &spec)));
+                        v.push(Block::Basic(BasicBlock::new(
+                            b,
+                            &join(&n(l + 1), &k.to_string()),
+                            &spec,
+                        )));
                         cin = ch[l];
                     }
                     layers.push(v);
@@ -241,7 +309,15 @@ impl DrnEncoder {
             }
             DrnArch::D54 => {
                 let l0 = n(0);
-                stem = ConvBnRelu::new(b, &join(&l0, "0"), &join(&l0, "1"), 3, ch[0], 7, Conv2dParams::new(1, 3, 1));
+                stem = ConvBnRelu::new(
+                    b,
+                    &join(&l0, "0"),
+                    &join(&l0, "1"),
+                    3,
+                    ch[0],
+                    7,
+                    Conv2dParams::new(1, 3, 1),
+                );
                 let plain = |b: &mut Builder, l: usize, cin, cout, stride, d| {
                     vec![Block::Plain(ConvBnRelu::new(
                         b,
@@ -269,7 +345,11 @@ impl DrnEncoder {
                             dilation,
                             residual: true,
                         };
-                        v.push(Block::Bottleneck(Bottleneck::new(b, &join(&n(l), &k.to_string()), &spec)));
+                        v.push(Block::Bottleneck(Bottleneck::new(
+                            b,
+                            &join(&n(l), &k.to_string()),
+                            &spec,
+                        )));
                         cin = 4 * ch[l - 1];
                     }
                     layers.push(v);

@@ -23,7 +23,9 @@ use crate::error::{Error, Result};
 use crate::nn::layers::{Builder, Ctx};
 use crate::tensor::Tensor;
 
-pub use attention::{SpaTempModule, SpaTempOutputs, SpatialAttention, TemporalAttention, pairwise_distance};
+pub use attention::{
+    SpaTempModule, SpaTempOutputs, SpatialAttention, TemporalAttention, pairwise_distance,
+};
 pub use decoders::{DepthDecoder, RefDepthDecoder, TeacherDepthDecoder};
 pub use drn::{DrnArch, DrnEncoder, DrnFeatures};
 pub use pose::{PoseDecoder, PoseOutputs};
@@ -40,7 +42,10 @@ pub struct ModelConfig {
 
 impl Default for ModelConfig {
     fn default() -> Self {
-        ModelConfig { width: 1.0, seed: 0 }
+        ModelConfig {
+            width: 1.0,
+            seed: 0,
+        }
     }
 }
 
@@ -120,7 +125,11 @@ impl TcDepth {
 
     /// As [`TcDepth::new`] with a chosen DRN; for D-54 the decoder takes its skip widths
     /// (32, 256, 512) from the encoder (§2.2 [UNSPECIFIED]).
-    pub fn with_arch(store: &mut crate::nn::ParamStore, config: &ModelConfig, arch: DrnArch) -> Self {
+    pub fn with_arch(
+        store: &mut crate::nn::ParamStore,
+        config: &ModelConfig,
+        arch: DrnArch,
+    ) -> Self {
         let w = config.width;
         let mut b = Builder::new(store, config.seed);
         let encoder = DrnEncoder::new(&mut b, "encoder/encoder", arch, w);
@@ -181,12 +190,16 @@ impl TcDepth {
             None => pairwise_distance(&ref_disp.value()),
         };
         let spa_temp = self.spa_temp.forward(c, features.x, &distance);
-        let d = self.depth.forward(c, features.s1, features.s2, features.s3, spa_temp.fused);
+        let d = self
+            .depth
+            .forward(c, features.s1, features.s2, features.s3, spa_temp.fused);
         let disp = [0, 1, 2].map(|v| {
             [0, 1, 2, 3].map(|k| {
                 let t = d[k];
                 let ts = t.shape();
-                t.reshape(&[b, 3, 1, ts[2], ts[3]]).slice(1, v, v + 1).reshape(&[b, 1, ts[2], ts[3]])
+                t.reshape(&[b, 3, 1, ts[2], ts[3]])
+                    .slice(1, v, v + 1)
+                    .reshape(&[b, 1, ts[2], ts[3]])
             })
         });
         Ok(TcDepthOutputs {
@@ -215,7 +228,12 @@ impl Teacher {
         let first = store.len();
         let mut b = Builder::new(store, config.seed);
         let encoder = ResnetEncoder::new(&mut b, "teacher_encoder/encoder", 1, config.width);
-        let decoder = TeacherDepthDecoder::new(&mut b, "teacher_depth/decoder", encoder.num_ch_enc(), config.width);
+        let decoder = TeacherDepthDecoder::new(
+            &mut b,
+            "teacher_depth/decoder",
+            encoder.num_ch_enc(),
+            config.width,
+        );
         let ids: Vec<_> = store.ids().skip(first).collect();
         for id in ids {
             if store.kind(id) == crate::nn::Kind::Param {

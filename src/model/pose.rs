@@ -37,7 +37,15 @@ impl PoseDecoder {
                 Conv2d::new(b, &n(0), cin, h, 1, Conv2dParams::new(1, 0, 1), true),
                 Conv2d::new(b, &n(1), h, h, 3, Conv2dParams::new(1, 1, 1), true),
                 Conv2d::new(b, &n(2), h, h, 3, Conv2dParams::new(1, 1, 1), true),
-                Conv2d::new(b, &n(3), h, 6 * POSE_FRAMES, 1, Conv2dParams::new(1, 0, 1), true),
+                Conv2d::new(
+                    b,
+                    &n(3),
+                    h,
+                    6 * POSE_FRAMES,
+                    1,
+                    Conv2dParams::new(1, 0, 1),
+                    true,
+                ),
             ],
         }
     }
@@ -49,7 +57,10 @@ impl PoseDecoder {
         let x = self.net[2].forward(c, x).relu();
         let x = self.net[3].forward(c, x);
         let b = x.shape()[0];
-        let out = x.mean_axes(&[2, 3], false).scale(0.01).reshape(&[b, POSE_FRAMES, 1, 6]);
+        let out = x
+            .mean_axes(&[2, 3], false)
+            .scale(0.01)
+            .reshape(&[b, POSE_FRAMES, 1, 6]);
         PoseOutputs {
             axisangle: out.slice(3, 0, 3),
             translation: out.slice(3, 3, 6),

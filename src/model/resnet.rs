@@ -26,18 +26,48 @@ struct Block {
 
 impl Block {
     fn new(b: &mut Builder, name: &str, cin: usize, planes: usize, stride: usize) -> Self {
-        let conv1 = Conv2d::new(b, &join(name, "conv1"), cin, planes, 3, Conv2dParams::new(stride, 1, 1), false);
+        let conv1 = Conv2d::new(
+            b,
+            &join(name, "conv1"),
+            cin,
+            planes,
+            3,
+            Conv2dParams::new(stride, 1, 1),
+            false,
+        );
         let bn1 = BatchNorm2d::new(b, &join(name, "bn1"), planes);
-        let conv2 = Conv2d::new(b, &join(name, "conv2"), planes, planes, 3, Conv2dParams::new(1, 1, 1), false);
+        let conv2 = Conv2d::new(
+            b,
+            &join(name, "conv2"),
+            planes,
+            planes,
+            3,
+            Conv2dParams::new(1, 1, 1),
+            false,
+        );
         let bn2 = BatchNorm2d::new(b, &join(name, "bn2"), planes);
         let downsample = (stride != 1 || cin != planes).then(|| {
             let ds = join(name, "downsample");
             (
-                Conv2d::new(b, &join(&ds, "0"), cin, planes, 1, Conv2dParams::new(stride, 0, 1), false),
+                Conv2d::new(
+                    b,
+                    &join(&ds, "0"),
+                    cin,
+                    planes,
+                    1,
+                    Conv2dParams::new(stride, 0, 1),
+                    false,
+                ),
                 BatchNorm2d::new(b, &join(&ds, "1"), planes),
             )
         });
-        Block { conv1, bn1, conv2, bn2, downsample }
+        Block {
+            conv1,
+            bn1,
+            conv2,
+            bn2,
+            downsample,
+        }
     }
 
     fn forward<'t>(&self, c: &Ctx<'t, '_>, x: Var<'t>) -> Var<'t> {
@@ -66,7 +96,15 @@ impl ResnetEncoder {
     /// `num_ch_enc = [64, 64, 128, 256, 512]`).
     pub fn new(b: &mut Builder, prefix: &str, num_input_images: usize, width: f64) -> Self {
         let ch = [64, 64, 128, 256, 512].map(|c| scaled(c, width));
-        let conv1 = Conv2d::new(b, &join(prefix, "conv1"), 3 * num_input_images, ch[0], 7, Conv2dParams::new(2, 3, 1), false);
+        let conv1 = Conv2d::new(
+            b,
+            &join(prefix, "conv1"),
+            3 * num_input_images,
+            ch[0],
+            7,
+            Conv2dParams::new(2, 3, 1),
+            false,
+        );
         let bn1 = BatchNorm2d::new(b, &join(prefix, "bn1"), ch[0]);
         let mut layers = Vec::new();
         let mut cin = ch[0];
@@ -79,7 +117,13 @@ impl ResnetEncoder {
             ]);
             cin = ch[l];
         }
-        ResnetEncoder { conv1, bn1, layers, num_ch_enc: ch, num_input_images }
+        ResnetEncoder {
+            conv1,
+            bn1,
+            layers,
+            num_ch_enc: ch,
+            num_input_images,
+        }
     }
 
     /// Channels of `f0 … f4`.
@@ -94,7 +138,10 @@ impl ResnetEncoder {
 
     /// `x` (N, 3·n, H, W) in [0,1] → (x − 0.45)/0.225 → features.
     pub fn forward<'t>(&self, c: &Ctx<'t, '_>, x: Var<'t>) -> ResnetFeatures<'t> {
-        let f0 = self.bn1.forward(c, self.conv1.forward(c, normalize_input(x))).relu();
+        let f0 = self
+            .bn1
+            .forward(c, self.conv1.forward(c, normalize_input(x)))
+            .relu();
         let mut y = f0.max_pool2d(3, 2, 1);
         let mut f = [f0; 5];
         for (l, layer) in self.layers.iter().enumerate() {

@@ -159,7 +159,9 @@ pub fn load(store: &mut ParamStore, path: impl AsRef<Path>) -> Result<()> {
 pub fn save_component(store: &ParamStore, prefix: &str, path: impl AsRef<Path>) -> Result<()> {
     let ids = ids_under(store, prefix);
     if ids.is_empty() {
-        return Err(Error::Weights(format!("no tensors under `{prefix}` to save")));
+        return Err(Error::Weights(format!(
+            "no tensors under `{prefix}` to save"
+        )));
     }
     write(store, &ids, prefix, path.as_ref())
 }
@@ -171,7 +173,9 @@ pub fn save_component(store: &ParamStore, prefix: &str, path: impl AsRef<Path>) 
 pub fn load_component(store: &mut ParamStore, prefix: &str, path: impl AsRef<Path>) -> Result<()> {
     let ids = ids_under(store, prefix);
     if ids.is_empty() {
-        return Err(Error::Weights(format!("no tensors under `{prefix}` to load")));
+        return Err(Error::Weights(format!(
+            "no tensors under `{prefix}` to load"
+        )));
     }
     read(store, &ids, prefix, path.as_ref())
 }

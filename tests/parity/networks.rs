@@ -58,7 +58,11 @@ fn tape_for(case: &CaseFile) -> Tape {
 fn init(store: &mut ParamStore, case: &CaseFile) {
     let comps: Vec<String> = case.entry["components"]
         .as_array()
-        .map(|a| a.iter().filter_map(|c| c.as_str().map(str::to_string)).collect())
+        .map(|a| {
+            a.iter()
+                .filter_map(|c| c.as_str().map(str::to_string))
+                .collect()
+        })
         .unwrap_or_default();
     for c in comps {
         init_store(store, &c, &format!("{c}/"));
@@ -83,7 +87,11 @@ fn outputs(case: &CaseFile, outs: &[(&str, Tensor)]) -> Result<Vec<Check>> {
 fn objective<'t>(case: &CaseFile, tape: &'t Tape, outs: &[(&str, Var<'t>)]) -> Result<Var<'t>> {
     let names: Vec<String> = case.entry["objective"]["outputs"]
         .as_array()
-        .map(|a| a.iter().filter_map(|c| c.as_str().map(str::to_string)).collect())
+        .map(|a| {
+            a.iter()
+                .filter_map(|c| c.as_str().map(str::to_string))
+                .collect()
+        })
         .unwrap_or_default();
     let mut total: Option<Var<'t>> = None;
     for n in &names {
@@ -117,16 +125,26 @@ fn gradients(
                 .cloned()
                 .unwrap_or_else(|| Tensor::zeros(store.get(id).shape()))
         } else if let Some((_, v)) = leaves.iter().find(|(n, _)| *n == name) {
-            grads.get(*v).cloned().unwrap_or_else(|| Tensor::zeros(&v.shape()))
+            grads
+                .get(*v)
+                .cloned()
+                .unwrap_or_else(|| Tensor::zeros(&v.shape()))
         } else {
-            return Err(Error::Data(format!("gradient `{name}`: no such parameter or input")));
+            return Err(Error::Data(format!(
+                "gradient `{name}`: no such parameter or input"
+            )));
         };
         if std::env::var_os("TCDEPTH_PARITY_DEBUG").is_some() {
             let e = &case.entry["grads"][&name];
             let r = case.raw(e["tensor"].as_str().unwrap_or_default())?;
             let stride = e["stride"].as_u64().unwrap_or(1) as usize;
-            let ours: Vec<f32> = (0..r.numel().min(6)).map(|j| g.data()[j * stride]).collect();
-            println!("  {name}: ours {ours:?}\n  {name}: ref  {:?}", &r.data()[..r.numel().min(6)]);
+            let ours: Vec<f32> = (0..r.numel().min(6))
+                .map(|j| g.data()[j * stride])
+                .collect();
+            println!(
+                "  {name}: ours {ours:?}\n  {name}: ref  {:?}",
+                &r.data()[..r.numel().min(6)]
+            );
         }
         checks.push(case.compare("grads", &name, &g, GRAD_TOL)?);
     }
@@ -139,7 +157,12 @@ fn leaf<'t>(tape: &'t Tape, case: &CaseFile, name: &str) -> Result<Var<'t>> {
 
 fn drn_encoder(case: &CaseFile) -> Result<Vec<Check>> {
     let mut store = ParamStore::new();
-    let enc = DrnEncoder::new(&mut Builder::new(&mut store, 0), "encoder/encoder", DrnArch::C26, 1.0);
+    let enc = DrnEncoder::new(
+        &mut Builder::new(&mut store, 0),
+        "encoder/encoder",
+        DrnArch::C26,
+        1.0,
+    );
     init(&mut store, case);
     let tape = tape_for(case);
     let image = leaf(&tape, case, "image")?;
@@ -158,16 +181,30 @@ fn drn_encoder(case: &CaseFile) -> Result<Vec<Check>> {
 
 fn resnet_encoder(case: &CaseFile) -> Result<Vec<Check>> {
     let n_img = case.option("num_input_images").as_u64().unwrap_or(1) as usize;
-    let comp = case.entry["components"][0].as_str().unwrap_or("teacher_encoder").to_string();
+    let comp = case.entry["components"][0]
+        .as_str()
+        .unwrap_or("teacher_encoder")
+        .to_string();
     let mut store = ParamStore::new();
-    let enc = ResnetEncoder::new(&mut Builder::new(&mut store, 0), &format!("{comp}/encoder"), n_img, 1.0);
+    let enc = ResnetEncoder::new(
+        &mut Builder::new(&mut store, 0),
+        &format!("{comp}/encoder"),
+        n_img,
+        1.0,
+    );
     init(&mut store, case);
     let tape = tape_for(case);
     let in_name = if n_img == 1 { "image" } else { "image_pair" };
     let x = leaf(&tape, case, in_name)?;
     let ctx = Ctx::new(&tape, &store, bn_mode(case));
     let f = enc.forward(&ctx, x).f;
-    let outs = [("f0", f[0]), ("f1", f[1]), ("f2", f[2]), ("f3", f[3]), ("f4", f[4])];
+    let outs = [
+        ("f0", f[0]),
+        ("f1", f[1]),
+        ("f2", f[2]),
+        ("f3", f[3]),
+        ("f4", f[4]),
+    ];
     let mut checks = outputs(case, &outs.map(|(n, v)| (n, v.to_tensor())))?;
     if has_grads(case) {
         let l = objective(case, &tape, &outs)?;
@@ -191,7 +228,9 @@ fn ref_depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
     let x = leaf(&tape, case, "X")?;
     let ctx = Ctx::new(&tape, &store, BnMode::Eval);
     let r = dec.forward(&ctx, flat_views(x));
-    let bins = store.get(store.find("ref_depth/ref_disp").expect("bins")).clone();
+    let bins = store
+        .get(store.find("ref_depth/ref_disp").expect("bins"))
+        .clone();
     let mut checks = outputs(case, &[("ref_disp", r.to_tensor()), ("bins", bins)])?;
     if has_grads(case) {
         let l = objective(case, &tape, &[("ref_disp", r)])?;
@@ -239,7 +278,13 @@ const FRAMES: [&str; 3] = ["0", "m1", "p1"];
 
 fn depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
     let mut store = ParamStore::new();
-    let dec = DepthDecoder::new(&mut Builder::new(&mut store, 0), "depth/decoder", [32, 64, 128], 512, 1.0);
+    let dec = DepthDecoder::new(
+        &mut Builder::new(&mut store, 0),
+        "depth/decoder",
+        [32, 64, 128],
+        512,
+        1.0,
+    );
     init(&mut store, case);
     let tape = tape_for(case);
     let [s1, s2, s3, f] = ["S1", "S2", "S3", "F"].map(|n| leaf(&tape, case, n));
@@ -247,21 +292,41 @@ fn depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
     let ctx = Ctx::new(&tape, &store, BnMode::Eval);
     let b = s1.shape()[0];
     // Shared weights, no BatchNorm: decoding the 3·B images at once equals decoding view by view.
-    let d = dec.forward(&ctx, flat_views(s1), flat_views(s2), flat_views(s3), flat_views(f));
+    let d = dec.forward(
+        &ctx,
+        flat_views(s1),
+        flat_views(s2),
+        flat_views(s3),
+        flat_views(f),
+    );
     let mut named: Vec<(String, Var)> = Vec::new();
     for (v, fr) in FRAMES.iter().enumerate() {
         for (k, dk) in d.iter().enumerate() {
             let ds = dk.shape();
-            let one = dk.reshape(&[b, 3, 1, ds[2], ds[3]]).slice(1, v, v + 1).reshape(&[b, 1, ds[2], ds[3]]);
+            let one = dk
+                .reshape(&[b, 3, 1, ds[2], ds[3]])
+                .slice(1, v, v + 1)
+                .reshape(&[b, 1, ds[2], ds[3]]);
             named.push((format!("disp_{fr}_s{k}"), one));
         }
     }
     let outs: Vec<(&str, Var)> = named.iter().map(|(n, v)| (n.as_str(), *v)).collect();
-    let mut checks = outputs(case, &outs.iter().map(|(n, v)| (*n, v.to_tensor())).collect::<Vec<_>>())?;
+    let mut checks = outputs(
+        case,
+        &outs
+            .iter()
+            .map(|(n, v)| (*n, v.to_tensor()))
+            .collect::<Vec<_>>(),
+    )?;
     if has_grads(case) {
         let l = objective(case, &tape, &outs)?;
         let g = tape.backward(l);
-        checks.extend(gradients(case, &store, &g, &[("S1", s1), ("S2", s2), ("S3", s3), ("F", f)])?);
+        checks.extend(gradients(
+            case,
+            &store,
+            &g,
+            &[("S1", s1), ("S2", s2), ("S3", s3), ("F", f)],
+        )?);
     }
     Ok(checks)
 }
@@ -283,7 +348,12 @@ fn teacher_depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
     let f: [Var; 5] = [t[0], t[1], t[2], t[3], t[4]];
     let ctx = Ctx::new(&tape, &store, BnMode::Eval);
     let d = dec.forward(&ctx, &f);
-    let outs = [("disp_s0", d[0]), ("disp_s1", d[1]), ("disp_s2", d[2]), ("disp_s3", d[3])];
+    let outs = [
+        ("disp_s0", d[0]),
+        ("disp_s1", d[1]),
+        ("disp_s2", d[2]),
+        ("disp_s3", d[3]),
+    ];
     let mut checks = outputs(case, &outs.map(|(n, v)| (n, v.to_tensor())))?;
     if has_grads(case) {
         let l = objective(case, &tape, &outs)?;
@@ -330,11 +400,17 @@ fn full_forward(case: &CaseFile) -> Result<Vec<Check>> {
     init(&mut store, case);
     // full_forward_eval stores all-zero gradients (the reference ran its eval path without
     // gradients): only its outputs are compared.
-    let grads_meaningful = case
-        .grad_names()
-        .iter()
-        .any(|n| case.entry["grads"][n]["stats"]["absmax"].as_f64().unwrap_or(0.0) > 0.0);
-    let tape = if grads_meaningful { Tape::new() } else { Tape::no_grad() };
+    let grads_meaningful = case.grad_names().iter().any(|n| {
+        case.entry["grads"][n]["stats"]["absmax"]
+            .as_f64()
+            .unwrap_or(0.0)
+            > 0.0
+    });
+    let tape = if grads_meaningful {
+        Tape::new()
+    } else {
+        Tape::no_grad()
+    };
     let image = leaf(&tape, case, "image")?;
     let ctx = Ctx::new(&tape, &store, bn_mode(case));
     let o = model.forward(&ctx, image)?;
