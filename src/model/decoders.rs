@@ -5,8 +5,6 @@
 //! the Monodepth2 decoder, §2.9 [QUIRK]).
 
 use crate::autograd::Var;
-#[allow(unused_imports)]
-use crate::nn::fallback_ops::*;
 use crate::nn::layers::{Builder, Conv3x3, ConvBlock, Ctx, join, scaled};
 use crate::tensor::Tensor;
 
@@ -101,7 +99,12 @@ impl DepthDecoder {
         let mut heads: Vec<DispHead> = (0..4)
             .map(|k| {
                 let s = 3 - k; // decoder.8 is the head of scale 3
-                DispHead(Conv3x3::new(b, &join(prefix, &(8 + k).to_string()), d[s], 1))
+                DispHead(Conv3x3::new(
+                    b,
+                    &join(prefix, &(8 + k).to_string()),
+                    d[s],
+                    1,
+                ))
             })
             .collect();
         heads.reverse();
@@ -158,7 +161,14 @@ impl TeacherDepthDecoder {
             k += 2;
         }
         let heads = (0..4)
-            .map(|s| DispHead(Conv3x3::new(b, &join(prefix, &(10 + s).to_string()), dec[s], 1)))
+            .map(|s| {
+                DispHead(Conv3x3::new(
+                    b,
+                    &join(prefix, &(10 + s).to_string()),
+                    dec[s],
+                    1,
+                ))
+            })
             .collect();
         TeacherDepthDecoder { up, heads }
     }

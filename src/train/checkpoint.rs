@@ -12,7 +12,7 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 use crate::error::{Error, Result};
 use crate::nn::ParamStore;
-use crate::nn::optim::adam::AdamState;
+use crate::nn::optim::AdamState;
 use crate::tensor::Tensor;
 
 use super::options::TrainOptions;

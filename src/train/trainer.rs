@@ -15,7 +15,7 @@ use crate::loss::{LossInputs, LossOptions, SourcePose, TieNoise, full_loss};
 use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen};
 use crate::model::{ModelConfig, PoseNet, TcDepth, Teacher};
 use crate::nn::layers::Ctx;
-use crate::nn::optim::adam::{Adam, AdamConfig};
+use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{BnMode, ParamStore, weights};
 use crate::tensor::{Rng, Tensor};
 

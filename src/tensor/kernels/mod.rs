@@ -4,6 +4,7 @@
 
 pub mod conv;
 pub mod attention;
+pub mod conv_direct;
 pub mod elementwise;
 pub mod gemm;
 pub mod grid_sample;
