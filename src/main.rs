@@ -16,6 +16,8 @@ enum Command {
     Info,
     /// Render a synthetic driving data set in KITTI formats (raw, odometry, splits, LiDAR, GT depth).
     Synth(tcdepth::data::cli::SynthArgs),
+    /// Train TC-Depth or the Monodepth2 baseline.
+    Train(Box<tcdepth::train::cli::TrainArgs>),
     /// Export LiDAR ground truth of a split as a Monodepth2-style gt_depths.npz.
     ExportGt(tcdepth::data::cli::ExportGtArgs),
 }
@@ -33,6 +35,22 @@ fn main() {
                 s.val,
                 s.test
             ),
+            Err(e) => fail(e),
+        },
+        Some(Command::Train(args)) => match args.run() {
+            Ok(s) => {
+                println!(
+                    "trained {} steps; checkpoint {}",
+                    s.steps,
+                    s.checkpoint.display()
+                );
+                if let (Some(a), Some(b)) = (s.first_loss, s.last_loss) {
+                    println!("loss {a:.4} → {b:.4}");
+                }
+                for (e, r) in &s.validation {
+                    println!("epoch {e} validation abs_rel {:.4}", r.mean.abs_rel);
+                }
+            }
             Err(e) => fail(e),
         },
         Some(Command::ExportGt(args)) => match args.run() {

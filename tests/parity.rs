@@ -8,12 +8,12 @@
 //!
 //! Each family of kinds has a file under `tests/parity/` exposing `runners()`.
 
-#[path = "parity/networks.rs"]
-mod networks;
 #[path = "parity/geometry.rs"]
 mod geometry;
 #[path = "parity/losses.rs"]
 mod losses;
+#[path = "parity/networks.rs"]
+mod networks;
 
 use tcdepth::parity::{CaseFile, Check, Manifest, default_dir};
 

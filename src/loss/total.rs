@@ -176,7 +176,10 @@ impl LossOutput<'_> {
 
 #[track_caller]
 fn check_shape(what: &str, t: &[usize], want: &[usize]) {
-    assert!(t == want, "full_loss: {what} has shape {t:?}, expected {want:?}");
+    assert!(
+        t == want,
+        "full_loss: {what} has shape {t:?}, expected {want:?}"
+    );
 }
 
 /// The TC-Depth objective (see the module docs). `noise` breaks identity-reprojection ties
@@ -192,7 +195,10 @@ pub fn full_loss<'t>(
 ) -> LossOutput<'t> {
     let target_t = inputs.color[0];
     let cs = target_t.shape().to_vec();
-    assert!(cs.len() == 4, "full_loss: colour must be (B,3,H,W), got {cs:?}");
+    assert!(
+        cs.len() == 4,
+        "full_loss: colour must be (B,3,H,W), got {cs:?}"
+    );
     let (b, h, w) = (cs[0], cs[2], cs[3]);
     let tape = inputs.disp[0][0].tape();
     for c in &inputs.color {
@@ -292,7 +298,11 @@ pub fn full_loss<'t>(
                 loss = loss + c;
                 let masked = Tensor::from_vec(
                     am.shape(),
-                    am.data().iter().zip(mm.data()).map(|(a, m)| a * m).collect(),
+                    am.data()
+                        .iter()
+                        .zip(mm.data())
+                        .map(|(a, m)| a * m)
+                        .collect(),
                 );
                 (Some(c), Some(mm), masked)
             }

@@ -8,7 +8,10 @@
 use crate::autograd::Var;
 use crate::autograd::ops::grid_sample::Padding;
 use crate::geometry::{backproject, disp_to_depth, project};
-use crate::loss::{TieNoise, add_tie_noise, auto_mask, edge_aware_smoothness, min_over_sources, min_over_sources_tensor, photometric_error};
+use crate::loss::{
+    TieNoise, add_tie_noise, auto_mask, edge_aware_smoothness, min_over_sources,
+    min_over_sources_tensor, photometric_error,
+};
 use crate::tensor::Tensor;
 
 /// The baseline's loss terms.
@@ -59,13 +62,19 @@ pub fn monodepth2_loss<'t>(
     let colors: Vec<Var<'t>> = color.iter().map(|c| tape.constant((*c).clone())).collect();
     let target = colors[0];
     let (k, inv_k) = (tape.constant(k.clone()), tape.constant(inv_k.clone()));
-    let identity: Vec<Tensor> = (1..3).map(|f| photometric_error(colors[f], target).to_tensor()).collect();
+    let identity: Vec<Tensor> = (1..3)
+        .map(|f| photometric_error(colors[f], target).to_tensor())
+        .collect();
     let identity_min = min_over_sources_tensor(&identity.iter().collect::<Vec<_>>());
     let mut total: Option<Var<'t>> = None;
     let (mut photometric, mut smoothness) = (Vec::new(), Vec::new());
     for s in 0..4 {
         let d = disp[s];
-        let up = if d.shape()[2..] == [h, w] { d } else { d.resize_bilinear(h, w, false) };
+        let up = if d.shape()[2..] == [h, w] {
+            d
+        } else {
+            d.resize_bilinear(h, w, false)
+        };
         let depth = disp_to_depth(up, min_depth, max_depth).1;
         let points = backproject(depth, inv_k);
         let reps: Vec<Var<'t>> = (0..2)

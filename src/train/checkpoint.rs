@@ -36,7 +36,11 @@ fn bytes_of(t: &Tensor) -> Vec<u8> {
 ///
 /// # Errors
 /// [`Error::Io`] / [`Error::Weights`] naming the file.
-pub fn write_tensors(path: &Path, tensors: &[(String, &Tensor)], meta: HashMap<String, String>) -> Result<()> {
+pub fn write_tensors(
+    path: &Path,
+    tensors: &[(String, &Tensor)],
+    meta: HashMap<String, String>,
+) -> Result<()> {
     let raw: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .iter()
         .map(|(n, t)| (n.clone(), t.shape().to_vec(), bytes_of(t)))
@@ -65,7 +69,13 @@ pub fn write_tensors(path: &Path, tensors: &[(String, &Tensor)], meta: HashMap<S
 ///
 /// # Errors
 /// As [`write_tensors`].
-pub fn save(path: &Path, store: &ParamStore, adam: &AdamState, progress: &Progress, options: &TrainOptions) -> Result<()> {
+pub fn save(
+    path: &Path,
+    store: &ParamStore,
+    adam: &AdamState,
+    progress: &Progress,
+    options: &TrainOptions,
+) -> Result<()> {
     let mut list: Vec<(String, &Tensor)> = store
         .ids()
         .map(|id| (format!("model/{}", store.name(id)), store.get(id)))
@@ -78,7 +88,10 @@ pub fn save(path: &Path, store: &ParamStore, adam: &AdamState, progress: &Progre
         ("format".to_string(), "tcdepth-checkpoint-1".to_string()),
         ("step".to_string(), progress.step.to_string()),
         ("epoch".to_string(), progress.epoch.to_string()),
-        ("batch_in_epoch".to_string(), progress.batch_in_epoch.to_string()),
+        (
+            "batch_in_epoch".to_string(),
+            progress.batch_in_epoch.to_string(),
+        ),
         ("adam_step".to_string(), adam.step.to_string()),
         (
             "options".to_string(),
@@ -110,7 +123,9 @@ pub fn load(path: &Path, store: &mut ParamStore) -> Result<Loaded> {
     let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| werr(e.to_string()))?;
     let meta = header.metadata().clone().unwrap_or_default();
     if meta.get("format").map(String::as_str) != Some("tcdepth-checkpoint-1") {
-        return Err(werr("not a tcdepth training checkpoint (metadata `format` missing)".into()));
+        return Err(werr(
+            "not a tcdepth training checkpoint (metadata `format` missing)".into(),
+        ));
     }
     let num = |k: &str| -> Result<u64> {
         meta.get(k)
@@ -122,13 +137,19 @@ pub fn load(path: &Path, store: &mut ParamStore) -> Result<Loaded> {
         epoch: num("epoch")? as usize,
         batch_in_epoch: num("batch_in_epoch")? as usize,
     };
-    let options: TrainOptions = serde_json::from_str(meta.get("options").map(String::as_str).unwrap_or(""))
-        .map_err(|e| werr(format!("metadata `options`: {e}")))?;
+    let options: TrainOptions =
+        serde_json::from_str(meta.get("options").map(String::as_str).unwrap_or(""))
+            .map_err(|e| werr(format!("metadata `options`: {e}")))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| werr(e.to_string()))?;
     let read = |name: &str| -> Result<Tensor> {
-        let v = st.tensor(name).map_err(|_| werr(format!("tensor `{name}` missing")))?;
+        let v = st
+            .tensor(name)
+            .map_err(|_| werr(format!("tensor `{name}` missing")))?;
         if v.dtype() != Dtype::F32 {
-            return Err(werr(format!("tensor `{name}` is {:?}, expected F32", v.dtype())));
+            return Err(werr(format!(
+                "tensor `{name}` is {:?}, expected F32",
+                v.dtype()
+            )));
         }
         let data = v
             .data()
@@ -155,7 +176,9 @@ pub fn load(path: &Path, store: &mut ParamStore) -> Result<Loaded> {
     for name in st.names() {
         if let Some(n) = name.strip_prefix("model/") {
             if store.find(n).is_none() {
-                return Err(werr(format!("unexpected tensor `{name}` (not part of this model)")));
+                return Err(werr(format!(
+                    "unexpected tensor `{name}` (not part of this model)"
+                )));
             }
             model_names += 1;
         } else if let Some(n) = name.strip_prefix("adam.m/") {

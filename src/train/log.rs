@@ -23,7 +23,11 @@ impl LossLog {
     /// # Errors
     /// I/O errors naming the file.
     pub fn open(path: &Path, append: bool) -> Result<LossLog> {
-        let exists = append && path.exists() && std::fs::metadata(path).map(|m| m.len() > 0).unwrap_or(false);
+        let exists = append
+            && path.exists()
+            && std::fs::metadata(path)
+                .map(|m| m.len() > 0)
+                .unwrap_or(false);
         let f = OpenOptions::new()
             .create(true)
             .append(append)
@@ -42,7 +46,14 @@ impl LossLog {
     ///
     /// # Errors
     /// I/O errors naming the file.
-    pub fn append(&mut self, step: u64, epoch: usize, lr: f64, rate: f64, terms: &[(String, f32)]) -> Result<()> {
+    pub fn append(
+        &mut self,
+        step: u64,
+        epoch: usize,
+        lr: f64,
+        rate: f64,
+        terms: &[(String, f32)],
+    ) -> Result<()> {
         let io = |e| Error::io(&self.path, e);
         if !self.header_written {
             let names: Vec<&str> = terms.iter().map(|(n, _)| n.as_str()).collect();
@@ -50,7 +61,12 @@ impl LossLog {
             self.header_written = true;
         }
         let vals: Vec<String> = terms.iter().map(|(_, v)| format!("{v:.6e}")).collect();
-        writeln!(self.out, "{step},{epoch},{lr:.3e},{rate:.3},{}", vals.join(",")).map_err(|e| Error::io(&self.path, e))?;
+        writeln!(
+            self.out,
+            "{step},{epoch},{lr:.3e},{rate:.3},{}",
+            vals.join(",")
+        )
+        .map_err(|e| Error::io(&self.path, e))?;
         self.out.flush().map_err(|e| Error::io(&self.path, e))
     }
 
@@ -65,7 +81,14 @@ impl LossLog {
 
 /// A progress bar over `total` steps (hidden when `show` is false or stderr is not a terminal).
 pub fn progress_bar(show: bool, total: u64, pos: u64) -> ProgressBar {
-    let bar = ProgressBar::with_draw_target(Some(total), if show { ProgressDrawTarget::stderr() } else { ProgressDrawTarget::hidden() });
+    let bar = ProgressBar::with_draw_target(
+        Some(total),
+        if show {
+            ProgressDrawTarget::stderr()
+        } else {
+            ProgressDrawTarget::hidden()
+        },
+    );
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} steps [{elapsed} < {eta}] {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -108,7 +131,11 @@ pub fn read_log(path: &Path) -> Result<(Vec<String>, Vec<(f64, Vec<f64>)>)> {
                 .map_err(|_| Error::parse(path, i + 2, format!("`{s}` is not a number")))
         };
         let step = parse(cols.first().copied().unwrap_or(""))?;
-        let vals = cols.iter().skip(4).map(|s| parse(s)).collect::<Result<Vec<_>>>()?;
+        let vals = cols
+            .iter()
+            .skip(4)
+            .map(|s| parse(s))
+            .collect::<Result<Vec<_>>>()?;
         rows.push((step, vals));
     }
     Ok((names, rows))
@@ -143,7 +170,12 @@ pub fn plot_losses(csv: &Path, png: &Path) -> Result<Vec<String>> {
         .collect();
     if rows.len() >= 2 && !vals.is_empty() {
         let lo = vals.iter().cloned().fold(f64::INFINITY, f64::min).log10();
-        let hi = vals.iter().cloned().fold(f64::NEG_INFINITY, f64::max).log10().max(lo + 1e-6);
+        let hi = vals
+            .iter()
+            .cloned()
+            .fold(f64::NEG_INFINITY, f64::max)
+            .log10()
+            .max(lo + 1e-6);
         let (s0, s1) = (rows[0].0, rows[rows.len() - 1].0.max(rows[0].0 + 1.0));
         let px = |s: f64| x0 + ((s - s0) / (s1 - s0) * (x1 - x0) as f64) as i64;
         let py = |v: f64| y1 - ((v.log10() - lo) / (hi - lo) * (y1 - y0) as f64) as i64;

@@ -4,6 +4,7 @@
 
 pub mod baseline;
 pub mod checkpoint;
+pub mod cli;
 pub mod log;
 pub mod options;
 pub mod trainer;

@@ -138,13 +138,22 @@ impl TrainOptions {
             return bad("--epochs must be at least 1".into());
         }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
-            return bad(format!("--learning-rate {} must be positive", self.learning_rate));
+            return bad(format!(
+                "--learning-rate {} must be positive",
+                self.learning_rate
+            ));
         }
         if !(self.width_multiplier > 0.0 && self.width_multiplier <= 1.0) {
-            return bad(format!("--width-multiplier {} must be in (0, 1]", self.width_multiplier));
+            return bad(format!(
+                "--width-multiplier {} must be in (0, 1]",
+                self.width_multiplier
+            ));
         }
         if !(self.min_depth > 0.0 && self.max_depth > self.min_depth) {
-            return bad(format!("depth range {}..{} is empty", self.min_depth, self.max_depth));
+            return bad(format!(
+                "depth range {}..{} is empty",
+                self.min_depth, self.max_depth
+            ));
         }
         if self.checkpoint_every == 0 {
             return bad("--checkpoint-every must be at least 1".into());
@@ -160,7 +169,8 @@ impl TrainOptions {
 
     /// Whether epoch `e` uses the motion mask (needs a teacher).
     pub fn motion_masking(&self, epoch: usize) -> bool {
-        self.teacher.is_some() && (self.motion_masking_begin..=self.motion_masking_end).contains(&epoch)
+        self.teacher.is_some()
+            && (self.motion_masking_begin..=self.motion_masking_end).contains(&epoch)
     }
 }
 
@@ -175,7 +185,13 @@ mod tests {
         assert!((o.lr_at(15) - 2.5e-5).abs() < 1e-18);
         assert!((o.lr_at(29) - 6.25e-6).abs() < 1e-18);
         assert!(o.validate().is_ok());
-        let e = TrainOptions { height: 100, ..o.clone() }.validate().unwrap_err().to_string();
+        let e = TrainOptions {
+            height: 100,
+            ..o.clone()
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("100"), "{e}");
         let json = serde_json::to_string(&o).unwrap();
         assert_eq!(serde_json::from_str::<TrainOptions>(&json).unwrap(), o);

@@ -48,7 +48,10 @@ impl Networks {
         let (tcdepth, monodepth2) = match opts.model {
             ModelKind::TcDepth => {
                 let tc = TcDepth::new(&mut store, &cfg);
-                let teacher = opts.teacher.as_ref().map(|_| Teacher::new(&mut store, &cfg));
+                let teacher = opts
+                    .teacher
+                    .as_ref()
+                    .map(|_| Teacher::new(&mut store, &cfg));
                 (Some(tc), teacher)
             }
             ModelKind::Monodepth2 => {
@@ -77,7 +80,13 @@ impl Networks {
     pub fn components(&self) -> Vec<String> {
         let mut out: Vec<String> = Vec::new();
         for id in self.store.ids() {
-            let c = self.store.name(id).split('/').next().unwrap_or("").to_string();
+            let c = self
+                .store
+                .name(id)
+                .split('/')
+                .next()
+                .unwrap_or("")
+                .to_string();
             if !out.contains(&c) {
                 out.push(c);
             }
@@ -95,7 +104,10 @@ pub fn view(t: &Tensor, v: usize) -> Tensor {
 /// T_{0→f} and T_{f→0} for f = −1 (index 0) and f = +1 (index 1) from the pose network (§2.10).
 fn poses<'t>(net: &PoseNet, tape: &'t Tape, c: &Ctx<'t, '_>, aug: &Tensor) -> [SourcePose<'t>; 2] {
     let frames: Vec<Tensor> = (0..3).map(|v| view(aug, v)).collect();
-    let pairs = [(&frames[1], &frames[0], true), (&frames[0], &frames[2], false)];
+    let pairs = [
+        (&frames[1], &frames[0], true),
+        (&frames[0], &frames[2], false),
+    ];
     pairs.map(|(a, b, inverted)| {
         let pair = tape.constant(Tensor::concat(&[a, b], 1));
         let out = net.forward(c, pair);
@@ -133,7 +145,10 @@ pub fn forward_loss<'t>(
     let pose = poses(&nets.pose, tape, ctx, &batch.color_aug[0]);
     match opts.model {
         ModelKind::TcDepth => {
-            let tc = nets.tcdepth.as_ref().expect("TC-Depth run has the TC-Depth network");
+            let tc = nets
+                .tcdepth
+                .as_ref()
+                .expect("TC-Depth run has the TC-Depth network");
             let out = tc.forward(ctx, tape.constant(batch.color_aug[0].clone()))?;
             let teacher_disp = match (motion, nets.monodepth2.as_ref(), teacher_ctx) {
                 (true, Some(t), Some(tc_ctx)) => {
@@ -145,7 +160,8 @@ pub fn forward_loss<'t>(
             let b = color0[0].shape()[0];
             let rs = out.ref_disp.shape();
             let ref5 = out.ref_disp.reshape(&[b, 3, 1, rs[2], rs[3]]);
-            let ref_disp = [0, 1, 2].map(|v| ref5.slice(1, v, v + 1).reshape(&[b, 1, rs[2], rs[3]]));
+            let ref_disp =
+                [0, 1, 2].map(|v| ref5.slice(1, v, v + 1).reshape(&[b, 1, rs[2], rs[3]]));
             let inputs = LossInputs {
                 color: [&color0[0], &color0[1], &color0[2]],
                 target_pyramid: [&pyramid[0], &pyramid[1], &pyramid[2], &pyramid[3]],
@@ -169,7 +185,10 @@ pub fn forward_loss<'t>(
             Ok((lo.total, lo.terms()))
         }
         ModelKind::Monodepth2 => {
-            let net = nets.monodepth2.as_ref().expect("baseline run has the Monodepth2 network");
+            let net = nets
+                .monodepth2
+                .as_ref()
+                .expect("baseline run has the Monodepth2 network");
             let disp = net.forward(ctx, tape.constant(view(&batch.color_aug[0], 0)))?;
             let lo = monodepth2_loss(
                 [&color0[0], &color0[1], &color0[2]],
@@ -266,8 +285,16 @@ fn load_teacher(store: &mut ParamStore, dir: &Path, epoch: usize) -> Result<()> 
     while e >= 0 {
         let d = dir.join(format!("weights_{e}"));
         if d.join("teacher_encoder.safetensors").exists() {
-            weights::load_component(store, "teacher_encoder/", d.join("teacher_encoder.safetensors"))?;
-            return weights::load_component(store, "teacher_depth/", d.join("teacher_depth.safetensors"));
+            weights::load_component(
+                store,
+                "teacher_encoder/",
+                d.join("teacher_encoder.safetensors"),
+            )?;
+            return weights::load_component(
+                store,
+                "teacher_depth/",
+                d.join("teacher_depth.safetensors"),
+            );
         }
         e -= 1;
     }
@@ -292,7 +319,9 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
     };
     let (mut adam, mut progress) = if resume {
         let loaded = checkpoint::load(&ckpt, &mut nets.store)?;
-        if loaded.options.model != opts.model || loaded.options.width_multiplier != opts.width_multiplier {
+        if loaded.options.model != opts.model
+            || loaded.options.width_multiplier != opts.width_multiplier
+        {
             return Err(Error::Config(format!(
                 "{}: checkpoint was made for model {:?} at width {}, not {:?} at {}",
                 ckpt.display(),
@@ -302,7 +331,10 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
                 opts.width_multiplier
             )));
         }
-        (Adam::from_state(acfg, &loaded.adam, &nets.store)?, loaded.progress)
+        (
+            Adam::from_state(acfg, &loaded.adam, &nets.store)?,
+            loaded.progress,
+        )
     } else {
         (
             Adam::new(acfg),
@@ -315,13 +347,20 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
     };
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
     let opts_path = opts.out.join("options.json");
-    std::fs::write(&opts_path, serde_json::to_string_pretty(opts).map_err(|e| Error::Config(e.to_string()))?)
-        .map_err(|e| Error::io(&opts_path, e))?;
+    std::fs::write(
+        &opts_path,
+        serde_json::to_string_pretty(opts).map_err(|e| Error::Config(e.to_string()))?,
+    )
+    .map_err(|e| Error::io(&opts_path, e))?;
 
     let split = opts.split_dir();
-    let train_ds: Arc<dyn Dataset> = Arc::new(KittiRaw::open(&opts.data, &split.join("train_files.txt"))?);
+    let train_ds: Arc<dyn Dataset> =
+        Arc::new(KittiRaw::open(&opts.data, &split.join("train_files.txt"))?);
     if train_ds.is_empty() {
-        return Err(Error::Data(format!("{}: the training split is empty", split.display())));
+        return Err(Error::Data(format!(
+            "{}: the training split is empty",
+            split.display()
+        )));
     }
     let val_split = split.join("val_files.txt");
     let val_ds: Option<Arc<dyn Dataset>> = if opts.validate && val_split.exists() {
@@ -346,7 +385,10 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             opts.batch_size
         )));
     }
-    let total_steps = opts.max_steps.unwrap_or(u64::MAX).min((opts.epochs * per_epoch) as u64);
+    let total_steps = opts
+        .max_steps
+        .unwrap_or(u64::MAX)
+        .min((opts.epochs * per_epoch) as u64);
     let mut log = LossLog::open(&opts.out.join("log.csv"), resume)?;
     let bar = super::log::progress_bar(opts.progress, total_steps, progress.step);
     let mut validation = Vec::new();
@@ -359,10 +401,18 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         let epoch = progress.epoch;
         adam.set_lr(opts.lr_at(epoch));
         let motion = opts.motion_masking(epoch);
-        if let (Some(dir), true) = (opts.teacher.as_ref(), nets.monodepth2.is_some() && opts.model == ModelKind::TcDepth) {
+        if let (Some(dir), true) = (
+            opts.teacher.as_ref(),
+            nets.monodepth2.is_some() && opts.model == ModelKind::TcDepth,
+        ) {
             load_teacher(&mut nets.store, dir, epoch)?;
         }
-        let stream = BatchStream::start(train_ds.clone(), lopts.clone(), epoch as u64, progress.batch_in_epoch);
+        let stream = BatchStream::start(
+            train_ds.clone(),
+            lopts.clone(),
+            epoch as u64,
+            progress.batch_in_epoch,
+        );
         for (b, batch) in stream {
             let batch = batch?;
             let mut rng = Rng::new(opts.seed ^ 0x7ead_5eed).fork(progress.step);
@@ -371,12 +421,22 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             // The frozen teacher's BatchNorms run on batch statistics (§2.3 [QUIRK]); its running
             // statistics are never used and are reloaded every epoch, so their updates are dropped.
             let tctx = Ctx::new(&tape, &nets.store, BnMode::Train);
-            let (loss, terms) = forward_loss(&nets, &tape, &ctx, Some(&tctx), &batch, opts, motion, &mut rng)
-                .map_err(|e| step_error(e, progress.step, &ckpt))?;
+            let (loss, terms) = forward_loss(
+                &nets,
+                &tape,
+                &ctx,
+                Some(&tctx),
+                &batch,
+                opts,
+                motion,
+                &mut rng,
+            )
+            .map_err(|e| step_error(e, progress.step, &ckpt))?;
             let grads = tape.backward(loss);
             let updates = ctx.into_updates();
             drop(tctx);
-            adam.step(&mut nets.store, &grads).map_err(|e| step_error(e, progress.step, &ckpt))?;
+            adam.step(&mut nets.store, &grads)
+                .map_err(|e| step_error(e, progress.step, &ckpt))?;
             updates.apply(&mut nets.store);
             progress.step += 1;
             progress.batch_in_epoch = b + 1;
@@ -389,7 +449,13 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             bar.set_position(progress.step);
             bar.set_message(format!("epoch {epoch} loss {total:.4} {rate:.2} ex/s"));
             if progress.step % opts.checkpoint_every == 0 {
-                checkpoint::save(&ckpt, &nets.store, &adam.state(&nets.store), &progress, opts)?;
+                checkpoint::save(
+                    &ckpt,
+                    &nets.store,
+                    &adam.state(&nets.store),
+                    &progress,
+                    opts,
+                )?;
             }
             if progress.step >= total_steps {
                 break 'epochs;
@@ -399,15 +465,35 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         save_epoch_weights(&nets, &opts.out, epoch)?;
         progress.epoch += 1;
         progress.batch_in_epoch = 0;
-        checkpoint::save(&ckpt, &nets.store, &adam.state(&nets.store), &progress, opts)?;
+        checkpoint::save(
+            &ckpt,
+            &nets.store,
+            &adam.state(&nets.store),
+            &progress,
+            opts,
+        )?;
         if let Some(v) = val_ds.as_ref() {
             if let Some(r) = validate(&nets, v.clone(), opts)? {
-                bar.println(format!("epoch {epoch} validation: abs_rel {:.4}", r.mean.abs_rel));
+                bar.println(format!(
+                    "epoch {epoch} validation: abs_rel {:.4}",
+                    r.mean.abs_rel
+                ));
                 validation.push((epoch, r));
             }
         }
     }
-    checkpoint::save(&ckpt, &nets.store, &adam.state(&nets.store), &progress, opts)?;
+    if progress.batch_in_epoch > 0 {
+        // Stopped inside an epoch (max_steps): its weights are still worth keeping, e.g. as a
+        // teacher for a short TC-Depth run.
+        save_epoch_weights(&nets, &opts.out, progress.epoch)?;
+    }
+    checkpoint::save(
+        &ckpt,
+        &nets.store,
+        &adam.state(&nets.store),
+        &progress,
+        opts,
+    )?;
     bar.finish_and_clear();
     log.flush()?;
     plot_losses(&opts.out.join("log.csv"), &opts.out.join("loss.png"))?;
@@ -439,7 +525,11 @@ pub fn save_epoch_weights(nets: &Networks, out: &Path, epoch: usize) -> Result<(
     let dir = out.join(format!("weights_{epoch}"));
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     for c in nets.components() {
-        weights::save_component(&nets.store, &format!("{c}/"), dir.join(format!("{c}.safetensors")))?;
+        weights::save_component(
+            &nets.store,
+            &format!("{c}/"),
+            dir.join(format!("{c}.safetensors")),
+        )?;
     }
     Ok(())
 }
@@ -448,7 +538,11 @@ pub fn save_epoch_weights(nets: &Networks, out: &Path, epoch: usize) -> Result<(
 ///
 /// # Errors
 /// Data and metric errors.
-pub fn validate(nets: &Networks, ds: Arc<dyn Dataset>, opts: &TrainOptions) -> Result<Option<EigenReport>> {
+pub fn validate(
+    nets: &Networks,
+    ds: Arc<dyn Dataset>,
+    opts: &TrainOptions,
+) -> Result<Option<EigenReport>> {
     let lopts = LoaderOptions {
         height: opts.height,
         width: opts.width,
@@ -459,10 +553,17 @@ pub fn validate(nets: &Networks, ds: Arc<dyn Dataset>, opts: &TrainOptions) -> R
     let mut preds = Vec::new();
     for b in 0..batches_per_epoch(ds.len(), &lopts) {
         let batch = make_batch(ds.as_ref(), &order, b, &lopts, 0)?;
-        let Some(Some(gt)) = batch.depth_gt.first().cloned() else { return Ok(None) };
+        let Some(Some(gt)) = batch.depth_gt.first().cloned() else {
+            return Ok(None);
+        };
         let disp = predict_disp(nets, &batch)?;
         let s = disp.shape().to_vec();
-        let scaled = crate::metrics::disp_to_depth(&disp.reshape(&[s[2], s[3]]), opts.min_depth, opts.max_depth).0;
+        let scaled = crate::metrics::disp_to_depth(
+            &disp.reshape(&[s[2], s[3]]),
+            opts.min_depth,
+            opts.max_depth,
+        )
+        .0;
         gts.push(gt);
         preds.push(scaled);
     }

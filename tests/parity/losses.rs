@@ -139,7 +139,12 @@ fn auto_mask(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
     let r = case.input("reprojection_loss")?;
     let i = case.input("identity_reprojection_loss")?;
     let m = loss::auto_mask(&r, &i);
-    let n_ties = r.data().iter().zip(i.data()).filter(|(a, b)| a == b).count();
+    let n_ties = r
+        .data()
+        .iter()
+        .zip(i.data())
+        .filter(|(a, b)| a == b)
+        .count();
     let expect = case.option("n_ties").as_u64().unwrap_or(0) as usize;
     Ok(vec![
         compare_mask(case, "mask", &m, 0)?,
@@ -268,8 +273,14 @@ fn full_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
         cmp(&format!("depth_0_s{s}"), &sc.depth.to_tensor())?;
         for (so, f) in sc.sources.iter().zip(["m1", "p1"]) {
             cmp(&format!("color_pred_{f}_s{s}"), &so.color_pred.to_tensor())?;
-            cmp(&format!("depth_warped_{f}_s{s}"), &so.depth_warped.to_tensor())?;
-            cmp(&format!("depth_interp_{f}_s{s}"), &so.depth_interp.to_tensor())?;
+            cmp(
+                &format!("depth_warped_{f}_s{s}"),
+                &so.depth_warped.to_tensor(),
+            )?;
+            cmp(
+                &format!("depth_interp_{f}_s{s}"),
+                &so.depth_interp.to_tensor(),
+            )?;
             cmp(&format!("color_back_{f}_s{s}"), &so.color_back.to_tensor())?;
             cmp(&format!("cycle_weighting_{f}_s{s}"), &so.cycle_weighting)?;
             cmp(

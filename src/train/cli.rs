@@ -1,0 +1,118 @@
+//! `tcdepth train`: command-line arguments (wiring to [`TrainOptions`]).
+
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+
+use super::options::{ModelKind, TrainOptions};
+use super::trainer::{TrainSummary, train};
+use crate::error::Result;
+
+/// Network to train.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum ModelArg {
+    /// TC-Depth (DRN-C-26 + attention), optionally with a Monodepth2 teacher (`--teacher`).
+    Tcdepth,
+    /// The Monodepth2 baseline, which is also TC-Depth's teacher.
+    Monodepth2,
+}
+
+/// Train TC-Depth or the Monodepth2 baseline on a KITTI-raw-layout data set.
+#[derive(Args, Debug)]
+#[command(after_help = "Examples:
+  tcdepth synth --out data/synth --width 640 --height 192 --frames 100
+  tcdepth train --model monodepth2 --data data/synth --out runs/md2 --height 96 --width 320 --width-multiplier 0.25
+  tcdepth train --data data/synth --out runs/tc --teacher runs/md2 --height 96 --width 320 --width-multiplier 0.25
+  tcdepth train --data data/synth --out runs/tc --resume      # continue a stopped run exactly
+
+Outputs in --out: checkpoint.safetensors (full state, written atomically), weights_<epoch>/<component>.safetensors,
+options.json, log.csv (every loss term per step) and loss.png.")]
+pub struct TrainArgs {
+    /// Network to train.
+    #[arg(long, value_enum, default_value = "tcdepth")]
+    pub model: ModelArg,
+    /// KITTI-raw root (e.g. the output of `tcdepth synth`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Folder with train_files.txt / val_files.txt [default: <data>/splits/synth].
+    #[arg(long)]
+    pub split_dir: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Input height (multiple of 32).
+    #[arg(long, default_value_t = 192)]
+    pub height: usize,
+    /// Input width (multiple of 32).
+    #[arg(long, default_value_t = 640)]
+    pub width: usize,
+    /// Triplets per batch.
+    #[arg(long, default_value_t = 6)]
+    pub batch_size: usize,
+    /// Epochs.
+    #[arg(long, default_value_t = 30)]
+    pub epochs: usize,
+    /// Stop after this many steps in total.
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    pub learning_rate: f64,
+    /// Channel multiplier (1.0 = the published networks; 0.25 trains on a CPU).
+    #[arg(long, default_value_t = 1.0)]
+    pub width_multiplier: f64,
+    /// Seed of weights, data order, augmentation and noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Baseline run folder whose weights_<e>/ provide the teacher (enables the motion mask).
+    #[arg(long)]
+    pub teacher: Option<PathBuf>,
+    /// Turn flip / colour-jitter augmentation off.
+    #[arg(long)]
+    pub no_augment: bool,
+    /// Full checkpoint every this many steps (and at every epoch end).
+    #[arg(long, default_value_t = 500)]
+    pub checkpoint_every: u64,
+    /// Skip per-epoch validation.
+    #[arg(long)]
+    pub no_validate: bool,
+    /// Resume from <out>/checkpoint.safetensors.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+impl TrainArgs {
+    /// The options these arguments describe.
+    pub fn options(&self) -> TrainOptions {
+        TrainOptions {
+            model: match self.model {
+                ModelArg::Tcdepth => ModelKind::TcDepth,
+                ModelArg::Monodepth2 => ModelKind::Monodepth2,
+            },
+            data: self.data.clone(),
+            split_dir: self.split_dir.clone(),
+            out: self.out.clone(),
+            height: self.height,
+            width: self.width,
+            batch_size: self.batch_size,
+            epochs: self.epochs,
+            max_steps: self.max_steps,
+            learning_rate: self.learning_rate,
+            width_multiplier: self.width_multiplier,
+            seed: self.seed,
+            teacher: self.teacher.clone(),
+            augment: !self.no_augment,
+            checkpoint_every: self.checkpoint_every,
+            validate: !self.no_validate,
+            ..TrainOptions::default()
+        }
+    }
+
+    /// Runs the training.
+    ///
+    /// # Errors
+    /// As [`train`].
+    pub fn run(&self) -> Result<TrainSummary> {
+        train(&self.options(), self.resume)
+    }
+}

@@ -1,0 +1,173 @@
+//! Training: the loss goes down on a tiny synthetic drive, resume is bit-exact, checkpoints are
+//! atomic, and a non-finite loss is named and stops the step.
+
+use std::path::{Path, PathBuf};
+
+use tcdepth::Tape;
+use tcdepth::data::synth::{SynthOptions, generate};
+use tcdepth::nn::{BnMode, Ctx};
+use tcdepth::train::checkpoint;
+use tcdepth::train::trainer::{Networks, forward_loss};
+use tcdepth::train::{ModelKind, TrainOptions, train};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tcdepth_train_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn drive(dir: &Path, frames: usize) -> PathBuf {
+    let out = dir.join("synth");
+    let opts = SynthOptions {
+        out: out.clone(),
+        width: 192,
+        height: 64,
+        frames,
+        seed: 3,
+        ..SynthOptions::default()
+    };
+    generate(&opts).expect("synth");
+    out
+}
+
+fn options(data: &Path, out: &Path, model: ModelKind, steps: u64) -> TrainOptions {
+    TrainOptions {
+        model,
+        data: data.to_path_buf(),
+        out: out.to_path_buf(),
+        height: 64,
+        width: 192,
+        batch_size: 2,
+        epochs: 10,
+        max_steps: Some(steps),
+        learning_rate: 1e-3,
+        width_multiplier: 0.25,
+        augment: false,
+        validate: false,
+        progress: false,
+        checkpoint_every: 1000,
+        ..TrainOptions::default()
+    }
+}
+
+fn photometric(out: &Path) -> Vec<f64> {
+    let (names, rows) = tcdepth::train::log::read_log(&out.join("log.csv")).unwrap();
+    let col = names
+        .iter()
+        .position(|n| n == "photometric/s0")
+        .expect("photometric column");
+    rows.iter().map(|(_, v)| v[col]).collect()
+}
+
+#[test]
+fn baseline_and_tcdepth_learn_on_a_synthetic_drive() {
+    let dir = tmp("learn");
+    let data = drive(&dir, 30);
+    for (model, steps) in [(ModelKind::Monodepth2, 48u64), (ModelKind::TcDepth, 36)] {
+        let out = dir.join(format!("{model:?}"));
+        let s = train(&options(&data, &out, model, steps), false).expect("train");
+        assert_eq!(s.steps, steps);
+        let p = photometric(&out);
+        let k = 8;
+        let first: f64 = p[..k].iter().sum::<f64>() / k as f64;
+        let last: f64 = p[p.len() - k..].iter().sum::<f64>() / k as f64;
+        assert!(
+            last < 0.95 * first,
+            "{model:?}: photometric loss did not fall clearly: first {first:.4}, last {last:.4} (ratio {:.3})",
+            last / first
+        );
+        assert!(out.join("loss.png").exists() && out.join("options.json").exists());
+        assert!(out.join("weights_0").join("pose.safetensors").exists());
+    }
+}
+
+#[test]
+fn resume_is_bit_identical_and_checkpoints_are_atomic() {
+    let dir = tmp("resume");
+    let data = drive(&dir, 16);
+    let full = dir.join("full");
+    let part = dir.join("part");
+    train(&options(&data, &full, ModelKind::TcDepth, 6), false).unwrap();
+    train(&options(&data, &part, ModelKind::TcDepth, 3), false).unwrap();
+    train(&options(&data, &part, ModelKind::TcDepth, 6), true).unwrap();
+    let load = |out: &Path| {
+        let mut nets = Networks::build(&options(&data, out, ModelKind::TcDepth, 6));
+        let l = checkpoint::load(&out.join("checkpoint.safetensors"), &mut nets.store).unwrap();
+        (nets, l)
+    };
+    let (a, la) = load(&full);
+    let (b, lb) = load(&part);
+    assert_eq!(la.progress, lb.progress);
+    assert_eq!(la.adam.step, 6);
+    for id in a.store.ids() {
+        assert!(
+            a.store.get(id) == b.store.get(id),
+            "tensor {} differs between the uninterrupted and the resumed run",
+            a.store.name(id)
+        );
+    }
+    for ((n1, m1, v1), (n2, m2, v2)) in la.adam.moments.iter().zip(&lb.adam.moments) {
+        assert!(
+            n1 == n2 && m1 == m2 && v1 == v2,
+            "Adam moments of {n1} differ"
+        );
+    }
+
+    // A save that fails (its temp file cannot be created) leaves the previous checkpoint intact.
+    let ckpt = full.join("checkpoint.safetensors");
+    let before = std::fs::read(&ckpt).unwrap();
+    std::fs::create_dir_all(full.join("checkpoint.safetensors.tmp")).unwrap();
+    let mut nets = a;
+    let e = checkpoint::save(&ckpt, &nets.store, &la.adam, &la.progress, &la.options);
+    assert!(e.is_err(), "saving over a blocked temp path must fail");
+    assert_eq!(
+        std::fs::read(&ckpt).unwrap(),
+        before,
+        "the previous checkpoint was damaged"
+    );
+    checkpoint::load(&ckpt, &mut nets.store).expect("previous checkpoint still loads");
+    // A truncated file is refused with the path in the message.
+    let bad = dir.join("bad.safetensors");
+    std::fs::write(&bad, &before[..before.len() / 2]).unwrap();
+    let msg = checkpoint::load(&bad, &mut nets.store)
+        .err()
+        .expect("truncated checkpoint")
+        .to_string();
+    assert!(msg.contains("bad.safetensors"), "{msg}");
+}
+
+#[test]
+fn a_non_finite_loss_is_named() {
+    let dir = tmp("nan");
+    let data = drive(&dir, 8);
+    let opts = options(&data, &dir.join("out"), ModelKind::TcDepth, 1);
+    let mut nets = Networks::build(&opts);
+    let id = nets
+        .store
+        .find("depth/decoder.0.conv.conv.weight")
+        .expect("decoder weight");
+    nets.store.get_mut(id).data_mut()[0] = f32::NAN;
+    let ds =
+        tcdepth::data::KittiRaw::open(&data, &data.join("splits/synth/train_files.txt")).unwrap();
+    let lopts = tcdepth::data::LoaderOptions {
+        height: 64,
+        width: 192,
+        batch_size: 2,
+        augment: false,
+        ..tcdepth::data::LoaderOptions::train(0)
+    };
+    let order: Vec<usize> = (0..tcdepth::data::Dataset::len(&ds)).collect();
+    let batch = tcdepth::data::pipeline::make_batch(&ds, &order, 0, &lopts, 0).unwrap();
+    let tape = Tape::new();
+    let ctx = Ctx::new(&tape, &nets.store, BnMode::Train);
+    let mut rng = tcdepth::tensor::Rng::new(1);
+    let e = forward_loss(&nets, &tape, &ctx, None, &batch, &opts, false, &mut rng)
+        .err()
+        .expect("a NaN weight must give a non-finite loss error")
+        .to_string();
+    assert!(
+        e.contains("photometric") || e.contains("loss"),
+        "error does not name the term: {e}"
+    );
+}
