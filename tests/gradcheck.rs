@@ -11,6 +11,8 @@ mod attention_cases;
 mod cnn_cases;
 #[path = "gradcheck/core.rs"]
 mod core_cases;
+#[path = "gradcheck/geometry.rs"]
+mod geometry_cases;
 
 use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestRng, TestRunner};
 use tcdepth::autograd::gradcheck::{Case, Gen, check};
@@ -24,6 +26,7 @@ fn all_cases() -> Vec<CaseGen> {
         core_cases::cases(),
         cnn_cases::cases(),
         attention_cases::cases(),
+        geometry_cases::cases(),
     ]
     .concat()
 }

@@ -8,13 +8,24 @@
 //!
 //! Each family of kinds has a file under `tests/parity/` exposing `runners()`.
 
+#[path = "parity/geometry.rs"]
+mod geometry;
+#[path = "parity/losses.rs"]
+mod losses;
+#[path = "parity/networks.rs"]
+mod networks;
+
 use tcdepth::parity::{CaseFile, Check, Manifest, default_dir};
 
 /// Runs one case and returns the comparisons it made.
 pub type Runner = fn(&CaseFile) -> tcdepth::Result<Vec<Check>>;
 
 fn runners() -> Vec<(&'static str, Runner)> {
-    Vec::new()
+    let mut table: Vec<(&'static str, Runner)> = Vec::new();
+    table.extend(networks::runners());
+    table.extend(geometry::runners());
+    table.extend(losses::runners());
+    table
 }
 
 #[test]
@@ -26,6 +37,12 @@ fn parity_cases() {
     for entry in &manifest.cases {
         let name = entry["name"].as_str().unwrap_or("?");
         let kind = entry["kind"].as_str().unwrap_or("?");
+        // TCDEPTH_PARITY_ONLY=<substring> runs only the matching cases (debugging).
+        if let Ok(only) = std::env::var("TCDEPTH_PARITY_ONLY") {
+            if !name.contains(only.as_str()) {
+                continue;
+            }
+        }
         let Some((_, run)) = table.iter().find(|(k, _)| *k == kind) else {
             println!("parity {name}: skipped ({kind} not implemented yet)");
             continue;
