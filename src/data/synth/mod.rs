@@ -378,39 +378,44 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
                 }
             })
             .collect();
-        for (i, pose0) in poses0.iter().enumerate() {
-            let moving = world.moving_shapes(i);
-            for &(c, off) in &cams {
-                let view = render_view(
-                    &world,
-                    &camera_c_pose(pose0, off),
-                    &k,
-                    opts.width,
-                    opts.height,
-                    &moving,
-                    gains[i],
-                );
-                let name = format!("{i:010}");
-                crate::tensor::image_io::save_rgb(
-                    &view.image,
-                    &drive_dir.join(format!("image_{c:02}/data/{name}.{ext}")),
-                )?;
-                write_depth_png(
-                    &drive_dir.join(format!("proj_depth/groundtruth/image_{c:02}/{name}.png")),
-                    &view.depth,
-                    KITTI_DEPTH_SCALE,
-                )?;
-                save_gray_u8(
-                    &drive_dir.join(format!("moving_mask/image_{c:02}/{name}.png")),
-                    &view.moving,
-                )?;
-            }
-            let scan = lidar_scan(&world, pose0, opts.lidar_azimuths, &moving);
-            write_velodyne(
-                &drive_dir.join(format!("velodyne_points/data/{i:010}.bin")),
-                &scan,
-            )?;
-        }
+        // Frames are independent: render and encode them in parallel (PNG encoding overlaps the
+        // ray casting of other frames). Output does not depend on the scheduling.
+        poses0
+            .par_iter()
+            .enumerate()
+            .try_for_each(|(i, pose0)| -> Result<()> {
+                let moving = world.moving_shapes(i);
+                for &(c, off) in &cams {
+                    let view = render_view(
+                        &world,
+                        &camera_c_pose(pose0, off),
+                        &k,
+                        opts.width,
+                        opts.height,
+                        &moving,
+                        gains[i],
+                    );
+                    let name = format!("{i:010}");
+                    crate::tensor::image_io::save_rgb(
+                        &view.image,
+                        &drive_dir.join(format!("image_{c:02}/data/{name}.{ext}")),
+                    )?;
+                    write_depth_png(
+                        &drive_dir.join(format!("proj_depth/groundtruth/image_{c:02}/{name}.png")),
+                        &view.depth,
+                        KITTI_DEPTH_SCALE,
+                    )?;
+                    save_gray_u8(
+                        &drive_dir.join(format!("moving_mask/image_{c:02}/{name}.png")),
+                        &view.moving,
+                    )?;
+                }
+                let scan = lidar_scan(&world, pose0, opts.lidar_azimuths, &moving);
+                write_velodyne(
+                    &drive_dir.join(format!("velodyne_points/data/{i:010}.bin")),
+                    &scan,
+                )
+            })?;
         // Odometry view of the same drive: sequence d − 1.
         let seq = format!("{:02}", d - 1);
         let odo = root.join("odometry");

@@ -34,6 +34,20 @@ pub struct BoxPrim {
     /// Rotation about Y (radians): local x axis = (cos, 0, −sin), local z = (sin, 0, cos).
     pub yaw: f64,
     pub material: Material,
+    /// `yaw.sin_cos()`, cached (the ray caster's hot path).
+    sc: (f64, f64),
+}
+
+impl BoxPrim {
+    pub fn new(centre: V3, half: V3, yaw: f64, material: Material) -> BoxPrim {
+        BoxPrim {
+            centre,
+            half,
+            yaw,
+            material,
+            sc: yaw.sin_cos(),
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -68,14 +82,12 @@ pub struct Hit {
     pub moving: bool,
 }
 
-fn rot_y(v: &V3, yaw: f64) -> V3 {
+fn rot_y(v: &V3, (s, c): (f64, f64)) -> V3 {
     // World → box-local (inverse rotation).
-    let (s, c) = yaw.sin_cos();
     V3::new(c * v.x - s * v.z, v.y, s * v.x + c * v.z)
 }
 
-fn rot_y_inv(v: &V3, yaw: f64) -> V3 {
-    let (s, c) = yaw.sin_cos();
+fn rot_y_inv(v: &V3, (s, c): (f64, f64)) -> V3 {
     V3::new(c * v.x + s * v.z, v.y, -s * v.x + c * v.z)
 }
 
@@ -84,8 +96,8 @@ impl Shape {
     pub fn intersect(&self, o: &V3, d: &V3, tmin: f64, tmax: f64) -> Option<Hit> {
         match self {
             Shape::Box(b) => {
-                let lo = rot_y(&(o - b.centre), b.yaw);
-                let ld = rot_y(d, b.yaw);
+                let lo = rot_y(&(o - b.centre), b.sc);
+                let ld = rot_y(d, b.sc);
                 let mut t0 = tmin;
                 let mut t1 = tmax;
                 let mut axis = 3;
@@ -122,7 +134,7 @@ impl Shape {
                 n[axis] = sign;
                 Some(Hit {
                     t: t0,
-                    normal: rot_y_inv(&n, b.yaw),
+                    normal: rot_y_inv(&n, b.sc),
                     material: b.material,
                     local: lo + ld * t0 + b.half,
                     face: axis as u8,
@@ -367,19 +379,19 @@ impl World {
             let sm = (s + piece / 2.0).min(len);
             for side in [-1.0, 1.0] {
                 let (kx, kz, kh) = road.point(sm, side * (ROAD_HALF + KERB_W / 2.0));
-                shapes.push(Shape::Box(BoxPrim {
-                    centre: V3::new(kx, KERB_H / 2.0, kz),
-                    half: V3::new(KERB_W / 2.0, KERB_H / 2.0, piece / 2.0 + 0.05),
-                    yaw: kh,
-                    material: Material::Kerb,
-                }));
+                shapes.push(Shape::Box(BoxPrim::new(
+                    V3::new(kx, KERB_H / 2.0, kz),
+                    V3::new(KERB_W / 2.0, KERB_H / 2.0, piece / 2.0 + 0.05),
+                    kh,
+                    Material::Kerb,
+                )));
                 let (wx, wz, wh) = road.point(sm, side * (ROAD_HALF + KERB_W + SIDEWALK_W / 2.0));
-                shapes.push(Shape::Box(BoxPrim {
-                    centre: V3::new(wx, (KERB_H - 0.01) / 2.0, wz),
-                    half: V3::new(SIDEWALK_W / 2.0, (KERB_H - 0.01) / 2.0, piece / 2.0 + 0.1),
-                    yaw: wh,
-                    material: Material::Sidewalk,
-                }));
+                shapes.push(Shape::Box(BoxPrim::new(
+                    V3::new(wx, (KERB_H - 0.01) / 2.0, wz),
+                    V3::new(SIDEWALK_W / 2.0, (KERB_H - 0.01) / 2.0, piece / 2.0 + 0.1),
+                    wh,
+                    Material::Sidewalk,
+                )));
             }
             s += piece;
         }
@@ -394,14 +406,14 @@ impl World {
                     let height = rng.uniform(6.0, 18.0);
                     let set = rng.uniform(0.3, 2.5);
                     let (bx, bz, bh) = road.point(s + w / 2.0, side * (back + set + depth / 2.0));
-                    shapes.push(Shape::Box(BoxPrim {
-                        centre: V3::new(bx, height / 2.0, bz),
-                        half: V3::new(depth / 2.0, height / 2.0, w / 2.0),
-                        yaw: bh,
-                        material: Material::Facade {
+                    shapes.push(Shape::Box(BoxPrim::new(
+                        V3::new(bx, height / 2.0, bz),
+                        V3::new(depth / 2.0, height / 2.0, w / 2.0),
+                        bh,
+                        Material::Facade {
                             hue: rng.below(1 << 20) as u32,
                         },
-                    }));
+                    )));
                 }
                 s += w + rng.uniform(0.0, 4.0);
             }
@@ -776,26 +788,26 @@ pub fn car_shapes(x: f64, z: f64, yaw: f64, colour: [f32; 3]) -> Vec<Shape> {
     let at =
         |fwd: f64, right: f64, y: f64| V3::new(x + fwd * s - right * c, y, z + fwd * c + right * s);
     let mut v = vec![
-        Shape::Box(BoxPrim {
-            centre: at(0.0, 0.0, 0.75),
-            half: V3::new(0.85, 0.4, 2.1),
+        Shape::Box(BoxPrim::new(
+            at(0.0, 0.0, 0.75),
+            V3::new(0.85, 0.4, 2.1),
             yaw,
-            material: Material::CarBody { colour },
-        }),
-        Shape::Box(BoxPrim {
-            centre: at(-0.2, 0.0, 1.4),
-            half: V3::new(0.75, 0.28, 1.1),
+            Material::CarBody { colour },
+        )),
+        Shape::Box(BoxPrim::new(
+            at(-0.2, 0.0, 1.4),
+            V3::new(0.75, 0.28, 1.1),
             yaw,
-            material: Material::CarGlass,
-        }),
+            Material::CarGlass,
+        )),
     ];
     for (f, r) in [(1.3, 0.8), (1.3, -0.8), (-1.3, 0.8), (-1.3, -0.8)] {
-        v.push(Shape::Box(BoxPrim {
-            centre: at(f, r, 0.33),
-            half: V3::new(0.12, 0.33, 0.33),
+        v.push(Shape::Box(BoxPrim::new(
+            at(f, r, 0.33),
+            V3::new(0.12, 0.33, 0.33),
             yaw,
-            material: Material::Wheel,
-        }));
+            Material::Wheel,
+        )));
     }
     v
 }
@@ -806,12 +818,12 @@ mod tests {
 
     #[test]
     fn primitives_hit_where_expected() {
-        let b = Shape::Box(BoxPrim {
-            centre: V3::new(0.0, 1.0, 10.0),
-            half: V3::new(1.0, 1.0, 1.0),
-            yaw: 0.3,
-            material: Material::Pole,
-        });
+        let b = Shape::Box(BoxPrim::new(
+            V3::new(0.0, 1.0, 10.0),
+            V3::new(1.0, 1.0, 1.0),
+            0.3,
+            Material::Pole,
+        ));
         let h = b
             .intersect(&V3::new(0.0, 1.0, 0.0), &V3::new(0.0, 0.0, 1.0), 0.0, 100.0)
             .unwrap();
