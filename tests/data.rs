@@ -537,3 +537,19 @@ fn reads_gt_depths_written_by_numpy() {
     let r = read_gt_depths(&dir.join("gt_stacked_np2.npz")).unwrap();
     assert_eq!(r, vec![a.clone(), a]);
 }
+
+#[test]
+fn open_dataset_dispatches_on_kind() {
+    use tcdepth::data::{DatasetKind, open_dataset};
+    let root = synth();
+    let split = root.join("splits/synth/val_files.txt");
+    let k: DatasetKind = "kitti-raw".parse().unwrap();
+    assert_eq!(
+        open_dataset(k, root, Some(&split)).unwrap().len(),
+        read_split(&split).unwrap().len()
+    );
+    let o = open_dataset("kitti-odom".parse().unwrap(), &root.join("odometry"), None).unwrap();
+    assert_eq!(o.len(), FRAMES - 2);
+    assert!("nope".parse::<DatasetKind>().is_err());
+    assert!(open_dataset(k, root, None).is_err());
+}

@@ -81,3 +81,88 @@ pub trait Dataset: Send + Sync {
     /// Sample `index` (0 ≤ index < len).
     fn item(&self, index: usize) -> Result<FrameItem>;
 }
+
+/// The `--dataset` kinds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DatasetKind {
+    /// `kitti-raw`: Monodepth2 layout + split file.
+    KittiRaw,
+    /// `kitti-odom`: odometry sequences (with poses).
+    KittiOdom,
+    /// `folder`: an own-video folder.
+    Folder,
+}
+
+impl std::str::FromStr for DatasetKind {
+    type Err = crate::error::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "kitti-raw" | "kitti" => Ok(DatasetKind::KittiRaw),
+            "kitti-odom" | "odom" => Ok(DatasetKind::KittiOdom),
+            "folder" => Ok(DatasetKind::Folder),
+            _ => Err(crate::error::Error::Config(format!(
+                "--dataset {s:?}: expected kitti-raw, kitti-odom or folder"
+            ))),
+        }
+    }
+}
+
+/// Opens a data set for the CLI / trainer.
+///
+/// * `KittiRaw`: `path` = data root, `split` = split file (required).
+/// * `KittiOdom`: `path` = odometry root, `split` = optional file listing sequence names (one per
+///   line, e.g. `00`); without it, every folder in `sequences/` that has a `poses/<XX>.txt`.
+/// * `Folder`: `path` = the folder; `split` unused.
+pub fn open_dataset(
+    kind: DatasetKind,
+    path: &std::path::Path,
+    split: Option<&std::path::Path>,
+) -> Result<std::sync::Arc<dyn Dataset>> {
+    use crate::error::Error;
+    Ok(match kind {
+        DatasetKind::KittiRaw => {
+            let split = split
+                .ok_or_else(|| Error::Config("--dataset kitti-raw needs a split file".into()))?;
+            std::sync::Arc::new(crate::data::KittiRaw::open(path, split)?)
+        }
+        DatasetKind::KittiOdom => {
+            let names: Vec<String> = match split {
+                Some(f) => std::fs::read_to_string(f)
+                    .map_err(|e| Error::io(f, e))?
+                    .split_whitespace()
+                    .map(str::to_string)
+                    .collect(),
+                None => {
+                    let base = if path.join("sequences").is_dir() {
+                        path.to_path_buf()
+                    } else {
+                        path.join("dataset")
+                    };
+                    let dir = base.join("sequences");
+                    let mut v: Vec<String> = std::fs::read_dir(&dir)
+                        .map_err(|e| Error::io(&dir, e))?
+                        .filter_map(|e| e.ok())
+                        .filter_map(|e| e.file_name().into_string().ok())
+                        .filter(|n| base.join("poses").join(format!("{n}.txt")).is_file())
+                        .collect();
+                    v.sort();
+                    v
+                }
+            };
+            if names.is_empty() {
+                return Err(Error::Data(format!(
+                    "{}: no odometry sequences with poses",
+                    path.display()
+                )));
+            }
+            let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+            std::sync::Arc::new(crate::data::KittiOdom::open(
+                path,
+                &refs,
+                crate::data::Side::Left,
+                false,
+            )?)
+        }
+        DatasetKind::Folder => std::sync::Arc::new(crate::data::FolderDataset::open(path, false)?),
+    })
+}
