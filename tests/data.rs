@@ -553,3 +553,40 @@ fn open_dataset_dispatches_on_kind() {
     assert!("nope".parse::<DatasetKind>().is_err());
     assert!(open_dataset(k, root, None).is_err());
 }
+
+#[test]
+fn jpeg_drives_load_and_moving_masks_mark_cars() {
+    let out = tmp("jpeg");
+    generate(&SynthOptions {
+        out: out.clone(),
+        width: 64,
+        height: 24,
+        frames: 4,
+        seed: 5,
+        jpeg: true,
+        lidar_azimuths: 100,
+        ..SynthOptions::default()
+    })
+    .unwrap();
+    let split = out.join("splits/synth/train_files.txt");
+    let ds = KittiRaw::open(&out, &split).unwrap();
+    let it = ds.item(0).unwrap();
+    assert!(it.frames.iter().all(|p| p.extension().unwrap() == "jpg"));
+    let img = tcdepth::tensor::image_io::load_rgb(&it.frames[0]).unwrap();
+    assert_eq!(img.shape(), &[3, 24, 64]);
+    // Some frame of the shared drive sees a moving car.
+    let drive = synth().join(drive_folder(1));
+    let seen: usize = (0..FRAMES)
+        .map(|i| {
+            tcdepth::tensor::image_io::load_gray(
+                &drive.join(format!("moving_mask/image_02/{i:010}.png")),
+            )
+            .unwrap()
+            .data()
+            .iter()
+            .filter(|&&v| v > 0.5)
+            .count()
+        })
+        .sum();
+    assert!(seen > 0, "no moving car in {FRAMES} frames");
+}
