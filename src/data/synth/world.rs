@@ -333,8 +333,11 @@ pub fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
     a + (b - a) * sy
 }
 
-/// Lateral layout (metres from the centreline).
-pub const ROAD_HALF: f64 = 4.0;
+// Lateral layout (metres from the centreline).
+/// Half width of the carriageway: two 3.5 m lanes plus a 2 m parking strip on each side.
+pub const ROAD_HALF: f64 = 5.5;
+/// Lateral position of the solid lines between the driving lanes and the parking strips.
+pub const LANE_EDGE: f64 = 3.5;
 pub const KERB_W: f64 = 0.3;
 pub const KERB_H: f64 = 0.15;
 pub const SIDEWALK_W: f64 = 3.0;
@@ -709,9 +712,7 @@ impl World {
                         let mut v = 0.22 + 0.12 * n;
                         // Dashed centre line, solid edge lines.
                         let dash = along.rem_euclid(6.0) < 3.0;
-                        if (lat.abs() < 0.07 && dash)
-                            || (lat.abs() - (ROAD_HALF - 0.35)).abs() < 0.08
-                        {
+                        if (lat.abs() < 0.07 && dash) || (lat.abs() - LANE_EDGE).abs() < 0.08 {
                             v = 0.85 + 0.05 * n;
                         }
                         grey(v)
