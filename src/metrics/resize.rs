@@ -4,14 +4,18 @@
 //! `src = (dst + 0.5)·scale − 0.5`; `i0 = ⌊src⌋`, `λ = src − i0`; if `i0 < 0` then `i0 = 0, λ = 0`;
 //! if `i0 ≥ in − 1` then `i0 = in − 1, λ = 0`; `i1 = min(i0 + 1, in − 1)`;
 //! `y = (1 − λ)·x[i0] + λ·x[i1]`. Separable: a horizontal pass over the needed source rows, then a
-//! vertical blend of two horizontally resized rows, both in `f32` with `f32` weights.
+//! vertical blend of two horizontally resized rows. Coordinates, weights and blends are `f64`; the
+//! result is rounded to `f32` once.
 //!
 //! This is OpenCV's `cv2.resize(src, (W, H), interpolation=cv2.INTER_LINEAR)` for float32 images
 //! (Eigen evaluation, spec §7.1; OpenCV computes the same taps, clamps the same way, and blends
 //! horizontally first) and PyTorch's `F.interpolate(x, (H, W), mode="bilinear",
 //! align_corners=False)` without a `scale_factor` (TCM, spec §3.5, §7.2). The two agree for up-
 //! and down-sampling: neither low-pass filters when shrinking (no antialias). Only the last
-//! float32 rounding can differ from either library (their weights are rounded slightly differently).
+//! float32 rounding differs: against OpenCV 5.1 (parity case `metrics_eigen`, 192×640 → 375×1242)
+//! every value agrees to 1 ulp. (Rounding the source coordinate to `f32` first, as OpenCV's
+//! generic C++ path is written, gave errors up to ~4e-6 there, so the reference evidently keeps
+//! the coordinates in higher precision.)
 //! Same-size resizing returns the input exactly (λ = 0 everywhere).
 
 use crate::error::Result;
@@ -19,13 +23,13 @@ use crate::metrics::plane_dims;
 use crate::tensor::Tensor;
 
 /// One output sample's taps along an axis: `(i0, i1, w0, w1)`.
-fn taps(n_in: usize, n_out: usize) -> Vec<(usize, usize, f32, f32)> {
+fn taps(n_in: usize, n_out: usize) -> Vec<(usize, usize, f64, f64)> {
     let scale = n_in as f64 / n_out as f64;
     (0..n_out)
         .map(|d| {
-            let src = ((d as f64 + 0.5) * scale - 0.5) as f32;
+            let src = (d as f64 + 0.5) * scale - 0.5;
             let mut i0 = src.floor() as i64;
-            let mut lambda = src - i0 as f32;
+            let mut lambda = src - i0 as f64;
             if i0 < 0 {
                 i0 = 0;
                 lambda = 0.0;
@@ -63,10 +67,13 @@ pub fn resize_plane(src: &[f32], h: usize, w: usize, out_h: usize, out_w: usize)
     let tx = taps(w, out_w);
     let ty = taps(h, out_h);
     // Horizontal pass, row by row, cached for the (at most two) source rows each output row needs.
-    let hrow = |r: usize, buf: &mut Vec<f32>| {
+    let hrow = |r: usize, buf: &mut Vec<f64>| {
         buf.clear();
         let row = &src[r * w..(r + 1) * w];
-        buf.extend(tx.iter().map(|&(i0, i1, a0, a1)| row[i0] * a0 + row[i1] * a1));
+        buf.extend(
+            tx.iter()
+                .map(|&(i0, i1, a0, a1)| row[i0] as f64 * a0 + row[i1] as f64 * a1),
+        );
     };
     let mut out = Vec::with_capacity(out_h * out_w);
     let (mut r0, mut r1) = (usize::MAX, usize::MAX);
@@ -86,7 +93,7 @@ pub fn resize_plane(src: &[f32], h: usize, w: usize, out_h: usize, out_w: usize)
             hrow(i1, &mut b1);
             r1 = i1;
         }
-        out.extend(b0.iter().zip(&b1).map(|(&p, &q)| p * w0 + q * w1));
+        out.extend(b0.iter().zip(&b1).map(|(&p, &q)| (p * w0 + q * w1) as f32));
     }
     out
 }
@@ -166,11 +173,16 @@ mod tests {
             (9, 9, 4, 17),
             (1, 5, 3, 2),
         ] {
-            let src: Vec<f32> = (0..h * w).map(|i| ((i * 7919) % 101) as f32 * 0.1).collect();
+            let src: Vec<f32> = (0..h * w)
+                .map(|i| ((i * 7919) % 101) as f32 * 0.1)
+                .collect();
             let got = resize_plane(&src, h, w, oh, ow);
             let want = reference(&src, h, w, oh, ow);
             for (g, r) in got.iter().zip(&want) {
-                assert!((*g as f64 - r).abs() < 1e-4, "{h}x{w}->{oh}x{ow}: {g} vs {r}");
+                assert!(
+                    (*g as f64 - r).abs() < 1e-4,
+                    "{h}x{w}->{oh}x{ow}: {g} vs {r}"
+                );
             }
         }
     }
