@@ -88,7 +88,7 @@ impl Checks {
             "  {}: {what}: max rel err {err:.3e} (tol {tol:.0e})",
             self.case
         );
-        if !(err <= tol) {
+        if err > tol || err.is_nan() {
             self.failures
                 .push(format!("{what}: max rel err {err:.3e} > {tol:.0e}"));
         }
@@ -126,7 +126,7 @@ fn parity_metrics_compute_errors() {
         ch.close(
             name,
             &[got],
-            &tensor(&c, &format!("output.{name}")).data().to_vec(),
+            tensor(&c, &format!("output.{name}")).data(),
             1e-5,
         );
     }
@@ -135,7 +135,7 @@ fn parity_metrics_compute_errors() {
         ch.close(
             name,
             &[got],
-            &tensor(&c, &format!("output.{name}")).data().to_vec(),
+            tensor(&c, &format!("output.{name}")).data(),
             1e-7,
         );
     }
@@ -507,6 +507,31 @@ fn tcm_visp_castle() {
             assert!(
                 med < 2e-4,
                 "GT track median {med} m: pose/flow convention broken?"
+            );
+            // negative control: the inverse pose (the other convention) must not track
+            let inv = s.pose.try_inverse().unwrap();
+            let wrong =
+                tcdepth::metrics::flow_target_to_source(&gt.target_depth, &inv, &gt.intrinsics)
+                    .unwrap();
+            let trk_wrong = tcdepth::metrics::track(
+                gt.target_depth.data(),
+                s.depth.data(),
+                wrong.data(),
+                &inv,
+                &kinv,
+                h,
+                w,
+            );
+            let mut on_wrong: Vec<f64> = (0..h * w)
+                .filter(|&i| gt.target_depth.data()[i] > 0.0 && trk_wrong[i] < 0.3)
+                .map(|i| trk_wrong[i])
+                .collect();
+            on_wrong.sort_by(f64::total_cmp);
+            let med_wrong = on_wrong[on_wrong.len() / 2];
+            println!("    with the inverse pose: median {med_wrong:.2e} m");
+            assert!(
+                med_wrong > 20.0 * med,
+                "inverse pose tracks as well as the right one"
             );
         }
         let gts = [gt];

@@ -271,6 +271,26 @@ pub struct EigenOptions {
     pub pred_depth_scale_factor: f64,
 }
 
+impl EigenOptions {
+    /// Errors (naming the field and value) unless `0 < min_depth < max_depth` and
+    /// `pred_depth_scale_factor > 0`.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.min_depth > 0.0 && self.min_depth < self.max_depth) {
+            return Err(Error::Config(format!(
+                "Eigen options: need 0 < min_depth < max_depth, got min_depth = {}, max_depth = {}",
+                self.min_depth, self.max_depth
+            )));
+        }
+        if !(self.pred_depth_scale_factor > 0.0 && self.pred_depth_scale_factor.is_finite()) {
+            return Err(Error::Config(format!(
+                "Eigen options: pred_depth_scale_factor = {} must be positive",
+                self.pred_depth_scale_factor
+            )));
+        }
+        Ok(())
+    }
+}
+
 impl Default for EigenOptions {
     fn default() -> Self {
         EigenOptions {
@@ -329,6 +349,7 @@ pub fn evaluate_image(
     pred_disp: &Tensor,
     opts: &EigenOptions,
 ) -> Result<ImageEval> {
+    opts.validate()?;
     let (h, w) = plane_dims(gt_depth, "gt_depth")?;
     let (ph, pw) = plane_dims(pred_disp, "pred_disp")?;
     let disp = resize_plane(pred_disp.data(), ph, pw, h, w);
@@ -640,6 +661,12 @@ mod tests {
         assert_eq!(r.n_valid, 2);
         assert!(close(r.errors.abs_rel, (70.0 / 10.0) / 2.0, 1e-6));
         assert_eq!(r.ratio, None);
+        let bad = EigenOptions {
+            pred_depth_scale_factor: 0.0,
+            ..opts.clone()
+        };
+        let e = evaluate_image(&gt, &disp, &bad).unwrap_err();
+        assert!(e.to_string().contains("pred_depth_scale_factor = 0"), "{e}");
         let empty = Tensor::zeros(&[1, 4]);
         let e = evaluate_image(&empty, &disp, &opts).unwrap_err();
         assert!(e.to_string().contains("gt_depth"), "{e}");

@@ -69,6 +69,33 @@ pub struct TcmOptions {
     pub garg_crop: bool,
 }
 
+impl TcmOptions {
+    /// Errors (naming the field and value) unless `0 < min_depth < max_depth`,
+    /// `track_threshold > 0` and `0 < keep_ratio ≤ 1`.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Config(format!("TCM options: {m}")));
+        if !(self.min_depth > 0.0 && self.min_depth < self.max_depth) {
+            return bad(format!(
+                "need 0 < min_depth < max_depth, got min_depth = {}, max_depth = {}",
+                self.min_depth, self.max_depth
+            ));
+        }
+        if !(self.track_threshold > 0.0) {
+            return bad(format!(
+                "track_threshold = {} must be > 0",
+                self.track_threshold
+            ));
+        }
+        if !(self.keep_ratio > 0.0 && self.keep_ratio <= 1.0) {
+            return bad(format!(
+                "keep_ratio = {} must be in (0, 1]",
+                self.keep_ratio
+            ));
+        }
+        Ok(())
+    }
+}
+
 impl Default for TcmOptions {
     fn default() -> Self {
         TcmOptions {
@@ -430,6 +457,7 @@ pub fn evaluate_tcm(
     opts: &TcmOptions,
 ) -> Result<TcmReport> {
     let frame_ids = tcm_frame_ids(k)?;
+    opts.validate()?;
     if gts.len() != preds.len() {
         return Err(Error::Data(format!(
             "evaluate_tcm: {} GT snippets but {} predicted snippets",
@@ -786,10 +814,34 @@ mod tests {
         };
         let mut pred = SnippetDepths::new();
         pred.insert(0, f0.depth.clone());
-        let e = evaluate_tcm(&[gt.clone()], &[pred.clone()], 3, &opts).unwrap_err();
+        let e = evaluate_tcm(
+            std::slice::from_ref(&gt),
+            std::slice::from_ref(&pred),
+            3,
+            &opts,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("frame -1"), "{e}");
-        let e = evaluate_tcm(&[gt.clone()], &[pred.clone()], 5, &opts).unwrap_err();
+        let e = evaluate_tcm(
+            std::slice::from_ref(&gt),
+            std::slice::from_ref(&pred),
+            5,
+            &opts,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("frame -1"), "{e}");
+        let bad = TcmOptions {
+            keep_ratio: 1.5,
+            ..opts.clone()
+        };
+        let e = evaluate_tcm(
+            std::slice::from_ref(&gt),
+            std::slice::from_ref(&pred),
+            3,
+            &bad,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("keep_ratio = 1.5"), "{e}");
         let e = evaluate_tcm(&[gt], &[], 3, &opts).unwrap_err();
         assert!(e.to_string().contains("0 predicted"), "{e}");
         let big = TcmFrame {
