@@ -26,6 +26,11 @@
 //! the m smallest values in that case. Hence ground truth as the prediction gives exactly 0 when
 //! the clamp leaves it unchanged. A pair with `m = 0` (fewer than two observed pixels) is an error.
 //!
+//! Which network pass produces `P_f` is the caller's choice ([`SnippetDepths`] only holds maps).
+//! The reference's export (k = 3) takes views 0, ±1 of the single triplet pass centred at the
+//! target; for k = 5, 7 it is unspecified (spec §7.2, §9.13a) and the spec recommends predicting
+//! frame j with the triplet centred at j (its view-0 output).
+//!
 //! Units are those of the GT (metres). Per-pixel work is in `f64`; the reference runs in `f32`.
 //!
 //! # Ground truth
@@ -80,7 +85,7 @@ impl TcmOptions {
                 self.min_depth, self.max_depth
             ));
         }
-        if !(self.track_threshold > 0.0) {
+        if self.track_threshold.is_nan() || self.track_threshold <= 0.0 {
             return bad(format!(
                 "track_threshold = {} must be > 0",
                 self.track_threshold
@@ -221,6 +226,26 @@ impl TcmReport {
             self.abs, self.sq, self.rmse
         );
         s
+    }
+
+    /// Per-snippet means of (abs, sq, rmse) over its k−1 pairs, in snippet order (the reference's
+    /// `error_snippet` CSV).
+    pub fn per_snippet(&self) -> Vec<(usize, f64, f64, f64)> {
+        let mut out: Vec<(usize, f64, f64, f64, usize)> = Vec::new();
+        for p in &self.pairs {
+            match out.last_mut() {
+                Some(last) if last.0 == p.snippet => {
+                    last.1 += p.abs;
+                    last.2 += p.sq;
+                    last.3 += p.rmse;
+                    last.4 += 1;
+                }
+                _ => out.push((p.snippet, p.abs, p.sq, p.rmse, 1)),
+            }
+        }
+        out.into_iter()
+            .map(|(i, a, s, r, n)| (i, a / n as f64, s / n as f64, r / n as f64))
+            .collect()
     }
 
     /// Pretty-printed JSON of the report (options, means, every pair).
@@ -794,6 +819,7 @@ mod tests {
             )
             .unwrap();
             assert_eq!(rep.pairs.len(), k_frames - 1);
+            assert_eq!(rep.per_snippet().len(), 1);
             assert!(
                 rep.abs < 1e-9 && rep.sq < 1e-12 && rep.rmse < 1e-6,
                 "{rep:?}"
