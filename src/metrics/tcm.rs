@@ -26,6 +26,11 @@
 //! the m smallest values in that case. Hence ground truth as the prediction gives exactly 0 when
 //! the clamp leaves it unchanged. A pair with `m = 0` (fewer than two observed pixels) is an error.
 //!
+//! Which network pass produces `P_f` is the caller's choice ([`SnippetDepths`] only holds maps).
+//! The reference's export (k = 3) takes views 0, ±1 of the single triplet pass centred at the
+//! target; for k = 5, 7 it is unspecified (spec §7.2, §9.13a) and the spec recommends predicting
+//! frame j with the triplet centred at j (its view-0 output).
+//!
 //! Units are those of the GT (metres). Per-pixel work is in `f64`; the reference runs in `f32`.
 //!
 //! # Ground truth
@@ -67,6 +72,33 @@ pub struct TcmOptions {
     /// Apply the Garg/Eigen crop of §7.1 to the observation mask (the reference does; it is a
     /// KITTI-shaped crop, switch it off for other cameras).
     pub garg_crop: bool,
+}
+
+impl TcmOptions {
+    /// Errors (naming the field and value) unless `0 < min_depth < max_depth`,
+    /// `track_threshold > 0` and `0 < keep_ratio ≤ 1`.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Config(format!("TCM options: {m}")));
+        if !(self.min_depth > 0.0 && self.min_depth < self.max_depth) {
+            return bad(format!(
+                "need 0 < min_depth < max_depth, got min_depth = {}, max_depth = {}",
+                self.min_depth, self.max_depth
+            ));
+        }
+        if self.track_threshold.is_nan() || self.track_threshold <= 0.0 {
+            return bad(format!(
+                "track_threshold = {} must be > 0",
+                self.track_threshold
+            ));
+        }
+        if !(self.keep_ratio > 0.0 && self.keep_ratio <= 1.0) {
+            return bad(format!(
+                "keep_ratio = {} must be in (0, 1]",
+                self.keep_ratio
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for TcmOptions {
@@ -194,6 +226,26 @@ impl TcmReport {
             self.abs, self.sq, self.rmse
         );
         s
+    }
+
+    /// Per-snippet means of (abs, sq, rmse) over its k−1 pairs, in snippet order (the reference's
+    /// `error_snippet` CSV).
+    pub fn per_snippet(&self) -> Vec<(usize, f64, f64, f64)> {
+        let mut out: Vec<(usize, f64, f64, f64, usize)> = Vec::new();
+        for p in &self.pairs {
+            match out.last_mut() {
+                Some(last) if last.0 == p.snippet => {
+                    last.1 += p.abs;
+                    last.2 += p.sq;
+                    last.3 += p.rmse;
+                    last.4 += 1;
+                }
+                _ => out.push((p.snippet, p.abs, p.sq, p.rmse, 1)),
+            }
+        }
+        out.into_iter()
+            .map(|(i, a, s, r, n)| (i, a / n as f64, s / n as f64, r / n as f64))
+            .collect()
     }
 
     /// Pretty-printed JSON of the report (options, means, every pair).
@@ -430,6 +482,7 @@ pub fn evaluate_tcm(
     opts: &TcmOptions,
 ) -> Result<TcmReport> {
     let frame_ids = tcm_frame_ids(k)?;
+    opts.validate()?;
     if gts.len() != preds.len() {
         return Err(Error::Data(format!(
             "evaluate_tcm: {} GT snippets but {} predicted snippets",
@@ -766,6 +819,7 @@ mod tests {
             )
             .unwrap();
             assert_eq!(rep.pairs.len(), k_frames - 1);
+            assert_eq!(rep.per_snippet().len(), 1);
             assert!(
                 rep.abs < 1e-9 && rep.sq < 1e-12 && rep.rmse < 1e-6,
                 "{rep:?}"
@@ -786,10 +840,34 @@ mod tests {
         };
         let mut pred = SnippetDepths::new();
         pred.insert(0, f0.depth.clone());
-        let e = evaluate_tcm(&[gt.clone()], &[pred.clone()], 3, &opts).unwrap_err();
+        let e = evaluate_tcm(
+            std::slice::from_ref(&gt),
+            std::slice::from_ref(&pred),
+            3,
+            &opts,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("frame -1"), "{e}");
-        let e = evaluate_tcm(&[gt.clone()], &[pred.clone()], 5, &opts).unwrap_err();
+        let e = evaluate_tcm(
+            std::slice::from_ref(&gt),
+            std::slice::from_ref(&pred),
+            5,
+            &opts,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("frame -1"), "{e}");
+        let bad = TcmOptions {
+            keep_ratio: 1.5,
+            ..opts.clone()
+        };
+        let e = evaluate_tcm(
+            std::slice::from_ref(&gt),
+            std::slice::from_ref(&pred),
+            3,
+            &bad,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("keep_ratio = 1.5"), "{e}");
         let e = evaluate_tcm(&[gt], &[], 3, &opts).unwrap_err();
         assert!(e.to_string().contains("0 predicted"), "{e}");
         let big = TcmFrame {
