@@ -13,8 +13,13 @@ use tcdepth::parity::{CaseFile, Check, Manifest, default_dir};
 /// Runs one case and returns the comparisons it made.
 pub type Runner = fn(&CaseFile) -> tcdepth::Result<Vec<Check>>;
 
+#[path = "parity/metrics.rs"]
+mod metrics;
+
 fn runners() -> Vec<(&'static str, Runner)> {
-    Vec::new()
+    let mut v: Vec<(&'static str, Runner)> = Vec::new();
+    v.extend(metrics::runners());
+    v
 }
 
 #[test]
