@@ -13,11 +13,15 @@
 //! | [`metrics`] | Eigen depth metrics and the Temporal Consistency Metric (plain tensors in, f64 out) |
 //! | [`data`] | KITTI raw / odometry, own-video folders, split files, velodyne, synthetic world |
 //! | [`train`] | options, trainer, checkpoints, logging |
+//! | [`cli`] | `tcdepth eval` / `tcdepth tcm`: arguments, prediction-file readers, run functions |
+//! | [`export`] | magma disparity PNGs, 16-bit depth PNG, `.npy`, coloured `.ply` point clouds and their fusion |
 //! | [`error`] | the `Error` type for everything touching the outside world |
 
 pub mod autograd;
+pub mod cli;
 pub mod data;
 pub mod error;
+pub mod export;
 pub mod geometry;
 pub mod loss;
 pub mod metrics;

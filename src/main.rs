@@ -18,6 +18,10 @@ enum Command {
     Synth(tcdepth::data::cli::SynthArgs),
     /// Export LiDAR ground truth of a split as a Monodepth2-style gt_depths.npz.
     ExportGt(tcdepth::data::cli::ExportGtArgs),
+    /// Eigen depth metrics (abs_rel … δ<1.25³) of external predictions against gt_depths.npz.
+    Eval(tcdepth::cli::EvalArgs),
+    /// Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions on a sequence with GT.
+    Tcm(tcdepth::cli::TcmArgs),
 }
 
 fn main() {
@@ -37,6 +41,27 @@ fn main() {
         },
         Some(Command::ExportGt(args)) => match args.run() {
             Ok(n) => println!("wrote {n} depth maps to {}", args.out.display()),
+            Err(e) => fail(e),
+        },
+        Some(Command::Eval(args)) => match args.run() {
+            Ok(report) => {
+                print!("{}", report.table());
+                if let Some(j) = &args.json {
+                    println!("wrote {}", j.display());
+                }
+            }
+            Err(e) => fail(e),
+        },
+        Some(Command::Tcm(args)) => match args.run() {
+            Ok(run) => {
+                println!("{}: {} snippets", run.sequence, run.targets.len());
+                for r in &run.reports {
+                    print!("{}", r.table());
+                }
+                if let Some(j) = &args.json {
+                    println!("wrote {}", j.display());
+                }
+            }
             Err(e) => fail(e),
         },
         Some(Command::Info) | None => {

@@ -1,0 +1,179 @@
+//! `tcdepth eval`: Eigen depth metrics (spec §7.1) of external predictions against ground truth.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use crate::cli::maps::read_maps;
+use crate::cli::{PredKind, write_text};
+use crate::data::gt::read_gt_depths;
+use crate::error::{Error, Result};
+use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen, flip_horizontal, post_process_disparity};
+use crate::tensor::Tensor;
+
+const EXAMPLES: &str = "\
+Examples:
+  # a synthetic drive, its LiDAR ground truth, then predictions saved by any model
+  tcdepth synth --out synth --width 320 --height 96 --frames 40
+  tcdepth export-gt --data-path synth --split synth/splits/synth/test_files.txt --out synth/gt_depths.npz
+  tcdepth eval --ext-disp preds.npy --gt synth/gt_depths.npz --json eval.json
+
+  # Monodepth2's files: gt_depths.npz from export_gt_depth.py, disps from --save_pred_disps
+  tcdepth eval --ext-disp disps_eigen_split.npy --gt splits/eigen/gt_depths.npz
+
+  # stereo-trained model without median scaling (Monodepth2's 5.4 factor)
+  tcdepth eval --ext-disp disps.npy --gt gt_depths.npz --no-median-scaling --pred-depth-scale-factor 5.4
+
+  # flip post-processing: the file holds 2N maps, N for the images then N for the mirrored images
+  tcdepth eval --ext-disp disps_pp.npy --gt gt_depths.npz --post-process
+
+Prediction files: .npy [N,H,W] / [N,1,H,W] / object array of 2-d maps, or .npz (key --key, else
+disp / pred_disps / depth / data / the only array); map i belongs to GT map i; any resolution
+(resized to the GT size with cv2-style bilinear interpolation before inverting).";
+
+/// `tcdepth eval`: Eigen depth metrics of external predictions.
+#[derive(Args, Debug, Clone)]
+#[command(after_help = EXAMPLES)]
+pub struct EvalArgs {
+    /// Predictions to evaluate (`.npy` / `.npz`, N maps; like Monodepth2's --ext_disp_to_eval).
+    #[arg(long, value_name = "FILE")]
+    pub ext_disp: Option<PathBuf>,
+    /// Evaluate a tcdepth checkpoint instead (needs the model; see the error message).
+    #[arg(long, value_name = "DIR", conflicts_with = "ext_disp")]
+    pub checkpoint: Option<PathBuf>,
+    /// Ground truth: `gt_depths.npz` from `tcdepth export-gt` or Monodepth2's export_gt_depth.py.
+    #[arg(long, value_name = "FILE")]
+    pub gt: PathBuf,
+    /// `.npz` member holding the predictions.
+    #[arg(long)]
+    pub key: Option<String>,
+    /// What the prediction values are.
+    #[arg(long, value_enum, default_value_t = PredKind::ScaledDisp)]
+    pub pred_kind: PredKind,
+    /// Turn per-image median scaling off (Monodepth2's --disable_median_scaling).
+    #[arg(long)]
+    pub no_median_scaling: bool,
+    /// Multiply predicted depth by this before scaling (Monodepth2's --pred_depth_scale_factor).
+    #[arg(long, default_value_t = 1.0)]
+    pub pred_depth_scale_factor: f64,
+    /// Lower depth cap in metres.
+    #[arg(long, default_value_t = 1e-3)]
+    pub min_depth: f64,
+    /// Upper depth cap in metres.
+    #[arg(long, default_value_t = 80.0)]
+    pub max_depth: f64,
+    /// Evaluate every pixel instead of the Garg/Eigen crop.
+    #[arg(long)]
+    pub no_garg_crop: bool,
+    /// Flip post-processing (Monodepth2's --post_process): the file holds 2N maps — first the N
+    /// predictions, then the N predictions for the horizontally mirrored images, as predicted
+    /// (mirrored); with an .npz, these may instead be a separate member `disp_flipped`.
+    #[arg(long)]
+    pub post_process: bool,
+    /// Write the full report (options, mean, ratio statistics, per image) as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+}
+
+impl EvalArgs {
+    /// The evaluation options.
+    pub fn options(&self) -> Result<EigenOptions> {
+        if !(self.min_depth > 0.0 && self.max_depth > self.min_depth && self.max_depth.is_finite()) {
+            return Err(Error::Config(format!(
+                "--min-depth {} / --max-depth {}: need 0 < min < max",
+                self.min_depth, self.max_depth
+            )));
+        }
+        if !(self.pred_depth_scale_factor > 0.0 && self.pred_depth_scale_factor.is_finite()) {
+            return Err(Error::Config(format!(
+                "--pred-depth-scale-factor {} must be positive",
+                self.pred_depth_scale_factor
+            )));
+        }
+        Ok(EigenOptions {
+            min_depth: self.min_depth,
+            max_depth: self.max_depth,
+            garg_crop: !self.no_garg_crop,
+            median_scaling: !self.no_median_scaling,
+            pred_depth_scale_factor: self.pred_depth_scale_factor,
+        })
+    }
+
+    /// Loads the scaled disparities to evaluate (after post-processing), one per GT map.
+    pub fn load_predictions(&self, n_gt: usize) -> Result<Vec<Tensor>> {
+        let Some(path) = &self.ext_disp else {
+            return Err(match &self.checkpoint {
+                Some(c) => Error::Config(format!(
+                    "--checkpoint {}: evaluating checkpoints is not available until the model lands \
+                     in this build; save the model's disparities as .npy and use --ext-disp",
+                    c.display()
+                )),
+                None => Error::Config("give the predictions with --ext-disp FILE (.npy / .npz)".into()),
+            });
+        };
+        let maps = read_maps(path, self.key.as_deref())?;
+        let maps: Vec<Tensor> = maps.iter().map(|m| self.pred_kind.to_disparity(m)).collect();
+        if !self.post_process {
+            if maps.len() != n_gt {
+                return Err(Error::Data(format!(
+                    "{}: {} predictions but {} holds {n_gt} ground-truth maps",
+                    path.display(),
+                    maps.len(),
+                    self.gt.display()
+                )));
+            }
+            return Ok(maps);
+        }
+        let is_npz = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("npz"));
+        let flipped = if is_npz && maps.len() == n_gt {
+            let f = read_maps(path, Some("disp_flipped")).map_err(|e| {
+                Error::Data(format!(
+                    "--post-process: {} holds {n_gt} maps and no usable `disp_flipped` member ({e})",
+                    path.display()
+                ))
+            })?;
+            f.iter().map(|m| self.pred_kind.to_disparity(m)).collect()
+        } else if maps.len() == 2 * n_gt {
+            maps[n_gt..].to_vec()
+        } else {
+            return Err(Error::Data(format!(
+                "--post-process: {} holds {} maps; expected {} (N = {n_gt} ground-truth maps in {}, then their {n_gt} mirrored predictions)",
+                path.display(),
+                maps.len(),
+                2 * n_gt,
+                self.gt.display()
+            )));
+        };
+        maps[..n_gt]
+            .iter()
+            .zip(&flipped)
+            .enumerate()
+            .map(|(i, (l, r))| {
+                post_process_disparity(l, &flip_horizontal(r))
+                    .map_err(|e| Error::Data(format!("{}: map {i}: {e}", path.display())))
+            })
+            .collect()
+    }
+
+    /// Runs the evaluation, writes the JSON if asked; returns the report (the binary prints
+    /// [`EigenReport::table`]).
+    pub fn run(&self) -> Result<EigenReport> {
+        let opts = self.options()?;
+        if !self.gt.is_file() {
+            return Err(Error::Data(format!("{}: no such ground-truth file", self.gt.display())));
+        }
+        let gts = read_gt_depths(&self.gt)?;
+        if gts.is_empty() {
+            return Err(Error::Data(format!("{}: no ground-truth maps", self.gt.display())));
+        }
+        let preds = self.load_predictions(gts.len())?;
+        let pred_name = self.ext_disp.as_ref().map(|p| p.display().to_string()).unwrap_or_default();
+        let report = evaluate_eigen(&gts, &preds, &opts).map_err(|e| {
+            Error::Data(format!("evaluating {pred_name} against {}: {e}", self.gt.display()))
+        })?;
+        if let Some(j) = &self.json {
+            write_text(j, &report.to_json()?)?;
+        }
+        Ok(report)
+    }
+}

@@ -1,0 +1,71 @@
+//! The evaluation commands of the `tcdepth` binary: clap arguments and `run` functions (the binary
+//! only wires them, STYLE.md). README text for these commands: `src/cli/README_SECTION.md`.
+//!
+//! | item | command |
+//! |---|---|
+//! | [`eval::EvalArgs`] | `tcdepth eval`: Eigen depth metrics of external predictions (`--ext-disp`) against `gt_depths.npz` |
+//! | [`tcm::TcmArgs`] | `tcdepth tcm`: the Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions on a synthetic drive, a KITTI odometry sequence or a folder data set |
+//! | [`maps`] | reading prediction files: `.npy` / `.npz` stacks, object arrays, directories of per-frame `.npy` |
+
+pub mod eval;
+pub mod maps;
+pub mod tcm;
+
+pub use eval::EvalArgs;
+pub use tcm::TcmArgs;
+
+use clap::ValueEnum;
+
+use crate::tensor::Tensor;
+
+/// What the values of a prediction file are.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
+pub enum PredKind {
+    /// Scaled disparity `1/depth` up to scale (Monodepth2's `--save_pred_disps` output, i.e.
+    /// `disp_to_depth(sigmoid)[0]`).
+    ScaledDisp,
+    /// The network's raw sigmoid output σ ∈ [0, 1]; converted with `disp_to_depth(σ, 0.1, 100)`.
+    Sigmoid,
+    /// Depth (any scale).
+    Depth,
+}
+
+impl PredKind {
+    /// Converts a map of this kind to a scaled disparity (`depth → 1/depth`; 0 or negative depth
+    /// becomes an invalid disparity, reported if it falls inside the evaluation mask).
+    pub fn to_disparity(self, t: &Tensor) -> Tensor {
+        match self {
+            PredKind::ScaledDisp => t.clone(),
+            PredKind::Sigmoid => {
+                crate::metrics::disp_to_depth(t, crate::metrics::eigen::MODEL_MIN_DEPTH, crate::metrics::eigen::MODEL_MAX_DEPTH).0
+            }
+            PredKind::Depth => t.map(|d| if d > 0.0 { 1.0 / d } else { f32::NAN }),
+        }
+    }
+
+    /// Converts a map of this kind to depth (`disparity → 1/disparity`).
+    pub fn to_depth(self, t: &Tensor) -> Tensor {
+        match self {
+            PredKind::Depth => t.clone(),
+            _ => self.to_disparity(t).map(|d| if d > 0.0 { 1.0 / d } else { f32::NAN }),
+        }
+    }
+}
+
+/// A hidden-when-not-a-terminal progress bar with the crate's style.
+pub(crate) fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
+    let pb = indicatif::ProgressBar::new(len as u64);
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({eta})") {
+        pb.set_style(style.progress_chars("=> "));
+    }
+    pb.set_message(what.to_string());
+    pb
+}
+
+/// Writes `text` to `path`, creating the parent folder.
+pub(crate) fn write_text(path: &std::path::Path, text: &str) -> crate::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
+    }
+    std::fs::write(path, text).map_err(|e| crate::Error::io(path, e))
+}

@@ -1,0 +1,493 @@
+//! `tcdepth tcm`: the Temporal Consistency Metric (spec §7.2) of per-frame predictions, with
+//! ground truth made by our documented generator ([`crate::metrics::generate_tcm_gt`], §7.2.1).
+//!
+//! # Ground truth, per data set
+//!
+//! For a target frame t and its sources f ∈ {±1, …, ±(k−1)/2}:
+//!
+//! | `--dataset` | target depth `depth[0]` | source depth `depth[f]` | poses | K (pixels) |
+//! |---|---|---|---|---|
+//! | `synth` (a `tcdepth synth` root, drive = sequence + 1) | LiDAR scan of frame t projected with `generate_depth_map` (camera 2, camera z, Monodepth2 duplicate rule); `--target-depth dense`: the rendered depth PNG | the rendered dense depth PNG (`proj_depth/groundtruth/image_02`) | `odometry/poses/XX.txt` moved to camera 2 | `P2[:, :3]` of `odometry/sequences/XX/calib.txt` with synth's MATLAB +1 removed from the principal point |
+//! | `kitti-odom` | LiDAR of `sequences/XX/velodyne/%06d.bin` projected with `P2 · Tr` (camera z) | the same projection of frame f, hole-filled by inverse-distance weighting (`--densify-radius`, default 8 px; [`crate::metrics::densify_depth`]) | `poses/XX.txt` (camera 0) moved to camera 2 by `P2[0,3]/fx` | `P2[:, :3]` as the reference does |
+//! | `folder` | `depth/<stem>.png` as given | the same file of frame f (optionally hole-filled) | `poses.txt` (camera → world) | `intrinsics.txt` |
+//!
+//! Flow `flow[f]` is the rigid flow induced by the target's GT depth and `T_{0→f} = P_f⁻¹·P_0`.
+//!
+//! # Predictions
+//!
+//! Per-frame maps of the whole sequence: a directory of `.npy` files named by frame index
+//! (`000042.npy`, …) or one `.npy`/`.npz` stack whose map i is frame i (see [`crate::cli::maps`]).
+//! `--pred-kind` says whether they are depth (default) or disparity. Every frame of a snippet uses
+//! its own prediction — the spec's recommended option for k = 5, 7 (predict frame j from the
+//! triplet centred at j). The reference's k = 3 export (views ±1 of the centre triplet's single
+//! forward pass) needs the model and is not what external per-frame files can express.
+//!
+//! Snippets: every frame with (k_max−1)/2 neighbours on both sides (k_max = the largest requested
+//! k), every `--stride`-th, or the `--frames` list; all k are evaluated on the same targets.
+//! Evaluation streams snippet by snippet, so memory does not grow with the sequence length.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use clap::{Args, ValueEnum};
+use nalgebra::{Matrix3, Matrix4};
+
+use crate::cli::maps::{list_frame_files, read_maps, read_single_map};
+use crate::cli::{PredKind, progress, write_text};
+use crate::data::calib::{CalibFile, KittiRawCalib};
+use crate::data::depth_png::{KITTI_DEPTH_SCALE, read_depth_png};
+use crate::data::folder::FolderDataset;
+use crate::data::kitti_odom::OdomSequence;
+use crate::data::split::Side;
+use crate::data::synth::{SYNTH_DATE, drive_folder};
+use crate::data::velodyne::{DepthMapOptions, DuplicateIndex, generate_depth_map, read_velodyne};
+use crate::error::{Error, Result};
+use crate::metrics::{
+    Densify, SnippetDepths, TcmFrame, TcmOptions, TcmPairError, TcmReport, generate_tcm_gt, tcm_frame_ids,
+    tcm_snippet,
+};
+use crate::tensor::Tensor;
+
+const EXAMPLES: &str = "\
+Examples:
+  # a synthetic drive; predictions = one depth .npy per frame (000000.npy, 000001.npy, ...)
+  tcdepth synth --out synth --width 320 --height 96 --frames 40
+  tcdepth tcm --dataset synth --data-path synth --pred preds/ --json tcm.json
+
+  # KITTI odometry sequence 00 (images, velodyne, poses), predictions stacked [N,H,W] disparities
+  tcdepth tcm --dataset kitti-odom --data-path /data/kitti_odometry --sequence 00 \\
+      --pred seq00_disp.npy --pred-kind scaled-disp --stride 20 --k 3,5,7
+
+  # own video folder with depth/ and poses.txt, no KITTI crop (auto for folders)
+  tcdepth tcm --dataset folder --data-path my_video --pred my_video_pred/ --k 3
+
+Ground truth: the target's sparse LiDAR (or given) depth, dense source depths, poses, and the
+rigid flow of the target's GT depth (see the tcdepth::cli::tcm docs for every data set).";
+
+/// Where the sequence comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
+pub enum TcmDataset {
+    /// A `tcdepth synth` root (drive = --sequence + 1).
+    Synth,
+    /// A KITTI odometry root (`sequences/`, `poses/`; or its `dataset/` folder).
+    KittiOdom,
+    /// A folder data set with `depth/` and `poses.txt`.
+    Folder,
+}
+
+/// The target frame's GT depth.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
+pub enum TargetDepth {
+    /// Sparse LiDAR projection (the reference's choice).
+    Lidar,
+    /// The dense depth map (synth's rendered depth; folder data sets always use their depth).
+    Dense,
+}
+
+/// Garg/Eigen crop of the observation mask.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
+pub enum CropMode {
+    /// On for synth and kitti-odom (KITTI-shaped), off for folder.
+    Auto,
+    On,
+    Off,
+}
+
+/// `tcdepth tcm`: the Temporal Consistency Metric of per-frame predictions.
+#[derive(Args, Debug, Clone)]
+#[command(after_help = EXAMPLES)]
+pub struct TcmArgs {
+    /// Kind of sequence.
+    #[arg(long, value_enum)]
+    pub dataset: TcmDataset,
+    /// Root of the data set (synth root, odometry root, or the folder).
+    #[arg(long, value_name = "DIR")]
+    pub data_path: PathBuf,
+    /// Sequence (synth / kitti-odom), e.g. 00.
+    #[arg(long, default_value = "00")]
+    pub sequence: String,
+    /// Predictions: a directory of per-frame .npy files (named by frame index) or one .npy/.npz stack (map i = frame i).
+    #[arg(long, value_name = "PATH")]
+    pub pred: PathBuf,
+    /// What the prediction values are.
+    #[arg(long, value_enum, default_value_t = PredKind::Depth)]
+    pub pred_kind: PredKind,
+    /// Snippet lengths to evaluate (3, 5, 7).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![3usize, 5, 7])]
+    pub k: Vec<usize>,
+    /// Target frames (comma-separated); default: every --stride-th frame with enough neighbours.
+    #[arg(long, value_delimiter = ',')]
+    pub frames: Option<Vec<usize>>,
+    /// Step between default target frames.
+    #[arg(long, default_value_t = 1)]
+    pub stride: usize,
+    /// Target GT depth (synth only; kitti-odom is LiDAR, folder uses its depth maps).
+    #[arg(long, value_enum, default_value_t = TargetDepth::Lidar)]
+    pub target_depth: TargetDepth,
+    /// Hole-filling radius in pixels for source depths (0 = none); default 8 for kitti-odom, 0 otherwise.
+    #[arg(long)]
+    pub densify_radius: Option<usize>,
+    /// Garg/Eigen crop of the observation mask.
+    #[arg(long, value_enum, default_value_t = CropMode::Auto)]
+    pub garg_crop: CropMode,
+    /// Upper depth cap in metres (the reference uses 50).
+    #[arg(long, default_value_t = 50.0)]
+    pub max_depth: f64,
+    /// Write the reports (every pair) as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+}
+
+/// How one frame's depth is obtained.
+#[derive(Clone, Debug)]
+enum DepthFiles {
+    Velodyne { calib: Box<KittiRawCalib>, files: Vec<PathBuf> },
+    Png { files: Vec<Option<PathBuf>>, scale: f64 },
+}
+
+impl DepthFiles {
+    fn load(&self, i: usize) -> Result<Tensor> {
+        match self {
+            DepthFiles::Velodyne { calib, files } => {
+                let f = &files[i];
+                if !f.is_file() {
+                    return Err(Error::Data(format!("{}: LiDAR scan of frame {i} missing", f.display())));
+                }
+                let opts = DepthMapOptions { cam: 2, vel_depth: false, duplicates: DuplicateIndex::Monodepth2 };
+                Ok(generate_depth_map(calib, &read_velodyne(f)?, &opts))
+            }
+            DepthFiles::Png { files, scale } => match &files[i] {
+                Some(p) => read_depth_png(p, *scale),
+                None => Err(Error::Data(format!("no depth map for frame {i}"))),
+            },
+        }
+    }
+}
+
+/// A sequence with what the GT generator needs.
+#[derive(Clone, Debug)]
+pub struct TcmSequence {
+    /// Human-readable name.
+    pub name: String,
+    /// Number of frames.
+    pub n_frames: usize,
+    /// Pixel intrinsics of the GT depth maps.
+    pub intrinsics: Matrix3<f64>,
+    /// Camera-to-world pose of the evaluated camera per frame.
+    pub cam_to_world: Vec<Matrix4<f64>>,
+    target: DepthFiles,
+    source: DepthFiles,
+    /// Crop used with `--garg-crop auto`.
+    pub default_crop: bool,
+    /// Default hole-filling radius for sources.
+    pub default_densify: usize,
+}
+
+fn k_matrix(fx: f64, fy: f64, cx: f64, cy: f64) -> Matrix3<f64> {
+    Matrix3::new(fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0)
+}
+
+fn odom_root(root: &Path) -> Result<PathBuf> {
+    if root.join("sequences").is_dir() {
+        Ok(root.to_path_buf())
+    } else if root.join("dataset/sequences").is_dir() {
+        Ok(root.join("dataset"))
+    } else {
+        Err(Error::Data(format!("{}: no `sequences/` folder (KITTI odometry layout)", root.display())))
+    }
+}
+
+fn odom_poses(seq: &OdomSequence, root: &Path) -> Result<Vec<Matrix4<f64>>> {
+    (0..seq.images.len())
+        .map(|i| {
+            seq.colour_camera_pose(i).ok_or_else(|| {
+                Error::Data(format!("{}: no poses for sequence {} (poses/{}.txt)", root.display(), seq.name, seq.name))
+            })
+        })
+        .collect()
+}
+
+impl TcmSequence {
+    /// Opens the sequence the arguments describe.
+    pub fn open(args: &TcmArgs) -> Result<TcmSequence> {
+        let root = &args.data_path;
+        if !root.is_dir() {
+            return Err(Error::Data(format!("{}: no such directory", root.display())));
+        }
+        match args.dataset {
+            TcmDataset::Synth => {
+                let d: usize = args.sequence.parse().map_err(|_| {
+                    Error::Config(format!("--sequence {:?}: synth sequences are numbers (00 = drive 1)", args.sequence))
+                })?;
+                let odo = root.join("odometry");
+                let seq = OdomSequence::open(&odo, &args.sequence, Side::Left)?;
+                let n = seq.images.len();
+                let drive = root.join(drive_folder(d + 1));
+                let dense = DepthFiles::Png {
+                    files: (0..n)
+                        .map(|i| Some(drive.join(format!("proj_depth/groundtruth/image_02/{i:010}.png"))))
+                        .collect(),
+                    scale: KITTI_DEPTH_SCALE,
+                };
+                let target = match args.target_depth {
+                    TargetDepth::Dense => dense.clone(),
+                    TargetDepth::Lidar => DepthFiles::Velodyne {
+                        calib: Box::new(KittiRawCalib::read(&root.join(SYNTH_DATE))?),
+                        files: (0..n).map(|i| drive.join(format!("velodyne_points/data/{i:010}.bin"))).collect(),
+                    },
+                };
+                let k = seq.k;
+                Ok(TcmSequence {
+                    name: format!("synth drive {} ({})", d + 1, root.display()),
+                    n_frames: n,
+                    // synth's calibration stores KITTI's 1-based principal point (data::synth)
+                    intrinsics: k_matrix(k.fx, k.fy, k.cx - 1.0, k.cy - 1.0),
+                    cam_to_world: odom_poses(&seq, &odo)?,
+                    target,
+                    source: dense,
+                    default_crop: true,
+                    default_densify: 0,
+                })
+            }
+            TcmDataset::KittiOdom => {
+                if args.target_depth == TargetDepth::Dense {
+                    return Err(Error::Config("--target-depth dense: kitti-odom has LiDAR only".into()));
+                }
+                let root = odom_root(root)?;
+                let seq = OdomSequence::open(&root, &args.sequence, Side::Left)?;
+                let n = seq.images.len();
+                let seq_dir = root.join("sequences").join(&args.sequence);
+                let cf = CalibFile::read(&seq_dir.join("calib.txt"))?;
+                let tr = cf.mat3x4("Tr")?;
+                let mut velo_to_cam = Matrix4::identity();
+                velo_to_cam.fixed_view_mut::<3, 4>(0, 0).copy_from(&tr);
+                let calib = KittiRawCalib {
+                    p_rect: [cf.mat3x4("P0")?, cf.mat3x4("P1")?, cf.mat3x4("P2")?, cf.mat3x4("P3")?],
+                    r_rect_00: Matrix3::identity(),
+                    size_02: seq.size,
+                    velo_to_cam,
+                };
+                let lidar = DepthFiles::Velodyne {
+                    calib: Box::new(calib),
+                    files: (0..n).map(|i| seq_dir.join(format!("velodyne/{i:06}.bin"))).collect(),
+                };
+                let k = seq.k;
+                Ok(TcmSequence {
+                    name: format!("KITTI odometry {} ({})", args.sequence, root.display()),
+                    n_frames: n,
+                    intrinsics: k_matrix(k.fx, k.fy, k.cx, k.cy),
+                    cam_to_world: odom_poses(&seq, &root)?,
+                    target: lidar.clone(),
+                    source: lidar,
+                    default_crop: true,
+                    default_densify: 8,
+                })
+            }
+            TcmDataset::Folder => {
+                let f = FolderDataset::open(root, true)?;
+                let poses = f.poses.clone().ok_or_else(|| {
+                    Error::Data(format!("{}: no poses.txt (TCM needs camera poses)", root.display()))
+                })?;
+                let (files, scale) = f.depth.clone().ok_or_else(|| {
+                    Error::Data(format!("{}: no depth/ folder (TCM needs ground-truth depth)", root.display()))
+                })?;
+                let png = DepthFiles::Png { files, scale };
+                Ok(TcmSequence {
+                    name: format!("folder {}", root.display()),
+                    n_frames: f.frames.len(),
+                    intrinsics: k_matrix(f.k.fx, f.k.fy, f.k.cx, f.k.cy),
+                    cam_to_world: poses,
+                    target: png.clone(),
+                    source: png,
+                    default_crop: false,
+                    default_densify: 0,
+                })
+            }
+        }
+    }
+}
+
+/// Per-frame predictions.
+enum Predictions {
+    Files(BTreeMap<usize, PathBuf>),
+    Stack(Vec<Tensor>),
+}
+
+impl Predictions {
+    fn open(path: &Path, n_frames: usize) -> Result<Predictions> {
+        if path.is_dir() {
+            return Ok(Predictions::Files(list_frame_files(path)?));
+        }
+        let maps = read_maps(path, None)?;
+        if maps.len() != n_frames {
+            return Err(Error::Data(format!(
+                "{}: {} maps but the sequence has {n_frames} frames (map i must be frame i)",
+                path.display(),
+                maps.len()
+            )));
+        }
+        Ok(Predictions::Stack(maps))
+    }
+
+    fn get(&self, i: usize, dir: &Path) -> Result<Tensor> {
+        match self {
+            Predictions::Stack(m) => Ok(m[i].clone()),
+            Predictions::Files(f) => match f.get(&i) {
+                Some(p) => read_single_map(p),
+                None => Err(Error::Data(format!(
+                    "{}: no prediction for frame {i} (expected e.g. {})",
+                    dir.display(),
+                    dir.join(format!("{i:06}.npy")).display()
+                ))),
+            },
+        }
+    }
+}
+
+/// What `tcdepth tcm` computed.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TcmRun {
+    /// The sequence evaluated.
+    pub sequence: String,
+    /// Target frames of the snippets.
+    pub targets: Vec<usize>,
+    /// Hole-filling radius used for the sources.
+    pub densify_radius: usize,
+    /// One report per requested k.
+    pub reports: Vec<TcmReport>,
+}
+
+impl TcmArgs {
+    /// Target frames for half-width `half` on `n` frames.
+    fn targets(&self, n: usize, half: usize) -> Result<Vec<usize>> {
+        if let Some(f) = &self.frames {
+            for &t in f {
+                if t < half || t + half >= n {
+                    return Err(Error::Config(format!(
+                        "--frames: frame {t} needs {half} neighbours on each side; the sequence has frames 0..{}",
+                        n.saturating_sub(1)
+                    )));
+                }
+            }
+            return Ok(f.clone());
+        }
+        if self.stride == 0 {
+            return Err(Error::Config("--stride must be at least 1".into()));
+        }
+        let t: Vec<usize> = (half..n.saturating_sub(half)).step_by(self.stride).collect();
+        if t.is_empty() {
+            return Err(Error::Data(format!(
+                "{}: {n} frames; {}-frame snippets need at least {}",
+                self.data_path.display(),
+                2 * half + 1,
+                2 * half + 1
+            )));
+        }
+        Ok(t)
+    }
+
+    /// Runs the metric; writes the JSON if asked.
+    pub fn run(&self) -> Result<TcmRun> {
+        let mut ks = self.k.clone();
+        ks.sort_unstable();
+        ks.dedup();
+        if ks.is_empty() {
+            return Err(Error::Config("--k: give at least one of 3, 5, 7".into()));
+        }
+        let ids: Vec<Vec<i32>> = ks.iter().map(|&k| tcm_frame_ids(k)).collect::<Result<_>>()?;
+        if !(self.max_depth > 1e-3 && self.max_depth.is_finite()) {
+            return Err(Error::Config(format!("--max-depth {} must exceed 0.001", self.max_depth)));
+        }
+        let seq = TcmSequence::open(self)?;
+        let opts = TcmOptions {
+            max_depth: self.max_depth,
+            garg_crop: match self.garg_crop {
+                CropMode::Auto => seq.default_crop,
+                CropMode::On => true,
+                CropMode::Off => false,
+            },
+            ..TcmOptions::default()
+        };
+        let radius = self.densify_radius.unwrap_or(seq.default_densify);
+        let densify = if radius > 0 { Densify::Idw { max_radius: radius } } else { Densify::None };
+        let half = (*ks.last().expect("non-empty") - 1) / 2;
+        let targets = self.targets(seq.n_frames, half)?;
+        let preds = Predictions::open(&self.pred, seq.n_frames)?;
+        let mut pairs: Vec<Vec<TcmPairError>> = vec![Vec::new(); ks.len()];
+        // Source depths (densified) are shared by neighbouring snippets: keep a window of them.
+        let mut src_cache: BTreeMap<usize, Tensor> = BTreeMap::new();
+        let mut pred_cache: BTreeMap<usize, Tensor> = BTreeMap::new();
+        let pb = progress(targets.len(), "TCM snippets");
+        for (si, &t) in targets.iter().enumerate() {
+            let lo = t - half;
+            src_cache.retain(|&f, _| f >= lo);
+            pred_cache.retain(|&f, _| f >= lo);
+            let frame_err = |f: usize, e: Error| Error::Data(format!("{}: frame {f}: {e}", seq.name));
+            let target = TcmFrame {
+                depth: seq.target.load(t).map_err(|e| frame_err(t, e))?,
+                cam_to_world: seq.cam_to_world[t],
+            };
+            let mut sources = Vec::new();
+            let mut snippet = SnippetDepths::new();
+            for f in lo..=t + half {
+                if !pred_cache.contains_key(&f) {
+                    let p = preds.get(f, &self.pred)?;
+                    pred_cache.insert(f, self.pred_kind.to_depth(&p));
+                }
+                snippet.insert(f as i32 - t as i32, pred_cache[&f].clone());
+                if f == t {
+                    continue;
+                }
+                if !src_cache.contains_key(&f) {
+                    let d = seq.source.load(f).map_err(|e| frame_err(f, e))?;
+                    let d = match densify {
+                        Densify::Idw { max_radius } => crate::metrics::densify_depth(&d, max_radius)?,
+                        Densify::None => d,
+                    };
+                    src_cache.insert(f, d);
+                }
+                sources.push((
+                    f as i32 - t as i32,
+                    TcmFrame { depth: src_cache[&f].clone(), cam_to_world: seq.cam_to_world[f] },
+                ));
+            }
+            let refs: Vec<(i32, &TcmFrame)> = sources.iter().map(|(o, fr)| (*o, fr)).collect();
+            // sources are already densified above
+            let gt = generate_tcm_gt(&target, &refs, &seq.intrinsics, Densify::None)
+                .map_err(|e| frame_err(t, e))?;
+            for (j, fid) in ids.iter().enumerate() {
+                let mut p = tcm_snippet(si, &gt, &snippet, fid, &opts)
+                    .map_err(|e| Error::Data(format!("{}: target frame {t}: {e}", seq.name)))?;
+                pairs[j].append(&mut p);
+            }
+            pb.inc(1);
+        }
+        pb.finish_and_clear();
+        let reports: Vec<TcmReport> = ks
+            .iter()
+            .zip(ids)
+            .zip(pairs)
+            .map(|((&k, frame_ids), pairs)| {
+                let n = pairs.len() as f64;
+                let mean = |f: fn(&TcmPairError) -> f64| pairs.iter().map(f).sum::<f64>() / n;
+                TcmReport {
+                    k,
+                    frame_ids,
+                    options: opts.clone(),
+                    n_snippets: targets.len(),
+                    abs: mean(|p| p.abs),
+                    sq: mean(|p| p.sq),
+                    rmse: mean(|p| p.rmse),
+                    pairs,
+                }
+            })
+            .collect();
+        let run = TcmRun { sequence: seq.name.clone(), targets, densify_radius: radius, reports };
+        if let Some(j) = &self.json {
+            let text = serde_json::to_string_pretty(&run)
+                .map_err(|e| Error::Data(format!("cannot serialise the TCM report: {e}")))?;
+            write_text(j, &text)?;
+        }
+        Ok(run)
+    }
+}

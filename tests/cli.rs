@@ -1,0 +1,240 @@
+//! Runs the built `tcdepth` binary on tiny inputs: `synth` → `export-gt` → `eval` → `tcm`, and the
+//! bad-input cases (missing file, corrupt npy, size mismatch) that must exit non-zero naming the
+//! file or value. One synthetic drive (160×48, 14 frames) is shared by all tests.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+use tcdepth::Tensor;
+use tcdepth::data::depth_png::read_depth_png;
+use tcdepth::data::gt::read_gt_depths;
+use tcdepth::data::npy::{NpyArray, write_npy};
+
+const FRAMES: usize = 14;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_tcdepth"))
+}
+
+fn run(args: &[&str]) -> Output {
+    let out = bin().args(args).output().expect("run tcdepth");
+    println!("$ tcdepth {}\n{}{}", args.join(" "), String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = run(args);
+    assert!(out.status.success(), "tcdepth {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Fails with a non-zero exit and returns stderr.
+fn fails(args: &[&str]) -> String {
+    let out = run(args);
+    assert!(!out.status.success(), "tcdepth {args:?} should have failed");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// The shared drive: `<tmp>/synth` and its `gt_depths.npz`.
+fn drive() -> &'static PathBuf {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let root = std::env::temp_dir().join(format!("tcdepth_cli_test_{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(&root).unwrap();
+        let synth = root.join("synth");
+        ok(&[
+            "synth", "--out", s(&synth), "--width", "160", "--height", "48", "--frames", &FRAMES.to_string(),
+            "--lidar-azimuths", "600", "--moving-cars", "0", "--seed", "3",
+        ]);
+        let out = ok(&[
+            "export-gt", "--data-path", s(&synth), "--split", s(&synth.join("splits/synth/test_files.txt")),
+            "--out", s(&root.join("gt_depths.npz")),
+        ]);
+        assert!(out.contains("wrote"), "{out}");
+        root
+    })
+}
+
+/// Deterministic noise in [−1, 1].
+fn noise(i: usize) -> f32 {
+    let mut z = (i as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    z ^= z >> 31;
+    z = z.wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z ^= z >> 29;
+    ((z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) as f32
+}
+
+/// Disparities from the GT maps (1/gt where measured, 1/20 elsewhere), depth perturbed by
+/// `(1 + amp·noise)`, stacked `[N, H, W]`.
+fn disp_from_gt(gts: &[Tensor], amp: f32) -> NpyArray {
+    let (h, w) = (gts[0].shape()[0], gts[0].shape()[1]);
+    let mut v = Vec::new();
+    for g in gts {
+        v.extend(g.data().iter().enumerate().map(|(i, &d)| {
+            let d = if d > 0.0 { d } else { 20.0 };
+            1.0 / (d * (1.0 + amp * noise(i)))
+        }));
+    }
+    NpyArray::f32(&[gts.len(), h, w], v)
+}
+
+fn json_f64(path: &Path, pointer: &str) -> f64 {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    v.pointer(pointer).and_then(|x| x.as_f64()).unwrap_or_else(|| panic!("{pointer} in {}", path.display()))
+}
+
+#[test]
+fn eval_gt_as_prediction_and_perturbed() {
+    let root = drive();
+    let gt = root.join("gt_depths.npz");
+    let gts = read_gt_depths(&gt).unwrap();
+    assert!(!gts.is_empty());
+    let mut last = -1.0;
+    for (i, amp) in [0.0f32, 0.1, 0.3].into_iter().enumerate() {
+        let pred = root.join(format!("pred_{i}.npy"));
+        write_npy(&pred, &disp_from_gt(&gts, amp)).unwrap();
+        let json = root.join(format!("eval_{i}.json"));
+        let out = ok(&["eval", "--ext-disp", s(&pred), "--gt", s(&gt), "--json", s(&json)]);
+        assert!(out.contains("abs_rel") && out.contains("Scaling ratios"), "{out}");
+        let abs_rel = json_f64(&json, "/mean/abs_rel");
+        if amp == 0.0 {
+            assert!(abs_rel < 1e-5, "GT as prediction: abs_rel {abs_rel}");
+        } else {
+            assert!(abs_rel > last && abs_rel > 0.01, "amp {amp}: abs_rel {abs_rel} after {last}");
+        }
+        last = abs_rel;
+    }
+    // switches: no median scaling, no crop, other caps; post-processing with identical halves
+    let pred = root.join("pred_0.npy");
+    let json = root.join("eval_sw.json");
+    ok(&["eval", "--ext-disp", s(&pred), "--gt", s(&gt), "--no-median-scaling", "--no-garg-crop", "--max-depth", "60", "--json", s(&json)]);
+    assert!(json_f64(&json, "/mean/abs_rel") < 1e-5);
+    let stacked = disp_from_gt(&gts, 0.0);
+    let (n, h, w) = (gts.len(), stacked.shape[1], stacked.shape[2]);
+    let mut v = stacked.to_f32().unwrap();
+    // mirrored predictions of mirrored images = the same maps flipped
+    let flipped: Vec<f32> = v.chunks(w).flat_map(|r| r.iter().rev().copied().collect::<Vec<_>>()).collect();
+    v.extend(flipped);
+    let pp = root.join("pred_pp.npy");
+    write_npy(&pp, &NpyArray::f32(&[2 * n, h, w], v)).unwrap();
+    ok(&["eval", "--ext-disp", s(&pp), "--gt", s(&gt), "--post-process", "--json", s(&json)]);
+    assert!(json_f64(&json, "/mean/abs_rel") < 1e-5);
+}
+
+#[test]
+fn eval_bad_inputs_name_the_file() {
+    let root = drive();
+    let gt = root.join("gt_depths.npz");
+    let missing = root.join("nope.npy");
+    let e = fails(&["eval", "--ext-disp", s(&missing), "--gt", s(&gt)]);
+    assert!(e.contains("nope.npy"), "{e}");
+    let corrupt = root.join("corrupt.npy");
+    std::fs::write(&corrupt, b"\x93NUMPY garbage").unwrap();
+    let e = fails(&["eval", "--ext-disp", s(&corrupt), "--gt", s(&gt)]);
+    assert!(e.contains("corrupt.npy"), "{e}");
+    let gts = read_gt_depths(&gt).unwrap();
+    let mut more = gts.clone();
+    more.push(gts[0].clone());
+    let wrong = root.join("wrong_count.npy");
+    write_npy(&wrong, &disp_from_gt(&more, 0.0)).unwrap();
+    let e = fails(&["eval", "--ext-disp", s(&wrong), "--gt", s(&gt)]);
+    assert!(e.contains("wrong_count.npy") && e.contains(&format!("{} predictions", more.len())), "{e}");
+    let flat = root.join("flat.npy");
+    write_npy(&flat, &NpyArray::f32(&[5], vec![1.0; 5])).unwrap();
+    let e = fails(&["eval", "--ext-disp", s(&flat), "--gt", s(&gt)]);
+    assert!(e.contains("flat.npy") && e.contains("[5]"), "{e}");
+    let zero = root.join("zero.npy");
+    let (h, w) = (gts[0].shape()[0], gts[0].shape()[1]);
+    write_npy(&zero, &NpyArray::f32(&[gts.len(), h, w], vec![0.0; gts.len() * h * w])).unwrap();
+    let e = fails(&["eval", "--ext-disp", s(&zero), "--gt", s(&gt)]);
+    assert!(e.contains("zero.npy") && e.contains("is 0"), "{e}");
+    let e = fails(&["eval", "--ext-disp", s(&zero), "--gt", s(&root.join("no_gt.npz"))]);
+    assert!(e.contains("no_gt.npz"), "{e}");
+    let e = fails(&["eval", "--ext-disp", s(&zero), "--gt", s(&gt), "--max-depth", "-1"]);
+    assert!(e.contains("-1"), "{e}");
+    let e = fails(&["eval", "--checkpoint", s(root), "--gt", s(&gt)]);
+    assert!(e.contains("--checkpoint"), "{e}");
+}
+
+/// Per-frame depth predictions from the rendered depth PNGs, perturbed by `(1 + amp·noise)`.
+fn write_frame_preds(dir: &Path, amp: f32) {
+    let synth = drive().join("synth");
+    std::fs::create_dir_all(dir).unwrap();
+    for f in 0..FRAMES {
+        let d = read_depth_png(
+            &synth.join(format!("2011_09_26/2011_09_26_drive_0001_sync/proj_depth/groundtruth/image_02/{f:010}.png")),
+            256.0,
+        )
+        .unwrap();
+        let (h, w) = (d.shape()[0], d.shape()[1]);
+        let v = d.data().iter().enumerate().map(|(i, &x)| x * (1.0 + amp * noise(i + 7919 * f))).collect();
+        write_npy(&dir.join(format!("{f:06}.npy")), &NpyArray::f32(&[h, w], v)).unwrap();
+    }
+}
+
+#[test]
+fn tcm_gt_as_prediction_and_perturbed() {
+    let root = drive();
+    let synth = root.join("synth");
+    let mut last = [-1.0f64; 3];
+    for (i, amp) in [0.0f32, 0.05, 0.2].into_iter().enumerate() {
+        let dir = root.join(format!("tcm_pred_{i}"));
+        write_frame_preds(&dir, amp);
+        let json = root.join(format!("tcm_{i}.json"));
+        let out = ok(&[
+            "tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&dir), "--target-depth", "dense",
+            "--json", s(&json),
+        ]);
+        assert!(out.contains("3-frame") && out.contains("7-frame"), "{out}");
+        let now = [0, 1, 2].map(|j| json_f64(&json, &format!("/reports/{j}/abs")));
+        if amp == 0.0 {
+            assert!(now.iter().all(|&v| v < 1e-4), "GT as prediction: {now:?}");
+        } else {
+            for j in 0..3 {
+                assert!(now[j] > last[j], "amp {amp}: {now:?} after {last:?}");
+            }
+        }
+        last = now;
+    }
+    // LiDAR target (the reference's GT) runs too, k = 3 only, two snippets
+    let json = root.join("tcm_lidar.json");
+    ok(&["tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&root.join("tcm_pred_0")), "--k", "3", "--frames", "4,9", "--json", s(&json)]);
+    let a = json_f64(&json, "/reports/0/abs");
+    assert!(a.is_finite() && a < 0.5, "{a}");
+}
+
+#[test]
+fn tcm_bad_inputs_name_the_file() {
+    let root = drive();
+    let synth = root.join("synth");
+    let dir = root.join("tcm_bad");
+    write_frame_preds(&dir, 0.0);
+    std::fs::remove_file(dir.join("000005.npy")).unwrap();
+    let e = fails(&["tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&dir), "--k", "3"]);
+    assert!(e.contains("000005.npy") && e.contains("frame 5"), "{e}");
+    std::fs::write(dir.join("000005.npy"), b"not numpy").unwrap();
+    let e = fails(&["tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&dir), "--k", "3"]);
+    assert!(e.contains("000005.npy"), "{e}");
+    let stack = root.join("tcm_stack.npy");
+    write_npy(&stack, &NpyArray::f32(&[3, 48, 160], vec![1.0; 3 * 48 * 160])).unwrap();
+    let e = fails(&["tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&stack)]);
+    assert!(e.contains("tcm_stack.npy") && e.contains(&format!("{FRAMES} frames")), "{e}");
+    let e = fails(&["tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&stack), "--k", "4"]);
+    assert!(e.contains("k = 4"), "{e}");
+    let e = fails(&["tcm", "--dataset", "folder", "--data-path", s(&root.join("missing_dir")), "--pred", s(&stack)]);
+    assert!(e.contains("missing_dir"), "{e}");
+}
+
+#[test]
+fn help_has_examples() {
+    for cmd in ["eval", "tcm"] {
+        let out = ok(&[cmd, "--help"]);
+        assert!(out.contains("Examples:") && out.contains(&format!("tcdepth {cmd}")), "{out}");
+    }
+}
