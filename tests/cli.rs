@@ -157,7 +157,7 @@ fn eval_bad_inputs_name_the_file() {
     let e = fails(&["eval", "--ext-disp", s(&zero), "--gt", s(&root.join("no_gt.npz"))]);
     assert!(e.contains("no_gt.npz"), "{e}");
     let e = fails(&["eval", "--ext-disp", s(&zero), "--gt", s(&gt), "--max-depth", "-1"]);
-    assert!(e.contains("-1"), "{e}");
+    assert!(e.contains("--max-depth -1"), "{e}");
     let e = fails(&["eval", "--checkpoint", s(root), "--gt", s(&gt)]);
     assert!(e.contains("--checkpoint"), "{e}");
 }

@@ -54,13 +54,13 @@ pub struct EvalArgs {
     #[arg(long)]
     pub no_median_scaling: bool,
     /// Multiply predicted depth by this before scaling (Monodepth2's --pred_depth_scale_factor).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub pred_depth_scale_factor: f64,
     /// Lower depth cap in metres.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, allow_negative_numbers = true)]
     pub min_depth: f64,
     /// Upper depth cap in metres.
-    #[arg(long, default_value_t = 80.0)]
+    #[arg(long, default_value_t = 80.0, allow_negative_numbers = true)]
     pub max_depth: f64,
     /// Evaluate every pixel instead of the Garg/Eigen crop.
     #[arg(long)]
@@ -169,7 +169,11 @@ impl EvalArgs {
         let preds = self.load_predictions(gts.len())?;
         let pred_name = self.ext_disp.as_ref().map(|p| p.display().to_string()).unwrap_or_default();
         let report = evaluate_eigen(&gts, &preds, &opts).map_err(|e| {
-            Error::Data(format!("evaluating {pred_name} against {}: {e}", self.gt.display()))
+            Error::Data(format!(
+                "evaluating {pred_name} against {}: {}",
+                self.gt.display(),
+                crate::cli::plain_message(&e)
+            ))
         })?;
         if let Some(j) = &self.json {
             write_text(j, &report.to_json()?)?;

@@ -69,3 +69,10 @@ pub(crate) fn write_text(path: &std::path::Path, text: &str) -> crate::Result<()
     }
     std::fs::write(path, text).map_err(|e| crate::Error::io(path, e))
 }
+
+/// The message of an error without the `data: ` kind prefixes that nesting would repeat
+/// (`image 0: data: pred_disp: …` → `image 0: pred_disp: …`).
+pub(crate) fn plain_message(e: &crate::Error) -> String {
+    let s = e.to_string().replace(": data: ", ": ");
+    s.strip_prefix("data: ").map(str::to_string).unwrap_or(s)
+}

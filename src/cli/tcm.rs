@@ -131,7 +131,7 @@ pub struct TcmArgs {
     #[arg(long, value_enum, default_value_t = CropMode::Auto)]
     pub garg_crop: CropMode,
     /// Upper depth cap in metres (the reference uses 50).
-    #[arg(long, default_value_t = 50.0)]
+    #[arg(long, default_value_t = 50.0, allow_negative_numbers = true)]
     pub max_depth: f64,
     /// Write the reports (every pair) as JSON.
     #[arg(long, value_name = "FILE")]
@@ -422,7 +422,8 @@ impl TcmArgs {
             let lo = t - half;
             src_cache.retain(|&f, _| f >= lo);
             pred_cache.retain(|&f, _| f >= lo);
-            let frame_err = |f: usize, e: Error| Error::Data(format!("{}: frame {f}: {e}", seq.name));
+            let frame_err =
+                |f: usize, e: Error| Error::Data(format!("{}: frame {f}: {}", seq.name, crate::cli::plain_message(&e)));
             let target = TcmFrame {
                 depth: seq.target.load(t).map_err(|e| frame_err(t, e))?,
                 cam_to_world: seq.cam_to_world[t],
@@ -457,7 +458,9 @@ impl TcmArgs {
                 .map_err(|e| frame_err(t, e))?;
             for (j, fid) in ids.iter().enumerate() {
                 let mut p = tcm_snippet(si, &gt, &snippet, fid, &opts)
-                    .map_err(|e| Error::Data(format!("{}: target frame {t}: {e}", seq.name)))?;
+                    .map_err(|e| {
+                        Error::Data(format!("{}: target frame {t}: {}", seq.name, crate::cli::plain_message(&e)))
+                    })?;
                 pairs[j].append(&mut p);
             }
             pb.inc(1);
