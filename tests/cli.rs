@@ -19,13 +19,22 @@ fn bin() -> Command {
 
 fn run(args: &[&str]) -> Output {
     let out = bin().args(args).output().expect("run tcdepth");
-    println!("$ tcdepth {}\n{}{}", args.join(" "), String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    println!(
+        "$ tcdepth {}\n{}{}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
     out
 }
 
 fn ok(args: &[&str]) -> String {
     let out = run(args);
-    assert!(out.status.success(), "tcdepth {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "tcdepth {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
@@ -49,12 +58,30 @@ fn drive() -> &'static PathBuf {
         std::fs::create_dir_all(&root).unwrap();
         let synth = root.join("synth");
         ok(&[
-            "synth", "--out", s(&synth), "--width", "160", "--height", "48", "--frames", &FRAMES.to_string(),
-            "--lidar-azimuths", "600", "--moving-cars", "0", "--seed", "3",
+            "synth",
+            "--out",
+            s(&synth),
+            "--width",
+            "160",
+            "--height",
+            "48",
+            "--frames",
+            &FRAMES.to_string(),
+            "--lidar-azimuths",
+            "600",
+            "--moving-cars",
+            "0",
+            "--seed",
+            "3",
         ]);
         let out = ok(&[
-            "export-gt", "--data-path", s(&synth), "--split", s(&synth.join("splits/synth/test_files.txt")),
-            "--out", s(&root.join("gt_depths.npz")),
+            "export-gt",
+            "--data-path",
+            s(&synth),
+            "--split",
+            s(&synth.join("splits/synth/test_files.txt")),
+            "--out",
+            s(&root.join("gt_depths.npz")),
         ]);
         assert!(out.contains("wrote"), "{out}");
         root
@@ -85,8 +112,11 @@ fn disp_from_gt(gts: &[Tensor], amp: f32) -> NpyArray {
 }
 
 fn json_f64(path: &Path, pointer: &str) -> f64 {
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    v.pointer(pointer).and_then(|x| x.as_f64()).unwrap_or_else(|| panic!("{pointer} in {}", path.display()))
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    v.pointer(pointer)
+        .and_then(|x| x.as_f64())
+        .unwrap_or_else(|| panic!("{pointer} in {}", path.display()))
 }
 
 #[test]
@@ -100,30 +130,68 @@ fn eval_gt_as_prediction_and_perturbed() {
         let pred = root.join(format!("pred_{i}.npy"));
         write_npy(&pred, &disp_from_gt(&gts, amp)).unwrap();
         let json = root.join(format!("eval_{i}.json"));
-        let out = ok(&["eval", "--ext-disp", s(&pred), "--gt", s(&gt), "--json", s(&json)]);
-        assert!(out.contains("abs_rel") && out.contains("Scaling ratios"), "{out}");
+        let out = ok(&[
+            "eval",
+            "--ext-disp",
+            s(&pred),
+            "--gt",
+            s(&gt),
+            "--json",
+            s(&json),
+        ]);
+        assert!(
+            out.contains("abs_rel") && out.contains("Scaling ratios"),
+            "{out}"
+        );
         let abs_rel = json_f64(&json, "/mean/abs_rel");
         if amp == 0.0 {
             assert!(abs_rel < 1e-5, "GT as prediction: abs_rel {abs_rel}");
         } else {
-            assert!(abs_rel > last && abs_rel > 0.01, "amp {amp}: abs_rel {abs_rel} after {last}");
+            assert!(
+                abs_rel > last && abs_rel > 0.01,
+                "amp {amp}: abs_rel {abs_rel} after {last}"
+            );
         }
         last = abs_rel;
     }
     // switches: no median scaling, no crop, other caps; post-processing with identical halves
     let pred = root.join("pred_0.npy");
     let json = root.join("eval_sw.json");
-    ok(&["eval", "--ext-disp", s(&pred), "--gt", s(&gt), "--no-median-scaling", "--no-garg-crop", "--max-depth", "60", "--json", s(&json)]);
+    ok(&[
+        "eval",
+        "--ext-disp",
+        s(&pred),
+        "--gt",
+        s(&gt),
+        "--no-median-scaling",
+        "--no-garg-crop",
+        "--max-depth",
+        "60",
+        "--json",
+        s(&json),
+    ]);
     assert!(json_f64(&json, "/mean/abs_rel") < 1e-5);
     let stacked = disp_from_gt(&gts, 0.0);
     let (n, h, w) = (gts.len(), stacked.shape[1], stacked.shape[2]);
     let mut v = stacked.to_f32().unwrap();
     // mirrored predictions of mirrored images = the same maps flipped
-    let flipped: Vec<f32> = v.chunks(w).flat_map(|r| r.iter().rev().copied().collect::<Vec<_>>()).collect();
+    let flipped: Vec<f32> = v
+        .chunks(w)
+        .flat_map(|r| r.iter().rev().copied().collect::<Vec<_>>())
+        .collect();
     v.extend(flipped);
     let pp = root.join("pred_pp.npy");
     write_npy(&pp, &NpyArray::f32(&[2 * n, h, w], v)).unwrap();
-    ok(&["eval", "--ext-disp", s(&pp), "--gt", s(&gt), "--post-process", "--json", s(&json)]);
+    ok(&[
+        "eval",
+        "--ext-disp",
+        s(&pp),
+        "--gt",
+        s(&gt),
+        "--post-process",
+        "--json",
+        s(&json),
+    ]);
     assert!(json_f64(&json, "/mean/abs_rel") < 1e-5);
 }
 
@@ -144,19 +212,40 @@ fn eval_bad_inputs_name_the_file() {
     let wrong = root.join("wrong_count.npy");
     write_npy(&wrong, &disp_from_gt(&more, 0.0)).unwrap();
     let e = fails(&["eval", "--ext-disp", s(&wrong), "--gt", s(&gt)]);
-    assert!(e.contains("wrong_count.npy") && e.contains(&format!("{} predictions", more.len())), "{e}");
+    assert!(
+        e.contains("wrong_count.npy") && e.contains(&format!("{} predictions", more.len())),
+        "{e}"
+    );
     let flat = root.join("flat.npy");
     write_npy(&flat, &NpyArray::f32(&[5], vec![1.0; 5])).unwrap();
     let e = fails(&["eval", "--ext-disp", s(&flat), "--gt", s(&gt)]);
     assert!(e.contains("flat.npy") && e.contains("[5]"), "{e}");
     let zero = root.join("zero.npy");
     let (h, w) = (gts[0].shape()[0], gts[0].shape()[1]);
-    write_npy(&zero, &NpyArray::f32(&[gts.len(), h, w], vec![0.0; gts.len() * h * w])).unwrap();
+    write_npy(
+        &zero,
+        &NpyArray::f32(&[gts.len(), h, w], vec![0.0; gts.len() * h * w]),
+    )
+    .unwrap();
     let e = fails(&["eval", "--ext-disp", s(&zero), "--gt", s(&gt)]);
     assert!(e.contains("zero.npy") && e.contains("is 0"), "{e}");
-    let e = fails(&["eval", "--ext-disp", s(&zero), "--gt", s(&root.join("no_gt.npz"))]);
+    let e = fails(&[
+        "eval",
+        "--ext-disp",
+        s(&zero),
+        "--gt",
+        s(&root.join("no_gt.npz")),
+    ]);
     assert!(e.contains("no_gt.npz"), "{e}");
-    let e = fails(&["eval", "--ext-disp", s(&zero), "--gt", s(&gt), "--max-depth", "-1"]);
+    let e = fails(&[
+        "eval",
+        "--ext-disp",
+        s(&zero),
+        "--gt",
+        s(&gt),
+        "--max-depth",
+        "-1",
+    ]);
     assert!(e.contains("--max-depth -1"), "{e}");
     let e = fails(&["eval", "--checkpoint", s(root), "--gt", s(&gt)]);
     assert!(e.contains("--checkpoint"), "{e}");
@@ -168,12 +257,19 @@ fn write_frame_preds(dir: &Path, amp: f32) {
     std::fs::create_dir_all(dir).unwrap();
     for f in 0..FRAMES {
         let d = read_depth_png(
-            &synth.join(format!("2011_09_26/2011_09_26_drive_0001_sync/proj_depth/groundtruth/image_02/{f:010}.png")),
+            &synth.join(format!(
+                "2011_09_26/2011_09_26_drive_0001_sync/proj_depth/groundtruth/image_02/{f:010}.png"
+            )),
             256.0,
         )
         .unwrap();
         let (h, w) = (d.shape()[0], d.shape()[1]);
-        let v = d.data().iter().enumerate().map(|(i, &x)| x * (1.0 + amp * noise(i + 7919 * f))).collect();
+        let v = d
+            .data()
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| x * (1.0 + amp * noise(i + 7919 * f)))
+            .collect();
         write_npy(&dir.join(format!("{f:06}.npy")), &NpyArray::f32(&[h, w], v)).unwrap();
     }
 }
@@ -188,8 +284,17 @@ fn tcm_gt_as_prediction_and_perturbed() {
         write_frame_preds(&dir, amp);
         let json = root.join(format!("tcm_{i}.json"));
         let out = ok(&[
-            "tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&dir), "--target-depth", "dense",
-            "--json", s(&json),
+            "tcm",
+            "--dataset",
+            "synth",
+            "--data-path",
+            s(&synth),
+            "--pred",
+            s(&dir),
+            "--target-depth",
+            "dense",
+            "--json",
+            s(&json),
         ]);
         assert!(out.contains("3-frame") && out.contains("7-frame"), "{out}");
         let now = [0, 1, 2].map(|j| json_f64(&json, &format!("/reports/{j}/abs")));
@@ -204,7 +309,21 @@ fn tcm_gt_as_prediction_and_perturbed() {
     }
     // LiDAR target (the reference's GT) runs too, k = 3 only, two snippets
     let json = root.join("tcm_lidar.json");
-    ok(&["tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&root.join("tcm_pred_0")), "--k", "3", "--frames", "4,9", "--json", s(&json)]);
+    ok(&[
+        "tcm",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--pred",
+        s(&root.join("tcm_pred_0")),
+        "--k",
+        "3",
+        "--frames",
+        "4,9",
+        "--json",
+        s(&json),
+    ]);
     let a = json_f64(&json, "/reports/0/abs");
     assert!(a.is_finite() && a < 0.5, "{a}");
 }
@@ -216,18 +335,71 @@ fn tcm_bad_inputs_name_the_file() {
     let dir = root.join("tcm_bad");
     write_frame_preds(&dir, 0.0);
     std::fs::remove_file(dir.join("000005.npy")).unwrap();
-    let e = fails(&["tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&dir), "--k", "3"]);
+    let e = fails(&[
+        "tcm",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--pred",
+        s(&dir),
+        "--k",
+        "3",
+    ]);
     assert!(e.contains("000005.npy") && e.contains("frame 5"), "{e}");
     std::fs::write(dir.join("000005.npy"), b"not numpy").unwrap();
-    let e = fails(&["tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&dir), "--k", "3"]);
+    let e = fails(&[
+        "tcm",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--pred",
+        s(&dir),
+        "--k",
+        "3",
+    ]);
     assert!(e.contains("000005.npy"), "{e}");
     let stack = root.join("tcm_stack.npy");
-    write_npy(&stack, &NpyArray::f32(&[3, 48, 160], vec![1.0; 3 * 48 * 160])).unwrap();
-    let e = fails(&["tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&stack)]);
-    assert!(e.contains("tcm_stack.npy") && e.contains(&format!("{FRAMES} frames")), "{e}");
-    let e = fails(&["tcm", "--dataset", "synth", "--data-path", s(&synth), "--pred", s(&stack), "--k", "4"]);
+    write_npy(
+        &stack,
+        &NpyArray::f32(&[3, 48, 160], vec![1.0; 3 * 48 * 160]),
+    )
+    .unwrap();
+    let e = fails(&[
+        "tcm",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--pred",
+        s(&stack),
+    ]);
+    assert!(
+        e.contains("tcm_stack.npy") && e.contains(&format!("{FRAMES} frames")),
+        "{e}"
+    );
+    let e = fails(&[
+        "tcm",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--pred",
+        s(&stack),
+        "--k",
+        "4",
+    ]);
     assert!(e.contains("k = 4"), "{e}");
-    let e = fails(&["tcm", "--dataset", "folder", "--data-path", s(&root.join("missing_dir")), "--pred", s(&stack)]);
+    let e = fails(&[
+        "tcm",
+        "--dataset",
+        "folder",
+        "--data-path",
+        s(&root.join("missing_dir")),
+        "--pred",
+        s(&stack),
+    ]);
     assert!(e.contains("missing_dir"), "{e}");
 }
 
@@ -235,6 +407,9 @@ fn tcm_bad_inputs_name_the_file() {
 fn help_has_examples() {
     for cmd in ["eval", "tcm"] {
         let out = ok(&[cmd, "--help"]);
-        assert!(out.contains("Examples:") && out.contains(&format!("tcdepth {cmd}")), "{out}");
+        assert!(
+            out.contains("Examples:") && out.contains(&format!("tcdepth {cmd}")),
+            "{out}"
+        );
     }
 }

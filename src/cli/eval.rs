@@ -8,7 +8,9 @@ use crate::cli::maps::read_maps;
 use crate::cli::{PredKind, write_text};
 use crate::data::gt::read_gt_depths;
 use crate::error::{Error, Result};
-use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen, flip_horizontal, post_process_disparity};
+use crate::metrics::{
+    EigenOptions, EigenReport, evaluate_eigen, flip_horizontal, post_process_disparity,
+};
 use crate::tensor::Tensor;
 
 const EXAMPLES: &str = "\
@@ -78,7 +80,8 @@ pub struct EvalArgs {
 impl EvalArgs {
     /// The evaluation options.
     pub fn options(&self) -> Result<EigenOptions> {
-        if !(self.min_depth > 0.0 && self.max_depth > self.min_depth && self.max_depth.is_finite()) {
+        if !(self.min_depth > 0.0 && self.max_depth > self.min_depth && self.max_depth.is_finite())
+        {
             return Err(Error::Config(format!(
                 "--min-depth {} / --max-depth {}: need 0 < min < max",
                 self.min_depth, self.max_depth
@@ -108,11 +111,16 @@ impl EvalArgs {
                      in this build; save the model's disparities as .npy and use --ext-disp",
                     c.display()
                 )),
-                None => Error::Config("give the predictions with --ext-disp FILE (.npy / .npz)".into()),
+                None => {
+                    Error::Config("give the predictions with --ext-disp FILE (.npy / .npz)".into())
+                }
             });
         };
         let maps = read_maps(path, self.key.as_deref())?;
-        let maps: Vec<Tensor> = maps.iter().map(|m| self.pred_kind.to_disparity(m)).collect();
+        let maps: Vec<Tensor> = maps
+            .iter()
+            .map(|m| self.pred_kind.to_disparity(m))
+            .collect();
         if !self.post_process {
             if maps.len() != n_gt {
                 return Err(Error::Data(format!(
@@ -124,7 +132,9 @@ impl EvalArgs {
             }
             return Ok(maps);
         }
-        let is_npz = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("npz"));
+        let is_npz = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("npz"));
         let flipped = if is_npz && maps.len() == n_gt {
             let f = read_maps(path, Some("disp_flipped")).map_err(|e| {
                 Error::Data(format!(
@@ -160,14 +170,24 @@ impl EvalArgs {
     pub fn run(&self) -> Result<EigenReport> {
         let opts = self.options()?;
         if !self.gt.is_file() {
-            return Err(Error::Data(format!("{}: no such ground-truth file", self.gt.display())));
+            return Err(Error::Data(format!(
+                "{}: no such ground-truth file",
+                self.gt.display()
+            )));
         }
         let gts = read_gt_depths(&self.gt)?;
         if gts.is_empty() {
-            return Err(Error::Data(format!("{}: no ground-truth maps", self.gt.display())));
+            return Err(Error::Data(format!(
+                "{}: no ground-truth maps",
+                self.gt.display()
+            )));
         }
         let preds = self.load_predictions(gts.len())?;
-        let pred_name = self.ext_disp.as_ref().map(|p| p.display().to_string()).unwrap_or_default();
+        let pred_name = self
+            .ext_disp
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
         let report = evaluate_eigen(&gts, &preds, &opts).map_err(|e| {
             Error::Data(format!(
                 "evaluating {pred_name} against {}: {}",

@@ -26,7 +26,9 @@ pub fn maps_from_array(a: &NpyArray, what: &str) -> Result<Vec<Tensor>> {
             .iter()
             .enumerate()
             .map(|(i, it)| {
-                let v = it.to_f32().ok_or_else(|| bad(format!("item {i} is not numeric")))?;
+                let v = it
+                    .to_f32()
+                    .ok_or_else(|| bad(format!("item {i} is not numeric")))?;
                 let s = &it.shape;
                 if s.len() < 2 || s[..s.len() - 2].iter().any(|&d| d != 1) {
                     return Err(bad(format!("item {i} has shape {s:?}, expected [H, W]")));
@@ -55,7 +57,11 @@ pub fn maps_from_array(a: &NpyArray, what: &str) -> Result<Vec<Tensor>> {
 
 /// Picks an array of an `.npz`: `key` if given (error if absent), else the first of
 /// [`DEFAULT_KEYS`], else the only member.
-pub fn npz_member(path: &Path, arrays: Vec<(String, NpyArray)>, key: Option<&str>) -> Result<(String, NpyArray)> {
+pub fn npz_member(
+    path: &Path,
+    arrays: Vec<(String, NpyArray)>,
+    key: Option<&str>,
+) -> Result<(String, NpyArray)> {
     let names: Vec<String> = arrays.iter().map(|(n, _)| n.clone()).collect();
     let pick = match key {
         Some(k) => Some(k.to_string()),
@@ -71,10 +77,12 @@ pub fn npz_member(path: &Path, arrays: Vec<(String, NpyArray)>, key: Option<&str
             path.display()
         )));
     };
-    arrays
-        .into_iter()
-        .find(|(n, _)| *n == pick)
-        .ok_or_else(|| Error::Data(format!("{}: no array `{pick}` (it holds {names:?})", path.display())))
+    arrays.into_iter().find(|(n, _)| *n == pick).ok_or_else(|| {
+        Error::Data(format!(
+            "{}: no array `{pick}` (it holds {names:?})",
+            path.display()
+        ))
+    })
 }
 
 /// Reads the maps of an `.npy` or `.npz` file (`key` selects the `.npz` member).
@@ -82,7 +90,11 @@ pub fn read_maps(path: &Path, key: Option<&str>) -> Result<Vec<Tensor>> {
     if !path.is_file() {
         return Err(Error::Data(format!("{}: no such file", path.display())));
     }
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     match ext.as_str() {
         "npz" => {
             let (name, a) = npz_member(path, read_npz(path)?, key)?;
@@ -100,7 +112,9 @@ pub fn read_maps(path: &Path, key: Option<&str>) -> Result<Vec<Tensor>> {
 pub fn frame_index_of(path: &Path) -> Option<usize> {
     let stem = path.file_stem()?.to_str()?;
     let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
-    let start = stem[..end].rfind(|c: char| !c.is_ascii_digit()).map_or(0, |i| i + 1);
+    let start = stem[..end]
+        .rfind(|c: char| !c.is_ascii_digit())
+        .map_or(0, |i| i + 1);
     stem[start..end].parse().ok()
 }
 
@@ -156,8 +170,14 @@ mod tests {
         assert_eq!(m[1].shape(), &[2, 3]);
         assert_eq!(m[1].data()[0], 6.0);
         let e = maps_from_array(&NpyArray::f32(&[12], vec![0.0; 12]), "p.npy").unwrap_err();
-        assert!(e.to_string().contains("p.npy") && e.to_string().contains("[12]"), "{e}");
-        let o = NpyArray::object(vec![NpyArray::f32(&[1, 2], vec![1.0, 2.0]), NpyArray::f32(&[2, 1], vec![3.0, 4.0])]);
+        assert!(
+            e.to_string().contains("p.npy") && e.to_string().contains("[12]"),
+            "{e}"
+        );
+        let o = NpyArray::object(vec![
+            NpyArray::f32(&[1, 2], vec![1.0, 2.0]),
+            NpyArray::f32(&[2, 1], vec![3.0, 4.0]),
+        ]);
         assert_eq!(maps_from_array(&o, "o").unwrap()[1].shape(), &[2, 1]);
         assert_eq!(frame_index_of(Path::new("a/0000000042.npy")), Some(42));
         assert_eq!(frame_index_of(Path::new("frame_7.npy")), Some(7));

@@ -37,7 +37,12 @@ impl PredKind {
         match self {
             PredKind::ScaledDisp => t.clone(),
             PredKind::Sigmoid => {
-                crate::metrics::disp_to_depth(t, crate::metrics::eigen::MODEL_MIN_DEPTH, crate::metrics::eigen::MODEL_MAX_DEPTH).0
+                crate::metrics::disp_to_depth(
+                    t,
+                    crate::metrics::eigen::MODEL_MIN_DEPTH,
+                    crate::metrics::eigen::MODEL_MAX_DEPTH,
+                )
+                .0
             }
             PredKind::Depth => t.map(|d| if d > 0.0 { 1.0 / d } else { f32::NAN }),
         }
@@ -47,7 +52,9 @@ impl PredKind {
     pub fn to_depth(self, t: &Tensor) -> Tensor {
         match self {
             PredKind::Depth => t.clone(),
-            _ => self.to_disparity(t).map(|d| if d > 0.0 { 1.0 / d } else { f32::NAN }),
+            _ => self
+                .to_disparity(t)
+                .map(|d| if d > 0.0 { 1.0 / d } else { f32::NAN }),
         }
     }
 }
@@ -55,7 +62,9 @@ impl PredKind {
 /// A hidden-when-not-a-terminal progress bar with the crate's style.
 pub(crate) fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
     let pb = indicatif::ProgressBar::new(len as u64);
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({eta})") {
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({eta})")
+    {
         pb.set_style(style.progress_chars("=> "));
     }
     pb.set_message(what.to_string());

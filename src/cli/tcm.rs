@@ -43,8 +43,8 @@ use crate::data::synth::{SYNTH_DATE, drive_folder};
 use crate::data::velodyne::{DepthMapOptions, DuplicateIndex, generate_depth_map, read_velodyne};
 use crate::error::{Error, Result};
 use crate::metrics::{
-    Densify, SnippetDepths, TcmFrame, TcmOptions, TcmPairError, TcmReport, generate_tcm_gt, tcm_frame_ids,
-    tcm_snippet,
+    Densify, SnippetDepths, TcmFrame, TcmOptions, TcmPairError, TcmReport, generate_tcm_gt,
+    tcm_frame_ids, tcm_snippet,
 };
 use crate::tensor::Tensor;
 
@@ -141,8 +141,14 @@ pub struct TcmArgs {
 /// How one frame's depth is obtained.
 #[derive(Clone, Debug)]
 enum DepthFiles {
-    Velodyne { calib: Box<KittiRawCalib>, files: Vec<PathBuf> },
-    Png { files: Vec<Option<PathBuf>>, scale: f64 },
+    Velodyne {
+        calib: Box<KittiRawCalib>,
+        files: Vec<PathBuf>,
+    },
+    Png {
+        files: Vec<Option<PathBuf>>,
+        scale: f64,
+    },
 }
 
 impl DepthFiles {
@@ -151,9 +157,16 @@ impl DepthFiles {
             DepthFiles::Velodyne { calib, files } => {
                 let f = &files[i];
                 if !f.is_file() {
-                    return Err(Error::Data(format!("{}: LiDAR scan of frame {i} missing", f.display())));
+                    return Err(Error::Data(format!(
+                        "{}: LiDAR scan of frame {i} missing",
+                        f.display()
+                    )));
                 }
-                let opts = DepthMapOptions { cam: 2, vel_depth: false, duplicates: DuplicateIndex::Monodepth2 };
+                let opts = DepthMapOptions {
+                    cam: 2,
+                    vel_depth: false,
+                    duplicates: DuplicateIndex::Monodepth2,
+                };
                 Ok(generate_depth_map(calib, &read_velodyne(f)?, &opts))
             }
             DepthFiles::Png { files, scale } => match &files[i] {
@@ -193,7 +206,10 @@ fn odom_root(root: &Path) -> Result<PathBuf> {
     } else if root.join("dataset/sequences").is_dir() {
         Ok(root.join("dataset"))
     } else {
-        Err(Error::Data(format!("{}: no `sequences/` folder (KITTI odometry layout)", root.display())))
+        Err(Error::Data(format!(
+            "{}: no `sequences/` folder (KITTI odometry layout)",
+            root.display()
+        )))
     }
 }
 
@@ -201,7 +217,12 @@ fn odom_poses(seq: &OdomSequence, root: &Path) -> Result<Vec<Matrix4<f64>>> {
     (0..seq.images.len())
         .map(|i| {
             seq.colour_camera_pose(i).ok_or_else(|| {
-                Error::Data(format!("{}: no poses for sequence {} (poses/{}.txt)", root.display(), seq.name, seq.name))
+                Error::Data(format!(
+                    "{}: no poses for sequence {} (poses/{}.txt)",
+                    root.display(),
+                    seq.name,
+                    seq.name
+                ))
             })
         })
         .collect()
@@ -212,12 +233,18 @@ impl TcmSequence {
     pub fn open(args: &TcmArgs) -> Result<TcmSequence> {
         let root = &args.data_path;
         if !root.is_dir() {
-            return Err(Error::Data(format!("{}: no such directory", root.display())));
+            return Err(Error::Data(format!(
+                "{}: no such directory",
+                root.display()
+            )));
         }
         match args.dataset {
             TcmDataset::Synth => {
                 let d: usize = args.sequence.parse().map_err(|_| {
-                    Error::Config(format!("--sequence {:?}: synth sequences are numbers (00 = drive 1)", args.sequence))
+                    Error::Config(format!(
+                        "--sequence {:?}: synth sequences are numbers (00 = drive 1)",
+                        args.sequence
+                    ))
                 })?;
                 let odo = root.join("odometry");
                 let seq = OdomSequence::open(&odo, &args.sequence, Side::Left)?;
@@ -225,7 +252,9 @@ impl TcmSequence {
                 let drive = root.join(drive_folder(d + 1));
                 let dense = DepthFiles::Png {
                     files: (0..n)
-                        .map(|i| Some(drive.join(format!("proj_depth/groundtruth/image_02/{i:010}.png"))))
+                        .map(|i| {
+                            Some(drive.join(format!("proj_depth/groundtruth/image_02/{i:010}.png")))
+                        })
                         .collect(),
                     scale: KITTI_DEPTH_SCALE,
                 };
@@ -233,7 +262,9 @@ impl TcmSequence {
                     TargetDepth::Dense => dense.clone(),
                     TargetDepth::Lidar => DepthFiles::Velodyne {
                         calib: Box::new(KittiRawCalib::read(&root.join(SYNTH_DATE))?),
-                        files: (0..n).map(|i| drive.join(format!("velodyne_points/data/{i:010}.bin"))).collect(),
+                        files: (0..n)
+                            .map(|i| drive.join(format!("velodyne_points/data/{i:010}.bin")))
+                            .collect(),
                     },
                 };
                 let k = seq.k;
@@ -251,7 +282,9 @@ impl TcmSequence {
             }
             TcmDataset::KittiOdom => {
                 if args.target_depth == TargetDepth::Dense {
-                    return Err(Error::Config("--target-depth dense: kitti-odom has LiDAR only".into()));
+                    return Err(Error::Config(
+                        "--target-depth dense: kitti-odom has LiDAR only".into(),
+                    ));
                 }
                 let root = odom_root(root)?;
                 let seq = OdomSequence::open(&root, &args.sequence, Side::Left)?;
@@ -262,14 +295,21 @@ impl TcmSequence {
                 let mut velo_to_cam = Matrix4::identity();
                 velo_to_cam.fixed_view_mut::<3, 4>(0, 0).copy_from(&tr);
                 let calib = KittiRawCalib {
-                    p_rect: [cf.mat3x4("P0")?, cf.mat3x4("P1")?, cf.mat3x4("P2")?, cf.mat3x4("P3")?],
+                    p_rect: [
+                        cf.mat3x4("P0")?,
+                        cf.mat3x4("P1")?,
+                        cf.mat3x4("P2")?,
+                        cf.mat3x4("P3")?,
+                    ],
                     r_rect_00: Matrix3::identity(),
                     size_02: seq.size,
                     velo_to_cam,
                 };
                 let lidar = DepthFiles::Velodyne {
                     calib: Box::new(calib),
-                    files: (0..n).map(|i| seq_dir.join(format!("velodyne/{i:06}.bin"))).collect(),
+                    files: (0..n)
+                        .map(|i| seq_dir.join(format!("velodyne/{i:06}.bin")))
+                        .collect(),
                 };
                 let k = seq.k;
                 Ok(TcmSequence {
@@ -286,10 +326,16 @@ impl TcmSequence {
             TcmDataset::Folder => {
                 let f = FolderDataset::open(root, true)?;
                 let poses = f.poses.clone().ok_or_else(|| {
-                    Error::Data(format!("{}: no poses.txt (TCM needs camera poses)", root.display()))
+                    Error::Data(format!(
+                        "{}: no poses.txt (TCM needs camera poses)",
+                        root.display()
+                    ))
                 })?;
                 let (files, scale) = f.depth.clone().ok_or_else(|| {
-                    Error::Data(format!("{}: no depth/ folder (TCM needs ground-truth depth)", root.display()))
+                    Error::Data(format!(
+                        "{}: no depth/ folder (TCM needs ground-truth depth)",
+                        root.display()
+                    ))
                 })?;
                 let png = DepthFiles::Png { files, scale };
                 Ok(TcmSequence {
@@ -374,7 +420,9 @@ impl TcmArgs {
         if self.stride == 0 {
             return Err(Error::Config("--stride must be at least 1".into()));
         }
-        let t: Vec<usize> = (half..n.saturating_sub(half)).step_by(self.stride).collect();
+        let t: Vec<usize> = (half..n.saturating_sub(half))
+            .step_by(self.stride)
+            .collect();
         if t.is_empty() {
             return Err(Error::Data(format!(
                 "{}: {n} frames; {}-frame snippets need at least {}",
@@ -394,9 +442,15 @@ impl TcmArgs {
         if ks.is_empty() {
             return Err(Error::Config("--k: give at least one of 3, 5, 7".into()));
         }
-        let ids: Vec<Vec<i32>> = ks.iter().map(|&k| tcm_frame_ids(k)).collect::<Result<_>>()?;
+        let ids: Vec<Vec<i32>> = ks
+            .iter()
+            .map(|&k| tcm_frame_ids(k))
+            .collect::<Result<_>>()?;
         if !(self.max_depth > 1e-3 && self.max_depth.is_finite()) {
-            return Err(Error::Config(format!("--max-depth {} must exceed 0.001", self.max_depth)));
+            return Err(Error::Config(format!(
+                "--max-depth {} must exceed 0.001",
+                self.max_depth
+            )));
         }
         let seq = TcmSequence::open(self)?;
         let opts = TcmOptions {
@@ -409,7 +463,11 @@ impl TcmArgs {
             ..TcmOptions::default()
         };
         let radius = self.densify_radius.unwrap_or(seq.default_densify);
-        let densify = if radius > 0 { Densify::Idw { max_radius: radius } } else { Densify::None };
+        let densify = if radius > 0 {
+            Densify::Idw { max_radius: radius }
+        } else {
+            Densify::None
+        };
         let half = (*ks.last().expect("non-empty") - 1) / 2;
         let targets = self.targets(seq.n_frames, half)?;
         let preds = Predictions::open(&self.pred, seq.n_frames)?;
@@ -422,8 +480,13 @@ impl TcmArgs {
             let lo = t - half;
             src_cache.retain(|&f, _| f >= lo);
             pred_cache.retain(|&f, _| f >= lo);
-            let frame_err =
-                |f: usize, e: Error| Error::Data(format!("{}: frame {f}: {}", seq.name, crate::cli::plain_message(&e)));
+            let frame_err = |f: usize, e: Error| {
+                Error::Data(format!(
+                    "{}: frame {f}: {}",
+                    seq.name,
+                    crate::cli::plain_message(&e)
+                ))
+            };
             let target = TcmFrame {
                 depth: seq.target.load(t).map_err(|e| frame_err(t, e))?,
                 cam_to_world: seq.cam_to_world[t],
@@ -442,14 +505,19 @@ impl TcmArgs {
                 if !src_cache.contains_key(&f) {
                     let d = seq.source.load(f).map_err(|e| frame_err(f, e))?;
                     let d = match densify {
-                        Densify::Idw { max_radius } => crate::metrics::densify_depth(&d, max_radius)?,
+                        Densify::Idw { max_radius } => {
+                            crate::metrics::densify_depth(&d, max_radius)?
+                        }
                         Densify::None => d,
                     };
                     src_cache.insert(f, d);
                 }
                 sources.push((
                     f as i32 - t as i32,
-                    TcmFrame { depth: src_cache[&f].clone(), cam_to_world: seq.cam_to_world[f] },
+                    TcmFrame {
+                        depth: src_cache[&f].clone(),
+                        cam_to_world: seq.cam_to_world[f],
+                    },
                 ));
             }
             let refs: Vec<(i32, &TcmFrame)> = sources.iter().map(|(o, fr)| (*o, fr)).collect();
@@ -457,10 +525,13 @@ impl TcmArgs {
             let gt = generate_tcm_gt(&target, &refs, &seq.intrinsics, Densify::None)
                 .map_err(|e| frame_err(t, e))?;
             for (j, fid) in ids.iter().enumerate() {
-                let mut p = tcm_snippet(si, &gt, &snippet, fid, &opts)
-                    .map_err(|e| {
-                        Error::Data(format!("{}: target frame {t}: {}", seq.name, crate::cli::plain_message(&e)))
-                    })?;
+                let mut p = tcm_snippet(si, &gt, &snippet, fid, &opts).map_err(|e| {
+                    Error::Data(format!(
+                        "{}: target frame {t}: {}",
+                        seq.name,
+                        crate::cli::plain_message(&e)
+                    ))
+                })?;
                 pairs[j].append(&mut p);
             }
             pb.inc(1);
@@ -485,7 +556,12 @@ impl TcmArgs {
                 }
             })
             .collect();
-        let run = TcmRun { sequence: seq.name.clone(), targets, densify_radius: radius, reports };
+        let run = TcmRun {
+            sequence: seq.name.clone(),
+            targets,
+            densify_radius: radius,
+            reports,
+        };
         if let Some(j) = &self.json {
             let text = serde_json::to_string_pretty(&run)
                 .map_err(|e| Error::Data(format!("cannot serialise the TCM report: {e}")))?;

@@ -32,7 +32,9 @@ pub fn disparity_to_rgb(disp: &Tensor) -> Result<RgbImage> {
     let d = disp.data();
     let mut finite: Vec<f32> = d.iter().copied().filter(|v| v.is_finite()).collect();
     if finite.is_empty() {
-        return Err(Error::Data("disparity: no finite value to colour-map".into()));
+        return Err(Error::Data(
+            "disparity: no finite value to colour-map".into(),
+        ));
     }
     finite.sort_by(f32::total_cmp);
     let vmin = finite[0] as f64;
@@ -53,10 +55,12 @@ pub fn disparity_to_rgb(disp: &Tensor) -> Result<RgbImage> {
 
 /// Writes [`disparity_to_rgb`] of `disp` as a PNG.
 pub fn write_disparity_png(path: &Path, disp: &Tensor) -> Result<()> {
-    disparity_to_rgb(disp)?.save(path).map_err(|e| Error::Image {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })
+    disparity_to_rgb(disp)?
+        .save(path)
+        .map_err(|e| Error::Image {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })
 }
 
 /// Writes depth (`[H, W]`, leading unit axes allowed) as 16-bit PNG, `round(depth · scale)`
@@ -76,9 +80,12 @@ pub fn write_depth_npy(path: &Path, depth: &Tensor) -> Result<()> {
 /// Reads a `.npy` holding one map (`[H, W]` or with leading unit axes) as an `[H, W]` tensor.
 pub fn read_depth_npy(path: &Path) -> Result<Tensor> {
     let a = read_npy(path)?;
-    let v = a
-        .to_f32()
-        .ok_or_else(|| Error::Data(format!("{}: object array, expected a numeric map", path.display())))?;
+    let v = a.to_f32().ok_or_else(|| {
+        Error::Data(format!(
+            "{}: object array, expected a numeric map",
+            path.display()
+        ))
+    })?;
     let t = Tensor::from_vec(&[v.len()], v);
     let s = &a.shape;
     if s.len() < 2 || s[..s.len() - 2].iter().any(|&d| d != 1) {

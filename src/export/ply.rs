@@ -70,7 +70,12 @@ pub enum PlyFormat {
 /// pixel (u, v) (integer coordinates, as the spec's §3.1 `BackprojectDepth`) becomes
 /// `depth · K⁻¹ (u, v, 1)`. Pixels with depth ≤ 0, non-finite or `> max_depth` are skipped.
 /// Colours come from `image` (`[3, H, W]` in [0, 1], same H × W) or grey 200 without one.
-pub fn backproject(depth: &Tensor, k: &Matrix3<f64>, image: Option<&Tensor>, max_depth: f64) -> Result<PointCloud> {
+pub fn backproject(
+    depth: &Tensor,
+    k: &Matrix3<f64>,
+    image: Option<&Tensor>,
+    max_depth: f64,
+) -> Result<PointCloud> {
     let (h, w) = plane_dims(depth, "depth")?;
     if let Some(img) = image
         && img.shape() != [3, h, w]
@@ -80,9 +85,12 @@ pub fn backproject(depth: &Tensor, k: &Matrix3<f64>, image: Option<&Tensor>, max
             img.shape()
         )));
     }
-    let k_inv = k
-        .try_inverse()
-        .ok_or_else(|| Error::Data(format!("point cloud: intrinsics are singular: {:?}", k.as_slice())))?;
+    let k_inv = k.try_inverse().ok_or_else(|| {
+        Error::Data(format!(
+            "point cloud: intrinsics are singular: {:?}",
+            k.as_slice()
+        ))
+    })?;
     let d = depth.data();
     let mut cloud = PointCloud::default();
     for v in 0..h {
@@ -95,7 +103,9 @@ pub fn backproject(depth: &Tensor, k: &Matrix3<f64>, image: Option<&Tensor>, max
             cloud.points.push([p.x as f32, p.y as f32, p.z as f32]);
             cloud.colors.push(match image {
                 Some(img) => {
-                    let c = |ch: usize| (img.data()[ch * h * w + v * w + u].clamp(0.0, 1.0) * 255.0).round() as u8;
+                    let c = |ch: usize| {
+                        (img.data()[ch * h * w + v * w + u].clamp(0.0, 1.0) * 255.0).round() as u8
+                    };
                     [c(0), c(1), c(2)]
                 }
                 None => [200, 200, 200],
@@ -117,9 +127,11 @@ pub fn fuse(clouds: &[PointCloud], poses: &[Matrix4<f64>], reference: usize) -> 
             poses.len()
         )));
     }
-    let inv = poses[reference]
-        .try_inverse()
-        .ok_or_else(|| Error::Data(format!("fuse: pose of reference frame {reference} is singular")))?;
+    let inv = poses[reference].try_inverse().ok_or_else(|| {
+        Error::Data(format!(
+            "fuse: pose of reference frame {reference} is singular"
+        ))
+    })?;
     let mut out = PointCloud::default();
     for (c, p) in clouds.iter().zip(poses) {
         let mut c = c.clone();
@@ -193,15 +205,27 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
             ["format", "binary_little_endian", _] => format = Some(PlyFormat::BinaryLe),
             ["format", f, _] => return Err(bad(format!("unsupported format {f}"))),
             ["element", "vertex", c] => {
-                n = Some(c.parse::<usize>().map_err(|_| bad(format!("bad vertex count {c:?}")))?)
+                n = Some(
+                    c.parse::<usize>()
+                        .map_err(|_| bad(format!("bad vertex count {c:?}")))?,
+                )
             }
             ["property", ty, name] => props.push(format!("{ty} {name}")),
             _ => {}
         }
     }
-    let want = ["float x", "float y", "float z", "uchar red", "uchar green", "uchar blue"];
+    let want = [
+        "float x",
+        "float y",
+        "float z",
+        "uchar red",
+        "uchar green",
+        "uchar blue",
+    ];
     if props != want {
-        return Err(bad(format!("vertex properties {props:?}, expected {want:?}")));
+        return Err(bad(format!(
+            "vertex properties {props:?}, expected {want:?}"
+        )));
     }
     let format = format.ok_or_else(|| bad("no `format` line".into()))?;
     let n = n.ok_or_else(|| bad("no `element vertex` line".into()))?;
@@ -210,7 +234,11 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
     match format {
         PlyFormat::BinaryLe => {
             if body.len() < 15 * n {
-                return Err(bad(format!("{} bytes of vertex data, {n} vertices need {}", body.len(), 15 * n)));
+                return Err(bad(format!(
+                    "{} bytes of vertex data, {n} vertices need {}",
+                    body.len(),
+                    15 * n
+                )));
             }
             for r in body.chunks_exact(15).take(n) {
                 let f = |i: usize| f32::from_le_bytes(r[4 * i..4 * i + 4].try_into().unwrap());
@@ -220,7 +248,12 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
         }
         PlyFormat::Ascii => {
             let text = String::from_utf8_lossy(body);
-            for (i, l) in text.lines().filter(|l| !l.trim().is_empty()).take(n).enumerate() {
+            for (i, l) in text
+                .lines()
+                .filter(|l| !l.trim().is_empty())
+                .take(n)
+                .enumerate()
+            {
                 let t: Vec<&str> = l.split_whitespace().collect();
                 let parse_err = || bad(format!("vertex {i}: bad line {l:?}"));
                 if t.len() != 6 {
@@ -261,7 +294,14 @@ mod tests {
         let near = |a: [f32; 3], b: [f32; 3]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
         assert!(near(c.points[0], [-0.4, -0.2, 2.0]), "{:?}", c.points[0]);
         assert!(near(c.points[1], [0.0, 0.0, 5.0]), "{:?}", c.points[1]);
-        assert_eq!(c.colors[0], [0, (8.0f32 / 23.0 * 255.0).round() as u8, (16.0f32 / 23.0 * 255.0).round() as u8]);
+        assert_eq!(
+            c.colors[0],
+            [
+                0,
+                (8.0f32 / 23.0 * 255.0).round() as u8,
+                (16.0f32 / 23.0 * 255.0).round() as u8
+            ]
+        );
         let dir = std::env::temp_dir().join(format!("tcdepth_ply_unit_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         for f in [PlyFormat::Ascii, PlyFormat::BinaryLe] {
@@ -280,11 +320,21 @@ mod tests {
         // the same world point seen from two cameras 1 m apart along z fuses to one location
         let mut p1 = Matrix4::identity();
         p1[(2, 3)] = 1.0;
-        let a = PointCloud { points: vec![[0.0, 0.0, 5.0]], colors: vec![[1, 2, 3]] };
-        let b = PointCloud { points: vec![[0.0, 0.0, 4.0]], colors: vec![[4, 5, 6]] };
+        let a = PointCloud {
+            points: vec![[0.0, 0.0, 5.0]],
+            colors: vec![[1, 2, 3]],
+        };
+        let b = PointCloud {
+            points: vec![[0.0, 0.0, 4.0]],
+            colors: vec![[4, 5, 6]],
+        };
         let f = fuse(&[a.clone(), b], &[Matrix4::identity(), p1], 0).unwrap();
         let near = |a: [f32; 3], b: [f32; 3]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
-        assert!(near(f.points[0], [0.0, 0.0, 5.0]) && near(f.points[1], [0.0, 0.0, 5.0]), "{:?}", f.points);
+        assert!(
+            near(f.points[0], [0.0, 0.0, 5.0]) && near(f.points[1], [0.0, 0.0, 5.0]),
+            "{:?}",
+            f.points
+        );
         assert_eq!(f.colors, vec![[1, 2, 3], [4, 5, 6]]);
         let g = fuse(&[a.clone(), a.clone()], &[Matrix4::identity(), p1], 1).unwrap();
         assert!(near(g.points[0], [0.0, 0.0, 4.0]), "{:?}", g.points);

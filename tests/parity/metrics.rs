@@ -4,7 +4,10 @@
 //! own magnitude (the seven errors span 0.16 … 3.05, a tensor-wide scale would hide a wrong abs_rel).
 
 use tcdepth::Tensor;
-use tcdepth::metrics::{DepthErrors, EigenOptions, compute_errors, eigen_crop, evaluate_eigen, evaluate_image, resize_bilinear};
+use tcdepth::metrics::{
+    DepthErrors, EigenOptions, compute_errors, eigen_crop, evaluate_eigen, evaluate_image,
+    resize_bilinear,
+};
 use tcdepth::parity::{CaseFile, Check};
 
 use super::Runner;
@@ -26,7 +29,10 @@ fn scalar(v: f64) -> Tensor {
 
 /// `|ours − reference| / |reference|` for element `i` of output `name`.
 fn elementwise(case: &CaseFile, name: &str, ours: &[f64], tol: f64) -> tcdepth::Result<Vec<Check>> {
-    let t = case.entry["outputs"][name]["tensor"].as_str().unwrap_or_default().to_string();
+    let t = case.entry["outputs"][name]["tensor"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
     let reference = case.raw(&t)?;
     Ok(ours
         .iter()
@@ -64,7 +70,10 @@ fn run_eigen(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
         max_depth: case.option("max_depth").as_f64().unwrap_or(80.0),
         garg_crop: case.option("eval_split").as_str() == Some("eigen"),
         median_scaling: case.option("median_scaling").as_bool().unwrap_or(true),
-        pred_depth_scale_factor: case.option("pred_depth_scale_factor").as_f64().unwrap_or(1.0),
+        pred_depth_scale_factor: case
+            .option("pred_depth_scale_factor")
+            .as_f64()
+            .unwrap_or(1.0),
     };
     let mut checks = Vec::new();
     let (mut gts, mut disps) = (Vec::new(), Vec::new());
@@ -80,17 +89,37 @@ fn run_eigen(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
         let crop = Tensor::from_vec(&[4], [c.r0, c.r1, c.c0, c.c1].map(|v| v as f32).to_vec());
         checks.push(case.compare("outputs", &format!("crop_{i}"), &crop, 0.0)?);
         let r = evaluate_image(&gt, &disp, &opts)?;
-        checks.push(case.compare("outputs", &format!("n_valid_{i}"), &scalar(r.n_valid as f64), 0.0)?);
+        checks.push(case.compare(
+            "outputs",
+            &format!("n_valid_{i}"),
+            &scalar(r.n_valid as f64),
+            0.0,
+        )?);
         if let Some(ratio) = r.ratio {
             checks.push(case.compare("outputs", &format!("ratio_{i}"), &scalar(ratio), 1e-6)?);
         }
-        checks.push(case.compare("outputs", &format!("errors_{i}"), &errors_tensor(&r.errors), ERR_TOL)?);
-        checks.extend(elementwise(case, &format!("errors_{i}"), &r.errors.to_array(), ERR_TOL)?);
+        checks.push(case.compare(
+            "outputs",
+            &format!("errors_{i}"),
+            &errors_tensor(&r.errors),
+            ERR_TOL,
+        )?);
+        checks.extend(elementwise(
+            case,
+            &format!("errors_{i}"),
+            &r.errors.to_array(),
+            ERR_TOL,
+        )?);
         gts.push(gt);
         disps.push(disp);
     }
     let rep = evaluate_eigen(&gts, &disps, &opts)?;
     checks.push(case.compare("outputs", "mean_errors", &errors_tensor(&rep.mean), ERR_TOL)?);
-    checks.extend(elementwise(case, "mean_errors", &rep.mean.to_array(), ERR_TOL)?);
+    checks.extend(elementwise(
+        case,
+        "mean_errors",
+        &rep.mean.to_array(),
+        ERR_TOL,
+    )?);
     Ok(checks)
 }
