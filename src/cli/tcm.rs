@@ -27,6 +27,7 @@
 //! Evaluation streams snippet by snippet, so memory does not grow with the sequence length.
 
 use std::collections::BTreeMap;
+use std::collections::btree_map::Entry;
 use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
@@ -494,28 +495,32 @@ impl TcmArgs {
             let mut sources = Vec::new();
             let mut snippet = SnippetDepths::new();
             for f in lo..=t + half {
-                if !pred_cache.contains_key(&f) {
-                    let p = preds.get(f, &self.pred)?;
-                    pred_cache.insert(f, self.pred_kind.to_depth(&p));
-                }
-                snippet.insert(f as i32 - t as i32, pred_cache[&f].clone());
+                let pred = match pred_cache.entry(f) {
+                    Entry::Occupied(o) => o.into_mut(),
+                    Entry::Vacant(v) => {
+                        v.insert(self.pred_kind.to_depth(&preds.get(f, &self.pred)?))
+                    }
+                };
+                snippet.insert(f as i32 - t as i32, pred.clone());
                 if f == t {
                     continue;
                 }
-                if !src_cache.contains_key(&f) {
-                    let d = seq.source.load(f).map_err(|e| frame_err(f, e))?;
-                    let d = match densify {
-                        Densify::Idw { max_radius } => {
-                            crate::metrics::densify_depth(&d, max_radius)?
-                        }
-                        Densify::None => d,
-                    };
-                    src_cache.insert(f, d);
-                }
+                let depth = match src_cache.entry(f) {
+                    Entry::Occupied(o) => o.into_mut(),
+                    Entry::Vacant(v) => {
+                        let d = seq.source.load(f).map_err(|e| frame_err(f, e))?;
+                        v.insert(match densify {
+                            Densify::Idw { max_radius } => {
+                                crate::metrics::densify_depth(&d, max_radius)?
+                            }
+                            Densify::None => d,
+                        })
+                    }
+                };
                 sources.push((
                     f as i32 - t as i32,
                     TcmFrame {
-                        depth: src_cache[&f].clone(),
+                        depth: depth.clone(),
                         cam_to_world: seq.cam_to_world[f],
                     },
                 ));
