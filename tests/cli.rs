@@ -413,3 +413,87 @@ fn help_has_examples() {
         );
     }
 }
+
+#[test]
+fn tcm_folder_and_kitti_odometry_layouts() {
+    use tcdepth::data::poses::{read_kitti_poses, write_kitti_poses};
+    use tcdepth::data::synth::{CAM2_OFFSET_X, camera_c_pose, synth_intrinsics};
+    let root = drive();
+    let synth = root.join("synth");
+    let raw = synth.join("2011_09_26/2011_09_26_drive_0001_sync");
+    // a folder data set made from the drive: images, intrinsics, camera-2 poses, dense depth
+    let folder = root.join("folder_ds");
+    std::fs::create_dir_all(folder.join("images")).unwrap();
+    std::fs::create_dir_all(folder.join("depth")).unwrap();
+    for f in 0..FRAMES {
+        std::fs::copy(
+            raw.join(format!("image_02/data/{f:010}.png")),
+            folder.join(format!("images/{f:06}.png")),
+        )
+        .unwrap();
+        std::fs::copy(
+            raw.join(format!("proj_depth/groundtruth/image_02/{f:010}.png")),
+            folder.join(format!("depth/{f:06}.png")),
+        )
+        .unwrap();
+    }
+    let k = synth_intrinsics(160, 48);
+    std::fs::write(
+        folder.join("intrinsics.txt"),
+        format!("{} {} {} {}\n", k.fx, k.fy, k.cx, k.cy),
+    )
+    .unwrap();
+    let cam0 = read_kitti_poses(&synth.join("odometry/poses/00.txt")).unwrap();
+    let cam2: Vec<_> = cam0
+        .iter()
+        .map(|p| camera_c_pose(p, CAM2_OFFSET_X))
+        .collect();
+    write_kitti_poses(&folder.join("poses.txt"), &cam2).unwrap();
+    let preds = root.join("tcm_pred_folder");
+    write_frame_preds(&preds, 0.0);
+    let json = root.join("tcm_folder.json");
+    ok(&[
+        "tcm",
+        "--dataset",
+        "folder",
+        "--data-path",
+        s(&folder),
+        "--pred",
+        s(&preds),
+        "--json",
+        s(&json),
+    ]);
+    for j in 0..3 {
+        let a = json_f64(&json, &format!("/reports/{j}/abs"));
+        assert!(a < 1e-4, "folder, GT as prediction, report {j}: {a}");
+    }
+    // KITTI odometry layout: synth's odometry view plus its LiDAR scans
+    let velo = synth.join("odometry/sequences/00/velodyne");
+    std::fs::create_dir_all(&velo).unwrap();
+    for f in 0..FRAMES {
+        std::fs::copy(
+            raw.join(format!("velodyne_points/data/{f:010}.bin")),
+            velo.join(format!("{f:06}.bin")),
+        )
+        .unwrap();
+    }
+    let json = root.join("tcm_odom.json");
+    ok(&[
+        "tcm",
+        "--dataset",
+        "kitti-odom",
+        "--data-path",
+        s(&synth.join("odometry")),
+        "--pred",
+        s(&preds),
+        "--k",
+        "3,5",
+        "--stride",
+        "3",
+        "--json",
+        s(&json),
+    ]);
+    let a = json_f64(&json, "/reports/1/abs");
+    assert!(a.is_finite() && a < 1.0, "{a}");
+    assert_eq!(json_f64(&json, "/densify_radius"), 8.0);
+}
