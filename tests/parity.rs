@@ -20,11 +20,15 @@ use tcdepth::parity::{CaseFile, Check, Manifest, default_dir};
 /// Runs one case and returns the comparisons it made.
 pub type Runner = fn(&CaseFile) -> tcdepth::Result<Vec<Check>>;
 
+#[path = "parity/metrics.rs"]
+mod metrics;
+
 fn runners() -> Vec<(&'static str, Runner)> {
     let mut table: Vec<(&'static str, Runner)> = Vec::new();
     table.extend(networks::runners());
     table.extend(geometry::runners());
     table.extend(losses::runners());
+    table.extend(metrics::runners());
     table
 }
 
