@@ -16,10 +16,13 @@ fn cpu_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// (name, input, weight, stride, padding, dilation).
+type Shape = (&'static str, [usize; 4], [usize; 4], usize, usize, usize);
+
 fn main() {
     let filter = std::env::args().nth(1).unwrap_or_default();
     #[rustfmt::skip]
-    let shapes: &[(&str, [usize; 4], [usize; 4], usize, usize, usize)] = &[
+    let shapes: &[Shape] = &[
         ("3x3_64-64_96x320_b3", [3, 64, 96, 320], [64, 64, 3, 3], 1, 1, 1),
         ("3x3_512-512_d4_24x80_b3", [3, 512, 24, 80], [512, 512, 3, 3], 1, 4, 4),
         ("3x3_256-256_d2_24x80_b1", [1, 256, 24, 80], [256, 256, 3, 3], 1, 2, 2),

@@ -104,6 +104,13 @@ struct SyncPtr(*mut f32);
 unsafe impl Send for SyncPtr {}
 unsafe impl Sync for SyncPtr {}
 
+impl SyncPtr {
+    /// The pointer (a method, so closures capture the `Sync` wrapper, not the raw field).
+    fn get(&self) -> *mut f32 {
+        self.0
+    }
+}
+
 /// The phased, padded input layout.
 struct Layout {
     hq: usize,
@@ -329,6 +336,7 @@ unsafe fn dot_scalar(t: &DotTile, acc: &mut [f32; MR * NJ * 16]) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
+#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
 /// # Safety
 /// As [`dot_scalar`], and the CPU must support AVX-512F.
 unsafe fn dot_avx512(t: &DotTile, accm: &mut [f32; MR * NJ * 16]) {
@@ -395,7 +403,7 @@ fn gemm_grid(
     assert!(
         a.len() >= otiles * nc * nt * MR
             && y.len() >= otiles * MR * qpad
-            && qpad % (QT * QM) == 0
+            && qpad.is_multiple_of(QT * QM)
             && b.len() >= (nc.max(1) - 1) * cs + offs.iter().max().unwrap() + qpad,
         "conv_direct: buffer sizes"
     );
@@ -403,7 +411,6 @@ fn gemm_grid(
     let tasks_o = otiles.div_ceil(OM);
     let tasks_q = qpad / (QT * QM);
     let run = |task: usize| {
-        let ytr = ytr;
         let (tm, tq) = (task / tasks_q, task % tasks_q);
         let (ot0, ot1) = (tm * OM, ((tm + 1) * OM).min(otiles));
         for c0 in (0..nc).step_by(KC) {
@@ -419,7 +426,7 @@ fn gemm_grid(
                         offs,
                         // SAFETY: rows ot·MR..+MR, columns q0..q0+QT of y are inside y
                         // (asserted above) and owned by this task alone.
-                        y: unsafe { ytr.0.add(ot * MR * qpad + q0) },
+                        y: unsafe { ytr.get().add(ot * MR * qpad + q0) },
                         ldy: qpad,
                         accumulate: c0 > 0,
                     };
@@ -570,7 +577,6 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
         let accp = SyncPtr(acc.as_mut_ptr());
         let (gbuf, buf, poff) = (&gbuf, &buf, &poff);
         let run = |task: usize| {
-            let accp = accp;
             let (bo, bj) = (task / tj, task % tj);
             let (ot0, ot1) = (bo * OB, ((bo + 1) * OB).min(otiles));
             let (jt0, jt1) = (bj * JB, ((bj + 1) * JB).min(jtiles));
@@ -612,7 +618,7 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
                             }
                             // SAFETY: this (o-tile, j-tile) block belongs to this task only.
                             unsafe {
-                                *accp.0.add((ot * MR + i) * ldacc + jt * NJ + j) += l[0];
+                                *accp.get().add((ot * MR + i) * ldacc + jt * NJ + j) += l[0];
                             }
                         }
                     }
