@@ -89,21 +89,17 @@ impl Axis {
         }
     }
 
-    /// Source coordinate and `d coordinate / d grid`.
+    /// Source coordinate and `d coordinate / d grid` (branch-free so the loop vectorises).
     #[inline(always)]
-    fn apply(&self, g: f32) -> (f32, f32) {
+    fn apply<const BORDER: bool>(&self, g: f32) -> (f32, f32) {
         let x = (g + 1.0) * self.scale - self.shift;
-        if self.border {
-            // NaN fails both comparisons below and is sent to 0 (PyTorch clamps NaN to 0).
-            let inside = x > 0.0 && x < self.max;
-            let c = if x >= self.max {
-                self.max
-            } else if x > 0.0 {
-                x
-            } else {
-                0.0
-            };
-            (c, if inside { self.scale } else { 0.0 })
+        if BORDER {
+            // `f32::max` returns the other operand for NaN: NaN is clamped to 0 (as PyTorch).
+            let inside = (x > 0.0) & (x < self.max);
+            (
+                x.max(0.0).min(self.max),
+                if inside { self.scale } else { 0.0 },
+            )
         } else {
             (x, self.scale)
         }
@@ -144,12 +140,13 @@ struct Geo {
 }
 
 #[inline(always)]
-fn taps_body(geo: &Geo, grid: &[f32], t: &mut Taps) {
-    let len = grid.len() / 2;
-    let (wi, hi) = (geo.ax.size, geo.ay.size);
+fn taps_loop<const BORDER: bool>(geo: &Geo, grid: &[f32], t: &mut Taps) {
+    let len = (grid.len() / 2).min(BLOCK);
+    let (wf, hf) = (geo.ax.size, geo.ay.size);
+    let (wi, hi) = (geo.wi as i32, geo.ay.size as i32);
     for p in 0..len {
-        let (x, mx) = geo.ax.apply(grid[2 * p]);
-        let (y, my) = geo.ay.apply(grid[2 * p + 1]);
+        let (x, mx) = geo.ax.apply::<BORDER>(grid[2 * p]);
+        let (y, my) = geo.ay.apply::<BORDER>(grid[2 * p + 1]);
         let xw = x.floor();
         let yn = y.floor();
         let w = x - xw;
@@ -166,44 +163,56 @@ fn taps_body(geo: &Geo, grid: &[f32], t: &mut Taps) {
         t.d[3][p] = e;
         t.mult[0][p] = mx;
         t.mult[1][p] = my;
-        // Float comparisons: NaN is outside, huge values never overflow an integer.
-        let w_ok = xw > -1.0 && xw < wi;
-        let e_ok = xw + 1.0 > -1.0 && xw + 1.0 < wi;
-        let n_ok = yn > -1.0 && yn < hi;
-        let s_ok = yn + 1.0 > -1.0 && yn + 1.0 < hi;
-        let xi = if w_ok { xw as u32 } else { 0 };
-        let xe = if e_ok { xw as i64 + 1 } else { 0 } as u32;
-        let yi = if n_ok { yn as u32 } else { 0 };
-        let ys = if s_ok { yn as i64 + 1 } else { 0 } as u32;
-        let wi_u = geo.wi as u32;
-        let oks = [w_ok && n_ok, e_ok && n_ok, w_ok && s_ok, e_ok && s_ok];
-        let offs = [
-            yi * wi_u + xi,
-            yi * wi_u + xe,
-            ys * wi_u + xi,
-            ys * wi_u + xe,
-        ];
+        // Clamp into [−1, size] before converting (NaN → −1): exact small integers whose
+        // validity is then an integer range test; huge values never overflow.
+        let (xc, yc) = (xw.max(-1.0).min(wf), yn.max(-1.0).min(hf));
+        // SAFETY: `xc`, `yc` are finite integers in [−1, size] (`max` maps NaN to −1), so the
+        // conversion is exact and in range; the unchecked form lets the loop vectorise.
+        let (x0, y0) = unsafe { (xc.to_int_unchecked::<i32>(), yc.to_int_unchecked::<i32>()) };
+        let (x1, y1) = (x0 + 1, y0 + 1);
+        let vx0 = (x0 >= 0) & (x0 < wi);
+        let vx1 = (x1 >= 0) & (x1 < wi);
+        let vy0 = (y0 >= 0) & (y0 < hi);
+        let vy1 = (y1 >= 0) & (y1 < hi);
+        let oks = [vx0 & vy0, vx1 & vy0, vx0 & vy1, vx1 & vy1];
+        let offs = [y0 * wi + x0, y0 * wi + x1, y1 * wi + x0, y1 * wi + x1];
         for k in 0..4 {
             t.ok[k][p] = if oks[k] { 1.0 } else { 0.0 };
-            t.off[k][p] = if oks[k] { offs[k] } else { 0 };
+            t.off[k][p] = if oks[k] { offs[k] as u32 } else { 0 };
         }
+    }
+}
+
+#[inline(always)]
+fn taps_body(geo: &Geo, grid: &[f32], t: &mut Taps) {
+    if geo.ax.border {
+        taps_loop::<true>(geo, grid, t)
+    } else {
+        taps_loop::<false>(geo, grid, t)
     }
 }
 multiversion!(fn taps_isa(geo: &Geo, grid: &[f32], t: &mut Taps) => taps_body);
 
+/// Tap `k` of pixel `p` (0 outside the image).
+///
+/// Branch-free so the pixel loops vectorise into masked gathers: the load always happens (at
+/// offset 0 for an invalid tap) and is then selected away.
 #[inline(always)]
 fn tap(plane: &[f32], t: &Taps, k: usize, p: usize) -> f32 {
-    if t.ok[k][p] != 0.0 {
-        plane[t.off[k][p] as usize]
-    } else {
-        0.0
-    }
+    let off = t.off[k][p] as usize;
+    debug_assert!(off < plane.len());
+    // SAFETY: `taps_loop` stores offsets `y·W + x` with 0 ≤ x < W, 0 ≤ y < H for valid taps and 0
+    // for invalid ones; every caller passes a whole, non-empty `H × W` plane (`check`).
+    let v = unsafe { *plane.get_unchecked(off) };
+    if t.ok[k][p] != 0.0 { v } else { 0.0 }
 }
 
 #[allow(clippy::needless_range_loop)]
 #[inline(always)]
 fn gather_body(plane: &[f32], t: &Taps, out: &mut [f32]) {
-    for p in 0..out.len() {
+    let len = out.len().min(BLOCK);
+    let out = &mut out[..len];
+    for p in 0..len {
         let v0 = tap(plane, t, 0, p);
         let v1 = tap(plane, t, 1, p);
         let v2 = tap(plane, t, 2, p);
@@ -216,7 +225,9 @@ multiversion!(fn gather_isa(plane: &[f32], t: &Taps, out: &mut [f32]) => gather_
 /// `gx, gy += ∂out/∂(x, y) · gout` for one channel (before the multipliers).
 #[inline(always)]
 fn grid_grad_body(plane: &[f32], t: &Taps, gout: &[f32], gx: &mut [f32], gy: &mut [f32]) {
-    for p in 0..gout.len() {
+    let len = gout.len().min(BLOCK);
+    let (gout, gx, gy) = (&gout[..len], &mut gx[..len], &mut gy[..len]);
+    for p in 0..len {
         let nw = tap(plane, t, 0, p);
         let ne = tap(plane, t, 1, p);
         let sw = tap(plane, t, 2, p);
@@ -249,8 +260,10 @@ fn check(d: &Dims, input: usize, grid: usize) {
         "grid_sample: slice lengths {input}/{grid} do not match {d:?}"
     );
     assert!(
-        d.hi * d.wi <= u32::MAX as usize,
-        "grid_sample: input plane too large"
+        d.hi > 0 && d.wi > 0 && d.hi * d.wi <= i32::MAX as usize,
+        "grid_sample: input plane {}×{} is empty or too large",
+        d.hi,
+        d.wi
     );
 }
 
@@ -292,31 +305,29 @@ pub fn forward_with(
     let mut out = vec![0.0f32; d.n * d.c * hw];
     let blocks_per_img = hw.div_ceil(BLOCK);
     let ptr = SendPtr(out.as_mut_ptr());
-    let run = |job: usize| {
+    let run = |t: &mut Taps, job: usize| {
         let (b, blk) = (job / blocks_per_img, job % blocks_per_img);
         let p0 = blk * BLOCK;
         let p1 = (p0 + BLOCK).min(hw);
-        let mut t = Taps::new();
-        taps_isa(
-            isa,
-            &geo,
-            &grid[(b * hw + p0) * 2..(b * hw + p1) * 2],
-            &mut t,
-        );
+        taps_isa(isa, &geo, &grid[(b * hw + p0) * 2..(b * hw + p1) * 2], t);
         for c in 0..d.c {
             let plane = &input[(b * d.c + c) * plane_in..(b * d.c + c + 1) * plane_in];
             let start = (b * d.c + c) * hw + p0;
             // SAFETY: each job writes out[start .. start + (p1 − p0)] for its own (b, block) and
             // channel; these ranges are disjoint across jobs and inside `out`.
             let o = unsafe { std::slice::from_raw_parts_mut(ptr.get().add(start), p1 - p0) };
-            gather_isa(isa, plane, &t, o);
+            gather_isa(isa, plane, t, o);
         }
     };
     let jobs = d.n * blocks_per_img;
     if d.n * d.c * hw >= super::PAR_MIN_ELEMS {
-        (0..jobs).into_par_iter().with_min_len(16).for_each(run);
+        (0..jobs)
+            .into_par_iter()
+            .with_min_len(16)
+            .for_each_init(Taps::new, |t, j| run(t, j));
     } else {
-        (0..jobs).for_each(run);
+        let mut t = Taps::new();
+        (0..jobs).for_each(|j| run(&mut t, j));
     }
     out
 }
