@@ -163,10 +163,11 @@ fn taps_loop<const BORDER: bool>(geo: &Geo, grid: &[f32], t: &mut Taps) {
         t.d[3][p] = e;
         t.mult[0][p] = mx;
         t.mult[1][p] = my;
-        // Clamp into [−1, size] before converting (NaN → −1): exact small integers whose
-        // validity is then an integer range test; huge values never overflow.
-        let (xc, yc) = (xw.max(-1.0).min(wf), yn.max(-1.0).min(hf));
-        // SAFETY: `xc`, `yc` are finite integers in [−1, size] (`max` maps NaN to −1), so the
+        // Clamp into [−2, size] before converting (NaN → −2): exact small integers whose
+        // validity is then an integer range test (both taps stay outside when the cell is
+        // entirely left of / right of the image); huge values never overflow.
+        let (xc, yc) = (xw.max(-2.0).min(wf), yn.max(-2.0).min(hf));
+        // SAFETY: `xc`, `yc` are finite integers in [−2, size] (`max` maps NaN to −2), so the
         // conversion is exact and in range; the unchecked form lets the loop vectorise.
         let (x0, y0) = unsafe { (xc.to_int_unchecked::<i32>(), yc.to_int_unchecked::<i32>()) };
         let (x1, y1) = (x0 + 1, y0 + 1);
