@@ -58,70 +58,97 @@ fn pad1(x: &[f32], h: usize, w: usize, out: &mut [f32]) {
     }
 }
 
-/// The five 3×3 sums of output row `i` into `s[0..5·w]` (x, y, xx, yy, xy), in PyTorch's order.
+/// Lanes per register-resident block of the row kernels.
+const L: usize = 16;
+
+/// The five 3×3 means (x, y, xx, yy, xy) of output pixels `(i, j0 .. j0+N)`, summed in PyTorch's
+/// order (row-major over the window, from 0) and then `÷ 9`. With `N` fixed the accumulators
+/// stay in registers.
 #[inline(always)]
-fn sums_row(xp: &[f32], yp: &[f32], wp: usize, i: usize, s: &mut [f32]) {
-    let w = wp - 2;
-    let (sx, rest) = s.split_at_mut(w);
-    let (sy, rest) = rest.split_at_mut(w);
-    let (sxx, rest) = rest.split_at_mut(w);
-    let (syy, sxy) = rest.split_at_mut(w);
-    let sxy = &mut sxy[..w];
-    for v in [&mut *sx, &mut *sy, &mut *sxx, &mut *syy, &mut *sxy] {
-        v.fill(0.0);
-    }
+fn means<const N: usize>(xp: &[f32], yp: &[f32], wp: usize, i: usize, j0: usize) -> [[f32; N]; 5] {
+    let mut acc = [[0.0f32; N]; 5];
     for a in 0..3 {
-        let xr = &xp[(i + a) * wp..(i + a + 1) * wp];
-        let yr = &yp[(i + a) * wp..(i + a + 1) * wp];
+        let o = (i + a) * wp + j0;
+        let xr = &xp[o..o + N + 2];
+        let yr = &yp[o..o + N + 2];
         for b in 0..3 {
-            let xs = &xr[b..b + w];
-            let ys = &yr[b..b + w];
-            for j in 0..w {
-                let (xv, yv) = (xs[j], ys[j]);
-                sx[j] += xv;
-                sy[j] += yv;
-                sxx[j] += xv * xv;
-                syy[j] += yv * yv;
-                sxy[j] += xv * yv;
+            for l in 0..N {
+                let (xv, yv) = (xr[b + l], yr[b + l]);
+                acc[0][l] += xv;
+                acc[1][l] += yv;
+                acc[2][l] += xv * xv;
+                acc[3][l] += yv * yv;
+                acc[4][l] += xv * yv;
             }
         }
     }
-    for v in [sx, sy, sxx, syy, sxy] {
-        for e in v.iter_mut() {
-            *e /= 9.0;
+    for m in acc.iter_mut() {
+        for v in m.iter_mut() {
+            *v /= 9.0;
         }
     }
+    acc
 }
 
 #[inline(always)]
-fn forward_row_body(xp: &[f32], yp: &[f32], wp: usize, i: usize, s: &mut [f32], out: &mut [f32]) {
-    sums_row(xp, yp, wp, i, s);
-    let w = wp - 2;
-    for j in 0..w {
-        let (mx, my) = (s[j], s[w + j]);
-        let sig_x = s[2 * w + j] - mx * mx;
-        let sig_y = s[3 * w + j] - my * my;
-        let sig_xy = s[4 * w + j] - mx * my;
+fn forward_lanes<const N: usize>(
+    xp: &[f32],
+    yp: &[f32],
+    wp: usize,
+    i: usize,
+    j0: usize,
+    out: &mut [f32],
+) {
+    let m = means::<N>(xp, yp, wp, i, j0);
+    let out = &mut out[j0..j0 + N];
+    for l in 0..N {
+        let (mx, my) = (m[0][l], m[1][l]);
+        let sig_x = m[2][l] - mx * mx;
+        let sig_y = m[3][l] - my * my;
+        let sig_xy = m[4][l] - mx * my;
         let n = (2.0 * mx * my + C1) * (2.0 * sig_xy + C2);
         let d = (mx * mx + my * my + C1) * (sig_x + sig_y + C2);
         let v = (-(n / d) + 1.0) * 0.5;
-        out[j] = v.clamp(0.0, 1.0);
+        out[l] = v.clamp(0.0, 1.0);
     }
 }
-multiversion!(fn forward_row_isa(xp: &[f32], yp: &[f32], wp: usize, i: usize, s: &mut [f32], out: &mut [f32]) => forward_row_body);
 
-/// Gradients of output row `i` with respect to the five pooled means, already `÷ 9` (the pool
-/// adjoint's factor), into `s[5w..10w]` (order μx, μy, m_xx, m_yy, m_xy). `s[0..5w]` is scratch.
 #[inline(always)]
-fn grad_row_body(xp: &[f32], yp: &[f32], wp: usize, i: usize, g: &[f32], s: &mut [f32]) {
-    sums_row(xp, yp, wp, i, s);
+fn forward_row_body(xp: &[f32], yp: &[f32], wp: usize, i: usize, out: &mut [f32]) {
     let w = wp - 2;
-    let (st, gs) = s.split_at_mut(5 * w);
-    for j in 0..w {
-        let (mx, my) = (st[j], st[w + j]);
-        let sig_x = st[2 * w + j] - mx * mx;
-        let sig_y = st[3 * w + j] - my * my;
-        let sig_xy = st[4 * w + j] - mx * my;
+    let mut j0 = 0;
+    while j0 + L <= w {
+        forward_lanes::<L>(xp, yp, wp, i, j0, out);
+        j0 += L;
+    }
+    while j0 < w {
+        forward_lanes::<1>(xp, yp, wp, i, j0, out);
+        j0 += 1;
+    }
+}
+multiversion!(fn forward_row_isa(xp: &[f32], yp: &[f32], wp: usize, i: usize, out: &mut [f32]) => forward_row_body);
+
+/// Gradients of pixels `(i, j0 .. j0+N)` with respect to the five pooled means, already `÷ 9`
+/// (the pool adjoint's factor), into `gs[k·w + j]` (order μx, μy, m_xx, m_yy, m_xy).
+#[inline(always)]
+fn grad_lanes<const N: usize>(
+    xp: &[f32],
+    yp: &[f32],
+    wp: usize,
+    i: usize,
+    j0: usize,
+    g: &[f32],
+    gs: &mut [f32],
+) {
+    let w = wp - 2;
+    let m = means::<N>(xp, yp, wp, i, j0);
+    let g = &g[j0..j0 + N];
+    let mut out = [[0.0f32; N]; 5];
+    for l in 0..N {
+        let (mx, my) = (m[0][l], m[1][l]);
+        let sig_x = m[2][l] - mx * mx;
+        let sig_y = m[3][l] - my * my;
+        let sig_xy = m[4][l] - mx * my;
         let a1 = 2.0 * mx * my + C1;
         let a2 = 2.0 * sig_xy + C2;
         let b1 = mx * mx + my * my + C1;
@@ -132,7 +159,7 @@ fn grad_row_body(xp: &[f32], yp: &[f32], wp: usize, i: usize, g: &[f32], s: &mut
         let pre = (-ssim + 1.0) * 0.5;
         // clamp passes the gradient on [0, 1] inclusive (PyTorch).
         let gpre = if (0.0..=1.0).contains(&pre) {
-            g[j]
+            g[l]
         } else {
             0.0
         };
@@ -141,16 +168,32 @@ fn grad_row_body(xp: &[f32], yp: &[f32], wp: usize, i: usize, g: &[f32], s: &mut
         let ga2 = g_s * a1 / d;
         let gb1 = -g_s * ssim / b1;
         let gb2 = -g_s * ssim / b2;
-        let gmx = 2.0 * my * (ga1 - ga2) + 2.0 * mx * (gb1 - gb2);
-        let gmy = 2.0 * mx * (ga1 - ga2) + 2.0 * my * (gb1 - gb2);
-        gs[j] = gmx / 9.0;
-        gs[w + j] = gmy / 9.0;
-        gs[2 * w + j] = gb2 / 9.0;
-        gs[3 * w + j] = gb2 / 9.0;
-        gs[4 * w + j] = 2.0 * ga2 / 9.0;
+        out[0][l] = (2.0 * my * (ga1 - ga2) + 2.0 * mx * (gb1 - gb2)) / 9.0;
+        out[1][l] = (2.0 * mx * (ga1 - ga2) + 2.0 * my * (gb1 - gb2)) / 9.0;
+        out[2][l] = gb2 / 9.0;
+        out[3][l] = gb2 / 9.0;
+        out[4][l] = 2.0 * ga2 / 9.0;
+    }
+    for (k, o) in out.iter().enumerate() {
+        gs[k * w + j0..k * w + j0 + N].copy_from_slice(o);
     }
 }
-multiversion!(fn grad_row_isa(xp: &[f32], yp: &[f32], wp: usize, i: usize, g: &[f32], s: &mut [f32]) => grad_row_body);
+
+/// Gradients of output row `i` with respect to the five pooled means into `gs[0..5w]`.
+#[inline(always)]
+fn grad_row_body(xp: &[f32], yp: &[f32], wp: usize, i: usize, g: &[f32], gs: &mut [f32]) {
+    let w = wp - 2;
+    let mut j0 = 0;
+    while j0 + L <= w {
+        grad_lanes::<L>(xp, yp, wp, i, j0, g, gs);
+        j0 += L;
+    }
+    while j0 < w {
+        grad_lanes::<1>(xp, yp, wp, i, j0, g, gs);
+        j0 += 1;
+    }
+}
+multiversion!(fn grad_row_isa(xp: &[f32], yp: &[f32], wp: usize, i: usize, g: &[f32], gs: &mut [f32]) => grad_row_body);
 
 /// Padded-domain gradient of padded row `q` from the zero-bordered maps `gm` (5 maps of
 /// `(h+4)×(w+4)`): `dxp`, `dyp` of length `w+2`.
@@ -220,10 +263,9 @@ pub fn forward_with(isa: Isa, x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f
     let mut out = vec![0.0f32; x.len()];
     let row = |(r, o): (usize, &mut [f32])| {
         let (pl, i) = (r / h, r % h);
-        let mut s = vec![0.0f32; 5 * w];
         let xpp = &xp[pl * hp * wp..(pl + 1) * hp * wp];
         let ypp = &yp[pl * hp * wp..(pl + 1) * hp * wp];
-        forward_row_isa(isa, xpp, ypp, wp, i, &mut s, o);
+        forward_row_isa(isa, xpp, ypp, wp, i, o);
     };
     if x.len() >= super::PAR_MIN_ELEMS {
         out.par_chunks_mut(w)
@@ -263,12 +305,12 @@ fn backward_plane(
     pad1(y, h, w, &mut yp);
     // Zero-bordered gradient maps: map k, row i+2, column j+2 holds output pixel (i, j).
     let mut gm = vec![0.0f32; 5 * map];
-    let mut s = vec![0.0f32; 10 * w];
+    let mut s = vec![0.0f32; 5 * w];
     for i in 0..h {
         grad_row_isa(isa, &xp, &yp, wp, i, &g[i * w..(i + 1) * w], &mut s);
         for k in 0..5 {
             let dst = k * map + (i + 2) * wg + 2;
-            gm[dst..dst + w].copy_from_slice(&s[(5 + k) * w..(6 + k) * w]);
+            gm[dst..dst + w].copy_from_slice(&s[k * w..(k + 1) * w]);
         }
     }
     let mut acc = vec![0.0f32; 5 * wp];
