@@ -1,0 +1,78 @@
+//! Scratch: CPU time (load-independent) of the vision kernels, single-threaded.
+use tcdepth::Tensor;
+use tcdepth::tensor::kernels::grid_sample::{self as gs, Dims, Padding};
+use tcdepth::tensor::kernels::ssim;
+
+fn cpu() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap();
+    let f: Vec<&str> = s.rsplit(')').next().unwrap().split_whitespace().collect();
+    (f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()) / 100.0
+}
+
+fn time(label: &str, iters: usize, mut f: impl FnMut()) {
+    f();
+    let (c0, t0) = (cpu(), std::time::Instant::now());
+    for _ in 0..iters {
+        f();
+    }
+    let (c1, t1) = (cpu(), t0.elapsed().as_secs_f64());
+    println!(
+        "{label}: cpu {:.3} ms/iter, wall {:.3} ms/iter",
+        (c1 - c0) * 1e3 / iters as f64,
+        t1 * 1e3 / iters as f64
+    );
+}
+
+fn main() {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let (h, w) = (192, 640);
+        let d = Dims {
+            n: 1,
+            c: 3,
+            hi: h,
+            wi: w,
+            ho: h,
+            wo: w,
+        };
+        let img = Tensor::rand_uniform(&[3 * h * w], 0.0, 1.0, 1).into_vec();
+        let mut grid = Vec::new();
+        for i in 0..h {
+            for j in 0..w {
+                grid.push(0.98 * (2.0 * j as f32 / (w - 1) as f32 - 1.0) + 0.003);
+                grid.push(0.98 * (2.0 * i as f32 / (h - 1) as f32 - 1.0) + 0.01);
+            }
+        }
+        let gout = Tensor::rand_normal(&[3 * h * w], 0.0, 1.0, 2).into_vec();
+        let mut gi = vec![0.0f32; img.len()];
+        let mut gg = vec![0.0f32; grid.len()];
+        let n = 200;
+        time("grid_sample fwd", n, || {
+            std::hint::black_box(gs::forward(&d, &img, &grid, Padding::Border, true));
+        });
+        time("grid_sample bwd", n, || {
+            gs::backward(
+                &d,
+                &img,
+                &grid,
+                &gout,
+                Padding::Border,
+                true,
+                Some(&mut gi),
+                Some(&mut gg),
+            )
+        });
+        let y = Tensor::rand_uniform(&[3 * h * w], 0.0, 1.0, 3).into_vec();
+        let mut dx = vec![0.0f32; img.len()];
+        let mut dy = vec![0.0f32; img.len()];
+        time("ssim fwd", n, || {
+            std::hint::black_box(ssim::forward(&img, &y, h, w));
+        });
+        time("ssim bwd", n / 4, || {
+            ssim::backward(&img, &y, &gout, h, w, Some(&mut dx), Some(&mut dy))
+        });
+    });
+}
