@@ -35,10 +35,10 @@ fn parity_cases() {
         let name = entry["name"].as_str().unwrap_or("?");
         let kind = entry["kind"].as_str().unwrap_or("?");
         // TCDEPTH_PARITY_ONLY=<substring> runs only the matching cases (debugging).
-        if let Ok(only) = std::env::var("TCDEPTH_PARITY_ONLY") {
-            if !name.contains(only.as_str()) {
-                continue;
-            }
+        if let Ok(only) = std::env::var("TCDEPTH_PARITY_ONLY")
+            && !name.contains(only.as_str())
+        {
+            continue;
         }
         let Some((_, run)) = table.iter().find(|(k, _)| *k == kind) else {
             println!("parity {name}: skipped ({kind} not implemented yet)");

@@ -215,7 +215,7 @@ impl TemporalAttention {
     pub fn forward<'t>(&self, c: &Ctx<'t, '_>, x: Var<'t>) -> (Var<'t>, Var<'t>) {
         let s = x.shape();
         assert!(
-            s[0] % 3 == 0,
+            s[0].is_multiple_of(3),
             "temporal attention: batch {} is not a multiple of 3 views",
             s[0]
         );

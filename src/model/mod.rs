@@ -79,7 +79,7 @@ pub struct TcDepthOutputs<'t> {
 /// # Errors
 /// [`Error::Config`] naming the size.
 pub fn check_student_size(h: usize, w: usize) -> Result<()> {
-    if h % 8 != 0 || w % 8 != 0 || h < 16 || w < 16 {
+    if !h.is_multiple_of(8) || !w.is_multiple_of(8) || h < 16 || w < 16 {
         return Err(Error::Config(format!(
             "input {h}×{w}: TC-Depth needs height and width that are multiples of 8 (and ≥ 16); \
              the teacher/training path needs multiples of 32 (e.g. 192×640, 96×320)"
@@ -93,7 +93,7 @@ pub fn check_student_size(h: usize, w: usize) -> Result<()> {
 /// # Errors
 /// [`Error::Config`] naming the size.
 pub fn check_teacher_size(h: usize, w: usize) -> Result<()> {
-    if h % 32 != 0 || w % 32 != 0 {
+    if !h.is_multiple_of(32) || !w.is_multiple_of(32) {
         return Err(Error::Config(format!(
             "input {h}×{w}: the ResNet18 teacher and Monodepth2 decoder need multiples of 32"
         )));

@@ -108,14 +108,14 @@ impl ResnetEncoder {
         let bn1 = BatchNorm2d::new(b, &join(prefix, "bn1"), ch[0]);
         let mut layers = Vec::new();
         let mut cin = ch[0];
-        for l in 1..=4 {
+        for (l, &planes) in ch.iter().enumerate().skip(1) {
             let stride = if l == 1 { 1 } else { 2 };
             let name = join(prefix, &format!("layer{l}"));
             layers.push(vec![
-                Block::new(b, &join(&name, "0"), cin, ch[l], stride),
-                Block::new(b, &join(&name, "1"), ch[l], ch[l], 1),
+                Block::new(b, &join(&name, "0"), cin, planes, stride),
+                Block::new(b, &join(&name, "1"), planes, planes, 1),
             ]);
-            cin = ch[l];
+            cin = planes;
         }
         ResnetEncoder {
             conv1,

@@ -266,6 +266,24 @@ fn spa_temp(case: &CaseFile) -> Result<Vec<Check>> {
             ("temp_attn", o.temporal_attn.to_tensor()),
         ],
     )?;
+    if std::env::var_os("TCDEPTH_PARITY_DEBUG").is_some() {
+        let e = &case.entry["outputs"]["fused"];
+        let stride = e["stride"].as_u64().unwrap_or(1) as usize;
+        let r = case.raw("sample.fused")?;
+        let (xv, fv) = (x.to_tensor(), o.fused.to_tensor());
+        let (mut emax, mut rmax) = (0.0f64, 0.0f64);
+        for (j, &rv) in r.data().iter().enumerate() {
+            let i = j * stride;
+            let dr = (rv - xv.data()[i]) as f64;
+            let d_ours = (fv.data()[i] - xv.data()[i]) as f64;
+            rmax = rmax.max(dr.abs());
+            emax = emax.max((d_ours - dr).abs());
+        }
+        println!(
+            "  fused - X: max |ref| {rmax:.3e}, max err {emax:.3e} (rel {:.3e})",
+            emax / rmax
+        );
+    }
     if has_grads(case) {
         let l = objective(case, &tape, &[("fused", o.fused)])?;
         let g = tape.backward(l);
