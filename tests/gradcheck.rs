@@ -5,10 +5,10 @@
 //! RNG (set `TCDEPTH_GRADCHECK_SEED` to explore other seeds, `TCDEPTH_GRADCHECK_CASES` for more
 //! cases per op); `every_op_has_a_case` fails if a name in `OPS` has no generator.
 
-#[path = "gradcheck/cnn.rs"]
-mod cnn_cases;
 #[path = "gradcheck/attention.rs"]
 mod attention_cases;
+#[path = "gradcheck/cnn.rs"]
+mod cnn_cases;
 #[path = "gradcheck/core.rs"]
 mod core_cases;
 #[path = "gradcheck/geometry.rs"]

@@ -3,10 +3,11 @@
 //! once from the inputs and enter as constants (as in the trainer, where they are detached), so
 //! the finite differences never cross a mask decision.
 
+use tcdepth::Tensor;
 use tcdepth::autograd::gradcheck::{Case, Gen, Input, check};
 use tcdepth::autograd::ops::resize::resize_bilinear_reference;
+use tcdepth::autograd::ops::ssim::reference as ssim_reference;
 use tcdepth::loss;
-use tcdepth::Tensor;
 
 const SEEDS: [u64; 4] = [1, 2, 3, 4];
 
@@ -54,7 +55,13 @@ fn smooth_ref(d: &[f64], img: &[f64], b: usize, c: usize, h: usize, w: usize) ->
     let n = h * w;
     let (mut sx, mut sy) = (0.0, 0.0);
     for bi in 0..b {
-        let (x, y) = smooth_sums(&d[bi * n..(bi + 1) * n], &img[bi * c * n..(bi + 1) * c * n], c, h, w);
+        let (x, y) = smooth_sums(
+            &d[bi * n..(bi + 1) * n],
+            &img[bi * c * n..(bi + 1) * c * n],
+            c,
+            h,
+            w,
+        );
         sx += x;
         sy += y;
     }
@@ -124,7 +131,12 @@ fn geometric_error_case(g: &mut Gen) -> Case {
         format!("geometric_error {s:?}"),
         vec![Input::var(&s, dw), Input::var(&s, di)],
         Box::new(|v| loss::geometric_error(v[0], v[1])),
-        Box::new(|x| x[0].iter().zip(&x[1]).map(|(&a, &b)| geo_ref(a, b)).collect()),
+        Box::new(|x| {
+            x[0].iter()
+                .zip(&x[1])
+                .map(|(&a, &b)| geo_ref(a, b))
+                .collect()
+        }),
     )
 }
 
@@ -188,7 +200,13 @@ fn motion_case(g: &mut Gen) -> Case {
     // Teacher ratios spread around the 0.6 threshold, never within 1e-3 of it or of equality.
     let teacher: Vec<f64> = student
         .iter()
-        .zip(g.away_from(n, -1.2, 1.2, &[0.0, 0.6f64.ln_1p(), -(0.6f64.ln_1p())], 0.01))
+        .zip(g.away_from(
+            n,
+            -1.2,
+            1.2,
+            &[0.0, 0.6f64.ln_1p(), -(0.6f64.ln_1p())],
+            0.01,
+        ))
         .map(|(s, r)| s * r.exp())
         .collect();
     let mask = loss::motion_mask(
@@ -261,10 +279,7 @@ fn reference_case(g: &mut Gen) -> Case {
     Case::new(
         "resize_bilinear",
         format!("reference_loss ref [{b},1,{h},{w}] main [{b},1,{oh},{ow}]"),
-        vec![
-            Input::var(&[b, 1, h, w], r),
-            Input::var(&[b, 1, oh, ow], m),
-        ],
+        vec![Input::var(&[b, 1, h, w], r), Input::var(&[b, 1, oh, ow], m)],
         Box::new(|v| loss::reference_loss(v[0], v[1], 0.1, 100.0)),
         Box::new(move |x| {
             let up = resize_bilinear_reference(&x[0], b, (h, w), (oh, ow), false);
@@ -276,6 +291,44 @@ fn reference_case(g: &mut Gen) -> Case {
             vec![s / up.len() as f64]
         }),
     )
+}
+
+fn photometric_error_case(g: &mut Gen) -> Case {
+    let (b, c, h, w) = (g.size(1, 2), 3, g.size(3, 6), g.size(3, 9));
+    let n = b * c * h * w;
+    let pred = g.uniform(n, 0.05, 0.95);
+    // |target − pred| away from the abs kink.
+    let target: Vec<f64> = pred
+        .iter()
+        .zip(g.away_from(n, -0.3, 0.3, &[0.0], 0.01))
+        .map(|(p, d)| (p + d).clamp(0.0, 1.0))
+        .collect();
+    let s = [b, c, h, w];
+    Case::new(
+        "ssim",
+        format!("photometric_error {s:?}"),
+        vec![Input::var(&s, pred), Input::var(&s, target)],
+        Box::new(|v| loss::photometric_error(v[0], v[1])),
+        Box::new(move |x| {
+            let ss = ssim_reference(&x[0], &x[1], b * c, h, w);
+            let mut out = vec![0.0; b * h * w];
+            for bi in 0..b {
+                for ch in 0..c {
+                    for p in 0..h * w {
+                        let i = (bi * c + ch) * h * w + p;
+                        out[bi * h * w + p] +=
+                            (0.85 * ss[i] + 0.15 * (x[1][i] - x[0][i]).abs()) / c as f64;
+                    }
+                }
+            }
+            out
+        }),
+    )
+}
+
+#[test]
+fn photometric_error() {
+    run(photometric_error_case);
 }
 
 #[test]

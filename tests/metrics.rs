@@ -73,7 +73,10 @@ impl Checks {
     /// Compares `got` with `want`: max|got − want| / max(max|want|, 1e-12) must be ≤ `tol`.
     fn close(&mut self, what: &str, got: &[f64], want: &[f32], tol: f64) {
         assert_eq!(got.len(), want.len(), "{}: {what}: length", self.case);
-        let scale = want.iter().fold(0.0f64, |m, &v| m.max((v as f64).abs())).max(1e-12);
+        let scale = want
+            .iter()
+            .fold(0.0f64, |m, &v| m.max((v as f64).abs()))
+            .max(1e-12);
         let err = got
             .iter()
             .zip(want)
@@ -81,9 +84,13 @@ impl Checks {
             .fold(0.0f64, f64::max)
             / scale;
         self.worst = self.worst.max(err);
-        println!("  {}: {what}: max rel err {err:.3e} (tol {tol:.0e})", self.case);
+        println!(
+            "  {}: {what}: max rel err {err:.3e} (tol {tol:.0e})",
+            self.case
+        );
         if !(err <= tol) {
-            self.failures.push(format!("{what}: max rel err {err:.3e} > {tol:.0e}"));
+            self.failures
+                .push(format!("{what}: max rel err {err:.3e} > {tol:.0e}"));
         }
     }
 
@@ -91,7 +98,10 @@ impl Checks {
         if self.failures.is_empty() {
             println!("parity {}: ok (max rel err {:.3e})", self.case, self.worst);
         } else {
-            println!("parity {}: FAIL (max rel err {:.3e})", self.case, self.worst);
+            println!(
+                "parity {}: FAIL (max rel err {:.3e})",
+                self.case, self.worst
+            );
             panic!("parity {}: {}", self.case, self.failures.join("; "));
         }
     }
@@ -113,11 +123,21 @@ fn parity_metrics_compute_errors() {
         ("rmse", e.rmse),
         ("rmse_log", e.rmse_log),
     ] {
-        ch.close(name, &[got], &tensor(&c, &format!("output.{name}")).data().to_vec(), 1e-5);
+        ch.close(
+            name,
+            &[got],
+            &tensor(&c, &format!("output.{name}")).data().to_vec(),
+            1e-5,
+        );
     }
     // δ-fractions are counts / n: must agree to the f32 rounding of the stored f64 value.
     for (name, got) in [("a1", e.a1), ("a2", e.a2), ("a3", e.a3)] {
-        ch.close(name, &[got], &tensor(&c, &format!("output.{name}")).data().to_vec(), 1e-7);
+        ch.close(
+            name,
+            &[got],
+            &tensor(&c, &format!("output.{name}")).data().to_vec(),
+            1e-7,
+        );
     }
     ch.finish();
 }
@@ -132,7 +152,12 @@ fn parity_metrics_eigen() {
 
     // cv2.resize INTER_LINEAR, sampled with stride 59.
     let resized = resize_bilinear(&disp, h, w).unwrap();
-    let sample: Vec<f64> = resized.data().iter().step_by(59).map(|&v| v as f64).collect();
+    let sample: Vec<f64> = resized
+        .data()
+        .iter()
+        .step_by(59)
+        .map(|&v| v as f64)
+        .collect();
     ch.close(
         "pred_disp_resized_0",
         &sample,
@@ -162,13 +187,23 @@ fn parity_metrics_eigen() {
     let got = r.errors.to_array();
     // each error relative to its own magnitude (they span 0.16 … 3.05)
     for (i, name) in tcdepth::metrics::DepthErrors::NAMES.iter().enumerate() {
-        ch.close(&format!("errors_0.{name}"), &[got[i]], &want.data()[i..=i], 1e-5);
+        ch.close(
+            &format!("errors_0.{name}"),
+            &[got[i]],
+            &want.data()[i..=i],
+            1e-5,
+        );
     }
     let rep = evaluate_eigen(&[gt], &[disp], &opts).unwrap();
     let mean = rep.mean.to_array();
     let want = tensor(&c, "output.mean_errors");
     for (i, name) in tcdepth::metrics::DepthErrors::NAMES.iter().enumerate() {
-        ch.close(&format!("mean_errors.{name}"), &[mean[i]], &want.data()[i..=i], 1e-5);
+        ch.close(
+            &format!("mean_errors.{name}"),
+            &[mean[i]],
+            &want.data()[i..=i],
+            1e-5,
+        );
     }
     println!("{}", rep.table());
     ch.finish();
@@ -181,7 +216,13 @@ fn eigen_post_process_and_no_median_scaling_options() {
     let gt = Tensor::from_vec(
         &[h, w],
         (0..h * w)
-            .map(|i| if i % 3 == 0 { 5.0 + (i % 17) as f32 } else { 0.0 })
+            .map(|i| {
+                if i % 3 == 0 {
+                    5.0 + (i % 17) as f32
+                } else {
+                    0.0
+                }
+            })
             .collect(),
     );
     let disp_true = Tensor::from_vec(
@@ -267,7 +308,10 @@ fn check_monotone(name: &str, gts: &[TcmGroundTruth], k: usize, opts: &TcmOption
         );
         let now = [r.abs, r.sq, r.rmse];
         for j in 0..3 {
-            assert!(now[j] > last[j] || (amp == 0.0 && now[j] >= 0.0), "{name}: not increasing at amp {amp}: {now:?} after {last:?}");
+            assert!(
+                now[j] > last[j] || (amp == 0.0 && now[j] >= 0.0),
+                "{name}: not increasing at amp {amp}: {now:?} after {last:?}"
+            );
         }
         last = now;
     }
@@ -281,9 +325,15 @@ fn check_monotone(name: &str, gts: &[TcmGroundTruth], k: usize, opts: &TcmOption
 fn synthetic_snippet(k: usize) -> TcmGroundTruth {
     let (h, w) = (96usize, 320usize);
     let kmat = Matrix3::new(
-        0.58 * w as f64, 0.0, 0.5 * w as f64,
-        0.0, 1.92 * h as f64, 0.5 * h as f64,
-        0.0, 0.0, 1.0,
+        0.58 * w as f64,
+        0.0,
+        0.5 * w as f64,
+        0.0,
+        1.92 * h as f64,
+        0.5 * h as f64,
+        0.0,
+        0.0,
+        1.0,
     );
     let kinv = kmat.try_inverse().unwrap();
     let frame = |f: i32| {
@@ -293,7 +343,11 @@ fn synthetic_snippet(k: usize) -> TcmGroundTruth {
             for u in 0..w {
                 let ray = kinv * nalgebra::Vector3::new(u as f64, v as f64, 1.0);
                 let wall = 30.0 - cam_z;
-                let ground = if ray.y > 0.0 { 1.5 / ray.y } else { f64::INFINITY };
+                let ground = if ray.y > 0.0 {
+                    1.5 / ray.y
+                } else {
+                    f64::INFINITY
+                };
                 let z = wall.min(ground);
                 if v % 3 == 0 && u % 2 == 0 {
                     depth[v * w + u] = z as f32;
@@ -320,12 +374,22 @@ fn tcm_synthetic_drive_sanity() {
         let gt = synthetic_snippet(k);
         // all source depths were filled
         for s in &gt.sources {
-            assert!(s.depth.data().iter().all(|&d| d > 0.0), "hole left in frame {}", s.offset);
+            assert!(
+                s.depth.data().iter().all(|&d| d > 0.0),
+                "hole left in frame {}",
+                s.offset
+            );
         }
         let gts = [gt];
         // GT as prediction: exactly zero
         let r = evaluate_tcm(&gts, &[gt_as_prediction(&gts[0], 0.0, 1.0)], k, &opts).unwrap();
-        println!("  synthetic k={k}: GT as prediction → {:?} {:?} {:?}; pairs {}", r.abs, r.sq, r.rmse, r.pairs.len());
+        println!(
+            "  synthetic k={k}: GT as prediction → {:?} {:?} {:?}; pairs {}",
+            r.abs,
+            r.sq,
+            r.rmse,
+            r.pairs.len()
+        );
         assert_eq!((r.abs, r.sq, r.rmse), (0.0, 0.0, 0.0));
         assert_eq!(r.pairs.len(), k - 1);
         assert!(r.pairs.iter().all(|p| p.n_obs > 1000), "{:?}", r.pairs);
@@ -333,7 +397,10 @@ fn tcm_synthetic_drive_sanity() {
         let a = evaluate_tcm(&gts, &[gt_as_prediction(&gts[0], 0.05, 1.0)], k, &opts).unwrap();
         let b = evaluate_tcm(&gts, &[gt_as_prediction(&gts[0], 0.05, 3.7)], k, &opts).unwrap();
         for (x, y) in [(a.abs, b.abs), (a.sq, b.sq), (a.rmse, b.rmse)] {
-            assert!((x - y).abs() <= 1e-5 * x.abs(), "scale invariance: {x} vs {y}");
+            assert!(
+                (x - y).abs() <= 1e-5 * x.abs(),
+                "scale invariance: {x} vs {y}"
+            );
         }
         assert!((b.pairs[0].scale - a.pairs[0].scale / 3.7).abs() < 1e-5);
         check_monotone("synthetic", &gts, k, &opts);
@@ -432,8 +499,15 @@ fn tcm_visp_castle() {
                 med,
                 p90
             );
-            assert!(on.len() > 30_000, "too few castle pixels tracked: {}", on.len());
-            assert!(med < 2e-4, "GT track median {med} m: pose/flow convention broken?");
+            assert!(
+                on.len() > 30_000,
+                "too few castle pixels tracked: {}",
+                on.len()
+            );
+            assert!(
+                med < 2e-4,
+                "GT track median {med} m: pose/flow convention broken?"
+            );
         }
         let gts = [gt];
         let r = evaluate_tcm(&gts, &[gt_as_prediction(&gts[0], 0.0, 1.0)], k, &opts).unwrap();
@@ -447,7 +521,17 @@ fn tcm_visp_castle() {
         check_monotone("castle", &gts, k, &opts);
         let a = evaluate_tcm(&gts, &[gt_as_prediction(&gts[0], 0.05, 1.0)], k, &opts).unwrap();
         let b = evaluate_tcm(&gts, &[gt_as_prediction(&gts[0], 0.05, 0.25)], k, &opts).unwrap();
-        assert!((a.abs - b.abs).abs() <= 1e-4 * a.abs, "{} vs {}", a.abs, b.abs);
-        assert!((a.rmse - b.rmse).abs() <= 1e-4 * a.rmse, "{} vs {}", a.rmse, b.rmse);
+        assert!(
+            (a.abs - b.abs).abs() <= 1e-4 * a.abs,
+            "{} vs {}",
+            a.abs,
+            b.abs
+        );
+        assert!(
+            (a.rmse - b.rmse).abs() <= 1e-4 * a.rmse,
+            "{} vs {}",
+            a.rmse,
+            b.rmse
+        );
     }
 }

@@ -41,17 +41,24 @@ impl ColorJitter {
     /// If the image is not `[3, H, W]`.
     #[track_caller]
     pub fn apply(&self, img: &Tensor) -> Tensor {
-        assert!(img.ndim() == 3 && img.shape()[0] == 3, "ColorJitter::apply: expected [3, H, W], got {:?}", img.shape());
+        assert!(
+            img.ndim() == 3 && img.shape()[0] == 3,
+            "ColorJitter::apply: expected [3, H, W], got {:?}",
+            img.shape()
+        );
         let n = img.shape()[1] * img.shape()[2];
         let mut d = img.data().to_vec();
         let luma = |d: &[f32], i: usize| 0.299 * d[i] + 0.587 * d[n + i] + 0.114 * d[2 * n + i];
         for op in self.order {
             match op {
-                0 => d.iter_mut().for_each(|v| *v = (*v * self.brightness).clamp(0.0, 1.0)),
+                0 => d
+                    .iter_mut()
+                    .for_each(|v| *v = (*v * self.brightness).clamp(0.0, 1.0)),
                 1 => {
                     let mean = (0..n).map(|i| luma(&d, i) as f64).sum::<f64>() / n as f64;
                     let (c, m) = (self.contrast, mean as f32);
-                    d.iter_mut().for_each(|v| *v = (*v * c + m * (1.0 - c)).clamp(0.0, 1.0));
+                    d.iter_mut()
+                        .for_each(|v| *v = (*v * c + m * (1.0 - c)).clamp(0.0, 1.0));
                 }
                 2 => {
                     let s = self.saturation;
@@ -118,7 +125,12 @@ mod tests {
 
     #[test]
     fn hsv_roundtrip() {
-        for (r, g, b) in [(0.2, 0.5, 0.9), (1.0, 0.0, 0.0), (0.3, 0.3, 0.3), (0.9, 0.8, 0.1)] {
+        for (r, g, b) in [
+            (0.2, 0.5, 0.9),
+            (1.0, 0.0, 0.0),
+            (0.3, 0.3, 0.3),
+            (0.9, 0.8, 0.1),
+        ] {
             let (h, s, v) = rgb_to_hsv(r, g, b);
             let (r2, g2, b2) = hsv_to_rgb(h, s, v);
             assert!((r - r2).abs() < 1e-5 && (g - g2).abs() < 1e-5 && (b - b2).abs() < 1e-5);
@@ -139,7 +151,10 @@ mod tests {
         let grey = Tensor::full(&[3, 2, 2], 0.5);
         let j = ColorJitter { hue: 0.07, ..j };
         assert!(j.apply(&grey).max_abs_diff(&grey) < 1e-6);
-        let j = ColorJitter { brightness: 1.2, ..j };
+        let j = ColorJitter {
+            brightness: 1.2,
+            ..j
+        };
         assert!((j.apply(&grey).data()[0] - 0.6).abs() < 1e-6);
     }
 }

@@ -81,7 +81,11 @@ impl CalibFile {
     /// Exactly `n` numbers under `key`, or an error naming the file, line and value.
     pub fn floats(&self, key: &str, n: usize) -> Result<Vec<f64>> {
         let e = self.entry(key).ok_or_else(|| {
-            Error::parse(&self.path, 0, format!("missing key `{key}` (need {n} numbers)"))
+            Error::parse(
+                &self.path,
+                0,
+                format!("missing key `{key}` (need {n} numbers)"),
+            )
         })?;
         match &e.values {
             Some(v) if v.len() == n => Ok(v.clone()),
@@ -229,7 +233,11 @@ pub fn write_cam_to_cam(
             1.0,
         ];
         let tx = p[(0, 3)] / p[(0, 0)];
-        let _ = writeln!(s, "S_{c:02}: {}", format_values(&[size.0 as f64, size.1 as f64]));
+        let _ = writeln!(
+            s,
+            "S_{c:02}: {}",
+            format_values(&[size.0 as f64, size.1 as f64])
+        );
         let _ = writeln!(s, "K_{c:02}: {}", format_values(&k));
         let _ = writeln!(s, "D_{c:02}: {}", format_values(&[0.0; 5]));
         let _ = writeln!(s, "R_{c:02}: {}", format_values(&eye3));
@@ -281,7 +289,9 @@ mod tests {
     #[test]
     fn bad_values_name_file_line_and_value() {
         let t = "R: 1 0 0 0 1 0 0 0\nT: 0 x 0\nno colon here\n";
-        let e = CalibFile::parse(t, Path::new("v.txt")).unwrap_err().to_string();
+        let e = CalibFile::parse(t, Path::new("v.txt"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("v.txt:3"), "{e}");
         let c = CalibFile::parse("R: 1 0 0 0 1 0 0 0\nT: 0 x 0\n", Path::new("v.txt")).unwrap();
         let e = c.mat3("R").unwrap_err().to_string();

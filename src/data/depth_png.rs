@@ -22,10 +22,7 @@ pub fn read_depth_png(path: &Path, scale: f64) -> Result<Tensor> {
         other => {
             return Err(Error::Image {
                 path: path.to_path_buf(),
-                reason: format!(
-                    "depth PNG must be 16-bit grey, got {:?}",
-                    other.color()
-                ),
+                reason: format!("depth PNG must be 16-bit grey, got {:?}", other.color()),
             });
         }
     };
@@ -49,16 +46,15 @@ pub fn write_depth_png(path: &Path, depth: &Tensor, scale: f64) -> Result<()> {
         s => panic!("write_depth_png: expected [H, W] or [1, H, W], got {s:?}"),
     };
     let d = depth.data();
-    let img: ImageBuffer<Luma<u16>, Vec<u16>> =
-        ImageBuffer::from_fn(w as u32, h as u32, |x, y| {
-            let v = d[y as usize * w + x as usize] as f64;
-            let q = if v.is_finite() && v > 0.0 {
-                (v * scale).round().clamp(0.0, 65535.0) as u16
-            } else {
-                0
-            };
-            Luma([q])
-        });
+    let img: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_fn(w as u32, h as u32, |x, y| {
+        let v = d[y as usize * w + x as usize] as f64;
+        let q = if v.is_finite() && v > 0.0 {
+            (v * scale).round().clamp(0.0, 65535.0) as u16
+        } else {
+            0
+        };
+        Luma([q])
+    });
     img.save(path).map_err(|e| Error::Image {
         path: path.to_path_buf(),
         reason: e.to_string(),

@@ -51,9 +51,9 @@ pub fn parse_intrinsics(text: &str, path: &Path) -> Result<Intrinsics> {
         }
         last = i + 1;
         for t in l.split_whitespace() {
-            let x: f64 = t.parse().map_err(|_| {
-                Error::parse(path, i + 1, format!("{t:?} is not a number"))
-            })?;
+            let x: f64 = t
+                .parse()
+                .map_err(|_| Error::parse(path, i + 1, format!("{t:?} is not a number")))?;
             v.push(x);
         }
     }
@@ -88,7 +88,11 @@ pub fn parse_intrinsics(text: &str, path: &Path) -> Result<Intrinsics> {
         }
     };
     if !(k.fx > 0.0 && k.fy > 0.0 && k.cx.is_finite() && k.cy.is_finite()) {
-        return Err(Error::parse(path, last, format!("focal lengths must be positive: {k:?}")));
+        return Err(Error::parse(
+            path,
+            last,
+            format!("focal lengths must be positive: {k:?}"),
+        ));
     }
     Ok(k)
 }
@@ -153,9 +157,10 @@ impl FolderDataset {
             let sp = dd.join("scale.txt");
             let scale = if sp.is_file() {
                 let t = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
-                let s: f64 = t.trim().parse().map_err(|_| {
-                    Error::parse(&sp, 1, format!("{:?} is not a number", t.trim()))
-                })?;
+                let s: f64 = t
+                    .trim()
+                    .parse()
+                    .map_err(|_| Error::parse(&sp, 1, format!("{:?} is not a number", t.trim())))?;
                 if !(s > 0.0 && s.is_finite()) {
                     return Err(Error::parse(&sp, 1, format!("scale {s} must be positive")));
                 }
@@ -207,7 +212,11 @@ impl Dataset for FolderDataset {
     fn item(&self, i: usize) -> Result<FrameItem> {
         let f = self.samples[i];
         let n = self.frames.len();
-        let idx = [f, f.checked_sub(1).unwrap_or(f), if f + 1 < n { f + 1 } else { f }];
+        let idx = [
+            f,
+            f.checked_sub(1).unwrap_or(f),
+            if f + 1 < n { f + 1 } else { f },
+        ];
         Ok(FrameItem {
             frames: idx.map(|j| self.frames[j].clone()),
             intrinsics: self.k.normalised(self.size.0, self.size.1),
@@ -234,9 +243,13 @@ mod tests {
         assert_eq!((k.fx, k.cy), (700.0, 240.0));
         let k = parse_intrinsics("700 0 320\n0 710 240\n0 0 1\n", p).unwrap();
         assert_eq!((k.fy, k.cx), (710.0, 320.0));
-        let e = parse_intrinsics("700 700 320\n", p).unwrap_err().to_string();
+        let e = parse_intrinsics("700 700 320\n", p)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("k.txt:1") && e.contains("3 numbers"), "{e}");
-        let e = parse_intrinsics("700 7o0 320 240\n", p).unwrap_err().to_string();
+        let e = parse_intrinsics("700 7o0 320 240\n", p)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("\"7o0\""), "{e}");
         assert!(parse_intrinsics("-1 700 320 240", p).is_err());
     }

@@ -36,7 +36,12 @@ pub enum GtLayout {
 /// If a tensor is not 2-d.
 pub fn write_gt_depths(path: &Path, depths: &[Tensor], layout: GtLayout) -> Result<()> {
     for d in depths {
-        assert_eq!(d.ndim(), 2, "write_gt_depths: maps must be [H, W], got {:?}", d.shape());
+        assert_eq!(
+            d.ndim(),
+            2,
+            "write_gt_depths: maps must be [H, W], got {:?}",
+            d.shape()
+        );
     }
     let same = depths.windows(2).all(|w| w[0].shape() == w[1].shape());
     let arr = if layout == GtLayout::Auto && same && !depths.is_empty() {
@@ -69,7 +74,9 @@ pub fn read_gt_depths(path: &Path) -> Result<Vec<Tensor>> {
             .iter()
             .enumerate()
             .map(|(i, it)| {
-                let v = it.to_f32().ok_or_else(|| bad(format!("item {i} is not numeric")))?;
+                let v = it
+                    .to_f32()
+                    .ok_or_else(|| bad(format!("item {i} is not numeric")))?;
                 match it.shape.as_slice() {
                     [h, w] => Ok(Tensor::from_vec(&[*h, *w], v)),
                     [1, h, w] => Ok(Tensor::from_vec(&[*h, *w], v)),

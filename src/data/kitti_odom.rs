@@ -124,7 +124,10 @@ impl OdomSequence {
     /// Camera-0 relative pose target → source, `T = P_s⁻¹ · P_t` (spec §6.5).
     pub fn relative_pose(&self, target: usize, source: usize) -> Option<Matrix4<f64>> {
         let p = self.poses.as_ref()?;
-        Some(crate::data::poses::relative_pose(p.get(target)?, p.get(source)?))
+        Some(crate::data::poses::relative_pose(
+            p.get(target)?,
+            p.get(source)?,
+        ))
     }
 
     /// The pose of the colour camera (camera 0 pose · translation(cam_offset_x)) at `frame`.
@@ -148,7 +151,12 @@ pub struct KittiOdom {
 impl KittiOdom {
     /// Opens `sequences` of `root` (or `root/dataset`). With `include_ends` the first and last
     /// frame are samples too (their missing neighbour replaced by the centre frame).
-    pub fn open(root: &Path, sequences: &[&str], side: Side, include_ends: bool) -> Result<KittiOdom> {
+    pub fn open(
+        root: &Path,
+        sequences: &[&str],
+        side: Side,
+        include_ends: bool,
+    ) -> Result<KittiOdom> {
         let root = if root.join("sequences").is_dir() {
             root.to_path_buf()
         } else if root.join("dataset/sequences").is_dir() {
@@ -164,7 +172,11 @@ impl KittiOdom {
         for (si, name) in sequences.iter().enumerate() {
             let s = OdomSequence::open(&root, name, side)?;
             let n = s.images.len();
-            let range = if include_ends { 0..n } else { 1..n.saturating_sub(1) };
+            let range = if include_ends {
+                0..n
+            } else {
+                1..n.saturating_sub(1)
+            };
             samples.extend(range.map(|f| (si, f)));
             seqs.push(s);
         }
@@ -185,10 +197,15 @@ impl Dataset for KittiOdom {
         let (si, f) = self.samples[i];
         let s = &self.sequences[si];
         let n = s.images.len();
-        let idx = [f, f.checked_sub(1).unwrap_or(f), if f + 1 < n { f + 1 } else { f }];
-        let poses = s.poses.as_ref().map(|_| {
-            idx.map(|j| s.colour_camera_pose(j).expect("pose of an existing frame"))
-        });
+        let idx = [
+            f,
+            f.checked_sub(1).unwrap_or(f),
+            if f + 1 < n { f + 1 } else { f },
+        ];
+        let poses = s
+            .poses
+            .as_ref()
+            .map(|_| idx.map(|j| s.colour_camera_pose(j).expect("pose of an existing frame")));
         Ok(FrameItem {
             frames: idx.map(|j| s.images[j].clone()),
             intrinsics: s.k.normalised(s.size.0, s.size.1),

@@ -43,8 +43,8 @@ pub mod visp;
 pub mod zip;
 
 pub use dataset::{Dataset, DepthSource, FRAME_IDS, FrameItem};
-pub use intrinsics::{Intrinsics, KITTI_NORMALISED};
 pub use folder::FolderDataset;
+pub use intrinsics::{Intrinsics, KITTI_NORMALISED};
 pub use kitti_odom::{KittiOdom, OdomSequence};
 pub use kitti_raw::KittiRaw;
 pub use pipeline::{Batch, EpochLoader, LoaderOptions, Sample};

@@ -147,7 +147,9 @@ fn load(b: &[u8]) -> Result<Rc<Py>, String> {
             }
             b'G' => {
                 let s = r.take(8)?;
-                stack.push(Rc::new(Py::Float(f64::from_be_bytes(s.try_into().unwrap()))))
+                stack.push(Rc::new(Py::Float(f64::from_be_bytes(
+                    s.try_into().unwrap(),
+                ))))
             }
             b'X' | 0x8c | 0x8d => {
                 let n = match op {
@@ -513,9 +515,7 @@ impl Writer {
 
 /// Pickles a numpy array (protocol 3; object arrays recursively).
 pub fn dump_ndarray(a: &NpyArray) -> Vec<u8> {
-    let mut w = Writer {
-        out: vec![0x80, 3],
-    };
+    let mut w = Writer { out: vec![0x80, 3] };
     w.ndarray(a);
     w.out.push(b'.');
     w.out
@@ -542,9 +542,15 @@ mod tests {
         let mut b = vec![0x80, 2];
         b.extend_from_slice(b"cnumpy.core.multiarray\n_reconstruct\nq\x00");
         b.extend_from_slice(b"cnumpy\nndarray\nq\x01K\x00\x85q\x02");
-        b.extend_from_slice(b"c_codecs\nencode\nq\x03X\x01\x00\x00\x00bX\x06\x00\x00\x00latin1\x86R");
-        b.extend_from_slice(b"\x87Rq\x04(K\x01K\x02\x85cnumpy\ndtype\nX\x02\x00\x00\x00u1\x89\x88\x87R");
-        b.extend_from_slice(b"(K\x03X\x01\x00\x00\x00|NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK\x00tb\x89");
+        b.extend_from_slice(
+            b"c_codecs\nencode\nq\x03X\x01\x00\x00\x00bX\x06\x00\x00\x00latin1\x86R",
+        );
+        b.extend_from_slice(
+            b"\x87Rq\x04(K\x01K\x02\x85cnumpy\ndtype\nX\x02\x00\x00\x00u1\x89\x88\x87R",
+        );
+        b.extend_from_slice(
+            b"(K\x03X\x01\x00\x00\x00|NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK\x00tb\x89",
+        );
         b.extend_from_slice(b"h\x03X\x02\x00\x00\x00\x07\xc3\xbfX\x06\x00\x00\x00latin1\x86Rtb.");
         // Data is the latin-1 encoding of "\x07\xff" (UTF-8 bytes 07 C3 BF).
         let a = load_ndarray(&b).unwrap();

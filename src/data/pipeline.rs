@@ -120,7 +120,12 @@ fn load_image(path: &std::path::Path, origin: &str) -> Result<Tensor> {
 }
 
 /// Decodes one item: pyramid, flip, jitter, intrinsics (flip mirrors cx; identity for cx = 0.5).
-pub fn load_sample(item: &FrameItem, index: usize, opts: &LoaderOptions, rng: &mut Rng) -> Result<Sample> {
+pub fn load_sample(
+    item: &FrameItem,
+    index: usize,
+    opts: &LoaderOptions,
+    rng: &mut Rng,
+) -> Result<Sample> {
     let (h, w) = (opts.height, opts.width);
     if h % 8 != 0 || w % 8 != 0 || h == 0 || w == 0 {
         return Err(Error::Config(format!(
@@ -201,7 +206,11 @@ pub fn collate(samples: Vec<Sample>) -> Batch {
                 let parts: Vec<Tensor> = samples
                     .iter()
                     .map(|x| {
-                        let m = if inv { x.k[s].inverse4() } else { x.k[s].matrix4() };
+                        let m = if inv {
+                            x.k[s].inverse4()
+                        } else {
+                            x.k[s].matrix4()
+                        };
                         matrix4_tensor(&m).into_reshape(&[1, 4, 4])
                     })
                     .collect();
@@ -245,7 +254,13 @@ pub fn epoch_order(n: usize, opts: &LoaderOptions, epoch: u64) -> Vec<usize> {
 }
 
 /// Builds batch `b` of an epoch (decoding its samples in parallel).
-pub fn make_batch(ds: &dyn Dataset, order: &[usize], b: usize, opts: &LoaderOptions, epoch: u64) -> Result<Batch> {
+pub fn make_batch(
+    ds: &dyn Dataset,
+    order: &[usize],
+    b: usize,
+    opts: &LoaderOptions,
+    epoch: u64,
+) -> Result<Batch> {
     let lo = b * opts.batch_size;
     let hi = (lo + opts.batch_size).min(order.len());
     let samples = order[lo..hi]

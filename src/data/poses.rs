@@ -21,7 +21,11 @@ fn numbers(line: &str, path: &Path, lineno: usize) -> Result<Vec<f64>> {
     line.split_whitespace()
         .map(|t| {
             t.parse::<f64>().map_err(|_| {
-                Error::parse(path, lineno, format!("{t:?} is not a number (line {line:?})"))
+                Error::parse(
+                    path,
+                    lineno,
+                    format!("{t:?} is not a number (line {line:?})"),
+                )
             })
         })
         .collect()
@@ -99,7 +103,10 @@ pub fn parse_tum_poses(text: &str, path: &Path) -> Result<Vec<StampedPose>> {
                 return Err(Error::parse(
                     path,
                     n,
-                    format!("TUM pose needs 8 numbers (t x y z qx qy qz qw), got {}", v.len()),
+                    format!(
+                        "TUM pose needs 8 numbers (t x y z qx qy qz qw), got {}",
+                        v.len()
+                    ),
                 ));
             }
             check_finite(&v, path, n)?;
@@ -112,7 +119,10 @@ pub fn parse_tum_poses(text: &str, path: &Path) -> Result<Vec<StampedPose>> {
             m.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
             m.fixed_view_mut::<3, 1>(0, 3)
                 .copy_from(&Vector3::new(v[1], v[2], v[3]));
-            Ok(StampedPose { time: v[0], pose: m })
+            Ok(StampedPose {
+                time: v[0],
+                pose: m,
+            })
         })
         .collect()
 }
@@ -226,10 +236,14 @@ mod tests {
     #[test]
     fn bad_lines_are_located() {
         let t = "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1\n";
-        let e = parse_kitti_poses(t, Path::new("p.txt")).unwrap_err().to_string();
+        let e = parse_kitti_poses(t, Path::new("p.txt"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("p.txt:2") && e.contains("12"), "{e}");
         let t = "# c\n1 0 0 0 0 1 0 zz 0 0 1 0\n";
-        let e = parse_kitti_poses(t, Path::new("p.txt")).unwrap_err().to_string();
+        let e = parse_kitti_poses(t, Path::new("p.txt"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("p.txt:2") && e.contains("zz"), "{e}");
         let e = parse_tum_poses("0 1 2 3 0 0 0 0\n", Path::new("t.txt"))
             .unwrap_err()

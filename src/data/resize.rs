@@ -44,7 +44,11 @@ fn weights(n_in: usize, n_out: usize) -> Vec<(usize, Vec<f32>)> {
 /// If the tensor is not 3-d or a target size is 0.
 #[track_caller]
 pub fn resize_lanczos(img: &Tensor, out_h: usize, out_w: usize) -> Tensor {
-    assert!(img.ndim() == 3 && out_h > 0 && out_w > 0, "resize_lanczos: input {:?} → {out_h}×{out_w}", img.shape());
+    assert!(
+        img.ndim() == 3 && out_h > 0 && out_w > 0,
+        "resize_lanczos: input {:?} → {out_h}×{out_w}",
+        img.shape()
+    );
     let (c, h, w) = (img.shape()[0], img.shape()[1], img.shape()[2]);
     if (h, w) == (out_h, out_w) {
         return img.clone();
@@ -99,7 +103,12 @@ pub fn pyramid(img: &Tensor, height: usize, width: usize, scales: usize) -> Vec<
 /// If the tensor is not 2-d.
 #[track_caller]
 pub fn resize_nearest(depth: &Tensor, out_h: usize, out_w: usize) -> Tensor {
-    assert_eq!(depth.ndim(), 2, "resize_nearest: expected [H, W], got {:?}", depth.shape());
+    assert_eq!(
+        depth.ndim(),
+        2,
+        "resize_nearest: expected [H, W], got {:?}",
+        depth.shape()
+    );
     let (h, w) = (depth.shape()[0], depth.shape()[1]);
     let d = depth.data();
     let mut out = Vec::with_capacity(out_h * out_w);
@@ -145,7 +154,11 @@ mod tests {
         // Interior output o sits at input position 2o + 0.5.
         for o in 4..28 {
             let want = (2.0 * o as f32 + 0.5) / w as f32;
-            assert!((r.data()[o] - want).abs() < 2e-3, "{o}: {} vs {want}", r.data()[o]);
+            assert!(
+                (r.data()[o] - want).abs() < 2e-3,
+                "{o}: {} vs {want}",
+                r.data()[o]
+            );
         }
     }
 
@@ -153,6 +166,9 @@ mod tests {
     fn nearest_and_flip() {
         let d = Tensor::from_vec(&[2, 4], vec![1., 2., 3., 4., 5., 6., 7., 8.]);
         assert_eq!(resize_nearest(&d, 1, 2).data(), &[6.0, 8.0]);
-        assert_eq!(flip_horizontal(&d).data(), &[4., 3., 2., 1., 8., 7., 6., 5.]);
+        assert_eq!(
+            flip_horizontal(&d).data(),
+            &[4., 3., 2., 1., 8., 7., 6., 5.]
+        );
     }
 }

@@ -204,7 +204,11 @@ mod tests {
         let pa = [10.0, -0.5, 0.0, 1.0]; // u = 5 + 100·0.5/10 = 10 → 9; v = 3 → 2
         let pb = [8.0, 0.32, -0.08, 1.0]; // u = 5 − 4 = 1 → 0; v = 3 + 1 = 4 → 3
         let d = generate_depth_map(&c, &[pa, pb], &o);
-        assert_eq!(d.at(&[2, 9]), 8.0, "quirk: first point's pixel gets the min");
+        assert_eq!(
+            d.at(&[2, 9]),
+            8.0,
+            "quirk: first point's pixel gets the min"
+        );
         assert_eq!(d.at(&[3, 0]), 8.0);
         let fixed = DepthMapOptions {
             duplicates: DuplicateIndex::RowMajor,

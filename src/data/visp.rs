@@ -23,7 +23,10 @@ pub const VISP_DEPTH_CAM_X: f64 = -0.05;
 pub fn read_visp_depth(path: &Path) -> Result<(usize, usize, Vec<u16>)> {
     let b = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     if b.len() < 8 {
-        return Err(Error::Data(format!("{}: too short for a ViSP depth header", path.display())));
+        return Err(Error::Data(format!(
+            "{}: too short for a ViSP depth header",
+            path.display()
+        )));
     }
     let h = i32::from_le_bytes(b[0..4].try_into().unwrap());
     let w = i32::from_le_bytes(b[4..8].try_into().unwrap());
@@ -78,7 +81,10 @@ pub fn visp_castle_to_folder(src: &Path, dst: &Path, first: usize, last: usize) 
     }
     std::fs::write(
         dst.join("intrinsics.txt"),
-        format!("# from Config/chateau.xml\n{} {} {} {}\n", k.fx, k.fy, k.cx, k.cy),
+        format!(
+            "# from Config/chateau.xml\n{} {} {} {}\n",
+            k.fx, k.fy, k.cx, k.cy
+        ),
     )
     .map_err(|e| Error::io(dst.join("intrinsics.txt"), e))?;
     std::fs::write(dst.join("depth/scale.txt"), format!("{VISP_DEPTH_SCALE}\n"))

@@ -27,7 +27,10 @@ pub struct CycleMask {
 /// # Panics
 /// If `q` is outside [0, 1].
 pub fn quantile_linear(values: &[f32], q: f32) -> f32 {
-    assert!((0.0..=1.0).contains(&q), "quantile_linear: q = {q} outside [0, 1]");
+    assert!(
+        (0.0..=1.0).contains(&q),
+        "quantile_linear: q = {q} outside [0, 1]"
+    );
     if values.is_empty() || values.iter().any(|v| v.is_nan()) {
         return f32::NAN;
     }
@@ -98,7 +101,9 @@ mod tests {
         assert_eq!(quantile_linear(&[5.0], 0.3), 5.0);
         assert_eq!(quantile_linear(&[1.0, 2.0, 3.0], 0.5), 2.0);
         assert!(quantile_linear(&[1.0, f32::NAN], 0.5).is_nan());
-        let v: Vec<f32> = (0..1001).map(|i| ((i * 7919) % 1001) as f32 * 0.37).collect();
+        let v: Vec<f32> = (0..1001)
+            .map(|i| ((i * 7919) % 1001) as f32 * 0.37)
+            .collect();
         for q in [0.0, 0.1, 0.3, 0.77, 1.0] {
             assert_eq!(quantile_linear(&v, q), quantile_by_sort(&v, q));
         }
@@ -106,10 +111,15 @@ mod tests {
 
     #[test]
     fn selection_equals_the_sorting_quantile() {
-        let v: Vec<f32> = (0..4099).map(|i| ((i * 2654435761u64 as usize) % 10007) as f32 / 10007.0).collect();
+        let v: Vec<f32> = (0..4099)
+            .map(|i| ((i * 2654435761u64 as usize) % 10007) as f32 / 10007.0)
+            .collect();
         let t = Tensor::from_vec(&[v.len()], v.clone());
         for q in [0.0, 0.3, 0.5, 0.9, 1.0] {
-            assert_eq!(quantile_linear(&v, q), crate::geometry::masks::quantile(&t, q));
+            assert_eq!(
+                quantile_linear(&v, q),
+                crate::geometry::masks::quantile(&t, q)
+            );
         }
     }
 

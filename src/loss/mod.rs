@@ -36,6 +36,6 @@ pub use photometric::photometric_error;
 pub use reference::reference_loss;
 pub use smoothness::{edge_aware_smoothness, normalise_disp, smooth_loss};
 pub use total::{
-    LossInputs, LossOptions, LossOutput, NUM_FRAMES, NUM_SCALES, ScaleLoss, SourceOutputs, SourcePose,
-    full_loss,
+    LossInputs, LossOptions, LossOutput, NUM_FRAMES, NUM_SCALES, ScaleLoss, SourceOutputs,
+    SourcePose, full_loss,
 };

@@ -25,7 +25,5 @@ pub fn reference_loss<'t>(
     );
     let up = reference_disp.resize_bilinear(m[2], m[3], false);
     let (scaled, _) = disp_to_depth(main_disp, min_depth, max_depth);
-    (scaled - up)
-        .abs()
-        .mean()
+    (scaled - up).abs().mean()
 }

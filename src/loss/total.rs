@@ -99,6 +99,9 @@ pub struct LossInputs<'a, 't> {
 
 /// What was computed for one source at one scale (tape values, for logging and parity).
 pub struct SourceOutputs<'t> {
+    /// The sampling grid of the target pixels in the source (B,H,W,2), normalised for
+    /// align_corners = True (`outputs["sample"]` of the reference).
+    pub grid: Var<'t>,
     /// Î_f: the source warped into the target (border, align_corners = True).
     pub color_pred: Var<'t>,
     /// D_warp,f: target depth seen from camera f, clamped to [min, max] depth.
@@ -117,6 +120,10 @@ pub struct SourceOutputs<'t> {
 pub struct ScaleLoss<'t> {
     /// D_0^s: the target's upsampled depth.
     pub depth: Var<'t>,
+    /// E_rep: the per-pixel minimum reprojection error over the sources (B,1,H,W).
+    pub reprojection: Var<'t>,
+    /// E_id: the minimum identity reprojection error, tie noise included (B,1,H,W).
+    pub identity: Tensor,
     /// L_photo^s (masked mean, auto-mask before the motion mask).
     pub photometric: Var<'t>,
     /// L_m^s (`None` outside the motion-masking epochs).
@@ -176,7 +183,10 @@ impl LossOutput<'_> {
 
 #[track_caller]
 fn check_shape(what: &str, t: &[usize], want: &[usize]) {
-    assert!(t == want, "full_loss: {what} has shape {t:?}, expected {want:?}");
+    assert!(
+        t == want,
+        "full_loss: {what} has shape {t:?}, expected {want:?}"
+    );
 }
 
 /// The TC-Depth objective (see the module docs). `noise` breaks identity-reprojection ties
@@ -192,7 +202,10 @@ pub fn full_loss<'t>(
 ) -> LossOutput<'t> {
     let target_t = inputs.color[0];
     let cs = target_t.shape().to_vec();
-    assert!(cs.len() == 4, "full_loss: colour must be (B,3,H,W), got {cs:?}");
+    assert!(
+        cs.len() == 4,
+        "full_loss: colour must be (B,3,H,W), got {cs:?}"
+    );
     let (b, h, w) = (cs[0], cs[2], cs[3]);
     let tape = inputs.disp[0][0].tape();
     for c in &inputs.color {
@@ -271,6 +284,7 @@ pub fn full_loss<'t>(
             reps.push(photometric_error(color_pred, target));
             geo_errs.push(geometric_error(depth_warped, depth_interp));
             sources.push(SourceOutputs {
+                grid,
                 color_pred,
                 depth_warped,
                 depth_interp,
@@ -292,7 +306,11 @@ pub fn full_loss<'t>(
                 loss = loss + c;
                 let masked = Tensor::from_vec(
                     am.shape(),
-                    am.data().iter().zip(mm.data()).map(|(a, m)| a * m).collect(),
+                    am.data()
+                        .iter()
+                        .zip(mm.data())
+                        .map(|(a, m)| a * m)
+                        .collect(),
                 );
                 (Some(c), Some(mm), masked)
             }
@@ -317,6 +335,8 @@ pub fn full_loss<'t>(
         };
         scales.push(ScaleLoss {
             depth: depth0,
+            reprojection: rep,
+            identity: id,
             photometric,
             consistency,
             geometric,

@@ -324,7 +324,11 @@ pub struct EigenReport {
 /// *scaled* disparity at any resolution (`[h, w]`; leading unit axes allowed), following the
 /// module-level protocol. Errors name the offending value: mismatched shapes, no valid GT pixel
 /// in the mask, non-positive or non-finite predicted disparities inside the mask.
-pub fn evaluate_image(gt_depth: &Tensor, pred_disp: &Tensor, opts: &EigenOptions) -> Result<ImageEval> {
+pub fn evaluate_image(
+    gt_depth: &Tensor,
+    pred_disp: &Tensor,
+    opts: &EigenOptions,
+) -> Result<ImageEval> {
     let (h, w) = plane_dims(gt_depth, "gt_depth")?;
     let (ph, pw) = plane_dims(pred_disp, "pred_disp")?;
     let disp = resize_plane(pred_disp.data(), ph, pw, h, w);
@@ -533,7 +537,15 @@ mod tests {
     #[test]
     fn compute_errors_perfect_and_bad_input() {
         let e = compute_errors(&[3.0, 7.5], &[3.0, 7.5]).unwrap();
-        assert_eq!(e, DepthErrors { a1: 1.0, a2: 1.0, a3: 1.0, ..Default::default() });
+        assert_eq!(
+            e,
+            DepthErrors {
+                a1: 1.0,
+                a2: 1.0,
+                a3: 1.0,
+                ..Default::default()
+            }
+        );
         assert!(compute_errors(&[1.0], &[1.0, 2.0]).is_err());
         assert!(compute_errors(&[], &[]).is_err());
         let err = compute_errors(&[1.0, 0.0], &[1.0, 1.0]).unwrap_err();
@@ -542,8 +554,24 @@ mod tests {
 
     #[test]
     fn crop_matches_spec_examples() {
-        assert_eq!(eigen_crop(375, 1242), EigenCrop { r0: 153, r1: 371, c0: 44, c1: 1197 });
-        assert_eq!(eigen_crop(376, 1241), EigenCrop { r0: 153, r1: 372, c0: 44, c1: 1196 });
+        assert_eq!(
+            eigen_crop(375, 1242),
+            EigenCrop {
+                r0: 153,
+                r1: 371,
+                c0: 44,
+                c1: 1197
+            }
+        );
+        assert_eq!(
+            eigen_crop(376, 1241),
+            EigenCrop {
+                r0: 153,
+                r1: 372,
+                c0: 44,
+                c1: 1196
+            }
+        );
     }
 
     #[test]
@@ -636,7 +664,10 @@ mod tests {
         let rep = evaluate_eigen(&[gt.clone(), gt.clone()], &[disp.clone(), disp], &opts).unwrap();
         assert_eq!(rep.n_images, 2);
         let t = rep.table();
-        assert!(t.contains("abs_rel") && t.contains("Scaling ratios | med: 0.909"), "{t}");
+        assert!(
+            t.contains("abs_rel") && t.contains("Scaling ratios | med: 0.909"),
+            "{t}"
+        );
         let j = rep.to_json().unwrap();
         // serde_json's float parsing is not bit-exact without its float_roundtrip feature.
         let back: EigenReport = serde_json::from_str(&j).unwrap();

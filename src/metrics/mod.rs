@@ -23,8 +23,8 @@ pub use eigen::{
 pub use resize::resize_bilinear;
 pub use tcm::{
     Densify, SnippetDepths, TcmFrame, TcmGroundTruth, TcmOptions, TcmPairError, TcmReport,
-    TcmSource, densify_depth, evaluate_tcm, flow_target_to_source, generate_tcm_gt,
-    relative_pose, tcm_frame_ids, tcm_snippet, track,
+    TcmSource, densify_depth, evaluate_tcm, flow_target_to_source, generate_tcm_gt, relative_pose,
+    tcm_frame_ids, tcm_snippet, track,
 };
 
 use crate::error::{Error, Result};
@@ -92,7 +92,10 @@ mod tests {
     #[test]
     fn plane_dims_accepts_leading_ones() {
         assert_eq!(plane_dims(&Tensor::zeros(&[2, 3]), "x").unwrap(), (2, 3));
-        assert_eq!(plane_dims(&Tensor::zeros(&[1, 1, 2, 3]), "x").unwrap(), (2, 3));
+        assert_eq!(
+            plane_dims(&Tensor::zeros(&[1, 1, 2, 3]), "x").unwrap(),
+            (2, 3)
+        );
         let e = plane_dims(&Tensor::zeros(&[2, 2, 3]), "gt_depth").unwrap_err();
         assert!(e.to_string().contains("gt_depth"), "{e}");
         assert!(plane_dims(&Tensor::zeros(&[3]), "x").is_err());

@@ -66,7 +66,10 @@ pub fn resize_plane(src: &[f32], h: usize, w: usize, out_h: usize, out_w: usize)
     let hrow = |r: usize, buf: &mut Vec<f32>| {
         buf.clear();
         let row = &src[r * w..(r + 1) * w];
-        buf.extend(tx.iter().map(|&(i0, i1, a0, a1)| row[i0] * a0 + row[i1] * a1));
+        buf.extend(
+            tx.iter()
+                .map(|&(i0, i1, a0, a1)| row[i0] * a0 + row[i1] * a1),
+        );
     };
     let mut out = Vec::with_capacity(out_h * out_w);
     let (mut r0, mut r1) = (usize::MAX, usize::MAX);
@@ -166,11 +169,16 @@ mod tests {
             (9, 9, 4, 17),
             (1, 5, 3, 2),
         ] {
-            let src: Vec<f32> = (0..h * w).map(|i| ((i * 7919) % 101) as f32 * 0.1).collect();
+            let src: Vec<f32> = (0..h * w)
+                .map(|i| ((i * 7919) % 101) as f32 * 0.1)
+                .collect();
             let got = resize_plane(&src, h, w, oh, ow);
             let want = reference(&src, h, w, oh, ow);
             for (g, r) in got.iter().zip(&want) {
-                assert!((*g as f64 - r).abs() < 1e-4, "{h}x{w}->{oh}x{ow}: {g} vs {r}");
+                assert!(
+                    (*g as f64 - r).abs() < 1e-4,
+                    "{h}x{w}->{oh}x{ow}: {g} vs {r}"
+                );
             }
         }
     }

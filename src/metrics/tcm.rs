@@ -328,7 +328,8 @@ pub fn tcm_snippet(
     let mut obs: Vec<bool> = (0..h * w)
         .map(|i| {
             let (r, c) = (i / w, i % w);
-            let in_crop = crop.is_none_or(|k| (k.r0..k.r1).contains(&r) && (k.c0..k.c1).contains(&c));
+            let in_crop =
+                crop.is_none_or(|k| (k.r0..k.r1).contains(&r) && (k.c0..k.c1).contains(&c));
             in_crop && dt[i] > min_d && dt[i] < max_d
         })
         .collect();
@@ -348,7 +349,11 @@ pub fn tcm_snippet(
             "no target GT pixel in ({}, {}) m{}",
             opts.min_depth,
             opts.max_depth,
-            if crop.is_some() { " inside the crop" } else { "" }
+            if crop.is_some() {
+                " inside the crop"
+            } else {
+                ""
+            }
         ))
     })?;
     let mp = median_lower(&mut p_obs).expect("same count as g_obs");
@@ -366,7 +371,8 @@ pub fn tcm_snippet(
         let src = gt
             .source(f)
             .ok_or_else(|| ctx(format!("no ground truth for source frame {f}")))?;
-        check_map(&src.depth, &format!("GT depth of frame {f}"), h, w).map_err(|e| ctx(e.to_string()))?;
+        check_map(&src.depth, &format!("GT depth of frame {f}"), h, w)
+            .map_err(|e| ctx(e.to_string()))?;
         if src.flow.shape().iter().rev().take(3).collect::<Vec<_>>() != vec![&2, &w, &h]
             || src.flow.numel() != 2 * h * w
         {
@@ -375,7 +381,15 @@ pub fn tcm_snippet(
                 src.flow.shape()
             )));
         }
-        let trk_gt = track(dt, src.depth.data(), src.flow.data(), &src.pose, &k_inv, h, w);
+        let trk_gt = track(
+            dt,
+            src.depth.data(),
+            src.flow.data(),
+            &src.pose,
+            &k_inv,
+            h,
+            w,
+        );
         for (o, &t) in obs.iter_mut().zip(&trk_gt) {
             *o = *o && t < opts.track_threshold;
         }
@@ -599,7 +613,9 @@ pub fn generate_tcm_gt(
     let mut out = Vec::with_capacity(sources.len());
     for &(f, src) in sources {
         if f == 0 {
-            return Err(Error::Config("generate_tcm_gt: source offset 0 is the target".into()));
+            return Err(Error::Config(
+                "generate_tcm_gt: source offset 0 is the target".into(),
+            ));
         }
         check_map(&src.depth, &format!("depth of source frame {f}"), h, w)?;
         let pose = relative_pose(&target.cam_to_world, &src.cam_to_world)?;
@@ -700,7 +716,13 @@ mod tests {
         // sampling a map at its own identity flow returns it exactly
         let src: Vec<f32> = (0..h * w).map(|i| i as f32).collect();
         for i in 0..h * w {
-            let v = sample_zeros(&src, h, w, g.data()[2 * i] as f64, g.data()[2 * i + 1] as f64);
+            let v = sample_zeros(
+                &src,
+                h,
+                w,
+                g.data()[2 * i] as f64,
+                g.data()[2 * i + 1] as f64,
+            );
             assert!((v - i as f64).abs() < 1e-4, "{i}: {v}");
         }
     }
@@ -728,16 +750,26 @@ mod tests {
             w,
         );
         assert!(trk[12 * w + 20] < 1e-5, "{}", trk[12 * w + 20]);
-        let pred: SnippetDepths = (-3..=3).map(|f| (f, frames[(f + 3) as usize].depth.clone())).collect();
+        let pred: SnippetDepths = (-3..=3)
+            .map(|f| (f, frames[(f + 3) as usize].depth.clone()))
+            .collect();
         let opts = TcmOptions {
             garg_crop: false,
             ..Default::default()
         };
         for k_frames in [3, 5, 7] {
-            let rep = evaluate_tcm(std::slice::from_ref(&gt), std::slice::from_ref(&pred), k_frames, &opts)
-                .unwrap();
+            let rep = evaluate_tcm(
+                std::slice::from_ref(&gt),
+                std::slice::from_ref(&pred),
+                k_frames,
+                &opts,
+            )
+            .unwrap();
             assert_eq!(rep.pairs.len(), k_frames - 1);
-            assert!(rep.abs < 1e-9 && rep.sq < 1e-12 && rep.rmse < 1e-6, "{rep:?}");
+            assert!(
+                rep.abs < 1e-9 && rep.sq < 1e-12 && rep.rmse < 1e-6,
+                "{rep:?}"
+            );
         }
     }
 

@@ -163,7 +163,11 @@ pub fn render_view(
     gain: f32,
 ) -> View {
     let rot = cam_to_world.fixed_view::<3, 3>(0, 0).into_owned();
-    let o = V3::new(cam_to_world[(0, 3)], cam_to_world[(1, 3)], cam_to_world[(2, 3)]);
+    let o = V3::new(
+        cam_to_world[(0, 3)],
+        cam_to_world[(1, 3)],
+        cam_to_world[(2, 3)],
+    );
     let n = width * height;
     let rows: Vec<(Vec<[f32; 3]>, Vec<f32>, Vec<f32>)> = (0..height)
         .into_par_iter()
@@ -225,7 +229,11 @@ pub fn lidar_scan(
 ) -> Vec<VeloPoint> {
     let velo_to_world = cam0_to_world * velo_to_cam0();
     let rot = velo_to_world.fixed_view::<3, 3>(0, 0).into_owned();
-    let o = V3::new(velo_to_world[(0, 3)], velo_to_world[(1, 3)], velo_to_world[(2, 3)]);
+    let o = V3::new(
+        velo_to_world[(0, 3)],
+        velo_to_world[(1, 3)],
+        velo_to_world[(2, 3)],
+    );
     let beams: Vec<Vec<VeloPoint>> = (0..LIDAR_BEAMS)
         .into_par_iter()
         .map(|b| {
@@ -318,7 +326,10 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
         return Err(Error::Config("synth: at most 99 drives".into()));
     }
     if !(opts.speed > 0.0 && opts.speed < 10.0) {
-        return Err(Error::Config(format!("synth: speed {} m/frame out of (0, 10)", opts.speed)));
+        return Err(Error::Config(format!(
+            "synth: speed {} m/frame out of (0, 10)",
+            opts.speed
+        )));
     }
     let root = &opts.out;
     let date_dir = root.join(SYNTH_DATE);
@@ -414,11 +425,15 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
         }
         let mut calib = String::new();
         for (c, p) in p_rect.iter().enumerate() {
-            let row: Vec<String> = (0..12).map(|j| format!("{:.12e}", p[(j / 4, j % 4)])).collect();
+            let row: Vec<String> = (0..12)
+                .map(|j| format!("{:.12e}", p[(j / 4, j % 4)]))
+                .collect();
             calib.push_str(&format!("P{c}: {}\n", row.join(" ")));
         }
         let tr = velo_to_cam0();
-        let row: Vec<String> = (0..12).map(|j| format!("{:.12e}", tr[(j / 4, j % 4)])).collect();
+        let row: Vec<String> = (0..12)
+            .map(|j| format!("{:.12e}", tr[(j / 4, j % 4)]))
+            .collect();
         calib.push_str(&format!("Tr: {}\n", row.join(" ")));
         std::fs::write(seq_dir.join("calib.txt"), calib)
             .map_err(|e| Error::io(seq_dir.join("calib.txt"), e))?;

@@ -510,7 +510,8 @@ impl World {
         let reach = ROAD_HALF + cell;
         for (i, &(x, z)) in road.pts.iter().enumerate() {
             for iz in clampi((z - reach - gz0) / cell, nz)..=clampi((z + reach - gz0) / cell, nz) {
-                for ix in clampi((x - reach - gx0) / cell, nx)..=clampi((x + reach - gx0) / cell, nx)
+                for ix in
+                    clampi((x - reach - gx0) / cell, nx)..=clampi((x + reach - gx0) / cell, nx)
                 {
                     road_cells[iz * nx + ix].push(i as u32);
                 }
@@ -542,7 +543,11 @@ impl World {
                 continue;
             }
             let (x, z, h) = self.road.point(s, c.lateral);
-            let yaw = if c.reverse { h + std::f64::consts::PI } else { h };
+            let yaw = if c.reverse {
+                h + std::f64::consts::PI
+            } else {
+                h
+            };
             v.extend(car_shapes(x, z, yaw, c.colour));
         }
         v
@@ -692,7 +697,8 @@ impl World {
                         let mut v = 0.22 + 0.12 * n;
                         // Dashed centre line, solid edge lines.
                         let dash = along.rem_euclid(6.0) < 3.0;
-                        if (lat.abs() < 0.07 && dash) || (lat.abs() - (ROAD_HALF - 0.35)).abs() < 0.08
+                        if (lat.abs() < 0.07 && dash)
+                            || (lat.abs() - (ROAD_HALF - 0.35)).abs() < 0.08
                         {
                             v = 0.85 + 0.05 * n;
                         }
@@ -723,7 +729,8 @@ impl World {
                     _ => -1.0,
                 };
                 let (wu, wv) = ((horiz / 2.2).fract(), (p.y / 3.0).fract());
-                let window = horiz >= 0.0 && p.y > 2.5 && wu > 0.25 && wu < 0.75 && wv > 0.3 && wv < 0.8;
+                let window =
+                    horiz >= 0.0 && p.y > 2.5 && wu > 0.25 && wu < 0.75 && wv > 0.3 && wv < 0.8;
                 let n = value_noise(horiz * 2.0, p.y * 2.0, seed ^ hue as u64) as f32;
                 if window {
                     [0.12 + 0.05 * n, 0.15 + 0.05 * n, 0.2 + 0.07 * n]
@@ -766,7 +773,8 @@ fn car_colour(rng: &mut Rng) -> [f32; 3] {
 pub fn car_shapes(x: f64, z: f64, yaw: f64, colour: [f32; 3]) -> Vec<Shape> {
     let (s, c) = yaw.sin_cos();
     // Local axes: forward (s, 0, c); right (−c, 0, s).
-    let at = |fwd: f64, right: f64, y: f64| V3::new(x + fwd * s - right * c, y, z + fwd * c + right * s);
+    let at =
+        |fwd: f64, right: f64, y: f64| V3::new(x + fwd * s - right * c, y, z + fwd * c + right * s);
     let mut v = vec![
         Shape::Box(BoxPrim {
             centre: at(0.0, 0.0, 0.75),
@@ -837,7 +845,9 @@ mod tests {
         let moving = w.moving_shapes(5);
         let mut rng = Rng::new(9);
         for _ in 0..2000 {
-            let (ox, oz, h) = w.road.point(rng.uniform(0.0, 100.0), rng.uniform(-3.0, 3.0));
+            let (ox, oz, h) = w
+                .road
+                .point(rng.uniform(0.0, 100.0), rng.uniform(-3.0, 3.0));
             let o = V3::new(ox, rng.uniform(0.5, 3.0), oz);
             let a = h + rng.uniform(-1.5, 1.5);
             let d = V3::new(a.sin(), rng.uniform(-0.3, 0.2), a.cos());

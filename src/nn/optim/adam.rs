@@ -259,7 +259,11 @@ mod tests {
             }
             for i in 0..3 {
                 let got = store.get(w).data()[i] as f64;
-                assert!((got - p[i]).abs() < 1e-6, "step {t} elem {i}: {got} vs {}", p[i]);
+                assert!(
+                    (got - p[i]).abs() < 1e-6,
+                    "step {t} elem {i}: {got} vs {}",
+                    p[i]
+                );
             }
         }
         // First step moves each coordinate by ≈ lr·sign(g) (bias correction).

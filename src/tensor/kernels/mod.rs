@@ -2,8 +2,8 @@
 //! SIMD paths chosen once per call at run time ([`simd::Isa`]); above a measured size the work is
 //! split over rayon in fixed-size chunks, so results never depend on the thread count.
 
-pub mod conv;
 pub mod attention;
+pub mod conv;
 pub mod elementwise;
 pub mod gemm;
 pub mod grid_sample;
