@@ -3,6 +3,9 @@
 //! once from the inputs and enter as constants (as in the trainer, where they are detached), so
 //! the finite differences never cross a mask decision.
 
+// The f64 references index several parallel input buffers by pixel; index loops read clearest.
+#![allow(clippy::needless_range_loop)]
+
 use tcdepth::Tensor;
 use tcdepth::autograd::gradcheck::{Case, Gen, Input, check};
 use tcdepth::autograd::ops::resize::resize_bilinear_reference;

@@ -257,12 +257,11 @@ mod tests {
                 let vh = v[i] / (1.0 - 0.999f64.powi(t));
                 p[i] -= 0.1 * mh / (vh.sqrt() + 1e-8);
             }
-            for i in 0..3 {
+            for (i, want) in p.iter().enumerate() {
                 let got = store.get(w).data()[i] as f64;
                 assert!(
-                    (got - p[i]).abs() < 1e-6,
-                    "step {t} elem {i}: {got} vs {}",
-                    p[i]
+                    (got - want).abs() < 1e-6,
+                    "step {t} elem {i}: {got} vs {want}"
                 );
             }
         }
