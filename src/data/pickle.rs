@@ -551,7 +551,7 @@ mod tests {
         b.extend_from_slice(
             b"(K\x03X\x01\x00\x00\x00|NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK\x00tb\x89",
         );
-        b.extend_from_slice(b"h\x03X\x02\x00\x00\x00\x07\xc3\xbfX\x06\x00\x00\x00latin1\x86Rtb.");
+        b.extend_from_slice(b"h\x03X\x03\x00\x00\x00\x07\xc3\xbfX\x06\x00\x00\x00latin1\x86Rtb.");
         // Data is the latin-1 encoding of "\x07\xff" (UTF-8 bytes 07 C3 BF).
         let a = load_ndarray(&b).unwrap();
         assert_eq!(a.shape, vec![2]);

@@ -169,7 +169,9 @@ pub fn render_view(
         cam_to_world[(2, 3)],
     );
     let n = width * height;
-    let rows: Vec<(Vec<[f32; 3]>, Vec<f32>, Vec<f32>)> = (0..height)
+    // Per row: colours, depths, moving flags.
+    type Row = (Vec<[f32; 3]>, Vec<f32>, Vec<f32>);
+    let rows: Vec<Row> = (0..height)
         .into_par_iter()
         .map(|v| {
             let mut col = Vec::with_capacity(width);

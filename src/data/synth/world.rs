@@ -853,7 +853,7 @@ mod tests {
             let d = V3::new(a.sin(), rng.uniform(-0.3, 0.2), a.cos());
             let g = w.cast(&o, &d, 1e-6, 300.0, &moving).map(|h| h.t);
             let mut best: Option<f64> = None;
-            if d.y < 0.0 {
+            if d.y < 0.0 && -o.y / d.y < 300.0 {
                 best = Some(-o.y / d.y);
             }
             for sh in w.shapes.iter().chain(moving.iter()) {
