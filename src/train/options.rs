@@ -122,7 +122,11 @@ impl TrainOptions {
     /// [`Error::Config`] naming the option and its value.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Config(m));
-        if self.height == 0 || self.height % 32 != 0 || self.width == 0 || self.width % 32 != 0 {
+        if self.height == 0
+            || !self.height.is_multiple_of(32)
+            || self.width == 0
+            || !self.width.is_multiple_of(32)
+        {
             return bad(format!(
                 "height {} and width {} must be positive multiples of 32 (spec §2.12)",
                 self.height, self.width
