@@ -3,9 +3,13 @@
 //! once from the inputs and enter as constants (as in the trainer, where they are detached), so
 //! the finite differences never cross a mask decision.
 
+// The f64 references index several parallel input buffers by pixel; index loops read clearest.
+#![allow(clippy::needless_range_loop)]
+
 use tcdepth::Tensor;
 use tcdepth::autograd::gradcheck::{Case, Gen, Input, check};
 use tcdepth::autograd::ops::resize::resize_bilinear_reference;
+use tcdepth::autograd::ops::ssim::reference as ssim_reference;
 use tcdepth::loss;
 
 const SEEDS: [u64; 4] = [1, 2, 3, 4];
@@ -290,6 +294,44 @@ fn reference_case(g: &mut Gen) -> Case {
             vec![s / up.len() as f64]
         }),
     )
+}
+
+fn photometric_error_case(g: &mut Gen) -> Case {
+    let (b, c, h, w) = (g.size(1, 2), 3, g.size(3, 6), g.size(3, 9));
+    let n = b * c * h * w;
+    let pred = g.uniform(n, 0.05, 0.95);
+    // |target − pred| away from the abs kink.
+    let target: Vec<f64> = pred
+        .iter()
+        .zip(g.away_from(n, -0.3, 0.3, &[0.0], 0.01))
+        .map(|(p, d)| (p + d).clamp(0.0, 1.0))
+        .collect();
+    let s = [b, c, h, w];
+    Case::new(
+        "ssim",
+        format!("photometric_error {s:?}"),
+        vec![Input::var(&s, pred), Input::var(&s, target)],
+        Box::new(|v| loss::photometric_error(v[0], v[1])),
+        Box::new(move |x| {
+            let ss = ssim_reference(&x[0], &x[1], b * c, h, w);
+            let mut out = vec![0.0; b * h * w];
+            for bi in 0..b {
+                for ch in 0..c {
+                    for p in 0..h * w {
+                        let i = (bi * c + ch) * h * w + p;
+                        out[bi * h * w + p] +=
+                            (0.85 * ss[i] + 0.15 * (x[1][i] - x[0][i]).abs()) / c as f64;
+                    }
+                }
+            }
+            out
+        }),
+    )
+}
+
+#[test]
+fn photometric_error() {
+    run(photometric_error_case);
 }
 
 #[test]

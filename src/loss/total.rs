@@ -99,6 +99,9 @@ pub struct LossInputs<'a, 't> {
 
 /// What was computed for one source at one scale (tape values, for logging and parity).
 pub struct SourceOutputs<'t> {
+    /// The sampling grid of the target pixels in the source (B,H,W,2), normalised for
+    /// align_corners = True (`outputs["sample"]` of the reference).
+    pub grid: Var<'t>,
     /// Î_f: the source warped into the target (border, align_corners = True).
     pub color_pred: Var<'t>,
     /// D_warp,f: target depth seen from camera f, clamped to [min, max] depth.
@@ -117,6 +120,10 @@ pub struct SourceOutputs<'t> {
 pub struct ScaleLoss<'t> {
     /// D_0^s: the target's upsampled depth.
     pub depth: Var<'t>,
+    /// E_rep: the per-pixel minimum reprojection error over the sources (B,1,H,W).
+    pub reprojection: Var<'t>,
+    /// E_id: the minimum identity reprojection error, tie noise included (B,1,H,W).
+    pub identity: Tensor,
     /// L_photo^s (masked mean, auto-mask before the motion mask).
     pub photometric: Var<'t>,
     /// L_m^s (`None` outside the motion-masking epochs).
@@ -277,6 +284,7 @@ pub fn full_loss<'t>(
             reps.push(photometric_error(color_pred, target));
             geo_errs.push(geometric_error(depth_warped, depth_interp));
             sources.push(SourceOutputs {
+                grid,
                 color_pred,
                 depth_warped,
                 depth_interp,
@@ -327,6 +335,8 @@ pub fn full_loss<'t>(
         };
         scales.push(ScaleLoss {
             depth: depth0,
+            reprojection: rep,
+            identity: id,
             photometric,
             consistency,
             geometric,
