@@ -16,6 +16,8 @@ enum Command {
     Info,
     /// Render a synthetic driving data set in KITTI formats (raw, odometry, splits, LiDAR, GT depth).
     Synth(tcdepth::data::cli::SynthArgs),
+    /// The whole method in minutes: synthetic drive → baseline → TC-Depth → metrics → report.
+    Demo(tcdepth::cli::demo::DemoArgs),
     /// Train TC-Depth or the Monodepth2 baseline.
     Train(Box<tcdepth::train::cli::TrainArgs>),
     /// Export LiDAR ground truth of a split as a Monodepth2-style gt_depths.npz.
@@ -39,6 +41,18 @@ fn main() {
                 s.val,
                 s.test
             ),
+            Err(e) => fail(e),
+        },
+        Some(Command::Demo(args)) => match args.run() {
+            Ok(s) => {
+                for r in &s.rows {
+                    println!(
+                        "{:<22} abs_rel {:.4}  δ<1.25 {:.4}  TCM(3) {:.4}",
+                        r.name, r.abs_rel, r.a1, r.tcm3
+                    );
+                }
+                println!("report: {}", s.report.display());
+            }
             Err(e) => fail(e),
         },
         Some(Command::Train(args)) => match args.run() {

@@ -7,6 +7,7 @@
 //! | [`tcm::TcmArgs`] | `tcdepth tcm`: the Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions on a synthetic drive, a KITTI odometry sequence or a folder data set |
 //! | [`maps`] | reading prediction files: `.npy` / `.npz` stacks, object arrays, directories of per-frame `.npy` |
 
+pub mod demo;
 pub mod eval;
 pub mod maps;
 pub mod tcm;

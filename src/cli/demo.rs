@@ -1,0 +1,377 @@
+//! `tcdepth demo`: the whole method end to end on this machine, in minutes — render a small
+//! synthetic drive, train the Monodepth2 baseline (which is also the teacher), train TC-Depth with
+//! it, and compare an untrained network, the baseline and TC-Depth on the Eigen metrics (test
+//! split, LiDAR ground truth) and the Temporal Consistency Metric (whole drive, dense ground truth
+//! and true poses). The report (`report.md` + PNGs + a point cloud) is rewritten after every
+//! stage, so stopping the demo (Ctrl-C) leaves a usable partial report.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use clap::Args;
+use nalgebra::Matrix3;
+
+use crate::cli::PredKind;
+use crate::cli::tcm::{CropMode, TargetDepth, TcmArgs, TcmDataset};
+use crate::data::pipeline::{LoaderOptions, make_batch};
+use crate::data::synth::{SynthOptions, generate};
+use crate::data::{Dataset, KittiRaw};
+use crate::error::{Error, Result};
+use crate::export::ply::{PlyFormat, backproject, write_ply};
+use crate::export::{write_depth_npy, write_disparity_png};
+use crate::metrics::{EigenOptions, evaluate_eigen};
+use crate::train::trainer::{Networks, predict_disp, view};
+use crate::train::{ModelKind, TrainOptions, checkpoint, train};
+
+/// Run the whole method on a synthetic drive and write a report.
+#[derive(Args, Debug, Clone)]
+#[command(after_help = "Examples:
+  tcdepth demo                              # defaults: about 10 minutes on 2 cores
+  tcdepth demo --out /tmp/demo --steps 40   # a quick look (worse numbers)
+
+The report folder (printed at the end) holds report.md, loss curves, depth maps and a coloured
+point cloud (tcdepth.ply). Stopping with Ctrl-C keeps the report of the stages finished so far.")]
+pub struct DemoArgs {
+    /// Report folder (the data and runs go inside it).
+    #[arg(long, default_value = "tcdepth_demo")]
+    pub out: PathBuf,
+    /// Optimiser steps of each training run.
+    #[arg(long, default_value_t = 160)]
+    pub steps: u64,
+    /// Frames of the synthetic drive.
+    #[arg(long, default_value_t = 60)]
+    pub frames: usize,
+    /// Image and training height (multiple of 32).
+    #[arg(long, default_value_t = 64)]
+    pub height: usize,
+    /// Image and training width (multiple of 32).
+    #[arg(long, default_value_t = 192)]
+    pub width: usize,
+    /// Channel multiplier of the networks.
+    #[arg(long, default_value_t = 0.25)]
+    pub width_multiplier: f64,
+    /// Adam learning rate (higher than the reference's 1e-4 so that a few minutes suffice).
+    #[arg(long, default_value_t = 5e-4)]
+    pub learning_rate: f64,
+    /// Seed of the world, the weights and the data order.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// One evaluated model.
+#[derive(Clone, Debug)]
+pub struct DemoRow {
+    /// Name in the report.
+    pub name: String,
+    /// Mean abs_rel on the test split (median-scaled).
+    pub abs_rel: f64,
+    /// Mean δ < 1.25.
+    pub a1: f64,
+    /// TCM (3 frames), mean absolute error.
+    pub tcm3: f64,
+}
+
+/// What the demo measured.
+#[derive(Debug)]
+pub struct DemoSummary {
+    /// The report file.
+    pub report: PathBuf,
+    /// Untrained, baseline, TC-Depth.
+    pub rows: Vec<DemoRow>,
+}
+
+struct Report {
+    path: PathBuf,
+    text: String,
+}
+
+impl Report {
+    fn section(&mut self, s: &str) -> Result<()> {
+        self.text.push_str(s);
+        self.text.push('\n');
+        std::fs::write(&self.path, &self.text).map_err(|e| Error::io(&self.path, e))
+    }
+}
+
+impl DemoArgs {
+    fn train_options(
+        &self,
+        model: ModelKind,
+        out: PathBuf,
+        teacher: Option<PathBuf>,
+    ) -> TrainOptions {
+        TrainOptions {
+            model,
+            data: self.out.join("data"),
+            out,
+            height: self.height,
+            width: self.width,
+            batch_size: 2,
+            epochs: 10_000,
+            max_steps: Some(self.steps),
+            learning_rate: self.learning_rate,
+            width_multiplier: self.width_multiplier,
+            seed: self.seed,
+            teacher,
+            validate: false,
+            checkpoint_every: self.steps.max(1),
+            ..TrainOptions::default()
+        }
+    }
+
+    /// Runs the demo.
+    ///
+    /// # Errors
+    /// Any stage's error (data, training, evaluation), naming the file or value.
+    pub fn run(&self) -> Result<DemoSummary> {
+        let t0 = Instant::now();
+        std::fs::create_dir_all(&self.out).map_err(|e| Error::io(&self.out, e))?;
+        let mut rep = Report {
+            path: self.out.join("report.md"),
+            text: String::new(),
+        };
+        rep.section(&format!(
+            "# tcdepth demo\n\nSynthetic drive of {} frames at {}×{}, networks at width ×{}, {} steps per training run (batch 2, lr {}), seed {}.\n",
+            self.frames, self.width, self.height, self.width_multiplier, self.steps, self.learning_rate, self.seed
+        ))?;
+
+        eprintln!("[1/5] rendering a {}-frame synthetic drive …", self.frames);
+        let data = self.out.join("data");
+        let synth = SynthOptions {
+            out: data.clone(),
+            width: self.width,
+            height: self.height,
+            frames: self.frames,
+            seed: self.seed,
+            ..SynthOptions::default()
+        };
+        let s = generate(&synth)?;
+        rep.section(&format!(
+            "## Data\n\n`{}`: train {} / val {} / test {} samples (KITTI raw layout, LiDAR, dense depth, poses).\n",
+            data.display(),
+            s.train,
+            s.val,
+            s.test
+        ))?;
+
+        eprintln!(
+            "[2/5] training the Monodepth2 baseline (teacher) for {} steps …",
+            self.steps
+        );
+        let md2_dir = self.out.join("monodepth2");
+        let md2 = train(
+            &self.train_options(ModelKind::Monodepth2, md2_dir.clone(), None),
+            false,
+        )?;
+        copy(
+            &md2_dir.join("loss.png"),
+            &self.out.join("loss_monodepth2.png"),
+        )?;
+        rep.section(&format!(
+            "## Monodepth2 baseline\n\nloss {:.4} → {:.4} over {} steps. Curves: `loss_monodepth2.png` (blue: total loss, then the scale-0 terms in `log.csv` order).\n",
+            md2.first_loss.unwrap_or(f32::NAN),
+            md2.last_loss.unwrap_or(f32::NAN),
+            md2.steps
+        ))?;
+
+        eprintln!(
+            "[3/5] training TC-Depth with the baseline as teacher for {} steps …",
+            self.steps
+        );
+        let tc_dir = self.out.join("tcdepth");
+        let tc_opts = self.train_options(ModelKind::TcDepth, tc_dir.clone(), Some(md2_dir.clone()));
+        let tc = train(&tc_opts, false)?;
+        copy(&tc_dir.join("loss.png"), &self.out.join("loss_tcdepth.png"))?;
+        rep.section(&format!(
+            "## TC-Depth\n\nloss {:.4} → {:.4} over {} steps. Curves: `loss_tcdepth.png`.\n",
+            tc.first_loss.unwrap_or(f32::NAN),
+            tc.last_loss.unwrap_or(f32::NAN),
+            tc.steps
+        ))?;
+
+        eprintln!("[4/5] evaluating (Eigen metrics on the test split, TCM on the whole drive) …");
+        let untrained =
+            Networks::build(&self.train_options(ModelKind::TcDepth, tc_dir.clone(), None));
+        let mut md2_nets =
+            Networks::build(&self.train_options(ModelKind::Monodepth2, md2_dir.clone(), None));
+        checkpoint::load(&md2_dir.join("checkpoint.safetensors"), &mut md2_nets.store)?;
+        let mut tc_nets = Networks::build(&tc_opts);
+        checkpoint::load(&tc_dir.join("checkpoint.safetensors"), &mut tc_nets.store)?;
+        let models = [
+            ("untrained TC-Depth", "untrained", &untrained),
+            ("Monodepth2 baseline", "monodepth2", &md2_nets),
+            ("TC-Depth", "tcdepth", &tc_nets),
+        ];
+        let mut rows = Vec::new();
+        let mut table = String::from(
+            "## Results\n\n| model | abs_rel ↓ | δ<1.25 ↑ | TCM (3 frames, m) ↓ |\n|---|---|---|---|\n",
+        );
+        for (name, tag, nets) in models {
+            let row = self.evaluate(name, tag, nets)?;
+            writeln!(
+                table,
+                "| {} | {:.4} | {:.4} | {:.4} |",
+                row.name, row.abs_rel, row.a1, row.tcm3
+            )
+            .ok();
+            rows.push(row);
+        }
+        table.push_str(
+            "\nabs_rel and δ are Eigen metrics with per-image median scaling against the simulated LiDAR of the test split; TCM is the mean absolute depth disagreement of 3-frame snippets over the whole drive (dense ground truth, true poses, median-scaled per snippet).\n",
+        );
+        rep.section(&table)?;
+
+        eprintln!("[5/5] writing depth maps and a point cloud …");
+        self.pictures(&tc_nets, &md2_nets, &mut rep)?;
+        rep.section(&format!(
+            "\nFinished in {:.0} s.\n",
+            t0.elapsed().as_secs_f64()
+        ))?;
+        Ok(DemoSummary {
+            report: rep.path,
+            rows,
+        })
+    }
+
+    fn all_frames(&self) -> Result<KittiRaw> {
+        let data = self.out.join("data");
+        let split = data.join("splits/synth/train_files.txt");
+        let first = std::fs::read_to_string(&split).map_err(|e| Error::io(&split, e))?;
+        let folder = first
+            .split_whitespace()
+            .next()
+            .ok_or_else(|| Error::parse(&split, 1, "empty split file"))?
+            .to_string();
+        let all = data.join("splits/synth/all_files.txt");
+        let lines: String = (0..self.frames)
+            .map(|i| format!("{folder} {i} l\n"))
+            .collect();
+        std::fs::write(&all, lines).map_err(|e| Error::io(&all, e))?;
+        KittiRaw::open(&data, &all)
+    }
+
+    fn evaluate(&self, name: &str, tag: &str, nets: &Networks) -> Result<DemoRow> {
+        let data = self.out.join("data");
+        let lopts = LoaderOptions {
+            height: self.height,
+            width: self.width,
+            ..LoaderOptions::eval()
+        };
+        // Eigen metrics on the test split.
+        let test: Arc<dyn Dataset> = Arc::new(KittiRaw::open(
+            &data,
+            &data.join("splits/synth/test_files.txt"),
+        )?);
+        let order: Vec<usize> = (0..test.len()).collect();
+        let (mut gts, mut preds) = (Vec::new(), Vec::new());
+        for b in 0..test.len() {
+            let batch = make_batch(test.as_ref(), &order, b, &lopts, 0)?;
+            let Some(Some(gt)) = batch.depth_gt.first().cloned() else {
+                return Err(Error::Data(format!("test sample {b} has no ground truth")));
+            };
+            let d = predict_disp(nets, &batch)?;
+            let s = d.shape().to_vec();
+            preds.push(crate::metrics::disp_to_depth(&d.reshape(&[s[2], s[3]]), 0.1, 100.0).0);
+            gts.push(gt);
+        }
+        let eigen = evaluate_eigen(&gts, &preds, &EigenOptions::default())?;
+        // Per-frame depth of the whole drive for the TCM.
+        let all = self.all_frames()?;
+        let pred_dir = self.out.join(format!("pred_{tag}"));
+        std::fs::create_dir_all(&pred_dir).map_err(|e| Error::io(&pred_dir, e))?;
+        let order: Vec<usize> = (0..all.len()).collect();
+        for i in 0..all.len() {
+            let batch = make_batch(
+                &all,
+                &order,
+                i,
+                &LoaderOptions {
+                    load_depth: false,
+                    ..lopts.clone()
+                },
+                0,
+            )?;
+            let d = predict_disp(nets, &batch)?;
+            let s = d.shape().to_vec();
+            let depth = crate::metrics::disp_to_depth(&d.reshape(&[s[2], s[3]]), 0.1, 100.0).1;
+            write_depth_npy(&pred_dir.join(format!("{i:06}.npy")), &depth)?;
+        }
+        let tcm = TcmArgs {
+            dataset: TcmDataset::Synth,
+            data_path: data,
+            sequence: "00".into(),
+            pred: pred_dir,
+            pred_kind: PredKind::Depth,
+            k: vec![3],
+            frames: None,
+            stride: 1,
+            target_depth: TargetDepth::Dense,
+            densify_radius: None,
+            garg_crop: CropMode::Off,
+            max_depth: 50.0,
+            json: None,
+        }
+        .run()?;
+        let tcm3 = tcm.reports.first().map(|r| r.abs).unwrap_or(f64::NAN);
+        Ok(DemoRow {
+            name: name.to_string(),
+            abs_rel: eigen.mean.abs_rel,
+            a1: eigen.mean.a1,
+            tcm3,
+        })
+    }
+
+    fn pictures(&self, tc: &Networks, md2: &Networks, rep: &mut Report) -> Result<()> {
+        let all = self.all_frames()?;
+        let lopts = LoaderOptions {
+            height: self.height,
+            width: self.width,
+            ..LoaderOptions::eval()
+        };
+        let i = all.len() / 2;
+        let order: Vec<usize> = (0..all.len()).collect();
+        let batch = make_batch(&all, &order, i, &lopts, 0)?;
+        let img = view(&batch.color[0], 0);
+        let s = img.shape().to_vec();
+        crate::tensor::image_io::save_rgb(
+            &img.reshape(&[3, s[2], s[3]]),
+            &self.out.join("frame.png"),
+        )?;
+        for (tag, nets) in [("tcdepth", tc), ("monodepth2", md2)] {
+            let d = predict_disp(nets, &batch)?;
+            let ds = d.shape().to_vec();
+            write_disparity_png(
+                &self.out.join(format!("disp_{tag}.png")),
+                &d.reshape(&[ds[2], ds[3]]),
+            )?;
+        }
+        let d = predict_disp(tc, &batch)?;
+        let ds = d.shape().to_vec();
+        let depth = crate::metrics::disp_to_depth(&d.reshape(&[ds[2], ds[3]]), 0.1, 100.0).1;
+        let kt = &batch.k[0];
+        let k = Matrix3::new(
+            kt.at(&[0, 0, 0]) as f64,
+            0.0,
+            kt.at(&[0, 0, 2]) as f64,
+            0.0,
+            kt.at(&[0, 1, 1]) as f64,
+            kt.at(&[0, 1, 2]) as f64,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let cloud = backproject(&depth, &k, Some(&img.reshape(&[3, s[2], s[3]])), 80.0)?;
+        write_ply(&self.out.join("tcdepth.ply"), &cloud, PlyFormat::BinaryLe)?;
+        rep.section(&format!(
+            "## Pictures (frame {i})\n\n| input | TC-Depth disparity | Monodepth2 disparity |\n|---|---|---|\n| ![](frame.png) | ![](disp_tcdepth.png) | ![](disp_monodepth2.png) |\n\n`tcdepth.ply`: TC-Depth's depth of that frame as a coloured point cloud (unscaled: monocular depth is known up to scale).\n"
+        ))
+    }
+}
+
+fn copy(from: &Path, to: &Path) -> Result<()> {
+    std::fs::copy(from, to)
+        .map(|_| ())
+        .map_err(|e| Error::io(from, e))
+}
