@@ -1,5 +1,5 @@
 //! The evaluation commands of the `tcdepth` binary: clap arguments and `run` functions (the binary
-//! only wires them, STYLE.md). README text for these commands: `src/cli/README_SECTION.md`.
+//! only wires them, STYLE.md). The commands are documented in README.md.
 //!
 //! | item | command |
 //! |---|---|
