@@ -162,10 +162,10 @@ fn a_non_finite_loss_is_named() {
     let tape = Tape::new();
     let ctx = Ctx::new(&tape, &nets.store, BnMode::Train);
     let mut rng = tcdepth::tensor::Rng::new(1);
-    let e = forward_loss(&nets, &tape, &ctx, None, &batch, &opts, false, &mut rng)
-        .err()
-        .expect("a NaN weight must give a non-finite loss error")
-        .to_string();
+    let e = match forward_loss(&nets, &tape, &ctx, None, &batch, &opts, false, &mut rng) {
+        Ok(_) => panic!("a NaN weight must give a non-finite loss error"),
+        Err(e) => e.to_string(),
+    };
     assert!(
         e.contains("photometric") || e.contains("loss"),
         "error does not name the term: {e}"

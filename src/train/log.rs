@@ -110,11 +110,14 @@ pub const PALETTE: [[u8; 3]; 8] = [
     [127, 127, 127],
 ];
 
+/// Column names after `examples_per_s`, and rows of (step, values).
+pub type LogTable = (Vec<String>, Vec<(f64, Vec<f64>)>);
+
 /// Reads a log CSV: (column names after `examples_per_s`, rows of (step, values)).
 ///
 /// # Errors
 /// I/O or parse errors naming the file and line.
-pub fn read_log(path: &Path) -> Result<(Vec<String>, Vec<(f64, Vec<f64>)>)> {
+pub fn read_log(path: &Path) -> Result<LogTable> {
     let f = File::open(path).map_err(|e| Error::io(path, e))?;
     let mut lines = BufReader::new(f).lines();
     let header = match lines.next() {

@@ -125,7 +125,11 @@ impl TrainOptions {
     /// [`Error::Config`] naming the first bad value.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Config(m));
-        if self.height % 32 != 0 || self.width % 32 != 0 || self.height == 0 || self.width == 0 {
+        if !self.height.is_multiple_of(32)
+            || !self.width.is_multiple_of(32)
+            || self.height == 0
+            || self.width == 0
+        {
             return bad(format!(
                 "--height {} / --width {}: both must be positive multiples of 32 (e.g. 192×640, 96×320)",
                 self.height, self.width

@@ -472,14 +472,14 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             &progress,
             opts,
         )?;
-        if let Some(v) = val_ds.as_ref() {
-            if let Some(r) = validate(&nets, v.clone(), opts)? {
-                bar.println(format!(
-                    "epoch {epoch} validation: abs_rel {:.4}",
-                    r.mean.abs_rel
-                ));
-                validation.push((epoch, r));
-            }
+        if let Some(v) = val_ds.as_ref()
+            && let Some(r) = validate(&nets, v.clone(), opts)?
+        {
+            bar.println(format!(
+                "epoch {epoch} validation: abs_rel {:.4}",
+                r.mean.abs_rel
+            ));
+            validation.push((epoch, r));
         }
     }
     if progress.batch_in_epoch > 0 {
