@@ -15,8 +15,10 @@ pub mod resize;
 pub mod simd;
 pub mod ssim;
 
-/// Below this many elements elementwise kernels run on the calling thread: measured on the 2-core
-/// AVX-512 machine, rayon's fork/join (~5 µs) only pays off beyond ~32 K elements (BENCHMARKS.md).
+/// Below this many elements elementwise kernels run on the calling thread. Measured with
+/// `cargo run --release --example par_threshold`: a sigmoid costs about 0.6 ns per element on one
+/// core (≈ 19 µs at 32 K), against rayon's fork/join of a few µs, so splitting pays from a few tens
+/// of thousands of elements when the second core is free (BENCHMARKS.md, "Engine core").
 pub const PAR_MIN_ELEMS: usize = 1 << 15;
 
 /// Fixed chunk length for parallel elementwise work and for blocked reductions.
