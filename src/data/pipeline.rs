@@ -293,13 +293,24 @@ pub struct EpochLoader {
 impl EpochLoader {
     /// Starts producing the batches of `epoch`.
     pub fn start(ds: Arc<dyn Dataset>, opts: LoaderOptions, epoch: u64) -> Result<EpochLoader> {
+        Self::start_from(ds, opts, epoch, 0)
+    }
+
+    /// Starts producing the batches of `epoch` from batch index `first` on (resuming inside an
+    /// epoch: the order and augmentation are those of the uninterrupted epoch).
+    pub fn start_from(
+        ds: Arc<dyn Dataset>,
+        opts: LoaderOptions,
+        epoch: u64,
+        first: usize,
+    ) -> Result<EpochLoader> {
         if opts.batch_size == 0 {
             return Err(Error::Config("batch size must be ≥ 1".into()));
         }
         let (tx, rx) = sync_channel(opts.prefetch.max(1));
         let handle = std::thread::spawn(move || {
             let order = epoch_order(ds.len(), &opts, epoch);
-            for b in 0..batches_per_epoch(ds.len(), &opts) {
+            for b in first..batches_per_epoch(ds.len(), &opts) {
                 let r = make_batch(ds.as_ref(), &order, b, &opts, epoch);
                 let stop = r.is_err();
                 if tx.send(r).is_err() || stop {

@@ -3,11 +3,10 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::mpsc::{Receiver, sync_channel};
 use std::time::Instant;
 
 use crate::autograd::{Tape, Var};
-use crate::data::pipeline::{Batch, LoaderOptions, batches_per_epoch, epoch_order, make_batch};
+use crate::data::pipeline::{Batch, EpochLoader, LoaderOptions, batches_per_epoch, make_batch};
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
 use crate::geometry::transformation_from_parameters;
@@ -229,35 +228,6 @@ pub fn predict_disp(nets: &Networks, batch: &Batch) -> Result<Tensor> {
     }
 }
 
-/// Batches of one epoch from `first` on, decoded by a background thread ahead of the trainer.
-struct BatchStream {
-    rx: Receiver<(usize, Result<Batch>)>,
-}
-
-impl BatchStream {
-    fn start(ds: Arc<dyn Dataset>, opts: LoaderOptions, epoch: u64, first: usize) -> BatchStream {
-        let (tx, rx) = sync_channel(opts.prefetch.max(1));
-        std::thread::spawn(move || {
-            let order = epoch_order(ds.len(), &opts, epoch);
-            for b in first..batches_per_epoch(ds.len(), &opts) {
-                let r = make_batch(ds.as_ref(), &order, b, &opts, epoch);
-                let stop = r.is_err();
-                if tx.send((b, r)).is_err() || stop {
-                    return;
-                }
-            }
-        });
-        BatchStream { rx }
-    }
-}
-
-impl Iterator for BatchStream {
-    type Item = (usize, Result<Batch>);
-    fn next(&mut self) -> Option<Self::Item> {
-        self.rx.recv().ok()
-    }
-}
-
 /// What a finished (or stopped) run reports.
 #[derive(Debug)]
 pub struct TrainSummary {
@@ -407,13 +377,9 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         ) {
             load_teacher(&mut nets.store, dir, epoch)?;
         }
-        let stream = BatchStream::start(
-            train_ds.clone(),
-            lopts.clone(),
-            epoch as u64,
-            progress.batch_in_epoch,
-        );
-        for (b, batch) in stream {
+        let first = progress.batch_in_epoch;
+        let stream = EpochLoader::start_from(train_ds.clone(), lopts.clone(), epoch as u64, first)?;
+        for (b, batch) in (first..).zip(stream) {
             let batch = batch?;
             let mut rng = Rng::new(opts.seed ^ 0x7ead_5eed).fork(progress.step);
             let tape = Tape::new();
