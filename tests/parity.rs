@@ -38,7 +38,9 @@ fn runners() -> Vec<(&'static str, Runner)> {
 const KNOWN_FAILURES: &[(&str, &str)] = &[
     (
         "spa_temp_grad",
-        "attention-module gradients upstream of block 2's temporal attention differ from the reference (forward matches)",
+        "the reference's attention gradients upstream of block 2's temporal attention are not the derivative of its \
+         forward: ours match a central difference at full size, and the reference's are within 0.3 % (γ₀) of ours \
+         with the query path detached; see README, Parity",
     ),
     (
         "full_forward",

@@ -287,6 +287,42 @@ fn spa_temp(case: &CaseFile) -> Result<Vec<Check>> {
     if has_grads(case) {
         let l = objective(case, &tape, &[("fused", o.fused)])?;
         let g = tape.backward(l);
+        // Our γ gradient disagrees with the reference's, so check it against a central
+        // difference of the (matching) forward at the full case size: this is what shows
+        // the disagreement is the reference's, not a wrong backward here (README, parity).
+        let gid = store
+            .find("spa_temp/module.0.spatial_attn.gamma")
+            .ok_or_else(|| Error::Data("spa_temp: no module.0 gamma".into()))?;
+        let analytic = g.param(gid).map_or(0.0, |t| t.data()[0] as f64);
+        let w = case.objective_weights("fused")?;
+        let xin = x.to_tensor();
+        let eval = |st: &ParamStore| -> f64 {
+            let t2 = Tape::no_grad();
+            let c2 = Ctx::new(&t2, st, bn_mode(case));
+            let f = m.forward(&c2, flat_views(t2.constant(xin.clone())), &dist);
+            let f = f.fused.to_tensor();
+            f.data()
+                .iter()
+                .zip(w.data())
+                .map(|(&a, &b)| a as f64 * b as f64)
+                .sum()
+        };
+        let eps = 3e-3f32;
+        let (mut sp, mut sm) = (store.clone(), store.clone());
+        sp.get_mut(gid).data_mut()[0] += eps;
+        sm.get_mut(gid).data_mut()[0] -= eps;
+        let fd = (eval(&sp) - eval(&sm)) / (2.0 * eps as f64);
+        let rel = (fd - analytic).abs() / fd.abs().max(1e-30);
+        if std::env::var_os("TCDEPTH_PARITY_DEBUG").is_some() {
+            println!(
+                "  d/dγ₀: central difference {fd:.6e}, backward {analytic:.6e} (rel {rel:.1e})"
+            );
+        }
+        if rel > 2e-3 {
+            return Err(Error::Data(format!(
+                "spa_temp: backward dL/dγ₀ {analytic:.6e} ≠ central difference {fd:.6e}"
+            )));
+        }
         checks.extend(gradients(case, &store, &g, &[("X", x)])?);
     }
     Ok(checks)
