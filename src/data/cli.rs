@@ -47,6 +47,9 @@ pub struct SynthArgs {
     /// Write JPEG colour images instead of PNG.
     #[arg(long)]
     pub jpeg: bool,
+    /// Colour rays per pixel along each axis (anti-aliasing; 1 = one ray per pixel).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=8))]
+    pub supersample: u32,
 }
 
 impl SynthArgs {
@@ -65,6 +68,7 @@ impl SynthArgs {
             moving_cars: self.moving_cars,
             lidar_azimuths: self.lidar_azimuths,
             jpeg: self.jpeg,
+            supersample: self.supersample as usize,
         }
     }
 

@@ -79,6 +79,15 @@ pub struct TrainArgs {
     /// Resume from <out>/checkpoint.safetensors.
     #[arg(long)]
     pub resume: bool,
+    /// Depth of disparity 1 (`disp_to_depth`'s min_depth; Monodepth2's --min_depth).
+    #[arg(long, default_value_t = 0.1)]
+    pub min_depth: f64,
+    /// Depth of disparity 0 (`disp_to_depth`'s max_depth; Monodepth2's --max_depth).
+    #[arg(long, default_value_t = 100.0)]
+    pub max_depth: f64,
+    /// Epochs after which the learning rate is multiplied by 0.25 (MultiStepLR milestones).
+    #[arg(long, value_delimiter = ',', default_values_t = [15usize, 20])]
+    pub lr_milestones: Vec<usize>,
 }
 
 impl TrainArgs {
@@ -104,6 +113,9 @@ impl TrainArgs {
             augment: !self.no_augment,
             checkpoint_every: self.checkpoint_every,
             validate: !self.no_validate,
+            min_depth: self.min_depth,
+            max_depth: self.max_depth,
+            lr_milestones: self.lr_milestones.clone(),
             ..TrainOptions::default()
         }
     }

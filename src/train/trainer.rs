@@ -381,29 +381,8 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         let stream = EpochLoader::start_from(train_ds.clone(), lopts.clone(), epoch as u64, first)?;
         for (b, batch) in (first..).zip(stream) {
             let batch = batch?;
-            let mut rng = Rng::new(opts.seed ^ 0x7ead_5eed).fork(progress.step);
-            let tape = Tape::new();
-            let ctx = Ctx::new(&tape, &nets.store, BnMode::Train);
-            // The frozen teacher's BatchNorms run on batch statistics (§2.3 [QUIRK]); its running
-            // statistics are never used and are reloaded every epoch, so their updates are dropped.
-            let tctx = Ctx::new(&tape, &nets.store, BnMode::Train);
-            let (loss, terms) = forward_loss(
-                &nets,
-                &tape,
-                &ctx,
-                Some(&tctx),
-                &batch,
-                opts,
-                motion,
-                &mut rng,
-            )
-            .map_err(|e| step_error(e, progress.step, &ckpt))?;
-            let grads = tape.backward(loss);
-            let updates = ctx.into_updates();
-            drop(tctx);
-            adam.step(&mut nets.store, &grads)
+            let terms = train_step(&mut nets, &mut adam, &batch, opts, motion, progress.step)
                 .map_err(|e| step_error(e, progress.step, &ckpt))?;
-            updates.apply(&mut nets.store);
             progress.step += 1;
             progress.batch_in_epoch = b + 1;
             let total = terms.last().map(|t| t.1).unwrap_or(f32::NAN);
@@ -414,6 +393,13 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             log.append(progress.step, epoch, adam.lr(), rate, &terms)?;
             bar.set_position(progress.step);
             bar.set_message(format!("epoch {epoch} loss {total:.4} {rate:.2} ex/s"));
+            // Without a terminal the bar draws nothing: log a plain line now and then instead.
+            if opts.progress && bar.is_hidden() && progress.step % (total_steps / 20).max(1) == 0 {
+                eprintln!(
+                    "step {}/{total_steps} epoch {epoch} loss {total:.4} {rate:.2} ex/s",
+                    progress.step
+                );
+            }
             if progress.step % opts.checkpoint_every == 0 {
                 checkpoint::save(
                     &ckpt,
@@ -441,10 +427,12 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         if let Some(v) = val_ds.as_ref()
             && let Some(r) = validate(&nets, v.clone(), opts)?
         {
-            bar.println(format!(
-                "epoch {epoch} validation: abs_rel {:.4}",
-                r.mean.abs_rel
-            ));
+            let line = format!("epoch {epoch} validation: abs_rel {:.4}", r.mean.abs_rel);
+            if opts.progress && bar.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                bar.println(line);
+            }
             validation.push((epoch, r));
         }
     }
@@ -470,6 +458,44 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         first_loss,
         last_loss,
     })
+}
+
+/// One optimiser step on `batch`: forward of every network and the whole objective, backward,
+/// Adam, then the BatchNorm running-statistics updates. `step` (0-based) seeds the auto-mask
+/// tie noise, so a resumed run draws the same noise. Nothing is changed when it fails.
+///
+/// # Errors
+/// [`Error::Numeric`] naming a non-finite loss term or gradient.
+pub fn train_step(
+    nets: &mut Networks,
+    adam: &mut Adam,
+    batch: &Batch,
+    opts: &TrainOptions,
+    motion: bool,
+    step: u64,
+) -> Result<Terms> {
+    let mut rng = Rng::new(opts.seed ^ 0x7ead_5eed).fork(step);
+    let tape = Tape::new();
+    let ctx = Ctx::new(&tape, &nets.store, BnMode::Train);
+    // The frozen teacher's BatchNorms run on batch statistics (§2.3 [QUIRK]); its running
+    // statistics are never used and are reloaded every epoch, so their updates are dropped.
+    let tctx = Ctx::new(&tape, &nets.store, BnMode::Train);
+    let (loss, terms) = forward_loss(
+        nets,
+        &tape,
+        &ctx,
+        Some(&tctx),
+        batch,
+        opts,
+        motion,
+        &mut rng,
+    )?;
+    let grads = tape.backward(loss);
+    let updates = ctx.into_updates();
+    drop(tctx);
+    adam.step(&mut nets.store, &grads)?;
+    updates.apply(&mut nets.store);
+    Ok(terms)
 }
 
 fn step_error(e: Error, step: u64, ckpt: &Path) -> Error {

@@ -75,6 +75,11 @@ pub struct SynthOptions {
     pub lidar_azimuths: usize,
     /// Write JPEG instead of PNG colour images.
     pub jpeg: bool,
+    /// Colour rays per pixel along each axis (the colour is their mean, a box filter): road and
+    /// pavement textures alias badly with one ray per pixel at the small sizes a CPU trains at,
+    /// and aliased texture changes between frames, which no depth can explain photometrically.
+    /// Depth, the moving mask and the LiDAR come from the pixel-centre ray only.
+    pub supersample: usize,
 }
 
 impl Default for SynthOptions {
@@ -92,6 +97,7 @@ impl Default for SynthOptions {
             moving_cars: 4,
             lidar_azimuths: 2000,
             jpeg: false,
+            supersample: 3,
         }
     }
 }
@@ -152,7 +158,9 @@ fn sky(d: &V3) -> [f32; 3] {
     [0.62 - 0.25 * e, 0.75 - 0.2 * e, 0.92 - 0.05 * e]
 }
 
-/// Renders the view of a camera with pose `cam_to_world` (camera axes) and pixel intrinsics `k`.
+/// Renders the view of a camera with pose `cam_to_world` (camera axes) and pixel intrinsics `k`,
+/// with `supersample`² colour rays per pixel (see [`SynthOptions::supersample`]).
+#[allow(clippy::too_many_arguments)]
 pub fn render_view(
     world: &World,
     cam_to_world: &Matrix4<f64>,
@@ -161,7 +169,9 @@ pub fn render_view(
     height: usize,
     moving: &[Shape],
     gain: f32,
+    supersample: usize,
 ) -> View {
+    let ss = supersample.max(1);
     let rot = cam_to_world.fixed_view::<3, 3>(0, 0).into_owned();
     let o = V3::new(
         cam_to_world[(0, 3)],
@@ -179,16 +189,43 @@ pub fn render_view(
             let mut mov = Vec::with_capacity(width);
             for u in 0..width {
                 // Unnormalised direction with z = 1 in camera space: t is the z-depth.
-                let dc = V3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
-                let dw = rot * dc;
-                match world.cast(&o, &dw, 1e-4, 250.0, moving) {
+                let ray = |du: f64, dv: f64| {
+                    let dc = V3::new(
+                        (u as f64 + du - k.cx) / k.fx,
+                        (v as f64 + dv - k.cy) / k.fy,
+                        1.0,
+                    );
+                    let dw = rot * dc;
+                    let hit = world.cast(&o, &dw, 1e-4, 250.0, moving);
+                    let c = match &hit {
+                        Some(h) => shade(world, h),
+                        None => sky(&dw),
+                    };
+                    (c, hit)
+                };
+                let (centre, hit) = ray(0.0, 0.0);
+                let colour = if ss == 1 {
+                    centre
+                } else {
+                    let mut acc = [0f32; 3];
+                    for sy in 0..ss {
+                        for sx in 0..ss {
+                            let off = |i: usize| (i as f64 + 0.5) / ss as f64 - 0.5;
+                            let (c, _) = ray(off(sx), off(sy));
+                            for ch in 0..3 {
+                                acc[ch] += c[ch];
+                            }
+                        }
+                    }
+                    acc.map(|a| a / (ss * ss) as f32)
+                };
+                col.push(colour.map(|c| (c * gain).min(1.0)));
+                match hit {
                     Some(h) => {
-                        col.push(shade(world, &h).map(|c| (c * gain).min(1.0)));
                         dep.push(h.t as f32);
                         mov.push(if h.moving { 1.0 } else { 0.0 });
                     }
                     None => {
-                        col.push(sky(&dw).map(|c| (c * gain).min(1.0)));
                         dep.push(0.0);
                         mov.push(0.0);
                     }
@@ -394,6 +431,7 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
                         opts.height,
                         &moving,
                         gains[i],
+                        opts.supersample,
                     );
                     let name = format!("{i:010}");
                     crate::tensor::image_io::save_rgb(

@@ -705,11 +705,14 @@ impl World {
         let grey = |v: f64| [v as f32, v as f32, v as f32];
         match h.material {
             Material::Ground => {
-                let n = value_noise(p.x * 3.0, p.z * 3.0, seed) * 0.6
-                    + value_noise(p.x * 17.0, p.z * 17.0, seed ^ 1) * 0.4;
+                // Patches of a metre or so dominate: finer grain aliases at training sizes
+                // (see `SynthOptions::supersample`) and gives self-supervision nothing to track.
+                let n = value_noise(p.x * 1.2, p.z * 1.2, seed ^ 7) * 0.45
+                    + value_noise(p.x * 4.0, p.z * 4.0, seed) * 0.35
+                    + value_noise(p.x * 13.0, p.z * 13.0, seed ^ 1) * 0.2;
                 match self.road_coords(p.x, p.z) {
                     Some((lat, along)) if lat.abs() < ROAD_HALF => {
-                        let mut v = 0.22 + 0.12 * n;
+                        let mut v = 0.14 + 0.26 * n;
                         // Dashed centre line, solid edge lines.
                         let dash = along.rem_euclid(6.0) < 3.0;
                         if (lat.abs() < 0.07 && dash) || (lat.abs() - LANE_EDGE).abs() < 0.08 {

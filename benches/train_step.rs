@@ -1,0 +1,82 @@
+//! One full training step (BENCHMARKS.md "Training step"): TC-Depth forward on the triplet, the
+//! pose network on both pairs, the frozen Monodepth2 teacher (motion mask on, as in epochs 0–19),
+//! the whole objective of §5 at 4 scales, backward, Adam and the BatchNorm updates — exactly
+//! [`train_step`], the function `tcdepth train` calls.
+//!
+//! * `train_step/192x640_b1`: the published networks, batch 1 (the reference takes ≈ 16 s here).
+//! * `train_step/96x320_b1`: the published networks at 96×320, batch 1.
+//! * `train_step/small_64x192_b2`: the demo's configuration (width ×0.25, batch 2).
+//!
+//! Run: `cargo bench --bench train_step` (criterion, 10 samples each; the 192×640 case takes
+//! several minutes). `TCDEPTH_BENCH_ONLY=96x320` runs the cases whose name contains it.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use tcdepth::data::KittiRaw;
+use tcdepth::data::pipeline::{LoaderOptions, make_batch};
+use tcdepth::data::synth::{SynthOptions, generate};
+use tcdepth::nn::optim::{Adam, AdamConfig};
+use tcdepth::train::trainer::{Networks, train_step};
+use tcdepth::train::{ModelKind, TrainOptions};
+
+fn step(c: &mut Criterion) {
+    let only = std::env::var("TCDEPTH_BENCH_ONLY").ok();
+    let mut g = c.benchmark_group("train_step");
+    g.sample_size(10);
+    for (name, h, w, width, batch) in [
+        ("192x640_b1", 192, 640, 1.0, 1),
+        ("96x320_b1", 96, 320, 1.0, 1),
+        ("small_64x192_b2", 64, 192, 0.25, 2),
+    ] {
+        if only.as_deref().is_some_and(|o| !name.contains(o)) {
+            continue;
+        }
+        let dir = std::env::temp_dir().join(format!("tcdepth_bench_step_{h}x{w}"));
+        if !dir.join("splits/synth/train_files.txt").exists() {
+            generate(&SynthOptions {
+                out: dir.clone(),
+                width: w,
+                height: h,
+                frames: 6,
+                lidar_azimuths: 200,
+                ..SynthOptions::default()
+            })
+            .expect("synthetic drive");
+        }
+        let opts = TrainOptions {
+            model: ModelKind::TcDepth,
+            data: dir.clone(),
+            out: dir.join("run"),
+            height: h,
+            width: w,
+            batch_size: batch,
+            width_multiplier: width,
+            teacher: Some(dir.join("teacher")),
+            ..TrainOptions::default()
+        };
+        let ds = KittiRaw::open(&dir, &dir.join("splits/synth/train_files.txt")).expect("split");
+        let lopts = LoaderOptions {
+            height: h,
+            width: w,
+            batch_size: batch,
+            ..LoaderOptions::eval()
+        };
+        let order: Vec<usize> = (0..batch).collect();
+        let b = make_batch(&ds, &order, 0, &lopts, 0).expect("batch");
+        let mut nets = Networks::build(&opts);
+        let mut adam = Adam::new(AdamConfig {
+            lr: opts.learning_rate,
+            ..AdamConfig::default()
+        });
+        let mut k = 0u64;
+        g.bench_function(name, |bench| {
+            bench.iter(|| {
+                k += 1;
+                train_step(&mut nets, &mut adam, &b, &opts, true, k).expect("step")
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, step);
+criterion_main!(benches);
