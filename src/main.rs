@@ -26,6 +26,8 @@ enum Command {
     Eval(tcdepth::cli::EvalArgs),
     /// Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions on a sequence with GT.
     Tcm(tcdepth::cli::TcmArgs),
+    /// Depth maps, 16-bit PNGs and point clouds from a checkpoint for an image, a triplet or a video folder.
+    Predict(tcdepth::cli::PredictArgs),
 }
 
 fn main() {
@@ -92,6 +94,22 @@ fn main() {
                 }
                 if let Some(j) = &args.json {
                     println!("wrote {}", j.display());
+                }
+            }
+            Err(e) => fail(e),
+        },
+        Some(Command::Predict(args)) => match args.run() {
+            Ok(s) => {
+                println!(
+                    "{:?} checkpoint at {}×{}: predicted {} frame(s) into {}",
+                    s.model,
+                    s.size.1,
+                    s.size.0,
+                    s.frames,
+                    args.out.display()
+                );
+                for f in &s.fused {
+                    println!("fused cloud {}", f.display());
                 }
             }
             Err(e) => fail(e),

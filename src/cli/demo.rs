@@ -7,7 +7,6 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 use clap::Args;
@@ -22,8 +21,8 @@ use crate::error::{Error, Result};
 use crate::export::ply::{PlyFormat, backproject, write_ply};
 use crate::export::{write_depth_npy, write_disparity_png};
 use crate::metrics::{EigenOptions, evaluate_eigen};
-use crate::train::trainer::{Networks, predict_disp, view};
-use crate::train::{ModelKind, TrainOptions, checkpoint, train};
+use crate::train::trainer::{Networks, predict_dataset, predict_disp, view};
+use crate::train::{ModelKind, TrainOptions, train};
 
 /// Run the whole method on a synthetic drive and write a report.
 #[derive(Args, Debug, Clone)]
@@ -194,11 +193,8 @@ impl DemoArgs {
         eprintln!("[4/5] evaluating (Eigen metrics on the test split, TCM on the whole drive) …");
         let untrained =
             Networks::build(&self.train_options(ModelKind::TcDepth, tc_dir.clone(), None));
-        let mut md2_nets =
-            Networks::build(&self.train_options(ModelKind::Monodepth2, md2_dir.clone(), None));
-        checkpoint::load(&md2_dir.join("checkpoint.safetensors"), &mut md2_nets.store)?;
-        let mut tc_nets = Networks::build(&tc_opts);
-        checkpoint::load(&tc_dir.join("checkpoint.safetensors"), &mut tc_nets.store)?;
+        let md2_nets = Networks::from_checkpoint(&md2_dir)?.0;
+        let tc_nets = Networks::from_checkpoint(&tc_dir)?.0;
         let models = [
             ("untrained TC-Depth", "untrained", &untrained),
             ("Monodepth2 baseline", "monodepth2", &md2_nets),
@@ -254,55 +250,33 @@ impl DemoArgs {
 
     fn evaluate(&self, name: &str, tag: &str, nets: &Networks) -> Result<DemoRow> {
         let data = self.out.join("data");
-        let lopts = LoaderOptions {
-            height: self.height,
-            width: self.width,
-            ..LoaderOptions::eval()
-        };
+        let size = (self.height, self.width);
         // Eigen metrics on the test split.
-        let test: Arc<dyn Dataset> = Arc::new(KittiRaw::open(
-            &data,
-            &data.join("splits/synth/test_files.txt"),
-        )?);
-        let order: Vec<usize> = (0..test.len()).collect();
+        let test = KittiRaw::open(&data, &data.join("splits/synth/test_files.txt"))?;
         let (mut gts, mut preds) = (Vec::new(), Vec::new());
-        for b in 0..test.len() {
-            let batch = make_batch(test.as_ref(), &order, b, &lopts, 0)?;
+        predict_dataset(nets, &test, size, true, None, |b, batch, d| {
             let Some(Some(gt)) = batch.depth_gt.first().cloned() else {
                 return Err(Error::Data(format!("test sample {b} has no ground truth")));
             };
-            let d = predict_disp(nets, &batch)?;
-            let s = d.shape().to_vec();
-            preds.push(crate::metrics::disp_to_depth(&d.reshape(&[s[2], s[3]]), 0.1, 100.0).0);
+            preds.push(crate::metrics::disp_to_depth(&d, 0.1, 100.0).0);
             gts.push(gt);
-        }
+            Ok(())
+        })?;
         let eigen = evaluate_eigen(&gts, &preds, &EigenOptions::default())?;
         // Per-frame depth of the whole drive for the TCM.
         let all = self.all_frames()?;
         let pred_dir = self.out.join(format!("pred_{tag}"));
         std::fs::create_dir_all(&pred_dir).map_err(|e| Error::io(&pred_dir, e))?;
-        let order: Vec<usize> = (0..all.len()).collect();
-        for i in 0..all.len() {
-            let batch = make_batch(
-                &all,
-                &order,
-                i,
-                &LoaderOptions {
-                    load_depth: false,
-                    ..lopts.clone()
-                },
-                0,
-            )?;
-            let d = predict_disp(nets, &batch)?;
-            let s = d.shape().to_vec();
-            let depth = crate::metrics::disp_to_depth(&d.reshape(&[s[2], s[3]]), 0.1, 100.0).1;
-            write_depth_npy(&pred_dir.join(format!("{i:06}.npy")), &depth)?;
-        }
+        predict_dataset(nets, &all, size, false, None, |i, _, d| {
+            let depth = crate::metrics::disp_to_depth(&d, 0.1, 100.0).1;
+            write_depth_npy(&pred_dir.join(format!("{i:06}.npy")), &depth)
+        })?;
         let tcm = TcmArgs {
             dataset: TcmDataset::Synth,
             data_path: data,
             sequence: "00".into(),
-            pred: pred_dir,
+            pred: Some(pred_dir),
+            checkpoint: None,
             pred_kind: PredKind::Depth,
             k: vec![3],
             frames: None,

@@ -1,17 +1,21 @@
-//! `tcdepth eval`: Eigen depth metrics (spec §7.1) of external predictions against ground truth.
+//! `tcdepth eval`: Eigen depth metrics (spec §7.1) of external predictions, or of a trained
+//! checkpoint run on the split's images, against ground truth.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Args;
 
 use crate::cli::maps::read_maps;
+use crate::cli::predict::Predictor;
 use crate::cli::{PredKind, write_text};
 use crate::data::gt::read_gt_depths;
+use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
 use crate::metrics::{
     EigenOptions, EigenReport, evaluate_eigen, flip_horizontal, post_process_disparity,
 };
 use crate::tensor::Tensor;
+use crate::train::trainer::{predict_dataset, predict_disp_triplets};
 
 const EXAMPLES: &str = "\
 Examples:
@@ -29,9 +33,17 @@ Examples:
   # flip post-processing: the file holds 2N maps, N for the images then N for the mirrored images
   tcdepth eval --ext-disp disps_pp.npy --gt gt_depths.npz --post-process
 
+  # a tcdepth checkpoint run on the split the GT was exported from (same file order)
+  tcdepth eval --checkpoint runs/tc --data-path synth --split synth/splits/synth/test_files.txt \
+      --gt synth/gt_depths.npz
+
 Prediction files: .npy [N,H,W] / [N,1,H,W] / object array of 2-d maps, or .npz (key --key, else
 disp / pred_disps / depth / data / the only array); map i belongs to GT map i; any resolution
-(resized to the GT size with cv2-style bilinear interpolation before inverting).";
+(resized to the GT size with cv2-style bilinear interpolation before inverting).
+With --checkpoint, sample i of --split (triplet [i, i-1, i+1], a missing neighbour replaced by the
+frame itself, resized to the checkpoint's training size) is evaluated against GT map i; the
+disparity is disp_to_depth(sigmoid) with the checkpoint's depth range; --post-process also runs
+the model on the mirrored triplet.";
 
 /// `tcdepth eval`: Eigen depth metrics of external predictions.
 #[derive(Args, Debug, Clone)]
@@ -40,9 +52,17 @@ pub struct EvalArgs {
     /// Predictions to evaluate (`.npy` / `.npz`, N maps; like Monodepth2's --ext_disp_to_eval).
     #[arg(long, value_name = "FILE")]
     pub ext_disp: Option<PathBuf>,
-    /// Evaluate a tcdepth checkpoint instead (needs the model; see the error message).
-    #[arg(long, value_name = "DIR", conflicts_with = "ext_disp")]
+    /// Evaluate a tcdepth checkpoint instead: a `tcdepth train --out` folder or checkpoint file,
+    /// run on the images of --split under --data-path.
+    #[arg(long, value_name = "DIR", conflicts_with = "ext_disp", requires_all = ["data_path", "split"])]
     pub checkpoint: Option<PathBuf>,
+    /// KITTI-raw root holding the split's images (with --checkpoint).
+    #[arg(long, value_name = "DIR", requires = "checkpoint")]
+    pub data_path: Option<PathBuf>,
+    /// Split file the ground truth was exported from, e.g. splits/eigen/test_files.txt (with
+    /// --checkpoint; line i must belong to GT map i).
+    #[arg(long, value_name = "FILE", requires = "checkpoint")]
+    pub split: Option<PathBuf>,
     /// Ground truth: `gt_depths.npz` from `tcdepth export-gt` or Monodepth2's export_gt_depth.py.
     #[arg(long, value_name = "FILE")]
     pub gt: PathBuf,
@@ -105,16 +125,13 @@ impl EvalArgs {
     /// Loads the scaled disparities to evaluate (after post-processing), one per GT map.
     pub fn load_predictions(&self, n_gt: usize) -> Result<Vec<Tensor>> {
         let Some(path) = &self.ext_disp else {
-            return Err(match &self.checkpoint {
-                Some(c) => Error::Config(format!(
-                    "--checkpoint {}: evaluating checkpoints is not available until the model lands \
-                     in this build; save the model's disparities as .npy and use --ext-disp",
-                    c.display()
+            return match &self.checkpoint {
+                Some(c) => self.checkpoint_predictions(c, n_gt),
+                None => Err(Error::Config(
+                    "give the predictions with --ext-disp FILE (.npy / .npz) or a model with --checkpoint DIR"
+                        .into(),
                 )),
-                None => {
-                    Error::Config("give the predictions with --ext-disp FILE (.npy / .npz)".into())
-                }
-            });
+            };
         };
         let maps = read_maps(path, self.key.as_deref())?;
         let maps: Vec<Tensor> = maps
@@ -165,6 +182,49 @@ impl EvalArgs {
             .collect()
     }
 
+    /// Scaled disparities of the checkpoint on the images of `--split` (one per GT map).
+    fn checkpoint_predictions(&self, checkpoint: &Path, n_gt: usize) -> Result<Vec<Tensor>> {
+        let (Some(root), Some(split)) = (&self.data_path, &self.split) else {
+            return Err(Error::Config(
+                "--checkpoint needs --data-path DIR and --split FILE (the images to run the model on)"
+                    .into(),
+            ));
+        };
+        let ds = KittiRaw::open(root, split)?;
+        if ds.len() != n_gt {
+            return Err(Error::Data(format!(
+                "--split {}: {} samples but {} holds {n_gt} ground-truth maps (export the GT from the same split)",
+                split.display(),
+                ds.len(),
+                self.gt.display()
+            )));
+        }
+        let pred = Predictor::open(checkpoint)?;
+        let mut out = Vec::with_capacity(n_gt);
+        predict_dataset(
+            &pred.nets,
+            &ds,
+            pred.size(),
+            false,
+            Some("eval"),
+            |i, batch, disp| {
+                let d = if self.post_process {
+                    let flipped =
+                        predict_disp_triplets(&pred.nets, &flip_horizontal(&batch.color[0]))?;
+                    let s = flipped.shape().to_vec();
+                    let r = pred.to_depth(&flipped.into_reshape(&[s[2], s[3]])).0;
+                    post_process_disparity(&pred.to_depth(&disp).0, &flip_horizontal(&r))
+                        .map_err(|e| Error::Data(format!("{}: sample {i}: {e}", split.display())))?
+                } else {
+                    pred.to_depth(&disp).0
+                };
+                out.push(d);
+                Ok(())
+            },
+        )?;
+        Ok(out)
+    }
+
     /// Runs the evaluation, writes the JSON if asked; returns the report (the binary prints
     /// [`EigenReport::table`]).
     pub fn run(&self) -> Result<EigenReport> {
@@ -186,6 +246,7 @@ impl EvalArgs {
         let pred_name = self
             .ext_disp
             .as_ref()
+            .or(self.checkpoint.as_ref())
             .map(|p| p.display().to_string())
             .unwrap_or_default();
         let report = evaluate_eigen(&gts, &preds, &opts).map_err(|e| {

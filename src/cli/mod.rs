@@ -3,16 +3,19 @@
 //!
 //! | item | command |
 //! |---|---|
-//! | [`eval::EvalArgs`] | `tcdepth eval`: Eigen depth metrics of external predictions (`--ext-disp`) against `gt_depths.npz` |
-//! | [`tcm::TcmArgs`] | `tcdepth tcm`: the Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions on a synthetic drive, a KITTI odometry sequence or a folder data set |
+//! | [`eval::EvalArgs`] | `tcdepth eval`: Eigen depth metrics of external predictions (`--ext-disp`) or of a checkpoint (`--checkpoint`) against `gt_depths.npz` |
+//! | [`tcm::TcmArgs`] | `tcdepth tcm`: the Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions or a checkpoint on a synthetic drive, a KITTI odometry sequence or a folder data set |
+//! | [`predict::PredictArgs`] | `tcdepth predict`: depth PNG / `.npy` / 16-bit PNG / point clouds from a checkpoint for an image, a triplet or a video folder; [`predict::Predictor`] is shared with `eval` and `tcm` |
 //! | [`maps`] | reading prediction files: `.npy` / `.npz` stacks, object arrays, directories of per-frame `.npy` |
 
 pub mod demo;
 pub mod eval;
 pub mod maps;
+pub mod predict;
 pub mod tcm;
 
 pub use eval::EvalArgs;
+pub use predict::PredictArgs;
 pub use tcm::TcmArgs;
 
 use clap::ValueEnum;

@@ -20,7 +20,13 @@
 //! `--pred-kind` says whether they are depth (default) or disparity. Every frame of a snippet uses
 //! its own prediction — the spec's recommended option for k = 5, 7 (predict frame j from the
 //! triplet centred at j). The reference's k = 3 export (views ±1 of the centre triplet's single
-//! forward pass) needs the model and is not what external per-frame files can express.
+//! forward pass) is not what per-frame files can express, and `--checkpoint` follows the same
+//! per-frame rule.
+//!
+//! Or `--checkpoint DIR`: a trained model is run on the sequence's own frames (frame j from the
+//! triplet `[j, j−1, j+1]`, a missing neighbour replaced by frame j, resized to the checkpoint's
+//! training size; depth = `1 / disp_to_depth(σ)` with its depth range), computed on demand as
+//! the snippets need them.
 //!
 //! Snippets: every frame with (k_max−1)/2 neighbours on both sides (k_max = the largest requested
 //! k), every `--stride`-th, or the `--frames` list; all k are evaluated on the same targets.
@@ -34,6 +40,7 @@ use clap::{Args, ValueEnum};
 use nalgebra::{Matrix3, Matrix4};
 
 use crate::cli::maps::{list_frame_files, read_maps, read_single_map};
+use crate::cli::predict::{FrameWindow, Predictor};
 use crate::cli::{PredKind, progress, write_text};
 use crate::data::calib::{CalibFile, KittiRawCalib};
 use crate::data::depth_png::{KITTI_DEPTH_SCALE, read_depth_png};
@@ -61,6 +68,9 @@ Examples:
 
   # own video folder with depth/ and poses.txt, no KITTI crop (auto for folders)
   tcdepth tcm --dataset folder --data-path my_video --pred my_video_pred/ --k 3
+
+  # a tcdepth checkpoint run on the sequence's frames instead of prediction files
+  tcdepth tcm --dataset synth --data-path synth --checkpoint runs/tc --k 3
 
 Ground truth: the target's sparse LiDAR (or given) depth, dense source depths, poses, and the
 rigid flow of the target's GT depth (see the tcdepth::cli::tcm docs for every data set).";
@@ -97,6 +107,7 @@ pub enum CropMode {
 /// `tcdepth tcm`: the Temporal Consistency Metric of per-frame predictions.
 #[derive(Args, Debug, Clone)]
 #[command(after_help = EXAMPLES)]
+#[command(group(clap::ArgGroup::new("predictions").required(true).args(["pred", "checkpoint"])))]
 pub struct TcmArgs {
     /// Kind of sequence.
     #[arg(long, value_enum)]
@@ -109,7 +120,10 @@ pub struct TcmArgs {
     pub sequence: String,
     /// Predictions: a directory of per-frame .npy files (named by frame index) or one .npy/.npz stack (map i = frame i).
     #[arg(long, value_name = "PATH")]
-    pub pred: PathBuf,
+    pub pred: Option<PathBuf>,
+    /// Or run a tcdepth checkpoint (`tcdepth train --out` folder or file) on the sequence's frames.
+    #[arg(long, value_name = "DIR")]
+    pub checkpoint: Option<PathBuf>,
     /// What the prediction values are.
     #[arg(long, value_enum, default_value_t = PredKind::Depth)]
     pub pred_kind: PredKind,
@@ -185,6 +199,8 @@ pub struct TcmSequence {
     pub name: String,
     /// Number of frames.
     pub n_frames: usize,
+    /// Image file of each frame (the model's input with `--checkpoint`).
+    pub images: Vec<PathBuf>,
     /// Pixel intrinsics of the GT depth maps.
     pub intrinsics: Matrix3<f64>,
     /// Camera-to-world pose of the evaluated camera per frame.
@@ -272,6 +288,7 @@ impl TcmSequence {
                 Ok(TcmSequence {
                     name: format!("synth drive {} ({})", d + 1, root.display()),
                     n_frames: n,
+                    images: seq.images.clone(),
                     // synth's calibration stores KITTI's 1-based principal point (data::synth)
                     intrinsics: k_matrix(k.fx, k.fy, k.cx - 1.0, k.cy - 1.0),
                     cam_to_world: odom_poses(&seq, &odo)?,
@@ -316,6 +333,7 @@ impl TcmSequence {
                 Ok(TcmSequence {
                     name: format!("KITTI odometry {} ({})", args.sequence, root.display()),
                     n_frames: n,
+                    images: seq.images.clone(),
                     intrinsics: k_matrix(k.fx, k.fy, k.cx, k.cy),
                     cam_to_world: odom_poses(&seq, &root)?,
                     target: lidar.clone(),
@@ -342,6 +360,7 @@ impl TcmSequence {
                 Ok(TcmSequence {
                     name: format!("folder {}", root.display()),
                     n_frames: f.frames.len(),
+                    images: f.frames.clone(),
                     intrinsics: k_matrix(f.k.fx, f.k.fy, f.k.cx, f.k.cy),
                     cam_to_world: poses,
                     target: png.clone(),
@@ -354,16 +373,33 @@ impl TcmSequence {
     }
 }
 
-/// Per-frame predictions.
+/// Per-frame predictions (depth, or what `--pred-kind` says for files).
 enum Predictions {
-    Files(BTreeMap<usize, PathBuf>),
+    Files(BTreeMap<usize, PathBuf>, PathBuf),
     Stack(Vec<Tensor>),
+    /// A checkpoint run on the sequence's frames; yields depth.
+    Model(Box<Predictor>, FrameWindow),
 }
 
 impl Predictions {
-    fn open(path: &Path, n_frames: usize) -> Result<Predictions> {
+    fn open(args: &TcmArgs, seq: &TcmSequence) -> Result<Predictions> {
+        let n_frames = seq.n_frames;
+        let path = match (&args.pred, &args.checkpoint) {
+            (_, Some(c)) => {
+                return Ok(Predictions::Model(
+                    Box::new(Predictor::open(c)?),
+                    FrameWindow::new(seq.images.clone()),
+                ));
+            }
+            (Some(p), None) => p,
+            (None, None) => {
+                return Err(Error::Config(
+                    "give the predictions with --pred PATH or a model with --checkpoint DIR".into(),
+                ));
+            }
+        };
         if path.is_dir() {
-            return Ok(Predictions::Files(list_frame_files(path)?));
+            return Ok(Predictions::Files(list_frame_files(path)?, path.clone()));
         }
         let maps = read_maps(path, None)?;
         if maps.len() != n_frames {
@@ -376,17 +412,22 @@ impl Predictions {
         Ok(Predictions::Stack(maps))
     }
 
-    fn get(&self, i: usize, dir: &Path) -> Result<Tensor> {
+    /// The depth of frame `i`.
+    fn depth(&mut self, i: usize, kind: PredKind) -> Result<Tensor> {
         match self {
-            Predictions::Stack(m) => Ok(m[i].clone()),
-            Predictions::Files(f) => match f.get(&i) {
-                Some(p) => read_single_map(p),
+            Predictions::Stack(m) => Ok(kind.to_depth(&m[i])),
+            Predictions::Files(f, dir) => match f.get(&i) {
+                Some(p) => Ok(kind.to_depth(&read_single_map(p)?)),
                 None => Err(Error::Data(format!(
                     "{}: no prediction for frame {i} (expected e.g. {})",
                     dir.display(),
                     dir.join(format!("{i:06}.npy")).display()
                 ))),
             },
+            Predictions::Model(p, window) => {
+                let sigmoid = window.predict(p, i)?;
+                Ok(p.to_depth(&sigmoid).1)
+            }
         }
     }
 }
@@ -471,7 +512,7 @@ impl TcmArgs {
         };
         let half = (*ks.last().expect("non-empty") - 1) / 2;
         let targets = self.targets(seq.n_frames, half)?;
-        let preds = Predictions::open(&self.pred, seq.n_frames)?;
+        let mut preds = Predictions::open(self, &seq)?;
         let mut pairs: Vec<Vec<TcmPairError>> = vec![Vec::new(); ks.len()];
         // Source depths (densified) are shared by neighbouring snippets: keep a window of them.
         let mut src_cache: BTreeMap<usize, Tensor> = BTreeMap::new();
@@ -497,9 +538,7 @@ impl TcmArgs {
             for f in lo..=t + half {
                 let pred = match pred_cache.entry(f) {
                     Entry::Occupied(o) => o.into_mut(),
-                    Entry::Vacant(v) => {
-                        v.insert(self.pred_kind.to_depth(&preds.get(f, &self.pred)?))
-                    }
+                    Entry::Vacant(v) => v.insert(preds.depth(f, self.pred_kind)?),
                 };
                 snippet.insert(f as i32 - t as i32, pred.clone());
                 if f == t {

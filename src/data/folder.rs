@@ -97,7 +97,9 @@ pub fn parse_intrinsics(text: &str, path: &Path) -> Result<Intrinsics> {
     Ok(k)
 }
 
-fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
+/// The image files (`.png`, `.jpg`, `.jpeg`, `.pgm`, `.ppm`, any case) directly in `dir`, sorted by
+/// file name.
+pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
     let mut v = Vec::new();
     for e in rd {

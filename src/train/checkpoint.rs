@@ -6,7 +6,7 @@
 //! error (or a kill) during a save leaves the previous checkpoint intact.
 
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
@@ -55,14 +55,89 @@ pub fn write_tensors(
         .collect::<Result<Vec<_>>>()?;
     let buf = safetensors::tensor::serialize(views, Some(meta))
         .map_err(|e| Error::Weights(format!("{}: {e}", path.display())))?;
-    if let Some(dir) = path.parent() {
+    write_atomic(path, &buf)
+}
+
+/// Writes `bytes` to `path` atomically: `<path>.tmp` first, renamed over `path` when complete
+/// (creating the parent folder), so a failed or killed write leaves the previous file intact.
+///
+/// # Errors
+/// [`Error::Io`] naming the file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    std::fs::write(&tmp, &buf).map_err(|e| Error::io(&tmp, e))?;
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// File name of the full checkpoint inside a run folder.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+
+/// File name of the run's options (JSON) inside a run folder.
+pub const OPTIONS_FILE: &str = "options.json";
+
+/// The checkpoint file `path` designates: `path` itself if it is a file, else
+/// `<path>/checkpoint.safetensors` (a `tcdepth train --out` folder).
+///
+/// # Errors
+/// [`Error::Data`] naming the path when neither exists.
+pub fn resolve(path: &Path) -> Result<PathBuf> {
+    if path.is_file() {
+        return Ok(path.to_path_buf());
+    }
+    if path.is_dir() {
+        let f = path.join(CHECKPOINT_FILE);
+        if f.is_file() {
+            return Ok(f);
+        }
+        return Err(Error::Data(format!(
+            "--checkpoint {}: the folder has no {CHECKPOINT_FILE} (expected the --out folder of `tcdepth train`, or a checkpoint file)",
+            path.display()
+        )));
+    }
+    Err(Error::Data(format!(
+        "--checkpoint {}: no such file or folder",
+        path.display()
+    )))
+}
+
+/// Reads the options recorded in a checkpoint's metadata without reading its tensors (only the
+/// safetensors header: an 8-byte little-endian length, then that many bytes of JSON).
+///
+/// # Errors
+/// [`Error::Io`] / [`Error::Weights`] naming the file when it cannot be read, is not a tcdepth
+/// checkpoint, or lacks the options.
+pub fn read_options(path: &Path) -> Result<TrainOptions> {
+    use std::io::Read as _;
+    let werr = |m: String| Error::Weights(format!("{}: {m}", path.display()));
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let len = f.metadata().map_err(|e| Error::io(path, e))?.len();
+    let mut n = [0u8; 8];
+    f.read_exact(&mut n)
+        .map_err(|_| werr("too short for a safetensors file".into()))?;
+    let n = u64::from_le_bytes(n);
+    if n > len.saturating_sub(8) || n > 100 << 20 {
+        return Err(werr(format!(
+            "header length {n} does not fit the file ({len} bytes): not a safetensors file"
+        )));
+    }
+    let mut header = vec![0u8; n as usize];
+    f.read_exact(&mut header).map_err(|e| Error::io(path, e))?;
+    let json: serde_json::Value =
+        serde_json::from_slice(&header).map_err(|e| werr(format!("header is not JSON: {e}")))?;
+    let meta = json.get("__metadata__");
+    let field = |k: &str| meta.and_then(|m| m.get(k)).and_then(|v| v.as_str());
+    if field("format") != Some("tcdepth-checkpoint-1") {
+        return Err(werr(
+            "not a tcdepth training checkpoint (metadata `format` missing)".into(),
+        ));
+    }
+    serde_json::from_str(field("options").unwrap_or(""))
+        .map_err(|e| werr(format!("metadata `options`: {e}")))
 }
 
 /// Saves a full training checkpoint.

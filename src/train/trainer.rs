@@ -75,6 +75,57 @@ impl Networks {
         }
     }
 
+    /// Loads a trained model: `path` is a `tcdepth train --out` folder or a checkpoint file.
+    /// The networks are built from the options recorded in the checkpoint's metadata (model kind,
+    /// input size, width multiplier, teacher), then every tensor is loaded. When an
+    /// `options.json` sits next to the checkpoint it must agree on those fields.
+    ///
+    /// # Errors
+    /// [`Error::Data`] / [`Error::Weights`] / [`Error::Config`] naming the file and the
+    /// missing, mis-shaped or inconsistent value.
+    pub fn from_checkpoint(path: &Path) -> Result<(Networks, TrainOptions)> {
+        let file = checkpoint::resolve(path)?;
+        let opts = checkpoint::read_options(&file)?;
+        let json = file.with_file_name(checkpoint::OPTIONS_FILE);
+        if json.is_file() {
+            let text = std::fs::read_to_string(&json).map_err(|e| Error::io(&json, e))?;
+            let side: TrainOptions = serde_json::from_str(&text)
+                .map_err(|e| Error::Config(format!("{}: {e}", json.display())))?;
+            let fields = [
+                (
+                    "model",
+                    format!("{:?}", opts.model),
+                    format!("{:?}", side.model),
+                ),
+                ("height", opts.height.to_string(), side.height.to_string()),
+                ("width", opts.width.to_string(), side.width.to_string()),
+                (
+                    "width_multiplier",
+                    opts.width_multiplier.to_string(),
+                    side.width_multiplier.to_string(),
+                ),
+                (
+                    "teacher",
+                    opts.teacher.is_some().to_string(),
+                    side.teacher.is_some().to_string(),
+                ),
+            ];
+            if let Some((k, a, b)) = fields.iter().find(|(_, a, b)| a != b) {
+                return Err(Error::Config(format!(
+                    "{} says {k} = {b} but the checkpoint {} was saved with {k} = {a}; \
+                     the folder mixes two runs (remove the stale file or retrain)",
+                    json.display(),
+                    file.display()
+                )));
+            }
+        }
+        opts.validate()
+            .map_err(|e| Error::Config(format!("{}: recorded options: {e}", file.display())))?;
+        let mut nets = Networks::build(&opts);
+        checkpoint::load(&file, &mut nets.store)?;
+        Ok((nets, opts))
+    }
+
     /// The components (name prefixes before `/`) in store order.
     pub fn components(&self) -> Vec<String> {
         let mut out: Vec<String> = Vec::new();
@@ -216,16 +267,94 @@ pub fn forward_loss<'t>(
 /// # Errors
 /// As the networks' forward.
 pub fn predict_disp(nets: &Networks, batch: &Batch) -> Result<Tensor> {
+    predict_disp_triplets(nets, &batch.color[0])
+}
+
+/// As [`predict_disp`] on image triplets `[B, 3 (views 0, −1, +1), 3, H, W]` in [0, 1] at the
+/// training size. The Monodepth2 baseline uses view 0 only.
+///
+/// # Errors
+/// As the networks' forward ([`Error::Config`] for a bad shape or size).
+pub fn predict_disp_triplets(nets: &Networks, color: &Tensor) -> Result<Tensor> {
     let tape = Tape::no_grad();
     let ctx = Ctx::new(&tape, &nets.store, BnMode::Eval);
+    if color.shape().len() != 5 {
+        return Err(Error::Config(format!(
+            "depth network input has shape {:?}, expected (B, 3 views, 3 channels, H, W)",
+            color.shape()
+        )));
+    }
     if let Some(tc) = nets.tcdepth.as_ref() {
-        let out = tc.forward(&ctx, tape.constant(batch.color[0].clone()))?;
+        let out = tc.forward(&ctx, tape.constant(color.clone()))?;
         Ok(out.depth.disp[0][0].to_tensor())
     } else {
         let net = nets.monodepth2.as_ref().expect("a depth network");
-        let d = net.forward(&ctx, tape.constant(view(&batch.color[0], 0)))?;
+        let d = net.forward(&ctx, tape.constant(view(color, 0)))?;
         Ok(d[0].to_tensor())
     }
+}
+
+/// The pose network's `T_{a→b}` (maps points in camera `a`'s frame to camera `b`'s frame) for two
+/// frames `a`, `b` (`[3, H, W]` in [0, 1] at the training size) in temporal order `a` before `b`
+/// — the non-inverted case of §2.10, without recording (BatchNorm in eval mode).
+///
+/// # Errors
+/// [`Error::Config`] if the frames' shapes differ or are not `[3, H, W]`.
+pub fn predict_pose(nets: &Networks, a: &Tensor, b: &Tensor) -> Result<nalgebra::Matrix4<f64>> {
+    if a.shape() != b.shape() || a.shape().len() != 3 || a.shape()[0] != 3 {
+        return Err(Error::Config(format!(
+            "pose network: frames of shapes {:?} and {:?}, expected two equal [3, H, W]",
+            a.shape(),
+            b.shape()
+        )));
+    }
+    let (h, w) = (a.shape()[1], a.shape()[2]);
+    let tape = Tape::no_grad();
+    let ctx = Ctx::new(&tape, &nets.store, BnMode::Eval);
+    let pair = Tensor::concat(&[a, b], 0).into_reshape(&[1, 6, h, w]);
+    let out = nets.pose.forward(&ctx, tape.constant(pair));
+    let aa = out.axisangle.slice(1, 0, 1).reshape(&[1, 1, 3]);
+    let tr = out.translation.slice(1, 0, 1).reshape(&[1, 1, 3]);
+    let t = transformation_from_parameters(aa, tr, false).to_tensor();
+    Ok(crate::geometry::tensor_to_matrix(&t, 0))
+}
+
+/// Runs the depth network on every sample of `ds` with the evaluation loader (no augmentation,
+/// batch 1; ground truth loaded into `batch.depth_gt` when `load_depth`) at `height × width` and
+/// calls `each(index, batch, disp)` with the scale-0 sigmoid disparity `[H, W]` of the sample's
+/// centre frame. With `progress`, shows a progress bar with that message.
+///
+/// # Errors
+/// Data errors naming the frame file, the networks' errors, and those of `each`.
+pub fn predict_dataset(
+    nets: &Networks,
+    ds: &dyn Dataset,
+    (height, width): (usize, usize),
+    load_depth: bool,
+    progress: Option<&str>,
+    mut each: impl FnMut(usize, &Batch, Tensor) -> Result<()>,
+) -> Result<()> {
+    let lopts = LoaderOptions {
+        height,
+        width,
+        load_depth,
+        ..LoaderOptions::eval()
+    };
+    let order: Vec<usize> = (0..ds.len()).collect();
+    let bar = progress.map(|m| crate::cli::progress(ds.len(), m));
+    for i in 0..ds.len() {
+        let batch = make_batch(ds, &order, i, &lopts, 0)?;
+        let d = predict_disp(nets, &batch)?;
+        let s = d.shape().to_vec();
+        each(i, &batch, d.into_reshape(&[s[2], s[3]]))?;
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    Ok(())
 }
 
 /// What a finished (or stopped) run reports.
@@ -316,12 +445,12 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         )
     };
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
-    let opts_path = opts.out.join("options.json");
-    std::fs::write(
-        &opts_path,
-        serde_json::to_string_pretty(opts).map_err(|e| Error::Config(e.to_string()))?,
-    )
-    .map_err(|e| Error::io(&opts_path, e))?;
+    checkpoint::write_atomic(
+        &opts.out.join(checkpoint::OPTIONS_FILE),
+        serde_json::to_string_pretty(opts)
+            .map_err(|e| Error::Config(e.to_string()))?
+            .as_bytes(),
+    )?;
 
     let split = opts.split_dir();
     let train_ds: Arc<dyn Dataset> =
@@ -509,31 +638,30 @@ pub fn validate(
     ds: Arc<dyn Dataset>,
     opts: &TrainOptions,
 ) -> Result<Option<EigenReport>> {
-    let lopts = LoaderOptions {
-        height: opts.height,
-        width: opts.width,
-        ..LoaderOptions::eval()
-    };
-    let order: Vec<usize> = (0..ds.len()).collect();
+    if ds.is_empty() || ds.item(0)?.depth.is_none() {
+        return Ok(None);
+    }
     let mut gts = Vec::new();
     let mut preds = Vec::new();
-    for b in 0..batches_per_epoch(ds.len(), &lopts) {
-        let batch = make_batch(ds.as_ref(), &order, b, &lopts, 0)?;
-        let Some(Some(gt)) = batch.depth_gt.first().cloned() else {
-            return Ok(None);
-        };
-        let disp = predict_disp(nets, &batch)?;
-        let s = disp.shape().to_vec();
-        let scaled = crate::metrics::disp_to_depth(
-            &disp.reshape(&[s[2], s[3]]),
-            opts.min_depth,
-            opts.max_depth,
-        )
-        .0;
-        gts.push(gt);
-        preds.push(scaled);
-    }
-    if gts.is_empty() {
+    let mut missing = None;
+    predict_dataset(
+        nets,
+        ds.as_ref(),
+        (opts.height, opts.width),
+        true,
+        None,
+        |i, batch, disp| {
+            // A sample without ground truth: no Eigen metrics for this set (as before).
+            let Some(Some(gt)) = batch.depth_gt.first().cloned() else {
+                missing = Some(i);
+                return Ok(());
+            };
+            gts.push(gt);
+            preds.push(crate::metrics::disp_to_depth(&disp, opts.min_depth, opts.max_depth).0);
+            Ok(())
+        },
+    )?;
+    if gts.is_empty() || missing.is_some() {
         return Ok(None);
     }
     evaluate_eigen(&gts, &preds, &EigenOptions::default()).map(Some)

@@ -1,0 +1,611 @@
+//! `tcdepth predict`: depth from a trained checkpoint for one image, an explicit triplet or a
+//! whole video folder — colour-mapped disparity PNGs, raw depth `.npy`, optional 16-bit depth
+//! PNGs, coloured point clouds per frame and fused over consecutive frames.
+//!
+//! Also home of [`Predictor`] (a checkpoint's networks plus the preprocessing of the evaluation
+//! loader), which `tcdepth eval --checkpoint` and `tcdepth tcm --checkpoint` share.
+//!
+//! # Conventions
+//!
+//! * **Input size**: every image is resized to the checkpoint's training size (recorded in the
+//!   checkpoint) with the loader's Lanczos resize; the outputs are resized back to each image's
+//!   native size (the sigmoid disparity bilinearly, cv2-style, then converted to depth).
+//! * **Triplets** (TC-Depth): frame i is predicted from the views `[i, i−1, i+1]`. A missing
+//!   neighbour (a single image, the first and last frame of a folder) is replaced by the frame
+//!   itself, as in evaluation (spec §7.1) and the folder loader. The Monodepth2 baseline uses the
+//!   centre image only.
+//! * **Depth** = `--scale · 1 / scaled_disp`, `scaled_disp = disp_to_depth(σ, min, max)` with the
+//!   checkpoint's depth range (0.1, 100 by default): monocular depth is known up to scale only.
+//! * **Intrinsics** (for the point clouds): `--intrinsics fx,fy,cx,cy` in pixels of the input
+//!   images' native size, or `--calib FILE`, or a folder's `intrinsics.txt`, else KITTI's
+//!   normalised K (spec §6.4) scaled to each image's size.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use clap::{ArgGroup, Args};
+use nalgebra::{Matrix3, Matrix4};
+
+use crate::cli::write_text;
+use crate::data::calib::CalibFile;
+use crate::data::folder::{list_images, parse_intrinsics};
+use crate::data::intrinsics::{Intrinsics, KITTI_NORMALISED};
+use crate::data::poses::{read_kitti_poses, write_kitti_poses};
+use crate::data::resize::resize_lanczos;
+use crate::error::{Error, Result};
+use crate::export::ply::{PlyFormat, PointCloud, backproject, fuse, write_ply};
+use crate::export::{write_depth_npy, write_depth_png16, write_disparity_png};
+use crate::metrics::resize::resize_bilinear;
+use crate::tensor::Tensor;
+use crate::tensor::image_io::load_rgb;
+use crate::train::trainer::{Networks, predict_disp_triplets, predict_pose};
+use crate::train::{ModelKind, TrainOptions};
+
+/// KITTI's 16-bit depth PNG convention: `value = round(depth · 256)`, 0 = invalid.
+pub const PNG16_SCALE: f64 = 256.0;
+
+const EXAMPLES: &str = "\
+Examples:
+  # one image (TC-Depth uses the image as its own previous and next frame)
+  tcdepth predict --checkpoint runs/tc --image frame.png --out pred/
+
+  # an explicit triplet: previous, current, next (outputs are for the current frame)
+  tcdepth predict --checkpoint runs/tc --triplet f041.png f042.png f043.png --out pred/
+
+  # a video folder (frames sorted by file name), 16-bit PNGs, clouds fused over 5 frames
+  # with the checkpoint's pose network, camera intrinsics in pixels
+  tcdepth predict --checkpoint runs/tc --folder my_video/ --out pred/ --png16 --fuse 5 \\
+      --intrinsics 721.5,721.5,609.6,172.9
+
+  # the same with known camera-to-world poses (KITTI odometry rows) and metric scale
+  tcdepth predict --checkpoint runs/tc --folder seq00/image_2 --out pred/ --no-ply \\
+      --fuse 10 --poses poses/00.txt --calib seq00/calib.txt --scale 5.4
+
+Outputs per frame (named by the image's file stem, at the image's native size):
+  <stem>_disp.png     magma colour map of the disparity (Monodepth2 normalisation)
+  <stem>_depth.npy    float32 [H, W] depth (up to scale; multiplied by --scale)
+  <stem>_depth16.png  with --png16: uint16 round(depth·256), 0 = invalid or beyond --max-depth
+                      (KITTI convention: depth = value / 256 m, at most 256 m)
+  <stem>.ply          coloured point cloud in the camera frame (x right, y down, z forward),
+                      points beyond --max-depth dropped; off with --no-ply
+  fused_<first>_<last>.ply  with --fuse N: N consecutive frames in the first frame's camera
+  poses_pred.txt      with --fuse and no --poses: the pose network's camera-to-world poses
+                      (KITTI rows, frame 0 = identity, translation × --scale)
+
+Depth is 1/disp_to_depth(σ, min, max) with the checkpoint's depth range (0.1–100): monocular
+depth is known up to an unknown scale, --scale multiplies depth (and predicted poses).";
+
+/// `tcdepth predict`: depth, colour maps and point clouds from a trained checkpoint.
+#[derive(Args, Debug, Clone)]
+#[command(after_help = EXAMPLES)]
+#[command(group(ArgGroup::new("input").required(true).args(["image", "triplet", "folder"])))]
+pub struct PredictArgs {
+    /// Training run folder (`tcdepth train --out`, holds checkpoint.safetensors) or a checkpoint file.
+    #[arg(long, value_name = "DIR")]
+    pub checkpoint: PathBuf,
+    /// One image. TC-Depth needs a triplet: the image is used as its own previous and next frame.
+    #[arg(long, value_name = "FILE")]
+    pub image: Option<PathBuf>,
+    /// Three images in temporal order: previous, current, next; the outputs are for the current one.
+    #[arg(long, num_args = 3, value_names = ["PREV", "CUR", "NEXT"])]
+    pub triplet: Option<Vec<PathBuf>>,
+    /// A video folder: every image (png/jpg/pgm/ppm) in it, or in its images/ subfolder, sorted by
+    /// file name; frame i uses frames i−1 and i+1 (the first and last frame: themselves).
+    #[arg(long, value_name = "DIR")]
+    pub folder: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Write a coloured point cloud per frame (the default).
+    #[arg(long, overrides_with = "no_ply")]
+    pub ply: bool,
+    /// Do not write per-frame point clouds.
+    #[arg(long, overrides_with = "ply")]
+    pub no_ply: bool,
+    /// Fuse the point clouds of every N consecutive frames (folder input) into one, using the
+    /// pose network or --poses.
+    #[arg(long, value_name = "N")]
+    pub fuse: Option<usize>,
+    /// Camera-to-world poses for --fuse: KITTI odometry text, one row-major 3×4 per line, one line
+    /// per frame in file-name order (else the checkpoint's pose network is used).
+    #[arg(long, value_name = "FILE", requires = "fuse")]
+    pub poses: Option<PathBuf>,
+    /// Also write 16-bit depth PNGs: round(depth · 256), 0 = invalid (KITTI convention).
+    #[arg(long)]
+    pub png16: bool,
+    /// Farthest depth kept in point clouds and 16-bit PNGs (farther pixels: no point / 0).
+    #[arg(long, default_value_t = 80.0, allow_negative_numbers = true)]
+    pub max_depth: f64,
+    /// Multiply depth (and predicted pose translations) by this, e.g. a known metric scale.
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    pub scale: f64,
+    /// Camera intrinsics `fx,fy,cx,cy` in pixels of the input images' native size
+    /// [default: a folder's intrinsics.txt, else KITTI's normalised K 0.58,1.92,0.5,0.5 × size].
+    #[arg(
+        long,
+        value_name = "FX,FY,CX,CY",
+        conflicts_with = "calib",
+        allow_hyphen_values = true
+    )]
+    pub intrinsics: Option<String>,
+    /// Intrinsics from a file: KITTI calib_cam_to_cam.txt (P_rect_02), odometry calib.txt (P2),
+    /// or `fx fy cx cy` / a 3×3 K in pixels (a folder data set's intrinsics.txt).
+    #[arg(long, value_name = "FILE")]
+    pub calib: Option<PathBuf>,
+    /// Write ASCII PLY instead of binary little-endian.
+    #[arg(long)]
+    pub ascii_ply: bool,
+}
+
+/// What `tcdepth predict` wrote.
+#[derive(Clone, Debug)]
+pub struct PredictSummary {
+    /// Frames predicted.
+    pub frames: usize,
+    /// Per-frame files written.
+    pub files: Vec<PathBuf>,
+    /// Fused clouds written.
+    pub fused: Vec<PathBuf>,
+    /// The model kind of the checkpoint.
+    pub model: ModelKind,
+    /// The network input size (H, W).
+    pub size: (usize, usize),
+}
+
+/// One image: native resolution (for colours and output size) and resized network input.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    /// `[3, H, W]` in [0, 1] at the file's size.
+    pub native: Tensor,
+    /// `[3, h, w]` at the training size.
+    pub input: Tensor,
+}
+
+/// A trained checkpoint ready for inference.
+pub struct Predictor {
+    /// The networks with the checkpoint's weights.
+    pub nets: Networks,
+    /// The options the checkpoint was trained with (model kind, size, depth range, …).
+    pub options: TrainOptions,
+}
+
+impl Predictor {
+    /// Loads `path` (a `tcdepth train --out` folder or a checkpoint file); see
+    /// [`Networks::from_checkpoint`].
+    ///
+    /// # Errors
+    /// As [`Networks::from_checkpoint`].
+    pub fn open(path: &Path) -> Result<Predictor> {
+        let (nets, options) = Networks::from_checkpoint(path)?;
+        Ok(Predictor { nets, options })
+    }
+
+    /// The network input size (H, W).
+    pub fn size(&self) -> (usize, usize) {
+        (self.options.height, self.options.width)
+    }
+
+    /// Reads an image and resizes it to the training size (the loader's Lanczos resize).
+    ///
+    /// # Errors
+    /// [`Error::Image`] / [`Error::Io`] naming the file.
+    pub fn load_frame(&self, path: &Path) -> Result<Frame> {
+        let native = load_rgb(path)?;
+        let (h, w) = self.size();
+        let input = resize_lanczos(&native, h, w);
+        Ok(Frame { native, input })
+    }
+
+    /// The scale-0 sigmoid disparity `[h, w]` of view 0 of `views` (`[0, −1, +1]`, each
+    /// `[3, h, w]` at the training size).
+    ///
+    /// # Errors
+    /// As the networks' forward.
+    pub fn disparity(&self, views: [&Tensor; 3]) -> Result<Tensor> {
+        let (h, w) = self.size();
+        let x = Tensor::concat(&views, 0).into_reshape(&[1, 3, 3, h, w]);
+        Ok(predict_disp_triplets(&self.nets, &x)?.into_reshape(&[h, w]))
+    }
+
+    /// `(scaled disparity, depth)` of a sigmoid disparity with the checkpoint's depth range.
+    pub fn to_depth(&self, sigmoid: &Tensor) -> (Tensor, Tensor) {
+        crate::metrics::disp_to_depth(sigmoid, self.options.min_depth, self.options.max_depth)
+    }
+}
+
+/// The view indices `[i, i−1, i+1]` of frame `i` among `n`, a missing neighbour replaced by `i`.
+pub fn triplet_of(i: usize, n: usize) -> [usize; 3] {
+    [
+        i,
+        i.checked_sub(1).unwrap_or(i),
+        if i + 1 < n { i + 1 } else { i },
+    ]
+}
+
+/// Decoded frames of a sequence, kept while they are needed by nearby triplets.
+pub struct FrameWindow {
+    paths: Vec<PathBuf>,
+    cache: BTreeMap<usize, Frame>,
+}
+
+impl FrameWindow {
+    /// A window over the image files `paths` (frame i = `paths[i]`).
+    pub fn new(paths: Vec<PathBuf>) -> FrameWindow {
+        FrameWindow {
+            paths,
+            cache: BTreeMap::new(),
+        }
+    }
+
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.paths.len()
+    }
+
+    /// True without frames.
+    pub fn is_empty(&self) -> bool {
+        self.paths.is_empty()
+    }
+
+    /// The file of frame `i`.
+    pub fn path(&self, i: usize) -> &Path {
+        &self.paths[i]
+    }
+
+    /// Loads the frames `idx` (if not cached) and forgets those before `idx`'s smallest.
+    fn load(&mut self, p: &Predictor, idx: &[usize]) -> Result<()> {
+        let lo = idx.iter().copied().min().unwrap_or(0);
+        self.cache.retain(|&k, _| k >= lo);
+        for &j in idx {
+            if !self.cache.contains_key(&j) {
+                let f = p.load_frame(&self.paths[j])?;
+                self.cache.insert(j, f);
+            }
+        }
+        Ok(())
+    }
+
+    /// Frame `i` (loaded by an earlier [`FrameWindow::predict`]).
+    pub fn frame(&self, i: usize) -> Option<&Frame> {
+        self.cache.get(&i)
+    }
+
+    /// The sigmoid disparity `[h, w]` of frame `i` from its triplet ([`triplet_of`]).
+    ///
+    /// # Errors
+    /// Image errors naming the file; the networks' errors.
+    pub fn predict(&mut self, p: &Predictor, i: usize) -> Result<Tensor> {
+        let idx = triplet_of(i, self.len());
+        self.load(p, &idx)?;
+        let v = idx.map(|j| &self.cache[&j].input);
+        p.disparity(v)
+    }
+}
+
+/// The file stem of `path` (output names), or the frame index.
+fn stem_of(path: &Path, i: usize) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| format!("{i:06}"))
+}
+
+/// Parses `--intrinsics fx,fy,cx,cy` (pixels).
+///
+/// # Errors
+/// [`Error::Config`] quoting the value.
+pub fn parse_intrinsics_arg(s: &str) -> Result<Intrinsics> {
+    let bad = |why: &str| {
+        Error::Config(format!(
+            "--intrinsics {s:?}: {why}; expected four comma-separated numbers fx,fy,cx,cy in pixels \
+             of the input images (e.g. 721.5,721.5,609.6,172.9)"
+        ))
+    };
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| bad("not a list of numbers"))?;
+    if v.len() != 4 {
+        return Err(bad(&format!("{} values", v.len())));
+    }
+    if !(v[0] > 0.0 && v[1] > 0.0 && v.iter().all(|x| x.is_finite())) {
+        return Err(bad("focal lengths must be positive and all values finite"));
+    }
+    Ok(Intrinsics {
+        fx: v[0],
+        fy: v[1],
+        cx: v[2],
+        cy: v[3],
+    })
+}
+
+/// Reads `--calib`: a KITTI raw `calib_cam_to_cam.txt` (`P_rect_02`), an odometry `calib.txt`
+/// (`P2`), or `fx fy cx cy` / a 3×3 K (pixels).
+///
+/// # Errors
+/// I/O and parse errors naming the file.
+pub fn read_calib_intrinsics(path: &Path) -> Result<Intrinsics> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    if let Ok(c) = CalibFile::parse(&text, path) {
+        for key in ["P_rect_02", "P2"] {
+            if c.entry(key).is_some() {
+                let p = c.mat3x4(key)?;
+                return Ok(Intrinsics {
+                    fx: p[(0, 0)],
+                    fy: p[(1, 1)],
+                    cx: p[(0, 2)],
+                    cy: p[(1, 2)],
+                });
+            }
+        }
+        if !c.entries.is_empty() {
+            return Err(Error::Data(format!(
+                "{}: a `key: values` calibration file without P_rect_02 or P2",
+                path.display()
+            )));
+        }
+    }
+    parse_intrinsics(&text, path)
+}
+
+/// Where the pixel intrinsics of a frame come from.
+#[derive(Clone, Copy, Debug)]
+enum KSource {
+    /// In pixels of the native image.
+    Pixels(Intrinsics),
+    /// Normalised, scaled to each image's size.
+    Normalised(Intrinsics),
+}
+
+impl KSource {
+    fn at(&self, w: usize, h: usize) -> Matrix3<f64> {
+        let k = match self {
+            KSource::Pixels(k) => *k,
+            KSource::Normalised(n) => Intrinsics::from_normalised(n, w, h),
+        };
+        Matrix3::new(k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0)
+    }
+}
+
+impl PredictArgs {
+    fn check(&self) -> Result<()> {
+        if !(self.max_depth > 0.0 && self.max_depth.is_finite()) {
+            return Err(Error::Config(format!(
+                "--max-depth {} must be positive",
+                self.max_depth
+            )));
+        }
+        if !(self.scale > 0.0 && self.scale.is_finite()) {
+            return Err(Error::Config(format!(
+                "--scale {} must be positive",
+                self.scale
+            )));
+        }
+        if let Some(n) = self.fuse {
+            if n < 2 {
+                return Err(Error::Config(format!(
+                    "--fuse {n}: fusing needs at least 2 frames"
+                )));
+            }
+            if self.folder.is_none() {
+                return Err(Error::Config(
+                    "--fuse needs a video folder (--folder DIR)".into(),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The image files and the frames to predict (indices into them).
+    fn inputs(&self) -> Result<(Vec<PathBuf>, Vec<usize>)> {
+        let exists = |p: &Path| {
+            if p.is_file() {
+                Ok(())
+            } else {
+                Err(Error::Data(format!("{}: no such image file", p.display())))
+            }
+        };
+        if let Some(img) = &self.image {
+            exists(img)?;
+            return Ok((vec![img.clone()], vec![0]));
+        }
+        if let Some(t) = &self.triplet {
+            for p in t {
+                exists(p)?;
+            }
+            // stored in temporal order; frame 1 (the current one) is predicted
+            return Ok((t.clone(), vec![1]));
+        }
+        let dir = self.folder.as_ref().expect("clap requires one input");
+        if !dir.is_dir() {
+            return Err(Error::Data(format!(
+                "--folder {}: no such directory",
+                dir.display()
+            )));
+        }
+        let img_dir = if dir.join("images").is_dir() {
+            dir.join("images")
+        } else {
+            dir.clone()
+        };
+        let frames = list_images(&img_dir)?;
+        if frames.is_empty() {
+            return Err(Error::Data(format!(
+                "{}: no images (.png/.jpg/.jpeg/.pgm/.ppm)",
+                img_dir.display()
+            )));
+        }
+        let n = frames.len();
+        Ok((frames, (0..n).collect()))
+    }
+
+    fn intrinsics(&self) -> Result<KSource> {
+        if let Some(s) = &self.intrinsics {
+            return Ok(KSource::Pixels(parse_intrinsics_arg(s)?));
+        }
+        if let Some(c) = &self.calib {
+            return Ok(KSource::Pixels(read_calib_intrinsics(c)?));
+        }
+        if let Some(dir) = &self.folder {
+            let f = dir.join("intrinsics.txt");
+            if f.is_file() {
+                let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
+                return Ok(KSource::Pixels(parse_intrinsics(&text, &f)?));
+            }
+        }
+        Ok(KSource::Normalised(KITTI_NORMALISED))
+    }
+
+    /// Runs the prediction and writes the files.
+    ///
+    /// # Errors
+    /// Bad options, a missing / inconsistent checkpoint, unreadable images (naming the file),
+    /// I/O errors.
+    pub fn run(&self) -> Result<PredictSummary> {
+        self.check()?;
+        let ksrc = self.intrinsics()?;
+        let (paths, targets) = self.inputs()?;
+        let given_poses = match &self.poses {
+            Some(p) => {
+                let v = read_kitti_poses(p)?;
+                if v.len() != paths.len() {
+                    return Err(Error::Data(format!(
+                        "--poses {}: {} poses for {} frames (one line per image, file-name order)",
+                        p.display(),
+                        v.len(),
+                        paths.len()
+                    )));
+                }
+                Some(v)
+            }
+            None => None,
+        };
+        let pred = Predictor::open(&self.checkpoint)?;
+        std::fs::create_dir_all(&self.out).map_err(|e| Error::io(&self.out, e))?;
+        let format = if self.ascii_ply {
+            PlyFormat::Ascii
+        } else {
+            PlyFormat::BinaryLe
+        };
+        let write_frame_ply = !self.no_ply;
+        let mut window = FrameWindow::new(paths);
+        // Triplet input: views are stored [prev, cur, next]; the window's triplet_of(1, 3) is
+        // [1, 0, 2], i.e. exactly (cur, prev, next).
+        let bar = crate::cli::progress(targets.len(), "predicting");
+        let mut files = Vec::new();
+        let mut fused = Vec::new();
+        let mut chunk: Vec<(usize, PointCloud)> = Vec::new();
+        let mut pred_poses: Vec<Matrix4<f64>> = Vec::new();
+        let mut prev_input: Option<Tensor> = None;
+        for (n_done, &i) in targets.iter().enumerate() {
+            let sigmoid = window.predict(&pred, i)?;
+            let frame = window.frame(i).expect("loaded by predict").clone();
+            let stem = stem_of(window.path(i), i);
+            let (h0, w0) = (frame.native.shape()[1], frame.native.shape()[2]);
+            let native_sigmoid = resize_bilinear(&sigmoid, h0, w0)?;
+            let (disp, depth) = pred.to_depth(&native_sigmoid);
+            let depth = depth.map(|d| d * self.scale as f32);
+            let out = |suffix: &str| self.out.join(format!("{stem}{suffix}"));
+            write_disparity_png(&out("_disp.png"), &disp)?;
+            write_depth_npy(&out("_depth.npy"), &depth)?;
+            files.push(out("_disp.png"));
+            files.push(out("_depth.npy"));
+            if self.png16 {
+                let max = self.max_depth as f32;
+                let capped = depth.map(|d| if d <= max { d } else { 0.0 });
+                write_depth_png16(&out("_depth16.png"), &capped, PNG16_SCALE)?;
+                files.push(out("_depth16.png"));
+            }
+            if write_frame_ply || self.fuse.is_some() {
+                let k = ksrc.at(w0, h0);
+                let cloud = backproject(&depth, &k, Some(&frame.native), self.max_depth)?;
+                if write_frame_ply {
+                    write_ply(&out(".ply"), &cloud, format)?;
+                    files.push(out(".ply"));
+                }
+                if let Some(n) = self.fuse {
+                    if given_poses.is_none() {
+                        // camera-to-world pose of frame i: P_i = P_{i−1} · T_{i−1→i}⁻¹
+                        let p = match (&prev_input, pred_poses.last()) {
+                            (Some(a), Some(last)) => {
+                                let mut t = predict_pose(&pred.nets, a, &frame.input)?;
+                                for r in 0..3 {
+                                    t[(r, 3)] *= self.scale;
+                                }
+                                let inv = t.try_inverse().ok_or_else(|| {
+                                    Error::Numeric(format!(
+                                        "pose network: singular transform between frames {} and {i}",
+                                        i - 1
+                                    ))
+                                })?;
+                                last * inv
+                            }
+                            _ => Matrix4::identity(),
+                        };
+                        pred_poses.push(p);
+                        prev_input = Some(frame.input.clone());
+                    }
+                    chunk.push((i, cloud));
+                    if chunk.len() == n || n_done + 1 == targets.len() {
+                        fused.push(self.write_fused(
+                            &window,
+                            &chunk,
+                            given_poses.as_deref().unwrap_or(&pred_poses),
+                            format,
+                        )?);
+                        chunk.clear();
+                    }
+                }
+            }
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        if self.fuse.is_some() && given_poses.is_none() {
+            let p = self.out.join("poses_pred.txt");
+            write_kitti_poses(&p, &pred_poses)?;
+            files.push(p);
+        }
+        let summary = PredictSummary {
+            frames: targets.len(),
+            files,
+            fused,
+            model: pred.options.model,
+            size: pred.size(),
+        };
+        write_text(
+            &self.out.join("predict.json"),
+            &serde_json::to_string_pretty(&serde_json::json!({
+                "checkpoint": self.checkpoint,
+                "model": format!("{:?}", summary.model),
+                "input_size": [summary.size.0, summary.size.1],
+                "frames": summary.frames,
+                "scale": self.scale,
+                "max_depth": self.max_depth,
+                "png16_scale": PNG16_SCALE,
+                "intrinsics": format!("{ksrc:?}"),
+            }))
+            .map_err(|e| Error::Data(e.to_string()))?,
+        )?;
+        Ok(summary)
+    }
+
+    fn write_fused(
+        &self,
+        window: &FrameWindow,
+        chunk: &[(usize, PointCloud)],
+        poses: &[Matrix4<f64>],
+        format: PlyFormat,
+    ) -> Result<PathBuf> {
+        let clouds: Vec<PointCloud> = chunk.iter().map(|(_, c)| c.clone()).collect();
+        let ps: Vec<Matrix4<f64>> = chunk.iter().map(|(i, _)| poses[*i]).collect();
+        let cloud = fuse(&clouds, &ps, 0)?;
+        let (first, last) = (chunk[0].0, chunk[chunk.len() - 1].0);
+        let path = self.out.join(format!(
+            "fused_{}_{}.ply",
+            stem_of(window.path(first), first),
+            stem_of(window.path(last), last)
+        ));
+        write_ply(&path, &cloud, format)?;
+        Ok(path)
+    }
+}
