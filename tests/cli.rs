@@ -1,6 +1,8 @@
-//! Runs the built `tcdepth` binary on tiny inputs: `synth` → `export-gt` → `eval` → `tcm`, and the
-//! bad-input cases (missing file, corrupt npy, size mismatch) that must exit non-zero naming the
-//! file or value. One synthetic drive (160×48, 14 frames) is shared by all tests.
+//! Runs the built `tcdepth` binary on tiny inputs: `synth` → `export-gt` → `eval` → `tcm`,
+//! `train` → `predict` / `eval --checkpoint` / `tcm --checkpoint`, and the bad-input cases
+//! (missing file, corrupt npy or image, size mismatch, bad intrinsics) that must exit non-zero
+//! naming the file or value. One synthetic drive (160×48, 14 frames) and two tiny checkpoints
+//! (2 steps, width ×0.0625) are shared by all tests.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -248,7 +250,23 @@ fn eval_bad_inputs_name_the_file() {
     ]);
     assert!(e.contains("--max-depth -1"), "{e}");
     let e = fails(&["eval", "--checkpoint", s(root), "--gt", s(&gt)]);
-    assert!(e.contains("--checkpoint"), "{e}");
+    assert!(e.contains("--data-path") && e.contains("--split"), "{e}");
+    let synth = root.join("synth");
+    let e = fails(&[
+        "eval",
+        "--checkpoint",
+        s(root),
+        "--data-path",
+        s(&synth),
+        "--split",
+        s(&synth.join("splits/synth/test_files.txt")),
+        "--gt",
+        s(&gt),
+    ]);
+    assert!(
+        e.contains(s(root)) && e.contains("checkpoint.safetensors"),
+        "{e}"
+    );
 }
 
 /// Per-frame depth predictions from the rendered depth PNGs, perturbed by `(1 + amp·noise)`.
@@ -405,7 +423,7 @@ fn tcm_bad_inputs_name_the_file() {
 
 #[test]
 fn help_has_examples() {
-    for cmd in ["eval", "tcm"] {
+    for cmd in ["eval", "tcm", "predict"] {
         let out = ok(&[cmd, "--help"]);
         assert!(
             out.contains("Examples:") && out.contains(&format!("tcdepth {cmd}")),
@@ -496,4 +514,390 @@ fn tcm_folder_and_kitti_odometry_layouts() {
     let a = json_f64(&json, "/reports/1/abs");
     assert!(a.is_finite() && a < 1.0, "{a}");
     assert_eq!(json_f64(&json, "/densify_radius"), 8.0);
+}
+
+/// A tiny trained run folder on the shared drive: `tcdepth` (2 steps at 32×160) or `monodepth2`
+/// (64×160, its decoder's minimum), width ×0.0625.
+fn trained(model: &str) -> PathBuf {
+    static TC: OnceLock<PathBuf> = OnceLock::new();
+    static MD2: OnceLock<PathBuf> = OnceLock::new();
+    let cell = if model == "tcdepth" { &TC } else { &MD2 };
+    cell.get_or_init(|| {
+        let root = drive();
+        let out = root.join(format!("run_{model}"));
+        ok(&[
+            "train",
+            "--model",
+            model,
+            "--data",
+            s(&root.join("synth")),
+            "--out",
+            s(&out),
+            "--height",
+            if model == "tcdepth" { "32" } else { "64" },
+            "--width",
+            "160",
+            "--width-multiplier",
+            "0.0625",
+            "--batch-size",
+            "1",
+            "--max-steps",
+            "2",
+            "--epochs",
+            "1",
+            "--no-validate",
+        ]);
+        assert!(out.join("checkpoint.safetensors").is_file());
+        assert!(out.join("options.json").is_file());
+        out
+    })
+    .clone()
+}
+
+fn frame_png(f: usize) -> PathBuf {
+    drive().join(format!(
+        "synth/2011_09_26/2011_09_26_drive_0001_sync/image_02/data/{f:010}.png"
+    ))
+}
+
+/// Number of depth values in `(0, max]` of a `.npy` map, and its shape.
+fn npy_valid(path: &Path, max: f32) -> (usize, Vec<usize>) {
+    let a = tcdepth::data::npy::read_npy(path).unwrap();
+    let v = a.to_f32().unwrap();
+    (
+        v.iter().filter(|&&d| d > 0.0 && d <= max).count(),
+        a.shape.clone(),
+    )
+}
+
+fn ply_len(path: &Path) -> usize {
+    tcdepth::export::read_ply(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .len()
+}
+
+#[test]
+fn predict_image_triplet_and_folder() {
+    let root = drive();
+    let tc = trained("tcdepth");
+    // a single image, 16-bit PNG
+    let out = root.join("pred_single");
+    let stdout = ok(&[
+        "predict",
+        "--checkpoint",
+        s(&tc),
+        "--image",
+        s(&frame_png(3)),
+        "--out",
+        s(&out),
+        "--png16",
+        "--max-depth",
+        "50",
+    ]);
+    assert!(stdout.contains("1 frame"), "{stdout}");
+    let stem = "0000000003";
+    assert_eq!(
+        image::image_dimensions(out.join(format!("{stem}_disp.png"))).unwrap(),
+        (160, 48)
+    );
+    let png16 = image::open(out.join(format!("{stem}_depth16.png"))).unwrap();
+    assert_eq!(png16.color(), image::ColorType::L16);
+    assert_eq!((png16.width(), png16.height()), (160, 48));
+    let (valid, shape) = npy_valid(&out.join(format!("{stem}_depth.npy")), 50.0);
+    assert_eq!(shape, vec![48, 160]);
+    assert!(valid > 0);
+    assert_eq!(ply_len(&out.join(format!("{stem}.ply"))), valid);
+    assert!(out.join("predict.json").is_file());
+
+    // an explicit triplet, with pixel intrinsics, without clouds; and the Monodepth2 baseline
+    for (model, run) in [
+        ("tcdepth", tc.clone()),
+        ("monodepth2", trained("monodepth2")),
+    ] {
+        let out = root.join(format!("pred_triplet_{model}"));
+        ok(&[
+            "predict",
+            "--checkpoint",
+            s(&run),
+            "--triplet",
+            s(&frame_png(4)),
+            s(&frame_png(5)),
+            s(&frame_png(6)),
+            "--out",
+            s(&out),
+            "--no-ply",
+            "--intrinsics",
+            "100,100,80,24",
+        ]);
+        assert!(out.join("0000000005_disp.png").is_file(), "{model}");
+        assert_eq!(
+            npy_valid(&out.join("0000000005_depth.npy"), 1e9).1,
+            vec![48, 160]
+        );
+        assert!(!out.join("0000000005.ply").exists());
+        assert!(!out.join("0000000004_disp.png").exists());
+    }
+
+    // a folder of 5 frames, fused over 3 with the pose network, then with given poses
+    let vid = root.join("predict_video");
+    std::fs::create_dir_all(&vid).unwrap();
+    for f in 0..5 {
+        std::fs::copy(frame_png(f), vid.join(format!("frame_{f:03}.png"))).unwrap();
+    }
+    let out = root.join("pred_folder");
+    let stdout = ok(&[
+        "predict",
+        "--checkpoint",
+        s(&tc),
+        "--folder",
+        s(&vid),
+        "--out",
+        s(&out),
+        "--fuse",
+        "3",
+    ]);
+    assert!(stdout.contains("5 frame"), "{stdout}");
+    let per_frame: Vec<usize> = (0..5)
+        .map(|f| ply_len(&out.join(format!("frame_{f:03}.ply"))))
+        .collect();
+    for f in 0..5 {
+        let (valid, _) = npy_valid(&out.join(format!("frame_{f:03}_depth.npy")), 80.0);
+        assert_eq!(per_frame[f], valid, "frame {f}");
+    }
+    assert_eq!(
+        ply_len(&out.join("fused_frame_000_frame_002.ply")),
+        per_frame[..3].iter().sum::<usize>()
+    );
+    assert_eq!(
+        ply_len(&out.join("fused_frame_003_frame_004.ply")),
+        per_frame[3..].iter().sum::<usize>()
+    );
+    let poses = tcdepth::data::poses::read_kitti_poses(&out.join("poses_pred.txt")).unwrap();
+    assert_eq!(poses.len(), 5);
+    assert_eq!(poses[0], nalgebra::Matrix4::identity());
+    // given poses: frame f moved 1 m forward per frame
+    let given: Vec<_> = (0..5)
+        .map(|f| {
+            let mut m = nalgebra::Matrix4::identity();
+            m[(2, 3)] = f as f64;
+            m
+        })
+        .collect();
+    let pf = root.join("predict_video_poses.txt");
+    tcdepth::data::poses::write_kitti_poses(&pf, &given).unwrap();
+    let out2 = root.join("pred_folder_poses");
+    ok(&[
+        "predict",
+        "--checkpoint",
+        s(&tc),
+        "--folder",
+        s(&vid),
+        "--out",
+        s(&out2),
+        "--no-ply",
+        "--fuse",
+        "5",
+        "--poses",
+        s(&pf),
+    ]);
+    let fused = tcdepth::export::read_ply(&out2.join("fused_frame_000_frame_004.ply")).unwrap();
+    assert_eq!(fused.len(), per_frame.iter().sum::<usize>());
+    assert!(!out2.join("frame_000.ply").exists() && !out2.join("poses_pred.txt").exists());
+    // the last frame's points sit 4 m further along z than in its own cloud
+    let own = tcdepth::export::read_ply(&out.join("frame_004.ply")).unwrap();
+    let last = &fused.points[fused.len() - own.len()..];
+    assert!((last[0][2] - own.points[0][2] - 4.0).abs() < 1e-3);
+}
+
+#[test]
+fn predict_bad_inputs_name_the_file() {
+    let root = drive();
+    let tc = trained("tcdepth");
+    let out = root.join("pred_bad");
+    let img = frame_png(2);
+    let missing = root.join("no_such_run");
+    let e = fails(&[
+        "predict",
+        "--checkpoint",
+        s(&missing),
+        "--image",
+        s(&img),
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("no_such_run"), "{e}");
+    let corrupt = root.join("corrupt.png");
+    std::fs::write(&corrupt, b"\x89PNG not really").unwrap();
+    let e = fails(&[
+        "predict",
+        "--checkpoint",
+        s(&tc),
+        "--image",
+        s(&corrupt),
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("corrupt.png"), "{e}");
+    for bad in ["100,100,80", "100,1oo,80,24", "-5,100,80,24"] {
+        let e = fails(&[
+            "predict",
+            "--checkpoint",
+            s(&tc),
+            "--image",
+            s(&img),
+            "--out",
+            s(&out),
+            "--intrinsics",
+            bad,
+        ]);
+        assert!(e.contains(&format!("--intrinsics \"{bad}\"")), "{e}");
+    }
+    let e = fails(&[
+        "predict",
+        "--checkpoint",
+        s(&tc),
+        "--image",
+        s(&img),
+        "--out",
+        s(&out),
+        "--fuse",
+        "3",
+    ]);
+    assert!(e.contains("--fuse") && e.contains("--folder"), "{e}");
+    let vid = root.join("predict_video_bad");
+    std::fs::create_dir_all(&vid).unwrap();
+    for f in 0..3 {
+        std::fs::copy(frame_png(f), vid.join(format!("{f:02}.png"))).unwrap();
+    }
+    let pf = root.join("two_poses.txt");
+    std::fs::write(&pf, "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 1\n").unwrap();
+    let e = fails(&[
+        "predict",
+        "--checkpoint",
+        s(&tc),
+        "--folder",
+        s(&vid),
+        "--out",
+        s(&out),
+        "--fuse",
+        "2",
+        "--poses",
+        s(&pf),
+    ]);
+    assert!(
+        e.contains("two_poses.txt") && e.contains("2 poses for 3 frames"),
+        "{e}"
+    );
+    // a folder whose options.json disagrees with the checkpoint
+    let mixed = root.join("run_mixed");
+    std::fs::create_dir_all(&mixed).unwrap();
+    std::fs::copy(
+        tc.join("checkpoint.safetensors"),
+        mixed.join("checkpoint.safetensors"),
+    )
+    .unwrap();
+    let opts = std::fs::read_to_string(tc.join("options.json")).unwrap();
+    std::fs::write(
+        mixed.join("options.json"),
+        opts.replace("\"width\": 160", "\"width\": 320"),
+    )
+    .unwrap();
+    let e = fails(&[
+        "predict",
+        "--checkpoint",
+        s(&mixed),
+        "--image",
+        s(&img),
+        "--out",
+        s(&out),
+    ]);
+    assert!(
+        e.contains("options.json") && e.contains("width = 320"),
+        "{e}"
+    );
+    // a checkpoint file that is not one
+    let fake = root.join("fake.safetensors");
+    std::fs::write(&fake, b"12345678").unwrap();
+    let e = fails(&[
+        "predict",
+        "--checkpoint",
+        s(&fake),
+        "--image",
+        s(&img),
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("fake.safetensors"), "{e}");
+}
+
+#[test]
+fn eval_and_tcm_with_a_checkpoint() {
+    let root = drive();
+    let synth = root.join("synth");
+    let gt = root.join("gt_depths.npz");
+    let tc = trained("tcdepth");
+    let json = root.join("eval_ckpt.json");
+    let out = ok(&[
+        "eval",
+        "--checkpoint",
+        s(&tc),
+        "--data-path",
+        s(&synth),
+        "--split",
+        s(&synth.join("splits/synth/test_files.txt")),
+        "--gt",
+        s(&gt),
+        "--json",
+        s(&json),
+    ]);
+    assert!(out.contains("abs_rel"), "{out}");
+    let a = json_f64(&json, "/mean/abs_rel");
+    assert!(a.is_finite() && a > 0.0, "{a}");
+    let e = fails(&[
+        "eval",
+        "--checkpoint",
+        s(&tc),
+        "--data-path",
+        s(&synth),
+        "--split",
+        s(&synth.join("splits/synth/train_files.txt")),
+        "--gt",
+        s(&gt),
+    ]);
+    assert!(
+        e.contains("train_files.txt") && e.contains("gt_depths.npz"),
+        "{e}"
+    );
+    let json = root.join("tcm_ckpt.json");
+    ok(&[
+        "tcm",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--checkpoint",
+        s(&tc),
+        "--k",
+        "3",
+        "--frames",
+        "4,9",
+        "--target-depth",
+        "dense",
+        "--json",
+        s(&json),
+    ]);
+    let a = json_f64(&json, "/reports/0/abs");
+    assert!(a.is_finite() && a >= 0.0, "{a}");
+    let e = fails(&[
+        "tcm",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--checkpoint",
+        s(&root.join("no_run")),
+        "--k",
+        "3",
+    ]);
+    assert!(e.contains("no_run"), "{e}");
 }

@@ -358,6 +358,14 @@ enum KSource {
 }
 
 impl KSource {
+    fn describe(&self) -> serde_json::Value {
+        let (kind, k) = match self {
+            KSource::Pixels(k) => ("pixels of the native image", k),
+            KSource::Normalised(k) => ("normalised (× image width / height)", k),
+        };
+        serde_json::json!({ "kind": kind, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy })
+    }
+
     fn at(&self, w: usize, h: usize) -> Matrix3<f64> {
         let k = match self {
             KSource::Pixels(k) => *k,
@@ -463,6 +471,8 @@ impl PredictArgs {
     /// I/O errors.
     pub fn run(&self) -> Result<PredictSummary> {
         self.check()?;
+        // fail on a missing checkpoint before touching the images
+        crate::train::checkpoint::resolve(&self.checkpoint)?;
         let ksrc = self.intrinsics()?;
         let (paths, targets) = self.inputs()?;
         let given_poses = match &self.poses {
@@ -582,7 +592,7 @@ impl PredictArgs {
                 "scale": self.scale,
                 "max_depth": self.max_depth,
                 "png16_scale": PNG16_SCALE,
-                "intrinsics": format!("{ksrc:?}"),
+                "intrinsics": ksrc.describe(),
             }))
             .map_err(|e| Error::Data(e.to_string()))?,
         )?;

@@ -88,14 +88,16 @@ pub fn check_student_size(h: usize, w: usize) -> Result<()> {
     Ok(())
 }
 
-/// Checks the size rule for the ResNet teacher + Monodepth2 decoder (multiples of 32, §2.12).
+/// Checks the size rule for the ResNet teacher + Monodepth2 decoder (multiples of 32, §2.12, and
+/// at least 64: the decoder reflection-pads the 1/32 feature map by 1, which needs 2 × 2).
 ///
 /// # Errors
 /// [`Error::Config`] naming the size.
 pub fn check_teacher_size(h: usize, w: usize) -> Result<()> {
-    if !h.is_multiple_of(32) || !w.is_multiple_of(32) {
+    if !h.is_multiple_of(32) || !w.is_multiple_of(32) || h < 64 || w < 64 {
         return Err(Error::Config(format!(
-            "input {h}×{w}: the ResNet18 teacher and Monodepth2 decoder need multiples of 32"
+            "input {h}×{w}: the ResNet18 teacher and Monodepth2 decoder need multiples of 32 of at \
+             least 64 (the 1/32 feature map is reflection-padded)"
         )));
     }
     Ok(())

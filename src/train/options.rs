@@ -135,6 +135,16 @@ impl TrainOptions {
                 self.height, self.width
             ));
         }
+        if self.model == ModelKind::Monodepth2 || self.teacher.is_some() {
+            crate::model::check_teacher_size(self.height, self.width).map_err(|e| {
+                Error::Config(format!(
+                    "--height {} / --width {}: {}",
+                    self.height,
+                    self.width,
+                    e.to_string().trim_start_matches("config: ")
+                ))
+            })?;
+        }
         if self.batch_size == 0 {
             return bad("--batch-size must be at least 1".into());
         }
@@ -197,6 +207,16 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("100"), "{e}");
+        let e = TrainOptions {
+            model: ModelKind::Monodepth2,
+            height: 32,
+            width: 160,
+            ..o.clone()
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--height 32") && e.contains("at least 64"), "{e}");
         let json = serde_json::to_string(&o).unwrap();
         assert_eq!(serde_json::from_str::<TrainOptions>(&json).unwrap(), o);
     }
