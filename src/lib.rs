@@ -13,7 +13,7 @@
 //! | [`metrics`] | Eigen depth metrics and the Temporal Consistency Metric (plain tensors in, f64 out) |
 //! | [`data`] | KITTI raw / odometry, own-video folders, split files, velodyne, synthetic world |
 //! | [`train`] | options, trainer, checkpoints, logging |
-//! | [`cli`] | `tcdepth eval` / `tcdepth tcm`: arguments, prediction-file readers, run functions |
+//! | [`cli`] | `tcdepth eval` / `tcm` / `predict` / `demo`: arguments, prediction-file readers, the checkpoint `Predictor`, run functions |
 //! | [`export`] | magma disparity PNGs, 16-bit depth PNG, `.npy`, coloured `.ply` point clouds and their fusion |
 //! | [`error`] | the `Error` type for everything touching the outside world |
 
