@@ -660,9 +660,9 @@ fn predict_image_triplet_and_folder() {
     let per_frame: Vec<usize> = (0..5)
         .map(|f| ply_len(&out.join(format!("frame_{f:03}.ply"))))
         .collect();
-    for f in 0..5 {
+    for (f, &n) in per_frame.iter().enumerate() {
         let (valid, _) = npy_valid(&out.join(format!("frame_{f:03}_depth.npy")), 80.0);
-        assert_eq!(per_frame[f], valid, "frame {f}");
+        assert_eq!(n, valid, "frame {f}");
     }
     assert_eq!(
         ply_len(&out.join("fused_frame_000_frame_002.ply")),

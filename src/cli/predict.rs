@@ -46,7 +46,8 @@ pub const PNG16_SCALE: f64 = 256.0;
 
 const EXAMPLES: &str = "\
 Examples:
-  # one image (TC-Depth uses the image as its own previous and next frame)
+  # one image (TC-Depth uses the image as its own previous and next frame; a Monodepth2
+  # baseline checkpoint uses only the current image in every mode)
   tcdepth predict --checkpoint runs/tc --image frame.png --out pred/
 
   # an explicit triplet: previous, current, next (outputs are for the current frame)
@@ -83,7 +84,8 @@ pub struct PredictArgs {
     /// Training run folder (`tcdepth train --out`, holds checkpoint.safetensors) or a checkpoint file.
     #[arg(long, value_name = "DIR")]
     pub checkpoint: PathBuf,
-    /// One image. TC-Depth needs a triplet: the image is used as its own previous and next frame.
+    /// One image. TC-Depth needs a triplet: the image is used as its own previous and next frame
+    /// (a Monodepth2-baseline checkpoint needs only the one image).
     #[arg(long, value_name = "FILE")]
     pub image: Option<PathBuf>,
     /// Three images in temporal order: previous, current, next; the outputs are for the current one.

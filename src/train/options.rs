@@ -216,7 +216,10 @@ mod tests {
         .validate()
         .unwrap_err()
         .to_string();
-        assert!(e.contains("--height 32") && e.contains("at least 64"), "{e}");
+        assert!(
+            e.contains("--height 32") && e.contains("at least 64"),
+            "{e}"
+        );
         let json = serde_json::to_string(&o).unwrap();
         assert_eq!(serde_json::from_str::<TrainOptions>(&json).unwrap(), o);
     }
