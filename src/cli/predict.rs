@@ -621,3 +621,45 @@ impl PredictArgs {
         Ok(path)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn triplets_replace_missing_neighbours_by_the_frame() {
+        assert_eq!(triplet_of(0, 1), [0, 0, 0]);
+        assert_eq!(triplet_of(0, 5), [0, 0, 1]);
+        assert_eq!(triplet_of(2, 5), [2, 1, 3]);
+        assert_eq!(triplet_of(4, 5), [4, 3, 4]);
+        // explicit triplet input is stored [prev, cur, next]: frame 1's views are (cur, prev, next)
+        assert_eq!(triplet_of(1, 3), [1, 0, 2]);
+    }
+
+    #[test]
+    fn intrinsics_argument_and_calib_files() {
+        let k = parse_intrinsics_arg("721.5, 721.5,609.6,172.9").unwrap();
+        assert_eq!((k.fx, k.cy), (721.5, 172.9));
+        for bad in ["1,2,3", "1,2,x,4", "0,1,2,3", "1,2,3,4,5", ""] {
+            let e = parse_intrinsics_arg(bad).unwrap_err().to_string();
+            assert!(e.contains(&format!("--intrinsics {bad:?}")), "{e}");
+        }
+        let dir = std::env::temp_dir().join(format!("tcdepth_predict_unit_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let odo = dir.join("calib.txt");
+        std::fs::write(
+            &odo,
+            "P0: 700 0 600 0 0 700 180 0 0 0 1 0\nP2: 718 0 607 45 0 718 185 0 0 0 1 0\n",
+        )
+        .unwrap();
+        let k = read_calib_intrinsics(&odo).unwrap();
+        assert_eq!((k.fx, k.fy, k.cx, k.cy), (718.0, 718.0, 607.0, 185.0));
+        let plain = dir.join("intrinsics.txt");
+        std::fs::write(&plain, "500 510 320 240\n").unwrap();
+        assert_eq!(read_calib_intrinsics(&plain).unwrap().fy, 510.0);
+        let other = dir.join("other.txt");
+        std::fs::write(&other, "foo: 1 2 3\n").unwrap();
+        let e = read_calib_intrinsics(&other).unwrap_err().to_string();
+        assert!(e.contains("other.txt") && e.contains("P_rect_02"), "{e}");
+    }
+}
