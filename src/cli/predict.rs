@@ -426,7 +426,11 @@ impl PredictArgs {
             // stored in temporal order; frame 1 (the current one) is predicted
             return Ok((t.clone(), vec![1]));
         }
-        let dir = self.folder.as_ref().expect("clap requires one input");
+        let Some(dir) = self.folder.as_ref() else {
+            return Err(Error::Config(
+                "give the input with --image FILE, --triplet PREV CUR NEXT or --folder DIR".into(),
+            ));
+        };
         if !dir.is_dir() {
             return Err(Error::Data(format!(
                 "--folder {}: no such directory",
