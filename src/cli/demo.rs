@@ -36,11 +36,16 @@ pub struct DemoArgs {
     /// Report folder (the data and runs go inside it).
     #[arg(long, default_value = "tcdepth_demo")]
     pub out: PathBuf,
-    /// Optimiser steps of each training run.
-    #[arg(long, default_value_t = 160)]
+    /// Optimiser steps of the TC-Depth run.
+    #[arg(long, default_value_t = 300)]
     pub steps: u64,
+    /// Optimiser steps of the Monodepth2 baseline run (which is also the teacher and provides
+    /// TC-Depth's initial pose network). From scratch, the pose network needs several hundred
+    /// steps before depth starts to improve (README, "The demo").
+    #[arg(long, default_value_t = 1000)]
+    pub baseline_steps: u64,
     /// Frames of the synthetic drive.
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = 80)]
     pub frames: usize,
     /// Image and training height (multiple of 32).
     #[arg(long, default_value_t = 64)]
@@ -51,9 +56,16 @@ pub struct DemoArgs {
     /// Channel multiplier of the networks.
     #[arg(long, default_value_t = 0.25)]
     pub width_multiplier: f64,
-    /// Adam learning rate (higher than the reference's 1e-4 so that a few minutes suffice).
-    #[arg(long, default_value_t = 5e-4)]
+    /// Adam learning rate of both runs (the reference's 1e-4 is slower to get going).
+    #[arg(long, default_value_t = 2e-4)]
     pub learning_rate: f64,
+    /// `disp_to_depth`'s min_depth for the baseline. The reference's 0.1 assumes pretrained
+    /// encoders: from scratch the sigmoid starts at 0.5, which 0.1 maps to a depth ~100× what the
+    /// pose network's first millimetre-sized steps imply, so the depth saturates at the bound
+    /// while the pose catches up. 0.01 starts the two at a consistent scale. TC-Depth keeps the
+    /// reference's 0.1 (its reference decoder's bins end at disparity 10 = 1/0.1).
+    #[arg(long, default_value_t = 0.01)]
+    pub baseline_min_depth: f64,
     /// Seed of the world, the weights and the data order.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -101,6 +113,10 @@ impl DemoArgs {
         out: PathBuf,
         teacher: Option<PathBuf>,
     ) -> TrainOptions {
+        let (steps, min_depth) = match model {
+            ModelKind::Monodepth2 => (self.baseline_steps, self.baseline_min_depth),
+            ModelKind::TcDepth => (self.steps, TrainOptions::default().min_depth),
+        };
         TrainOptions {
             model,
             data: self.out.join("data"),
@@ -109,13 +125,17 @@ impl DemoArgs {
             width: self.width,
             batch_size: 2,
             epochs: 10_000,
-            max_steps: Some(self.steps),
+            max_steps: Some(steps),
             learning_rate: self.learning_rate,
             width_multiplier: self.width_multiplier,
             seed: self.seed,
             teacher,
             validate: false,
-            checkpoint_every: self.steps.max(1),
+            min_depth,
+            // The schedule's epochs are the reference's 30-epoch ones; a few hundred steps are
+            // a handful of epochs here, so keep the rate constant.
+            lr_milestones: Vec::new(),
+            checkpoint_every: steps.max(1),
             ..TrainOptions::default()
         }
     }
@@ -132,8 +152,8 @@ impl DemoArgs {
             text: String::new(),
         };
         rep.section(&format!(
-            "# tcdepth demo\n\nSynthetic drive of {} frames at {}×{}, networks at width ×{}, {} steps per training run (batch 2, lr {}), seed {}.\n",
-            self.frames, self.width, self.height, self.width_multiplier, self.steps, self.learning_rate, self.seed
+            "# tcdepth demo\n\nSynthetic drive of {} frames at {}×{}, networks at width ×{}, batch 2, lr {}, seed {}: the Monodepth2 baseline trains {} steps from scratch (min_depth {}), then TC-Depth trains {} steps with the baseline as its teacher and the baseline's pose network as its starting pose network (the stand-in for the reference's ImageNet initialisation).\n",
+            self.frames, self.width, self.height, self.width_multiplier, self.learning_rate, self.seed, self.baseline_steps, self.baseline_min_depth, self.steps
         ))?;
 
         eprintln!("[1/5] rendering a {}-frame synthetic drive …", self.frames);
@@ -157,7 +177,7 @@ impl DemoArgs {
 
         eprintln!(
             "[2/5] training the Monodepth2 baseline (teacher) for {} steps …",
-            self.steps
+            self.baseline_steps
         );
         let md2_dir = self.out.join("monodepth2");
         let md2 = train(
@@ -180,7 +200,19 @@ impl DemoArgs {
             self.steps
         );
         let tc_dir = self.out.join("tcdepth");
-        let tc_opts = self.train_options(ModelKind::TcDepth, tc_dir.clone(), Some(md2_dir.clone()));
+        // The teacher is the finished baseline at every epoch (the reference's teacher run is
+        // complete before TC-Depth starts; its first epochs are not the random weights ours
+        // start from), and its pose network starts TC-Depth's.
+        let last = last_weights(&md2_dir)?;
+        let teacher = self.out.join("teacher");
+        let t0_dir = teacher.join("weights_0");
+        std::fs::create_dir_all(&t0_dir).map_err(|e| Error::io(&t0_dir, e))?;
+        for c in ["teacher_encoder", "teacher_depth"] {
+            let f = format!("{c}.safetensors");
+            copy(&last.join(&f), &t0_dir.join(&f))?;
+        }
+        let mut tc_opts = self.train_options(ModelKind::TcDepth, tc_dir.clone(), Some(teacher));
+        tc_opts.init_pose = Some(last);
         let tc = train(&tc_opts, false)?;
         copy(&tc_dir.join("loss.png"), &self.out.join("loss_tcdepth.png"))?;
         rep.section(&format!(
@@ -193,19 +225,19 @@ impl DemoArgs {
         eprintln!("[4/5] evaluating (Eigen metrics on the test split, TCM on the whole drive) …");
         let untrained =
             Networks::build(&self.train_options(ModelKind::TcDepth, tc_dir.clone(), None));
-        let md2_nets = Networks::from_checkpoint(&md2_dir)?.0;
-        let tc_nets = Networks::from_checkpoint(&tc_dir)?.0;
+        let (md2_nets, md2_opts) = Networks::from_checkpoint(&md2_dir)?;
+        let (tc_nets, tc_opts) = Networks::from_checkpoint(&tc_dir)?;
         let models = [
-            ("untrained TC-Depth", "untrained", &untrained),
-            ("Monodepth2 baseline", "monodepth2", &md2_nets),
-            ("TC-Depth", "tcdepth", &tc_nets),
+            ("untrained TC-Depth", "untrained", &untrained, &tc_opts),
+            ("Monodepth2 baseline", "monodepth2", &md2_nets, &md2_opts),
+            ("TC-Depth", "tcdepth", &tc_nets, &tc_opts),
         ];
         let mut rows = Vec::new();
         let mut table = String::from(
             "## Results\n\n| model | abs_rel ↓ | δ<1.25 ↑ | TCM (3 frames, m) ↓ |\n|---|---|---|---|\n",
         );
-        for (name, tag, nets) in models {
-            let row = self.evaluate(name, tag, nets)?;
+        for (name, tag, nets, o) in models {
+            let row = self.evaluate(name, tag, nets, (o.min_depth, o.max_depth))?;
             writeln!(
                 table,
                 "| {} | {:.4} | {:.4} | {:.4} |",
@@ -248,7 +280,13 @@ impl DemoArgs {
         KittiRaw::open(&data, &all)
     }
 
-    fn evaluate(&self, name: &str, tag: &str, nets: &Networks) -> Result<DemoRow> {
+    fn evaluate(
+        &self,
+        name: &str,
+        tag: &str,
+        nets: &Networks,
+        (nets_min, nets_max): (f64, f64),
+    ) -> Result<DemoRow> {
         let data = self.out.join("data");
         let size = (self.height, self.width);
         // Eigen metrics on the test split.
@@ -258,7 +296,7 @@ impl DemoArgs {
             let Some(Some(gt)) = batch.depth_gt.first().cloned() else {
                 return Err(Error::Data(format!("test sample {b} has no ground truth")));
             };
-            preds.push(crate::metrics::disp_to_depth(&d, 0.1, 100.0).0);
+            preds.push(crate::metrics::disp_to_depth(&d, nets_min, nets_max).0);
             gts.push(gt);
             Ok(())
         })?;
@@ -268,7 +306,7 @@ impl DemoArgs {
         let pred_dir = self.out.join(format!("pred_{tag}"));
         std::fs::create_dir_all(&pred_dir).map_err(|e| Error::io(&pred_dir, e))?;
         predict_dataset(nets, &all, size, false, None, |i, _, d| {
-            let depth = crate::metrics::disp_to_depth(&d, 0.1, 100.0).1;
+            let depth = crate::metrics::disp_to_depth(&d, nets_min, nets_max).1;
             write_depth_npy(&pred_dir.join(format!("{i:06}.npy")), &depth)
         })?;
         let tcm = TcmArgs {
@@ -342,6 +380,24 @@ impl DemoArgs {
             "## Pictures (frame {i})\n\n| input | TC-Depth disparity | Monodepth2 disparity |\n|---|---|---|\n| ![](frame.png) | ![](disp_tcdepth.png) | ![](disp_monodepth2.png) |\n\n`tcdepth.ply`: TC-Depth's depth of that frame as a coloured point cloud (unscaled: monocular depth is known up to scale).\n"
         ))
     }
+}
+
+/// The `weights_<e>/` folder of a run with the largest e.
+fn last_weights(run: &Path) -> Result<PathBuf> {
+    let rd = std::fs::read_dir(run).map_err(|e| Error::io(run, e))?;
+    rd.filter_map(|e| {
+        let e = e.ok()?;
+        let n: usize = e
+            .file_name()
+            .to_str()?
+            .strip_prefix("weights_")?
+            .parse()
+            .ok()?;
+        Some((n, e.path()))
+    })
+    .max_by_key(|(n, _)| *n)
+    .map(|(_, p)| p)
+    .ok_or_else(|| Error::Data(format!("{}: no weights_<epoch>/ folder", run.display())))
 }
 
 fn copy(from: &Path, to: &Path) -> Result<()> {

@@ -85,6 +85,10 @@ pub struct TrainArgs {
     /// Depth of disparity 0 (`disp_to_depth`'s max_depth; Monodepth2's --max_depth).
     #[arg(long, default_value_t = 100.0)]
     pub max_depth: f64,
+    /// Initial pose network: a folder with pose_encoder.safetensors and pose.safetensors (e.g. a
+    /// baseline run's weights_<e>/), instead of random weights.
+    #[arg(long, value_name = "DIR")]
+    pub init_pose: Option<PathBuf>,
     /// Epochs after which the learning rate is multiplied by 0.25 (MultiStepLR milestones).
     #[arg(long, value_delimiter = ',', default_values_t = [15usize, 20])]
     pub lr_milestones: Vec<usize>,
@@ -116,6 +120,7 @@ impl TrainArgs {
             min_depth: self.min_depth,
             max_depth: self.max_depth,
             lr_milestones: self.lr_milestones.clone(),
+            init_pose: self.init_pose.clone(),
             ..TrainOptions::default()
         }
     }

@@ -66,6 +66,11 @@ pub struct TrainOptions {
     /// is loaded from `<teacher>/weights_<min(e, last)>/model.safetensors` (the reference's
     /// per-epoch reload, without its cumulative-path bug). `None`: no motion masking.
     pub teacher: Option<PathBuf>,
+    /// Start the pose network from `<dir>/pose_encoder.safetensors` and `<dir>/pose.safetensors`
+    /// (e.g. a baseline run's `weights_<e>/`) instead of random weights: the stand-in for the
+    /// reference's ImageNet-pretrained pose encoder when training briefly from scratch.
+    #[serde(default)]
+    pub init_pose: Option<PathBuf>,
     /// Flip and colour-jitter augmentation (reference: on).
     pub augment: bool,
     /// Batches prepared ahead by the loader thread.
@@ -102,6 +107,7 @@ impl Default for TrainOptions {
             motion_masking_begin: 0,
             motion_masking_end: 19,
             teacher: None,
+            init_pose: None,
             augment: true,
             prefetch: 2,
             checkpoint_every: 500,

@@ -435,6 +435,15 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             loaded.progress,
         )
     } else {
+        if let Some(dir) = opts.init_pose.as_ref() {
+            for c in ["pose_encoder", "pose"] {
+                weights::load_component(
+                    &mut nets.store,
+                    &format!("{c}/"),
+                    dir.join(format!("{c}.safetensors")),
+                )?;
+            }
+        }
         (
             Adam::new(acfg),
             Progress {
