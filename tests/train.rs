@@ -171,3 +171,65 @@ fn a_non_finite_loss_is_named() {
         "error does not name the term: {e}"
     );
 }
+
+#[test]
+fn init_pose_and_pose_init_scale_set_the_starting_pose_network() {
+    let dir = tmp("initpose");
+    let data = drive(&dir, 8);
+    // A baseline run whose pose decoder starts from zero output weights.
+    let md2 = dir.join("md2");
+    let o = TrainOptions {
+        pose_init_scale: 0.0,
+        ..options(&data, &md2, ModelKind::Monodepth2, 1)
+    };
+    train(&o, false).expect("baseline");
+    // One step later the output layer has moved off zero, but its rotation rows have not: the
+    // axis-angle has no gradient at exactly zero rotation (TrainOptions::pose_init_scale).
+    let mut nets = Networks::build(&o);
+    checkpoint::load(&md2.join("checkpoint.safetensors"), &mut nets.store).unwrap();
+    let w = nets
+        .store
+        .get(nets.store.find("pose/net.3.weight").unwrap());
+    let per_row = w.numel() / 12;
+    let row_abs = |r: usize| -> f32 {
+        w.data()[r * per_row..(r + 1) * per_row]
+            .iter()
+            .map(|v| v.abs())
+            .sum()
+    };
+    assert!(
+        (0..3).all(|r| row_abs(r) == 0.0),
+        "rotation rows moved off zero"
+    );
+    assert!(
+        (3..6).any(|r| row_abs(r) > 0.0),
+        "translation rows did not learn"
+    );
+    // TC-Depth started from that pose network (no steps): its pose tensors are the baseline's.
+    let tc = dir.join("tc");
+    let t = TrainOptions {
+        init_pose: Some(md2.join("weights_0")),
+        ..options(&data, &tc, ModelKind::TcDepth, 0)
+    };
+    train(&t, false).expect("tcdepth");
+    let mut tc_nets = Networks::build(&t);
+    checkpoint::load(&tc.join("checkpoint.safetensors"), &mut tc_nets.store).unwrap();
+    for id in tc_nets.store.ids() {
+        let name = tc_nets.store.name(id).to_string();
+        if name.starts_with("pose") {
+            let theirs = nets.store.get(nets.store.find(&name).unwrap());
+            assert_eq!(tc_nets.store.get(id).data(), theirs.data(), "{name}");
+        }
+    }
+    // A missing folder is an error naming it.
+    let e = train(
+        &TrainOptions {
+            init_pose: Some(dir.join("nowhere")),
+            ..options(&data, &dir.join("tc2"), ModelKind::TcDepth, 0)
+        },
+        false,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("nowhere"), "{e}");
+}

@@ -66,6 +66,15 @@ pub struct DemoArgs {
     /// reference's 0.1 (its reference decoder's bins end at disparity 10 = 1/0.1).
     #[arg(long, default_value_t = 0.01)]
     pub baseline_min_depth: f64,
+    /// Factor on the baseline pose decoder's initial output layer (1 = the reference's). The
+    /// default 0 starts from the identity motion, where the photometric gradient points towards
+    /// the true motion (the default initialisation's first warps move pixels by tens of pixels in
+    /// a random direction), and — because the reference's axis-angle has no gradient at exactly
+    /// zero — keeps the rotation at zero: the demo's networks predict translation only, which
+    /// suits its nearly straight drive and avoided the rotation/translation confusions short runs
+    /// from scratch fell into (README, "The demo").
+    #[arg(long, default_value_t = 0.0)]
+    pub pose_init_scale: f64,
     /// Seed of the world, the weights and the data order.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -132,6 +141,7 @@ impl DemoArgs {
             teacher,
             validate: false,
             min_depth,
+            pose_init_scale: self.pose_init_scale,
             // The schedule's epochs are the reference's 30-epoch ones; a few hundred steps are
             // a handful of epochs here, so keep the rate constant.
             lr_milestones: Vec::new(),

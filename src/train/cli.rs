@@ -89,6 +89,10 @@ pub struct TrainArgs {
     /// baseline run's weights_<e>/), instead of random weights.
     #[arg(long, value_name = "DIR")]
     pub init_pose: Option<PathBuf>,
+    /// Factor on the pose decoder's initial output layer (1 = the reference's initialisation;
+    /// e.g. 0.01 starts from near-zero motion, which helps short runs from scratch).
+    #[arg(long, default_value_t = 1.0)]
+    pub pose_init_scale: f64,
     /// Epochs after which the learning rate is multiplied by 0.25 (MultiStepLR milestones).
     #[arg(long, value_delimiter = ',', default_values_t = [15usize, 20])]
     pub lr_milestones: Vec<usize>,
@@ -121,6 +125,7 @@ impl TrainArgs {
             max_depth: self.max_depth,
             lr_milestones: self.lr_milestones.clone(),
             init_pose: self.init_pose.clone(),
+            pose_init_scale: self.pose_init_scale,
             ..TrainOptions::default()
         }
     }

@@ -71,6 +71,12 @@ pub struct TrainOptions {
     /// reference's ImageNet-pretrained pose encoder when training briefly from scratch.
     #[serde(default)]
     pub init_pose: Option<PathBuf>,
+    /// Factor on the pose decoder's randomly initialised output layer (`pose/net.3`; 1 = PyTorch's
+    /// default initialisation, as the reference). 0 starts every motion at exactly the identity;
+    /// the reference's axis-angle → rotation has a zero gradient at exactly zero rotation, so the
+    /// rotation then stays zero and the network predicts translation only.
+    #[serde(default = "one")]
+    pub pose_init_scale: f64,
     /// Flip and colour-jitter augmentation (reference: on).
     pub augment: bool,
     /// Batches prepared ahead by the loader thread.
@@ -108,6 +114,7 @@ impl Default for TrainOptions {
             motion_masking_end: 19,
             teacher: None,
             init_pose: None,
+            pose_init_scale: 1.0,
             augment: true,
             prefetch: 2,
             checkpoint_every: 500,
@@ -131,6 +138,12 @@ impl TrainOptions {
     /// [`Error::Config`] naming the first bad value.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Config(m));
+        if !(self.pose_init_scale.is_finite() && self.pose_init_scale >= 0.0) {
+            return bad(format!(
+                "--pose-init-scale {}: must be a number ≥ 0 (1 = the reference's initialisation)",
+                self.pose_init_scale
+            ));
+        }
         if !self.height.is_multiple_of(32)
             || !self.width.is_multiple_of(32)
             || self.height == 0
@@ -214,6 +227,21 @@ mod tests {
         .to_string();
         assert!(e.contains("100"), "{e}");
         let e = TrainOptions {
+            pose_init_scale: -0.5,
+            ..o.clone()
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--pose-init-scale -0.5"), "{e}");
+        // Options files written before the field existed still load, with the reference's value.
+        let mut v = serde_json::to_value(&o).unwrap();
+        v.as_object_mut().unwrap().remove("pose_init_scale");
+        v.as_object_mut().unwrap().remove("init_pose");
+        let back: TrainOptions = serde_json::from_value(v).unwrap();
+        assert_eq!(back.pose_init_scale, 1.0);
+        assert_eq!(back.init_pose, None);
+        let e = TrainOptions {
             model: ModelKind::Monodepth2,
             height: 32,
             width: 160,
@@ -229,4 +257,8 @@ mod tests {
         let json = serde_json::to_string(&o).unwrap();
         assert_eq!(serde_json::from_str::<TrainOptions>(&json).unwrap(), o);
     }
+}
+
+fn one() -> f64 {
+    1.0
 }

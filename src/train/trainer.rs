@@ -435,6 +435,19 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             loaded.progress,
         )
     } else {
+        if opts.pose_init_scale != 1.0 {
+            // Scales the pose decoder's output layer: the first warps are then near the
+            // identity, where the photometric gradient points towards the true motion (a large
+            // random initial motion lands most samples outside the texture's correlation length).
+            for n in ["pose/net.3.weight", "pose/net.3.bias"] {
+                if let Some(id) = nets.store.find(n) {
+                    let f = opts.pose_init_scale as f32;
+                    for v in nets.store.get_mut(id).data_mut() {
+                        *v *= f;
+                    }
+                }
+            }
+        }
         if let Some(dir) = opts.init_pose.as_ref() {
             for c in ["pose_encoder", "pose"] {
                 weights::load_component(
