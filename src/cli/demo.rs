@@ -162,8 +162,8 @@ impl DemoArgs {
             text: String::new(),
         };
         rep.section(&format!(
-            "# tcdepth demo\n\nSynthetic drive of {} frames at {}×{}, networks at width ×{}, batch 2, lr {}, seed {}: the Monodepth2 baseline trains {} steps from scratch (min_depth {}), then TC-Depth trains {} steps with the baseline as its teacher and the baseline's pose network as its starting pose network (the stand-in for the reference's ImageNet initialisation).\n",
-            self.frames, self.width, self.height, self.width_multiplier, self.learning_rate, self.seed, self.baseline_steps, self.baseline_min_depth, self.steps
+            "# tcdepth demo\n\nSynthetic drive of {} frames at {}×{}, networks at width ×{}, batch 2, lr {}, seed {}: the Monodepth2 baseline trains {} steps from scratch (min_depth {}, pose output layer ×{}), then TC-Depth trains {} steps with the baseline as its teacher and the baseline's pose network as its starting pose network (the stand-in for the reference's ImageNet initialisation).\n",
+            self.frames, self.width, self.height, self.width_multiplier, self.learning_rate, self.seed, self.baseline_steps, self.baseline_min_depth, self.pose_init_scale, self.steps
         ))?;
 
         eprintln!("[1/5] rendering a {}-frame synthetic drive …", self.frames);
@@ -259,6 +259,16 @@ impl DemoArgs {
         table.push_str(
             "\nabs_rel and δ are Eigen metrics with per-image median scaling against the simulated LiDAR of the test split; TCM is the mean absolute depth disagreement of 3-frame snippets over the whole drive (dense ground truth, true poses, median-scaled per snippet).\n",
         );
+        if let [u, _, tc] = &rows[..] {
+            let pct = |a: f64, b: f64| 100.0 * (a - b) / b;
+            writeln!(
+                table,
+                "\nTC-Depth against the untrained network: abs_rel {:+.1} %, TCM {:+.1} % (negative = better).",
+                pct(tc.abs_rel, u.abs_rel),
+                pct(tc.tcm3, u.tcm3)
+            )
+            .ok();
+        }
         rep.section(&table)?;
 
         eprintln!("[5/5] writing depth maps and a point cloud …");
