@@ -901,3 +901,57 @@ fn eval_and_tcm_with_a_checkpoint() {
     ]);
     assert!(e.contains("no_run"), "{e}");
 }
+
+/// `tcdepth demo` end to end at a toy size: every stage runs, the report has the results table
+/// with the three models and finite numbers, and the pictures and point cloud exist.
+#[test]
+fn demo_runs_end_to_end_at_a_toy_size() {
+    let out = std::env::temp_dir().join(format!("tcdepth_cli_demo_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let args = tcdepth::cli::demo::DemoArgs {
+        out: out.clone(),
+        steps: 2,
+        baseline_steps: 3,
+        frames: 16,
+        height: 64,
+        width: 192,
+        width_multiplier: 0.0625,
+        learning_rate: 2e-4,
+        baseline_min_depth: 0.01,
+        pose_init_scale: 0.0,
+        seed: 1,
+    };
+    let summary = args.run().expect("demo");
+    assert_eq!(summary.rows.len(), 3);
+    for r in &summary.rows {
+        assert!(
+            r.abs_rel.is_finite() && r.a1.is_finite() && r.tcm3.is_finite(),
+            "{r:?}"
+        );
+    }
+    let report = std::fs::read_to_string(&summary.report).unwrap();
+    for needle in [
+        "## Results",
+        "untrained TC-Depth",
+        "Monodepth2 baseline",
+        "| TC-Depth |",
+        "against the untrained network",
+        "Finished in",
+    ] {
+        assert!(
+            report.contains(needle),
+            "report lacks `{needle}`:\n{report}"
+        );
+    }
+    for f in [
+        "frame.png",
+        "disp_tcdepth.png",
+        "disp_monodepth2.png",
+        "tcdepth.ply",
+        "loss_monodepth2.png",
+        "loss_tcdepth.png",
+    ] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

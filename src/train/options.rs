@@ -207,6 +207,10 @@ impl TrainOptions {
     }
 }
 
+fn one() -> f64 {
+    1.0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -257,8 +261,4 @@ mod tests {
         let json = serde_json::to_string(&o).unwrap();
         assert_eq!(serde_json::from_str::<TrainOptions>(&json).unwrap(), o);
     }
-}
-
-fn one() -> f64 {
-    1.0
 }
