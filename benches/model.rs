@@ -15,6 +15,7 @@ use tcdepth::model::{ModelConfig, PoseNet, TcDepth, Teacher};
 use tcdepth::nn::{BnMode, Ctx, ParamStore};
 
 fn infer(c: &mut Criterion) {
+    tcdepth::tensor::alloc::tune_allocator();
     let mut store = ParamStore::new();
     let model = TcDepth::new(&mut store, &ModelConfig::default());
     let mut g = c.benchmark_group("tcdepth_infer");
@@ -34,6 +35,7 @@ fn infer(c: &mut Criterion) {
 }
 
 fn fwd_bwd(c: &mut Criterion) {
+    tcdepth::tensor::alloc::tune_allocator();
     let mut store = ParamStore::new();
     let cfg = ModelConfig::default();
     let model = TcDepth::new(&mut store, &cfg);

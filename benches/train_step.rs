@@ -19,6 +19,7 @@ use tcdepth::train::trainer::{Networks, train_step};
 use tcdepth::train::{ModelKind, TrainOptions};
 
 fn step(c: &mut Criterion) {
+    tcdepth::tensor::alloc::tune_allocator();
     let only = std::env::var("TCDEPTH_BENCH_ONLY").ok();
     let mut g = c.benchmark_group("train_step");
     g.sample_size(10);

@@ -31,6 +31,7 @@ enum Command {
 }
 
 fn main() {
+    tcdepth::tensor::alloc::tune_allocator();
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Synth(args)) => match args.run() {

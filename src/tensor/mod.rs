@@ -9,6 +9,7 @@
 //! backward pass the gradient of a broadcast operand is summed over the broadcast axes
 //! ([`Tensor::sum_to_shape`]).
 
+pub mod alloc;
 pub mod image_io;
 pub mod kernels;
 pub mod rng;
