@@ -12,13 +12,13 @@
 //!   ReLU kinks crossed inside ±ε; a wrong backward — a missing term, a transposed index — is off
 //!   by O(1)). Measured: ε = 1e-4 is already f32-noise limited on the decoders (2–3 %), ε = 2e-3
 //!   curvature-limited on the pose decoder (5 %).
-//! * **Known limit (the encoder tests are `#[ignore]`d):** for the deep ReLU/BatchNorm encoders
-//!   (DRN-C-26, DRN-D-54, ResNet18) at 1–8 channels the central difference of the f32 forward
-//!   does not converge as ε shrinks — in train mode (BatchNorm over a handful of values) and
-//!   even in eval mode with calibrated running statistics — while every op they are built from
-//!   passes this same check (`single_layers`: strided/dilated convs, 7×7 stems, max-pool, ReLU,
-//!   BatchNorm train/eval) and their train-mode gradients match PyTorch in `tests/parity.rs`
-//!   (drn_encoder_train, teacher/pose_encoder_train). Run them with `--ignored` to see the gap.
+//! * **The deep encoders** (DRN-C-26, DRN-D-54, ResNet18) at 1–8 channels are piecewise linear
+//!   with kinks so dense that perturbing every tensor at once never gives a converging central
+//!   difference. They use [`check_module_per_tensor`] instead: one tensor at a time at ε = 1e-5,
+//!   with a statistical criterion (≥ 80 % of the tensors within 5 %, median below 2 %). DRN-C-26
+//!   and DRN-D-54 pass it; ResNet18 (with its max-pool) reaches 70–77 % and stays `#[ignore]`d —
+//!   its train-mode gradients match PyTorch in `tests/parity.rs` (teacher/pose_encoder_train), and
+//!   every op it is built from passes the all-at-once check in `single_layers`.
 //! * The end-to-end TC-Depth check uses eval-mode BatchNorm and a fixed distance matrix.
 //! * `f(x) + f(x)` on one tape gives twice the gradient (shared leaves accumulate, nothing is
 //!   overwritten), to 1e-5.
@@ -160,6 +160,93 @@ fn check_module(name: &str, store: &ParamStore, inputs: &[Tensor], mode: BnMode,
     }
 }
 
+/// The VJP check of [`check_module`] one tensor at a time, for the deep ReLU/BatchNorm encoders:
+/// for each input and each trainable tensor θ_k alone, `⟨∂L/∂θ_k, u_k⟩` against the central
+/// difference perturbing only θ_k, at ε = 1e-5. At a few channels these stacks are piecewise
+/// linear with kinks so dense that the difference quotient only settles below ε ≈ 1e-4 (measured
+/// on DRN-D-54: a BN bias gives 12.8 / −34.1 / −53.2 / −50.6 at ε = 1e-2 … 1e-5 against a VJP of
+/// −50.3), and at 1e-5 f32 rounding and the remaining kinks still spoil a few tensors. So the
+/// criterion is statistical: at least 80 % of the tensors within 5 % and a median error below
+/// 2 %. A wrong backward (a missing term, a transposed index, a wrong stride) is off by O(1) on
+/// most tensors of the layers it touches.
+fn check_module_per_tensor(
+    name: &str,
+    store: &ParamStore,
+    inputs: &[Tensor],
+    mode: BnMode,
+    f: &Forward,
+) {
+    let mut rng = Rng::new(0x7e45 ^ name.len() as u64);
+    let tape = Tape::new();
+    let ctx = Ctx::new(&tape, store, mode);
+    let xs: Vec<Var> = inputs.iter().map(|t| tape.leaf(t.clone())).collect();
+    let y = f(&ctx, &xs);
+    let v = randn(y.to_tensor().shape(), &mut rng);
+    let grads = tape.backward_with(y, v.clone());
+    let eps: f32 = 1e-5;
+    let eval = |s: &ParamStore, ins: &[Tensor]| -> f64 {
+        let tape = Tape::no_grad();
+        let ctx = Ctx::new(&tape, s, mode);
+        let xs: Vec<Var> = ins.iter().map(|x| tape.constant(x.clone())).collect();
+        dot64(&f(&ctx, &xs).to_tensor(), &v)
+    };
+    // (tensor, VJP, central difference)
+    let mut rows: Vec<(String, f64, f64)> = Vec::new();
+    for (i, x) in inputs.iter().enumerate() {
+        let u = randn(x.shape(), &mut rng);
+        let g = grads
+            .get(xs[i])
+            .cloned()
+            .unwrap_or_else(|| Tensor::zeros(x.shape()));
+        let (mut plus, mut minus) = (inputs.to_vec(), inputs.to_vec());
+        plus[i] = axpy(x, &u, eps);
+        minus[i] = axpy(x, &u, -eps);
+        let num = (eval(store, &plus) - eval(store, &minus)) / (2.0 * eps as f64);
+        rows.push((format!("input {i}"), dot64(&g, &u), num));
+    }
+    for id in store.ids().filter(|&id| store.is_trainable(id)) {
+        let Some(g) = grads.param(id) else { continue };
+        let u = randn(g.shape(), &mut rng);
+        let (mut sp, mut sm) = (store.clone(), store.clone());
+        *sp.get_mut(id) = axpy(store.get(id), &u, eps);
+        *sm.get_mut(id) = axpy(store.get(id), &u, -eps);
+        let num = (eval(&sp, inputs) - eval(&sm, inputs)) / (2.0 * eps as f64);
+        rows.push((store.name(id).to_string(), dot64(g, &u), num));
+    }
+    let floor = 1e-3
+        * rows
+            .iter()
+            .map(|r| r.1.abs().max(r.2.abs()))
+            .fold(1e-12, f64::max);
+    let mut errs: Vec<(f64, &str, f64, f64)> = rows
+        .iter()
+        .map(|(w, a, n)| {
+            (
+                (a - n).abs() / a.abs().max(n.abs()).max(floor),
+                w.as_str(),
+                *a,
+                *n,
+            )
+        })
+        .collect();
+    errs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let within = errs.iter().filter(|e| e.0 < 5e-2).count() as f64 / errs.len() as f64;
+    let median = errs[errs.len() / 2].0;
+    let worst: Vec<String> = errs
+        .iter()
+        .rev()
+        .take(5)
+        .map(|(e, w, a, n)| format!("{w}: VJP {a:.5e} vs {n:.5e} (rel {e:.2e})"))
+        .collect();
+    assert!(
+        within >= 0.8 && median < 2e-2,
+        "{name}: {:.0} % of {} tensors within 5 %, median error {median:.2e}; worst:\n{}",
+        100.0 * within,
+        errs.len(),
+        worst.join("\n")
+    );
+}
+
 /// Sets the running statistics to (nearly) the batch statistics of `input`, so that eval-mode
 /// BatchNorm normalises like a trained network (default 0/1 statistics shrink the activations
 /// layer by layer until everything sits at ReLU kinks).
@@ -182,7 +269,6 @@ fn image(shape: &[usize], seed: u64) -> Tensor {
 }
 
 #[test]
-#[ignore = "central difference of the f32 forward does not converge for these deep ReLU/BatchNorm stacks at 1-8 channels (see module docs); their gradients are checked against PyTorch in tests/parity.rs"]
 fn drn_c26() {
     {
         let mode = BnMode::Eval;
@@ -196,7 +282,7 @@ fn drn_c26() {
         let input = image(&[2, 3, 16, 32], 1);
         let e2 = enc.clone();
         calibrate(&mut store, &input, &move |c, x| e2.forward(c, x[0]).x);
-        check_module(
+        check_module_per_tensor(
             &format!("drn_c26 {mode:?}"),
             &store,
             &[input],
@@ -217,7 +303,6 @@ fn drn_c26() {
 }
 
 #[test]
-#[ignore = "central difference of the f32 forward does not converge for these deep ReLU/BatchNorm stacks at 1-8 channels (see module docs); their gradients are checked against PyTorch in tests/parity.rs"]
 fn drn_d54() {
     let mut store = ParamStore::new();
     let enc = DrnEncoder::new(
@@ -229,13 +314,13 @@ fn drn_d54() {
     let input = image(&[2, 3, 16, 32], 2);
     let e2 = enc.clone();
     calibrate(&mut store, &input, &move |c, x| e2.forward(c, x[0]).x);
-    check_module("drn_d54", &store, &[input], BnMode::Eval, &move |c, x| {
+    check_module_per_tensor("drn_d54", &store, &[input], BnMode::Eval, &move |c, x| {
         enc.forward(c, x[0]).x
     });
 }
 
 #[test]
-#[ignore = "central difference of the f32 forward does not converge for these deep ReLU/BatchNorm stacks at 1-8 channels (see module docs); their gradients are checked against PyTorch in tests/parity.rs"]
+#[ignore = "ResNet18 at 4 channels (max-pool, 64×64): 70–77 % of its tensors pass check_module_per_tensor's 5 % at ε = 1e-5, short of the 80 % criterion (see module docs); its gradients match PyTorch in tests/parity.rs (teacher/pose_encoder_train)"]
 fn resnet18_one_and_two_images() {
     for n in [1, 2] {
         let mut store = ParamStore::new();
@@ -243,7 +328,7 @@ fn resnet18_one_and_two_images() {
         let input = image(&[2, 3 * n, 64, 64], 3);
         let e2 = enc.clone();
         calibrate(&mut store, &input, &move |c, x| e2.forward(c, x[0]).f[4]);
-        check_module(
+        check_module_per_tensor(
             &format!("resnet18 x{n}"),
             &store,
             &[input],
