@@ -27,7 +27,7 @@ use crate::train::{ModelKind, TrainOptions, train};
 /// Run the whole method on a synthetic drive and write a report.
 #[derive(Args, Debug, Clone)]
 #[command(after_help = "Examples:
-  tcdepth demo                              # defaults: about 6 minutes on 2 cores
+  tcdepth demo                              # defaults: about 8 minutes on 2 cores
   tcdepth demo --out /tmp/demo --baseline-steps 200 --steps 60   # a quick look (worse numbers)
   tcdepth demo --pose-init-scale 1 --baseline-min-depth 0.1      # the reference's initialisation
 
@@ -38,7 +38,7 @@ pub struct DemoArgs {
     #[arg(long, default_value = "tcdepth_demo")]
     pub out: PathBuf,
     /// Optimiser steps of the TC-Depth run.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 500)]
     pub steps: u64,
     /// Optimiser steps of the Monodepth2 baseline run (which is also the teacher and provides
     /// TC-Depth's initial pose network). From scratch, the pose network needs several hundred
