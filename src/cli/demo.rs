@@ -273,7 +273,12 @@ impl DemoArgs {
         rep.section(&table)?;
 
         eprintln!("[5/5] writing depth maps and a point cloud …");
-        self.pictures(&tc_nets, &md2_nets, &mut rep)?;
+        self.pictures(
+            &tc_nets,
+            (tc_opts.min_depth, tc_opts.max_depth),
+            &md2_nets,
+            &mut rep,
+        )?;
         rep.section(&format!(
             "\nFinished in {:.0} s.\n",
             t0.elapsed().as_secs_f64()
@@ -356,7 +361,13 @@ impl DemoArgs {
         })
     }
 
-    fn pictures(&self, tc: &Networks, md2: &Networks, rep: &mut Report) -> Result<()> {
+    fn pictures(
+        &self,
+        tc: &Networks,
+        (tc_min, tc_max): (f64, f64),
+        md2: &Networks,
+        rep: &mut Report,
+    ) -> Result<()> {
         let all = self.all_frames()?;
         let lopts = LoaderOptions {
             height: self.height,
@@ -382,7 +393,7 @@ impl DemoArgs {
         }
         let d = predict_disp(tc, &batch)?;
         let ds = d.shape().to_vec();
-        let depth = crate::metrics::disp_to_depth(&d.reshape(&[ds[2], ds[3]]), 0.1, 100.0).1;
+        let depth = crate::metrics::disp_to_depth(&d.reshape(&[ds[2], ds[3]]), tc_min, tc_max).1;
         let kt = &batch.k[0];
         let k = Matrix3::new(
             kt.at(&[0, 0, 0]) as f64,

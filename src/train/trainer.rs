@@ -440,11 +440,15 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             // identity, where the photometric gradient points towards the true motion (a large
             // random initial motion lands most samples outside the texture's correlation length).
             for n in ["pose/net.3.weight", "pose/net.3.bias"] {
-                if let Some(id) = nets.store.find(n) {
-                    let f = opts.pose_init_scale as f32;
-                    for v in nets.store.get_mut(id).data_mut() {
-                        *v *= f;
-                    }
+                // The pose decoder always registers these; a rename must not turn the option
+                // into a silent no-op.
+                let id = nets
+                    .store
+                    .find(n)
+                    .unwrap_or_else(|| panic!("pose_init_scale: no parameter `{n}`"));
+                let f = opts.pose_init_scale as f32;
+                for v in nets.store.get_mut(id).data_mut() {
+                    *v *= f;
                 }
             }
         }
