@@ -79,6 +79,7 @@ const SHAPES: &[Shape] = &[
 ];
 
 fn bench(c: &mut Criterion) {
+    tcdepth::tensor::alloc::tune_allocator();
     let mut group = c.benchmark_group("conv");
     group
         .sample_size(10)

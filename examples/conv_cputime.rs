@@ -20,6 +20,8 @@ fn cpu_ns() -> u64 {
 type Shape = (&'static str, [usize; 4], [usize; 4], usize, usize, usize);
 
 fn main() {
+    // As the tcdepth binary does: freed buffers are reused instead of re-faulted from the OS.
+    tcdepth::tensor::alloc::tune_allocator();
     let filter = std::env::args().nth(1).unwrap_or_default();
     #[rustfmt::skip]
     let shapes: &[Shape] = &[

@@ -140,6 +140,8 @@ fn conv_paths_match_reference_at_awkward_widths() {
     }
     check_conv([1, 129, 4, 5], [128, 129, 3, 3], 1, 1, 1);
     check_conv([1, 127, 4, 5], [129, 127, 3, 3], 1, 2, 2);
+    // Wide enough that the direct forward gives each task a single grid tile (L2 budget).
+    check_conv([2, 1000, 12, 14], [6, 1000, 3, 3], 1, 1, 1);
 }
 
 #[test]

@@ -6,26 +6,31 @@
 //!   the backward kernels **accumulate** into their destination.
 //! * [`reference`] is the naive seven-loop definition (the oracle), generic over the float type.
 //!
-//! Three algorithms ([`Algo`], chosen per shape by [`Algo::choose`]):
+//! Three algorithms ([`Algo`], chosen per shape by [`Algo::choose`] and, for the weight
+//! gradient, [`Algo::choose_weight_grad`]):
 //!
 //! * **Direct** (default on AVX-512 CPUs): register-blocked implicit GEMM with hand-written
 //!   AVX-512 micro-kernels, any stride for forward and weight gradient (strided inputs are split
-//!   into phase planes), stride 1 for the input gradient — see [`super::conv_direct`]. faer's
-//!   GEMM only runs at AVX2 width on stable Rust, which is why this path exists.
+//!   into phase planes), stride 1 for the input gradient — see [`super::conv_direct`]. It reads
+//!   the padded image in place, where a GEMM library needs packed copies (im2col) or short
+//!   per-tap reductions (shifted views).
 //! * **Shifted** (implicit GEMM, stride 1): the input is zero-padded once into `Xp` (channel planes
 //!   `Hp×Wp`, each followed by some slack). On the padded-width output grid `q = oy·Wp + ox`, tap
 //!   `(ky, kx)` reads `Xp[c, q + ky·dh·Wp + kx·dw]` — a *constant shift* per tap, so the tap's
 //!   contribution is one GEMM `Y (+)= W_tap · Xp_shifted` on strided views, without copying
 //!   patches. Columns `ox ≥ OW` of the grid are garbage and dropped (their cotangent is zero in the
 //!   backward pass). Backward-data is the same GEMMs transposed, accumulating into shifted views of
-//!   a padded gradient; backward-weight is `dW_tap += G · Xp_shiftedᵀ` (long reduction over `q`).
+//!   a padded gradient; backward-weight is `dW_tap += G · Xp_shiftedᵀ` (long reduction over `q`),
+//!   which faer runs faster than the direct kernels once both channel counts are ≥ 64, so wide
+//!   stride-1 layers use it for their weight gradient on every CPU.
 //! * **Im2col** (any stride): `col[(c,ky,kx), (oy,ox)]` is copied out, then one faer GEMM per
 //!   image; col2im for the input gradient. Used for strides > 1 and few input channels (the stem),
-//!   where the shifted GEMMs would have a tiny inner dimension.
+//!   where the shifted GEMMs would have a tiny inner dimension. 1×1 stride-1 unpadded
+//!   convolutions always take this path, where it needs no copy at all: the image planes are the
+//!   GEMM operand.
 //!
 //! Without AVX-512, **Shifted** is used for stride 1 with ≥ 16 input channels and **Im2col**
-//! otherwise; 1×1 stride-1 unpadded convolutions then use the input planes directly as the GEMM
-//! operand. All paths are checked against [`reference`] in `tests/kernels_cnn.rs`.
+//! otherwise. All paths are checked against [`reference`] in `tests/kernels_cnn.rs`.
 //! Images are processed in order and each GEMM reduces in a fixed order, so results do not depend
 //! on the thread count (faer parallelises over output blocks only).
 
@@ -49,11 +54,14 @@ pub enum Algo {
 }
 
 impl Algo {
-    /// The algorithm used for `g` by [`forward`] and the backward kernels: the AVX-512 direct
-    /// kernels when the CPU has them (faer's GEMM runs at AVX2 width on stable Rust), otherwise
-    /// faer on shifted views (stride 1, ≥ 16 channels) or im2col.
+    /// The algorithm used for `g` by [`forward`] and [`backward_input`]: a plain GEMM for 1×1
+    /// stride-1 unpadded convolutions, else the AVX-512 direct kernels when the CPU has them,
+    /// otherwise faer on shifted views (stride 1, ≥ 16 channels) or im2col.
     pub fn choose(g: &Geom) -> Algo {
-        if isa() == Isa::Avx512 {
+        if is_pointwise(g) {
+            // A plain GEMM on the image planes: no copies at all.
+            Algo::Im2col
+        } else if isa() == Isa::Avx512 {
             Algo::Direct(Isa::Avx512)
         } else if g.stride == (1, 1) && g.c >= 16 && !is_pointwise(g) {
             Algo::Shifted
@@ -61,6 +69,18 @@ impl Algo {
             Algo::Im2col
         }
     }
+    /// The algorithm [`backward_weight`] uses: as [`Algo::choose`], except that wide stride-1
+    /// layers go through faer on shifted views. Their weight gradient is a GEMM with a long
+    /// reduction over the grid, which faer's packed kernels run faster than the direct
+    /// dot-product tiles (measured: 512→512 d4 228 vs 354 ms, 256→256 d2 19 vs 27 ms; the
+    /// direct tiles win below 64 channels, e.g. 32→16 at 192×640: 49 vs 59 ms).
+    pub fn choose_weight_grad(g: &Geom) -> Algo {
+        match Algo::choose(g) {
+            Algo::Direct(_) if g.stride == (1, 1) && g.c >= 64 && g.o >= 64 => Algo::Shifted,
+            a => a,
+        }
+    }
+
     fn usable(self, g: &Geom) -> Algo {
         if self == Algo::Shifted && g.stride != (1, 1) {
             Algo::Im2col
@@ -587,7 +607,11 @@ pub fn backward_input_with(algo: Algo, g: &Geom, gy: &[f32], wt: &[f32], dx: &mu
 
 fn backward_input_im2col(g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
     let (p, k) = (g.out_plane(), g.k());
-    let mut col = vec![0.0f32; k * p];
+    let mut col = if is_pointwise(g) {
+        Vec::new()
+    } else {
+        vec![0.0f32; k * p]
+    };
     for b in 0..g.n {
         let gb = &gy[b * g.o * p..(b + 1) * g.o * p];
         let db = &mut dx[b * g.c * g.in_plane()..(b + 1) * g.c * g.in_plane()];
@@ -618,7 +642,7 @@ fn backward_input_im2col(g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
 
 /// `dw += ∂⟨gy, conv(x)⟩/∂w = Σ_b gy_b · im2col(x_b)ᵀ` (images added in order).
 pub fn backward_weight(g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
-    backward_weight_with(Algo::choose(g), g, gy, x, dw)
+    backward_weight_with(Algo::choose_weight_grad(g), g, gy, x, dw)
 }
 
 /// [`backward_weight`] with an explicit algorithm.

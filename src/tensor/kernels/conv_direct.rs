@@ -38,6 +38,8 @@ const OM: usize = 8;
 const QM: usize = 4;
 /// (channel, tap) pairs per backward-weight micro-tile.
 const NJ: usize = 6;
+/// Bytes of input rows one forward task may keep in L2 (half this CPU's 2 MiB per core).
+const L2_BUDGET: usize = 1 << 20;
 /// Grid positions per backward-weight chunk.
 const QC: usize = 256;
 
@@ -51,6 +53,14 @@ thread_local! {
 
 impl Scratch {
     fn zeroed(n: usize) -> Scratch {
+        let mut s = Scratch::stale(n);
+        s.0.fill(0.0);
+        s
+    }
+
+    /// A buffer of length `n` with arbitrary (finite, stale) contents, for outputs that are
+    /// written in full before being read.
+    fn stale(n: usize) -> Scratch {
         let mut v = POOL
             .with(|p| {
                 let mut p = p.borrow_mut();
@@ -62,8 +72,8 @@ impl Scratch {
                 i.map(|i| p.swap_remove(i))
             })
             .unwrap_or_default();
-        v.clear();
         v.resize(n, 0.0);
+        v.truncate(n);
         Scratch(v)
     }
 }
@@ -141,7 +151,7 @@ impl Layout {
             }
         }
         let q = g.oh * wq;
-        let qpad = round_up(q, QT * QM);
+        let qpad = round_up(q, QT);
         let cs = sh * sw * plane;
         let maxoff = *offs.iter().max().unwrap();
         Layout {
@@ -155,26 +165,40 @@ impl Layout {
         }
     }
 
-    /// Writes image `x` (`[c, h, w]`) into `buf` (zeroed: padding stays zero).
+    /// Writes image `x` (`[c, h, w]`) and its zero padding into `buf`, overwriting every element
+    /// (`buf` may hold stale values: a separate `memset` would double the memory traffic).
     fn fill(&self, g: &Geom, x: &[f32], buf: &mut [f32]) {
         let (sh, sw) = g.stride;
         let plane = self.hq * self.wq;
         let f = |(c, dst): (usize, &mut [f32])| {
+            if (sh, sw) == (1, 1) {
+                for (py, drow) in dst[..plane].chunks_mut(self.wq).enumerate() {
+                    match py.checked_sub(g.pad.0).filter(|&y| y < g.h) {
+                        Some(y) => {
+                            let (l, rest) = drow.split_at_mut(g.pad.1);
+                            l.fill(0.0);
+                            rest[..g.w].copy_from_slice(&x[(c * g.h + y) * g.w..][..g.w]);
+                            rest[g.w..].fill(0.0);
+                        }
+                        None => drow.fill(0.0),
+                    }
+                }
+                dst[plane..].fill(0.0);
+                return;
+            }
+            dst.fill(0.0);
             for y in 0..g.h {
                 let py = y + g.pad.0;
                 let row = &x[(c * g.h + y) * g.w..][..g.w];
                 let base = (py % sh) * sw * plane + (py / sh) * self.wq;
-                if sw == 1 {
-                    dst[base + g.pad.1..][..g.w].copy_from_slice(row);
-                } else {
-                    for (xi, &v) in row.iter().enumerate() {
-                        let px = xi + g.pad.1;
-                        dst[base + (px % sw) * plane + px / sw] = v;
-                    }
+                for (xi, &v) in row.iter().enumerate() {
+                    let px = xi + g.pad.1;
+                    dst[base + (px % sw) * plane + px / sw] = v;
                 }
             }
         };
-        let chans = &mut buf[..g.c * self.cs];
+        let (chans, tail) = buf.split_at_mut(g.c * self.cs);
+        tail.fill(0.0);
         if chans.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
             chans.par_chunks_mut(self.cs).enumerate().for_each(f);
         } else {
@@ -205,14 +229,14 @@ fn pack_a(w: &[f32], no: usize, nc: usize, nt: usize, so: usize, sc: usize, st: 
 
 // ------------------------------------------------------------------------------- micro-kernels
 
-/// Forward micro-kernel arguments: `y[i·ldy + q] (+)= Σ_{c<kc, t} a[(c·T + t)·MR + i] ·
-/// b[c·cs + offs[t] + q]` for `i < MR`, `q < QT`.
+/// Forward micro-kernel arguments: `y[i·ldy + q] (+)= Σ_p a[p·MR + i] · b[boffs[p] + q]` for
+/// `i < MR`, `q < QT`, over the (channel, tap) pairs `p`.
 struct Tile<'a> {
     a: *const f32,
     b: *const f32,
-    cs: usize,
-    kc: usize,
-    offs: &'a [usize],
+    /// `c·cs + offs[t]` for every (channel, tap) pair of the block, channel-major: one flat
+    /// reduction loop (a nested channel × tap loop costs a loop exit per channel).
+    boffs: &'a [usize],
     y: *mut f32,
     ldy: usize,
     accumulate: bool,
@@ -221,7 +245,6 @@ struct Tile<'a> {
 /// # Safety
 /// Every address described by `t` must be valid (reads of `a`, `b`; reads/writes of `y`).
 unsafe fn tile_scalar(t: &Tile) {
-    let nt = t.offs.len();
     let mut acc = [[0.0f32; QT]; MR];
     unsafe {
         if t.accumulate {
@@ -231,10 +254,10 @@ unsafe fn tile_scalar(t: &Tile) {
                 }
             }
         }
-        for c in 0..t.kc {
-            for (k, &off) in t.offs.iter().enumerate() {
-                let bp = t.b.add(c * t.cs + off);
-                let ap = t.a.add((c * nt + k) * MR);
+        for (p, &off) in t.boffs.iter().enumerate() {
+            {
+                let bp = t.b.add(off);
+                let ap = t.a.add(p * MR);
                 for (i, r) in acc.iter_mut().enumerate() {
                     let w = *ap.add(i);
                     for (q, v) in r.iter_mut().enumerate() {
@@ -257,7 +280,6 @@ unsafe fn tile_scalar(t: &Tile) {
 /// As [`tile_scalar`], and the CPU must support AVX-512F.
 unsafe fn tile_avx512(t: &Tile) {
     use std::arch::x86_64::*;
-    let nt = t.offs.len();
     let mut acc = [[_mm512_setzero_ps(); NR]; MR];
     unsafe {
         if t.accumulate {
@@ -267,12 +289,10 @@ unsafe fn tile_avx512(t: &Tile) {
                 }
             }
         }
-        for c in 0..t.kc {
-            let bc = t.b.add(c * t.cs);
-            let ac = t.a.add(c * nt * MR);
-            for (k, &off) in t.offs.iter().enumerate() {
-                let bp = bc.add(off);
-                let ap = ac.add(k * MR);
+        for (p, &off) in t.boffs.iter().enumerate() {
+            {
+                let bp = t.b.add(off);
+                let ap = t.a.add(p * MR);
                 let mut xv = [_mm512_setzero_ps(); NR];
                 for (j, v) in xv.iter_mut().enumerate() {
                     *v = _mm512_loadu_ps(bp.add(16 * j));
@@ -398,32 +418,44 @@ fn gemm_grid(
     qpad: usize,
     y: &mut [f32],
 ) {
+    if nc == 0 {
+        y.fill(0.0);
+        return;
+    }
     let nt = offs.len();
     let otiles = no.div_ceil(MR);
     assert!(
         a.len() >= otiles * nc * nt * MR
             && y.len() >= otiles * MR * qpad
-            && qpad.is_multiple_of(QT * QM)
+            && qpad.is_multiple_of(QT)
             && b.len() >= (nc.max(1) - 1) * cs + offs.iter().max().unwrap() + qpad,
         "conv_direct: buffer sizes"
     );
+    let boffs: Vec<usize> = (0..KC.min(nc) * nt)
+        .map(|p| (p / nt) * cs + offs[p % nt])
+        .collect();
     let ytr = SyncPtr(y.as_mut_ptr());
     let tasks_o = otiles.div_ceil(OM);
-    let tasks_q = qpad / (QT * QM);
+    let qtiles = qpad / QT;
+    // Grid tiles per task: the input rows a task reads (all channels) should stay in L2 while
+    // the consecutive tasks of the other output-channel blocks reuse them, so wide layers get
+    // fewer tiles (rows per tile estimated as ⌈√taps⌉).
+    let rows = (nt as f64).sqrt().ceil() as usize;
+    let qm = (L2_BUDGET / (nc * rows * QT * 4)).clamp(1, QM);
+    let tasks_q = qtiles.div_ceil(qm);
     let run = |task: usize| {
-        let (tm, tq) = (task / tasks_q, task % tasks_q);
+        // Output-channel blocks vary fastest: neighbouring tasks share their input rows.
+        let (tq, tm) = (task / tasks_o, task % tasks_o);
         let (ot0, ot1) = (tm * OM, ((tm + 1) * OM).min(otiles));
         for c0 in (0..nc).step_by(KC) {
             let kc = KC.min(nc - c0);
-            for qt in 0..QM {
-                let q0 = (tq * QM + qt) * QT;
+            for qt in tq * qm..((tq + 1) * qm).min(qtiles) {
+                let q0 = qt * QT;
                 for ot in ot0..ot1 {
                     let t = Tile {
                         a: a[(ot * nc + c0) * nt * MR..].as_ptr(),
                         b: b[c0 * cs + q0..].as_ptr(),
-                        cs,
-                        kc,
-                        offs,
+                        boffs: &boffs[..kc * nt],
                         // SAFETY: rows ot·MR..+MR, columns q0..q0+QT of y are inside y
                         // (asserted above) and owned by this task alone.
                         y: unsafe { ytr.get().add(ot * MR * qpad + q0) },
@@ -452,28 +484,33 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     let kk = g.kh * g.kw;
     let a = pack_a(wt, g.o, g.c, kk, g.c * kk, kk, 1);
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
-    let mut out = vec![0.0f32; g.n * g.o * op];
-    let mut buf = Scratch::zeroed(lay.len);
-    let mut y = Scratch::zeroed(round_up(g.o, MR) * lay.qpad);
+    // Every element is written by the crop below, so the output is not zero-filled first.
+    let mut out: Vec<f32> = Vec::with_capacity(g.n * g.o * op);
+    let mut buf = Scratch::stale(lay.len);
+    // gemm_grid writes every element of y (its first channel block does not accumulate).
+    let mut y = Scratch::stale(round_up(g.o, MR) * lay.qpad);
+    let spare = &mut out.spare_capacity_mut()[..g.n * g.o * op];
     for b in 0..g.n {
         lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
         gemm_grid(isa, &a, g.o, g.c, &lay.offs, &buf, lay.cs, lay.qpad, &mut y);
-        let ob = &mut out[b * g.o * op..][..g.o * op];
-        let crop = |(o, dst): (usize, &mut [f32])| {
+        let ob = &mut spare[b * g.o * op..][..g.o * op];
+        let crop = |(o, dst): (usize, &mut [std::mem::MaybeUninit<f32>])| {
             let bv = bias.map_or(0.0, |bb| bb[o]);
             for oy in 0..g.oh {
                 let src = &y[o * lay.qpad + oy * lay.wq..][..g.ow];
                 for (d, &s) in dst[oy * g.ow..][..g.ow].iter_mut().zip(src) {
-                    *d = s + bv;
+                    d.write(s + bv);
                 }
             }
         };
         if ob.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
-            ob.par_chunks_mut(op).enumerate().for_each(crop);
+            ob.par_chunks_mut(op.max(1)).enumerate().for_each(crop);
         } else {
-            ob.chunks_mut(op).enumerate().for_each(crop);
+            ob.chunks_mut(op.max(1)).enumerate().for_each(crop);
         }
     }
+    // SAFETY: the crops wrote all g.n·g.o·op elements (every image, channel, row and column).
+    unsafe { out.set_len(g.n * g.o * op) };
     out
 }
 
@@ -498,13 +535,13 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
     // Mirrored offsets into the zero-extended cotangent rows.
     let offs: Vec<usize> = shift.iter().map(|&s| base + s_max - s).collect();
     let jlen = g.h * wp;
-    let jpad = round_up(jlen, QT * QM);
+    let jpad = round_up(jlen, QT);
     let lg = base + s_max + jpad + 16;
     // Weights as [c][o][t]: w[o][c][t] at o·(C·kk) + c·kk + t.
     let a = pack_a(wt, g.c, g.o, kk, kk, g.c * kk, 1);
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
     let mut gbuf = Scratch::zeroed(g.o * lg + 16);
-    let mut y = Scratch::zeroed(round_up(g.c, MR) * jpad);
+    let mut y = Scratch::stale(round_up(g.c, MR) * jpad);
     for b in 0..g.n {
         let gb = &gy[b * g.o * op..][..g.o * op];
         let fill = |(o, dst): (usize, &mut [f32])| {
@@ -548,7 +585,7 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
     // Cotangent on the grid, rows padded to whole tiles of output channels.
     let ldg = qlen + 16;
     let mut gbuf = Scratch::zeroed(otiles * MR * ldg);
-    let mut buf = Scratch::zeroed(lay.len);
+    let mut buf = Scratch::stale(lay.len);
     // Pair offsets (c·cs + off_t); padding pairs read channel 0 tap 0 (results dropped).
     let poff: Vec<usize> = (0..jtiles * NJ)
         .map(|p| {
