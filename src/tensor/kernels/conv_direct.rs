@@ -212,17 +212,26 @@ impl Layout {
 fn pack_a(w: &[f32], no: usize, nc: usize, nt: usize, so: usize, sc: usize, st: usize) -> Vec<f32> {
     let tiles = no.div_ceil(MR);
     let mut a = vec![0.0f32; tiles * nc * nt * MR];
-    for ot in 0..tiles {
-        for c in 0..nc {
-            for t in 0..nt {
-                for i in 0..MR {
-                    let o = ot * MR + i;
-                    if o < no {
-                        a[((ot * nc + c) * nt + t) * MR + i] = w[o * so + c * sc + t * st];
-                    }
+    let panel = nc * nt * MR;
+    if panel == 0 {
+        return a;
+    }
+    // One output row at a time, so the forward layout (`st = 1`, `sc = nt`) reads `w`
+    // sequentially; the strided writes stay inside one L2-sized panel.
+    let pack = |(ot, dst): (usize, &mut [f32])| {
+        for i in 0..MR.min(no - ot * MR) {
+            let wo = &w[(ot * MR + i) * so..];
+            for c in 0..nc {
+                for t in 0..nt {
+                    dst[(c * nt + t) * MR + i] = wo[c * sc + t * st];
                 }
             }
         }
+    };
+    if a.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+        a.par_chunks_mut(panel).enumerate().for_each(pack);
+    } else {
+        a.chunks_mut(panel).enumerate().for_each(pack);
     }
     a
 }
