@@ -16,9 +16,10 @@
 //!   with kinks so dense that perturbing every tensor at once never gives a converging central
 //!   difference. They use [`check_module_per_tensor`] instead: one tensor at a time at ε = 1e-5,
 //!   with a statistical criterion (≥ 80 % of the tensors within 5 %, median below 2 %). DRN-C-26
-//!   and DRN-D-54 pass it; ResNet18 (with its max-pool) reaches 70–77 % and stays `#[ignore]`d —
-//!   its train-mode gradients match PyTorch in `tests/parity.rs` (teacher/pose_encoder_train), and
-//!   every op it is built from passes the all-at-once check in `single_layers`.
+//!   and DRN-D-54 pass it with one difference quotient per tensor; ResNet18, where f32 rounding
+//!   rather than kinks limits that quotient, uses a least-squares slope over four step sizes
+//!   ([`Fd`]). Its train-mode gradients also match PyTorch in `tests/parity.rs`
+//!   (teacher/pose_encoder_train).
 //! * The end-to-end TC-Depth check uses eval-mode BatchNorm and a fixed distance matrix.
 //! * `f(x) + f(x)` on one tape gives twice the gradient (shared leaves accumulate, nothing is
 //!   overwritten), to 1e-5.
@@ -160,6 +161,19 @@ fn check_module(name: &str, store: &ParamStore, inputs: &[Tensor], mode: BnMode,
     }
 }
 
+/// How [`check_module_per_tensor`] estimates a directional derivative.
+#[derive(Clone, Copy)]
+enum Fd {
+    /// One symmetric difference at ±ε: for kink-dense stacks (DRN-D-54 fails [`Fd::Fit`] at
+    /// 70 %: its wider points cross kinks).
+    Single,
+    /// Least-squares slope of the symmetric differences at ±ε·{1, 2, 3, 4}, which cuts the f32
+    /// rounding noise ~5×: for stacks where that noise, not kinks, limits a single quotient
+    /// (ResNet18 with two stacked images: 77 % within 5 % with [`Fd::Single`], errors of 15–30 %
+    /// spread over its BatchNorm tensors).
+    Fit,
+}
+
 /// The VJP check of [`check_module`] one tensor at a time, for the deep ReLU/BatchNorm encoders:
 /// for each input and each trainable tensor θ_k alone, `⟨∂L/∂θ_k, u_k⟩` against the central
 /// difference perturbing only θ_k, at ε = 1e-5. At a few channels these stacks are piecewise
@@ -174,6 +188,7 @@ fn check_module_per_tensor(
     store: &ParamStore,
     inputs: &[Tensor],
     mode: BnMode,
+    fd: Fd,
     f: &Forward,
 ) {
     let mut rng = Rng::new(0x7e45 ^ name.len() as u64);
@@ -184,6 +199,19 @@ fn check_module_per_tensor(
     let v = randn(y.to_tensor().shape(), &mut rng);
     let grads = tape.backward_with(y, v.clone());
     let eps: f32 = 1e-5;
+    let steps = match fd {
+        Fd::Single => 1,
+        Fd::Fit => 4,
+    };
+    let slope = |at: &dyn Fn(f32) -> f64| -> f64 {
+        let (mut num, mut den) = (0.0f64, 0.0f64);
+        for k in 1..=steps {
+            let e = eps * k as f32;
+            num += e as f64 * (at(e) - at(-e));
+            den += 2.0 * (e as f64) * (e as f64);
+        }
+        num / den
+    };
     let eval = |s: &ParamStore, ins: &[Tensor]| -> f64 {
         let tape = Tape::no_grad();
         let ctx = Ctx::new(&tape, s, mode);
@@ -198,19 +226,21 @@ fn check_module_per_tensor(
             .get(xs[i])
             .cloned()
             .unwrap_or_else(|| Tensor::zeros(x.shape()));
-        let (mut plus, mut minus) = (inputs.to_vec(), inputs.to_vec());
-        plus[i] = axpy(x, &u, eps);
-        minus[i] = axpy(x, &u, -eps);
-        let num = (eval(store, &plus) - eval(store, &minus)) / (2.0 * eps as f64);
+        let num = slope(&|e| {
+            let mut ins = inputs.to_vec();
+            ins[i] = axpy(x, &u, e);
+            eval(store, &ins)
+        });
         rows.push((format!("input {i}"), dot64(&g, &u), num));
     }
     for id in store.ids().filter(|&id| store.is_trainable(id)) {
         let Some(g) = grads.param(id) else { continue };
         let u = randn(g.shape(), &mut rng);
-        let (mut sp, mut sm) = (store.clone(), store.clone());
-        *sp.get_mut(id) = axpy(store.get(id), &u, eps);
-        *sm.get_mut(id) = axpy(store.get(id), &u, -eps);
-        let num = (eval(&sp, inputs) - eval(&sm, inputs)) / (2.0 * eps as f64);
+        let num = slope(&|e| {
+            let mut sp = store.clone();
+            *sp.get_mut(id) = axpy(store.get(id), &u, e);
+            eval(&sp, inputs)
+        });
         rows.push((store.name(id).to_string(), dot64(g, &u), num));
     }
     let floor = 1e-3
@@ -238,6 +268,20 @@ fn check_module_per_tensor(
         .take(5)
         .map(|(e, w, a, n)| format!("{w}: VJP {a:.5e} vs {n:.5e} (rel {e:.2e})"))
         .collect();
+    // The input gradient runs through every layer's data-gradient backward, so a bug confined
+    // to a few tensors (which the fraction above tolerates) still shows here: a max-pool
+    // backward planted to route to the neighbouring pixel put ResNet18's input rows 87–91 %
+    // off, while the correct ones are within 7 % (f32 noise of the quotient).
+    for e in errs.iter().filter(|e| e.1.starts_with("input")) {
+        assert!(
+            e.0 < 0.2,
+            "{name}: {}: VJP {:.5e} vs {:.5e} (rel {:.2e})",
+            e.1,
+            e.2,
+            e.3,
+            e.0
+        );
+    }
     assert!(
         within >= 0.8 && median < 2e-2,
         "{name}: {:.0} % of {} tensors within 5 %, median error {median:.2e}; worst:\n{}",
@@ -287,6 +331,7 @@ fn drn_c26() {
             &store,
             &[input],
             mode,
+            Fd::Single,
             &move |c, x| {
                 let f = enc.forward(c, x[0]);
                 Var::concat(
@@ -314,13 +359,17 @@ fn drn_d54() {
     let input = image(&[2, 3, 16, 32], 2);
     let e2 = enc.clone();
     calibrate(&mut store, &input, &move |c, x| e2.forward(c, x[0]).x);
-    check_module_per_tensor("drn_d54", &store, &[input], BnMode::Eval, &move |c, x| {
-        enc.forward(c, x[0]).x
-    });
+    check_module_per_tensor(
+        "drn_d54",
+        &store,
+        &[input],
+        BnMode::Eval,
+        Fd::Single,
+        &move |c, x| enc.forward(c, x[0]).x,
+    );
 }
 
 #[test]
-#[ignore = "ResNet18 at 4 channels (max-pool, 64×64): 70–77 % of its tensors pass check_module_per_tensor's 5 % at ε = 1e-5, short of the 80 % criterion (see module docs); its gradients match PyTorch in tests/parity.rs (teacher/pose_encoder_train)"]
 fn resnet18_one_and_two_images() {
     for n in [1, 2] {
         let mut store = ParamStore::new();
@@ -333,6 +382,7 @@ fn resnet18_one_and_two_images() {
             &store,
             &[input],
             BnMode::Eval,
+            Fd::Fit,
             &move |c, x| {
                 let f = enc.forward(c, x[0]).f;
                 f[4].mean_axes(&[2, 3], false) + f[2].mean() + f[0].mean()
