@@ -1,5 +1,6 @@
 //! Geometry-guided spatial attention (§2.5), temporal attention (§2.6) and their 3-block stack
-//! (§2.7), composed from checked tape primitives (`bmm_t`, `softmax`, `div`, …).
+//! (§2.7), composed from checked tape primitives (`bmm`, `div`, …) and the fused softmax
+//! attention op ([`Var::attention`]) for the temporal layer.
 //!
 //! Names under a prefix (the reference uses `spa_temp/module`): `{b}.spatial_attn.{value_conv,
 //! gamma, sigma_3d, context_conv.{0,1}, ca_conv.{0,1}, conv1.{0,1}}`, `{b}.temp_attn.{f_key.{0,1},
@@ -236,17 +237,21 @@ impl TemporalAttention {
             for j in (0..3).filter(|&j| j != i) {
                 let k = self.f_key.forward(c, views[j]).reshape(&[b, self.dk, n]);
                 let v = self.f_value.forward(c, views[j]).reshape(&[b, self.dk, n]);
-                // S[n, m] = Σ_c Q[c, n] K[c, m] / √d_k, softmax over key positions m.
-                let att = q.bmm_t(k, true, false).scale(scale).softmax(2);
-                // context[c, n] = Σ_m V[c, m] A[n, m]
-                let ctx = v.bmm_t(att, false, true).reshape(&[b, self.dk, h, w]);
+                // context[c, n] = Σ_m V[c, m] A[n, m] with A = softmax_m(Σ_c Q[c, n] K[c, m] / √d_k):
+                // the fused op (checked against the bmm → softmax → bmm composite) never stores
+                // the N×N probabilities for the backward pass.
+                let ctx = q
+                    .transpose(1, 2)
+                    .attention(k.transpose(1, 2), v.transpose(1, 2), scale)
+                    .transpose(1, 2)
+                    .reshape(&[b, self.dk, h, w]);
                 let cj = self.f_out.forward(c, ctx);
                 m = Some(match m {
                     Some(acc) => acc + cj,
                     None => cj,
                 });
                 if i == 0 {
-                    maps.push(att.reshape(&[b, 1, n, n]));
+                    maps.push(attention_map(c, q, k, scale));
                 }
             }
             let mi = m.expect("two adjacent views");
@@ -258,6 +263,21 @@ impl TemporalAttention {
     }
 }
 
+/// The probabilities `softmax_m(Q[:, n]·K[:, m]·scale)` of `q`, `k` (B, d, N) as a constant
+/// (B, 1, N, N): the maps are reported for inspection and parity only, no loss reads them, so
+/// they are recomputed outside the tape instead of being kept for a backward pass.
+fn attention_map<'t>(c: &Ctx<'t, '_>, q: Var<'t>, k: Var<'t>, scale: f32) -> Var<'t> {
+    let s = q.shape();
+    let t = crate::autograd::Tape::no_grad();
+    let a = t
+        .constant(q.to_tensor())
+        .bmm_t(t.constant(k.to_tensor()), true, false)
+        .scale(scale)
+        .softmax(2);
+    c.tape
+        .constant(a.to_tensor().reshape(&[s[0], 1, s[2], s[2]]))
+}
+
 /// Outputs of the spatial-temporal module.
 #[derive(Clone, Debug)]
 pub struct SpaTempOutputs<'t> {
@@ -265,7 +285,7 @@ pub struct SpaTempOutputs<'t> {
     pub fused: Var<'t>,
     /// The spatial kernel A of view 0 of every sample (B, N, N) (identical for all blocks).
     pub spatial_attn: Tensor,
-    /// Temporal attention of block 1: [A(0→−1), A(0→+1)] (B, 2, N, N).
+    /// Temporal attention of block 1: [A(0→−1), A(0→+1)] (B, 2, N, N), a constant (no gradient).
     pub temporal_attn: Var<'t>,
 }
 
