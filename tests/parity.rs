@@ -38,13 +38,13 @@ fn runners() -> Vec<(&'static str, Runner)> {
 const KNOWN_FAILURES: &[(&str, &str)] = &[
     (
         "spa_temp_grad",
-        "the reference's attention gradients upstream of block 2's temporal attention are not the derivative of its \
-         forward: ours match a central difference at full size, and the reference's are within 0.3 % (γ₀) of ours \
-         with the query path detached; see README, Parity",
+        "the reference's gradients upstream of block 2's temporal attention are wrong: torch 2.15 CPU BatchNorm \
+         backward misreads the batch-1 permuted gradient of the temporal query; ours match a central difference \
+         and a corrected PyTorch run; see README, \"The one parity disagreement\"",
     ),
     (
         "full_forward",
-        "train-mode gradients go through the same attention module (all 21 outputs match)",
+        "train-mode gradients go through the same attention module at batch 1 (all 21 outputs match)",
     ),
 ];
 
