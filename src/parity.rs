@@ -19,8 +19,13 @@ use crate::tensor::{Tensor, numel};
 
 /// 64-bit FNV-1a of the UTF-8 bytes of `s`.
 pub fn fnv1a64(s: &str) -> u64 {
+    fnv1a64_bytes(s.as_bytes())
+}
+
+/// 64-bit FNV-1a of a byte string (also identifies the case file a correction was made for).
+pub fn fnv1a64_bytes(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in s.bytes() {
+    for &b in bytes {
         h ^= b as u64;
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
@@ -134,30 +139,68 @@ impl Manifest {
             .as_str()
             .ok_or_else(|| Error::Data(format!("case {} has no `file`", entry["name"])))?;
         let path = self.dir.join(file);
-        let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes)
-            .map_err(|e| Error::Weights(format!("{}: {e}", path.display())))?;
-        let mut tensors = BTreeMap::new();
-        for (name, view) in st.tensors() {
-            if view.dtype() != safetensors::Dtype::F32 {
-                return Err(Error::Weights(format!(
-                    "{}: tensor {name} is {:?}, expected F32",
-                    path.display(),
-                    view.dtype()
-                )));
-            }
-            let data: Vec<f32> = view
-                .data()
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect();
-            tensors.insert(name.to_string(), Tensor::from_vec(view.shape(), data));
-        }
+        let tensors = read_f32_tensors(&path)?;
         Ok(CaseFile {
             entry: entry.clone(),
             path,
             tensors,
         })
+    }
+}
+
+/// Every tensor of a float32 `.safetensors` file, by name.
+fn read_f32_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let st = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| Error::Weights(format!("{}: {e}", path.display())))?;
+    let mut tensors = BTreeMap::new();
+    for (name, view) in st.tensors() {
+        if view.dtype() != safetensors::Dtype::F32 {
+            return Err(Error::Weights(format!(
+                "{}: tensor {name} is {:?}, expected F32",
+                path.display(),
+                view.dtype()
+            )));
+        }
+        let data: Vec<f32> = view
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        tensors.insert(name.to_string(), Tensor::from_vec(view.shape(), data));
+    }
+    Ok(tensors)
+}
+
+/// Corrected reference gradients for shipped cases whose own are wrong
+/// (`tests/data/parity_corrected/`: `manifest.json` + one `<case>.safetensors` holding only the
+/// replaced gradients, under the shipped names and sampling; README there says how they were made).
+pub struct Corrections {
+    /// Directory of the corrections.
+    pub dir: PathBuf,
+    /// Entries of its `manifest.json`.
+    pub cases: Vec<Value>,
+}
+
+impl Corrections {
+    /// `tests/data/parity_corrected` of this crate. Deliberately not affected by
+    /// `TCDEPTH_PARITY_DIR`: a correction names the exact shipped file it corrects.
+    pub fn default_dir() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/parity_corrected")
+    }
+
+    /// Reads `dir/manifest.json`.
+    pub fn open(dir: &Path) -> Result<Corrections> {
+        let m = Manifest::open(dir)?;
+        Ok(Corrections {
+            dir: m.dir,
+            cases: m.cases,
+        })
+    }
+
+    /// The entry for case `name`.
+    pub fn entry(&self, name: &str) -> Option<&Value> {
+        self.cases.iter().find(|c| c["name"] == name)
     }
 }
 
@@ -263,6 +306,78 @@ impl CaseFile {
             }
         }
         Ok(t)
+    }
+
+    /// Replaces the case's reference gradients with the corrected ones of `corrections`, if it has
+    /// an entry for this case made from this very file (same byte length and FNV-1a 64). Returns
+    /// `Ok(None)` when it applies, `Ok(Some(why not))` when this case file is a different one (the
+    /// tensors are left alone), and an error when the correction is malformed: it must replace
+    /// exactly the case's gradient tensors, with their shapes, and nothing else (the forward outputs
+    /// always stay the shipped ones). The tolerance of a replaced gradient uses the larger of the
+    /// shipped and the corrected `f64_rel_dev`.
+    pub fn apply_correction(&mut self, corrections: &Corrections) -> Result<Option<String>> {
+        let name = self.name().to_string();
+        let Some(c) = corrections.entry(&name) else {
+            return Err(Error::Data(format!(
+                "{}: no corrected reference for case {name}",
+                corrections.dir.display()
+            )));
+        };
+        let bytes = std::fs::read(&self.path).map_err(|e| Error::io(&self.path, e))?;
+        let hash = format!("{:016x}", fnv1a64_bytes(&bytes));
+        let want_len = c["corrects"]["file_bytes"].as_u64().unwrap_or(0);
+        let want_hash = c["corrects"]["file_fnv1a64"].as_str().unwrap_or("");
+        if bytes.len() as u64 != want_len || hash != want_hash {
+            return Ok(Some(format!(
+                "{} ({} bytes, FNV-1a {hash}) is not the file the correction was made for \
+                 ({want_len} bytes, FNV-1a {want_hash})",
+                self.path.display(),
+                bytes.len()
+            )));
+        }
+        let file = corrections.dir.join(c["file"].as_str().unwrap_or_default());
+        let fixed = read_f32_tensors(&file)?;
+        let grads: BTreeMap<String, String> = self.entry["grads"]
+            .as_object()
+            .map(|o| {
+                o.iter()
+                    .map(|(g, e)| {
+                        (
+                            e["tensor"].as_str().unwrap_or_default().to_string(),
+                            g.clone(),
+                        )
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let replaced: Vec<&String> = fixed.keys().collect();
+        if replaced != grads.keys().collect::<Vec<_>>() {
+            return Err(Error::Data(format!(
+                "{}: replaces {replaced:?}, but case {name}'s gradients are {:?}",
+                file.display(),
+                grads.keys().collect::<Vec<_>>()
+            )));
+        }
+        for (tname, t) in fixed {
+            let shipped = self.raw(&tname)?;
+            if shipped.shape() != t.shape() {
+                return Err(Error::Data(format!(
+                    "{}: {tname} has shape {:?}, the shipped one {:?}",
+                    file.display(),
+                    t.shape(),
+                    shipped.shape()
+                )));
+            }
+            let dev = c["replaces"][&tname]["f64_rel_dev"]
+                .as_f64()
+                .ok_or_else(|| {
+                    Error::Data(format!("{}: no f64_rel_dev for {tname}", file.display()))
+                })?;
+            let e = &mut self.entry["grads"][&grads[&tname]]["f64_rel_dev"];
+            *e = Value::from(e.as_f64().unwrap_or(0.0).max(dev));
+            self.tensors.insert(tname, t);
+        }
+        Ok(None)
     }
 
     /// Names of the outputs in the manifest.

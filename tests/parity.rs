@@ -6,6 +6,10 @@
 //! one line per case — `parity <case>: ok`, `FAIL (<tensor>, max error …)` or
 //! `skipped (<kind> not implemented yet)` — and fails on any FAIL or error.
 //!
+//! Cases in [`REFERENCE_DEFECTS`] have wrong reference gradients in the shipped set: their
+//! gradients are compared against `tests/data/parity_corrected/` instead (always that in-repo
+//! directory, whatever `TCDEPTH_PARITY_DIR` says), their forward outputs against the shipped case.
+//!
 //! Each family of kinds has a file under `tests/parity/` exposing `runners()`.
 
 #[path = "parity/geometry.rs"]
@@ -15,7 +19,7 @@ mod losses;
 #[path = "parity/networks.rs"]
 mod networks;
 
-use tcdepth::parity::{CaseFile, Check, Manifest, default_dir};
+use tcdepth::parity::{CaseFile, Check, Corrections, Manifest, default_dir};
 
 /// Runs one case and returns the comparisons it made.
 pub type Runner = fn(&CaseFile) -> tcdepth::Result<Vec<Check>>;
@@ -32,21 +36,53 @@ fn runners() -> Vec<(&'static str, Runner)> {
     table
 }
 
-/// Cases that fail today, with the reason; tracked in the open networks issue. They still run and
-/// print `FAIL`; the suite fails if one of them starts passing (remove it from this list then) or
-/// if any other case fails.
-const KNOWN_FAILURES: &[(&str, &str)] = &[
-    (
-        "spa_temp_grad",
-        "the reference's gradients upstream of block 2's temporal attention are wrong: torch 2.15 CPU BatchNorm \
-         backward misreads the batch-1 permuted gradient of the temporal query; ours match a central difference \
-         and a corrected PyTorch run; see README, \"The one parity disagreement\"",
-    ),
-    (
-        "full_forward",
-        "train-mode gradients go through the same attention module at batch 1 (all 21 outputs match)",
-    ),
-];
+/// Cases whose shipped reference gradients are wrong, with the reason. Their gradients are
+/// compared against the corrected reference in `tests/data/parity_corrected/` (made by
+/// `tools/parity/`, see the README there); their forward outputs, which are right, against the
+/// shipped case. A correction names the exact shipped file it was made for; against any other
+/// file (say a regenerated set) the case is compared as shipped, and the printed line says so.
+const REFERENCE_DEFECTS: &[(&str, &str)] = &[(
+    "spa_temp_grad",
+    "shipped fixture has the torch 2.15 BatchNorm-backward defect, see README",
+)];
+
+/// Cases that fail today, with the reason. They still run and print `FAIL`; the suite fails if
+/// one of them starts passing (remove it from this list then) or if any other case fails.
+const KNOWN_FAILURES: &[(&str, &str)] = &[(
+    "full_forward",
+    "train-mode gradients go through the temporal attention at batch 1, so they carry the same torch \
+     BatchNorm-backward defect as spa_temp_grad (all 21 outputs match)",
+)];
+
+/// Opens a case, swapping in its corrected gradients if it is a [`REFERENCE_DEFECTS`] case.
+/// Returns the case and the note for its printed line.
+fn open_case(
+    manifest: &Manifest,
+    entry: &serde_json::Value,
+) -> tcdepth::Result<(CaseFile, String)> {
+    let mut case = manifest.case(entry)?;
+    let Some((_, why)) = REFERENCE_DEFECTS.iter().find(|(n, _)| *n == case.name()) else {
+        return Ok((case, String::new()));
+    };
+    let corrections = Corrections::open(&Corrections::default_dir())?;
+    let note = match case.apply_correction(&corrections)? {
+        None if manifest.dir == default_dir_in_repo() => {
+            format!("against corrected reference: {why}")
+        }
+        None => format!(
+            "gradients against corrected reference {}/{}.safetensors, not {}: {why}",
+            corrections.dir.display(),
+            case.name(),
+            case.path.display()
+        ),
+        Some(not) => format!("corrected reference not applicable, compared as shipped: {not}"),
+    };
+    Ok((case, note))
+}
+
+fn default_dir_in_repo() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/parity")
+}
 
 #[test]
 fn parity_cases() {
@@ -73,7 +109,15 @@ fn parity_cases() {
             failures.push(format!("{name}: case file missing"));
             continue;
         }
-        let result = manifest.case(entry).and_then(|c| run(&c));
+        let (result, note) = match open_case(&manifest, entry) {
+            Ok((case, note)) => (run(&case), note),
+            Err(e) => (Err(e), String::new()),
+        };
+        let note = if note.is_empty() {
+            note
+        } else {
+            format!("; {note}")
+        };
         match result {
             Ok(checks) => {
                 let bad: Vec<&Check> = checks.iter().filter(|c| !c.ok()).collect();
@@ -83,13 +127,13 @@ fn parity_cases() {
                 } else if bad.is_empty() {
                     let worst = checks.iter().map(|c| c.rel_err).fold(0.0, f64::max);
                     println!(
-                        "parity {name}: ok ({} tensors, worst rel error {worst:.2e})",
+                        "parity {name}: ok ({} tensors, worst rel error {worst:.2e}{note})",
                         checks.len()
                     );
                 } else {
                     for b in &bad {
                         println!(
-                            "parity {name}: FAIL ({}, max error {:.3e} > tol {:.1e})",
+                            "parity {name}: FAIL ({}, max error {:.3e} > tol {:.1e}{note})",
                             b.tensor, b.rel_err, b.tol
                         );
                     }
@@ -97,7 +141,7 @@ fn parity_cases() {
                 }
             }
             Err(e) => {
-                println!("parity {name}: FAIL (error: {e})");
+                println!("parity {name}: FAIL (error: {e}{note})");
                 failures.push(format!("{name}: {e}"));
             }
         }

@@ -12,9 +12,13 @@ train-mode BatchNorm backward misreads a batch-1 gradient that arrives through
     --bn-grad-contiguous  hook that makes each BN output's gradient contiguous (the workaround)
     --write-corrected DIR a one-case parity dir with the workaround's float32 gradients, for
                           TCDEPTH_PARITY_DIR=DIR TCDEPTH_PARITY_ONLY=spa_temp_grad cargo test --test parity
+    --write-reference DIR write (only) the workaround's gradients, same names and sampling as the
+                          fixture, into the corrected-reference dir DIR (implies --fd); this is how
+                          tests/data/parity_corrected/spa_temp_grad.safetensors was made
     --detach-query        detach the query path (the earlier experiment)
 
     /work/venv-torch/bin/python tools/parity/spa_temp_grad.py --fd [--bn-grad-contiguous]
+    /work/venv-torch/bin/python tools/parity/spa_temp_grad.py --write-reference tests/data/parity_corrected
 """
 
 import argparse
@@ -27,6 +31,8 @@ import torch
 import torch.nn.functional as F
 from safetensors.numpy import load_file
 from safetensors.torch import save_file
+
+import corrected as corrected_dir
 
 M64 = (1 << 64) - 1
 PHI = 0.6180339887498949
@@ -148,49 +154,6 @@ def bn_backward_defect():
     return ((grads[0] - grads[1]).abs().max() / grads[1].abs().max()).item()
 
 
-def distance_from_ref_disp(ref_disp, inv_k):
-    """§2.5.1: depth = 1/r, P = depth·K⁻¹(u, v, 1), explicit-difference norms, (V, N, N)."""
-    v, _, h, w = ref_disp.shape
-    ys, xs = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
-    pix = torch.stack([xs.flatten(), ys.flatten(), torch.ones(h * w, dtype=torch.long)], 0)
-    cam = inv_k[0, :3, :3] @ pix.to(inv_k.dtype)  # (3, N)
-    pts = (1.0 / ref_disp).view(v, 1, h * w) * cam  # (V, 3, N)
-    return torch.norm(pts.unsqueeze(3) - pts.unsqueeze(2), p=2, dim=1)
-
-
-def conv(x, p, name):
-    return F.conv2d(x, p[name + ".weight"], p[name + ".bias"])
-
-
-# Work around the CPU BatchNorm backward defect (see README "Parity"): make the incoming gradient
-# NCHW-contiguous before it reaches native_batch_norm_backward.
-BN_GRAD_CONTIGUOUS = False
-
-
-def conv_bn(x, p, name):
-    y = conv(x, p, name + ".0")
-    y = F.batch_norm(y, None, None, p[name + ".1.weight"], p[name + ".1.bias"], training=True, eps=1e-5)
-    if BN_GRAD_CONTIGUOUS and y.requires_grad:
-        y.register_hook(lambda g: g.contiguous())
-    return y
-
-
-def bn_backward_defect():
-    """Relative error of train-mode BN's input gradient for a batch-1 channels-last-strided grad."""
-    x = torch.randn(1, 64, 24, 80, dtype=torch.float64, requires_grad=True)
-    w = torch.randn(1, 24 * 80, 64, dtype=torch.float64)
-    out = []
-    for contiguous in (False, True):
-        x.grad = None
-        q = F.batch_norm(x, None, None, training=True).view(1, 64, -1).permute(0, 2, 1)
-        (q.contiguous() * w).sum().backward() if not contiguous else None
-        if contiguous:
-            y = F.batch_norm(x, None, None, training=True)
-            y.backward(w.permute(0, 2, 1).reshape(1, 64, 24, 80).contiguous())
-        out.append(x.grad.clone())
-    return ((out[0] - out[1]).abs().max() / out[1].abs().max()).item()
-
-
 def spatial(x, kernel, colsum, p, pre):
     """§2.5.2 on x (3B, C, h, w)."""
     m, ch, h, w = x.shape
@@ -261,10 +224,12 @@ def main():
     ap.add_argument("--detach-query", action="store_true")
     ap.add_argument("--bn-grad-contiguous", action="store_true", help="apply the BN backward workaround")
     ap.add_argument("--write-corrected", metavar="DIR", help="write a one-case dir with the workaround's gradients")
+    ap.add_argument("--write-reference", metavar="DIR", help="write the corrected gradients into DIR")
     args = ap.parse_args()
     torch.set_num_threads(1)
     global BN_GRAD_CONTIGUOUS
-    BN_GRAD_CONTIGUOUS = args.bn_grad_contiguous or bool(args.write_corrected)
+    BN_GRAD_CONTIGUOUS = args.bn_grad_contiguous or bool(args.write_corrected) or bool(args.write_reference)
+    args.fd = args.fd or bool(args.write_reference)
     print(f"torch {torch.__version__}; BN backward through view+permute (batch 1): rel error {bn_backward_defect():.3e}")
     print(f"BN gradient workaround: {BN_GRAD_CONTIGUOUS}")
     fx = load_file(os.path.join(args.case_dir, "spa_temp_grad.safetensors"))
@@ -279,7 +244,7 @@ def main():
     print("distance vs fixture:", rel(sample(dist32, 1399), fx["sample.distance"]))
     obj = torch.from_numpy(wave("objective/fused", n).astype(np.float32))
 
-    corrected = {}
+    corrected, corrected64, fx_err = {}, {}, {}
     for label, dtype in (("float32", torch.float32), ("float64", torch.float64)):
         p = make_params(dtype)
         x = x32.clone().to(dtype).requires_grad_(True)
@@ -294,15 +259,19 @@ def main():
             key = ("grad." if st is None else "gradsample.") + "spa_temp/" + name
             g = p[name].grad
             ours = g.detach().double().numpy() if st is None else sample(g, st)
-            if dtype == torch.float32:
-                corrected[key] = g.detach().reshape(-1)[:: st or 1].reshape(fx[key].shape).contiguous()
+            (corrected if dtype == torch.float32 else corrected64)[key] = (
+                g.detach().reshape(-1)[:: st or 1].reshape(fx[key].shape).contiguous())
             extra = f" = {g.item():.6e} (fixture {fx[key][0]:.6e})" if g.numel() == 1 else ""
             print(f"  d/d{name}{extra}: rel {rel(ours, fx[key]):.3e}")
         print(f"  dL/dX: rel {rel(sample(x.grad, 373), fx['gradsample.X']):.3e}")
+        (corrected if dtype == torch.float32 else corrected64)["gradsample.X"] = x.grad.reshape(-1)[::373].contiguous()
         if dtype == torch.float32:
-            corrected["gradsample.X"] = x.grad.reshape(-1)[::373].contiguous()
+            fx_err = {"fused": rel(sample(fused, 373), fx["sample.fused"]),
+                      "spatial_attn": rel(sample(sp, 461), fx["sample.spatial_attn"]),
+                      "temp_attn": rel(sample(tm, 929), fx["sample.temp_attn"])}
         print("  dL/dgamma_b:", ", ".join(f"{p[f'module.{b}.spatial_attn.gamma'].grad.item():.6e}" for b in range(3)))
 
+    fds = {}
     if args.fd:
         p = make_params(torch.float64)
         x, d64, o64 = x32.double(), dist32.double(), obj.double()
@@ -312,7 +281,8 @@ def main():
                 for s in (1, -1):
                     p["module.0.spatial_attn.gamma"].fill_(0.7 + s * eps)
                     vals.append((o64 * forward(x, d64, p)[0].reshape(-1)).sum().item())
-                print(f"float64 central difference dL/dgamma0 (eps {eps}): {(vals[0] - vals[1]) / (2 * eps):.6e}")
+                fds[eps] = (vals[0] - vals[1]) / (2 * eps)
+                print(f"float64 central difference dL/dgamma0 (eps {eps}): {fds[eps]:.6e}")
 
     if args.write_corrected:
         os.makedirs(args.write_corrected, exist_ok=True)
@@ -325,6 +295,31 @@ def main():
         tensors.update(corrected)
         save_file(tensors, os.path.join(args.write_corrected, "spa_temp_grad.safetensors"))
         print("wrote", args.write_corrected)
+
+    if args.write_reference:
+        g0 = "grad.spa_temp/module.0.spatial_attn.gamma"
+        devs = {k: corrected_dir.f64_rel_dev(corrected[k], corrected64[k]) for k in corrected}
+        corrected_dir.write_case(
+            args.write_reference,
+            os.path.join(args.case_dir, "spa_temp_grad.safetensors"),
+            "spa_temp_grad",
+            corrected,
+            devs,
+            "tools/parity/spa_temp_grad.py --write-reference (functional PyTorch model of spec §2.5-2.7, "
+            "float32, 1 thread, hook making every BatchNorm output's gradient contiguous)",
+            "torch 2.15 CPU native_batch_norm_backward reads a batch-1 grad_output with strides "
+            "(C, 1, W*C, C) (the temporal query .view(B, 64, N).permute(0, 2, 1)) as if NCHW-contiguous, "
+            "so the shipped gradients upstream of the temporal query's BatchNorm are wrong",
+            {
+                "replica_forward_rel_err_vs_shipped": {k: float(f"{v:.3g}") for k, v in fx_err.items()},
+                "dL/dgamma0": {
+                    "corrected_float32": float(corrected[g0][0]),
+                    "corrected_float64": float(corrected64[g0][0]),
+                    "shipped": float(fx[g0][0]),
+                    "central_difference_float64": {f"eps={e:g}": float(f"{v:.7g}") for e, v in fds.items()},
+                },
+            },
+        )
 
 
 if __name__ == "__main__":
