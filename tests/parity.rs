@@ -41,18 +41,21 @@ fn runners() -> Vec<(&'static str, Runner)> {
 /// `tools/parity/`, see the README there); their forward outputs, which are right, against the
 /// shipped case. A correction names the exact shipped file it was made for; against any other
 /// file (say a regenerated set) the case is compared as shipped, and the printed line says so.
-const REFERENCE_DEFECTS: &[(&str, &str)] = &[(
-    "spa_temp_grad",
-    "shipped fixture has the torch 2.15 BatchNorm-backward defect, see README",
-)];
+const REFERENCE_DEFECTS: &[(&str, &str)] = &[
+    (
+        "spa_temp_grad",
+        "shipped fixture has the torch 2.15 BatchNorm-backward defect, see README",
+    ),
+    (
+        "full_forward",
+        "shipped fixture's train-mode gradients have the torch 2.15 BatchNorm-backward defect, see README",
+    ),
+];
 
-/// Cases that fail today, with the reason. They still run and print `FAIL`; the suite fails if
-/// one of them starts passing (remove it from this list then) or if any other case fails.
-const KNOWN_FAILURES: &[(&str, &str)] = &[(
-    "full_forward",
-    "train-mode gradients go through the temporal attention at batch 1, so they carry the same torch \
-     BatchNorm-backward defect as spa_temp_grad (all 21 outputs match)",
-)];
+/// Cases that fail today, with the reason (none at the moment). They still run and print `FAIL`;
+/// the suite fails if one of them starts passing (remove it from this list then) or if any other
+/// case fails.
+const KNOWN_FAILURES: &[(&str, &str)] = &[];
 
 /// Opens a case, swapping in its corrected gradients if it is a [`REFERENCE_DEFECTS`] case.
 /// Returns the case and the note for its printed line.
