@@ -146,7 +146,11 @@ fn gradients(
                 &r.data()[..r.numel().min(6)]
             );
         }
-        checks.push(case.compare("grads", &name, &g, GRAD_TOL)?);
+        let c = case.compare("grads", &name, &g, GRAD_TOL)?;
+        if std::env::var_os("TCDEPTH_PARITY_DEBUG").is_some() {
+            println!("  {}: rel {:.3e} (tol {:.1e})", c.tensor, c.rel_err, c.tol);
+        }
+        checks.push(c);
     }
     Ok(checks)
 }
