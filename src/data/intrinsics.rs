@@ -63,35 +63,20 @@ impl Intrinsics {
         }
     }
 
+    /// The same numbers as the geometry module's intrinsics (which own the 4×4 matrices).
+    fn geometry(&self) -> crate::geometry::Intrinsics {
+        crate::geometry::Intrinsics::new(self.fx, self.fy, self.cx, self.cy)
+    }
+
     /// The 4×4 K of the reference code: `[[fx,0,cx,0],[0,fy,cy,0],[0,0,1,0],[0,0,0,1]]`.
     pub fn matrix4(&self) -> Matrix4<f64> {
-        Matrix4::new(
-            self.fx, 0.0, self.cx, 0.0, 0.0, self.fy, self.cy, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0,
-            0.0, 1.0,
-        )
+        self.geometry().matrix()
     }
 
     /// K⁻¹ (4×4), computed in closed form (equals the pseudo-inverse the reference uses, since K is
     /// invertible whenever fx, fy ≠ 0).
     pub fn inverse4(&self) -> Matrix4<f64> {
-        Matrix4::new(
-            1.0 / self.fx,
-            0.0,
-            -self.cx / self.fx,
-            0.0,
-            0.0,
-            1.0 / self.fy,
-            -self.cy / self.fy,
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-        )
+        self.geometry().inverse_matrix()
     }
 
     /// Per-scale pixel intrinsics for a normalised K and training size (W, H): scale `s` uses

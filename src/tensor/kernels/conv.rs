@@ -555,23 +555,34 @@ fn backward_weight_shifted(g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
     }
 }
 
+/// The im2col buffer for `g` (empty for pointwise convolutions, which use the image itself).
+fn col_buffer(g: &Geom) -> Vec<f32> {
+    if is_pointwise(g) {
+        Vec::new()
+    } else {
+        vec![0.0f32; g.k() * g.out_plane()]
+    }
+}
+
+/// The `[k, p]` patch matrix of image `xb`: the image itself for pointwise convolutions, else
+/// its im2col copy in `col`.
+fn patches<'a>(g: &Geom, xb: &'a [f32], col: &'a mut [f32]) -> &'a [f32] {
+    if is_pointwise(g) {
+        xb
+    } else {
+        im2col(g, xb, col);
+        col
+    }
+}
+
 fn forward_im2col(g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let (p, k) = (g.out_plane(), g.k());
     let mut out = vec![0.0f32; g.n * g.o * p];
-    let mut col = if is_pointwise(g) {
-        Vec::new()
-    } else {
-        vec![0.0f32; k * p]
-    };
+    let mut col = col_buffer(g);
     for b in 0..g.n {
         let xb = &x[b * g.c * g.in_plane()..(b + 1) * g.c * g.in_plane()];
         let ob = &mut out[b * g.o * p..(b + 1) * g.o * p];
-        let cm: &[f32] = if is_pointwise(g) {
-            xb
-        } else {
-            im2col(g, xb, &mut col);
-            &col
-        };
+        let cm = patches(g, xb, &mut col);
         gemm(
             ob,
             g.o,
@@ -607,11 +618,7 @@ pub fn backward_input_with(algo: Algo, g: &Geom, gy: &[f32], wt: &[f32], dx: &mu
 
 fn backward_input_im2col(g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
     let (p, k) = (g.out_plane(), g.k());
-    let mut col = if is_pointwise(g) {
-        Vec::new()
-    } else {
-        vec![0.0f32; k * p]
-    };
+    let mut col = col_buffer(g);
     for b in 0..g.n {
         let gb = &gy[b * g.o * p..(b + 1) * g.o * p];
         let db = &mut dx[b * g.c * g.in_plane()..(b + 1) * g.c * g.in_plane()];
@@ -656,20 +663,11 @@ pub fn backward_weight_with(algo: Algo, g: &Geom, gy: &[f32], x: &[f32], dw: &mu
 
 fn backward_weight_im2col(g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
     let (p, k) = (g.out_plane(), g.k());
-    let mut col = if is_pointwise(g) {
-        Vec::new()
-    } else {
-        vec![0.0f32; k * p]
-    };
+    let mut col = col_buffer(g);
     for b in 0..g.n {
         let xb = &x[b * g.c * g.in_plane()..(b + 1) * g.c * g.in_plane()];
         let gb = &gy[b * g.o * p..(b + 1) * g.o * p];
-        let cm: &[f32] = if is_pointwise(g) {
-            xb
-        } else {
-            im2col(g, xb, &mut col);
-            &col
-        };
+        let cm = patches(g, xb, &mut col);
         gemm(
             dw,
             g.o,
