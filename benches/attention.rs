@@ -58,6 +58,8 @@ fn env(name: &str) -> bool {
 }
 
 fn attention(c: &mut Criterion) {
+    // As the binary does: reuse freed buffers instead of fresh zeroed pages.
+    tcdepth::tensor::alloc::tune_allocator();
     let mut g = c.benchmark_group("attention");
     g.sample_size(10);
     let batches: &[usize] = if env("TCDEPTH_BENCH_BATCH3") {

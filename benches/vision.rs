@@ -33,6 +33,8 @@ fn warp_grid(n: usize, h: usize, w: usize) -> Vec<f32> {
 }
 
 fn bench_grid_sample(c: &mut Criterion) {
+    // As the binary does: reuse freed buffers instead of fresh zeroed pages.
+    tcdepth::tensor::alloc::tune_allocator();
     let mut g = c.benchmark_group("grid_sample");
     g.sample_size(10);
     for n in [1, 3] {
@@ -81,6 +83,7 @@ fn bench_grid_sample(c: &mut Criterion) {
 }
 
 fn bench_ssim(c: &mut Criterion) {
+    tcdepth::tensor::alloc::tune_allocator();
     let mut g = c.benchmark_group("ssim_fused");
     g.sample_size(10);
     let (h, w) = (192, 640);

@@ -10,6 +10,12 @@ fn cpu() -> f64 {
 }
 
 fn time(label: &str, iters: usize, mut f: impl FnMut()) {
+    // `vision_cpu_time [filter]`: only the cases whose label contains `filter`.
+    if let Some(pat) = std::env::args().nth(1)
+        && !label.contains(pat.as_str())
+    {
+        return;
+    }
     f();
     let (c0, t0) = (cpu(), std::time::Instant::now());
     for _ in 0..iters {
@@ -24,6 +30,8 @@ fn time(label: &str, iters: usize, mut f: impl FnMut()) {
 }
 
 fn main() {
+    // As the binary and the benchmarks do: reuse freed buffers instead of fresh zeroed pages.
+    tcdepth::tensor::alloc::tune_allocator();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
@@ -50,10 +58,10 @@ fn main() {
         let mut gi = vec![0.0f32; img.len()];
         let mut gg = vec![0.0f32; grid.len()];
         let n = 200;
-        time("grid_sample fwd", n, || {
+        time("grid_sample fwd", 2 * n, || {
             std::hint::black_box(gs::forward(&d, &img, &grid, Padding::Border, true));
         });
-        time("grid_sample bwd", n, || {
+        time("grid_sample bwd", 2 * n, || {
             gs::backward(
                 &d,
                 &img,

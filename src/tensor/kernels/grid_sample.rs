@@ -13,14 +13,27 @@
 //! * value `= v_nw·nw + v_ne·ne + v_sw·sw + v_se·se` with `nw = (1 − dy)(1 − dx)`, … in this order.
 //!
 //! Work is done in blocks of [`BLOCK`] output pixels: a vectorisable pass computes the four tap
-//! offsets, weights and validity of every pixel of the block, then a gather pass loops over the
-//! channels. Both are compiled per instruction set ([`multiversion!`](super::simd)); the results
-//! are bit-identical for every ISA (no FMA contraction) and thread count (no reduction depends on
-//! the split: the image gradient is accumulated in a fixed number of pixel ranges, [`SPLITS`],
-//! chosen from the problem size only).
+//! offsets, weights and validity of every pixel of the block once, then every channel reuses
+//! them (masked vector gathers for the forward and the grid gradient). All passes are compiled
+//! per instruction set ([`multiversion!`](super::simd)); the results are bit-identical for every
+//! ISA (no FMA contraction) and thread count.
+//!
+//! **Image gradient.** The scatter `gimg[tap] += w·gout` is the costly part of the backward
+//! (taps of neighbouring pixels collide, so it cannot be a vector scatter). It accumulates into
+//! a zeroed scratch buffer with the channels *interleaved* (groups of up to 4 lanes, one small
+//! vector read-modify-write per tap for all channels of the group) and a 2-pixel margin on every
+//! side, so that taps outside the image need no test: their contributions land in the margin
+//! and are dropped. A merge pass then adds the interior to the planar gradient (`gimg +=
+//! scratch`) and re-zeroes the rows it touched. Per gradient element the contributions are
+//! summed in a fixed order — output pixel ascending, then tap nw, ne, sw, se — within each of a
+//! fixed number of pixel ranges ([`SPLITS`], chosen from the problem size only, never from the
+//! number of threads), and the ranges' sums are added to the gradient in range order. Scratch
+//! buffers are kept zeroed in a small pool between calls, so a call only clears the rows it used.
 //!
 //! Backward to a NaN coordinate under `Border` (undefined behaviour in PyTorch's kernel) is
 //! defined here as the forward treats it: the coordinate is clamped to 0 with multiplier 0.
+
+use std::sync::Mutex;
 
 use rayon::prelude::*;
 
@@ -39,12 +52,16 @@ pub enum Padding {
 pub const BLOCK: usize = 64;
 
 /// Output pixels per image above which the image gradient is accumulated in two independent
-/// pixel ranges (second one into a private buffer) so two threads can share the work.
+/// pixel ranges (second one into its own scratch buffer) so two threads can share the work.
 pub const SPLIT_MIN: usize = 1 << 14;
 
 /// Number of pixel ranges the image gradient is accumulated in (fixed by size, never by the
 /// number of threads, so results do not depend on it).
 pub const SPLITS: usize = 2;
+
+/// Margin (in pixels) of the image-gradient scratch buffer on every side: tap coordinates are
+/// clamped to `[−2, size]` (the cell's second tap to `size + 1`), so every tap lands inside.
+const MARGIN: usize = 2;
 
 /// Sizes of one `grid_sample` call.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -109,15 +126,18 @@ impl Axis {
 /// Tap data of one block of output pixels.
 struct Taps {
     /// Offsets of nw, ne, sw, se within one input plane (0 where invalid).
-    off: [[u32; BLOCK]; 4],
+    off: [[i32; BLOCK]; 4],
     /// Validity of each tap (1.0 / 0.0).
     ok: [[f32; BLOCK]; 4],
     /// Weights nw, ne, sw, se.
     w: [[f32; BLOCK]; 4],
-    /// Distances n (= dy), s (= 1 − dy), w (= dx), e (= 1 − dx), for the grid gradient.
+    /// Distances n (= dy), s (= 1 − dy), w (= dx), e (= 1 − dx), for the grid gradient
+    /// (backward only).
     d: [[f32; BLOCK]; 4],
-    /// Gradient multipliers (x, y).
+    /// Gradient multipliers (x, y) (backward only).
     mult: [[f32; BLOCK]; 2],
+    /// Index of the nw tap in the margin-padded scratch grid (backward only).
+    cell: [u32; BLOCK],
 }
 
 impl Taps {
@@ -128,6 +148,7 @@ impl Taps {
             w: [[0.0; BLOCK]; 4],
             d: [[0.0; BLOCK]; 4],
             mult: [[0.0; BLOCK]; 2],
+            cell: [0; BLOCK],
         })
     }
 }
@@ -139,12 +160,23 @@ struct Geo {
     wi: usize,
 }
 
+impl Geo {
+    /// Width of the margin-padded scratch grid.
+    fn wp(&self) -> usize {
+        self.wi + 2 * MARGIN
+    }
+}
+
+/// The grid of one block (`2·BLOCK` values; a partial last block is padded with zeros, whose
+/// taps are computed and ignored).
+type GridBlock = [f32; 2 * BLOCK];
+
 #[inline(always)]
-fn taps_loop<const BORDER: bool>(geo: &Geo, grid: &[f32], t: &mut Taps) {
-    let len = (grid.len() / 2).min(BLOCK);
+fn taps_loop<const BORDER: bool, const BWD: bool>(geo: &Geo, grid: &GridBlock, t: &mut Taps) {
     let (wf, hf) = (geo.ax.size, geo.ay.size);
     let (wi, hi) = (geo.wi as i32, geo.ay.size as i32);
-    for p in 0..len {
+    let wp = geo.wp() as i32;
+    for p in 0..BLOCK {
         let (x, mx) = geo.ax.apply::<BORDER>(grid[2 * p]);
         let (y, my) = geo.ay.apply::<BORDER>(grid[2 * p + 1]);
         let xw = x.floor();
@@ -157,12 +189,14 @@ fn taps_loop<const BORDER: bool>(geo: &Geo, grid: &[f32], t: &mut Taps) {
         t.w[1][p] = s * w;
         t.w[2][p] = n * e;
         t.w[3][p] = n * w;
-        t.d[0][p] = n;
-        t.d[1][p] = s;
-        t.d[2][p] = w;
-        t.d[3][p] = e;
-        t.mult[0][p] = mx;
-        t.mult[1][p] = my;
+        if BWD {
+            t.d[0][p] = n;
+            t.d[1][p] = s;
+            t.d[2][p] = w;
+            t.d[3][p] = e;
+            t.mult[0][p] = mx;
+            t.mult[1][p] = my;
+        }
         // Clamp into [−2, size] before converting (NaN → −2): exact small integers whose
         // validity is then an integer range test (both taps stay outside when the cell is
         // entirely left of / right of the image); huge values never overflow.
@@ -179,20 +213,37 @@ fn taps_loop<const BORDER: bool>(geo: &Geo, grid: &[f32], t: &mut Taps) {
         let offs = [y0 * wi + x0, y0 * wi + x1, y1 * wi + x0, y1 * wi + x1];
         for k in 0..4 {
             t.ok[k][p] = if oks[k] { 1.0 } else { 0.0 };
-            t.off[k][p] = if oks[k] { offs[k] as u32 } else { 0 };
+            t.off[k][p] = if oks[k] { offs[k] } else { 0 };
+        }
+        if BWD {
+            // In [0, (H + 2)·Wp + W + 2]: x0 + MARGIN ≥ 0, y0 + MARGIN ≥ 0.
+            t.cell[p] = ((y0 + MARGIN as i32) * wp + x0 + MARGIN as i32) as u32;
         }
     }
 }
 
 #[inline(always)]
-fn taps_body(geo: &Geo, grid: &[f32], t: &mut Taps) {
-    if geo.ax.border {
-        taps_loop::<true>(geo, grid, t)
-    } else {
-        taps_loop::<false>(geo, grid, t)
+fn taps_body(geo: &Geo, grid: &GridBlock, t: &mut Taps, bwd: bool) {
+    match (geo.ax.border, bwd) {
+        (true, false) => taps_loop::<true, false>(geo, grid, t),
+        (false, false) => taps_loop::<false, false>(geo, grid, t),
+        (true, true) => taps_loop::<true, true>(geo, grid, t),
+        (false, true) => taps_loop::<false, true>(geo, grid, t),
     }
 }
-multiversion!(fn taps_isa(geo: &Geo, grid: &[f32], t: &mut Taps) => taps_body);
+multiversion!(fn taps_isa(geo: &Geo, grid: &GridBlock, t: &mut Taps, bwd: bool) => taps_body);
+
+/// Computes the taps of output pixels `[q0, q0 + len)` of `grid_b` (one image's grid).
+fn taps_at(isa: Isa, geo: &Geo, grid_b: &[f32], q0: usize, len: usize, t: &mut Taps, bwd: bool) {
+    let g = &grid_b[q0 * 2..(q0 + len) * 2];
+    if let Ok(full) = <&GridBlock>::try_from(g) {
+        taps_isa(isa, geo, full, t, bwd);
+    } else {
+        let mut pad = [0.0f32; 2 * BLOCK];
+        pad[..g.len()].copy_from_slice(g);
+        taps_isa(isa, geo, &pad, t, bwd);
+    }
+}
 
 /// Tap `k` of pixel `p` (0 outside the image).
 ///
@@ -200,20 +251,19 @@ multiversion!(fn taps_isa(geo: &Geo, grid: &[f32], t: &mut Taps) => taps_body);
 /// offset 0 for an invalid tap) and is then selected away.
 #[inline(always)]
 fn tap(plane: &[f32], t: &Taps, k: usize, p: usize) -> f32 {
-    let off = t.off[k][p] as usize;
-    debug_assert!(off < plane.len());
+    // A sign-extended i32 index (not `usize`) lets LLVM use 32-bit-index gathers (16 lanes).
+    let off = t.off[k][p] as isize;
+    debug_assert!((off as usize) < plane.len());
     // SAFETY: `taps_loop` stores offsets `y·W + x` with 0 ≤ x < W, 0 ≤ y < H for valid taps and 0
     // for invalid ones; every caller passes a whole, non-empty `H × W` plane (`check`).
-    let v = unsafe { *plane.get_unchecked(off) };
+    let v = unsafe { *plane.as_ptr().offset(off) };
     if t.ok[k][p] != 0.0 { v } else { 0.0 }
 }
 
 #[allow(clippy::needless_range_loop)]
 #[inline(always)]
-fn gather_body(plane: &[f32], t: &Taps, out: &mut [f32]) {
-    let len = out.len().min(BLOCK);
-    let out = &mut out[..len];
-    for p in 0..len {
+fn gather_body(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK]) {
+    for p in 0..BLOCK {
         let v0 = tap(plane, t, 0, p);
         let v1 = tap(plane, t, 1, p);
         let v2 = tap(plane, t, 2, p);
@@ -221,14 +271,18 @@ fn gather_body(plane: &[f32], t: &Taps, out: &mut [f32]) {
         out[p] = v0 * t.w[0][p] + v1 * t.w[1][p] + v2 * t.w[2][p] + v3 * t.w[3][p];
     }
 }
-multiversion!(fn gather_isa(plane: &[f32], t: &Taps, out: &mut [f32]) => gather_body);
+multiversion!(fn gather_isa(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK]) => gather_body);
 
 /// `gx, gy += ∂out/∂(x, y) · gout` for one channel (before the multipliers).
 #[inline(always)]
-fn grid_grad_body(plane: &[f32], t: &Taps, gout: &[f32], gx: &mut [f32], gy: &mut [f32]) {
-    let len = gout.len().min(BLOCK);
-    let (gout, gx, gy) = (&gout[..len], &mut gx[..len], &mut gy[..len]);
-    for p in 0..len {
+fn grid_grad_body(
+    plane: &[f32],
+    t: &Taps,
+    gout: &[f32; BLOCK],
+    gx: &mut [f32; BLOCK],
+    gy: &mut [f32; BLOCK],
+) {
+    for p in 0..BLOCK {
         let nw = tap(plane, t, 0, p);
         let ne = tap(plane, t, 1, p);
         let sw = tap(plane, t, 2, p);
@@ -239,18 +293,128 @@ fn grid_grad_body(plane: &[f32], t: &Taps, gout: &[f32], gx: &mut [f32], gy: &mu
         gy[p] += ((sw - nw) * e + (se - ne) * w) * g;
     }
 }
-multiversion!(fn grid_grad_isa(plane: &[f32], t: &Taps, gout: &[f32], gx: &mut [f32], gy: &mut [f32]) => grid_grad_body);
 
-/// Scatter of `w · gout` into one gradient plane (sequential: taps may collide).
+/// `acc[tap] += w · g` for the first `len` pixels of the block, `L` interleaved channels per
+/// scratch cell, taps in the order nw, ne, sw, se (sequential: taps may collide).
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
-fn scatter(gplane: &mut [f32], t: &Taps, gout: &[f32]) {
-    for p in 0..gout.len() {
-        let g = gout[p];
+fn scatter_body<const L: usize>(
+    acc: &mut [f32],
+    t: &Taps,
+    g: &[[f32; L]; BLOCK],
+    len: usize,
+    wp: usize,
+) {
+    let deltas = [0, 1, wp, wp + 1];
+    let max_cell = acc.len() / L;
+    for p in 0..len.min(BLOCK) {
+        let base = t.cell[p] as usize;
+        let gp = g[p];
         for k in 0..4 {
-            if t.ok[k][p] != 0.0 {
-                gplane[t.off[k][p] as usize] += t.w[k][p] * g;
+            let cell = base + deltas[k];
+            assert!(cell < max_cell);
+            let wk = t.w[k][p];
+            // SAFETY: `cell < acc.len() / L` was just checked, so `cell·L .. cell·L + L` is
+            // inside `acc`; `[f32; L]` has the alignment of `f32`.
+            let a = unsafe { &mut *(acc.as_mut_ptr().add(cell * L) as *mut [f32; L]) };
+            for c in 0..L {
+                a[c] += wk * gp[c];
             }
         }
+    }
+}
+/// `gi[c0 + c] += acc[.., c]` over the interior of padded rows `r0..r1` for the `cg` channels of
+/// one group, then zeroes those rows of `acc` (margins included).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn merge_body<const L: usize>(
+    acc: &mut [f32],
+    gi: &mut [f32],
+    c0: usize,
+    cg: usize,
+    hi: usize,
+    wi: usize,
+    r0: usize,
+    r1: usize,
+) {
+    let wp = wi + 2 * MARGIN;
+    let plane = hi * wi;
+    for r in r0..r1 {
+        let row = &mut acc[r * wp * L..(r + 1) * wp * L];
+        if (MARGIN..hi + MARGIN).contains(&r) {
+            let y = r - MARGIN;
+            let inner = &row[MARGIN * L..(MARGIN + wi) * L];
+            for c in 0..cg.min(L) {
+                let grow = &mut gi[(c0 + c) * plane + y * wi..][..wi];
+                for (gv, a) in grow.iter_mut().zip(inner.chunks_exact(L)) {
+                    *gv += a[c];
+                }
+            }
+        }
+        row.fill(0.0);
+    }
+}
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn merge4_body(
+    acc: &mut [f32],
+    gi: &mut [f32],
+    c0: usize,
+    cg: usize,
+    hi: usize,
+    wi: usize,
+    r0: usize,
+    r1: usize,
+) {
+    merge_body::<4>(acc, gi, c0, cg, hi, wi, r0, r1)
+}
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn merge1_body(
+    acc: &mut [f32],
+    gi: &mut [f32],
+    c0: usize,
+    cg: usize,
+    hi: usize,
+    wi: usize,
+    r0: usize,
+    r1: usize,
+) {
+    merge_body::<1>(acc, gi, c0, cg, hi, wi, r0, r1)
+}
+multiversion!(#[allow(clippy::too_many_arguments)] fn merge4_isa(acc: &mut [f32], gi: &mut [f32], c0: usize, cg: usize, hi: usize, wi: usize, r0: usize, r1: usize) => merge4_body);
+multiversion!(#[allow(clippy::too_many_arguments)] fn merge1_isa(acc: &mut [f32], gi: &mut [f32], c0: usize, cg: usize, hi: usize, wi: usize, r0: usize, r1: usize) => merge1_body);
+
+/// Zeroed scratch buffers kept between calls (every buffer in the pool is all zeros: users
+/// re-zero what they wrote before returning one). A buffer lost to a panic is simply dropped.
+static SCRATCH: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
+
+/// Buffers the pool keeps at most (the largest ones).
+const SCRATCH_KEEP: usize = 4;
+
+/// An all-zero buffer of at least `len` elements.
+fn take_zeroed(len: usize) -> Vec<f32> {
+    let mut pool = SCRATCH.lock().unwrap_or_else(|e| e.into_inner());
+    let best = (0..pool.len())
+        .filter(|&i| pool[i].len() >= len)
+        .min_by_key(|&i| pool[i].len());
+    match best {
+        Some(i) => pool.swap_remove(i),
+        None => {
+            drop(pool);
+            vec![0.0; len]
+        }
+    }
+}
+
+/// Returns an all-zero buffer to the pool.
+fn give_zeroed(buf: Vec<f32>) {
+    debug_assert!(buf.iter().all(|&v| v == 0.0));
+    let mut pool = SCRATCH.lock().unwrap_or_else(|e| e.into_inner());
+    pool.push(buf);
+    if pool.len() > SCRATCH_KEEP {
+        let smallest = (0..pool.len()).min_by_key(|&i| pool[i].len()).unwrap();
+        pool.swap_remove(smallest);
     }
 }
 
@@ -261,7 +425,7 @@ fn check(d: &Dims, input: usize, grid: usize) {
         "grid_sample: slice lengths {input}/{grid} do not match {d:?}"
     );
     assert!(
-        d.hi > 0 && d.wi > 0 && d.hi * d.wi <= i32::MAX as usize,
+        d.hi > 0 && d.wi > 0 && (d.hi + 2 * MARGIN) * (d.wi + 2 * MARGIN) <= i32::MAX as usize,
         "grid_sample: input plane {}×{} is empty or too large",
         d.hi,
         d.wi
@@ -303,25 +467,44 @@ pub fn forward_with(
     };
     let hw = d.ho * d.wo;
     let plane_in = d.hi * d.wi;
-    let mut out = vec![0.0f32; d.n * d.c * hw];
+    let total = d.n * d.c * hw;
+    // Every element is written exactly once below: no zero fill.
+    let mut out: Vec<f32> = Vec::with_capacity(total);
     let blocks_per_img = hw.div_ceil(BLOCK);
     let ptr = SendPtr(out.as_mut_ptr());
     let run = |t: &mut Taps, job: usize| {
         let (b, blk) = (job / blocks_per_img, job % blocks_per_img);
         let p0 = blk * BLOCK;
-        let p1 = (p0 + BLOCK).min(hw);
-        taps_isa(isa, &geo, &grid[(b * hw + p0) * 2..(b * hw + p1) * 2], t);
+        let len = (p0 + BLOCK).min(hw) - p0;
+        taps_at(
+            isa,
+            &geo,
+            &grid[b * hw * 2..(b + 1) * hw * 2],
+            p0,
+            len,
+            t,
+            false,
+        );
+        let mut o = [0.0f32; BLOCK];
         for c in 0..d.c {
             let plane = &input[(b * d.c + c) * plane_in..(b * d.c + c + 1) * plane_in];
+            gather_isa(isa, plane, t, &mut o);
             let start = (b * d.c + c) * hw + p0;
-            // SAFETY: each job writes out[start .. start + (p1 − p0)] for its own (b, block) and
-            // channel; these ranges are disjoint across jobs and inside `out`.
-            let o = unsafe { std::slice::from_raw_parts_mut(ptr.get().add(start), p1 - p0) };
-            gather_isa(isa, plane, t, o);
+            // SAFETY: each job writes out[start .. start + len] for its own (b, block) and
+            // channel; these ranges are disjoint across jobs, inside the allocation, and
+            // together cover all `total` elements.
+            // (A constant length for full blocks: inline vector moves, not a `memcpy` call.)
+            unsafe {
+                if len == BLOCK {
+                    std::ptr::copy_nonoverlapping(o.as_ptr(), ptr.get().add(start), BLOCK)
+                } else {
+                    std::ptr::copy_nonoverlapping(o.as_ptr(), ptr.get().add(start), len)
+                }
+            };
         }
     };
     let jobs = d.n * blocks_per_img;
-    if d.n * d.c * hw >= super::PAR_MIN_ELEMS {
+    if total >= super::PAR_MIN_ELEMS {
         (0..jobs)
             .into_par_iter()
             .with_min_len(16)
@@ -330,6 +513,8 @@ pub fn forward_with(
         let mut t = Taps::new();
         (0..jobs).for_each(|j| run(&mut t, j));
     }
+    // SAFETY: all `total` elements were initialised by the jobs above (which have finished).
+    unsafe { out.set_len(total) };
     out
 }
 
@@ -345,52 +530,179 @@ pub fn forward(
     forward_with(isa(), d, input, grid, padding, align_corners)
 }
 
-/// Backward over output pixels `p0..p1` of image `b`: image gradient into `gimg` (one image's
-/// `c` planes) when given, grid gradient into `ggrid` (that range's `2·(p1 − p0)` values).
-#[allow(clippy::too_many_arguments)]
-fn backward_range(
-    isa: Isa,
-    d: &Dims,
-    geo: &Geo,
-    input_b: &[f32],
-    grid_b: &[f32],
-    gout_b: &[f32],
+/// Channels per interleaved group of the image-gradient scratch buffer.
+fn lanes(c: usize) -> usize {
+    if c == 1 { 1 } else { 4 }
+}
+
+/// Image-gradient scratch of one pixel range: the buffer and the padded rows it wrote.
+struct Scratch {
+    buf: Vec<f32>,
+    rows: (usize, usize),
+}
+
+impl Scratch {
+    /// Adds the scratch to `gi` (one image's planes) and returns the re-zeroed buffer to the pool.
+    fn merge_into(self, isa: Isa, d: &Dims, gi: &mut [f32]) {
+        let lanes = lanes(d.c);
+        let group = (d.hi + 2 * MARGIN) * (d.wi + 2 * MARGIN) * lanes;
+        let (r0, r1) = self.rows;
+        let mut buf = self.buf;
+        if r0 < r1 {
+            for (gidx, acc) in buf
+                .chunks_exact_mut(group)
+                .take(d.c.div_ceil(lanes))
+                .enumerate()
+            {
+                let c0 = gidx * lanes;
+                let cg = (d.c - c0).min(lanes);
+                if lanes == 4 {
+                    merge4_isa(isa, acc, gi, c0, cg, d.hi, d.wi, r0, r1);
+                } else {
+                    merge1_isa(isa, acc, gi, c0, cg, d.hi, d.wi, r0, r1);
+                }
+            }
+        }
+        give_zeroed(buf);
+    }
+}
+
+/// One pixel range of one image's backward.
+struct RangeJob<'a> {
+    d: &'a Dims,
+    geo: &'a Geo,
+    input_b: &'a [f32],
+    grid_b: &'a [f32],
+    gout_b: &'a [f32],
     p0: usize,
     p1: usize,
-    mut gimg: Option<&mut [f32]>,
+}
+
+/// Backward over output pixels `p0..p1` of one image: image-gradient contributions into the
+/// scratch `acc` (all channel groups) when given, grid gradient into `ggrid` (that range's
+/// `2·(p1 − p0)` values) when given; `cells` receives the smallest and largest nw cell index
+/// written (unchanged when nothing was).
+#[inline(always)]
+fn backward_range_body(
+    job: &RangeJob<'_>,
+    mut acc: Option<&mut [f32]>,
     mut ggrid: Option<&mut [f32]>,
+    cells: &mut (u32, u32),
 ) {
+    let (d, geo) = (job.d, job.geo);
     let hw = d.ho * d.wo;
     let plane_in = d.hi * d.wi;
+    let lanes = lanes(d.c);
+    let wp = geo.wp();
+    let group = (d.hi + 2 * MARGIN) * wp * lanes;
+    let groups = d.c.div_ceil(lanes);
+    let (mut cmin, mut cmax) = *cells;
     let mut t = Taps::new();
     let mut gx = [0.0f32; BLOCK];
     let mut gy = [0.0f32; BLOCK];
-    let mut q0 = p0;
-    while q0 < p1 {
-        let q1 = (q0 + BLOCK).min(p1);
-        let len = q1 - q0;
-        taps_isa(isa, geo, &grid_b[q0 * 2..q1 * 2], &mut t);
-        gx[..len].fill(0.0);
-        gy[..len].fill(0.0);
-        for c in 0..d.c {
-            let plane = &input_b[c * plane_in..(c + 1) * plane_in];
-            let go = &gout_b[c * hw + q0..c * hw + q1];
-            if let Some(gi) = gimg.as_deref_mut() {
-                scatter(&mut gi[c * plane_in..(c + 1) * plane_in], &t, go);
+    let mut gch = [[0.0f32; BLOCK]; 4];
+    let mut g4 = [[0.0f32; 4]; BLOCK];
+    let mut g1 = [[0.0f32; 1]; BLOCK];
+    let mut pad = [0.0f32; 2 * BLOCK];
+    let mut q0 = job.p0;
+    while q0 < job.p1 {
+        let len = (q0 + BLOCK).min(job.p1) - q0;
+        let g = &job.grid_b[q0 * 2..(q0 + len) * 2];
+        match <&GridBlock>::try_from(g) {
+            Ok(full) => taps_body(geo, full, &mut t, true),
+            Err(_) => {
+                pad[..g.len()].copy_from_slice(g);
+                pad[g.len()..].fill(0.0);
+                taps_body(geo, &pad, &mut t, true);
+            }
+        }
+        if ggrid.is_some() {
+            gx.fill(0.0);
+            gy.fill(0.0);
+        }
+        if acc.is_some() {
+            for &cell in &t.cell[..len] {
+                cmin = cmin.min(cell);
+                cmax = cmax.max(cell);
+            }
+        }
+        for gidx in 0..groups {
+            let c0 = gidx * lanes;
+            let cg = (d.c - c0).min(lanes);
+            for (c, ch) in gch.iter_mut().enumerate().take(lanes) {
+                if c < cg {
+                    let src = &job.gout_b[(c0 + c) * hw + q0..(c0 + c) * hw + q0 + len];
+                    match <&[f32; BLOCK]>::try_from(src) {
+                        Ok(full) => *ch = *full,
+                        Err(_) => ch[..len].copy_from_slice(src),
+                    }
+                } else {
+                    ch.fill(0.0);
+                }
             }
             if ggrid.is_some() {
-                grid_grad_isa(isa, plane, &t, go, &mut gx[..len], &mut gy[..len]);
+                for (c, ch) in gch.iter().enumerate().take(cg) {
+                    let plane = &job.input_b[(c0 + c) * plane_in..(c0 + c + 1) * plane_in];
+                    grid_grad_body(plane, &t, ch, &mut gx, &mut gy);
+                }
+            }
+            if let Some(acc) = acc.as_deref_mut() {
+                let acc = &mut acc[gidx * group..(gidx + 1) * group];
+                if lanes == 4 {
+                    for (p, gp) in g4.iter_mut().enumerate() {
+                        *gp = [gch[0][p], gch[1][p], gch[2][p], gch[3][p]];
+                    }
+                    scatter_body::<4>(acc, &t, &g4, len, wp);
+                } else {
+                    for (gp, &v) in g1.iter_mut().zip(&gch[0]) {
+                        gp[0] = v;
+                    }
+                    scatter_body::<1>(acc, &t, &g1, len, wp);
+                }
             }
         }
         if let Some(gg) = ggrid.as_deref_mut() {
-            for p in 0..len {
-                let o = (q0 - p0 + p) * 2;
-                gg[o] += gx[p] * t.mult[0][p];
-                gg[o + 1] += gy[p] * t.mult[1][p];
+            let gg = &mut gg[(q0 - job.p0) * 2..(q0 - job.p0 + len) * 2];
+            for (p, o) in gg.chunks_exact_mut(2).enumerate() {
+                o[0] += gx[p] * t.mult[0][p];
+                o[1] += gy[p] * t.mult[1][p];
             }
         }
-        q0 = q1;
+        q0 += len;
     }
+    *cells = (cmin, cmax);
+}
+multiversion!(fn backward_range_isa(job: &RangeJob<'_>, acc: Option<&mut [f32]>, ggrid: Option<&mut [f32]>, cells: &mut (u32, u32)) => backward_range_body);
+
+/// [`backward_range_body`] at `isa`, with its scratch buffer taken from the pool when `want_gi`.
+fn backward_range(
+    isa: Isa,
+    job: &RangeJob<'_>,
+    want_gi: bool,
+    ggrid: Option<&mut [f32]>,
+) -> Option<Scratch> {
+    let lanes = lanes(job.d.c);
+    let wp = job.geo.wp();
+    let len = job.d.c.div_ceil(lanes) * (job.d.hi + 2 * MARGIN) * wp * lanes;
+    let mut scratch = want_gi.then(|| take_zeroed(len));
+    let mut cells = (u32::MAX, 0u32);
+    backward_range_isa(
+        isa,
+        job,
+        scratch.as_mut().map(|b| &mut b[..len]),
+        ggrid,
+        &mut cells,
+    );
+    scratch.map(|buf| {
+        // Rows written: those of the nw taps' cells and the row below (sw, se).
+        let (cmin, cmax) = cells;
+        let rows = if cmin <= cmax {
+            (cmin as usize / wp, cmax as usize / wp + 2)
+        } else {
+            (0, 0)
+        };
+        Scratch { buf, rows }
+    })
 }
 
 /// Backward at instruction set `isa`: accumulates into `ginput` (`[n, c, hi, wi]`) and `ggrid`
@@ -427,13 +739,33 @@ pub fn backward_with(
     let img = d.c * plane_in;
     let split = hw * d.c >= SPLIT_MIN;
     let parallel = d.n * d.c * hw >= super::PAR_MIN_ELEMS;
-    // One image: pixel ranges [0, mid) and [mid, hw).
+    // One image: pixel ranges [0, mid) and [mid, hw), merged into `gi` in that order.
     let per_image = |b: usize, gi: Option<&mut [f32]>, gg: Option<&mut [f32]>| {
         let input_b = &input[b * img..(b + 1) * img];
         let grid_b = &grid[b * hw * 2..(b + 1) * hw * 2];
         let gout_b = &gout[b * d.c * hw..(b + 1) * d.c * hw];
+        let want_gi = gi.is_some();
+        let range = |p0: usize, p1: usize, gg: Option<&mut [f32]>| {
+            let job = RangeJob {
+                d,
+                geo: &geo,
+                input_b,
+                grid_b,
+                gout_b,
+                p0,
+                p1,
+            };
+            backward_range(isa, &job, want_gi, gg)
+        };
+        let merge = |s: Option<Scratch>, gi: Option<&mut [f32]>| {
+            if let (Some(s), Some(gi)) = (s, gi) {
+                s.merge_into(isa, d, gi);
+            }
+        };
+        let mut gi = gi;
         if !split {
-            backward_range(isa, d, &geo, input_b, grid_b, gout_b, 0, hw, gi, gg);
+            let s = range(0, hw, gg);
+            merge(s, gi);
             return;
         }
         let mid = (hw / 2).div_ceil(BLOCK) * BLOCK;
@@ -444,35 +776,20 @@ pub fn backward_with(
             }
             None => (None, None),
         };
-        let has_gi = gi.is_some();
-        let first = |gi: Option<&mut [f32]>| {
-            backward_range(isa, d, &geo, input_b, grid_b, gout_b, 0, mid, gi, gg0);
-        };
-        let second = || {
-            let mut private = if has_gi {
-                vec![0.0f32; img]
-            } else {
-                Vec::new()
-            };
-            let pg = if has_gi {
-                Some(private.as_mut_slice())
-            } else {
-                None
-            };
-            backward_range(isa, d, &geo, input_b, grid_b, gout_b, mid, hw, pg, gg1);
-            private
-        };
-        let (private, gi) = if parallel {
-            let mut gi = gi;
-            let ((), private) = rayon::join(|| first(gi.as_deref_mut()), second);
-            (private, gi)
+        if parallel {
+            let ((), s1) = rayon::join(
+                || {
+                    let s0 = range(0, mid, gg0);
+                    merge(s0, gi.as_deref_mut());
+                },
+                || range(mid, hw, gg1),
+            );
+            merge(s1, gi);
         } else {
-            let mut gi = gi;
-            first(gi.as_deref_mut());
-            (second(), gi)
-        };
-        if let Some(gi) = gi {
-            super::elementwise::add_assign(gi, &private);
+            let s0 = range(0, mid, gg0);
+            merge(s0, gi.as_deref_mut());
+            let s1 = range(mid, hw, gg1);
+            merge(s1, gi);
         }
     };
     let gi_chunks: Vec<Option<&mut [f32]>> = match ginput {
