@@ -302,3 +302,84 @@ fn zero_pose_warp_is_identity_and_depth_is_kept() {
     );
     assert!((scaled.to_tensor().data()[1] - 10.0).abs() < 1e-5);
 }
+
+/// The image gradient is the adjoint of the (image-linear) forward: `<backward(gout), u> =
+/// <gout, forward(u)>`, at awkward sizes (partial blocks, 1/3/4/5 channels = scratch lane
+/// groups of 1, 4 and 4 + 1), every padding/alignment, every ISA equal to scalar, and a scratch
+/// buffer reused from a bigger call (the pool must hand it back all zeros).
+#[test]
+fn image_gradient_is_the_adjoint_at_awkward_sizes() {
+    // A big call first, so later small calls get its (re-zeroed) scratch from the pool.
+    let big = dims(1, 3, 96, 320, 96, 320);
+    let gb = grid(&big, 7);
+    let ib = Tensor::rand_uniform(&[3 * 96 * 320], 0.0, 1.0, 8).into_vec();
+    let ob = Tensor::rand_normal(&[3 * 96 * 320], 0.0, 1.0, 9).into_vec();
+    let mut gib = vec![0.0f32; ib.len()];
+    k::backward(
+        &big,
+        &ib,
+        &gb,
+        &ob,
+        Padding::Zeros,
+        true,
+        Some(&mut gib),
+        None,
+    );
+    for (n, c, hi, wi, ho, wo) in [
+        (1, 1, 7, 9, 5, 13),
+        (2, 3, 17, 15, 9, 8),
+        (1, 4, 1, 1, 3, 7),
+        (2, 5, 16, 17, 15, 129),
+        (1, 3, 8, 127, 1, 65),
+    ] {
+        let d = dims(n, c, hi, wi, ho, wo);
+        let gr = grid(&d, 10 + c as u64);
+        let img = Tensor::rand_uniform(&[n * c * hi * wi], -1.0, 1.0, 11).into_vec();
+        let u = Tensor::rand_uniform(&[n * c * hi * wi], -1.0, 1.0, 12).into_vec();
+        let gout = Tensor::rand_normal(&[n * c * ho * wo], 0.0, 1.0, 13).into_vec();
+        for padding in [Padding::Zeros, Padding::Border] {
+            for ac in [false, true] {
+                let fu = k::forward_with(Isa::Scalar, &d, &u, &gr, padding, ac);
+                let rhs: f64 = gout
+                    .iter()
+                    .zip(&fu)
+                    .map(|(&a, &b)| a as f64 * b as f64)
+                    .sum();
+                let mut base = None;
+                for isa in Isa::available() {
+                    // Accumulates: start from a non-zero gradient.
+                    let mut gi = vec![0.25f32; img.len()];
+                    let mut gg = vec![0.0f32; gr.len()];
+                    k::backward_with(
+                        isa,
+                        &d,
+                        &img,
+                        &gr,
+                        &gout,
+                        padding,
+                        ac,
+                        Some(&mut gi),
+                        Some(&mut gg),
+                    );
+                    let lhs: f64 = gi
+                        .iter()
+                        .zip(&u)
+                        .map(|(&a, &b)| (a as f64 - 0.25) * b as f64)
+                        .sum();
+                    let scale = gout.iter().map(|v| v.abs() as f64).sum::<f64>();
+                    assert!(
+                        (lhs - rhs).abs() <= 1e-5 * scale,
+                        "{d:?} {padding:?} ac={ac} {isa:?}: <gi, u> = {lhs}, <gout, f(u)> = {rhs}"
+                    );
+                    match &base {
+                        None => base = Some((gi, gg)),
+                        Some((g0, gg0)) => {
+                            assert_eq!(&gi, g0, "{d:?} {padding:?} {isa:?}: image gradient");
+                            assert_eq!(&gg, gg0, "{d:?} {padding:?} {isa:?}: grid gradient");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

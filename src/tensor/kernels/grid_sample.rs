@@ -14,7 +14,8 @@
 //!
 //! Work is done in blocks of [`BLOCK`] output pixels: a vectorisable pass computes the four tap
 //! offsets, weights and validity of every pixel of the block once, then every channel reuses
-//! them (masked vector gathers for the forward and the grid gradient). All passes are compiled
+//! them (for the forward and the grid gradient: per pixel two vector-gathered 8-byte loads, the
+//! top and bottom pair of adjacent values, then a select of the valid taps). All passes are compiled
 //! per instruction set ([`multiversion!`](super::simd)); the results are bit-identical for every
 //! ISA (no FMA contraction) and thread count.
 //!
@@ -25,7 +26,7 @@
 //! side, so that taps outside the image need no test: their contributions land in the margin
 //! and are dropped. A merge pass then adds the interior to the planar gradient (`gimg +=
 //! scratch`) and re-zeroes the rows it touched. Per gradient element the contributions are
-//! summed in a fixed order — output pixel ascending, then tap nw, ne, sw, se — within each of a
+//! summed in a fixed order — output pixel ascending (a pixel's four taps are distinct cells) — within each of a
 //! fixed number of pixel ranges ([`SPLITS`], chosen from the problem size only, never from the
 //! number of threads), and the ranges' sums are added to the gradient in range order. Scratch
 //! buffers are kept zeroed in a small pool between calls, so a call only clears the rows it used.
@@ -125,8 +126,15 @@ impl Axis {
 
 /// Tap data of one block of output pixels.
 struct Taps {
-    /// Offsets of nw, ne, sw, se within one input plane (0 where invalid).
+    /// Offsets of nw, ne, sw, se within one input plane (0 where invalid; inputs of width 1
+    /// only).
     off: [[i32; BLOCK]; 4],
+    /// Offsets of the top and bottom pair of adjacent values holding the taps (inputs of
+    /// width ≥ 2): row clamped into the image, column clamped to `[0, W − 2]`.
+    pair: [[i32; BLOCK]; 2],
+    /// 1.0 where the column clamp moved the pair (`x0 = −1`: `ne` is the pair's first value;
+    /// `x0 = W − 1`: `nw` is its second), else 0.0.
+    swap: [f32; BLOCK],
     /// Validity of each tap (1.0 / 0.0).
     ok: [[f32; BLOCK]; 4],
     /// Weights nw, ne, sw, se.
@@ -144,6 +152,8 @@ impl Taps {
     fn new() -> Box<Taps> {
         Box::new(Taps {
             off: [[0; BLOCK]; 4],
+            pair: [[0; BLOCK]; 2],
+            swap: [0.0; BLOCK],
             ok: [[0.0; BLOCK]; 4],
             w: [[0.0; BLOCK]; 4],
             d: [[0.0; BLOCK]; 4],
@@ -172,7 +182,11 @@ impl Geo {
 type GridBlock = [f32; 2 * BLOCK];
 
 #[inline(always)]
-fn taps_loop<const BORDER: bool, const BWD: bool>(geo: &Geo, grid: &GridBlock, t: &mut Taps) {
+fn taps_loop<const BORDER: bool, const BWD: bool, const PAIR: bool>(
+    geo: &Geo,
+    grid: &GridBlock,
+    t: &mut Taps,
+) {
     let (wf, hf) = (geo.ax.size, geo.ay.size);
     let (wi, hi) = (geo.wi as i32, geo.ay.size as i32);
     let wp = geo.wp() as i32;
@@ -213,7 +227,16 @@ fn taps_loop<const BORDER: bool, const BWD: bool>(geo: &Geo, grid: &GridBlock, t
         let offs = [y0 * wi + x0, y0 * wi + x1, y1 * wi + x0, y1 * wi + x1];
         for k in 0..4 {
             t.ok[k][p] = if oks[k] { 1.0 } else { 0.0 };
-            t.off[k][p] = if oks[k] { offs[k] } else { 0 };
+            if !PAIR {
+                t.off[k][p] = if oks[k] { offs[k] } else { 0 };
+            }
+        }
+        if PAIR {
+            let xb = x0.max(0).min(wi - 2);
+            let (yt, yb) = (y0.max(0).min(hi - 1), y1.max(0).min(hi - 1));
+            t.pair[0][p] = yt * wi + xb;
+            t.pair[1][p] = yb * wi + xb;
+            t.swap[p] = if x0 != xb { 1.0 } else { 0.0 };
         }
         if BWD {
             // In [0, (H + 2)·Wp + W + 2]: x0 + MARGIN ≥ 0, y0 + MARGIN ≥ 0.
@@ -224,11 +247,15 @@ fn taps_loop<const BORDER: bool, const BWD: bool>(geo: &Geo, grid: &GridBlock, t
 
 #[inline(always)]
 fn taps_body(geo: &Geo, grid: &GridBlock, t: &mut Taps, bwd: bool) {
-    match (geo.ax.border, bwd) {
-        (true, false) => taps_loop::<true, false>(geo, grid, t),
-        (false, false) => taps_loop::<false, false>(geo, grid, t),
-        (true, true) => taps_loop::<true, true>(geo, grid, t),
-        (false, true) => taps_loop::<false, true>(geo, grid, t),
+    match (geo.ax.border, bwd, geo.wi >= 2) {
+        (true, false, true) => taps_loop::<true, false, true>(geo, grid, t),
+        (false, false, true) => taps_loop::<false, false, true>(geo, grid, t),
+        (true, true, true) => taps_loop::<true, true, true>(geo, grid, t),
+        (false, true, true) => taps_loop::<false, true, true>(geo, grid, t),
+        (true, false, false) => taps_loop::<true, false, false>(geo, grid, t),
+        (false, false, false) => taps_loop::<false, false, false>(geo, grid, t),
+        (true, true, false) => taps_loop::<true, true, false>(geo, grid, t),
+        (false, true, false) => taps_loop::<false, true, false>(geo, grid, t),
     }
 }
 multiversion!(fn taps_isa(geo: &Geo, grid: &GridBlock, t: &mut Taps, bwd: bool) => taps_body);
@@ -260,18 +287,55 @@ fn tap(plane: &[f32], t: &Taps, k: usize, p: usize) -> f32 {
     if t.ok[k][p] != 0.0 { v } else { 0.0 }
 }
 
+/// The four taps nw, ne, sw, se of pixel `p` (0 outside the image), from two 8-byte loads
+/// (pair layout, `W ≥ 2`: half the gathered elements of four separate loads) or four loads.
+#[inline(always)]
+fn taps4<const PAIR: bool>(plane: &[f32], t: &Taps, p: usize) -> [f32; 4] {
+    let [nw, ne, sw, se] = if PAIR {
+        let load = |r: usize| {
+            let off = t.pair[r][p] as isize;
+            debug_assert!(off >= 0 && off as usize + 1 < plane.len());
+            // SAFETY: `taps_loop` clamps the pair's row into [0, H) and its first column into
+            // [0, W − 2], so both values are inside the `H × W` plane every caller passes.
+            let v = unsafe { (plane.as_ptr().offset(off) as *const u64).read_unaligned() };
+            (f32::from_bits(v as u32), f32::from_bits((v >> 32) as u32))
+        };
+        let ((a, b), (c, e)) = (load(0), load(1));
+        if t.swap[p] != 0.0 {
+            [b, a, e, c]
+        } else {
+            [a, b, c, e]
+        }
+    } else {
+        // `tap` applies the validity itself.
+        return [
+            tap(plane, t, 0, p),
+            tap(plane, t, 1, p),
+            tap(plane, t, 2, p),
+            tap(plane, t, 3, p),
+        ];
+    };
+    let ok = |k: usize, v: f32| if t.ok[k][p] != 0.0 { v } else { 0.0 };
+    [ok(0, nw), ok(1, ne), ok(2, sw), ok(3, se)]
+}
+
 #[allow(clippy::needless_range_loop)]
 #[inline(always)]
-fn gather_body(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK]) {
+fn gather_loop<const PAIR: bool>(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK]) {
     for p in 0..BLOCK {
-        let v0 = tap(plane, t, 0, p);
-        let v1 = tap(plane, t, 1, p);
-        let v2 = tap(plane, t, 2, p);
-        let v3 = tap(plane, t, 3, p);
+        let [v0, v1, v2, v3] = taps4::<PAIR>(plane, t, p);
         out[p] = v0 * t.w[0][p] + v1 * t.w[1][p] + v2 * t.w[2][p] + v3 * t.w[3][p];
     }
 }
-multiversion!(fn gather_isa(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK]) => gather_body);
+#[inline(always)]
+fn gather_body(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK], pair: bool) {
+    if pair {
+        gather_loop::<true>(plane, t, out)
+    } else {
+        gather_loop::<false>(plane, t, out)
+    }
+}
+multiversion!(fn gather_isa(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK], pair: bool) => gather_body);
 
 /// `gx, gy += ∂out/∂(x, y) · gout` for one channel (before the multipliers).
 #[inline(always)]
@@ -281,12 +345,25 @@ fn grid_grad_body(
     gout: &[f32; BLOCK],
     gx: &mut [f32; BLOCK],
     gy: &mut [f32; BLOCK],
+    pair: bool,
+) {
+    if pair {
+        grid_grad_loop::<true>(plane, t, gout, gx, gy)
+    } else {
+        grid_grad_loop::<false>(plane, t, gout, gx, gy)
+    }
+}
+
+#[inline(always)]
+fn grid_grad_loop<const PAIR: bool>(
+    plane: &[f32],
+    t: &Taps,
+    gout: &[f32; BLOCK],
+    gx: &mut [f32; BLOCK],
+    gy: &mut [f32; BLOCK],
 ) {
     for p in 0..BLOCK {
-        let nw = tap(plane, t, 0, p);
-        let ne = tap(plane, t, 1, p);
-        let sw = tap(plane, t, 2, p);
-        let se = tap(plane, t, 3, p);
+        let [nw, ne, sw, se] = taps4::<PAIR>(plane, t, p);
         let (n, s, w, e) = (t.d[0][p], t.d[1][p], t.d[2][p], t.d[3][p]);
         let g = gout[p];
         gx[p] += ((ne - nw) * s + (se - sw) * n) * g;
@@ -305,17 +382,27 @@ fn scatter_body<const L: usize>(
     len: usize,
     wp: usize,
 ) {
-    let deltas = [0, 1, wp, wp + 1];
-    let max_cell = acc.len() / L;
-    for p in 0..len.min(BLOCK) {
+    // Order nw, sw, ne, se: the four cells of a pixel are distinct, so the order is free, and
+    // this one keeps LLVM from fusing the adjacent nw and ne updates into one 2-cell access,
+    // which the next pixel's (1-cell-shifted) access would then overlap partially, defeating
+    // store-to-load forwarding (measured: 0.95 → 1.5 ms backward).
+    let taps = [(0, 0), (2, wp), (1, 1), (3, wp + 1)];
+    let len = len.min(BLOCK);
+    // One bounds check per block: the largest tap cell is the largest nw cell + wp + 1.
+    let top = t.cell[..len].iter().fold(0, |m, &c| m.max(c)) as usize;
+    assert!(
+        len == 0 || (top + wp + 1) * L + L <= acc.len(),
+        "grid_sample: scratch too small"
+    );
+    for p in 0..len {
         let base = t.cell[p] as usize;
         let gp = g[p];
-        for k in 0..4 {
-            let cell = base + deltas[k];
-            assert!(cell < max_cell);
+        for (k, delta) in taps {
+            let cell = base + delta;
             let wk = t.w[k][p];
-            // SAFETY: `cell < acc.len() / L` was just checked, so `cell·L .. cell·L + L` is
-            // inside `acc`; `[f32; L]` has the alignment of `f32`.
+            // SAFETY: `cell ≤ top + wp + 1` and `(top + wp + 1)·L + L ≤ acc.len()` (checked
+            // above), so `cell·L .. cell·L + L` is inside `acc`; `[f32; L]` has the alignment
+            // of `f32`.
             let a = unsafe { &mut *(acc.as_mut_ptr().add(cell * L) as *mut [f32; L]) };
             for c in 0..L {
                 a[c] += wk * gp[c];
@@ -323,6 +410,18 @@ fn scatter_body<const L: usize>(
         }
     }
 }
+/// `rows[c][x] += inner[x·L + c]` for the `CG` channels of one image row.
+#[inline(always)]
+fn merge_row<const L: usize, const CG: usize>(inner: &[f32], rows: [&mut &mut [f32]; CG]) {
+    let wi = inner.len() / L;
+    let rows = rows.map(|r| &mut r[..wi]);
+    for (x, a) in inner.chunks_exact(L).enumerate() {
+        for c in 0..CG {
+            rows[c][x] += a[c];
+        }
+    }
+}
+
 /// `gi[c0 + c] += acc[.., c]` over the interior of padded rows `r0..r1` for the `cg` channels of
 /// one group, then zeroes those rows of `acc` (margins included).
 #[allow(clippy::too_many_arguments)]
@@ -344,11 +443,17 @@ fn merge_body<const L: usize>(
         if (MARGIN..hi + MARGIN).contains(&r) {
             let y = r - MARGIN;
             let inner = &row[MARGIN * L..(MARGIN + wi) * L];
-            for c in 0..cg.min(L) {
-                let grow = &mut gi[(c0 + c) * plane + y * wi..][..wi];
-                for (gv, a) in grow.iter_mut().zip(inner.chunks_exact(L)) {
-                    *gv += a[c];
+            let mut planes = gi.chunks_exact_mut(plane).skip(c0);
+            let mut rows = [(); L].map(|_| planes.next().map(|p| &mut p[y * wi..(y + 1) * wi]));
+            // Constant channel counts: contiguous (interleaved-group) loads, no gathers.
+            match (cg.min(L), &mut rows[..]) {
+                (1, [Some(a), ..]) => merge_row::<L, 1>(inner, [a]),
+                (2, [Some(a), Some(b), ..]) => merge_row::<L, 2>(inner, [a, b]),
+                (3, [Some(a), Some(b), Some(c), ..]) => merge_row::<L, 3>(inner, [a, b, c]),
+                (4, [Some(a), Some(b), Some(c), Some(e), ..]) => {
+                    merge_row::<L, 4>(inner, [a, b, c, e])
                 }
+                _ => unreachable!("grid_sample: channel group of {cg}"),
             }
         }
         row.fill(0.0);
@@ -488,7 +593,7 @@ pub fn forward_with(
         let mut o = [0.0f32; BLOCK];
         for c in 0..d.c {
             let plane = &input[(b * d.c + c) * plane_in..(b * d.c + c + 1) * plane_in];
-            gather_isa(isa, plane, t, &mut o);
+            gather_isa(isa, plane, t, &mut o, d.wi >= 2);
             let start = (b * d.c + c) * hw + p0;
             // SAFETY: each job writes out[start .. start + len] for its own (b, block) and
             // channel; these ranges are disjoint across jobs, inside the allocation, and
@@ -643,7 +748,7 @@ fn backward_range_body(
             if ggrid.is_some() {
                 for (c, ch) in gch.iter().enumerate().take(cg) {
                     let plane = &job.input_b[(c0 + c) * plane_in..(c0 + c + 1) * plane_in];
-                    grid_grad_body(plane, &t, ch, &mut gx, &mut gy);
+                    grid_grad_body(plane, &t, ch, &mut gx, &mut gy, d.wi >= 2);
                 }
             }
             if let Some(acc) = acc.as_deref_mut() {
