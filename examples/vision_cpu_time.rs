@@ -1,5 +1,7 @@
-//! Scratch: CPU time (load-independent) of the vision kernels, single-threaded.
+//! Scratch: CPU time (load-independent) of the vision and attention kernels, single-threaded.
+//! `cargo run --release --example vision_cpu_time [filter]`.
 use tcdepth::Tensor;
+use tcdepth::tensor::kernels::attention as att;
 use tcdepth::tensor::kernels::grid_sample::{self as gs, Dims, Padding};
 use tcdepth::tensor::kernels::ssim;
 
@@ -82,5 +84,22 @@ fn main() {
         time("ssim bwd", n / 4, || {
             ssim::backward(&img, &y, &gout, h, w, Some(&mut dx), Some(&mut dy))
         });
+        // Fused attention forward at the model's shape (N = 24·80, d = 64), value widths 64, 512.
+        for dv in [64, 512] {
+            let nn = 1920;
+            let dims = att::AttnDims {
+                batch: 1,
+                nq: nn,
+                nk: nn,
+                d: 64,
+                dv,
+            };
+            let q = Tensor::rand_normal(&[nn * 64], 0.0, 1.0, 5).into_vec();
+            let k = Tensor::rand_normal(&[nn * 64], 0.0, 1.0, 6).into_vec();
+            let v = Tensor::rand_normal(&[nn * dv], 0.0, 1.0, 7).into_vec();
+            time(&format!("attention fwd dv{dv}"), 4000 / dv, || {
+                std::hint::black_box(att::attention_forward(&q, &k, &v, dims, 0.125));
+            });
+        }
     });
 }

@@ -50,6 +50,9 @@ fn fused_equals_composite_value_and_gradient() {
         [1, 2, 2, 2],
         [1, 1, 3, 17],
         [1, 3, 17, 129],
+        // smallest heights with two row bands in the backward, odd widths
+        [1, 1, 8, 9],
+        [1, 2, 9, 33],
     ]
     .iter()
     .enumerate()

@@ -193,7 +193,19 @@ fn softmax_stats_body(s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f3
         inv[r] = 1.0 / l;
     }
 }
-multiversion!(fn softmax_stats(s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f32]) => softmax_stats_body);
+multiversion!(fn softmax_stats_mv(s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f32]) => softmax_stats_body);
+
+/// [`softmax_stats_body`] at `isa`; on AVX-512 the exp-and-sum pass is the hand-written
+/// [`avx512::exp_sub_sum`] (bit-identical, about a quarter fewer instructions).
+fn softmax_stats(isa: Isa, s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if super::simd::supported(isa) == Isa::Avx512 {
+        // SAFETY: `supported` confirmed the CPU has AVX-512F.
+        unsafe { avx512::softmax_stats(s, cols, lse, inv) };
+        return;
+    }
+    softmax_stats_mv(isa, s, cols, lse, inv)
+}
 
 /// `rows[r] *= inv[r]`.
 #[inline(always)]
@@ -215,7 +227,207 @@ fn exp_sub_rows_body(s: &mut [f32], cols: usize, lse: &[f32]) {
         }
     }
 }
-multiversion!(fn exp_sub_rows(s: &mut [f32], cols: usize, lse: &[f32]) => exp_sub_rows_body);
+multiversion!(fn exp_sub_rows_mv(s: &mut [f32], cols: usize, lse: &[f32]) => exp_sub_rows_body);
+
+/// [`exp_sub_rows_body`] at `isa` (hand-written on AVX-512, bit-identical).
+fn exp_sub_rows(isa: Isa, s: &mut [f32], cols: usize, lse: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if super::simd::supported(isa) == Isa::Avx512 {
+        // SAFETY: `supported` confirmed the CPU has AVX-512F.
+        unsafe { avx512::exp_sub_rows(s, cols, lse) };
+        return;
+    }
+    exp_sub_rows_mv(isa, s, cols, lse)
+}
+
+/// AVX-512 versions of the softmax row loops, bit-identical to the portable ones.
+///
+/// The exponential is [`exp_f32`](super::elementwise::exp_f32) step by step (same operations in
+/// the same order, no FMA) except for two exact shortcuts: `n = round(x·log2 e)` by
+/// `vrndscaleps` instead of the `1.5·2^23` trick (both round half to even, exactly, for
+/// `|x·log2 e| < 2^22`), and `e·2^n` by one `vscalefps` instead of `e·2^h·2^(n−h)` (the first
+/// product is exact there, so both round the exact `e·2^n` once, subnormal results included).
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use super::LANES;
+
+    /// 16 lanes of `exp_f32(x)`.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn exp16(x: __m512) -> __m512 {
+        let xc = _mm512_min_ps(
+            _mm512_set1_ps(88.722_84),
+            _mm512_max_ps(_mm512_set1_ps(-103.9), x),
+        );
+        // (`max(c, x)`/`min(c, x)` return `x` when it is NaN, like `f32::clamp`.)
+        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+            _mm512_mul_ps(xc, _mm512_set1_ps(std::f32::consts::LOG2_E)),
+        );
+        let r = _mm512_sub_ps(
+            _mm512_sub_ps(xc, _mm512_mul_ps(n, _mm512_set1_ps(0.693_359_4))),
+            _mm512_mul_ps(n, _mm512_set1_ps(-2.121_944_4e-4)),
+        );
+        let r2 = _mm512_mul_ps(r, r);
+        let mut p = _mm512_set1_ps(1.987_569_1e-4);
+        for c in [
+            1.398_199_9e-3,
+            8.333_452e-3,
+            4.166_579_6e-2,
+            1.666_666_5e-1,
+            0.5,
+        ] {
+            p = _mm512_add_ps(_mm512_mul_ps(p, r), _mm512_set1_ps(c));
+        }
+        let e = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(p, r2), r), _mm512_set1_ps(1.0));
+        let y = _mm512_scalef_ps(e, n);
+        let hi = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(x, _mm512_set1_ps(88.722_84));
+        let lo = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, _mm512_set1_ps(-103.97));
+        let y = _mm512_mask_mov_ps(y, hi, _mm512_set1_ps(f32::INFINITY));
+        _mm512_mask_mov_ps(y, lo, _mm512_setzero_ps())
+    }
+
+    /// `row ← exp(row − sub)`; returns the sum in [`super::lane_sum`]'s order when `SUM`.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn exp_sub<const SUM: bool>(row: &mut [f32], sub: f32) -> f32 {
+        let m = _mm512_set1_ps(sub);
+        let mut acc = _mm512_setzero_ps();
+        // Two vectors per iteration (independent exps in flight), then at most one more; the
+        // sum still adds the 16-wide chunks in order.
+        let mut pairs = row.chunks_exact_mut(2 * LANES);
+        for c in &mut pairs {
+            // SAFETY: `c` holds exactly 32 floats; unaligned loads/stores.
+            unsafe {
+                let y0 = exp16(_mm512_sub_ps(_mm512_loadu_ps(c.as_ptr()), m));
+                let y1 = exp16(_mm512_sub_ps(_mm512_loadu_ps(c.as_ptr().add(LANES)), m));
+                _mm512_storeu_ps(c.as_mut_ptr(), y0);
+                _mm512_storeu_ps(c.as_mut_ptr().add(LANES), y1);
+                if SUM {
+                    acc = _mm512_add_ps(_mm512_add_ps(acc, y0), y1);
+                }
+            }
+        }
+        let mut chunks = pairs.into_remainder().chunks_exact_mut(LANES);
+        for c in &mut chunks {
+            // SAFETY: `c` holds exactly 16 floats; unaligned loads/stores.
+            unsafe {
+                let y = exp16(_mm512_sub_ps(_mm512_loadu_ps(c.as_ptr()), m));
+                _mm512_storeu_ps(c.as_mut_ptr(), y);
+                if SUM {
+                    acc = _mm512_add_ps(acc, y);
+                }
+            }
+        }
+        let rem = chunks.into_remainder();
+        if !rem.is_empty() {
+            let k: __mmask16 = (1u32 << rem.len()).wrapping_sub(1) as __mmask16;
+            // SAFETY: masked loads/stores touch only the `rem.len()` valid elements.
+            unsafe {
+                let v = _mm512_maskz_loadu_ps(k, rem.as_ptr());
+                let y = exp16(_mm512_sub_ps(v, m));
+                _mm512_mask_storeu_ps(rem.as_mut_ptr(), k, y);
+                if SUM {
+                    // Only the remainder's lanes are added, as `lane_sum` does.
+                    acc = _mm512_mask_add_ps(acc, k, acc, y);
+                }
+            }
+        }
+        if !SUM {
+            return 0.0;
+        }
+        let mut a = [0.0f32; LANES];
+        // SAFETY: `a` holds 16 floats.
+        unsafe { _mm512_storeu_ps(a.as_mut_ptr(), acc) };
+        let mut w = LANES / 2;
+        while w > 0 {
+            for l in 0..w {
+                a[l] += a[l + w];
+            }
+            w /= 2;
+        }
+        a[0]
+    }
+
+    /// [`super::softmax_stats_body`].
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn softmax_stats(s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f32]) {
+        for (r, row) in s.chunks_exact_mut(cols).enumerate() {
+            let m = super::row_max(row);
+            let l = exp_sub::<true>(row, m);
+            lse[r] = m + l.ln();
+            inv[r] = 1.0 / l;
+        }
+    }
+
+    /// [`super::exp_sub_rows_body`].
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn exp_sub_rows(s: &mut [f32], cols: usize, lse: &[f32]) {
+        for (row, &m) in s.chunks_exact_mut(cols).zip(lse) {
+            exp_sub::<false>(row, m);
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use crate::tensor::kernels::elementwise::exp_f32;
+
+        #[test]
+        fn avx512_exp_rows_equal_exp_f32_bit_for_bit() {
+            if !std::arch::is_x86_feature_detected!("avx512f") {
+                return;
+            }
+            // Every regime: normal, subnormal and zero results, both clamps, overflow, ±inf,
+            // NaN, ties of the rounding, plus a dense sweep; lengths around the lane width.
+            let mut xs = vec![
+                0.0,
+                -0.0,
+                1.0,
+                -1.0,
+                88.722_84,
+                88.73,
+                100.0,
+                -87.0,
+                -87.4,
+                -100.0,
+                -103.9,
+                -103.95,
+                -103.97,
+                -104.0,
+                -200.0,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                f32::NAN,
+                0.5 * std::f32::consts::LN_2,
+                -1.5 * std::f32::consts::LN_2,
+            ];
+            let mut x = -110.0f32;
+            while x < 95.0 {
+                xs.push(x);
+                x += 0.013_7;
+            }
+            for len in [1, 7, 15, 16, 17, 31, 33, xs.len()] {
+                for sub in [0.0f32, 1.5, -3.25] {
+                    let src = &xs[..len];
+                    let mut row = src.to_vec();
+                    // SAFETY: AVX-512F was detected above.
+                    let sum = unsafe { super::exp_sub::<true>(&mut row, sub) };
+                    let want: Vec<f32> = src.iter().map(|&v| exp_f32(v - sub)).collect();
+                    for (i, (&a, &b)) in row.iter().zip(&want).enumerate() {
+                        assert!(
+                            a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                            "x = {} − {sub}: {a:e} vs exp_f32 {b:e}",
+                            src[i]
+                        );
+                    }
+                    let ws = super::super::lane_sum(&want);
+                    assert!(sum.to_bits() == ws.to_bits() || (sum.is_nan() && ws.is_nan()));
+                }
+            }
+        }
+    }
+}
 
 /// `dp[r][j] ← p[r][j] · (dp[r][j] − d[r])`.
 #[inline(always)]

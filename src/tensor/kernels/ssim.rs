@@ -12,8 +12,10 @@
 //! * `dx_pad = Gμx + 2·x·G_xx + y·G_xy`, `dy_pad = Gμy + 2·y·G_yy + x·G_xy`;
 //! * the reflection fold back onto the unpadded planes.
 //!
-//! Rows are computed in parallel in the forward, planes in the backward; no reduction depends
-//! on the split, so results do not depend on the thread count.
+//! The backward streams the five gradient maps through a three-row ring (nothing of plane size
+//! but the two padded inputs), in two bands of rows per plane. Rows are computed in parallel
+//! in the forward, planes and bands in the backward; no reduction depends on the split, so
+//! results do not depend on the thread count.
 
 use rayon::prelude::*;
 
@@ -27,15 +29,16 @@ pub const C2: f32 = (0.03f64 * 0.03f64) as f32;
 /// The optional `dx`, `dy` slices of one plane.
 type GradSlots<'a> = (Option<&'a mut [f32]>, Option<&'a mut [f32]>);
 
-/// Read-only inputs of the pool-adjoint pass of one plane.
+/// Read-only inputs of the pool-adjoint pass of one padded row.
+#[derive(Clone, Copy)]
 struct AdjointIn<'a> {
     /// Reflection-padded x, `(h+2)×(w+2)`.
     xp: &'a [f32],
     /// Reflection-padded y.
     yp: &'a [f32],
-    /// The five zero-bordered gradient maps, `(h+4)×(w+4)` each.
-    gm: &'a [f32],
-    h: usize,
+    /// Rows `q, q+1, q+2` of the five zero-bordered gradient maps (`(h+4)×(w+4)` each; map
+    /// row `i + 2`, column `j + 2` holds output pixel `(i, j)`), `5·(w+4)` floats per row.
+    rows: [&'a [f32]; 3],
     w: usize,
 }
 
@@ -163,16 +166,21 @@ fn grad_lanes<const N: usize>(
         } else {
             0.0
         };
+        // Two divisions instead of nine (`ssim` itself stays `n / d`, as in the forward, so
+        // the clamp mask is the forward's): 1/b1 = b2/d, 1/b2 = b1/d, ÷ 9 as × (1/9).
         let g_s = -0.5 * gpre;
-        let ga1 = g_s * a2 / d;
-        let ga2 = g_s * a1 / d;
-        let gb1 = -g_s * ssim / b1;
-        let gb2 = -g_s * ssim / b2;
-        out[0][l] = (2.0 * my * (ga1 - ga2) + 2.0 * mx * (gb1 - gb2)) / 9.0;
-        out[1][l] = (2.0 * mx * (ga1 - ga2) + 2.0 * my * (gb1 - gb2)) / 9.0;
-        out[2][l] = gb2 / 9.0;
-        out[3][l] = gb2 / 9.0;
-        out[4][l] = 2.0 * ga2 / 9.0;
+        let inv_d = 1.0 / d;
+        let ga1 = g_s * a2 * inv_d;
+        let ga2 = g_s * a1 * inv_d;
+        let t = -g_s * ssim * inv_d;
+        let gb1 = t * b2;
+        let gb2 = t * b1;
+        const NINTH: f32 = 1.0 / 9.0;
+        out[0][l] = (2.0 * my * (ga1 - ga2) + 2.0 * mx * (gb1 - gb2)) * NINTH;
+        out[1][l] = (2.0 * mx * (ga1 - ga2) + 2.0 * my * (gb1 - gb2)) * NINTH;
+        out[2][l] = gb2 * NINTH;
+        out[3][l] = gb2 * NINTH;
+        out[4][l] = 2.0 * ga2 * NINTH;
     }
     for (k, o) in out.iter().enumerate() {
         gs[k * w + j0..k * w + j0 + N].copy_from_slice(o);
@@ -195,23 +203,23 @@ fn grad_row_body(xp: &[f32], yp: &[f32], wp: usize, i: usize, g: &[f32], gs: &mu
 }
 multiversion!(fn grad_row_isa(xp: &[f32], yp: &[f32], wp: usize, i: usize, g: &[f32], gs: &mut [f32]) => grad_row_body);
 
-/// Padded-domain gradient of padded row `q` from the zero-bordered maps `gm` (5 maps of
-/// `(h+4)×(w+4)`): `dxp`, `dyp` of length `w+2`.
+/// Padded-domain gradient of padded row `q` from rows `q, q+1, q+2` of the zero-bordered maps
+/// (`rows[a]` holds the 5 maps' row `q + a`, `w + 4` each): `dxp`, `dyp` of length `w+2`.
 #[inline(always)]
 fn adjoint_row_body(a_in: &AdjointIn, q: usize, acc: &mut [f32], dxp: &mut [f32], dyp: &mut [f32]) {
-    let AdjointIn { xp, yp, gm, h, w } = *a_in;
+    let AdjointIn { xp, yp, rows, w } = *a_in;
     let (wp, wg) = (w + 2, w + 4);
-    let map = (h + 4) * wg;
+    // Separable 3×3 box sum: column sums of the three rows, then three adjacent columns.
+    // `acc` holds the five `w + 2` sums, then the five `w + 4` column sums.
+    let (acc, col) = acc.split_at_mut(5 * wp);
+    for (((c, &r0), &r1), &r2) in col.iter_mut().zip(rows[0]).zip(rows[1]).zip(rows[2]) {
+        *c = r0 + r1 + r2;
+    }
     for k in 0..5 {
         let a_k = &mut acc[k * wp..(k + 1) * wp];
-        a_k.fill(0.0);
-        for a in 0..3 {
-            let r = &gm[k * map + (q + a) * wg..k * map + (q + a + 1) * wg];
-            for b in 0..3 {
-                for (o, &v) in a_k.iter_mut().zip(&r[b..b + wp]) {
-                    *o += v;
-                }
-            }
+        let c = &col[k * wg..(k + 1) * wg];
+        for (j, o) in a_k.iter_mut().enumerate() {
+            *o = c[j] + c[j + 1] + c[j + 2];
         }
     }
     let xr = &xp[q * wp..(q + 1) * wp];
@@ -284,7 +292,81 @@ pub fn forward(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f32> {
     forward_with(isa(), x, y, h, w)
 }
 
-/// Backward of one plane: accumulates into `dx`, `dy` where given.
+/// Padded rows `q0..q1` of one plane's backward: accumulates into the rows of `dx`, `dy` (where
+/// given) that these padded rows fold onto — `d_rows` is rows `first_row..` of the plane.
+///
+/// The five gradient maps are streamed through a ring of three rows (the pool adjoint of padded
+/// row `q` reads map rows `q..q+3`), so nothing of plane size is stored; a band recomputes its
+/// two halo rows. Each gradient element receives its contributions in padded-row order (e.g.
+/// row 1: reflected row 0, then row 2), whatever the bands, so the result does not depend on
+/// the split.
+#[allow(clippy::too_many_arguments)]
+fn backward_band(
+    isa: Isa,
+    xp: &[f32],
+    yp: &[f32],
+    g: &[f32],
+    h: usize,
+    w: usize,
+    (q0, q1): (usize, usize),
+    first_row: usize,
+    mut dx: Option<&mut [f32]>,
+    mut dy: Option<&mut [f32]>,
+) {
+    let wp = w + 2;
+    let wg = w + 4;
+    // Ring slot r % 3 holds map row r: 5 maps × (w + 4), borders stay zero.
+    let mut ring = vec![0.0f32; 3 * 5 * wg];
+    let mut s = vec![0.0f32; 5 * w];
+    let mut acc = vec![0.0f32; 5 * wp + 5 * wg];
+    let mut dxp = vec![0.0f32; wp];
+    let mut dyp = vec![0.0f32; wp];
+    let mut fill = |ring: &mut [f32], r: usize| {
+        let slot = &mut ring[(r % 3) * 5 * wg..(r % 3 + 1) * 5 * wg];
+        if (2..h + 2).contains(&r) {
+            let i = r - 2;
+            grad_row_isa(isa, xp, yp, wp, i, &g[i * w..(i + 1) * w], &mut s);
+            for k in 0..5 {
+                slot[k * wg + 2..k * wg + 2 + w].copy_from_slice(&s[k * w..(k + 1) * w]);
+            }
+        } else {
+            slot.fill(0.0);
+        }
+    };
+    fill(&mut ring, q0);
+    fill(&mut ring, q0 + 1);
+    for q in q0..q1 {
+        fill(&mut ring, q + 2);
+        let slot = |r: usize| &ring[(r % 3) * 5 * wg..(r % 3 + 1) * 5 * wg];
+        let a_in = AdjointIn {
+            xp,
+            yp,
+            rows: [slot(q), slot(q + 1), slot(q + 2)],
+            w,
+        };
+        adjoint_row_isa(isa, &a_in, q, &mut acc, &mut dxp, &mut dyp);
+        // Fold padded row q back onto the plane (reflection: row 0 → 1, row h+1 → h−2).
+        let i = if q == 0 {
+            1
+        } else if q == h + 1 {
+            h - 2
+        } else {
+            q - 1
+        };
+        for (d, src) in [(dx.as_deref_mut(), &dxp), (dy.as_deref_mut(), &dyp)] {
+            let Some(d) = d else { continue };
+            let row = &mut d[(i - first_row) * w..(i - first_row + 1) * w];
+            for (o, &v) in row.iter_mut().zip(&src[1..=w]) {
+                *o += v;
+            }
+            row[1] += src[0];
+            row[w - 2] += src[w + 1];
+        }
+    }
+}
+
+/// Backward of one plane: accumulates into `dx`, `dy` where given, in two bands of padded rows
+/// (run in parallel when `parallel`; the result is the same either way, see [`backward_band`]).
 #[allow(clippy::too_many_arguments)]
 fn backward_plane(
     isa: Isa,
@@ -295,59 +377,38 @@ fn backward_plane(
     w: usize,
     dx: Option<&mut [f32]>,
     dy: Option<&mut [f32]>,
+    parallel: bool,
 ) {
     let (hp, wp) = (h + 2, w + 2);
-    let wg = w + 4;
-    let map = (h + 4) * wg;
     let mut xp = vec![0.0f32; hp * wp];
     let mut yp = vec![0.0f32; hp * wp];
     pad1(x, h, w, &mut xp);
     pad1(y, h, w, &mut yp);
-    // Zero-bordered gradient maps: map k, row i+2, column j+2 holds output pixel (i, j).
-    let mut gm = vec![0.0f32; 5 * map];
-    let mut s = vec![0.0f32; 5 * w];
-    for i in 0..h {
-        grad_row_isa(isa, &xp, &yp, wp, i, &g[i * w..(i + 1) * w], &mut s);
-        for k in 0..5 {
-            let dst = k * map + (i + 2) * wg + 2;
-            gm[dst..dst + w].copy_from_slice(&s[k * w..(k + 1) * w]);
-        }
+    // Band split at padded row k: band 0 folds onto rows 0..k−1 (incl. the reflected row 1),
+    // band 1 onto rows k−1..h (incl. the reflected row h−2); needs 3 ≤ k ≤ h − 1.
+    let k = hp / 2;
+    if h < 8 {
+        backward_band(isa, &xp, &yp, g, h, w, (0, hp), 0, dx, dy);
+        return;
     }
-    let mut acc = vec![0.0f32; 5 * wp];
-    let mut dxp = vec![0.0f32; hp * wp];
-    let mut dyp = vec![0.0f32; hp * wp];
-    let a_in = AdjointIn {
-        xp: &xp,
-        yp: &yp,
-        gm: &gm,
-        h,
-        w,
-    };
-    for q in 0..hp {
-        let (a, b) = (
-            &mut dxp[q * wp..(q + 1) * wp],
-            &mut dyp[q * wp..(q + 1) * wp],
-        );
-        adjoint_row_isa(isa, &a_in, q, &mut acc, a, b);
-    }
-    for (d, dp) in [(dx, &dxp), (dy, &dyp)] {
-        let Some(d) = d else { continue };
-        for q in 0..hp {
-            let i = if q == 0 {
-                1
-            } else if q == h + 1 {
-                h - 2
-            } else {
-                q - 1
-            };
-            let src = &dp[q * wp..(q + 1) * wp];
-            let row = &mut d[i * w..(i + 1) * w];
-            for (o, &v) in row.iter_mut().zip(&src[1..=w]) {
-                *o += v;
+    fn split(d: Option<&mut [f32]>, at: usize) -> GradSlots<'_> {
+        match d {
+            Some(d) => {
+                let (a, b) = d.split_at_mut(at);
+                (Some(a), Some(b))
             }
-            row[1] += src[0];
-            row[w - 2] += src[w + 1];
+            None => (None, None),
         }
+    }
+    let ((dx0, dx1), (dy0, dy1)) = (split(dx, (k - 1) * w), split(dy, (k - 1) * w));
+    let (xp, yp) = (&xp[..], &yp[..]);
+    let band0 = || backward_band(isa, xp, yp, g, h, w, (0, k), 0, dx0, dy0);
+    let band1 = || backward_band(isa, xp, yp, g, h, w, (k, hp), k - 1, dx1, dy1);
+    if parallel {
+        rayon::join(band0, band1);
+    } else {
+        band0();
+        band1();
     }
 }
 
@@ -380,11 +441,22 @@ pub fn backward_with(
         None => (0..planes).map(|_| None).collect(),
     };
     let jobs: Vec<_> = dxs.into_iter().zip(dys).enumerate().collect();
+    let parallel = x.len() >= super::PAR_MIN_ELEMS;
     let run = |(pl, (a, b)): (usize, GradSlots<'_>)| {
         let r = pl * hw..(pl + 1) * hw;
-        backward_plane(isa, &x[r.clone()], &y[r.clone()], &g[r], h, w, a, b);
+        backward_plane(
+            isa,
+            &x[r.clone()],
+            &y[r.clone()],
+            &g[r],
+            h,
+            w,
+            a,
+            b,
+            parallel,
+        );
     };
-    if x.len() >= super::PAR_MIN_ELEMS {
+    if parallel {
         jobs.into_par_iter().for_each(run);
     } else {
         jobs.into_iter().for_each(run);
