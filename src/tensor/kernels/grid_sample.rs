@@ -49,8 +49,9 @@ pub enum Padding {
     Border,
 }
 
-/// Output pixels per block of the tap computation.
+/// Output pixels per block of the tap computation (a multiple of 16, the AVX-512 step).
 pub const BLOCK: usize = 64;
+const _: () = assert!(BLOCK.is_multiple_of(16));
 
 /// Output pixels per image above which the image gradient is accumulated in two independent
 /// pixel ranges (second one into its own scratch buffer) so two threads can share the work.
@@ -337,6 +338,128 @@ fn gather_body(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK], pair: bool) {
 }
 multiversion!(fn gather_isa(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK], pair: bool) => gather_body);
 
+/// [`gather_isa`], with the hand-written pair loads on AVX-512.
+fn gather(isa: Isa, plane: &[f32], t: &Taps, out: &mut [f32; BLOCK], pair: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if pair && super::simd::supported(isa) == Isa::Avx512 {
+        // SAFETY: `supported` confirmed AVX-512F.
+        unsafe { avx512::gather(plane, t, out) };
+        return;
+    }
+    gather_isa(isa, plane, t, out, pair)
+}
+
+/// Hand-written AVX-512 versions of the pair-load loops (LLVM vectorises the portable ones only
+/// 8 wide, because of the 8-byte loads): 16 pixels per step, two 8-lane 8-byte gathers per
+/// pair row, de-interleaved with `vpermt2ps`. Same operations in the same order as
+/// [`taps4`] + [`gather_loop`] / [`grid_grad_loop`], so bit-identical to them.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use super::{BLOCK, Taps};
+
+    /// nw, ne, sw, se of pixels `p..p + 16` (0 outside the image).
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn taps16(plane: &[f32], t: &Taps, p: usize) -> [__m512; 4] {
+        debug_assert!(p + 16 <= BLOCK);
+        let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+        let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+        // SAFETY: `p + 16 ≤ BLOCK` (callers step by 16 over a BLOCK multiple of 16); the pair
+        // offsets are clamped so both values of every pair lie inside the plane (`taps_loop`).
+        let pairs = |r: usize| unsafe {
+            let idx = _mm512_loadu_si512(t.pair[r].as_ptr().add(p) as *const _);
+            let base = plane.as_ptr() as *const i64;
+            let lo = _mm512_i32gather_epi64::<4>(_mm512_castsi512_si256(idx), base);
+            let hi = _mm512_i32gather_epi64::<4>(_mm512_extracti64x4_epi64::<1>(idx), base);
+            let (lo, hi) = (_mm512_castsi512_ps(lo), _mm512_castsi512_ps(hi));
+            (
+                _mm512_permutex2var_ps(lo, even, hi),
+                _mm512_permutex2var_ps(lo, odd, hi),
+            )
+        };
+        // SAFETY: `p + 16 ≤ BLOCK` for the 16-float loads below.
+        unsafe {
+            let ld = |a: &[f32; BLOCK]| _mm512_loadu_ps(a.as_ptr().add(p));
+            let swap = _mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(ld(&t.swap), _mm512_setzero_ps());
+            let ((a, b), (c, e)) = (pairs(0), pairs(1));
+            let v = [
+                _mm512_mask_blend_ps(swap, a, b),
+                _mm512_mask_blend_ps(swap, b, a),
+                _mm512_mask_blend_ps(swap, c, e),
+                _mm512_mask_blend_ps(swap, e, c),
+            ];
+            let ok =
+                |k: usize| _mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(ld(&t.ok[k]), _mm512_setzero_ps());
+            [
+                _mm512_maskz_mov_ps(ok(0), v[0]),
+                _mm512_maskz_mov_ps(ok(1), v[1]),
+                _mm512_maskz_mov_ps(ok(2), v[2]),
+                _mm512_maskz_mov_ps(ok(3), v[3]),
+            ]
+        }
+    }
+
+    /// [`super::gather_loop::<true>`].
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn gather(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK]) {
+        for p in (0..BLOCK).step_by(16) {
+            let [v0, v1, v2, v3] = taps16(plane, t, p);
+            // SAFETY: `p + 16 ≤ BLOCK`.
+            unsafe {
+                let w = |k: usize| _mm512_loadu_ps(t.w[k].as_ptr().add(p));
+                let o = _mm512_add_ps(
+                    _mm512_add_ps(
+                        _mm512_add_ps(_mm512_mul_ps(v0, w(0)), _mm512_mul_ps(v1, w(1))),
+                        _mm512_mul_ps(v2, w(2)),
+                    ),
+                    _mm512_mul_ps(v3, w(3)),
+                );
+                _mm512_storeu_ps(out.as_mut_ptr().add(p), o);
+            }
+        }
+    }
+
+    /// [`super::grid_grad_loop::<true>`].
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn grid_grad(
+        plane: &[f32],
+        t: &Taps,
+        gout: &[f32; BLOCK],
+        gx: &mut [f32; BLOCK],
+        gy: &mut [f32; BLOCK],
+    ) {
+        for p in (0..BLOCK).step_by(16) {
+            let [nw, ne, sw, se] = taps16(plane, t, p);
+            // SAFETY: `p + 16 ≤ BLOCK`.
+            unsafe {
+                let ld = |a: &[f32; BLOCK]| _mm512_loadu_ps(a.as_ptr().add(p));
+                let (n, s, w, e) = (ld(&t.d[0]), ld(&t.d[1]), ld(&t.d[2]), ld(&t.d[3]));
+                let g = ld(gout);
+                let dx = _mm512_add_ps(
+                    _mm512_mul_ps(_mm512_sub_ps(ne, nw), s),
+                    _mm512_mul_ps(_mm512_sub_ps(se, sw), n),
+                );
+                let dy = _mm512_add_ps(
+                    _mm512_mul_ps(_mm512_sub_ps(sw, nw), e),
+                    _mm512_mul_ps(_mm512_sub_ps(se, ne), w),
+                );
+                let gxp = gx.as_mut_ptr().add(p);
+                let gyp = gy.as_mut_ptr().add(p);
+                _mm512_storeu_ps(
+                    gxp,
+                    _mm512_add_ps(_mm512_loadu_ps(gxp), _mm512_mul_ps(dx, g)),
+                );
+                _mm512_storeu_ps(
+                    gyp,
+                    _mm512_add_ps(_mm512_loadu_ps(gyp), _mm512_mul_ps(dy, g)),
+                );
+            }
+        }
+    }
+}
+
 /// `gx, gy += ∂out/∂(x, y) · gout` for one channel (before the multipliers).
 #[inline(always)]
 fn grid_grad_body(
@@ -593,7 +716,7 @@ pub fn forward_with(
         let mut o = [0.0f32; BLOCK];
         for c in 0..d.c {
             let plane = &input[(b * d.c + c) * plane_in..(b * d.c + c + 1) * plane_in];
-            gather_isa(isa, plane, t, &mut o, d.wi >= 2);
+            gather(isa, plane, t, &mut o, d.wi >= 2);
             let start = (b * d.c + c) * hw + p0;
             // SAFETY: each job writes out[start .. start + len] for its own (b, block) and
             // channel; these ranges are disjoint across jobs, inside the allocation, and
@@ -674,6 +797,8 @@ impl Scratch {
 
 /// One pixel range of one image's backward.
 struct RangeJob<'a> {
+    /// Use the hand-written AVX-512 pair loads (the CPU has AVX-512F and it was asked for).
+    avx512: bool,
     d: &'a Dims,
     geo: &'a Geo,
     input_b: &'a [f32],
@@ -748,7 +873,15 @@ fn backward_range_body(
             if ggrid.is_some() {
                 for (c, ch) in gch.iter().enumerate().take(cg) {
                     let plane = &job.input_b[(c0 + c) * plane_in..(c0 + c + 1) * plane_in];
-                    grid_grad_body(plane, &t, ch, &mut gx, &mut gy, d.wi >= 2);
+                    if job.avx512 && d.wi >= 2 {
+                        // SAFETY: `avx512` is set only when the CPU has AVX-512F.
+                        #[cfg(target_arch = "x86_64")]
+                        unsafe {
+                            avx512::grid_grad(plane, &t, ch, &mut gx, &mut gy)
+                        };
+                    } else {
+                        grid_grad_body(plane, &t, ch, &mut gx, &mut gy, d.wi >= 2);
+                    }
                 }
             }
             if let Some(acc) = acc.as_deref_mut() {
@@ -852,6 +985,7 @@ pub fn backward_with(
         let want_gi = gi.is_some();
         let range = |p0: usize, p1: usize, gg: Option<&mut [f32]>| {
             let job = RangeJob {
+                avx512: cfg!(target_arch = "x86_64") && super::simd::supported(isa) == Isa::Avx512,
                 d,
                 geo: &geo,
                 input_b,
