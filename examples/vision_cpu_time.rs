@@ -1,5 +1,7 @@
-//! Scratch: CPU time (load-independent) of the vision kernels, single-threaded.
+//! Scratch: CPU time (load-independent) of the vision and attention kernels, single-threaded.
+//! `cargo run --release --example vision_cpu_time [filter]`.
 use tcdepth::Tensor;
+use tcdepth::tensor::kernels::attention as att;
 use tcdepth::tensor::kernels::grid_sample::{self as gs, Dims, Padding};
 use tcdepth::tensor::kernels::ssim;
 
@@ -10,6 +12,12 @@ fn cpu() -> f64 {
 }
 
 fn time(label: &str, iters: usize, mut f: impl FnMut()) {
+    // `vision_cpu_time [filter]`: only the cases whose label contains `filter`.
+    if let Some(pat) = std::env::args().nth(1)
+        && !label.contains(pat.as_str())
+    {
+        return;
+    }
     f();
     let (c0, t0) = (cpu(), std::time::Instant::now());
     for _ in 0..iters {
@@ -24,6 +32,8 @@ fn time(label: &str, iters: usize, mut f: impl FnMut()) {
 }
 
 fn main() {
+    // As the binary and the benchmarks do: reuse freed buffers instead of fresh zeroed pages.
+    tcdepth::tensor::alloc::tune_allocator();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
@@ -50,10 +60,10 @@ fn main() {
         let mut gi = vec![0.0f32; img.len()];
         let mut gg = vec![0.0f32; grid.len()];
         let n = 200;
-        time("grid_sample fwd", n, || {
+        time("grid_sample fwd", 2 * n, || {
             std::hint::black_box(gs::forward(&d, &img, &grid, Padding::Border, true));
         });
-        time("grid_sample bwd", n, || {
+        time("grid_sample bwd", 2 * n, || {
             gs::backward(
                 &d,
                 &img,
@@ -74,5 +84,22 @@ fn main() {
         time("ssim bwd", n / 4, || {
             ssim::backward(&img, &y, &gout, h, w, Some(&mut dx), Some(&mut dy))
         });
+        // Fused attention forward at the model's shape (N = 24·80, d = 64), value widths 64, 512.
+        for dv in [64, 512] {
+            let nn = 1920;
+            let dims = att::AttnDims {
+                batch: 1,
+                nq: nn,
+                nk: nn,
+                d: 64,
+                dv,
+            };
+            let q = Tensor::rand_normal(&[nn * 64], 0.0, 1.0, 5).into_vec();
+            let k = Tensor::rand_normal(&[nn * 64], 0.0, 1.0, 6).into_vec();
+            let v = Tensor::rand_normal(&[nn * dv], 0.0, 1.0, 7).into_vec();
+            time(&format!("attention fwd dv{dv}"), 4000 / dv, || {
+                std::hint::black_box(att::attention_forward(&q, &k, &v, dims, 0.125));
+            });
+        }
     });
 }
