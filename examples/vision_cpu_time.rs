@@ -5,10 +5,17 @@ use tcdepth::tensor::kernels::attention as att;
 use tcdepth::tensor::kernels::grid_sample::{self as gs, Dims, Padding};
 use tcdepth::tensor::kernels::ssim;
 
+/// Process CPU time in seconds (`CLOCK_PROCESS_CPUTIME_ID`: nanosecond resolution, where
+/// `/proc/self/stat` counts 10 ms ticks).
 fn cpu() -> f64 {
-    let s = std::fs::read_to_string("/proc/self/stat").unwrap();
-    let f: Vec<&str> = s.rsplit(')').next().unwrap().split_whitespace().collect();
-    (f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()) / 100.0
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime");
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
 fn time(label: &str, iters: usize, mut f: impl FnMut()) {
@@ -72,6 +79,31 @@ fn main() {
                 Padding::Border,
                 true,
                 Some(&mut gi),
+                Some(&mut gg),
+            )
+        });
+        // The two halves of the backward on their own (where the time goes).
+        time("grid_sample bwd-image-only", 2 * n, || {
+            gs::backward(
+                &d,
+                &img,
+                &grid,
+                &gout,
+                Padding::Border,
+                true,
+                Some(&mut gi),
+                None,
+            )
+        });
+        time("grid_sample bwd-grid-only", 2 * n, || {
+            gs::backward(
+                &d,
+                &img,
+                &grid,
+                &gout,
+                Padding::Border,
+                true,
+                None,
                 Some(&mut gg),
             )
         });

@@ -30,6 +30,10 @@
 //! fixed number of pixel ranges ([`SPLITS`], chosen from the problem size only, never from the
 //! number of threads), and the ranges' sums are added to the gradient in range order. Scratch
 //! buffers are kept zeroed in a small pool between calls, so a call only clears the rows it used.
+//! The scatter keeps the cells shared with the previous pixel (its ne and se, this pixel's nw
+//! and sw when the cell moved one column on) in registers instead of re-loading them: same
+//! additions in the same order, two loads fewer per pixel. Block buffers are cache-line aligned
+//! so the 16-lane loads never split a line.
 //!
 //! Backward to a NaN coordinate under `Border` (undefined behaviour in PyTorch's kernel) is
 //! defined here as the forward treats it: the coordinate is clamped to 0 with multiplier 0.
@@ -126,6 +130,11 @@ impl Axis {
 }
 
 /// Tap data of one block of output pixels.
+///
+/// Cache-line aligned: every array is a multiple of 64 bytes long, so all of them start on a
+/// cache line and the 16-lane vector loads of the AVX-512 paths never split one (measured: the
+/// forward varied by ≈ 15 % with where the allocator happened to put the box).
+#[repr(C, align(64))]
 struct Taps {
     /// Offsets of nw, ne, sw, se within one input plane (0 where invalid; inputs of width 1
     /// only).
@@ -161,6 +170,23 @@ impl Taps {
             mult: [[0.0; BLOCK]; 2],
             cell: [0; BLOCK],
         })
+    }
+}
+
+/// A cache-line-aligned block buffer (see [`Taps`]: 16-lane loads that never split a line).
+#[repr(C, align(64))]
+struct Aligned<T>(T);
+
+impl<T> std::ops::Deref for Aligned<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        &self.0
+    }
+}
+
+impl<T> std::ops::DerefMut for Aligned<T> {
+    fn deref_mut(&mut self) -> &mut T {
+        &mut self.0
     }
 }
 
@@ -359,10 +385,36 @@ mod avx512 {
 
     use super::{BLOCK, Taps};
 
+    /// Swap and validity masks of pixels `p..p + 16` (shared by every channel).
+    #[derive(Clone, Copy)]
+    struct Masks {
+        swap: __mmask16,
+        ok: [__mmask16; 4],
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn masks16(t: &Taps, p: usize) -> Masks {
+        debug_assert!(p + 16 <= BLOCK);
+        // SAFETY: `p + 16 ≤ BLOCK` for the 16-float loads below.
+        unsafe {
+            let nz = |a: &[f32; BLOCK]| {
+                _mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(
+                    _mm512_loadu_ps(a.as_ptr().add(p)),
+                    _mm512_setzero_ps(),
+                )
+            };
+            Masks {
+                swap: nz(&t.swap),
+                ok: [nz(&t.ok[0]), nz(&t.ok[1]), nz(&t.ok[2]), nz(&t.ok[3])],
+            }
+        }
+    }
+
     /// nw, ne, sw, se of pixels `p..p + 16` (0 outside the image).
     #[inline]
     #[target_feature(enable = "avx512f")]
-    fn taps16(plane: &[f32], t: &Taps, p: usize) -> [__m512; 4] {
+    fn taps16(plane: &[f32], t: &Taps, p: usize, m: Masks) -> [__m512; 4] {
         debug_assert!(p + 16 <= BLOCK);
         let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
         let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
@@ -379,33 +431,27 @@ mod avx512 {
                 _mm512_permutex2var_ps(lo, odd, hi),
             )
         };
-        // SAFETY: `p + 16 ≤ BLOCK` for the 16-float loads below.
-        unsafe {
-            let ld = |a: &[f32; BLOCK]| _mm512_loadu_ps(a.as_ptr().add(p));
-            let swap = _mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(ld(&t.swap), _mm512_setzero_ps());
-            let ((a, b), (c, e)) = (pairs(0), pairs(1));
-            let v = [
-                _mm512_mask_blend_ps(swap, a, b),
-                _mm512_mask_blend_ps(swap, b, a),
-                _mm512_mask_blend_ps(swap, c, e),
-                _mm512_mask_blend_ps(swap, e, c),
-            ];
-            let ok =
-                |k: usize| _mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(ld(&t.ok[k]), _mm512_setzero_ps());
-            [
-                _mm512_maskz_mov_ps(ok(0), v[0]),
-                _mm512_maskz_mov_ps(ok(1), v[1]),
-                _mm512_maskz_mov_ps(ok(2), v[2]),
-                _mm512_maskz_mov_ps(ok(3), v[3]),
-            ]
-        }
+        let ((a, b), (c, e)) = (pairs(0), pairs(1));
+        let swap = m.swap;
+        let v = [
+            _mm512_mask_blend_ps(swap, a, b),
+            _mm512_mask_blend_ps(swap, b, a),
+            _mm512_mask_blend_ps(swap, c, e),
+            _mm512_mask_blend_ps(swap, e, c),
+        ];
+        [
+            _mm512_maskz_mov_ps(m.ok[0], v[0]),
+            _mm512_maskz_mov_ps(m.ok[1], v[1]),
+            _mm512_maskz_mov_ps(m.ok[2], v[2]),
+            _mm512_maskz_mov_ps(m.ok[3], v[3]),
+        ]
     }
 
     /// [`super::gather_loop::<true>`].
     #[target_feature(enable = "avx512f")]
     pub(super) fn gather(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK]) {
         for p in (0..BLOCK).step_by(16) {
-            let [v0, v1, v2, v3] = taps16(plane, t, p);
+            let [v0, v1, v2, v3] = taps16(plane, t, p, masks16(t, p));
             // SAFETY: `p + 16 ≤ BLOCK`.
             unsafe {
                 let w = |k: usize| _mm512_loadu_ps(t.w[k].as_ptr().add(p));
@@ -421,40 +467,44 @@ mod avx512 {
         }
     }
 
-    /// [`super::grid_grad_loop::<true>`].
+    /// [`super::grid_grad_loop::<true>`] for the channels `planes` (channel `c`'s gout is
+    /// `gout[c]`), in channel order: the masks, distances and the running `gx`, `gy` stay in
+    /// registers across channels (the same additions in the same order as one call per
+    /// channel).
     #[target_feature(enable = "avx512f")]
     pub(super) fn grid_grad(
-        plane: &[f32],
+        planes: &[&[f32]],
         t: &Taps,
-        gout: &[f32; BLOCK],
+        gout: &[[f32; BLOCK]; 4],
         gx: &mut [f32; BLOCK],
         gy: &mut [f32; BLOCK],
     ) {
+        assert!(planes.len() <= gout.len());
         for p in (0..BLOCK).step_by(16) {
-            let [nw, ne, sw, se] = taps16(plane, t, p);
+            let m = masks16(t, p);
             // SAFETY: `p + 16 ≤ BLOCK`.
             unsafe {
                 let ld = |a: &[f32; BLOCK]| _mm512_loadu_ps(a.as_ptr().add(p));
                 let (n, s, w, e) = (ld(&t.d[0]), ld(&t.d[1]), ld(&t.d[2]), ld(&t.d[3]));
-                let g = ld(gout);
-                let dx = _mm512_add_ps(
-                    _mm512_mul_ps(_mm512_sub_ps(ne, nw), s),
-                    _mm512_mul_ps(_mm512_sub_ps(se, sw), n),
-                );
-                let dy = _mm512_add_ps(
-                    _mm512_mul_ps(_mm512_sub_ps(sw, nw), e),
-                    _mm512_mul_ps(_mm512_sub_ps(se, ne), w),
-                );
                 let gxp = gx.as_mut_ptr().add(p);
                 let gyp = gy.as_mut_ptr().add(p);
-                _mm512_storeu_ps(
-                    gxp,
-                    _mm512_add_ps(_mm512_loadu_ps(gxp), _mm512_mul_ps(dx, g)),
-                );
-                _mm512_storeu_ps(
-                    gyp,
-                    _mm512_add_ps(_mm512_loadu_ps(gyp), _mm512_mul_ps(dy, g)),
-                );
+                let (mut ax, mut ay) = (_mm512_loadu_ps(gxp), _mm512_loadu_ps(gyp));
+                for (plane, g) in planes.iter().zip(gout) {
+                    let [nw, ne, sw, se] = taps16(plane, t, p, m);
+                    let g = ld(g);
+                    let dx = _mm512_add_ps(
+                        _mm512_mul_ps(_mm512_sub_ps(ne, nw), s),
+                        _mm512_mul_ps(_mm512_sub_ps(se, sw), n),
+                    );
+                    let dy = _mm512_add_ps(
+                        _mm512_mul_ps(_mm512_sub_ps(sw, nw), e),
+                        _mm512_mul_ps(_mm512_sub_ps(se, ne), w),
+                    );
+                    ax = _mm512_add_ps(ax, _mm512_mul_ps(dx, g));
+                    ay = _mm512_add_ps(ay, _mm512_mul_ps(dy, g));
+                }
+                _mm512_storeu_ps(gxp, ax);
+                _mm512_storeu_ps(gyp, ay);
             }
         }
     }
@@ -505,11 +555,16 @@ fn scatter_body<const L: usize>(
     len: usize,
     wp: usize,
 ) {
-    // Order nw, sw, ne, se: the four cells of a pixel are distinct, so the order is free, and
-    // this one keeps LLVM from fusing the adjacent nw and ne updates into one 2-cell access,
-    // which the next pixel's (1-cell-shifted) access would then overlap partially, defeating
-    // store-to-load forwarding (measured: 0.95 → 1.5 ms backward).
-    let taps = [(0, 0), (2, wp), (1, 1), (3, wp + 1)];
+    // Each cell is updated by a load, `+= w·g` and a 16-byte store, taps in the order nw, sw,
+    // ne, se (the four cells of a pixel are distinct, so the order is free; this one keeps LLVM
+    // from fusing the adjacent nw and ne updates into one 2-cell access, which the next pixel's
+    // 1-cell-shifted access would overlap partially, defeating store-to-load forwarding:
+    // measured 0.95 → 1.5 ms backward).
+    //
+    // Carry: when a pixel's nw cell is the previous pixel's ne cell (the common case of a
+    // smooth warp, one column to the right), the nw and sw cells' current values are the ne
+    // and se values just stored, kept in registers instead of re-loaded. The arithmetic (and so
+    // the result) is exactly that of re-loading them; it only saves two loads per pixel.
     let len = len.min(BLOCK);
     // One bounds check per block: the largest tap cell is the largest nw cell + wp + 1.
     let top = t.cell[..len].iter().fold(0, |m, &c| m.max(c)) as usize;
@@ -517,20 +572,40 @@ fn scatter_body<const L: usize>(
         len == 0 || (top + wp + 1) * L + L <= acc.len(),
         "grid_sample: scratch too small"
     );
+    let ptr = acc.as_mut_ptr();
+    // SAFETY (for every `cell` below): `cell ≤ top + wp + 1` and `(top + wp + 1)·L + L ≤
+    // acc.len()` (checked above), so `cell·L .. cell·L + L` is inside `acc`; `[f32; L]` has
+    // the alignment of `f32`.
+    let at = |cell: usize| unsafe { ptr.add(cell * L) as *mut [f32; L] };
+    let upd = |old: [f32; L], wk: f32, gp: &[f32; L]| {
+        let mut v = old;
+        for c in 0..L {
+            v[c] += wk * gp[c];
+        }
+        v
+    };
+    // `have`: a previous pixel of this block exists (`ne_v`, `se_v` hold its ne, se cells).
+    let (mut prev, mut have) = (0usize, false);
+    let (mut ne_v, mut se_v) = ([0.0f32; L], [0.0f32; L]);
     for p in 0..len {
         let base = t.cell[p] as usize;
-        let gp = g[p];
-        for (k, delta) in taps {
-            let cell = base + delta;
-            let wk = t.w[k][p];
-            // SAFETY: `cell ≤ top + wp + 1` and `(top + wp + 1)·L + L ≤ acc.len()` (checked
-            // above), so `cell·L .. cell·L + L` is inside `acc`; `[f32; L]` has the alignment
-            // of `f32`.
-            let a = unsafe { &mut *(acc.as_mut_ptr().add(cell * L) as *mut [f32; L]) };
-            for c in 0..L {
-                a[c] += wk * gp[c];
-            }
+        let gp = &g[p];
+        let carried = have && base == prev + 1;
+        // SAFETY: see `at`.
+        unsafe {
+            let nw_old = if carried { ne_v } else { *at(base) };
+            let nw = upd(nw_old, t.w[0][p], gp);
+            *at(base) = nw;
+            let sw_old = if carried { se_v } else { *at(base + wp) };
+            let sw = upd(sw_old, t.w[2][p], gp);
+            *at(base + wp) = sw;
+            ne_v = upd(*at(base + 1), t.w[1][p], gp);
+            *at(base + 1) = ne_v;
+            se_v = upd(*at(base + wp + 1), t.w[3][p], gp);
+            *at(base + wp + 1) = se_v;
         }
+        prev = base;
+        have = true;
     }
 }
 /// `rows[c][x] += inner[x·L + c]` for the `CG` channels of one image row.
@@ -713,7 +788,7 @@ pub fn forward_with(
             t,
             false,
         );
-        let mut o = [0.0f32; BLOCK];
+        let mut o = Aligned([0.0f32; BLOCK]);
         for c in 0..d.c {
             let plane = &input[(b * d.c + c) * plane_in..(b * d.c + c + 1) * plane_in];
             gather(isa, plane, t, &mut o, d.wi >= 2);
@@ -828,12 +903,12 @@ fn backward_range_body(
     let groups = d.c.div_ceil(lanes);
     let (mut cmin, mut cmax) = *cells;
     let mut t = Taps::new();
-    let mut gx = [0.0f32; BLOCK];
-    let mut gy = [0.0f32; BLOCK];
-    let mut gch = [[0.0f32; BLOCK]; 4];
-    let mut g4 = [[0.0f32; 4]; BLOCK];
-    let mut g1 = [[0.0f32; 1]; BLOCK];
-    let mut pad = [0.0f32; 2 * BLOCK];
+    let mut gx = Aligned([0.0f32; BLOCK]);
+    let mut gy = Aligned([0.0f32; BLOCK]);
+    let mut gch = Aligned([[0.0f32; BLOCK]; 4]);
+    let mut g4 = Aligned([[0.0f32; 4]; BLOCK]);
+    let mut g1 = Aligned([[0.0f32; 1]; BLOCK]);
+    let mut pad = Aligned([0.0f32; 2 * BLOCK]);
     let mut q0 = job.p0;
     while q0 < job.p1 {
         let len = (q0 + BLOCK).min(job.p1) - q0;
@@ -871,17 +946,20 @@ fn backward_range_body(
                 }
             }
             if ggrid.is_some() {
-                for (c, ch) in gch.iter().enumerate().take(cg) {
-                    let plane = &job.input_b[(c0 + c) * plane_in..(c0 + c + 1) * plane_in];
-                    if job.avx512 && d.wi >= 2 {
-                        // SAFETY: `avx512` is set only when the CPU has AVX-512F.
-                        #[cfg(target_arch = "x86_64")]
-                        unsafe {
-                            avx512::grid_grad(plane, &t, ch, &mut gx, &mut gy)
-                        };
-                    } else {
-                        grid_grad_body(plane, &t, ch, &mut gx, &mut gy, d.wi >= 2);
+                let plane = |c: usize| &job.input_b[(c0 + c) * plane_in..(c0 + c + 1) * plane_in];
+                #[cfg(target_arch = "x86_64")]
+                if job.avx512 && d.wi >= 2 {
+                    let planes: [&[f32]; 4] = std::array::from_fn(|c| plane(c.min(cg - 1)));
+                    // SAFETY: `avx512` is set only when the CPU has AVX-512F.
+                    unsafe { avx512::grid_grad(&planes[..cg], &t, &gch, &mut gx, &mut gy) };
+                } else {
+                    for (c, ch) in gch.iter().enumerate().take(cg) {
+                        grid_grad_body(plane(c), &t, ch, &mut gx, &mut gy, d.wi >= 2);
                     }
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                for (c, ch) in gch.iter().enumerate().take(cg) {
+                    grid_grad_body(plane(c), &t, ch, &mut gx, &mut gy, d.wi >= 2);
                 }
             }
             if let Some(acc) = acc.as_deref_mut() {
