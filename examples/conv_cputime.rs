@@ -33,7 +33,12 @@ fn main() {
         ("3x3_32-16_reflpad_192x640_b3", [3, 32, 194, 642], [16, 32, 3, 3], 1, 0, 1),
     ];
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
+        .num_threads(
+            std::env::var("THREADS")
+                .ok()
+                .and_then(|t| t.parse().ok())
+                .unwrap_or(1),
+        )
         .build()
         .unwrap();
     println!("| shape | pass | wall ms | on-CPU ms | GFLOP/s (on-CPU) |");

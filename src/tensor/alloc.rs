@@ -9,6 +9,13 @@
 //! in the heap for the next op instead; measured on the 192×640 training step: 13.6 s → 10.8 s.
 //! The price is that the process keeps its peak heap until exit, which a training or inference
 //! run reuses anyway.
+//!
+//! Buffers above 32 MiB (the threshold's ceiling; e.g. a 3×32×192×640 gradient) would still be
+//! `mmap`ed and `munmap`ed per op, and with two threads every `munmap` sends the other core a
+//! TLB-shootdown interrupt: a 2-thread profile of a 32→16 decoder convolution at 192×640 spent
+//! over half its time there (2 threads 4× slower than one). `M_MMAP_MAX = 0` serves those from
+//! the heap as well: that convolution's 2-thread forward+backward 252 → 87 ms, the 192×640
+//! training step 10.97 → 10.12 s (2 threads) and 16.5 → 15.0 s (1 thread).
 
 use std::sync::Once;
 
@@ -29,6 +36,7 @@ pub fn tune_allocator() {
             libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD);
             libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
             libc::mallopt(libc::M_TOP_PAD, 256 << 20);
+            libc::mallopt(libc::M_MMAP_MAX, 0);
         }
     });
 }

@@ -133,6 +133,24 @@ impl<'a> View<'a> {
 /// `dst[off + i·rs + j] (+)= alpha · (a·b)[i, j]`, with rows of `dst` not overlapping (`rs ≥ n`).
 #[track_caller]
 fn gemm_view(dst: &mut [f32], off: usize, rs: usize, a: View, b: View, accumulate: bool) {
+    let par = if a.rows * b.cols * a.cols < 1 << 18 || rayon::current_num_threads() == 1 {
+        Par::Seq
+    } else {
+        Par::rayon(rayon::current_num_threads())
+    };
+    gemm_view_par(dst, off, rs, a, b, accumulate, par)
+}
+
+/// [`gemm_view`] with an explicit faer parallelism.
+fn gemm_view_par(
+    dst: &mut [f32],
+    off: usize,
+    rs: usize,
+    a: View,
+    b: View,
+    accumulate: bool,
+    par: Par,
+) {
     let (m, n) = (a.rows, b.cols);
     assert!(
         a.cols == b.rows && rs >= n && (m == 0 || n == 0 || off + (m - 1) * rs + n <= dst.len()),
@@ -141,12 +159,6 @@ fn gemm_view(dst: &mut [f32], off: usize, rs: usize, a: View, b: View, accumulat
     if m == 0 || n == 0 {
         return;
     }
-    let macs = m * n * a.cols;
-    let par = if macs < 1 << 18 || rayon::current_num_threads() == 1 {
-        Par::Seq
-    } else {
-        Par::rayon(rayon::current_num_threads())
-    };
     // SAFETY: the m×n view with row stride rs ≥ n has distinct elements, all inside `dst`
     // (checked above), and `dst` is borrowed mutably for the call.
     let c = unsafe { MatMut::from_raw_parts_mut(dst.as_mut_ptr().add(off), m, n, rs as isize, 1) };
@@ -523,27 +535,34 @@ fn backward_weight_shifted(g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
             &x[b * g.c * g.in_plane()..][..g.c * g.in_plane()],
             &mut xp,
         );
-        for ky in 0..g.kh {
-            for kx in 0..g.kw {
-                let tap = ky * g.kw + kx;
-                let a = View {
-                    data: &gbig,
-                    off: 0,
-                    rows: g.o,
-                    cols: pd.q,
-                    rs: pd.q,
-                    cs: 1,
-                };
-                let xs = View {
-                    data: &xp,
-                    off: pd.shift(g, ky, kx),
-                    rows: g.c,
-                    cols: pd.q,
-                    rs: pd.cs,
-                    cs: 1,
-                };
-                gemm_view(&mut acc, tap * g.o * g.c, g.c, a, xs.t(), b > 0);
-            }
+        // One sequential GEMM per tap, the taps in parallel: faer's own parallelism splits only
+        // the small O×C output of these long reductions, which made 2 threads slower than one
+        // (64→64 at 96×320: 140 vs 62 ms). Each tap's sum is the same at any thread count.
+        let (gbig, xp) = (&gbig, &xp);
+        let tap_gemm = |(tap, dst): (usize, &mut [f32])| {
+            let a = View {
+                data: gbig,
+                off: 0,
+                rows: g.o,
+                cols: pd.q,
+                rs: pd.q,
+                cs: 1,
+            };
+            let xs = View {
+                data: xp,
+                off: pd.shift(g, tap / g.kw, tap % g.kw),
+                rows: g.c,
+                cols: pd.q,
+                rs: pd.cs,
+                cs: 1,
+            };
+            gemm_view_par(dst, 0, g.c, a, xs.t(), b > 0, Par::Seq);
+        };
+        let per_tap = (g.o * g.c).max(1);
+        if kk > 1 && rayon::current_num_threads() > 1 {
+            acc.par_chunks_mut(per_tap).enumerate().for_each(tap_gemm);
+        } else {
+            acc.chunks_mut(per_tap).enumerate().for_each(tap_gemm);
         }
     }
     for o in 0..g.o {
