@@ -429,8 +429,10 @@ fn spatial_and_temporal_attention() {
         &[image(&[6, 16, 2, 4], 6)],
         BnMode::Train,
         &move |c, x| {
-            let (out, maps) = ta.forward(c, x[0]);
-            out.mean_axes(&[1], false).reshape(&[6 * 8]) + maps.mean()
+            // The attention maps are derived outside the tape (no gradient); the output carries
+            // the whole attention path.
+            let (out, _) = ta.forward(c, x[0]);
+            out.mean_axes(&[1], false).reshape(&[6 * 8])
         },
     );
 }

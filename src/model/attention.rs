@@ -208,12 +208,13 @@ impl TemporalAttention {
         }
     }
 
-    /// `x` (B·3, C, h, w), views sample-major [0, −1, +1] → (out (B·3, C, h, w), attention maps of
-    /// view 0 against views 1 and 2, (B, 2, N, N)).
+    /// `x` (B·3, C, h, w), views sample-major [0, −1, +1] → (out (B·3, C, h, w), the query of
+    /// view 0 and the keys of views 1 and 2, from which [`TemporalQk::maps`] derives the attention
+    /// maps on request).
     ///
     /// # Panics
     /// If the batch is not a multiple of 3.
-    pub fn forward<'t>(&self, c: &Ctx<'t, '_>, x: Var<'t>) -> (Var<'t>, Var<'t>) {
+    pub fn forward<'t>(&self, c: &Ctx<'t, '_>, x: Var<'t>) -> (Var<'t>, TemporalQk) {
         let s = x.shape();
         assert!(
             s[0].is_multiple_of(3),
@@ -228,11 +229,18 @@ impl TemporalAttention {
             .collect();
         let scale = 1.0 / (self.dk as f32).sqrt();
         let mut outs = Vec::with_capacity(3);
-        let mut maps = Vec::new();
+        let mut view0 = TemporalQk {
+            q: Tensor::zeros(&[0]),
+            k: Vec::with_capacity(2),
+            scale,
+        };
         for i in 0..3 {
             // f_query is f_key: one conv + BN, invoked separately on the query and on each key
             // (in train mode each call normalises with its own statistics, §2.6 [QUIRK]).
             let q = self.f_key.forward(c, views[i]).reshape(&[b, self.dk, n]);
+            if i == 0 {
+                view0.q = q.to_tensor();
+            }
             let mut m: Option<Var<'t>> = None;
             for j in (0..3).filter(|&j| j != i) {
                 let k = self.f_key.forward(c, views[j]).reshape(&[b, self.dk, n]);
@@ -251,7 +259,7 @@ impl TemporalAttention {
                     None => cj,
                 });
                 if i == 0 {
-                    maps.push(attention_map(c, q, k, scale));
+                    view0.k.push(k.to_tensor());
                 }
             }
             let mi = m.expect("two adjacent views");
@@ -259,23 +267,38 @@ impl TemporalAttention {
             outs.push(out.reshape(&[b, 1, ch, h, w]));
         }
         let out = Var::concat(&outs, 1).reshape(&s);
-        (out, Var::concat(&maps, 1))
+        (out, view0)
     }
 }
 
-/// The probabilities `softmax_m(Q[:, n]·K[:, m]·scale)` of `q`, `k` (B, d, N) as a constant
-/// (B, 1, N, N): the maps are reported for inspection and parity only, no loss reads them, so
-/// they are recomputed outside the tape instead of being kept for a backward pass.
-fn attention_map<'t>(c: &Ctx<'t, '_>, q: Var<'t>, k: Var<'t>, scale: f32) -> Var<'t> {
-    let s = q.shape();
-    let t = crate::autograd::Tape::no_grad();
-    let a = t
-        .constant(q.to_tensor())
-        .bmm_t(t.constant(k.to_tensor()), true, false)
-        .scale(scale)
-        .softmax(2);
-    c.tape
-        .constant(a.to_tensor().reshape(&[s[0], 1, s[2], s[2]]))
+/// The query of view 0 and the keys of views 1 and 2 (each (B, d, N)) of one temporal layer,
+/// kept so that its attention maps can be derived when asked for: the maps are reported for
+/// inspection and parity only, no loss reads them, so training never computes them.
+#[derive(Clone, Debug)]
+pub struct TemporalQk {
+    q: Tensor,
+    k: Vec<Tensor>,
+    scale: f32,
+}
+
+impl TemporalQk {
+    /// `[A(0→−1), A(0→+1)]` with `A = softmax_m(Q[:, n]·K[:, m]·scale)`, (B, 2, N, N).
+    pub fn maps(&self) -> Tensor {
+        let s = self.q.shape();
+        let t = crate::autograd::Tape::no_grad();
+        let maps: Vec<Var> = self
+            .k
+            .iter()
+            .map(|k| {
+                t.constant(self.q.clone())
+                    .bmm_t(t.constant(k.clone()), true, false)
+                    .scale(self.scale)
+                    .softmax(2)
+                    .reshape(&[s[0], 1, s[2], s[2]])
+            })
+            .collect();
+        Var::concat(&maps, 1).to_tensor()
+    }
 }
 
 /// Outputs of the spatial-temporal module.
@@ -285,8 +308,15 @@ pub struct SpaTempOutputs<'t> {
     pub fused: Var<'t>,
     /// The spatial kernel A of view 0 of every sample (B, N, N) (identical for all blocks).
     pub spatial_attn: Tensor,
-    /// Temporal attention of block 1: [A(0→−1), A(0→+1)] (B, 2, N, N), a constant (no gradient).
-    pub temporal_attn: Var<'t>,
+    /// Block 1's temporal query and keys; [`SpaTempOutputs::temporal_attn`] derives its maps.
+    pub temporal_qk: TemporalQk,
+}
+
+impl SpaTempOutputs<'_> {
+    /// Temporal attention of block 1: [A(0→−1), A(0→+1)] (B, 2, N, N), no gradient.
+    pub fn temporal_attn(&self) -> Tensor {
+        self.temporal_qk.maps()
+    }
 }
 
 /// Three [spatial → temporal] blocks (§2.7).
@@ -330,16 +360,16 @@ impl SpaTempModule {
         let mut temporal = None;
         for (sa, ta) in &self.blocks {
             y = sa.forward(c, y, &kernel, &colsum);
-            let (out, maps) = ta.forward(c, y);
+            let (out, qk) = ta.forward(c, y);
             y = out;
-            temporal.get_or_insert(maps);
+            temporal.get_or_insert(qk);
         }
         let view0: Vec<usize> = (0..b).map(|i| 3 * i).collect();
         let spatial = kernel.index_select(0, &view0).reshape(&[b, n, n]);
         SpaTempOutputs {
             fused: y,
             spatial_attn: spatial,
-            temporal_attn: temporal.expect("at least one block"),
+            temporal_qk: temporal.expect("at least one block"),
         }
     }
 }

@@ -267,7 +267,7 @@ fn spa_temp(case: &CaseFile) -> Result<Vec<Check>> {
             ("distance", dist.clone()),
             ("fused", o.fused.to_tensor()),
             ("spatial_attn", o.spatial_attn.clone()),
-            ("temp_attn", o.temporal_attn.to_tensor()),
+            ("temp_attn", o.temporal_attn()),
         ],
     )?;
     if std::env::var_os("TCDEPTH_PARITY_DEBUG").is_some() {
@@ -492,7 +492,7 @@ fn full_forward(case: &CaseFile) -> Result<Vec<Check>> {
         ("distance", o.distance.clone()),
         ("fused", v5(o.spa_temp.fused)),
         ("spatial_attn", o.spa_temp.spatial_attn.clone()),
-        ("temp_attn", o.spa_temp.temporal_attn.to_tensor()),
+        ("temp_attn", o.spa_temp.temporal_attn()),
     ];
     outs.extend(named.iter().map(|(n, v)| (n.as_str(), v.to_tensor())));
     let mut checks = outputs(case, &outs)?;

@@ -63,7 +63,7 @@ impl Algo {
             Algo::Im2col
         } else if isa() == Isa::Avx512 {
             Algo::Direct(Isa::Avx512)
-        } else if g.stride == (1, 1) && g.c >= 16 && !is_pointwise(g) {
+        } else if g.stride == (1, 1) && g.c >= 16 {
             Algo::Shifted
         } else {
             Algo::Im2col

@@ -73,7 +73,6 @@ impl Scratch {
             })
             .unwrap_or_default();
         v.resize(n, 0.0);
-        v.truncate(n);
         Scratch(v)
     }
 }
@@ -264,14 +263,12 @@ unsafe fn tile_scalar(t: &Tile) {
             }
         }
         for (p, &off) in t.boffs.iter().enumerate() {
-            {
-                let bp = t.b.add(off);
-                let ap = t.a.add(p * MR);
-                for (i, r) in acc.iter_mut().enumerate() {
-                    let w = *ap.add(i);
-                    for (q, v) in r.iter_mut().enumerate() {
-                        *v += w * *bp.add(q);
-                    }
+            let bp = t.b.add(off);
+            let ap = t.a.add(p * MR);
+            for (i, r) in acc.iter_mut().enumerate() {
+                let w = *ap.add(i);
+                for (q, v) in r.iter_mut().enumerate() {
+                    *v += w * *bp.add(q);
                 }
             }
         }
@@ -299,18 +296,16 @@ unsafe fn tile_avx512(t: &Tile) {
             }
         }
         for (p, &off) in t.boffs.iter().enumerate() {
-            {
-                let bp = t.b.add(off);
-                let ap = t.a.add(p * MR);
-                let mut xv = [_mm512_setzero_ps(); NR];
-                for (j, v) in xv.iter_mut().enumerate() {
-                    *v = _mm512_loadu_ps(bp.add(16 * j));
-                }
-                for (i, r) in acc.iter_mut().enumerate() {
-                    let w = _mm512_set1_ps(*ap.add(i));
-                    for (j, v) in r.iter_mut().enumerate() {
-                        *v = _mm512_fmadd_ps(w, xv[j], *v);
-                    }
+            let bp = t.b.add(off);
+            let ap = t.a.add(p * MR);
+            let mut xv = [_mm512_setzero_ps(); NR];
+            for (j, v) in xv.iter_mut().enumerate() {
+                *v = _mm512_loadu_ps(bp.add(16 * j));
+            }
+            for (i, r) in acc.iter_mut().enumerate() {
+                let w = _mm512_set1_ps(*ap.add(i));
+                for (j, v) in r.iter_mut().enumerate() {
+                    *v = _mm512_fmadd_ps(w, xv[j], *v);
                 }
             }
         }
