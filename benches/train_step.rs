@@ -9,6 +9,8 @@
 //!
 //! Run: `cargo bench --bench train_step` (criterion, 10 samples each; the 192×640 case takes
 //! several minutes). `TCDEPTH_BENCH_ONLY=96x320` runs the cases whose name contains it.
+//! `TCDEPTH_PROFILE=1` adds one more step per case and prints where its time went, per op and
+//! shape ([`tcdepth::autograd::profile`]).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use tcdepth::data::KittiRaw;
@@ -75,6 +77,12 @@ fn step(c: &mut Criterion) {
                 train_step(&mut nets, &mut adam, &b, &opts, true, k).expect("step")
             })
         });
+        if tcdepth::autograd::profile::enabled() {
+            // One more step on its own, so the table is one step's worth.
+            let _ = tcdepth::autograd::profile::take();
+            train_step(&mut nets, &mut adam, &b, &opts, true, k + 1).expect("step");
+            eprintln!("{name}:\n{}", tcdepth::autograd::profile::report(60));
+        }
     }
     g.finish();
 }

@@ -128,6 +128,9 @@ fn main() {
             println!("rayon threads: {}", rayon::current_num_threads());
         }
     }
+    if tcdepth::autograd::profile::enabled() {
+        eprint!("{}", tcdepth::autograd::profile::report(40));
+    }
 }
 
 fn fail(e: tcdepth::Error) -> ! {

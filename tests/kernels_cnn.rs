@@ -130,6 +130,16 @@ fn conv_paths_match_reference_at_awkward_channels() {
     check_conv([2, 17, 5, 9], [16, 17, 1, 1], 1, 0, 1);
     check_conv([1, 16, 7, 9], [8, 16, 1, 1], 2, 0, 1);
     check_conv([1, 16, 9, 9], [9, 16, 3, 3], 1, 0, 1);
+    // Output-channel-vector kernels: blocks of 2+2 (49 outputs), 3+2 (80), 3 (33, dilated),
+    // 3 at stride 2 (40); input gradients with 49 / 80 input channels; reductions of more than
+    // one 16-channel block; row lengths that are no multiple of the tile widths 8, 12, 24.
+    check_conv([1, 5, 6, 29], [49, 5, 3, 3], 1, 1, 1);
+    check_conv([1, 20, 5, 13], [80, 20, 3, 3], 1, 1, 1);
+    check_conv([1, 49, 7, 11], [20, 49, 3, 3], 1, 1, 1);
+    check_conv([2, 80, 4, 25], [17, 80, 3, 3], 1, 1, 1);
+    check_conv([1, 18, 9, 14], [33, 18, 3, 3], 1, 2, 2);
+    check_conv([1, 7, 11, 23], [40, 7, 3, 3], 2, 1, 1);
+    check_conv([1, 3, 13, 21], [17, 3, 7, 7], 2, 3, 1);
 }
 
 #[test]

@@ -18,6 +18,7 @@
 
 pub mod gradcheck;
 pub mod ops;
+pub mod profile;
 
 use std::cell::{Ref, RefCell};
 use std::collections::BTreeMap;
@@ -174,7 +175,9 @@ impl Tape {
         let (value, rg) = {
             let nodes = self.nodes.borrow();
             let ins: Vec<&Tensor> = inputs.iter().map(|v| &nodes[v.id].value).collect();
+            let timer = profile::start();
             let value = op.forward(&ins);
+            timer.finish(op.name(), profile::Pass::Forward, &ins);
             let rg = self.recording && inputs.iter().any(|v| nodes[v.id].requires_grad);
             (value, rg)
         };
@@ -250,7 +253,9 @@ impl Tape {
                 let ins: Vec<&Tensor> = node.inputs.iter().map(|&k| &nodes[k].value).collect();
                 let mut slots: Vec<Option<&mut Tensor>> =
                     bufs.iter_mut().map(|b| b.as_mut()).collect();
+                let timer = profile::start();
                 op.backward(&ins, &node.value, &g, &mut slots);
+                timer.finish(op.name(), profile::Pass::Backward, &ins);
             }
             for (j, b) in bufs.into_iter().enumerate() {
                 let Some(b) = b else { continue };

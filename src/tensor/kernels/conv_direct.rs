@@ -8,10 +8,15 @@
 //! of channel `c` reads `buf[c·cs + off(ky,kx) + q]` — one constant offset per tap. So
 //! `Y[o, q] = Σ_{c,t} W[o,c,t] · buf[c·cs + off_t + q]` is a GEMM whose B operand is never copied.
 //!
-//! * Forward: tiles of `MR = 4` output channels × `NR·16 = 96` grid positions held in 24 zmm
-//!   accumulators; the reduction runs over input-channel blocks of [`KC`] channels × all taps.
-//! * Backward-data (stride 1): the same kernel on the zero-extended cotangent grid with
-//!   transposed weights and mirrored offsets (a "full" correlation).
+//! * Forward, ≥ 16 output channels: the output-channel-vector tiles of [`super::conv_ovec`]
+//!   (3 × 16 channels × 8 positions of one output row; ≈ 15 % faster and no work on the grid's
+//!   padding columns).
+//! * Forward, fewer output channels: tiles of `MR = 4` output channels × `NR·16 = 96` grid
+//!   positions held in 24 zmm accumulators; the reduction runs over input-channel blocks of
+//!   [`KC`] channels × all taps.
+//! * Backward-data (stride 1): the same kernels on the zero-extended cotangent grid with
+//!   transposed weights and mirrored offsets (a "full" correlation), taps in reverse order so
+//!   the addresses ascend.
 //! * Backward-weight: `dW[o,c,t] = Σ_q G[o,q] · buf[c·cs + off_t + q]`, a tile of 4 output
 //!   channels × 6 (channel, tap) pairs accumulated over chunks of `q` and reduced horizontally.
 //!
@@ -22,6 +27,7 @@
 use rayon::prelude::*;
 
 use super::conv::Geom;
+use super::conv_ovec::{self, Grid};
 use super::simd::Isa;
 
 /// Output channels per micro-tile.
@@ -159,7 +165,7 @@ impl Layout {
             cs,
             q,
             qpad,
-            len: c * cs + maxoff + qpad + 16,
+            len: c * cs + maxoff + qpad + 32,
             offs,
         }
     }
@@ -207,32 +213,57 @@ impl Layout {
 }
 
 /// Packs weights `w[o][c][t]` (o < `no`, c < `nc`, t < `nt`; element at
-/// `w[o·so + c·sc + t·st]`) as `[o-tile][c][t][MR]`, zero rows for `o ≥ no`.
-fn pack_a(w: &[f32], no: usize, nc: usize, nt: usize, so: usize, sc: usize, st: usize) -> Vec<f32> {
-    let tiles = no.div_ceil(MR);
-    let mut a = vec![0.0f32; tiles * nc * nt * MR];
-    let panel = nc * nt * MR;
-    if panel == 0 {
+/// `w[o·so + c·sc + t·st]`) as `[c-block][o-tile][c][t][MR]` with channel blocks of [`KC`]
+/// (the last one shorter) and zero rows for `o ≥ no`: the micro-tile of (o-tile `ot`, block
+/// starting at `c0` of `kc` channels) starts at [`a_offset`]`(ot, c0, kc)`. Block-major, so a
+/// sweep over all output channels for one channel block (the input-stationary loop of
+/// [`gemm_grid`]) reads one contiguous stretch.
+#[allow(clippy::too_many_arguments)]
+fn pack_a(
+    w: &[f32],
+    no: usize,
+    nc: usize,
+    nt: usize,
+    so: usize,
+    sc: usize,
+    st: usize,
+    rev_taps: bool,
+) -> Vec<f32> {
+    let otiles = no.div_ceil(MR);
+    let mut a = vec![0.0f32; otiles * nc * nt * MR];
+    if a.is_empty() {
         return a;
     }
-    // One output row at a time, so the forward layout (`st = 1`, `sc = nt`) reads `w`
-    // sequentially; the strided writes stay inside one L2-sized panel.
-    let pack = |(ot, dst): (usize, &mut [f32])| {
-        for i in 0..MR.min(no - ot * MR) {
-            let wo = &w[(ot * MR + i) * so..];
-            for c in 0..nc {
+    // One channel block per chunk; within it one output row at a time, so the forward layout
+    // (`st = 1`, `sc = nt`) reads `w` in runs of `kc·nt`.
+    let pack = |(cb, dst): (usize, &mut [f32])| {
+        let c0 = cb * KC;
+        let kc = KC.min(nc - c0);
+        for o in 0..no {
+            let (ot, i) = (o / MR, o % MR);
+            let wo = &w[o * so..];
+            let tile = &mut dst[ot * kc * nt * MR..][..kc * nt * MR];
+            for c in 0..kc {
                 for t in 0..nt {
-                    dst[(c * nt + t) * MR + i] = wo[c * sc + t * st];
+                    let ts = if rev_taps { nt - 1 - t } else { t };
+                    tile[(c * nt + t) * MR + i] = wo[(c0 + c) * sc + ts * st];
                 }
             }
         }
     };
+    let block = otiles * KC * nt * MR;
     if a.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
-        a.par_chunks_mut(panel).enumerate().for_each(pack);
+        a.par_chunks_mut(block).enumerate().for_each(pack);
     } else {
-        a.chunks_mut(panel).enumerate().for_each(pack);
+        a.chunks_mut(block).enumerate().for_each(pack);
     }
     a
+}
+
+/// Start of the packed micro-tile of o-tile `ot` and the channel block at `c0` (`kc` channels)
+/// in [`pack_a`]'s layout for `otiles` o-tiles and `nt` taps.
+fn a_offset(ot: usize, c0: usize, kc: usize, otiles: usize, nt: usize) -> usize {
+    (c0 * otiles + ot * kc) * nt * MR
 }
 
 // ------------------------------------------------------------------------------- micro-kernels
@@ -457,7 +488,7 @@ fn gemm_grid(
                 let q0 = qt * QT;
                 for ot in ot0..ot1 {
                     let t = Tile {
-                        a: a[(ot * nc + c0) * nt * MR..].as_ptr(),
+                        a: a[a_offset(ot, c0, kc, otiles, nt)..].as_ptr(),
                         b: b[c0 * cs + q0..].as_ptr(),
                         boffs: &boffs[..kc * nt],
                         // SAFETY: rows ot·MR..+MR, columns q0..q0+QT of y are inside y
@@ -484,9 +515,12 @@ fn gemm_grid(
 
 /// Forward convolution (any stride), see the module docs.
 pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    if g.o >= conv_ovec::MIN_OUTPUTS {
+        return forward_ovec(isa, g, x, wt, bias);
+    }
     let lay = Layout::new(g, g.c);
     let kk = g.kh * g.kw;
-    let a = pack_a(wt, g.o, g.c, kk, g.c * kk, kk, 1);
+    let a = pack_a(wt, g.o, g.c, kk, g.c * kk, kk, 1, false);
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
     // Every element is written by the crop below, so the output is not zero-filled first.
     let mut out: Vec<f32> = Vec::with_capacity(g.n * g.o * op);
@@ -518,6 +552,51 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     out
 }
 
+/// [`forward`] through the output-channel-vector kernels of [`conv_ovec`].
+fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    let lay = Layout::new(g, g.c);
+    let kk = g.kh * g.kw;
+    let p = conv_ovec::pack(wt, g.o, g.c, kk, g.c * kk, kk, 1, false);
+    let grid = Grid {
+        start: 0,
+        rows: g.oh,
+        stride: lay.wq,
+        len: g.ow,
+    };
+    let (ip, op) = (g.h * g.w, g.oh * g.ow);
+    let mut out: Vec<f32> = Vec::with_capacity(g.n * g.o * op);
+    let mut buf = Scratch::stale(lay.len);
+    // gemm_rows writes every element of y.
+    let mut y = Scratch::stale(grid.y_len(&p));
+    let spare = &mut out.spare_capacity_mut()[..g.n * g.o * op];
+    for b in 0..g.n {
+        lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
+        conv_ovec::gemm_rows(isa, &p, &lay.offs, &buf, lay.cs, grid, &mut y);
+        let ob = &mut spare[b * g.o * op..][..g.o * op];
+        // 16 channels (one accumulator vector) per chunk, row by row: each row of `y` is read
+        // once, while it is in L1 (a channel-at-a-time crop re-reads every line 16 times).
+        let crop = |(v, dst): (usize, &mut [std::mem::MaybeUninit<f32>])| {
+            for oy in 0..g.oh {
+                let src = &y[grid.y_index(16 * v, oy, 0)..];
+                for (l, plane) in dst.chunks_mut(op).enumerate() {
+                    let bv = bias.map_or(0.0, |bb| bb[16 * v + l]);
+                    for (ox, d) in plane[oy * g.ow..][..g.ow].iter_mut().enumerate() {
+                        d.write(src[ox * 16 + l] + bv);
+                    }
+                }
+            }
+        };
+        if ob.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+            ob.par_chunks_mut(16 * op.max(1)).enumerate().for_each(crop);
+        } else {
+            ob.chunks_mut(16 * op.max(1)).enumerate().for_each(crop);
+        }
+    }
+    // SAFETY: the crops wrote all g.n·g.o·op elements (every image, channel, row and column).
+    unsafe { out.set_len(g.n * g.o * op) };
+    out
+}
+
 /// Input gradient for stride 1: `dx += convᵀ(gy)`.
 ///
 /// # Panics
@@ -536,17 +615,16 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
         .collect();
     let s_max = *shift.iter().max().unwrap();
     let base = g.pad.0 * wp;
-    // Mirrored offsets into the zero-extended cotangent rows.
-    let offs: Vec<usize> = shift.iter().map(|&s| base + s_max - s).collect();
+    // Mirrored offsets into the zero-extended cotangent rows, last tap first: ascending
+    // addresses within each channel, as in the forward (descending ones measured 15 % slower on
+    // 512→512 d4, 71 vs 62 ms per image — the prefetchers follow ascending runs better).
+    let offs: Vec<usize> = shift.iter().rev().map(|&s| base + s_max - s).collect();
     let jlen = g.h * wp;
     let jpad = round_up(jlen, QT);
-    let lg = base + s_max + jpad + 16;
-    // Weights as [c][o][t]: w[o][c][t] at o·(C·kk) + c·kk + t.
-    let a = pack_a(wt, g.c, g.o, kk, kk, g.c * kk, 1);
+    let lg = base + s_max + jpad + 32;
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
-    let mut gbuf = Scratch::zeroed(g.o * lg + 16);
-    let mut y = Scratch::stale(round_up(g.c, MR) * jpad);
-    for b in 0..g.n {
+    let mut gbuf = Scratch::zeroed(g.o * lg + 32);
+    let fill_rows = |gbuf: &mut [f32], b: usize| {
         let gb = &gy[b * g.o * op..][..g.o * op];
         let fill = |(o, dst): (usize, &mut [f32])| {
             for oy in 0..g.oh {
@@ -559,6 +637,45 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
         } else {
             rows.chunks_mut(lg).enumerate().for_each(fill);
         }
+    };
+    if g.c >= conv_ovec::MIN_OUTPUTS {
+        // Weights as [c][o][t]: w[o][c][t] at o·(C·kk) + c·kk + t, taps reversed to match `offs`.
+        let p = conv_ovec::pack(wt, g.c, g.o, kk, kk, g.c * kk, 1, true);
+        let grid = Grid {
+            start: g.pad.1,
+            rows: g.h,
+            stride: wp,
+            len: g.w,
+        };
+        let mut y = Scratch::stale(grid.y_len(&p));
+        for b in 0..g.n {
+            fill_rows(&mut gbuf, b);
+            conv_ovec::gemm_rows(isa, &p, &offs, &gbuf, lg, grid, &mut y);
+            let db = &mut dx[b * g.c * ip..][..g.c * ip];
+            // 16 channels per chunk, row by row (see forward_ovec).
+            let crop = |(v, dst): (usize, &mut [f32])| {
+                for iy in 0..g.h {
+                    let src = &y[grid.y_index(16 * v, iy, 0)..];
+                    for (l, plane) in dst.chunks_mut(ip).enumerate() {
+                        for (ix, d) in plane[iy * g.w..][..g.w].iter_mut().enumerate() {
+                            *d += src[ix * 16 + l];
+                        }
+                    }
+                }
+            };
+            if db.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+                db.par_chunks_mut(16 * ip.max(1)).enumerate().for_each(crop);
+            } else {
+                db.chunks_mut(16 * ip.max(1)).enumerate().for_each(crop);
+            }
+        }
+        return;
+    }
+    // Weights as [c][o][t]: w[o][c][t] at o·(C·kk) + c·kk + t, taps reversed to match `offs`.
+    let a = pack_a(wt, g.c, g.o, kk, kk, g.c * kk, 1, true);
+    let mut y = Scratch::stale(round_up(g.c, MR) * jpad);
+    for b in 0..g.n {
+        fill_rows(&mut gbuf, b);
         gemm_grid(isa, &a, g.c, g.o, &offs, &gbuf, lg, jpad, &mut y);
         let db = &mut dx[b * g.c * ip..][..g.c * ip];
         let crop = |(c, dst): (usize, &mut [f32])| {

@@ -5,6 +5,7 @@
 pub mod attention;
 pub mod conv;
 pub mod conv_direct;
+mod conv_ovec;
 pub mod elementwise;
 pub mod gemm;
 pub mod grid_sample;

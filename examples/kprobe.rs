@@ -1,0 +1,153 @@
+//! L1-resident probe of convolution micro-kernel shapes (BENCHMARKS.md, "Convolution"): the
+//! 4-channel × 96-position tile of `conv_direct` (vectors over positions, weights broadcast)
+//! against tiles with vectors over output channels (`conv_ovec`: OV vectors × P positions,
+//! inputs broadcast), on 16 channels × 9 taps of data that stays in L1. Wall time of a tight
+//! loop, so run it on an idle core.
+//!
+//! `cargo run --release --example kprobe`
+#![allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
+#[cfg(not(target_arch = "x86_64"))]
+fn main() {
+    println!("kprobe: x86-64 only");
+}
+
+#[cfg(target_arch = "x86_64")]
+fn main() {
+    if !std::arch::is_x86_feature_detected!("avx512f") {
+        println!("kprobe: this CPU has no AVX-512F");
+        return;
+    }
+    probe::run();
+}
+
+#[cfg(target_arch = "x86_64")]
+mod probe {
+    use std::arch::x86_64::*;
+    use std::time::Instant;
+
+    const STEPS: usize = 144; // 16 channels x 9 taps
+
+    #[target_feature(enable = "avx512f")]
+    unsafe fn cur(a: *const f32, b: *const f32, offs: &[usize; STEPS], y: *mut f32) {
+        unsafe {
+            let mut acc = [[_mm512_setzero_ps(); 6]; 4];
+            for i in 0..4 {
+                for j in 0..6 {
+                    acc[i][j] = _mm512_loadu_ps(y.add(i * 96 + 16 * j));
+                }
+            }
+            for (p, &off) in offs.iter().enumerate() {
+                let bp = b.add(off);
+                let ap = a.add(p * 4);
+                let mut xv = [_mm512_setzero_ps(); 6];
+                for j in 0..6 {
+                    xv[j] = _mm512_loadu_ps(bp.add(16 * j));
+                }
+                for i in 0..4 {
+                    let w = _mm512_set1_ps(*ap.add(i));
+                    for j in 0..6 {
+                        acc[i][j] = _mm512_fmadd_ps(w, xv[j], acc[i][j]);
+                    }
+                }
+            }
+            for i in 0..4 {
+                for j in 0..6 {
+                    _mm512_storeu_ps(y.add(i * 96 + 16 * j), acc[i][j]);
+                }
+            }
+        }
+    }
+
+    // OV output-channel vectors x P positions (broadcast inputs).
+    #[target_feature(enable = "avx512f")]
+    unsafe fn ovec<const OV: usize, const P: usize>(
+        a: *const f32,
+        b: *const f32,
+        offs: &[usize; STEPS],
+        y: *mut f32,
+    ) {
+        unsafe {
+            let mut acc = [[_mm512_setzero_ps(); P]; OV];
+            for i in 0..OV {
+                for j in 0..P {
+                    acc[i][j] = _mm512_loadu_ps(y.add((i * P + j) * 16));
+                }
+            }
+            for (p, &off) in offs.iter().enumerate() {
+                let bp = b.add(off);
+                let ap = a.add(p * 16 * OV);
+                let mut wv = [_mm512_setzero_ps(); OV];
+                for i in 0..OV {
+                    wv[i] = _mm512_load_ps(ap.add(16 * i));
+                }
+                for j in 0..P {
+                    let x = _mm512_set1_ps(*bp.add(j));
+                    for i in 0..OV {
+                        acc[i][j] = _mm512_fmadd_ps(wv[i], x, acc[i][j]);
+                    }
+                }
+            }
+            for i in 0..OV {
+                for j in 0..P {
+                    _mm512_storeu_ps(y.add((i * P + j) * 16), acc[i][j]);
+                }
+            }
+        }
+    }
+
+    #[repr(align(64))]
+    struct A([f32; 65536]);
+
+    pub fn run() {
+        let mut a = Box::new(A([0.01; 65536]));
+        let mut b = Box::new(A([0.02; 65536]));
+        let mut y = Box::new(A([0.0; 65536]));
+        for (i, v) in a.0.iter_mut().enumerate() {
+            *v = (i % 7) as f32 * 1e-3;
+        }
+        for (i, v) in b.0.iter_mut().enumerate() {
+            *v = (i % 5) as f32 * 1e-3;
+        }
+        // 16 channels, rows of 104 floats, channel stride 3*104+ε, taps 3x3 dilation 1 in a row
+        // grid of width 104.
+        let mut offs = [0usize; STEPS];
+        for c in 0..16 {
+            for t in 0..9 {
+                offs[c * 9 + t] = c * 330 + (t / 3) * 104 + (t % 3);
+            }
+        }
+        let reps = 200_000;
+        let run = |name: &str, flops_per: f64, f: &dyn Fn()| {
+            for _ in 0..1000 {
+                f();
+            }
+            let t = Instant::now();
+            for _ in 0..reps {
+                f();
+            }
+            let s = t.elapsed().as_secs_f64();
+            println!("{name}: {:.1} GFLOP/s", flops_per * reps as f64 / s / 1e9);
+        };
+        let (ap, bp, yp) = (a.0.as_ptr(), b.0.as_ptr(), y.0.as_mut_ptr());
+        let offs2 = offs;
+        run("cur 4x96", 2.0 * 4.0 * 96.0 * STEPS as f64, &|| unsafe {
+            cur(ap, bp.add(3), &offs2, yp)
+        });
+        run("ovec 4x6", 2.0 * 64.0 * 6.0 * STEPS as f64, &|| unsafe {
+            ovec::<4, 6>(ap, bp.add(3), &offs2, yp)
+        });
+        run("ovec 3x8", 2.0 * 48.0 * 8.0 * STEPS as f64, &|| unsafe {
+            ovec::<3, 8>(ap, bp.add(3), &offs2, yp)
+        });
+        run("ovec 2x12", 2.0 * 32.0 * 12.0 * STEPS as f64, &|| unsafe {
+            ovec::<2, 12>(ap, bp.add(3), &offs2, yp)
+        });
+        run("ovec 1x24", 2.0 * 16.0 * 24.0 * STEPS as f64, &|| unsafe {
+            ovec::<1, 24>(ap, bp.add(3), &offs2, yp)
+        });
+        run("ovec 1x28", 2.0 * 16.0 * 28.0 * STEPS as f64, &|| unsafe {
+            ovec::<1, 28>(ap, bp.add(3), &offs2, yp)
+        });
+        let _ = &mut y;
+    }
+}

@@ -1,0 +1,377 @@
+//! Direct convolution micro-kernels with **vectors over output channels**: the default for the
+//! forward and the stride-1 input gradient of [`super::conv_direct`] when the product has at
+//! least 16 output channels.
+//!
+//! The input uses [`super::conv_direct`]'s padded, phased layout (`buf[c·cs + off_t + q]`, one
+//! constant offset per tap). A micro-tile holds `OV` vectors of 16 output channels × `P`
+//! consecutive grid positions of one output row in `OV·P = 24` zmm accumulators; every
+//! (channel, tap) step loads `OV` weight vectors and broadcasts `P` input values. Against the
+//! 4-channel × 96-position tiles (which load six unaligned input vectors per step, most of them
+//! split across cache lines) this runs at ≈ 188 vs 162 GFLOP/s in L1 on this CPU (3 × 8 tiles;
+//! 2 × 12 and 1 × 24 cover the remaining 32 or 16 channels at ≈ 179 / 168), and its tiles follow
+//! the output rows, so the padding columns of the grid are never computed.
+//!
+//! Output channels come in blocks of 3, 2 or 1 vectors (greedy threes, then the remainder). The
+//! accumulator buffer `y` is vector-major, `y[((v·rows + r)·rlp + x)·16 + lane]` for output
+//! channel `16·v + lane`, row `r` and column `x < rlp` (the row length rounded up to whole tiles
+//! of every block); callers transpose it into NCHW while cropping.
+//!
+//! Loop order of a task (a group of output rows): output-channel block → input-channel block of
+//! [`KC`] → row → tile. One block's packed weights (`KC`·taps·48 floats) stay in L1 across the
+//! task's rows; the task's input rows (all channels) stay in L2 across the blocks; the weights
+//! stream once per task, contiguously. Every output element is reduced by one task in a fixed
+//! order, so results do not depend on the thread count.
+
+use rayon::prelude::*;
+
+use super::simd::Isa;
+
+/// Products with at least this many output channels use these kernels (below, a 16-channel
+/// vector would be mostly padding).
+pub(super) const MIN_OUTPUTS: usize = 16;
+/// Input channels per reduction block.
+const KC: usize = 16;
+/// Accumulators per micro-tile (`OV·P`).
+const ACC: usize = 24;
+/// Row lengths are rounded up to a multiple of this (every block's tile width divides it).
+const ROW_ROUND: usize = 24;
+
+/// Tile width (positions) of a block of `ov` vectors.
+const fn tile_width(ov: usize) -> usize {
+    ACC / ov
+}
+
+/// Packed weights of an `no × nc × nt` product (see [`pack`]).
+pub(super) struct Packed {
+    a: Vec<f32>,
+    /// 16-channel output vectors (`⌈no/16⌉`).
+    nvec: usize,
+    /// (first vector, vectors) of each output-channel block.
+    blocks: Vec<(usize, usize)>,
+    nc: usize,
+    nt: usize,
+}
+
+impl Packed {
+    /// Start of block `(v0, nv)`'s weights for the channel block at `c0`: layout
+    /// `[block][c-block][c][t][nv·16]` (block-major, so a task's sweep over one block's channel
+    /// blocks reads one contiguous stretch).
+    fn offset(&self, v0: usize, nv: usize, c0: usize) -> usize {
+        (v0 * self.nc + c0 * nv) * 16 * self.nt
+    }
+}
+
+/// Packs `w[o][c][t]` (element at `w[o·so + c·sc + t·st]`, or at tap `nt − 1 − t` when
+/// `rev_taps`) for the micro-kernels, zero for the output channels `no ≤ o < 16·⌈no/16⌉`.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn pack(
+    w: &[f32],
+    no: usize,
+    nc: usize,
+    nt: usize,
+    so: usize,
+    sc: usize,
+    st: usize,
+    rev_taps: bool,
+) -> Packed {
+    let nvec = no.div_ceil(16);
+    let mut blocks = Vec::new();
+    let mut v = 0;
+    while v < nvec {
+        let nv = match nvec - v {
+            1 => 1,
+            2 | 4 => 2,
+            _ => 3,
+        };
+        blocks.push((v, nv));
+        v += nv;
+    }
+    let mut p = Packed {
+        a: Vec::new(),
+        nvec,
+        blocks,
+        nc,
+        nt,
+    };
+    let mut a = vec![0.0f32; nvec * 16 * nc * nt];
+    // Each block's weights are one contiguous stretch; within it, one reduction channel at a time
+    // reads a run of `nt` floats for each of the block's outputs: 48 rows of `w` in the forward
+    // layout (`sc = nt`, `st = 1`, the lines reused across the block's channels) or one
+    // contiguous run in the transposed layout of the input gradient (`so = nt`), never a
+    // stride-`nc·nt` gather per element.
+    let mut parts = Vec::with_capacity(p.blocks.len());
+    let mut rest = a.as_mut_slice();
+    for &(v0, nv) in &p.blocks {
+        let (head, tail) = rest.split_at_mut(nv * 16 * nc * nt);
+        parts.push((v0, nv, head));
+        rest = tail;
+    }
+    let pack_block = |(v0, nv, dst): &mut (usize, usize, &mut [f32])| {
+        let (v0, nv) = (*v0, *nv);
+        for c0 in (0..nc).step_by(KC) {
+            let kc = KC.min(nc - c0);
+            let d = &mut dst[c0 * nv * 16 * nt..][..kc * nt * nv * 16];
+            for c in 0..kc {
+                for i in 0..nv {
+                    for lane in 0..16.min(no.saturating_sub((v0 + i) * 16)) {
+                        let wo = &w[((v0 + i) * 16 + lane) * so + (c0 + c) * sc..];
+                        for t in 0..nt {
+                            let ts = if rev_taps { nt - 1 - t } else { t };
+                            d[((c * nt + t) * nv + i) * 16 + lane] = wo[ts * st];
+                        }
+                    }
+                }
+            }
+        }
+    };
+    if a_len_parallel(nvec * 16 * nc * nt) {
+        parts.par_iter_mut().for_each(pack_block);
+    } else {
+        parts.iter_mut().for_each(pack_block);
+    }
+    p.a = a;
+    p
+}
+
+fn a_len_parallel(n: usize) -> bool {
+    n >= 1 << 16 && rayon::current_num_threads() > 1
+}
+
+/// The output grid: row `r < rows`, column `x < len` is position `start + r·stride + x` of the
+/// input layout.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Grid {
+    pub start: usize,
+    pub rows: usize,
+    pub stride: usize,
+    pub len: usize,
+}
+
+impl Grid {
+    /// Row length of the accumulator buffer.
+    pub fn rlp(&self) -> usize {
+        self.len.div_ceil(ROW_ROUND) * ROW_ROUND
+    }
+
+    /// Elements of the accumulator buffer for `nvec` output vectors.
+    pub fn y_len(&self, p: &Packed) -> usize {
+        p.nvec * self.rows * self.rlp() * 16
+    }
+
+    /// Index of output channel `o`, row `r`, column `x` in the accumulator buffer.
+    #[inline]
+    pub fn y_index(&self, o: usize, r: usize, x: usize) -> usize {
+        (((o / 16) * self.rows + r) * self.rlp() + x) * 16 + o % 16
+    }
+}
+
+/// One micro-tile: `y[i·ldv + j·16 + lane] (+)= Σ_p a[(p·OV + i)·16 + lane] · b[boffs[p] + j]`.
+struct Tile<'a> {
+    a: *const f32,
+    b: *const f32,
+    boffs: &'a [usize],
+    y: *mut f32,
+    ldv: usize,
+    accumulate: bool,
+}
+
+/// # Safety
+/// Every address described by `t` must be valid.
+unsafe fn tile_scalar<const OV: usize, const P: usize>(t: &Tile) {
+    let mut acc = [[[0.0f32; 16]; P]; OV];
+    unsafe {
+        if t.accumulate {
+            for (i, r) in acc.iter_mut().enumerate() {
+                for (j, v) in r.iter_mut().enumerate() {
+                    for (l, e) in v.iter_mut().enumerate() {
+                        *e = *t.y.add(i * t.ldv + j * 16 + l);
+                    }
+                }
+            }
+        }
+        for (p, &off) in t.boffs.iter().enumerate() {
+            let bp = t.b.add(off);
+            let ap = t.a.add(p * OV * 16);
+            for j in 0..P {
+                let x = *bp.add(j);
+                for (i, r) in acc.iter_mut().enumerate() {
+                    for (l, e) in r[j].iter_mut().enumerate() {
+                        *e += *ap.add(i * 16 + l) * x;
+                    }
+                }
+            }
+        }
+        for (i, r) in acc.iter().enumerate() {
+            for (j, v) in r.iter().enumerate() {
+                for (l, e) in v.iter().enumerate() {
+                    *t.y.add(i * t.ldv + j * 16 + l) = *e;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
+/// # Safety
+/// As [`tile_scalar`], and the CPU must support AVX-512F.
+unsafe fn tile_avx512<const OV: usize, const P: usize>(t: &Tile) {
+    use std::arch::x86_64::*;
+    unsafe {
+        let mut acc = [[_mm512_setzero_ps(); P]; OV];
+        if t.accumulate {
+            for i in 0..OV {
+                for j in 0..P {
+                    acc[i][j] = _mm512_loadu_ps(t.y.add(i * t.ldv + j * 16));
+                }
+            }
+        }
+        for (p, &off) in t.boffs.iter().enumerate() {
+            let bp = t.b.add(off);
+            let ap = t.a.add(p * OV * 16);
+            let mut wv = [_mm512_setzero_ps(); OV];
+            for i in 0..OV {
+                wv[i] = _mm512_loadu_ps(ap.add(16 * i));
+            }
+            for j in 0..P {
+                let x = _mm512_set1_ps(*bp.add(j));
+                for i in 0..OV {
+                    acc[i][j] = _mm512_fmadd_ps(wv[i], x, acc[i][j]);
+                }
+            }
+        }
+        for i in 0..OV {
+            for j in 0..P {
+                _mm512_storeu_ps(t.y.add(i * t.ldv + j * 16), acc[i][j]);
+            }
+        }
+    }
+}
+
+/// # Safety
+/// As [`tile_scalar`]; `isa` must be supported (it is lowered by the caller).
+#[inline]
+unsafe fn tile(isa: Isa, ov: usize, t: &Tile) {
+    unsafe {
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx512 {
+            return match ov {
+                3 => tile_avx512::<3, { tile_width(3) }>(t),
+                2 => tile_avx512::<2, { tile_width(2) }>(t),
+                _ => tile_avx512::<1, { tile_width(1) }>(t),
+            };
+        }
+        let _ = isa;
+        match ov {
+            3 => tile_scalar::<3, { tile_width(3) }>(t),
+            2 => tile_scalar::<2, { tile_width(2) }>(t),
+            _ => tile_scalar::<1, { tile_width(1) }>(t),
+        }
+    }
+}
+
+/// A raw pointer shared by rayon tasks that write disjoint regions.
+#[derive(Clone, Copy)]
+struct SyncPtr(*mut f32);
+// SAFETY: only used for writes to disjoint regions (each task owns its rows).
+unsafe impl Send for SyncPtr {}
+unsafe impl Sync for SyncPtr {}
+
+impl SyncPtr {
+    fn get(&self) -> *mut f32 {
+        self.0
+    }
+}
+
+/// `y[o, r, x] = Σ_{c,t} W[o,c,t] · b[c·cs + offs[t] + start + r·stride + x]` for every output
+/// channel, row and column of `grid` (and the garbage columns up to `grid.rlp()`), into the
+/// vector-major accumulator buffer `y` (every element written).
+///
+/// # Panics
+/// If `b` or `y` is too short for `p`, `offs`, `cs` and `grid`.
+pub(super) fn gemm_rows(
+    isa: Isa,
+    p: &Packed,
+    offs: &[usize],
+    b: &[f32],
+    cs: usize,
+    grid: Grid,
+    y: &mut [f32],
+) {
+    let (nc, nt) = (p.nc, p.nt);
+    assert_eq!(
+        offs.len(),
+        nt,
+        "conv_ovec: {} offsets for {nt} taps",
+        offs.len()
+    );
+    let rlp = grid.rlp();
+    let ldv = grid.rows * rlp * 16;
+    assert!(
+        y.len() >= p.nvec * ldv,
+        "conv_ovec: accumulator buffer {} < {}",
+        y.len(),
+        p.nvec * ldv
+    );
+    if grid.rows == 0 || rlp == 0 {
+        return;
+    }
+    if nc == 0 {
+        y[..p.nvec * ldv].fill(0.0);
+        return;
+    }
+    let last = (nc - 1) * cs
+        + offs.iter().max().unwrap()
+        + grid.start
+        + (grid.rows - 1) * grid.stride
+        + rlp;
+    assert!(
+        b.len() >= last,
+        "conv_ovec: input buffer {} < {last} (cs {cs}, grid {grid:?})",
+        b.len()
+    );
+    let boffs: Vec<usize> = (0..KC.min(nc) * nt)
+        .map(|q| (q / nt) * cs + offs[q % nt])
+        .collect();
+    let ytr = SyncPtr(y.as_mut_ptr());
+    let threads = rayon::current_num_threads();
+    // Two rows per task keep a task's input rows in L2 and halve the weight stream, unless
+    // that would leave fewer than four tasks per thread.
+    let rpt = if grid.rows >= 8 * threads { 2 } else { 1 };
+    let tasks = grid.rows.div_ceil(rpt);
+    let run = |task: usize| {
+        let (r0, r1) = (task * rpt, ((task + 1) * rpt).min(grid.rows));
+        for &(v0, nv) in &p.blocks {
+            let pw = tile_width(nv);
+            for c0 in (0..nc).step_by(KC) {
+                let kc = KC.min(nc - c0);
+                let a = p.a[p.offset(v0, nv, c0)..].as_ptr();
+                for r in r0..r1 {
+                    let qrow = grid.start + r * grid.stride;
+                    for x0 in (0..grid.len).step_by(pw) {
+                        let t = Tile {
+                            a,
+                            b: b[c0 * cs + qrow + x0..].as_ptr(),
+                            boffs: &boffs[..kc * nt],
+                            // SAFETY: vectors v0..v0+nv, row r, columns x0..x0+pw ≤ rlp of y
+                            // are inside y (asserted) and belong to this task's rows.
+                            y: unsafe { ytr.get().add((v0 * grid.rows + r) * rlp * 16 + x0 * 16) },
+                            ldv,
+                            accumulate: c0 > 0,
+                        };
+                        // SAFETY: reads a[offset .. + kc·nt·nv·16] (inside the packed block), b
+                        // up to (nc−1)·cs + max(offs) + qrow + x0 + pw ≤ `last` ≤ b.len().
+                        unsafe { tile(isa, nv, &t) };
+                    }
+                }
+            }
+        }
+    };
+    let work = p.nvec * 16 * grid.rows * grid.len * nc * nt;
+    if tasks > 1 && work >= 1 << 18 && threads > 1 {
+        (0..tasks).into_par_iter().for_each(run);
+    } else {
+        (0..tasks).for_each(run);
+    }
+}
