@@ -576,14 +576,27 @@ fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
         // 16 channels (one accumulator vector) per chunk, row by row: each row of `y` is read
         // once, while it is in L1 (a channel-at-a-time crop re-reads every line 16 times).
         let crop = |(v, dst): (usize, &mut [std::mem::MaybeUninit<f32>])| {
+            let nl = dst.len() / op;
+            let mut bv = [0.0f32; 16];
+            if let Some(bb) = bias {
+                bv[..nl].copy_from_slice(&bb[16 * v..][..nl]);
+            }
             for oy in 0..g.oh {
-                let src = &y[grid.y_index(16 * v, oy, 0)..];
-                for (l, plane) in dst.chunks_mut(op).enumerate() {
-                    let bv = bias.map_or(0.0, |bb| bb[16 * v + l]);
-                    for (ox, d) in plane[oy * g.ow..][..g.ow].iter_mut().enumerate() {
-                        d.write(src[ox * 16 + l] + bv);
-                    }
-                }
+                let src = &y[grid.y_index(16 * v, oy, 0)..][..g.ow * 16];
+                // SAFETY: src holds ow·16 values; dst holds nl planes of op ≥ oy·ow + ow
+                // elements (written, never read: `add` is false).
+                unsafe {
+                    conv_ovec::untile(
+                        isa,
+                        src.as_ptr(),
+                        g.ow,
+                        nl,
+                        dst.as_mut_ptr().add(oy * g.ow).cast(),
+                        op,
+                        &bv,
+                        false,
+                    )
+                };
             }
         };
         if ob.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
@@ -654,13 +667,22 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
             let db = &mut dx[b * g.c * ip..][..g.c * ip];
             // 16 channels per chunk, row by row (see forward_ovec).
             let crop = |(v, dst): (usize, &mut [f32])| {
+                let nl = dst.len() / ip;
                 for iy in 0..g.h {
-                    let src = &y[grid.y_index(16 * v, iy, 0)..];
-                    for (l, plane) in dst.chunks_mut(ip).enumerate() {
-                        for (ix, d) in plane[iy * g.w..][..g.w].iter_mut().enumerate() {
-                            *d += src[ix * 16 + l];
-                        }
-                    }
+                    let src = &y[grid.y_index(16 * v, iy, 0)..][..g.w * 16];
+                    // SAFETY: src holds w·16 values; dst holds nl planes of ip ≥ iy·w + w.
+                    unsafe {
+                        conv_ovec::untile(
+                            isa,
+                            src.as_ptr(),
+                            g.w,
+                            nl,
+                            dst.as_mut_ptr().add(iy * g.w),
+                            ip,
+                            &[0.0; 16],
+                            true,
+                        )
+                    };
                 }
             };
             if db.len() >= 1 << 16 && rayon::current_num_threads() > 1 {

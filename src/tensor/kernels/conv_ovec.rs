@@ -375,3 +375,110 @@ pub(super) fn gemm_rows(
         (0..tasks).for_each(run);
     }
 }
+
+/// Copies one row of the accumulator buffer (`len` positions × 16 lanes, position-major, from
+/// `src`) into `nl ≤ 16` channel rows `dst + l·ld`: `dst[l·ld + x] = src[x·16 + l] + bias[l]`,
+/// or `+=` when `add`. AVX-512 transposes 16 × 16 blocks in registers; the scalar path (and the
+/// tail) reads with stride 16. Both give identical results (one addition per element).
+///
+/// # Safety
+/// `src` must be valid for `len·16` reads, `dst + l·ld + x` for writes (and reads when `add`)
+/// for `l < nl`, `x < len`; `isa` must be supported.
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn untile(
+    isa: Isa,
+    src: *const f32,
+    len: usize,
+    nl: usize,
+    dst: *mut f32,
+    ld: usize,
+    bias: &[f32; 16],
+    add: bool,
+) {
+    debug_assert!(nl <= 16);
+    let mut x0 = 0;
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: as this function's contract; whole 16-position blocks only.
+        unsafe { untile_avx512(src, len / 16, nl, dst, ld, bias, add) };
+        x0 = len / 16 * 16;
+    }
+    let _ = isa;
+    for l in 0..nl {
+        for x in x0..len {
+            // SAFETY: x < len, l < nl (the contract).
+            unsafe {
+                let d = dst.add(l * ld + x);
+                let v = *src.add(x * 16 + l) + bias[l];
+                *d = if add { *d + v } else { v };
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::needless_range_loop)]
+/// [`untile`] for the first `blocks·16` positions.
+///
+/// # Safety
+/// As [`untile`], and the CPU must support AVX-512F.
+unsafe fn untile_avx512(
+    src: *const f32,
+    blocks: usize,
+    nl: usize,
+    dst: *mut f32,
+    ld: usize,
+    bias: &[f32; 16],
+    add: bool,
+) {
+    use std::arch::x86_64::*;
+    unsafe {
+        let bv: [__m512; 16] = std::array::from_fn(|l| _mm512_set1_ps(bias[l]));
+        for b in 0..blocks {
+            let s = src.add(b * 256);
+            // r[k]: position k, lanes = channels.
+            let r: [__m512; 16] = std::array::from_fn(|k| _mm512_loadu_ps(s.add(16 * k)));
+            // Stage 1–2: within 128-bit lanes, u[c][g] holds channel 4j + c (lane j) of the
+            // positions 4g..4g+4.
+            let mut u = [[_mm512_setzero_ps(); 4]; 4];
+            for g in 0..4 {
+                let t0 = _mm512_unpacklo_ps(r[4 * g], r[4 * g + 1]);
+                let t1 = _mm512_unpackhi_ps(r[4 * g], r[4 * g + 1]);
+                let t2 = _mm512_unpacklo_ps(r[4 * g + 2], r[4 * g + 3]);
+                let t3 = _mm512_unpackhi_ps(r[4 * g + 2], r[4 * g + 3]);
+                let (t0, t1, t2, t3) = (
+                    _mm512_castps_pd(t0),
+                    _mm512_castps_pd(t1),
+                    _mm512_castps_pd(t2),
+                    _mm512_castps_pd(t3),
+                );
+                u[0][g] = _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2));
+                u[1][g] = _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2));
+                u[2][g] = _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3));
+                u[3][g] = _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3));
+            }
+            // Stage 3–4: gather the four 128-bit pieces of each channel.
+            let mut out = [_mm512_setzero_ps(); 16];
+            for c in 0..4 {
+                let v0 = _mm512_shuffle_f32x4::<0x88>(u[c][0], u[c][1]);
+                let v1 = _mm512_shuffle_f32x4::<0xdd>(u[c][0], u[c][1]);
+                let v2 = _mm512_shuffle_f32x4::<0x88>(u[c][2], u[c][3]);
+                let v3 = _mm512_shuffle_f32x4::<0xdd>(u[c][2], u[c][3]);
+                out[c] = _mm512_shuffle_f32x4::<0x88>(v0, v2);
+                out[c + 8] = _mm512_shuffle_f32x4::<0xdd>(v0, v2);
+                out[c + 4] = _mm512_shuffle_f32x4::<0x88>(v1, v3);
+                out[c + 12] = _mm512_shuffle_f32x4::<0xdd>(v1, v3);
+            }
+            for l in 0..nl {
+                let d = dst.add(l * ld + b * 16);
+                let v = _mm512_add_ps(out[l], bv[l]);
+                if add {
+                    _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), v));
+                } else {
+                    _mm512_storeu_ps(d, v);
+                }
+            }
+        }
+    }
+}
