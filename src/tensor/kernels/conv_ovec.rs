@@ -404,12 +404,12 @@ pub(super) unsafe fn untile(
         x0 = len / 16 * 16;
     }
     let _ = isa;
-    for l in 0..nl {
+    for (l, &bl) in bias.iter().enumerate().take(nl) {
         for x in x0..len {
             // SAFETY: x < len, l < nl (the contract).
             unsafe {
                 let d = dst.add(l * ld + x);
-                let v = *src.add(x * 16 + l) + bias[l];
+                let v = *src.add(x * 16 + l) + bl;
                 *d = if add { *d + v } else { v };
             }
         }
