@@ -11,7 +11,9 @@
 //!
 //! * **Direct** (default on AVX-512 CPUs): register-blocked implicit GEMM with hand-written
 //!   AVX-512 micro-kernels, any stride for forward and weight gradient (strided inputs are split
-//!   into phase planes), stride 1 for the input gradient — see [`super::conv_direct`]. It reads
+//!   into phase planes), stride 1 for the input gradient — see [`super::conv_direct`] and, for
+//!   layers with ≥ 16 output channels (input channels, for the input gradient), the
+//!   output-channel-vector tiles of `conv_ovec`. It reads
 //!   the padded image in place, where a GEMM library needs packed copies (im2col) or short
 //!   per-tap reductions (shifted views).
 //! * **Shifted** (implicit GEMM, stride 1): the input is zero-padded once into `Xp` (channel planes
@@ -20,9 +22,8 @@
 //!   contribution is one GEMM `Y (+)= W_tap · Xp_shifted` on strided views, without copying
 //!   patches. Columns `ox ≥ OW` of the grid are garbage and dropped (their cotangent is zero in the
 //!   backward pass). Backward-data is the same GEMMs transposed, accumulating into shifted views of
-//!   a padded gradient; backward-weight is `dW_tap += G · Xp_shiftedᵀ` (long reduction over `q`),
-//!   which faer runs faster than the direct kernels once both channel counts are ≥ 64, so wide
-//!   stride-1 layers use it for their weight gradient on every CPU.
+//!   a padded gradient; backward-weight is `dW_tap += G · Xp_shiftedᵀ` (long reduction over `q`).
+//!   The default for stride 1 on CPUs without AVX-512.
 //! * **Im2col** (any stride): `col[(c,ky,kx), (oy,ox)]` is copied out, then one faer GEMM per
 //!   image; col2im for the input gradient. Used for strides > 1 and few input channels (the stem),
 //!   where the shifted GEMMs would have a tiny inner dimension. 1×1 stride-1 unpadded
@@ -69,16 +70,12 @@ impl Algo {
             Algo::Im2col
         }
     }
-    /// The algorithm [`backward_weight`] uses: as [`Algo::choose`], except that wide stride-1
-    /// layers go through faer on shifted views. Their weight gradient is a GEMM with a long
-    /// reduction over the grid, which faer's packed kernels run faster than the direct
-    /// dot-product tiles (measured: 512→512 d4 228 vs 354 ms, 256→256 d2 19 vs 27 ms; the
-    /// direct tiles win below 64 channels, e.g. 32→16 at 192×640: 49 vs 59 ms).
+    /// The algorithm [`backward_weight`] uses: the same as [`Algo::choose`]. (Wide stride-1
+    /// layers used to go through faer on shifted views, whose long-reduction GEMMs beat the
+    /// 4-channel dot-product tiles; the output-channel-vector tiles of the direct path now beat
+    /// both: 512→512 d4 237 → 195 ms, 64→64 at 96×320 63 → 48 ms, one thread.)
     pub fn choose_weight_grad(g: &Geom) -> Algo {
-        match Algo::choose(g) {
-            Algo::Direct(_) if g.stride == (1, 1) && g.c >= 64 && g.o >= 64 => Algo::Shifted,
-            a => a,
-        }
+        Algo::choose(g)
     }
 
     fn usable(self, g: &Geom) -> Algo {

@@ -17,8 +17,10 @@
 //! * Backward-data (stride 1): the same kernels on the zero-extended cotangent grid with
 //!   transposed weights and mirrored offsets (a "full" correlation), taps in reverse order so
 //!   the addresses ascend.
-//! * Backward-weight: `dW[o,c,t] = Σ_q G[o,q] · buf[c·cs + off_t + q]`, a tile of 4 output
-//!   channels × 6 (channel, tap) pairs accumulated over chunks of `q` and reduced horizontally.
+//! * Backward-weight: `dW[o,c,t] = Σ_q G[o,q] · buf[c·cs + off_t + q]`. With ≥ 16 output
+//!   channels, tiles of 3 × 16 output channels × 8 (channel, tap) pairs of `conv_ovec` on a
+//!   transposed (position-major) copy of the cotangent; below, a tile of 4 output channels × 6
+//!   pairs accumulated over chunks of `q` and reduced horizontally.
 //!
 //! Every output element is reduced by one task in a fixed order, so results do not depend on the
 //! thread count. Buffers are zero-initialised and sized so that every (garbage-lane) read stays
@@ -721,10 +723,31 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
     let lay = Layout::new(g, g.c);
     let kk = g.kh * g.kw;
     let npairs = g.c * kk;
+    let (ip, op) = (g.h * g.w, g.oh * g.ow);
+    if g.o >= conv_ovec::MIN_OUTPUTS {
+        let poff: Vec<usize> = (0..npairs)
+            .map(|p| (p / kk) * lay.cs + lay.offs[p % kk])
+            .collect();
+        let mut wg = conv_ovec::WeightGrad::new(g.o, npairs);
+        let mut buf = Scratch::stale(lay.len);
+        for b in 0..g.n {
+            lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
+            wg.add_image(
+                isa,
+                &gy[b * g.o * op..][..g.o * op],
+                g.oh,
+                g.ow,
+                &buf,
+                lay.wq,
+                &poff,
+            );
+        }
+        wg.finish(isa, dw);
+        return;
+    }
     let jtiles = npairs.div_ceil(NJ);
     let otiles = g.o.div_ceil(MR);
     let qlen = round_up(lay.q, 16);
-    let (ip, op) = (g.h * g.w, g.oh * g.ow);
     // Cotangent on the grid, rows padded to whole tiles of output channels.
     let ldg = qlen + 16;
     let mut gbuf = Scratch::zeroed(otiles * MR * ldg);

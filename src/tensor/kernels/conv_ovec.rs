@@ -1,6 +1,6 @@
 //! Direct convolution micro-kernels with **vectors over output channels**: the default for the
-//! forward and the stride-1 input gradient of [`super::conv_direct`] when the product has at
-//! least 16 output channels.
+//! forward, the stride-1 input gradient and the weight gradient of [`super::conv_direct`] when
+//! the product has at least 16 output channels.
 //!
 //! The input uses [`super::conv_direct`]'s padded, phased layout (`buf[c·cs + off_t + q]`, one
 //! constant offset per tap). A micro-tile holds `OV` vectors of 16 output channels × `P`
@@ -16,7 +16,14 @@
 //! channel `16·v + lane`, row `r` and column `x < rlp` (the row length rounded up to whole tiles
 //! of every block); callers transpose it into NCHW while cropping.
 //!
-//! Loop order of a task (a group of output rows): output-channel block → input-channel block of
+//! The weight gradient ([`WeightGrad`]) uses the same scheme with the roles of the reduction
+//! swapped: 3 × 16 output channels × 8 (channel, tap) pairs, reduced over the positions of a
+//! cotangent transposed to position-major (16 × 16 register transposes, [`retile`]); tasks own
+//! ranges of pairs, so every gradient element is summed in one fixed order (images, rows,
+//! columns) at any thread count. Against faer on shifted views (the previous path of wide
+//! layers): 512→512 d4 237 → 195 ms, 64→64 at 96×320 63 → 48 ms (one thread).
+//!
+//! Loop order of a forward task (a group of output rows): output-channel block → input-channel block of
 //! [`KC`] → row → tile. One block's packed weights (`KC`·taps·48 floats) stay in L1 across the
 //! task's rows; the task's input rows (all channels) stay in L2 across the blocks; the weights
 //! stream once per task, contiguously. Every output element is reduced by one task in a fixed
@@ -61,6 +68,23 @@ impl Packed {
     }
 }
 
+/// Output-channel blocks (first vector, vectors) covering `nvec` vectors: threes, with a
+/// remainder of 4 as 2 + 2 (measured faster than 3 + 1 on 64 channels).
+fn blocks_of(nvec: usize) -> Vec<(usize, usize)> {
+    let mut blocks = Vec::new();
+    let mut v = 0;
+    while v < nvec {
+        let nv = match nvec - v {
+            1 => 1,
+            2 | 4 => 2,
+            _ => 3,
+        };
+        blocks.push((v, nv));
+        v += nv;
+    }
+    blocks
+}
+
 /// Packs `w[o][c][t]` (element at `w[o·so + c·sc + t·st]`, or at tap `nt − 1 − t` when
 /// `rev_taps`) for the micro-kernels, zero for the output channels `no ≤ o < 16·⌈no/16⌉`.
 #[allow(clippy::too_many_arguments)]
@@ -75,17 +99,7 @@ pub(super) fn pack(
     rev_taps: bool,
 ) -> Packed {
     let nvec = no.div_ceil(16);
-    let mut blocks = Vec::new();
-    let mut v = 0;
-    while v < nvec {
-        let nv = match nvec - v {
-            1 => 1,
-            2 | 4 => 2,
-            _ => 3,
-        };
-        blocks.push((v, nv));
-        v += nv;
-    }
+    let blocks = blocks_of(nvec);
     let mut p = Packed {
         a: Vec::new(),
         nvec,
@@ -439,37 +453,7 @@ unsafe fn untile_avx512(
             let s = src.add(b * 256);
             // r[k]: position k, lanes = channels.
             let r: [__m512; 16] = std::array::from_fn(|k| _mm512_loadu_ps(s.add(16 * k)));
-            // Stage 1–2: within 128-bit lanes, u[c][g] holds channel 4j + c (lane j) of the
-            // positions 4g..4g+4.
-            let mut u = [[_mm512_setzero_ps(); 4]; 4];
-            for g in 0..4 {
-                let t0 = _mm512_unpacklo_ps(r[4 * g], r[4 * g + 1]);
-                let t1 = _mm512_unpackhi_ps(r[4 * g], r[4 * g + 1]);
-                let t2 = _mm512_unpacklo_ps(r[4 * g + 2], r[4 * g + 3]);
-                let t3 = _mm512_unpackhi_ps(r[4 * g + 2], r[4 * g + 3]);
-                let (t0, t1, t2, t3) = (
-                    _mm512_castps_pd(t0),
-                    _mm512_castps_pd(t1),
-                    _mm512_castps_pd(t2),
-                    _mm512_castps_pd(t3),
-                );
-                u[0][g] = _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2));
-                u[1][g] = _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2));
-                u[2][g] = _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3));
-                u[3][g] = _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3));
-            }
-            // Stage 3–4: gather the four 128-bit pieces of each channel.
-            let mut out = [_mm512_setzero_ps(); 16];
-            for c in 0..4 {
-                let v0 = _mm512_shuffle_f32x4::<0x88>(u[c][0], u[c][1]);
-                let v1 = _mm512_shuffle_f32x4::<0xdd>(u[c][0], u[c][1]);
-                let v2 = _mm512_shuffle_f32x4::<0x88>(u[c][2], u[c][3]);
-                let v3 = _mm512_shuffle_f32x4::<0xdd>(u[c][2], u[c][3]);
-                out[c] = _mm512_shuffle_f32x4::<0x88>(v0, v2);
-                out[c + 8] = _mm512_shuffle_f32x4::<0xdd>(v0, v2);
-                out[c + 4] = _mm512_shuffle_f32x4::<0x88>(v1, v3);
-                out[c + 12] = _mm512_shuffle_f32x4::<0xdd>(v1, v3);
-            }
+            let out = transpose16(&r);
             for l in 0..nl {
                 let d = dst.add(l * ld + b * 16);
                 let v = _mm512_add_ps(out[l], bv[l]);
@@ -479,6 +463,367 @@ unsafe fn untile_avx512(
                     _mm512_storeu_ps(d, v);
                 }
             }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+/// 16 × 16 transpose in registers: `out[l]` lane `k` = `r[k]` lane `l`.
+fn transpose16(r: &[std::arch::x86_64::__m512; 16]) -> [std::arch::x86_64::__m512; 16] {
+    use std::arch::x86_64::*;
+    // Stage 1–2: within 128-bit lanes, u[c][g] holds element 4j + c (lane j) of the rows
+    // 4g..4g+4.
+    let mut u = [[_mm512_setzero_ps(); 4]; 4];
+    for g in 0..4 {
+        let t0 = _mm512_castps_pd(_mm512_unpacklo_ps(r[4 * g], r[4 * g + 1]));
+        let t1 = _mm512_castps_pd(_mm512_unpackhi_ps(r[4 * g], r[4 * g + 1]));
+        let t2 = _mm512_castps_pd(_mm512_unpacklo_ps(r[4 * g + 2], r[4 * g + 3]));
+        let t3 = _mm512_castps_pd(_mm512_unpackhi_ps(r[4 * g + 2], r[4 * g + 3]));
+        u[0][g] = _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2));
+        u[1][g] = _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2));
+        u[2][g] = _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3));
+        u[3][g] = _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3));
+    }
+    // Stage 3–4: gather the four 128-bit pieces of each output row.
+    let mut out = [_mm512_setzero_ps(); 16];
+    for (c, uc) in u.iter().enumerate() {
+        let v0 = _mm512_shuffle_f32x4::<0x88>(uc[0], uc[1]);
+        let v1 = _mm512_shuffle_f32x4::<0xdd>(uc[0], uc[1]);
+        let v2 = _mm512_shuffle_f32x4::<0x88>(uc[2], uc[3]);
+        let v3 = _mm512_shuffle_f32x4::<0xdd>(uc[2], uc[3]);
+        out[c] = _mm512_shuffle_f32x4::<0x88>(v0, v2);
+        out[c + 8] = _mm512_shuffle_f32x4::<0xdd>(v0, v2);
+        out[c + 4] = _mm512_shuffle_f32x4::<0x88>(v1, v3);
+        out[c + 12] = _mm512_shuffle_f32x4::<0xdd>(v1, v3);
+    }
+    out
+}
+
+/// The inverse of [`untile`] without bias: `dst[x·16 + l] = src[l·ld + x]` for `l < nl`,
+/// `x < len`, and zero for the lanes `nl ≤ l < 16`.
+///
+/// # Safety
+/// `src + l·ld + x` must be valid for reads (`l < nl`, `x < len`), `dst` for `len·16` writes;
+/// `isa` must be supported.
+unsafe fn retile(isa: Isa, src: *const f32, ld: usize, nl: usize, len: usize, dst: *mut f32) {
+    let mut x0 = 0;
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: as this function's contract; whole 16-position blocks only.
+        unsafe { retile_avx512(src, ld, nl, len / 16, dst) };
+        x0 = len / 16 * 16;
+    }
+    let _ = isa;
+    for x in x0..len {
+        for l in 0..16 {
+            // SAFETY: x < len; lanes l < nl read row l.
+            unsafe { *dst.add(x * 16 + l) = if l < nl { *src.add(l * ld + x) } else { 0.0 } };
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+/// [`retile`] for the first `blocks·16` positions.
+///
+/// # Safety
+/// As [`retile`], and the CPU must support AVX-512F.
+unsafe fn retile_avx512(src: *const f32, ld: usize, nl: usize, blocks: usize, dst: *mut f32) {
+    use std::arch::x86_64::*;
+    unsafe {
+        for b in 0..blocks {
+            let r: [__m512; 16] = std::array::from_fn(|l| {
+                if l < nl {
+                    _mm512_loadu_ps(src.add(l * ld + b * 16))
+                } else {
+                    _mm512_setzero_ps()
+                }
+            });
+            let out = transpose16(&r);
+            for (k, v) in out.iter().enumerate() {
+                _mm512_storeu_ps(dst.add((b * 16 + k) * 16), *v);
+            }
+        }
+    }
+}
+
+// ------------------------------------------------------------------------------- weight gradient
+
+/// (channel, tap) pairs per weight-gradient micro-tile.
+const PJ: usize = 8;
+
+/// Weight-gradient micro-tile: `acc[i·lda + j·16 + lane] += Σ_{r,x} gt[i·ldv + (r·len + x)·16 +
+/// lane] · xb[poff[j] + r·xs + x]` over `rows` rows of `len` positions.
+struct WTile {
+    gt: *const f32,
+    ldv: usize,
+    xb: *const f32,
+    xs: usize,
+    poff: [usize; PJ],
+    rows: usize,
+    len: usize,
+    acc: *mut f32,
+    lda: usize,
+}
+
+/// # Safety
+/// Every address described by `t` must be valid.
+unsafe fn wtile_scalar<const OV: usize>(t: &WTile) {
+    unsafe {
+        let mut acc = [[[0.0f32; 16]; PJ]; OV];
+        for (i, a) in acc.iter_mut().enumerate() {
+            for (j, v) in a.iter_mut().enumerate() {
+                for (l, e) in v.iter_mut().enumerate() {
+                    *e = *t.acc.add(i * t.lda + j * 16 + l);
+                }
+            }
+        }
+        for r in 0..t.rows {
+            for x in 0..t.len {
+                let g = t.gt.add((r * t.len + x) * 16);
+                let xp = t.xb.add(r * t.xs + x);
+                for j in 0..PJ {
+                    let b = *xp.add(t.poff[j]);
+                    for (i, a) in acc.iter_mut().enumerate() {
+                        for (l, e) in a[j].iter_mut().enumerate() {
+                            *e += *g.add(i * t.ldv + l) * b;
+                        }
+                    }
+                }
+            }
+        }
+        for (i, a) in acc.iter().enumerate() {
+            for (j, v) in a.iter().enumerate() {
+                for (l, e) in v.iter().enumerate() {
+                    *t.acc.add(i * t.lda + j * 16 + l) = *e;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
+/// # Safety
+/// As [`wtile_scalar`], and the CPU must support AVX-512F.
+unsafe fn wtile_avx512<const OV: usize>(t: &WTile) {
+    use std::arch::x86_64::*;
+    unsafe {
+        let mut acc = [[_mm512_setzero_ps(); PJ]; OV];
+        for i in 0..OV {
+            for j in 0..PJ {
+                acc[i][j] = _mm512_loadu_ps(t.acc.add(i * t.lda + j * 16));
+            }
+        }
+        let poff = t.poff;
+        for r in 0..t.rows {
+            let g = t.gt.add(r * t.len * 16);
+            let xp = t.xb.add(r * t.xs);
+            for x in 0..t.len {
+                let mut gv = [_mm512_setzero_ps(); OV];
+                for i in 0..OV {
+                    gv[i] = _mm512_loadu_ps(g.add(i * t.ldv + x * 16));
+                }
+                for j in 0..PJ {
+                    let b = _mm512_set1_ps(*xp.add(poff[j] + x));
+                    for i in 0..OV {
+                        acc[i][j] = _mm512_fmadd_ps(gv[i], b, acc[i][j]);
+                    }
+                }
+            }
+        }
+        for i in 0..OV {
+            for j in 0..PJ {
+                _mm512_storeu_ps(t.acc.add(i * t.lda + j * 16), acc[i][j]);
+            }
+        }
+    }
+}
+
+/// # Safety
+/// As [`wtile_scalar`]; `isa` must be supported.
+#[inline]
+unsafe fn wtile(isa: Isa, ov: usize, t: &WTile) {
+    unsafe {
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx512 {
+            return match ov {
+                3 => wtile_avx512::<3>(t),
+                2 => wtile_avx512::<2>(t),
+                _ => wtile_avx512::<1>(t),
+            };
+        }
+        let _ = isa;
+        match ov {
+            3 => wtile_scalar::<3>(t),
+            2 => wtile_scalar::<2>(t),
+            _ => wtile_scalar::<1>(t),
+        }
+    }
+}
+
+/// Weight-gradient accumulator over images: `dW[o, p]` for output channel `o` and (channel,
+/// tap) pair `p`, vector-major like the forward's `y`.
+pub(super) struct WeightGrad {
+    no: usize,
+    npairs: usize,
+    /// Pairs rounded up to whole tiles.
+    npp: usize,
+    nvec: usize,
+    blocks: Vec<(usize, usize)>,
+    acc: Vec<f32>,
+    gt: Vec<f32>,
+}
+
+impl WeightGrad {
+    /// A zero accumulator for `no` output channels and `npairs` (channel, tap) pairs.
+    pub fn new(no: usize, npairs: usize) -> WeightGrad {
+        let nvec = no.div_ceil(16);
+        let npp = npairs.div_ceil(PJ) * PJ;
+        WeightGrad {
+            no,
+            npairs,
+            npp,
+            nvec,
+            blocks: blocks_of(nvec),
+            acc: vec![0.0; nvec * npp * 16],
+            gt: Vec::new(),
+        }
+    }
+
+    /// Adds one image: `dW[o, p] += Σ_{r,x} G[o, r, x] · xb[poff[p] + r·xs + x]` with the
+    /// cotangent `gy` as `[no][rows][len]` and `poff[p] = c·cs + off_t` into the input layout
+    /// `xb` (rows of stride `xs`).
+    ///
+    /// # Panics
+    /// If the buffers are too short for the described reads.
+    #[allow(clippy::too_many_arguments)]
+    pub fn add_image(
+        &mut self,
+        isa: Isa,
+        gy: &[f32],
+        rows: usize,
+        len: usize,
+        xb: &[f32],
+        xs: usize,
+        poff: &[usize],
+    ) {
+        let op = rows * len;
+        assert_eq!(
+            gy.len(),
+            self.no * op,
+            "conv_ovec::add_image: cotangent length"
+        );
+        assert_eq!(
+            poff.len(),
+            self.npairs,
+            "conv_ovec::add_image: pair offsets"
+        );
+        if op == 0 || self.npairs == 0 {
+            return;
+        }
+        let need = poff.iter().max().unwrap() + (rows - 1) * xs + len;
+        assert!(
+            xb.len() >= need,
+            "conv_ovec::add_image: input {} < {need}",
+            xb.len()
+        );
+        // Cotangent vector-major: gt[v][r·len + x][16].
+        let ldv = op * 16;
+        self.gt.resize(self.nvec * ldv, 0.0);
+        let no = self.no;
+        let fill = |(v, dst): (usize, &mut [f32])| {
+            let nl = 16.min(no - 16 * v);
+            // SAFETY: rows 16v..16v+nl of gy hold op values each; dst holds op·16.
+            unsafe {
+                retile(
+                    isa,
+                    gy[16 * v * op..].as_ptr(),
+                    op,
+                    nl,
+                    op,
+                    dst.as_mut_ptr(),
+                )
+            };
+        };
+        if self.gt.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+            self.gt.par_chunks_mut(ldv).enumerate().for_each(fill);
+        } else {
+            self.gt.chunks_mut(ldv).enumerate().for_each(fill);
+        }
+        // Pair offsets padded to whole tiles (padding pairs read pair 0; results dropped).
+        let mut pofs = poff.to_vec();
+        pofs.resize(self.npp, poff[0]);
+        // Row chunks whose cotangent (all output vectors) fits in about half the L2: each
+        // chunk is reused by every pair tile of the task while its input rows stay in L1.
+        let rows_per_chunk = ((1usize << 20) / (self.nvec * len * 64).max(1)).clamp(1, rows);
+        let ptiles = self.npp / PJ;
+        let threads = rayon::current_num_threads();
+        let per_task = ptiles.div_ceil(4 * threads).max(1);
+        let tasks = ptiles.div_ceil(per_task);
+        let (gt, blocks, npp) = (&self.gt, &self.blocks, self.npp);
+        let accp = SyncPtr(self.acc.as_mut_ptr());
+        let run = |task: usize| {
+            let (p0, p1) = (task * per_task, ((task + 1) * per_task).min(ptiles));
+            for r0 in (0..rows).step_by(rows_per_chunk) {
+                let nr = rows_per_chunk.min(rows - r0);
+                for pt in p0..p1 {
+                    let mut po = [0usize; PJ];
+                    po.copy_from_slice(&pofs[pt * PJ..][..PJ]);
+                    for &(v0, nv) in blocks {
+                        let t = WTile {
+                            gt: gt[v0 * ldv + r0 * len * 16..].as_ptr(),
+                            ldv,
+                            xb: xb[r0 * xs..].as_ptr(),
+                            xs,
+                            poff: po,
+                            rows: nr,
+                            len,
+                            // SAFETY: vectors v0..v0+nv, pairs pt·PJ..+PJ of acc: inside acc
+                            // and owned by this task (its pair tiles).
+                            acc: unsafe { accp.get().add((v0 * npp + pt * PJ) * 16) },
+                            lda: npp * 16,
+                        };
+                        // SAFETY: gt reads stay below nvec·ldv; xb reads below
+                        // max(poff) + (rows−1)·xs + len ≤ xb.len() (asserted).
+                        unsafe { wtile(isa, nv, &t) };
+                    }
+                }
+            }
+        };
+        let work = self.nvec * 16 * self.npp * op;
+        if tasks > 1 && work >= 1 << 18 && threads > 1 {
+            (0..tasks).into_par_iter().for_each(run);
+        } else {
+            (0..tasks).for_each(run);
+        }
+    }
+
+    /// Adds the accumulated gradient into `dw` (`[no][npairs]`).
+    pub fn finish(&self, isa: Isa, dw: &mut [f32]) {
+        assert_eq!(
+            dw.len(),
+            self.no * self.npairs,
+            "conv_ovec::finish: dw length"
+        );
+        for v in 0..self.nvec {
+            let nl = 16.min(self.no - 16 * v);
+            // SAFETY: acc holds npp·16 ≥ npairs·16 values for vector v; dw rows 16v..16v+nl
+            // hold npairs each.
+            unsafe {
+                untile(
+                    isa,
+                    self.acc[v * self.npp * 16..].as_ptr(),
+                    self.npairs,
+                    nl,
+                    dw[16 * v * self.npairs..].as_mut_ptr(),
+                    self.npairs,
+                    &[0.0; 16],
+                    true,
+                )
+            };
         }
     }
 }
