@@ -53,14 +53,14 @@ const QC: usize = 256;
 
 /// A zeroed scratch buffer borrowed from a per-thread pool (large fresh allocations cost a page
 /// fault per 4 KiB on every call; reusing them costs one `memset`).
-struct Scratch(Vec<f32>);
+pub(super) struct Scratch(Vec<f32>);
 
 thread_local! {
     static POOL: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 impl Scratch {
-    fn zeroed(n: usize) -> Scratch {
+    pub(super) fn zeroed(n: usize) -> Scratch {
         let mut s = Scratch::stale(n);
         s.0.fill(0.0);
         s
@@ -68,7 +68,7 @@ impl Scratch {
 
     /// A buffer of length `n` with arbitrary (finite, stale) contents, for outputs that are
     /// written in full before being read.
-    fn stale(n: usize) -> Scratch {
+    pub(super) fn stale(n: usize) -> Scratch {
         let mut v = POOL
             .with(|p| {
                 let mut p = p.borrow_mut();

@@ -31,6 +31,7 @@
 
 use rayon::prelude::*;
 
+use super::conv_direct::Scratch;
 use super::simd::Isa;
 
 /// Products with at least this many output channels use these kernels (below, a 16-channel
@@ -673,8 +674,9 @@ pub(super) struct WeightGrad {
     npp: usize,
     nvec: usize,
     blocks: Vec<(usize, usize)>,
-    acc: Vec<f32>,
-    gt: Vec<f32>,
+    acc: Scratch,
+    /// The current image's cotangent, position-major (fully overwritten per image).
+    gt: Option<Scratch>,
 }
 
 impl WeightGrad {
@@ -688,8 +690,8 @@ impl WeightGrad {
             npp,
             nvec,
             blocks: blocks_of(nvec),
-            acc: vec![0.0; nvec * npp * 16],
-            gt: Vec::new(),
+            acc: Scratch::zeroed(nvec * npp * 16),
+            gt: None,
         }
     }
 
@@ -732,7 +734,10 @@ impl WeightGrad {
         );
         // Cotangent vector-major: gt[v][r·len + x][16].
         let ldv = op * 16;
-        self.gt.resize(self.nvec * ldv, 0.0);
+        let gt = self
+            .gt
+            .get_or_insert_with(|| Scratch::stale(self.nvec * ldv));
+        gt.resize(self.nvec * ldv, 0.0);
         let no = self.no;
         let fill = |(v, dst): (usize, &mut [f32])| {
             let nl = 16.min(no - 16 * v);
@@ -748,10 +753,10 @@ impl WeightGrad {
                 )
             };
         };
-        if self.gt.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
-            self.gt.par_chunks_mut(ldv).enumerate().for_each(fill);
+        if gt.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+            gt.par_chunks_mut(ldv).enumerate().for_each(fill);
         } else {
-            self.gt.chunks_mut(ldv).enumerate().for_each(fill);
+            gt.chunks_mut(ldv).enumerate().for_each(fill);
         }
         // Pair offsets padded to whole tiles (padding pairs read pair 0; results dropped).
         let mut pofs = poff.to_vec();
@@ -763,7 +768,7 @@ impl WeightGrad {
         let threads = rayon::current_num_threads();
         let per_task = ptiles.div_ceil(4 * threads).max(1);
         let tasks = ptiles.div_ceil(per_task);
-        let (gt, blocks, npp) = (&self.gt, &self.blocks, self.npp);
+        let (gt, blocks, npp) = (&**gt, &self.blocks, self.npp);
         let accp = SyncPtr(self.acc.as_mut_ptr());
         let run = |task: usize| {
             let (p0, p1) = (task * per_task, ((task + 1) * per_task).min(ptiles));
