@@ -193,14 +193,33 @@ impl Layout {
                 dst[plane..].fill(0.0);
                 return;
             }
-            dst.fill(0.0);
-            for y in 0..g.h {
-                let py = y + g.pad.0;
-                let row = &x[(c * g.h + y) * g.w..][..g.w];
-                let base = (py % sh) * sw * plane + (py / sh) * self.wq;
-                for (xi, &v) in row.iter().enumerate() {
-                    let px = xi + g.pad.1;
-                    dst[base + (px % sw) * plane + px / sw] = v;
+            // Phase plane (a, b) row i is padded row i·sh + a, columns j·sw + b: each element
+            // written once, zero borders included (a zero-fill first would double the traffic;
+            // per-element div/mod scatter was 35 % of the stem's forward).
+            for a in 0..sh {
+                for i in 0..self.hq {
+                    let y = (i * sh + a).checked_sub(g.pad.0).filter(|&y| y < g.h);
+                    for b in 0..sw {
+                        let drow = &mut dst[(a * sw + b) * plane + i * self.wq..][..self.wq];
+                        let Some(y) = y else {
+                            drow.fill(0.0);
+                            continue;
+                        };
+                        let row = &x[(c * g.h + y) * g.w..][..g.w];
+                        // Input column of output column j: j·sw + b − pad, inside [0, w) for
+                        // j in lo..hi.
+                        let lo = g.pad.1.saturating_sub(b).div_ceil(sw).min(self.wq);
+                        let hi = (g.w + g.pad.1)
+                            .saturating_sub(b)
+                            .div_ceil(sw)
+                            .clamp(lo, self.wq);
+                        drow[..lo].fill(0.0);
+                        let first = lo * sw + b - g.pad.1;
+                        for (d, s) in drow[lo..hi].iter_mut().zip(row[first..].iter().step_by(sw)) {
+                            *d = *s;
+                        }
+                        drow[hi..].fill(0.0);
+                    }
                 }
             }
         };
