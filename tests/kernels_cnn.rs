@@ -140,6 +140,9 @@ fn conv_paths_match_reference_at_awkward_channels() {
     check_conv([1, 18, 9, 14], [33, 18, 3, 3], 1, 2, 2);
     check_conv([1, 7, 11, 23], [40, 7, 3, 3], 2, 1, 1);
     check_conv([1, 3, 13, 21], [17, 3, 7, 7], 2, 3, 1);
+    // Pointwise convolutions read in place by the direct tiles (planes of 96 and 192 positions).
+    check_conv([1, 17, 8, 12], [18, 17, 1, 1], 1, 0, 1);
+    check_conv([2, 20, 12, 16], [33, 20, 1, 1], 1, 0, 1);
 }
 
 #[test]

@@ -60,7 +60,9 @@ impl Algo {
     /// otherwise faer on shifted views (stride 1, ≥ 16 channels) or im2col.
     pub fn choose(g: &Geom) -> Algo {
         if is_pointwise(g) {
-            // A plain GEMM on the image planes: no copies at all.
+            // A plain GEMM on the image planes: no copies at all. (The direct tiles in place
+            // were slower here: 512→64 at 24×80 forward 1.37 vs 1.12 ms, input gradient 1.38 vs
+            // 1.06 ms; 512→512 at 24×80 b3 28.2 vs 22.1 / 30.3 vs 26.5 ms.)
             Algo::Im2col
         } else if isa() == Isa::Avx512 {
             Algo::Direct(Isa::Avx512)
@@ -70,11 +72,25 @@ impl Algo {
             Algo::Im2col
         }
     }
-    /// The algorithm [`backward_weight`] uses: the same as [`Algo::choose`]. (Wide stride-1
+    /// The algorithm [`backward_weight`] uses: as [`Algo::choose`], except for pointwise layers
+    /// (below). (Wide stride-1
     /// layers used to go through faer on shifted views, whose long-reduction GEMMs beat the
     /// 4-channel dot-product tiles; the output-channel-vector tiles of the direct path now beat
     /// both: 512→512 d4 237 → 195 ms, 64→64 at 96×320 63 → 48 ms, one thread.)
+    ///
+    /// Narrow pointwise layers (< 128 outputs) that the direct tiles can read in place
+    /// ([`conv_direct::pointwise_in_place`]) use them for the weight gradient: 512→64 at 24×80
+    /// 0.95 vs 1.11–1.20 ms over three runs each. Wider ones stay on faer (1024→512 13–15 vs
+    /// 14.6 ms, 512→512 b3 23–24 vs 21 ms: no clear gain), as do all pointwise forwards and
+    /// input gradients.
     pub fn choose_weight_grad(g: &Geom) -> Algo {
+        if is_pointwise(g)
+            && g.o < 128
+            && isa() == Isa::Avx512
+            && conv_direct::pointwise_in_place(g)
+        {
+            return Algo::Direct(Isa::Avx512);
+        }
         Algo::choose(g)
     }
 

@@ -536,6 +536,9 @@ fn gemm_grid(
 
 /// Forward convolution (any stride), see the module docs.
 pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    if let Some(grid) = pointwise_grid(g).filter(|_| g.o >= conv_ovec::MIN_OUTPUTS) {
+        return pointwise_forward(isa, g, grid, x, wt, bias);
+    }
     if g.o >= conv_ovec::MIN_OUTPUTS {
         return forward_ovec(isa, g, x, wt, bias);
     }
@@ -593,42 +596,211 @@ fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
     for b in 0..g.n {
         lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
         conv_ovec::gemm_rows(isa, &p, &lay.offs, &buf, lay.cs, grid, &mut y);
-        let ob = &mut spare[b * g.o * op..][..g.o * op];
-        // 16 channels (one accumulator vector) per chunk, row by row: each row of `y` is read
-        // once, while it is in L1 (a channel-at-a-time crop re-reads every line 16 times).
-        let crop = |(v, dst): (usize, &mut [std::mem::MaybeUninit<f32>])| {
-            let nl = dst.len() / op;
-            let mut bv = [0.0f32; 16];
-            if let Some(bb) = bias {
-                bv[..nl].copy_from_slice(&bb[16 * v..][..nl]);
-            }
-            for oy in 0..g.oh {
-                let src = &y[grid.y_index(16 * v, oy, 0)..][..g.ow * 16];
-                // SAFETY: src holds ow·16 values; dst holds nl planes of op ≥ oy·ow + ow
-                // elements (written, never read: `add` is false).
-                unsafe {
-                    conv_ovec::untile(
-                        isa,
-                        src.as_ptr(),
-                        g.ow,
-                        nl,
-                        dst.as_mut_ptr().add(oy * g.ow).cast(),
-                        op,
-                        &bv,
-                        false,
-                    )
-                };
-            }
-        };
-        if ob.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
-            ob.par_chunks_mut(16 * op.max(1)).enumerate().for_each(crop);
-        } else {
-            ob.chunks_mut(16 * op.max(1)).enumerate().for_each(crop);
-        }
+        crop_out(
+            isa,
+            &y,
+            grid,
+            op,
+            bias,
+            &mut spare[b * g.o * op..][..g.o * op],
+        );
     }
     // SAFETY: the crops wrote all g.n·g.o·op elements (every image, channel, row and column).
     unsafe { out.set_len(g.n * g.o * op) };
     out
+}
+
+/// Writes the accumulators `y` of [`conv_ovec::gemm_rows`] (plus `bias`) into the NCHW output
+/// planes `ob` (`planes × op`, `op = grid.rows·grid.len`), 16 channels (one accumulator vector) per
+/// task, row by row: each row of `y` is read once, while it is in L1 (a channel-at-a-time crop
+/// re-reads every line 16 times).
+fn crop_out(
+    isa: Isa,
+    y: &[f32],
+    grid: Grid,
+    op: usize,
+    bias: Option<&[f32]>,
+    ob: &mut [std::mem::MaybeUninit<f32>],
+) {
+    let crop = |(v, dst): (usize, &mut [std::mem::MaybeUninit<f32>])| {
+        let nl = dst.len() / op;
+        let mut bv = [0.0f32; 16];
+        if let Some(bb) = bias {
+            bv[..nl].copy_from_slice(&bb[16 * v..][..nl]);
+        }
+        for r in 0..grid.rows {
+            let src = &y[grid.y_index(16 * v, r, 0)..][..grid.len * 16];
+            // SAFETY: src holds len·16 values; dst holds nl planes of op ≥ r·len + len
+            // elements (written, never read: `add` is false).
+            unsafe {
+                conv_ovec::untile(
+                    isa,
+                    src.as_ptr(),
+                    grid.len,
+                    nl,
+                    dst.as_mut_ptr().add(r * grid.len).cast(),
+                    op,
+                    &bv,
+                    false,
+                )
+            };
+        }
+    };
+    if ob.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+        ob.par_chunks_mut(16 * op.max(1)).enumerate().for_each(crop);
+    } else {
+        ob.chunks_mut(16 * op.max(1)).enumerate().for_each(crop);
+    }
+}
+
+/// Adds the accumulators `y` into the planes `db` (`planes × ip`, `ip = grid.rows·grid.len`), as
+/// [`crop_out`].
+fn crop_add(isa: Isa, y: &[f32], grid: Grid, ip: usize, db: &mut [f32]) {
+    let crop = |(v, dst): (usize, &mut [f32])| {
+        let nl = dst.len() / ip;
+        for r in 0..grid.rows {
+            let src = &y[grid.y_index(16 * v, r, 0)..][..grid.len * 16];
+            // SAFETY: src holds len·16 values; dst holds nl planes of ip ≥ r·len + len.
+            unsafe {
+                conv_ovec::untile(
+                    isa,
+                    src.as_ptr(),
+                    grid.len,
+                    nl,
+                    dst.as_mut_ptr().add(r * grid.len),
+                    ip,
+                    &[0.0; 16],
+                    true,
+                )
+            };
+        }
+    };
+    if db.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+        db.par_chunks_mut(16 * ip.max(1)).enumerate().for_each(crop);
+    } else {
+        db.chunks_mut(16 * ip.max(1)).enumerate().for_each(crop);
+    }
+}
+
+/// Positions per row of the grid a pointwise convolution is read on in place: a multiple of every
+/// tile width, so no tile reads past the last channel's plane.
+const PW_ROW: usize = 96;
+
+/// The grid on which a 1×1 stride-1 unpadded convolution with ≥ 16 output channels is computed
+/// in place (no padded copy): its image plane as rows of [`PW_ROW`] positions. `None` when the
+/// plane is no multiple of that, or the convolution is not such a pointwise one.
+fn pointwise_grid(g: &Geom) -> Option<Grid> {
+    let plane = g.h * g.w;
+    (g.kh == 1
+        && g.kw == 1
+        && g.stride == (1, 1)
+        && g.pad == (0, 0)
+        && plane > 0
+        && plane.is_multiple_of(PW_ROW))
+    .then_some(Grid {
+        start: 0,
+        rows: plane / PW_ROW,
+        stride: PW_ROW,
+        len: PW_ROW,
+    })
+}
+
+/// True when the direct kernels compute this 1×1 convolution in place on its image planes
+/// (forward, input and weight gradients): stride 1, no padding, ≥ 16 input and output channels
+/// and a plane that is a multiple of 96 positions.
+pub fn pointwise_in_place(g: &Geom) -> bool {
+    pointwise_grid(g).is_some() && g.o >= conv_ovec::MIN_OUTPUTS && g.c >= conv_ovec::MIN_OUTPUTS
+}
+
+/// Forward of a pointwise convolution on its [`pointwise_grid`].
+fn pointwise_forward(
+    isa: Isa,
+    g: &Geom,
+    grid: Grid,
+    x: &[f32],
+    wt: &[f32],
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
+    let ip = g.h * g.w;
+    let p = conv_ovec::pack(wt, g.o, g.c, 1, g.c, 1, 1, false);
+    let mut out: Vec<f32> = Vec::with_capacity(g.n * g.o * ip);
+    let mut y = Scratch::stale(grid.y_len(&p));
+    let spare = &mut out.spare_capacity_mut()[..g.n * g.o * ip];
+    for b in 0..g.n {
+        conv_ovec::gemm_rows(
+            isa,
+            &p,
+            &[0],
+            &x[b * g.c * ip..][..g.c * ip],
+            ip,
+            grid,
+            &mut y,
+        );
+        crop_out(
+            isa,
+            &y,
+            grid,
+            ip,
+            bias,
+            &mut spare[b * g.o * ip..][..g.o * ip],
+        );
+    }
+    // SAFETY: the crops wrote all g.n·g.o·ip elements.
+    unsafe { out.set_len(g.n * g.o * ip) };
+    out
+}
+
+/// Input gradient of a pointwise convolution on its [`pointwise_grid`]: `dx += Wᵀ·gy`.
+fn pointwise_backward_input(
+    isa: Isa,
+    g: &Geom,
+    grid: Grid,
+    gy: &[f32],
+    wt: &[f32],
+    dx: &mut [f32],
+) {
+    let ip = g.h * g.w;
+    // w[o][c] at o·C + c, packed with the input channels as outputs.
+    let p = conv_ovec::pack(wt, g.c, g.o, 1, 1, g.c, 1, false);
+    let mut y = Scratch::stale(grid.y_len(&p));
+    for b in 0..g.n {
+        conv_ovec::gemm_rows(
+            isa,
+            &p,
+            &[0],
+            &gy[b * g.o * ip..][..g.o * ip],
+            ip,
+            grid,
+            &mut y,
+        );
+        crop_add(isa, &y, grid, ip, &mut dx[b * g.c * ip..][..g.c * ip]);
+    }
+}
+
+/// Weight gradient of a pointwise convolution on its [`pointwise_grid`]: `dw += Σ_b gy_b·x_bᵀ`.
+fn pointwise_backward_weight(
+    isa: Isa,
+    g: &Geom,
+    grid: Grid,
+    gy: &[f32],
+    x: &[f32],
+    dw: &mut [f32],
+) {
+    let ip = g.h * g.w;
+    let poff: Vec<usize> = (0..g.c).map(|c| c * ip).collect();
+    let mut wg = conv_ovec::WeightGrad::new(g.o, g.c);
+    for b in 0..g.n {
+        wg.add_image(
+            isa,
+            &gy[b * g.o * ip..][..g.o * ip],
+            grid.rows,
+            grid.len,
+            &x[b * g.c * ip..][..g.c * ip],
+            grid.len,
+            &poff,
+        );
+    }
+    wg.finish(isa, dw);
 }
 
 /// Input gradient for stride 1: `dx += convᵀ(gy)`.
@@ -636,6 +808,9 @@ fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
 /// # Panics
 /// If the stride is not 1.
 pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
+    if let Some(grid) = pointwise_grid(g).filter(|_| g.c >= conv_ovec::MIN_OUTPUTS) {
+        return pointwise_backward_input(isa, g, grid, gy, wt, dx);
+    }
     assert_eq!(
         g.stride,
         (1, 1),
@@ -685,32 +860,7 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
         for b in 0..g.n {
             fill_rows(&mut gbuf, b);
             conv_ovec::gemm_rows(isa, &p, &offs, &gbuf, lg, grid, &mut y);
-            let db = &mut dx[b * g.c * ip..][..g.c * ip];
-            // 16 channels per chunk, row by row (see forward_ovec).
-            let crop = |(v, dst): (usize, &mut [f32])| {
-                let nl = dst.len() / ip;
-                for iy in 0..g.h {
-                    let src = &y[grid.y_index(16 * v, iy, 0)..][..g.w * 16];
-                    // SAFETY: src holds w·16 values; dst holds nl planes of ip ≥ iy·w + w.
-                    unsafe {
-                        conv_ovec::untile(
-                            isa,
-                            src.as_ptr(),
-                            g.w,
-                            nl,
-                            dst.as_mut_ptr().add(iy * g.w),
-                            ip,
-                            &[0.0; 16],
-                            true,
-                        )
-                    };
-                }
-            };
-            if db.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
-                db.par_chunks_mut(16 * ip.max(1)).enumerate().for_each(crop);
-            } else {
-                db.chunks_mut(16 * ip.max(1)).enumerate().for_each(crop);
-            }
+            crop_add(isa, &y, grid, ip, &mut dx[b * g.c * ip..][..g.c * ip]);
         }
         return;
     }
@@ -739,6 +889,9 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
 
 /// Weight gradient (any stride): `dw += Σ_b Σ_q G_b[o,q] · buf_b[c·cs + off_t + q]`.
 pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
+    if let Some(grid) = pointwise_grid(g).filter(|_| g.o >= conv_ovec::MIN_OUTPUTS) {
+        return pointwise_backward_weight(isa, g, grid, gy, x, dw);
+    }
     let lay = Layout::new(g, g.c);
     let kk = g.kh * g.kw;
     let npairs = g.c * kk;

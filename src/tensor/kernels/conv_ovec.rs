@@ -24,7 +24,7 @@
 //! layers): 512→512 d4 237 → 195 ms, 64→64 at 96×320 63 → 48 ms (one thread).
 //!
 //! Loop order of a forward task (a group of output rows): output-channel block → input-channel block of
-//! [`KC`] → row → tile. One block's packed weights (`KC`·taps·48 floats) stay in L1 across the
+//! [`KC`] (3×3; [`kc_for`] in general) → row → tile. One block's packed weights (`KC`·taps·48 floats) stay in L1 across the
 //! task's rows; the task's input rows (all channels) stay in L2 across the blocks; the weights
 //! stream once per task, contiguously. Every output element is reduced by one task in a fixed
 //! order, so results do not depend on the thread count.
@@ -37,8 +37,16 @@ use super::simd::Isa;
 /// Products with at least this many output channels use these kernels (below, a 16-channel
 /// vector would be mostly padding).
 pub(super) const MIN_OUTPUTS: usize = 16;
-/// Input channels per reduction block.
+/// Input channels per reduction block of a 3×3 convolution; other kernel sizes get about as
+/// many (channel, tap) steps per block (see [`kc_for`]).
 const KC: usize = 16;
+
+/// Input channels per reduction block for `nt` taps: ≈ 144 (channel, tap) steps per tile call,
+/// so the accumulators' reload and store stay a few per cent of the tile (a 1×1 convolution with
+/// 16-channel blocks spent ~40 % there). Multiples of 16, at most 128.
+fn kc_for(nt: usize) -> usize {
+    ((KC * 9 / nt.max(1)) / 16 * 16).clamp(KC, 128)
+}
 /// Accumulators per micro-tile (`OV·P`).
 const ACC: usize = 24;
 /// Row lengths are rounded up to a multiple of this (every block's tile width divides it).
@@ -58,6 +66,8 @@ pub(super) struct Packed {
     blocks: Vec<(usize, usize)>,
     nc: usize,
     nt: usize,
+    /// Input channels per reduction block ([`kc_for`]).
+    kc: usize,
 }
 
 impl Packed {
@@ -107,7 +117,9 @@ pub(super) fn pack(
         blocks,
         nc,
         nt,
+        kc: kc_for(nt),
     };
+    let kcb = p.kc;
     let mut a = vec![0.0f32; nvec * 16 * nc * nt];
     // Each block's weights are one contiguous stretch; within it, one reduction channel at a time
     // reads a run of `nt` floats for each of the block's outputs: 48 rows of `w` in the forward
@@ -123,8 +135,8 @@ pub(super) fn pack(
     }
     let pack_block = |(v0, nv, dst): &mut (usize, usize, &mut [f32])| {
         let (v0, nv) = (*v0, *nv);
-        for c0 in (0..nc).step_by(KC) {
-            let kc = KC.min(nc - c0);
+        for c0 in (0..nc).step_by(kcb) {
+            let kc = kcb.min(nc - c0);
             let d = &mut dst[c0 * nv * 16 * nt..][..kc * nt * nv * 16];
             for c in 0..kc {
                 for i in 0..nv {
@@ -346,7 +358,8 @@ pub(super) fn gemm_rows(
         "conv_ovec: input buffer {} < {last} (cs {cs}, grid {grid:?})",
         b.len()
     );
-    let boffs: Vec<usize> = (0..KC.min(nc) * nt)
+    let kcb = p.kc;
+    let boffs: Vec<usize> = (0..kcb.min(nc) * nt)
         .map(|q| (q / nt) * cs + offs[q % nt])
         .collect();
     let ytr = SyncPtr(y.as_mut_ptr());
@@ -359,8 +372,8 @@ pub(super) fn gemm_rows(
         let (r0, r1) = (task * rpt, ((task + 1) * rpt).min(grid.rows));
         for &(v0, nv) in &p.blocks {
             let pw = tile_width(nv);
-            for c0 in (0..nc).step_by(KC) {
-                let kc = KC.min(nc - c0);
+            for c0 in (0..nc).step_by(kcb) {
+                let kc = kcb.min(nc - c0);
                 let a = p.a[p.offset(v0, nv, c0)..].as_ptr();
                 for r in r0..r1 {
                     let qrow = grid.start + r * grid.stride;
