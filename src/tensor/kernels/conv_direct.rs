@@ -177,9 +177,12 @@ impl Layout {
     fn fill(&self, g: &Geom, x: &[f32], buf: &mut [f32]) {
         let (sh, sw) = g.stride;
         let plane = self.hq * self.wq;
-        let f = |(c, dst): (usize, &mut [f32])| {
+        // One task per (channel, phase row a): the sw phase planes (a, 0..sw) of a channel are
+        // contiguous, and a stem with 3 channels still gets 3·sh tasks.
+        let f = |(k, dst): (usize, &mut [f32])| {
+            let (c, a) = (k / sh, k % sh);
             if (sh, sw) == (1, 1) {
-                for (py, drow) in dst[..plane].chunks_mut(self.wq).enumerate() {
+                for (py, drow) in dst.chunks_mut(self.wq).enumerate() {
                     match py.checked_sub(g.pad.0).filter(|&y| y < g.h) {
                         Some(y) => {
                             let (l, rest) = drow.split_at_mut(g.pad.1);
@@ -190,45 +193,43 @@ impl Layout {
                         None => drow.fill(0.0),
                     }
                 }
-                dst[plane..].fill(0.0);
                 return;
             }
             // Phase plane (a, b) row i is padded row i·sh + a, columns j·sw + b: each element
             // written once, zero borders included (a zero-fill first would double the traffic;
             // per-element div/mod scatter was 35 % of the stem's forward).
-            for a in 0..sh {
-                for i in 0..self.hq {
-                    let y = (i * sh + a).checked_sub(g.pad.0).filter(|&y| y < g.h);
-                    for b in 0..sw {
-                        let drow = &mut dst[(a * sw + b) * plane + i * self.wq..][..self.wq];
-                        let Some(y) = y else {
-                            drow.fill(0.0);
-                            continue;
-                        };
-                        let row = &x[(c * g.h + y) * g.w..][..g.w];
-                        // Input column of output column j: j·sw + b − pad, inside [0, w) for
-                        // j in lo..hi.
-                        let lo = g.pad.1.saturating_sub(b).div_ceil(sw).min(self.wq);
-                        let hi = (g.w + g.pad.1)
-                            .saturating_sub(b)
-                            .div_ceil(sw)
-                            .clamp(lo, self.wq);
-                        drow[..lo].fill(0.0);
-                        let first = lo * sw + b - g.pad.1;
-                        for (d, s) in drow[lo..hi].iter_mut().zip(row[first..].iter().step_by(sw)) {
-                            *d = *s;
-                        }
-                        drow[hi..].fill(0.0);
+            for i in 0..self.hq {
+                let y = (i * sh + a).checked_sub(g.pad.0).filter(|&y| y < g.h);
+                for b in 0..sw {
+                    let drow = &mut dst[b * plane + i * self.wq..][..self.wq];
+                    let Some(y) = y else {
+                        drow.fill(0.0);
+                        continue;
+                    };
+                    let row = &x[(c * g.h + y) * g.w..][..g.w];
+                    // Input column of output column j: j·sw + b − pad, inside [0, w) for
+                    // j in lo..hi.
+                    let lo = g.pad.1.saturating_sub(b).div_ceil(sw).min(self.wq);
+                    let hi = (g.w + g.pad.1)
+                        .saturating_sub(b)
+                        .div_ceil(sw)
+                        .clamp(lo, self.wq);
+                    drow[..lo].fill(0.0);
+                    let first = lo * sw + b - g.pad.1;
+                    for (d, s) in drow[lo..hi].iter_mut().zip(row[first..].iter().step_by(sw)) {
+                        *d = *s;
                     }
+                    drow[hi..].fill(0.0);
                 }
             }
         };
         let (chans, tail) = buf.split_at_mut(g.c * self.cs);
         tail.fill(0.0);
+        let piece = sw * plane;
         if chans.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
-            chans.par_chunks_mut(self.cs).enumerate().for_each(f);
+            chans.par_chunks_mut(piece).enumerate().for_each(f);
         } else {
-            chans.chunks_mut(self.cs).enumerate().for_each(f);
+            chans.chunks_mut(piece).enumerate().for_each(f);
         }
     }
 }
@@ -622,63 +623,81 @@ fn crop_out(
     bias: Option<&[f32]>,
     ob: &mut [std::mem::MaybeUninit<f32>],
 ) {
-    let crop = |(v, dst): (usize, &mut [std::mem::MaybeUninit<f32>])| {
-        let nl = dst.len() / op;
+    let planes = ob.len() / op.max(1);
+    let dst = SyncPtr(ob.as_mut_ptr().cast());
+    crop_tasks(grid, planes, |v, r0, r1| {
+        let nl = 16.min(planes - 16 * v);
         let mut bv = [0.0f32; 16];
         if let Some(bb) = bias {
             bv[..nl].copy_from_slice(&bb[16 * v..][..nl]);
         }
-        for r in 0..grid.rows {
+        for r in r0..r1 {
             let src = &y[grid.y_index(16 * v, r, 0)..][..grid.len * 16];
-            // SAFETY: src holds len·16 values; dst holds nl planes of op ≥ r·len + len
-            // elements (written, never read: `add` is false).
+            // SAFETY: src holds len·16 values; planes 16v..16v+nl of ob hold op ≥ r·len + len
+            // elements, and rows r0..r1 of them belong to this task (written, never read).
             unsafe {
                 conv_ovec::untile(
                     isa,
                     src.as_ptr(),
                     grid.len,
                     nl,
-                    dst.as_mut_ptr().add(r * grid.len).cast(),
+                    dst.get().add(16 * v * op + r * grid.len),
                     op,
                     &bv,
                     false,
                 )
             };
         }
-    };
-    if ob.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
-        ob.par_chunks_mut(16 * op.max(1)).enumerate().for_each(crop);
-    } else {
-        ob.chunks_mut(16 * op.max(1)).enumerate().for_each(crop);
-    }
+    });
 }
 
 /// Adds the accumulators `y` into the planes `db` (`planes × ip`, `ip = grid.rows·grid.len`), as
 /// [`crop_out`].
 fn crop_add(isa: Isa, y: &[f32], grid: Grid, ip: usize, db: &mut [f32]) {
-    let crop = |(v, dst): (usize, &mut [f32])| {
-        let nl = dst.len() / ip;
-        for r in 0..grid.rows {
+    let planes = db.len() / ip.max(1);
+    let dst = SyncPtr(db.as_mut_ptr());
+    crop_tasks(grid, planes, |v, r0, r1| {
+        let nl = 16.min(planes - 16 * v);
+        for r in r0..r1 {
             let src = &y[grid.y_index(16 * v, r, 0)..][..grid.len * 16];
-            // SAFETY: src holds len·16 values; dst holds nl planes of ip ≥ r·len + len.
+            // SAFETY: src holds len·16 values; planes 16v..16v+nl of db hold ip ≥ r·len + len,
+            // rows r0..r1 of them belong to this task.
             unsafe {
                 conv_ovec::untile(
                     isa,
                     src.as_ptr(),
                     grid.len,
                     nl,
-                    dst.as_mut_ptr().add(r * grid.len),
+                    dst.get().add(16 * v * ip + r * grid.len),
                     ip,
                     &[0.0; 16],
                     true,
                 )
             };
         }
+    });
+}
+
+/// Runs `f(vector, first row, end row)` over every 16-channel vector of `planes` channels and
+/// the rows of `grid`, in parallel tasks of whole rows (at least four per thread when there are
+/// few vectors, as for the 16-channel stem and decoder layers).
+fn crop_tasks(grid: Grid, planes: usize, f: impl Fn(usize, usize, usize) + Sync) {
+    let nvec = planes.div_ceil(16);
+    let threads = rayon::current_num_threads();
+    let groups = (4 * threads)
+        .div_ceil(nvec.max(1))
+        .clamp(1, grid.rows.max(1));
+    let per = grid.rows.div_ceil(groups).max(1);
+    let tasks = nvec * grid.rows.div_ceil(per);
+    let run = |t: usize| {
+        let (v, gi) = (t / grid.rows.div_ceil(per), t % grid.rows.div_ceil(per));
+        let (r0, r1) = (gi * per, ((gi + 1) * per).min(grid.rows));
+        f(v, r0, r1);
     };
-    if db.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
-        db.par_chunks_mut(16 * ip.max(1)).enumerate().for_each(crop);
+    if planes * grid.rows * grid.len >= 1 << 16 && threads > 1 && tasks > 1 {
+        (0..tasks).into_par_iter().for_each(run);
     } else {
-        db.chunks_mut(16 * ip.max(1)).enumerate().for_each(crop);
+        (0..tasks).for_each(run);
     }
 }
 
