@@ -364,9 +364,10 @@ pub(super) fn gemm_rows(
         .collect();
     let ytr = SyncPtr(y.as_mut_ptr());
     let threads = rayon::current_num_threads();
-    // Two rows per task keep a task's input rows in L2 and halve the weight stream, unless
-    // that would leave fewer than four tasks per thread.
-    let rpt = if grid.rows >= 8 * threads { 2 } else { 1 };
+    // Several rows per task reuse each block's weights (loaded into L1 once per task) across
+    // more tiles: 512→512 d4 186–193 ms with 4–8 rows against 192–204 with 2 and 212 with 1;
+    // at least three tasks per thread are kept for balance. The sums do not depend on it.
+    let rpt = (grid.rows / (3 * threads)).clamp(1, 8);
     let tasks = grid.rows.div_ceil(rpt);
     let run = |task: usize| {
         let (r0, r1) = (task * rpt, ((task + 1) * rpt).min(grid.rows));
