@@ -27,7 +27,7 @@ use crate::train::{ModelKind, TrainOptions, train};
 /// Run the whole method on a synthetic drive and write a report.
 #[derive(Args, Debug, Clone)]
 #[command(after_help = "Examples:
-  tcdepth demo                              # defaults: about 7 minutes on 2 cores
+  tcdepth demo                              # defaults: about 6 minutes on 2 cores
   tcdepth demo --out /tmp/demo --baseline-steps 200 --steps 60   # a quick look (worse numbers)
   tcdepth demo --pose-init-scale 1 --baseline-min-depth 0.1      # the reference's initialisation
 

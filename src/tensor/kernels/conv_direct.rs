@@ -537,9 +537,6 @@ fn gemm_grid(
 
 /// Forward convolution (any stride), see the module docs.
 pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
-    if let Some(grid) = pointwise_grid(g).filter(|_| g.o >= conv_ovec::MIN_OUTPUTS) {
-        return pointwise_forward(isa, g, grid, x, wt, bias);
-    }
     if g.o >= conv_ovec::MIN_OUTPUTS {
         return forward_ovec(isa, g, x, wt, bias);
     }
@@ -724,76 +721,13 @@ fn pointwise_grid(g: &Geom) -> Option<Grid> {
     })
 }
 
-/// True when the direct kernels compute this 1×1 convolution in place on its image planes
-/// (forward, input and weight gradients): stride 1, no padding, ≥ 16 input and output channels
-/// and a plane that is a multiple of 96 positions.
+/// True when the direct kernels compute this 1×1 convolution's weight gradient in place on its
+/// image planes: stride 1, no padding, ≥ 16 input and output channels and a plane that is a
+/// multiple of 96 positions. (Their forward and input gradient in place were slower than faer's
+/// GEMM — BENCHMARKS.md, "Convolution" — and go through the padded layout when `Direct` is
+/// asked for explicitly.)
 pub fn pointwise_in_place(g: &Geom) -> bool {
     pointwise_grid(g).is_some() && g.o >= conv_ovec::MIN_OUTPUTS && g.c >= conv_ovec::MIN_OUTPUTS
-}
-
-/// Forward of a pointwise convolution on its [`pointwise_grid`].
-fn pointwise_forward(
-    isa: Isa,
-    g: &Geom,
-    grid: Grid,
-    x: &[f32],
-    wt: &[f32],
-    bias: Option<&[f32]>,
-) -> Vec<f32> {
-    let ip = g.h * g.w;
-    let p = conv_ovec::pack(wt, g.o, g.c, 1, g.c, 1, 1, false);
-    let mut out: Vec<f32> = Vec::with_capacity(g.n * g.o * ip);
-    let mut y = Scratch::stale(grid.y_len(&p));
-    let spare = &mut out.spare_capacity_mut()[..g.n * g.o * ip];
-    for b in 0..g.n {
-        conv_ovec::gemm_rows(
-            isa,
-            &p,
-            &[0],
-            &x[b * g.c * ip..][..g.c * ip],
-            ip,
-            grid,
-            &mut y,
-        );
-        crop_out(
-            isa,
-            &y,
-            grid,
-            ip,
-            bias,
-            &mut spare[b * g.o * ip..][..g.o * ip],
-        );
-    }
-    // SAFETY: the crops wrote all g.n·g.o·ip elements.
-    unsafe { out.set_len(g.n * g.o * ip) };
-    out
-}
-
-/// Input gradient of a pointwise convolution on its [`pointwise_grid`]: `dx += Wᵀ·gy`.
-fn pointwise_backward_input(
-    isa: Isa,
-    g: &Geom,
-    grid: Grid,
-    gy: &[f32],
-    wt: &[f32],
-    dx: &mut [f32],
-) {
-    let ip = g.h * g.w;
-    // w[o][c] at o·C + c, packed with the input channels as outputs.
-    let p = conv_ovec::pack(wt, g.c, g.o, 1, 1, g.c, 1, false);
-    let mut y = Scratch::stale(grid.y_len(&p));
-    for b in 0..g.n {
-        conv_ovec::gemm_rows(
-            isa,
-            &p,
-            &[0],
-            &gy[b * g.o * ip..][..g.o * ip],
-            ip,
-            grid,
-            &mut y,
-        );
-        crop_add(isa, &y, grid, ip, &mut dx[b * g.c * ip..][..g.c * ip]);
-    }
 }
 
 /// Weight gradient of a pointwise convolution on its [`pointwise_grid`]: `dw += Σ_b gy_b·x_bᵀ`.
@@ -827,9 +761,6 @@ fn pointwise_backward_weight(
 /// # Panics
 /// If the stride is not 1.
 pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
-    if let Some(grid) = pointwise_grid(g).filter(|_| g.c >= conv_ovec::MIN_OUTPUTS) {
-        return pointwise_backward_input(isa, g, grid, gy, wt, dx);
-    }
     assert_eq!(
         g.stride,
         (1, 1),

@@ -11,7 +11,8 @@
 //! 2 × 12 and 1 × 24 cover the remaining 32 or 16 channels at ≈ 179 / 168), and its tiles follow
 //! the output rows, so the padding columns of the grid are never computed.
 //!
-//! Output channels come in blocks of 3, 2 or 1 vectors (greedy threes, then the remainder). The
+//! Output channels come in blocks of 3, 2 or 1 vectors ([`blocks_of`]: threes, then 2 + 2 or
+//! a last 2 or 1). The
 //! accumulator buffer `y` is vector-major, `y[((v·rows + r)·rlp + x)·16 + lane]` for output
 //! channel `16·v + lane`, row `r` and column `x < rlp` (the row length rounded up to whole tiles
 //! of every block); callers transpose it into NCHW while cropping.
@@ -23,11 +24,12 @@
 //! columns) at any thread count. Against faer on shifted views (the previous path of wide
 //! layers): 512→512 d4 237 → 195 ms, 64→64 at 96×320 63 → 48 ms (one thread).
 //!
-//! Loop order of a forward task (a group of output rows): output-channel block → input-channel block of
-//! [`KC`] (3×3; [`kc_for`] in general) → row → tile. One block's packed weights (`KC`·taps·48 floats) stay in L1 across the
-//! task's rows; the task's input rows (all channels) stay in L2 across the blocks; the weights
-//! stream once per task, contiguously. Every output element is reduced by one task in a fixed
-//! order, so results do not depend on the thread count.
+//! Loop order of a forward task (a group of output rows): output-channel block → input-channel
+//! block of [`KC`] channels (3×3; [`kc_for`] in general) → row → tile. One block's packed
+//! weights (`KC`·taps·48 floats) stay in L1 across the task's rows; the task's input rows (all
+//! channels) stay in L2 across the blocks; the weights stream once per task, contiguously.
+//! Every output element is reduced by one task in a fixed order, so results do not depend on
+//! the thread count.
 
 use rayon::prelude::*;
 
@@ -41,9 +43,11 @@ pub(super) const MIN_OUTPUTS: usize = 16;
 /// many (channel, tap) steps per block (see [`kc_for`]).
 const KC: usize = 16;
 
-/// Input channels per reduction block for `nt` taps: ≈ 144 (channel, tap) steps per tile call,
-/// so the accumulators' reload and store stay a few per cent of the tile (a 1×1 convolution with
-/// 16-channel blocks spent ~40 % there). Multiples of 16, at most 128.
+/// Input channels per reduction block for `nt` taps: ≈ 144 (channel, tap) steps per tile call
+/// as for a 3×3 kernel, so that reloading and storing the 24 accumulators between blocks stays
+/// a small part of each call (with 16-channel blocks a 1×1 tile would do it every 16 steps).
+/// Multiples of 16, at most 128. (On the 512→64 1×1 layer read in place, 16 and 128 measured
+/// the same, 1.33 ms; other kernel sizes than 3×3 and 7×7 are rare in the model.)
 fn kc_for(nt: usize) -> usize {
     ((KC * 9 / nt.max(1)) / 16 * 16).clamp(KC, 128)
 }
