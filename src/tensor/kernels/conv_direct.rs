@@ -116,14 +116,14 @@ fn round_up(a: usize, b: usize) -> usize {
 
 /// A raw pointer that may be shared between rayon tasks writing disjoint regions.
 #[derive(Clone, Copy)]
-struct SyncPtr(*mut f32);
+pub(super) struct SyncPtr(pub(super) *mut f32);
 // SAFETY: only used for writes to disjoint regions (each task owns its tiles).
 unsafe impl Send for SyncPtr {}
 unsafe impl Sync for SyncPtr {}
 
 impl SyncPtr {
     /// The pointer (a method, so closures capture the `Sync` wrapper, not the raw field).
-    fn get(&self) -> *mut f32 {
+    pub(super) fn get(&self) -> *mut f32 {
         self.0
     }
 }
@@ -621,7 +621,56 @@ fn crop_out(
     ob: &mut [std::mem::MaybeUninit<f32>],
 ) {
     let planes = ob.len() / op.max(1);
-    let dst = SyncPtr(ob.as_mut_ptr().cast());
+    // SAFETY: `add` is false, so the uninitialised planes are written, never read.
+    unsafe {
+        crop(
+            isa,
+            y,
+            grid,
+            op,
+            planes,
+            SyncPtr(ob.as_mut_ptr().cast()),
+            bias,
+            false,
+        )
+    };
+}
+
+/// Adds the accumulators `y` into the planes `db` (`planes × ip`, `ip = grid.rows·grid.len`), as
+/// [`crop_out`].
+fn crop_add(isa: Isa, y: &[f32], grid: Grid, ip: usize, db: &mut [f32]) {
+    let planes = db.len() / ip.max(1);
+    // SAFETY: db holds `planes` initialised planes of ip elements.
+    unsafe {
+        crop(
+            isa,
+            y,
+            grid,
+            ip,
+            planes,
+            SyncPtr(db.as_mut_ptr()),
+            None,
+            true,
+        )
+    };
+}
+
+/// [`crop_out`] (`add` false) and [`crop_add`] (`add` true) on `planes` planes of `op` elements
+/// at `dst`.
+///
+/// # Safety
+/// `dst` must be valid for `planes·op` writes (and reads when `add`), `op = grid.rows·grid.len`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn crop(
+    isa: Isa,
+    y: &[f32],
+    grid: Grid,
+    op: usize,
+    planes: usize,
+    dst: SyncPtr,
+    bias: Option<&[f32]>,
+    add: bool,
+) {
     crop_tasks(grid, planes, |v, r0, r1| {
         let nl = 16.min(planes - 16 * v);
         let mut bv = [0.0f32; 16];
@@ -630,8 +679,8 @@ fn crop_out(
         }
         for r in r0..r1 {
             let src = &y[grid.y_index(16 * v, r, 0)..][..grid.len * 16];
-            // SAFETY: src holds len·16 values; planes 16v..16v+nl of ob hold op ≥ r·len + len
-            // elements, and rows r0..r1 of them belong to this task (written, never read).
+            // SAFETY: src holds len·16 values; planes 16v..16v+nl at dst hold op ≥ r·len + len
+            // elements (the caller's contract), and rows r0..r1 of them belong to this task.
             unsafe {
                 conv_ovec::untile(
                     isa,
@@ -641,34 +690,7 @@ fn crop_out(
                     dst.get().add(16 * v * op + r * grid.len),
                     op,
                     &bv,
-                    false,
-                )
-            };
-        }
-    });
-}
-
-/// Adds the accumulators `y` into the planes `db` (`planes × ip`, `ip = grid.rows·grid.len`), as
-/// [`crop_out`].
-fn crop_add(isa: Isa, y: &[f32], grid: Grid, ip: usize, db: &mut [f32]) {
-    let planes = db.len() / ip.max(1);
-    let dst = SyncPtr(db.as_mut_ptr());
-    crop_tasks(grid, planes, |v, r0, r1| {
-        let nl = 16.min(planes - 16 * v);
-        for r in r0..r1 {
-            let src = &y[grid.y_index(16 * v, r, 0)..][..grid.len * 16];
-            // SAFETY: src holds len·16 values; planes 16v..16v+nl of db hold ip ≥ r·len + len,
-            // rows r0..r1 of them belong to this task.
-            unsafe {
-                conv_ovec::untile(
-                    isa,
-                    src.as_ptr(),
-                    grid.len,
-                    nl,
-                    dst.get().add(16 * v * ip + r * grid.len),
-                    ip,
-                    &[0.0; 16],
-                    true,
+                    add,
                 )
             };
         }

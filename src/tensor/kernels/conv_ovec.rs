@@ -33,7 +33,7 @@
 
 use rayon::prelude::*;
 
-use super::conv_direct::Scratch;
+use super::conv_direct::{Scratch, SyncPtr};
 use super::simd::Isa;
 
 /// Products with at least this many output channels use these kernels (below, a 16-channel
@@ -299,19 +299,6 @@ unsafe fn tile(isa: Isa, ov: usize, t: &Tile) {
             2 => tile_scalar::<2, { tile_width(2) }>(t),
             _ => tile_scalar::<1, { tile_width(1) }>(t),
         }
-    }
-}
-
-/// A raw pointer shared by rayon tasks that write disjoint regions.
-#[derive(Clone, Copy)]
-struct SyncPtr(*mut f32);
-// SAFETY: only used for writes to disjoint regions (each task owns its rows).
-unsafe impl Send for SyncPtr {}
-unsafe impl Sync for SyncPtr {}
-
-impl SyncPtr {
-    fn get(&self) -> *mut f32 {
-        self.0
     }
 }
 
