@@ -707,9 +707,10 @@ fn crop_tasks(grid: Grid, planes: usize, f: impl Fn(usize, usize, usize) + Sync)
         .div_ceil(nvec.max(1))
         .clamp(1, grid.rows.max(1));
     let per = grid.rows.div_ceil(groups).max(1);
-    let tasks = nvec * grid.rows.div_ceil(per);
+    let groups = grid.rows.div_ceil(per);
+    let tasks = nvec * groups;
     let run = |t: usize| {
-        let (v, gi) = (t / grid.rows.div_ceil(per), t % grid.rows.div_ceil(per));
+        let (v, gi) = (t / groups, t % groups);
         let (r0, r1) = (gi * per, ((gi + 1) * per).min(grid.rows));
         f(v, r0, r1);
     };

@@ -680,8 +680,6 @@ pub(super) struct WeightGrad {
     nvec: usize,
     blocks: Vec<(usize, usize)>,
     acc: Scratch,
-    /// The current image's cotangent, position-major (fully overwritten per image).
-    gt: Option<Scratch>,
 }
 
 impl WeightGrad {
@@ -696,7 +694,6 @@ impl WeightGrad {
             nvec,
             blocks: blocks_of(nvec),
             acc: Scratch::zeroed(nvec * npp * 16),
-            gt: None,
         }
     }
 
@@ -737,12 +734,10 @@ impl WeightGrad {
             "conv_ovec::add_image: input {} < {need}",
             xb.len()
         );
-        // Cotangent vector-major: gt[v][r·len + x][16].
+        // Cotangent vector-major: gt[v][r·len + x][16], every element written below (a pooled
+        // buffer, so images after the first reuse it).
         let ldv = op * 16;
-        let gt = self
-            .gt
-            .get_or_insert_with(|| Scratch::stale(self.nvec * ldv));
-        gt.resize(self.nvec * ldv, 0.0);
+        let mut gt = Scratch::stale(self.nvec * ldv);
         let no = self.no;
         let fill = |(v, dst): (usize, &mut [f32])| {
             let nl = 16.min(no - 16 * v);
@@ -773,7 +768,7 @@ impl WeightGrad {
         let threads = rayon::current_num_threads();
         let per_task = ptiles.div_ceil(4 * threads).max(1);
         let tasks = ptiles.div_ceil(per_task);
-        let (gt, blocks, npp) = (&**gt, &self.blocks, self.npp);
+        let (gt, blocks, npp) = (&*gt, &self.blocks, self.npp);
         let accp = SyncPtr(self.acc.as_mut_ptr());
         let run = |task: usize| {
             let (p0, p1) = (task * per_task, ((task + 1) * per_task).min(ptiles));
