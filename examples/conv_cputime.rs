@@ -3,7 +3,7 @@
 //! steal the core, so wall time overstates the kernel's cost; on-CPU time does not (cache
 //! contention from the other jobs still shows).
 //!
-//! `cargo run --release --example conv_cputime [filter]`
+//! `[THREADS=n] [FWD_ONLY=1] cargo run --release --example conv_cputime [filter]`
 
 use std::time::Instant;
 use tcdepth::Tensor;
@@ -23,6 +23,8 @@ fn main() {
     // As the tcdepth binary does: freed buffers are reused instead of re-faulted from the OS.
     tcdepth::tensor::alloc::tune_allocator();
     let filter = std::env::args().nth(1).unwrap_or_default();
+    // `FWD_ONLY=1`: time the forward alone (for profiling it with `perf record`).
+    let fwd_only = std::env::var("FWD_ONLY").is_ok_and(|v| v == "1");
     #[rustfmt::skip]
     let shapes: &[Shape] = &[
         ("3x3_64-64_96x320_b3", [3, 64, 96, 320], [64, 64, 3, 3], 1, 1, 1),
@@ -31,6 +33,14 @@ fn main() {
         ("3x3_512-512_d1_24x80_b3", [3, 512, 24, 80], [512, 512, 3, 3], 1, 1, 1),
         ("3x3_256-256_d2_24x80_b1", [1, 256, 24, 80], [256, 256, 3, 3], 1, 2, 2),
         ("7x7s2_3-16_192x640_b1", [1, 3, 192, 640], [16, 3, 7, 7], 2, 3, 1),
+        ("dispatch_32-32_96x320_b3", [3, 32, 98, 322], [32, 32, 3, 3], 1, 0, 1),
+        ("dispatch_16-24_96x320_b3", [3, 16, 98, 322], [24, 16, 3, 3], 1, 0, 1),
+        ("1x1_512-64_12x40_b1", [1, 512, 12, 40], [64, 512, 1, 1], 1, 0, 1),
+        ("dispatch_16-1_192x640_b3", [3, 16, 194, 642], [1, 16, 3, 3], 1, 0, 1),
+        ("dispatch_32-16_96x320_b3", [3, 32, 98, 322], [16, 32, 3, 3], 1, 0, 1),
+        ("dispatch_64-16_96x320_b3", [3, 64, 98, 322], [16, 64, 3, 3], 1, 0, 1),
+        ("dispatch_128-1_24x80_b3", [3, 128, 26, 82], [1, 128, 3, 3], 1, 0, 1),
+        ("dispatch_64-8_48x160_b3", [3, 64, 50, 162], [8, 64, 3, 3], 1, 0, 1),
         ("1x1_512-64_24x80_b1", [1, 512, 24, 80], [64, 512, 1, 1], 1, 0, 1),
         ("1x1_512-512_24x80_b3", [3, 512, 24, 80], [512, 512, 1, 1], 1, 0, 1),
         ("1x1_1024-512_24x80_b1", [1, 1024, 24, 80], [512, 1024, 1, 1], 1, 0, 1),
@@ -83,6 +93,11 @@ fn main() {
         let (fw, fc) = time(&|| {
             fwd();
         });
+        if fwd_only {
+            let gf = 2.0 * g.macs() as f64 / fc / 1e6;
+            println!("| {name} | fwd | {fw:.2} | {fc:.2} | {gf:.1} |");
+            continue;
+        }
         let (bw, bc) = time(&bwd);
         let (_, dxc) = time(&|| {
             let mut dx = vec![0.0f32; x.numel()];

@@ -1,5 +1,6 @@
 //! L1-resident probe of convolution micro-kernel shapes (BENCHMARKS.md, "Convolution"): the
-//! 4-channel × 96-position tile of `conv_direct` (vectors over positions, weights broadcast)
+//! tiles with vectors over positions and weights broadcast (`conv_direct`'s 4 × 96 and
+//! `conv_rows`'s 8 × 48)
 //! against tiles with vectors over output channels (`conv_ovec`: OV vectors × P positions,
 //! inputs broadcast), on 16 channels × 9 taps of data that stays in L1. Wall time of a tight
 //! loop, so run it on an idle core.
@@ -27,31 +28,37 @@ mod probe {
 
     const STEPS: usize = 144; // 16 channels x 9 taps
 
+    // MR broadcast weight rows x NV position vectors (conv_direct's 4 x 6, conv_rows's 8 x 3).
     #[target_feature(enable = "avx512f")]
-    unsafe fn cur(a: *const f32, b: *const f32, offs: &[usize; STEPS], y: *mut f32) {
+    unsafe fn pvec<const MR: usize, const NV: usize>(
+        a: *const f32,
+        b: *const f32,
+        offs: &[usize],
+        y: *mut f32,
+    ) {
         unsafe {
-            let mut acc = [[_mm512_setzero_ps(); 6]; 4];
-            for i in 0..4 {
-                for j in 0..6 {
+            let mut acc = [[_mm512_setzero_ps(); NV]; MR];
+            for i in 0..MR {
+                for j in 0..NV {
                     acc[i][j] = _mm512_loadu_ps(y.add(i * 96 + 16 * j));
                 }
             }
             for (p, &off) in offs.iter().enumerate() {
                 let bp = b.add(off);
-                let ap = a.add(p * 4);
-                let mut xv = [_mm512_setzero_ps(); 6];
-                for j in 0..6 {
+                let ap = a.add(p * MR);
+                let mut xv = [_mm512_setzero_ps(); NV];
+                for j in 0..NV {
                     xv[j] = _mm512_loadu_ps(bp.add(16 * j));
                 }
-                for i in 0..4 {
+                for i in 0..MR {
                     let w = _mm512_set1_ps(*ap.add(i));
-                    for j in 0..6 {
+                    for j in 0..NV {
                         acc[i][j] = _mm512_fmadd_ps(w, xv[j], acc[i][j]);
                     }
                 }
             }
-            for i in 0..4 {
-                for j in 0..6 {
+            for i in 0..MR {
+                for j in 0..NV {
                     _mm512_storeu_ps(y.add(i * 96 + 16 * j), acc[i][j]);
                 }
             }
@@ -130,8 +137,34 @@ mod probe {
         };
         let (ap, bp, yp) = (a.0.as_ptr(), b.0.as_ptr(), y.0.as_mut_ptr());
         let offs2 = offs;
-        run("cur 4x96", 2.0 * 4.0 * 96.0 * STEPS as f64, &|| unsafe {
-            cur(ap, bp.add(3), &offs2, yp)
+        // Every step's vectors 64-byte aligned (rows of 112 floats, channel stride 336).
+        let mut offs_al = [0usize; STEPS];
+        for (p, o) in offs_al.iter_mut().enumerate() {
+            *o = (p / 9) * 336 + (p % 9 / 3) * 112 + (p % 3) * 16;
+        }
+        run(
+            "pvec 4x6 (conv_direct)",
+            2.0 * 4.0 * 96.0 * STEPS as f64,
+            &|| unsafe { pvec::<4, 6>(ap, bp.add(3), &offs2, yp) },
+        );
+        run(
+            "pvec 8x3 (conv_rows)",
+            2.0 * 8.0 * 48.0 * STEPS as f64,
+            &|| unsafe { pvec::<8, 3>(ap, bp.add(3), &offs2, yp) },
+        );
+        run(
+            "pvec 8x3 aligned",
+            2.0 * 8.0 * 48.0 * STEPS as f64,
+            &|| unsafe { pvec::<8, 3>(ap, bp, &offs_al, yp) },
+        );
+        run("pvec 8x2", 2.0 * 8.0 * 32.0 * STEPS as f64, &|| unsafe {
+            pvec::<8, 2>(ap, bp.add(3), &offs2, yp)
+        });
+        run("pvec 6x4", 2.0 * 6.0 * 64.0 * STEPS as f64, &|| unsafe {
+            pvec::<6, 4>(ap, bp.add(3), &offs2, yp)
+        });
+        run("pvec 12x2", 2.0 * 12.0 * 32.0 * STEPS as f64, &|| unsafe {
+            pvec::<12, 2>(ap, bp.add(3), &offs2, yp)
         });
         run("ovec 4x6", 2.0 * 64.0 * 6.0 * STEPS as f64, &|| unsafe {
             ovec::<4, 6>(ap, bp.add(3), &offs2, yp)
@@ -148,6 +181,26 @@ mod probe {
         run("ovec 1x28", 2.0 * 16.0 * 28.0 * STEPS as f64, &|| unsafe {
             ovec::<1, 28>(ap, bp.add(3), &offs2, yp)
         });
+        // A pointwise layer's reduction block: 64 channels of planes 1920 floats apart (the
+        // 512→64 layer at 24×80) or packed 48 apart, 8 output tiles in turn.
+        let big = vec![0.02f32; 1 << 20];
+        let bigp = big.as_ptr();
+        for (name, stride) in [
+            ("plane stride 1920", 1920usize),
+            ("packed 48", 48),
+            ("plane stride 1936", 1936),
+        ] {
+            let offs: Vec<usize> = (0..64).map(|c| c * stride).collect();
+            run(
+                &format!("pvec 8x3, 64 steps, 8 o-tiles, {name}"),
+                2.0 * 8.0 * 8.0 * 48.0 * 64.0,
+                &|| unsafe {
+                    for ot in 0..8 {
+                        pvec::<8, 3>(ap.add(ot * 512), bigp, &offs, yp.add(ot * 8 * 96));
+                    }
+                },
+            );
+        }
         let _ = &mut y;
     }
 }

@@ -140,9 +140,16 @@ fn conv_paths_match_reference_at_awkward_channels() {
     check_conv([1, 18, 9, 14], [33, 18, 3, 3], 1, 2, 2);
     check_conv([1, 7, 11, 23], [40, 7, 3, 3], 2, 1, 1);
     check_conv([1, 3, 13, 21], [17, 3, 7, 7], 2, 3, 1);
-    // Pointwise convolutions read in place by the direct tiles (planes of 96 and 192 positions).
+    // Pointwise convolutions read in place by the direct tiles (planes of 96 and 192 positions);
+    // a forward whose reduction has three 128-channel blocks (the last partial) on a plane that
+    // ends in a masked vector.
     check_conv([1, 17, 8, 12], [18, 17, 1, 1], 1, 0, 1);
     check_conv([2, 20, 12, 16], [33, 20, 1, 1], 1, 0, 1);
+    check_conv([2, 300, 5, 11], [20, 300, 1, 1], 1, 0, 1);
+    // Position-vector row tiles (8 ≤ outputs < 32): 24 outputs dilated; 600 input channels,
+    // so each band of the layout is one output row plus its halo.
+    check_conv([1, 10, 9, 37], [24, 10, 3, 3], 1, 2, 2);
+    check_conv([1, 600, 6, 30], [16, 600, 3, 3], 1, 1, 1);
 }
 
 #[test]

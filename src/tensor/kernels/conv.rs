@@ -72,6 +72,18 @@ impl Algo {
             Algo::Im2col
         }
     }
+    /// The algorithm [`forward`] uses: as [`Algo::choose`], except that pointwise layers with at
+    /// most 128 outputs run the position-vector tiles of the direct path on their image planes
+    /// (a 64-float-aligned panel per reduction block): 512→64 at 24×80 1.01 vs 1.17 ms on one
+    /// thread, 0.58 vs 0.65 on two (medians of five runs each). Wider ones stay on faer
+    /// (512→512 b3 22.5 vs 22.8 ms, no clear gain; 1024→512 17.1 vs 15.1 ms).
+    pub fn choose_forward(g: &Geom) -> Algo {
+        if is_pointwise(g) && g.o <= 128 && isa() == Isa::Avx512 {
+            return Algo::Direct(Isa::Avx512);
+        }
+        Algo::choose(g)
+    }
+
     /// The algorithm [`backward_weight`] uses: as [`Algo::choose`], except for pointwise layers
     /// (below). (Wide stride-1
     /// layers used to go through faer on shifted views, whose long-reduction GEMMs beat the
@@ -397,14 +409,15 @@ fn col2im(g: &Geom, col: &[f32], dx: &mut [f32]) {
 
 /// True when the convolution is a plain per-pixel matrix product (1×1, stride 1, no padding):
 /// the input plane is its own im2col matrix.
-fn is_pointwise(g: &Geom) -> bool {
+/// 1×1, stride 1, no padding: a plain GEMM on the image planes.
+pub(super) fn is_pointwise(g: &Geom) -> bool {
     g.kh == 1 && g.kw == 1 && g.stride == (1, 1) && g.pad == (0, 0)
 }
 
 /// Output `[n, o, oh, ow]` of the convolution of `x` `[n, c, h, w]` with `wt` `[o, c, kh, kw]`
 /// plus the optional per-channel `bias`.
 pub fn forward(g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
-    forward_with(Algo::choose(g), g, x, wt, bias)
+    forward_with(Algo::choose_forward(g), g, x, wt, bias)
 }
 
 /// [`forward`] with an explicit algorithm (`Shifted` falls back to `Im2col` for strides > 1).

@@ -8,9 +8,14 @@
 //! of channel `c` reads `buf[c·cs + off(ky,kx) + q]` — one constant offset per tap. So
 //! `Y[o, q] = Σ_{c,t} W[o,c,t] · buf[c·cs + off_t + q]` is a GEMM whose B operand is never copied.
 //!
-//! * Forward, ≥ 16 output channels: the output-channel-vector tiles of [`super::conv_ovec`]
+//! * Forward, ≥ 32 output channels: the output-channel-vector tiles of [`super::conv_ovec`]
 //!   (3 × 16 channels × 8 positions of one output row; ≈ 15 % faster and no work on the grid's
 //!   padding columns).
+//! * Forward, 8 to 31 output channels (the stem, the full-resolution 16-channel layers) and
+//!   pointwise layers: the position-vector tiles of [`super::conv_rows`] (8 channels × 48
+//!   positions of one output row), which store into the output planes directly. Here the layout
+//!   is filled one band of output rows at a time, inside the task that computes the band, so it
+//!   stays in L2; pointwise layers read their image planes through a small aligned panel.
 //! * Forward, fewer output channels: tiles of `MR = 4` output channels × `NR·16 = 96` grid
 //!   positions held in 24 zmm accumulators; the reduction runs over input-channel blocks of
 //!   [`KC`] channels × all taps.
@@ -28,8 +33,9 @@
 
 use rayon::prelude::*;
 
-use super::conv::Geom;
+use super::conv::{self, Geom};
 use super::conv_ovec::{self, Grid};
+use super::conv_rows;
 use super::simd::Isa;
 
 /// Output channels per micro-tile.
@@ -145,9 +151,22 @@ struct Layout {
 
 impl Layout {
     fn new(g: &Geom, c: usize) -> Layout {
+        Layout::band(g, c, g.oh)
+    }
+
+    /// The layout of a band of `rows` output rows: the phase rows it reads (`rows` plus the
+    /// kernel's reach), at most all of them. [`Layout::fill`] with `i0 = r0` fills it for the
+    /// band starting at output row `r0`.
+    fn band(g: &Geom, c: usize, rows: usize) -> Layout {
         let (sh, sw) = g.stride;
         let (hp, wp) = (g.h + 2 * g.pad.0, g.w + 2 * g.pad.1);
-        let (hq, wq) = (hp.div_ceil(sh), wp.div_ceil(sw));
+        let wq = wp.div_ceil(sw);
+        let hq = if rows >= g.oh {
+            hp.div_ceil(sh)
+        } else {
+            (rows + (g.kh - 1) * g.dil.0 / sh).min(hp.div_ceil(sh))
+        };
+        let q = rows.min(g.oh) * wq;
         let plane = hq * wq;
         let mut offs = Vec::with_capacity(g.kh * g.kw);
         for ky in 0..g.kh {
@@ -157,7 +176,6 @@ impl Layout {
                 offs.push(phase * plane + (ry / sh) * wq + rx / sw);
             }
         }
-        let q = g.oh * wq;
         let qpad = round_up(q, QT);
         let cs = sh * sw * plane;
         let maxoff = *offs.iter().max().unwrap();
@@ -174,7 +192,13 @@ impl Layout {
 
     /// Writes image `x` (`[c, h, w]`) and its zero padding into `buf`, overwriting every element
     /// (`buf` may hold stale values: a separate `memset` would double the memory traffic).
-    fn fill(&self, g: &Geom, x: &[f32], buf: &mut [f32]) {
+    fn fill(&self, isa: Isa, g: &Geom, x: &[f32], buf: &mut [f32]) {
+        self.fill_rows(isa, g, x, buf, 0, true)
+    }
+
+    /// [`Layout::fill`] of the phase rows `i0 .. i0 + hq` (a band layout; rows past the padded
+    /// image are zero), in parallel tasks when `par`.
+    fn fill_rows(&self, isa: Isa, g: &Geom, x: &[f32], buf: &mut [f32], i0: usize, par: bool) {
         let (sh, sw) = g.stride;
         let plane = self.hq * self.wq;
         // One task per (channel, phase row a): the sw phase planes (a, 0..sw) of a channel are
@@ -183,7 +207,7 @@ impl Layout {
             let (c, a) = (k / sh, k % sh);
             if (sh, sw) == (1, 1) {
                 for (py, drow) in dst.chunks_mut(self.wq).enumerate() {
-                    match py.checked_sub(g.pad.0).filter(|&y| y < g.h) {
+                    match (i0 + py).checked_sub(g.pad.0).filter(|&y| y < g.h) {
                         Some(y) => {
                             let (l, rest) = drow.split_at_mut(g.pad.1);
                             l.fill(0.0);
@@ -199,7 +223,9 @@ impl Layout {
             // written once, zero borders included (a zero-fill first would double the traffic;
             // per-element div/mod scatter was 35 % of the stem's forward).
             for i in 0..self.hq {
-                let y = (i * sh + a).checked_sub(g.pad.0).filter(|&y| y < g.h);
+                let y = ((i0 + i) * sh + a)
+                    .checked_sub(g.pad.0)
+                    .filter(|&y| y < g.h);
                 for b in 0..sw {
                     let drow = &mut dst[b * plane + i * self.wq..][..self.wq];
                     let Some(y) = y else {
@@ -216,8 +242,13 @@ impl Layout {
                         .clamp(lo, self.wq);
                     drow[..lo].fill(0.0);
                     let first = lo * sw + b - g.pad.1;
-                    for (d, s) in drow[lo..hi].iter_mut().zip(row[first..].iter().step_by(sw)) {
-                        *d = *s;
+                    if sw == 2 {
+                        copy_stride2(isa, &row[first..], &mut drow[lo..hi]);
+                    } else {
+                        let src = row[first..].iter().step_by(sw);
+                        for (d, s) in drow[lo..hi].iter_mut().zip(src) {
+                            *d = *s;
+                        }
                     }
                     drow[hi..].fill(0.0);
                 }
@@ -226,10 +257,57 @@ impl Layout {
         let (chans, tail) = buf.split_at_mut(g.c * self.cs);
         tail.fill(0.0);
         let piece = sw * plane;
-        if chans.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+        if par && chans.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
             chans.par_chunks_mut(piece).enumerate().for_each(f);
         } else {
             chans.chunks_mut(piece).enumerate().for_each(f);
+        }
+    }
+}
+
+/// `dst[k] = src[2k]` for every `k < dst.len()` (the column split of a stride-2 layout fill; the
+/// scalar element loop was 17 % of the stem's forward).
+///
+/// # Panics
+/// If `src` is shorter than `2·dst.len() − 1`.
+fn copy_stride2(isa: Isa, src: &[f32], dst: &mut [f32]) {
+    let n = dst.len();
+    if n == 0 {
+        return;
+    }
+    assert!(
+        src.len() >= 2 * n - 1,
+        "copy_stride2: {} < 2·{n} − 1",
+        src.len()
+    );
+    let mut k0 = 0;
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // Whole vectors whose 32-float source window is inside `src`.
+        let full = (src.len() / 32).min(n / 16);
+        // SAFETY: AVX-512F is supported (isa); vector v reads src[32v .. 32v + 32] and writes
+        // dst[16v .. 16v + 16], both in bounds for v < full.
+        unsafe { copy_stride2_avx512(src.as_ptr(), dst.as_mut_ptr(), full) };
+        k0 = 16 * full;
+    }
+    let _ = isa;
+    for (d, s) in dst[k0..].iter_mut().zip(src[2 * k0..].iter().step_by(2)) {
+        *d = *s;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+/// # Safety
+/// `src` must be valid for `32·vectors` reads, `dst` for `16·vectors` writes; AVX-512F.
+unsafe fn copy_stride2_avx512(src: *const f32, dst: *mut f32, vectors: usize) {
+    use std::arch::x86_64::*;
+    unsafe {
+        let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+        for v in 0..vectors {
+            let lo = _mm512_loadu_ps(src.add(32 * v));
+            let hi = _mm512_loadu_ps(src.add(32 * v + 16));
+            _mm512_storeu_ps(dst.add(16 * v), _mm512_permutex2var_ps(lo, even, hi));
         }
     }
 }
@@ -535,8 +613,20 @@ fn gemm_grid(
     }
 }
 
+/// Non-pointwise forwards with `MR ≤ o <` this many outputs use [`conv_rows`]'s tiles, which
+/// store into the output planes directly; from 32 on, the output-channel-vector tiles are faster
+/// (32→32 at 96×320 b3 13.2 vs 14.2 ms), below it slower (16→24 7.2 vs 5.3 ms, 32→16 8.3 vs
+/// 6.9, the stem 1.55 vs 1.25).
+const ROWS_BELOW: usize = 32;
+
 /// Forward convolution (any stride), see the module docs.
 pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    if conv::is_pointwise(g) {
+        return forward_pointwise(isa, g, x, wt, bias);
+    }
+    if (conv_rows::MR..ROWS_BELOW).contains(&g.o) {
+        return forward_rows(isa, g, x, wt, bias);
+    }
     if g.o >= conv_ovec::MIN_OUTPUTS {
         return forward_ovec(isa, g, x, wt, bias);
     }
@@ -551,7 +641,7 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     let mut y = Scratch::stale(round_up(g.o, MR) * lay.qpad);
     let spare = &mut out.spare_capacity_mut()[..g.n * g.o * op];
     for b in 0..g.n {
-        lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
+        lay.fill(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
         gemm_grid(isa, &a, g.o, g.c, &lay.offs, &buf, lay.cs, lay.qpad, &mut y);
         let ob = &mut spare[b * g.o * op..][..g.o * op];
         let crop = |(o, dst): (usize, &mut [std::mem::MaybeUninit<f32>])| {
@@ -574,6 +664,102 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     out
 }
 
+/// [`forward`] through the position-vector kernels of [`conv_rows`], which store into the output
+/// planes directly.
+fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    let kk = g.kh * g.kw;
+    let p = conv_rows::Packed::new(wt, g.o, g.c, kk, (g.c * kk, kk, 1));
+    let (ip, op) = (g.h * g.w, g.oh * g.ow);
+    let full = Layout::new(g, g.c);
+    // Bands of output rows whose input layout stays in L2 (a quarter of it) while their tiles
+    // run: each task fills its band and computes it, so the layout never goes out to memory
+    // (the whole-image layout made the stem's forward memory-bound). At least three bands per
+    // thread for balance; the halo rows are filled once per band.
+    let row_bytes = full.cs / full.hq.max(1) * g.c * 4;
+    let halo = (g.kh - 1) * g.dil.0 / g.stride.0;
+    let threads = rayon::current_num_threads();
+    let rows = ((L2_BUDGET / 4 / row_bytes.max(1)).saturating_sub(halo))
+        .clamp(1, g.oh.div_ceil(3 * threads).max(1));
+    let lay = Layout::band(g, g.c, rows);
+    let bands = g.oh.div_ceil(rows);
+    let mut out: Vec<f32> = Vec::with_capacity(g.n * g.o * op);
+    let optr = SyncPtr(out.as_mut_ptr());
+    let run = |k: usize| {
+        let (b, band) = (k / bands, k % bands);
+        let r0 = band * rows;
+        let nr = rows.min(g.oh - r0);
+        let mut buf = Scratch::stale(lay.len);
+        lay.fill_rows(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf, r0, false);
+        let grid = Grid {
+            start: 0,
+            rows: nr,
+            stride: lay.wq,
+            len: g.ow,
+        };
+        // SAFETY: rows r0..r0+nr of image b's g.o planes (plane stride op) are inside `out`'s
+        // capacity and written by this task alone.
+        unsafe {
+            conv_rows::forward(
+                isa,
+                &p,
+                &lay.offs,
+                &buf,
+                lay.cs,
+                grid,
+                bias,
+                SyncPtr(optr.get().add(b * g.o * op + r0 * g.ow)),
+                op,
+                false,
+            )
+        };
+    };
+    let tasks = g.n * bands;
+    if tasks > 1 && g.macs() >= 1 << 18 && threads > 1 {
+        (0..tasks).into_par_iter().for_each(run);
+    } else {
+        (0..tasks).for_each(run);
+    }
+    // SAFETY: the bands wrote every row of every output plane of every image.
+    unsafe { out.set_len(g.n * g.o * op) };
+    out
+}
+
+/// Forward of a [pointwise](conv::is_pointwise) convolution by the [`conv_rows`] tiles on the
+/// image planes in place: each image is one grid row of `h·w` positions.
+fn forward_pointwise(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    let p = conv_rows::Packed::new(wt, g.o, g.c, 1, (g.c, 1, 1));
+    let ip = g.h * g.w;
+    let grid = Grid {
+        start: 0,
+        rows: 1,
+        stride: ip,
+        len: ip,
+    };
+    let mut out: Vec<f32> = Vec::with_capacity(g.n * g.o * ip);
+    let optr = SyncPtr(out.as_mut_ptr());
+    for b in 0..g.n {
+        // SAFETY: image b's g.o planes of ip elements are inside `out`'s capacity; the call
+        // is the only writer.
+        unsafe {
+            conv_rows::forward(
+                isa,
+                &p,
+                &[0],
+                &x[b * g.c * ip..][..g.c * ip],
+                ip,
+                grid,
+                bias,
+                SyncPtr(optr.get().add(b * g.o * ip)),
+                ip,
+                true,
+            )
+        };
+    }
+    // SAFETY: every plane of every image was written.
+    unsafe { out.set_len(g.n * g.o * ip) };
+    out
+}
+
 /// [`forward`] through the output-channel-vector kernels of [`conv_ovec`].
 fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let lay = Layout::new(g, g.c);
@@ -592,7 +778,7 @@ fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
     let mut y = Scratch::stale(grid.y_len(&p));
     let spare = &mut out.spare_capacity_mut()[..g.n * g.o * op];
     for b in 0..g.n {
-        lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
+        lay.fill(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
         conv_ovec::gemm_rows(isa, &p, &lay.offs, &buf, lay.cs, grid, &mut y);
         crop_out(
             isa,
@@ -744,11 +930,12 @@ fn pointwise_grid(g: &Geom) -> Option<Grid> {
     })
 }
 
-/// True when the direct kernels compute this 1×1 convolution's weight gradient in place on its
-/// image planes: stride 1, no padding, ≥ 16 input and output channels and a plane that is a
-/// multiple of 96 positions. (Their forward and input gradient in place were slower than faer's
-/// GEMM — BENCHMARKS.md, "Convolution" — and go through the padded layout when `Direct` is
-/// asked for explicitly.)
+/// True when the output-channel-vector kernels compute this 1×1 convolution's weight gradient in
+/// place on its image planes: stride 1, no padding, ≥ 16 input and output channels and a plane
+/// that is a multiple of 96 positions. (Their forward and input gradient in place were slower
+/// than faer's GEMM — BENCHMARKS.md, "Convolution"; the direct forward of pointwise layers is
+/// [`conv_rows`]'s, the input gradient goes through the padded layout when `Direct` is asked for
+/// explicitly.)
 pub fn pointwise_in_place(g: &Geom) -> bool {
     pointwise_grid(g).is_some() && g.o >= conv_ovec::MIN_OUTPUTS && g.c >= conv_ovec::MIN_OUTPUTS
 }
@@ -876,7 +1063,7 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
         let mut wg = conv_ovec::WeightGrad::new(g.o, npairs);
         let mut buf = Scratch::stale(lay.len);
         for b in 0..g.n {
-            lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
+            lay.fill(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
             wg.add_image(
                 isa,
                 &gy[b * g.o * op..][..g.o * op],
@@ -921,7 +1108,7 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
                     .copy_from_slice(&gb[o * op + oy * g.ow..][..g.ow]);
             }
         }
-        lay.fill(g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
+        lay.fill(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
         let accp = SyncPtr(acc.as_mut_ptr());
         let (gbuf, buf, poff) = (&gbuf, &buf, &poff);
         let run = |task: usize| {

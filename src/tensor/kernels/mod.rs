@@ -6,6 +6,7 @@ pub mod attention;
 pub mod conv;
 pub mod conv_direct;
 mod conv_ovec;
+mod conv_rows;
 pub mod elementwise;
 pub mod gemm;
 pub mod grid_sample;
