@@ -81,6 +81,7 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
         Algo::Direct(Isa::Scalar),
         Algo::Direct(Isa::Avx2),
         Algo::Direct(Isa::Avx512),
+        Algo::Winograd,
     ] {
         let ctx = format!("{algo:?} x {x:?} w {w:?} s{s} p{p} d{d}");
         let run = || {
@@ -160,6 +161,12 @@ fn conv_paths_match_reference_at_awkward_widths() {
     }
     check_conv([1, 129, 4, 5], [128, 129, 3, 3], 1, 1, 1);
     check_conv([1, 127, 4, 5], [129, 127, 3, 3], 1, 2, 2);
+    // Winograd: dilation 2 and 3 (phase grids with different tile counts, odd sizes, padding
+    // below the dilation), no padding, a wide image.
+    check_conv([1, 130, 9, 11], [128, 130, 3, 3], 1, 2, 2);
+    check_conv([2, 128, 7, 10], [130, 128, 3, 3], 1, 1, 3);
+    check_conv([1, 128, 6, 5], [128, 128, 3, 3], 1, 0, 1);
+    check_conv([1, 128, 5, 41], [129, 128, 3, 3], 1, 4, 4);
     // Wide enough that the direct forward gives each task a single grid tile (L2 budget).
     check_conv([2, 1000, 12, 14], [6, 1000, 3, 3], 1, 1, 1);
 }

@@ -6,16 +6,22 @@
 //!   the backward kernels **accumulate** into their destination.
 //! * [`reference`] is the naive seven-loop definition (the oracle), generic over the float type.
 //!
-//! Three algorithms ([`Algo`], chosen per shape by [`Algo::choose`] and, for the weight
-//! gradient, [`Algo::choose_weight_grad`]):
+//! Four algorithms ([`Algo`], chosen per shape by [`Algo::choose_forward`], [`Algo::choose`]
+//! (input gradient) and [`Algo::choose_weight_grad`]):
 //!
+//! * **Winograd** (forward of 3×3 stride-1 layers with ≥ 256 input and output channels, any
+//!   dilation: DRN layers 5–8 and the wide decoder convolutions): F(2×2, 3×3) minimal filtering,
+//!   16 faer GEMMs on transformed tiles, 2.25× fewer multiply–adds — see
+//!   [`super::conv_winograd`].
 //! * **Direct** (default on AVX-512 CPUs): register-blocked implicit GEMM with hand-written
 //!   AVX-512 micro-kernels, any stride for forward and weight gradient (strided inputs are split
 //!   into phase planes), stride 1 for the input gradient — see [`super::conv_direct`] and, for
 //!   layers with ≥ 16 output channels (input channels, for the input gradient), the
 //!   output-channel-vector tiles of `conv_ovec`. It reads
 //!   the padded image in place, where a GEMM library needs packed copies (im2col) or short
-//!   per-tap reductions (shifted views).
+//!   per-tap reductions (shifted views). Forwards with 8–31 output channels, and pointwise
+//!   forwards with ≤ 128 outputs, use its position-vector tiles (`conv_rows`), which store into
+//!   the output planes directly.
 //! * **Shifted** (implicit GEMM, stride 1): the input is zero-padded once into `Xp` (channel planes
 //!   `Hp×Wp`, each followed by some slack). On the padded-width output grid `q = oy·Wp + ox`, tap
 //!   `(ky, kx)` reads `Xp[c, q + ky·dh·Wp + kx·dw]` — a *constant shift* per tap, so the tap's
@@ -27,8 +33,8 @@
 //! * **Im2col** (any stride): `col[(c,ky,kx), (oy,ox)]` is copied out, then one faer GEMM per
 //!   image; col2im for the input gradient. Used for strides > 1 and few input channels (the stem),
 //!   where the shifted GEMMs would have a tiny inner dimension. 1×1 stride-1 unpadded
-//!   convolutions always take this path, where it needs no copy at all: the image planes are the
-//!   GEMM operand.
+//!   convolutions take this path for the input gradient and for wide forwards, where it needs no
+//!   copy at all: the image planes are the GEMM operand.
 //!
 //! Without AVX-512, **Shifted** is used for stride 1 with ≥ 16 input channels and **Im2col**
 //! otherwise. All paths are checked against [`reference`] in `tests/kernels_cnn.rs`.
@@ -38,9 +44,9 @@
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
-use super::conv_direct;
 use super::gemm::{Operand, gemm};
 use super::simd::{Isa, isa, supported};
+use super::{conv_direct, conv_winograd};
 
 /// Convolution algorithm (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -52,6 +58,10 @@ pub enum Algo {
     /// Register-blocked direct convolution ([`super::conv_direct`]) at the given instruction set
     /// (backward-data for strides > 1 falls back to `Im2col`).
     Direct(Isa),
+    /// Winograd F(2×2, 3×3) ([`super::conv_winograd`]), forward of 3×3 stride-1 layers (the
+    /// default for ≥ 256 input and output channels); other shapes and the backward passes use
+    /// [`Algo::choose`]'s algorithm.
+    Winograd,
 }
 
 impl Algo {
@@ -78,6 +88,9 @@ impl Algo {
     /// thread, 0.58 vs 0.65 on two (medians of five runs each). Wider ones stay on faer
     /// (512→512 b3 22.5 vs 22.8 ms, no clear gain; 1024→512 17.1 vs 15.1 ms).
     pub fn choose_forward(g: &Geom) -> Algo {
+        if conv_winograd::applicable(g) {
+            return Algo::Winograd;
+        }
         if is_pointwise(g) && g.o <= 128 && isa() == Isa::Avx512 {
             return Algo::Direct(Isa::Avx512);
         }
@@ -107,10 +120,10 @@ impl Algo {
     }
 
     fn usable(self, g: &Geom) -> Algo {
-        if self == Algo::Shifted && g.stride != (1, 1) {
-            Algo::Im2col
-        } else {
-            self
+        match self {
+            Algo::Shifted if g.stride != (1, 1) => Algo::Im2col,
+            Algo::Winograd if !conv_winograd::supports(g) => Algo::choose(g),
+            a => a,
         }
     }
 }
@@ -426,6 +439,7 @@ pub fn forward_with(algo: Algo, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[
         Algo::Im2col => forward_im2col(g, x, wt, bias),
         Algo::Shifted => forward_shifted(g, x, wt, bias),
         Algo::Direct(i) => conv_direct::forward(supported(i), g, x, wt, bias),
+        Algo::Winograd => conv_winograd::forward(isa(), g, x, wt, bias),
     }
 }
 
@@ -658,6 +672,7 @@ pub fn backward_input_with(algo: Algo, g: &Geom, gy: &[f32], wt: &[f32], dx: &mu
         Algo::Shifted => backward_input_shifted(g, gy, wt, dx),
         Algo::Direct(_) if g.stride != (1, 1) => backward_input_im2col(g, gy, wt, dx),
         Algo::Direct(i) => conv_direct::backward_input(supported(i), g, gy, wt, dx),
+        Algo::Winograd => backward_input_with(Algo::choose(g), g, gy, wt, dx),
     }
 }
 
@@ -703,6 +718,7 @@ pub fn backward_weight_with(algo: Algo, g: &Geom, gy: &[f32], x: &[f32], dw: &mu
         Algo::Im2col => backward_weight_im2col(g, gy, x, dw),
         Algo::Shifted => backward_weight_shifted(g, gy, x, dw),
         Algo::Direct(i) => conv_direct::backward_weight(supported(i), g, gy, x, dw),
+        Algo::Winograd => backward_weight_with(Algo::choose_weight_grad(g), g, gy, x, dw),
     }
 }
 

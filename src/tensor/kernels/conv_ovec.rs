@@ -512,7 +512,14 @@ fn transpose16(r: &[std::arch::x86_64::__m512; 16]) -> [std::arch::x86_64::__m51
 /// # Safety
 /// `src + l·ld + x` must be valid for reads (`l < nl`, `x < len`), `dst` for `len·16` writes;
 /// `isa` must be supported.
-unsafe fn retile(isa: Isa, src: *const f32, ld: usize, nl: usize, len: usize, dst: *mut f32) {
+pub(super) unsafe fn retile(
+    isa: Isa,
+    src: *const f32,
+    ld: usize,
+    nl: usize,
+    len: usize,
+    dst: *mut f32,
+) {
     let mut x0 = 0;
     #[cfg(target_arch = "x86_64")]
     if isa == Isa::Avx512 {

@@ -7,6 +7,7 @@ pub mod conv;
 pub mod conv_direct;
 mod conv_ovec;
 mod conv_rows;
+pub mod conv_winograd;
 pub mod elementwise;
 pub mod gemm;
 pub mod grid_sample;

@@ -1,0 +1,378 @@
+//! Winograd F(2×2, 3×3) forward of wide 3×3 stride-1 convolutions, any dilation: 16 products
+//! per 2×2 output tile instead of 36, so the reduction's multiply–adds drop by 2.25×.
+//!
+//! # Scheme (Lavin & Gray's minimal filtering, correlation form)
+//! In one dimension, outputs `y0 = Σ g_k d_k`, `y1 = Σ g_k d_{k+1}` of a 3-tap filter on four
+//! inputs are `y0 = m0 + m1 + m2`, `y1 = m1 − m2 − m3` with `m = u ⊙ v`,
+//! `v = (d0 − d2, d1 + d2, d2 − d1, d1 − d3)` and `u = (g0, (g0+g2+g1)/2, (g0+g2−g1)/2, g2)`;
+//! the 2-D transform applies it along rows and columns. For every one of the 16 transformed
+//! positions `ξ`, `M[ξ] = V[ξ] · U[ξ]ᵀ` is one GEMM (`tiles × c` by `c × o`, through faer), and
+//! the output transform turns the 16 `M` values of a tile into its 2×2 outputs.
+//!
+//! With dilation `d` a tile covers outputs `(r, c)`, `(r, c + d)`, `(r + d, c)`, `(r + d, c + d)`
+//! and reads the 4×4 inputs `d` apart; tile origins are the positions `p` with `p mod 2d < d`
+//! (per axis), which cover every output once.
+//!
+//! # Layout
+//! Transforms run 16 channels at a time, one per vector lane: each image's 16-channel block is
+//! transposed (16 × 16 register transposes, `conv_ovec::retile`) into a zero-padded
+//! position-major image, the 16 transformed values of a tile are 16 lane-rows of `V[ξ]`
+//! (`tiles × c`, row-major), and the output transform reads lane-rows of `M[ξ]` and transposes
+//! its 2×2 results back into the NCHW planes with the bias (`conv_ovec::untile`). `V` and `M`
+//! start on 64-byte boundaries so that no lane-row straddles two cache lines.
+//!
+//! Against the direct kernels on this CPU (one thread): 512→512 d4 at 24×80 b3 ≈ 190 → 136–145 ms,
+//! 256→256 d2 b1 15.2 → 11–12 ms (BENCHMARKS.md, "Convolution").
+//!
+//! All sums are additions and subtractions in a fixed order (the weight transform's halving is
+//! exact), the GEMMs reduce over channels in faer's fixed order and run one per task, so results
+//! do not depend on the thread count or the instruction set. The error is of the same order as a
+//! direct convolution's (the transforms only add and subtract neighbouring values);
+//! `tests/kernels_cnn.rs` holds it to the same 1e-5 relative bound against the f64 reference,
+//! and the network parity tests to their PyTorch noise floors.
+
+use faer::{Accum, MatMut, MatRef, Par};
+use rayon::prelude::*;
+
+use super::conv::Geom;
+use super::conv_direct::{Scratch, SyncPtr};
+use super::conv_ovec;
+use super::simd::{Isa, multiversion};
+
+/// True when [`forward`] can compute `g`: a 3×3 kernel, stride 1 (any padding and dilation).
+pub fn supports(g: &Geom) -> bool {
+    g.kh == 3 && g.kw == 3 && g.stride == (1, 1)
+}
+
+/// True when the forward uses this path by default: [`supports`] and at least [`MIN_CHANNELS`]
+/// input and output channels.
+pub fn applicable(g: &Geom) -> bool {
+    supports(g) && g.c >= MIN_CHANNELS && g.o >= MIN_CHANNELS
+}
+
+/// Channel threshold of [`applicable`]. Narrower layers have GEMMs with a short reduction and
+/// relatively more transform traffic (`V` and `M` are 16 × tiles × channels each): against the
+/// direct kernels, one thread, 128→128 at 48×160 b3 73 vs 46 ms and 256→128 123 vs 90 ms (though
+/// 128→128 at 24×80 b3 10.7 vs 11.9), while 256→256 d2 at 48×160 b1 is level (58–62 vs 62–63)
+/// and every 512-channel case gains (48×160 b1 178 vs 250 ms, 12×40 b1 12–14 vs 18).
+const MIN_CHANNELS: usize = 256;
+
+/// Tile origins along one axis of `n` outputs with dilation `d`: positions `a + 2d·k` for every
+/// phase `a < d` (each tile covers the origin and the origin + `d`).
+fn origins(n: usize, d: usize) -> Vec<usize> {
+    (0..n).filter(|&p| p % (2 * d) < d).collect()
+}
+
+/// `u[ξ·ld + r·nc + c]` (the transformed 3×3 kernels of output rows `r < w.len() / (9·nc)`)
+/// from `w[r][c][3][3]`.
+#[inline(always)]
+fn weight_transform_body(w: &[f32], nc: usize, u: &mut [f32], ld: usize) {
+    for (r, wr) in w.chunks_exact(9 * nc).enumerate() {
+        for (c, k) in wr.chunks_exact(9).enumerate() {
+            // G·g (4 × 3), then (G·g)·Gᵀ (4 × 4); g0 + g2 first, as in the 1-D formula.
+            let gt = |g0: f32, g1: f32, g2: f32| {
+                [g0, 0.5 * ((g0 + g2) + g1), 0.5 * ((g0 + g2) - g1), g2]
+            };
+            let cols: [[f32; 4]; 3] = std::array::from_fn(|j| gt(k[j], k[3 + j], k[6 + j]));
+            for i in 0..4 {
+                let row = gt(cols[0][i], cols[1][i], cols[2][i]);
+                for (j, &e) in row.iter().enumerate() {
+                    u[(i * 4 + j) * ld + r * nc + c] = e;
+                }
+            }
+        }
+    }
+}
+multiversion!(fn weight_transform_isa(w: &[f32], nc: usize, u: &mut [f32], ld: usize) => weight_transform_body);
+
+type Lanes = [f32; 16];
+
+/// `(d0 − d2, d1 + d2, d2 − d1, d1 − d3)` lane-wise.
+#[inline(always)]
+fn bt(d: [&Lanes; 4]) -> [Lanes; 4] {
+    let mut r = [[0.0f32; 16]; 4];
+    for l in 0..16 {
+        let (d0, d1, d2, d3) = (d[0][l], d[1][l], d[2][l], d[3][l]);
+        r[0][l] = d0 - d2;
+        r[1][l] = d1 + d2;
+        r[2][l] = d2 - d1;
+        r[3][l] = d1 - d3;
+    }
+    r
+}
+
+/// The input transform of the tiles `tiles` (origins `(row, col)` in the padded, channel-blocked
+/// image `xb`: position `(r, c)` holds 16 channel lanes at `xb[(r·wb + c)·16..]`), tile `k`'s
+/// value `ξ` into `v[ξ·vs + k·ldv ..][..16]`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn input_body(
+    xb: &[f32],
+    wb: usize,
+    dil: (usize, usize),
+    tiles: &[(usize, usize)],
+    v: &mut [f32],
+    vs: usize,
+    ldv: usize,
+) {
+    let (dh, dw) = dil;
+    for (k, &(r0, c0)) in tiles.iter().enumerate() {
+        let at = |i: usize, j: usize| -> &Lanes {
+            let p = ((r0 + dh * i) * wb + c0 + dw * j) * 16;
+            xb[p..p + 16].try_into().unwrap()
+        };
+        // Column transform of each of the four rows, then the same combination of the rows.
+        let rows: [[Lanes; 4]; 4] =
+            std::array::from_fn(|i| bt([at(i, 0), at(i, 1), at(i, 2), at(i, 3)]));
+        for j in 0..4 {
+            let t = bt([&rows[0][j], &rows[1][j], &rows[2][j], &rows[3][j]]);
+            for (i, ti) in t.iter().enumerate() {
+                v[(i * 4 + j) * vs + k * ldv..][..16].copy_from_slice(ti);
+            }
+        }
+    }
+}
+multiversion!(#[allow(clippy::too_many_arguments)] fn input_isa(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: &mut [f32], vs: usize, ldv: usize) => input_body);
+
+/// The output transform `Aᵀ·m·A` of the tiles `tiles` (origins in output coordinates): tile
+/// `k`'s 16 values are `m[ξ·ms + k·ldm ..][..16]` (16 output-channel lanes); its 2×2 outputs go
+/// to `y[(oy·ow + ox)·16..]` when inside the `oh × ow` output.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn output_body(
+    m: &[f32],
+    ms: usize,
+    ldm: usize,
+    tiles: &[(usize, usize)],
+    dil: (usize, usize),
+    (oh, ow): (usize, usize),
+    y: &mut [f32],
+) {
+    let (dh, dw) = dil;
+    for (k, &(r0, c0)) in tiles.iter().enumerate() {
+        let at = |xi: usize| -> &Lanes { m[xi * ms + k * ldm..][..16].try_into().unwrap() };
+        // (s0, s1) = (m0 + m1 + m2, m1 − m2 − m3) along each row, then along the columns.
+        let mut s = [[[0.0f32; 16]; 2]; 4];
+        for (i, si) in s.iter_mut().enumerate() {
+            let (m0, m1, m2, m3) = (at(4 * i), at(4 * i + 1), at(4 * i + 2), at(4 * i + 3));
+            for l in 0..16 {
+                si[0][l] = (m0[l] + m1[l]) + m2[l];
+                si[1][l] = (m1[l] - m2[l]) - m3[l];
+            }
+        }
+        #[allow(clippy::needless_range_loop)] // s[·][j] picks column j of every row
+        for j in 0..2 {
+            let ox = c0 + dw * j;
+            for r in 0..2 {
+                let oy = r0 + dh * r;
+                if oy >= oh || ox >= ow {
+                    continue;
+                }
+                let d = &mut y[(oy * ow + ox) * 16..][..16];
+                for l in 0..16 {
+                    d[l] = if r == 0 {
+                        (s[0][j][l] + s[1][j][l]) + s[2][j][l]
+                    } else {
+                        (s[1][j][l] - s[2][j][l]) - s[3][j][l]
+                    };
+                }
+            }
+        }
+    }
+}
+multiversion!(#[allow(clippy::too_many_arguments)] fn output_isa(m: &[f32], ms: usize, ldm: usize, tiles: &[(usize, usize)], dil: (usize, usize), oh_ow: (usize, usize), y: &mut [f32]) => output_body);
+
+/// The first `n` elements of `buf` from a 64-byte boundary (`buf` holds `n + 16`): the
+/// transforms store and load whole 16-lane rows, which then never straddle two cache lines.
+fn aligned(buf: &mut [f32], n: usize) -> &mut [f32] {
+    let off = buf.as_ptr().align_offset(64).min(16);
+    &mut buf[off..][..n]
+}
+
+/// Forward convolution, `g` [`applicable`]; see the module docs.
+///
+/// # Panics
+/// If `g` is not a 3×3 stride-1 convolution or the slices do not match it.
+pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    assert!(
+        g.kh == 3 && g.kw == 3 && g.stride == (1, 1),
+        "conv_winograd: 3×3 stride 1 only, got {}×{} stride {:?}",
+        g.kh,
+        g.kw,
+        g.stride
+    );
+    let (nc, no) = (g.c, g.o);
+    let (ip, op) = (g.h * g.w, g.oh * g.ow);
+    assert!(
+        x.len() == g.n * nc * ip && wt.len() == no * nc * 9 && bias.is_none_or(|b| b.len() == no),
+        "conv_winograd: slice lengths do not match {g:?}"
+    );
+    let (dh, dw) = g.dil;
+    let tiles: Vec<(usize, usize)> = {
+        let (rs, cs) = (origins(g.oh, dh), origins(g.ow, dw));
+        rs.iter()
+            .flat_map(|&r| cs.iter().map(move |&c| (r, c)))
+            .collect()
+    };
+    let tpi = tiles.len();
+    let tall = g.n * tpi;
+    let (ncb, nob) = (nc.div_ceil(16), no.div_ceil(16));
+    // Lane-padded channel counts: the GEMM operands' row lengths.
+    let (ncp, nop) = (16 * ncb, 16 * nob);
+    let par = rayon::current_num_threads() > 1;
+    let run = |n: usize, f: &(dyn Fn(usize) + Sync)| {
+        if par {
+            (0..n).into_par_iter().for_each(f);
+        } else {
+            (0..n).for_each(f);
+        }
+    };
+
+    // Weight transform: 16 planes of nop × ncp (padding rows and columns zero).
+    // Zeroed only when there are padding rows or columns (every other element is written).
+    let mut u = if (nop, ncp) == (no, nc) {
+        Scratch::stale(16 * nop * ncp)
+    } else {
+        Scratch::zeroed(16 * nop * ncp)
+    };
+    {
+        let uptr = SyncPtr(u.as_mut_ptr());
+        let ld = nop * ncp;
+        let f = |ob: usize| {
+            let (o0, rows) = (16 * ob, 16.min(no - 16 * ob));
+            if ncp == nc {
+                // SAFETY: rows o0..o0+rows of every plane are this task's alone; the view spans
+                // from row o0 of plane 0 to the end of those rows in plane 15.
+                let view = unsafe {
+                    std::slice::from_raw_parts_mut(uptr.get().add(o0 * ncp), 15 * ld + rows * ncp)
+                };
+                weight_transform_isa(isa, &wt[o0 * nc * 9..][..rows * nc * 9], nc, view, ld);
+            } else {
+                for r in 0..rows {
+                    // SAFETY: as above, one row at a time (the padded row length differs).
+                    let view = unsafe {
+                        std::slice::from_raw_parts_mut(uptr.get().add((o0 + r) * ncp), 15 * ld + nc)
+                    };
+                    weight_transform_isa(isa, &wt[(o0 + r) * nc * 9..][..nc * 9], nc, view, ld);
+                }
+            }
+        };
+        run(nob, &f);
+    }
+
+    // Input transform into 16 planes of tall × ncp, one task per (image, 16-channel block):
+    // the block is first transposed into a zero-padded channel-blocked image (16 lanes per
+    // position), extended by one dilation beyond the padding for the last tiles' reads.
+    let (hb, wb) = (g.h + 2 * g.pad.0 + dh, g.w + 2 * g.pad.1 + dw);
+    let mut vbuf = Scratch::stale(16 * tall * ncp + 16);
+    let v = aligned(&mut vbuf, 16 * tall * ncp);
+    {
+        let vptr = SyncPtr(v.as_mut_ptr());
+        let vs = tall * ncp;
+        let f = |k: usize| {
+            let (n, cb) = (k / ncb, k % ncb);
+            let nl = 16.min(nc - 16 * cb);
+            // Only the border is zeroed: retile writes every interior position.
+            let mut xb = Scratch::stale(hb * wb * 16);
+            let (top, bottom) = (g.pad.0 * wb * 16, (g.pad.0 + g.h) * wb * 16);
+            xb[..top].fill(0.0);
+            xb[bottom..].fill(0.0);
+            for yy in 0..g.h {
+                let row = &mut xb[(yy + g.pad.0) * wb * 16..][..wb * 16];
+                row[..g.pad.1 * 16].fill(0.0);
+                row[(g.pad.1 + g.w) * 16..].fill(0.0);
+            }
+            for yy in 0..g.h {
+                // SAFETY: rows 16cb.. of image n hold nl planes of ip; the destination row
+                // (yy + pad, pad ..) has w positions of 16 lanes inside xb.
+                unsafe {
+                    conv_ovec::retile(
+                        isa,
+                        x[(n * nc + 16 * cb) * ip + yy * g.w..].as_ptr(),
+                        ip,
+                        nl,
+                        g.w,
+                        xb.as_mut_ptr().add(((yy + g.pad.0) * wb + g.pad.1) * 16),
+                    )
+                };
+            }
+            // SAFETY: rows n·tpi .. (n+1)·tpi, lanes 16cb .. 16cb + 16 of every plane are this
+            // task's alone; the view spans them from plane 0 to plane 15.
+            let view = unsafe {
+                std::slice::from_raw_parts_mut(
+                    vptr.get().add(n * tpi * ncp + 16 * cb),
+                    15 * vs + (tpi - 1) * ncp + 16,
+                )
+            };
+            input_isa(isa, &xb, wb, g.dil, &tiles, view, vs, ncp);
+        };
+        run(g.n * ncb, &f);
+    }
+
+    // The 16 GEMMs M[ξ] (tall × nop) = V[ξ] (tall × ncp) · U[ξ]ᵀ, one per task.
+    let mut mbuf = Scratch::stale(16 * tall * nop + 16);
+    let m = aligned(&mut mbuf, 16 * tall * nop);
+    {
+        let mptr = SyncPtr(m.as_mut_ptr());
+        let vr: &[f32] = v;
+        let f = |xi: usize| {
+            let ua = MatRef::from_row_major_slice(&u[xi * nop * ncp..][..nop * ncp], nop, ncp);
+            let vb = MatRef::from_row_major_slice(&vr[xi * tall * ncp..][..tall * ncp], tall, ncp);
+            // SAFETY: plane xi of m is this task's alone.
+            let ms = unsafe {
+                std::slice::from_raw_parts_mut(mptr.get().add(xi * tall * nop), tall * nop)
+            };
+            let mc = MatMut::from_row_major_slice_mut(ms, tall, nop);
+            faer::linalg::matmul::matmul(mc, Accum::Replace, vb, ua.transpose(), 1.0, Par::Seq);
+        };
+        run(16, &f);
+    }
+
+    // Output transform, one task per (image, 16-channel output block): the block's outputs are
+    // assembled position-major, then transposed into the NCHW planes with the bias.
+    let mut out: Vec<f32> = Vec::with_capacity(g.n * no * op);
+    {
+        let optr = SyncPtr(out.as_mut_ptr());
+        let ms = tall * nop;
+        let m: &[f32] = m;
+        let f = |k: usize| {
+            let (n, ob) = (k / nob, k % nob);
+            let nl = 16.min(no - 16 * ob);
+            let mut bv = [0.0f32; 16];
+            if let Some(b) = bias {
+                bv[..nl].copy_from_slice(&b[16 * ob..][..nl]);
+            }
+            let mut yb = Scratch::stale(op * 16);
+            output_isa(
+                isa,
+                &m[n * tpi * nop + 16 * ob..],
+                ms,
+                nop,
+                &tiles,
+                g.dil,
+                (g.oh, g.ow),
+                &mut yb,
+            );
+            for oy in 0..g.oh {
+                // SAFETY: planes 16ob .. 16ob + nl of image n, row oy, are inside out's
+                // capacity and this task's alone; yb holds the row's ow positions.
+                unsafe {
+                    conv_ovec::untile(
+                        isa,
+                        yb[oy * g.ow * 16..].as_ptr(),
+                        g.ow,
+                        nl,
+                        optr.get().add((n * no + 16 * ob) * op + oy * g.ow),
+                        op,
+                        &bv,
+                        false,
+                    )
+                };
+            }
+        };
+        run(g.n * nob, &f);
+    }
+    // SAFETY: every output position is covered by a tile, so every element was written.
+    unsafe { out.set_len(g.n * no * op) };
+    out
+}
