@@ -58,9 +58,9 @@ pub enum Algo {
     /// Register-blocked direct convolution ([`super::conv_direct`]) at the given instruction set
     /// (backward-data for strides > 1 falls back to `Im2col`).
     Direct(Isa),
-    /// Winograd F(2×2, 3×3) ([`super::conv_winograd`]), forward of 3×3 stride-1 layers (the
-    /// default for ≥ 256 input and output channels); other shapes and the backward passes use
-    /// [`Algo::choose`]'s algorithm.
+    /// Winograd F(2×2, 3×3) ([`super::conv_winograd`]): forward and input gradient of 3×3
+    /// stride-1 layers (the default for ≥ 256 input and output channels); other shapes and the
+    /// weight gradient use [`Algo::choose`]'s algorithm.
     Winograd,
 }
 
@@ -662,7 +662,12 @@ fn forward_im2col(g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<
 
 /// `dx += ∂⟨gy, conv(x)⟩/∂x`: the transposed convolution of `gy` with `wt`.
 pub fn backward_input(g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
-    backward_input_with(Algo::choose(g), g, gy, wt, dx)
+    let algo = if conv_winograd::applicable(g) && conv_winograd::supports_input_grad(g) {
+        Algo::Winograd
+    } else {
+        Algo::choose(g)
+    };
+    backward_input_with(algo, g, gy, wt, dx)
 }
 
 /// [`backward_input`] with an explicit algorithm.
@@ -672,6 +677,9 @@ pub fn backward_input_with(algo: Algo, g: &Geom, gy: &[f32], wt: &[f32], dx: &mu
         Algo::Shifted => backward_input_shifted(g, gy, wt, dx),
         Algo::Direct(_) if g.stride != (1, 1) => backward_input_im2col(g, gy, wt, dx),
         Algo::Direct(i) => conv_direct::backward_input(supported(i), g, gy, wt, dx),
+        Algo::Winograd if conv_winograd::supports_input_grad(g) => {
+            conv_winograd::backward_input(isa(), g, gy, wt, dx)
+        }
         Algo::Winograd => backward_input_with(Algo::choose(g), g, gy, wt, dx),
     }
 }

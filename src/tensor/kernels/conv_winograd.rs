@@ -189,24 +189,104 @@ fn aligned(buf: &mut [f32], n: usize) -> &mut [f32] {
     &mut buf[off..][..n]
 }
 
-/// Forward convolution, `g` [`applicable`]; see the module docs.
+/// Forward convolution, `g` [`supports`]; see the module docs.
 ///
 /// # Panics
 /// If `g` is not a 3×3 stride-1 convolution or the slices do not match it.
 pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    check(g, x.len(), wt.len(), bias.map(|b| b.len()));
+    let len = g.n * g.o * g.oh * g.ow;
+    let mut out: Vec<f32> = Vec::with_capacity(len);
+    // SAFETY: `out` has capacity for all g.n·g.o·oh·ow outputs, which `run` writes (not reads,
+    // as `add` is false) — every output position is covered by a tile.
+    unsafe {
+        run(isa, g, x, wt, bias, SyncPtr(out.as_mut_ptr()), false);
+        out.set_len(len);
+    }
+    out
+}
+
+/// True when [`backward_input`] can compute `g`'s input gradient: [`supports`], with padding
+/// at most twice the dilation (the transposed convolution's padding `2·d − p` is then ≥ 0).
+pub fn supports_input_grad(g: &Geom) -> bool {
+    supports(g) && g.pad.0 <= 2 * g.dil.0 && g.pad.1 <= 2 * g.dil.1
+}
+
+/// Input gradient `dx += convᵀ(gy)` of a [`supports_input_grad`] convolution: the forward of
+/// the transposed convolution (`o → c` channels, taps mirrored, padding `2·d − p`), accumulated
+/// into `dx` by the output transform.
+///
+/// # Panics
+/// If `g` is not supported or the slices do not match it.
+pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
     assert!(
-        g.kh == 3 && g.kw == 3 && g.stride == (1, 1),
+        supports_input_grad(g),
+        "conv_winograd::backward_input: needs 3×3, stride 1, pad ≤ 2·dil, got {g:?}"
+    );
+    let gt = Geom::new(
+        [g.n, g.o, g.oh, g.ow],
+        [g.c, g.o, 3, 3],
+        (1, 1),
+        (2 * g.dil.0 - g.pad.0, 2 * g.dil.1 - g.pad.1),
+        g.dil,
+    )
+    .expect("transposed geometry");
+    assert!(
+        (gt.oh, gt.ow) == (g.h, g.w) && gy.len() == g.n * g.o * g.oh * g.ow,
+        "conv_winograd::backward_input: shapes do not match {g:?}"
+    );
+    assert_eq!(dx.len(), g.n * g.c * g.h * g.w, "conv_winograd: dx length");
+    // wᵀ[c][o][t] = w[o][c][8 − t].
+    let mut wtt = Scratch::stale(wt.len());
+    let (nc, no) = (g.c, g.o);
+    let f = |(c, dst): (usize, &mut [f32])| {
+        for o in 0..no {
+            let k = &wt[(o * nc + c) * 9..][..9];
+            for t in 0..9 {
+                dst[o * 9 + t] = k[8 - t];
+            }
+        }
+    };
+    if rayon::current_num_threads() > 1 {
+        wtt.par_chunks_mut(no * 9).enumerate().for_each(f);
+    } else {
+        wtt.chunks_mut(no * 9).enumerate().for_each(f);
+    }
+    check(&gt, gy.len(), wtt.len(), None);
+    // SAFETY: dx holds the gt.n·gt.o·oh·ow = n·c·h·w initialised elements `run` adds to.
+    unsafe { run(isa, &gt, gy, &wtt, None, SyncPtr(dx.as_mut_ptr()), true) };
+}
+
+fn check(g: &Geom, x: usize, wt: usize, bias: Option<usize>) {
+    assert!(
+        supports(g),
         "conv_winograd: 3×3 stride 1 only, got {}×{} stride {:?}",
         g.kh,
         g.kw,
         g.stride
     );
-    let (nc, no) = (g.c, g.o);
-    let (ip, op) = (g.h * g.w, g.oh * g.ow);
     assert!(
-        x.len() == g.n * nc * ip && wt.len() == no * nc * 9 && bias.is_none_or(|b| b.len() == no),
+        x == g.n * g.c * g.h * g.w && wt == g.o * g.c * 9 && bias.is_none_or(|b| b == g.o),
         "conv_winograd: slice lengths do not match {g:?}"
     );
+}
+
+/// Writes (or, when `add`, adds) the convolution of `x` into the NCHW output at `out`.
+///
+/// # Safety
+/// `out` must be valid for `g.n·g.o·oh·ow` writes (and reads when `add`, initialised), accessed
+/// by no one else during the call; the slices must match `g` ([`check`]).
+unsafe fn run(
+    isa: Isa,
+    g: &Geom,
+    x: &[f32],
+    wt: &[f32],
+    bias: Option<&[f32]>,
+    optr: SyncPtr,
+    add: bool,
+) {
+    let (nc, no) = (g.c, g.o);
+    let (ip, op) = (g.h * g.w, g.oh * g.ow);
     let (dh, dw) = g.dil;
     let tiles: Vec<(usize, usize)> = {
         let (rs, cs) = (origins(g.oh, dh), origins(g.ow, dw));
@@ -330,9 +410,7 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
 
     // Output transform, one task per (image, 16-channel output block): the block's outputs are
     // assembled position-major, then transposed into the NCHW planes with the bias.
-    let mut out: Vec<f32> = Vec::with_capacity(g.n * no * op);
     {
-        let optr = SyncPtr(out.as_mut_ptr());
         let ms = tall * nop;
         let m: &[f32] = m;
         let f = |k: usize| {
@@ -365,14 +443,11 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
                         optr.get().add((n * no + 16 * ob) * op + oy * g.ow),
                         op,
                         &bv,
-                        false,
+                        add,
                     )
                 };
             }
         };
         run(g.n * nob, &f);
     }
-    // SAFETY: every output position is covered by a tile, so every element was written.
-    unsafe { out.set_len(g.n * no * op) };
-    out
 }
