@@ -58,9 +58,9 @@ pub enum Algo {
     /// Register-blocked direct convolution ([`super::conv_direct`]) at the given instruction set
     /// (backward-data for strides > 1 falls back to `Im2col`).
     Direct(Isa),
-    /// Winograd F(2×2, 3×3) ([`super::conv_winograd`]): forward and input gradient of 3×3
-    /// stride-1 layers (the default for ≥ 256 input and output channels); other shapes and the
-    /// weight gradient use [`Algo::choose`]'s algorithm.
+    /// Winograd F(2×2, 3×3) ([`super::conv_winograd`]): forward, input and weight gradient of
+    /// 3×3 stride-1 layers (the default for ≥ 256 input and output channels); other shapes use
+    /// [`Algo::choose`]'s algorithm.
     Winograd,
 }
 
@@ -97,7 +97,8 @@ impl Algo {
         Algo::choose(g)
     }
 
-    /// The algorithm [`backward_weight`] uses: as [`Algo::choose`], except for pointwise layers
+    /// The algorithm [`backward_weight`] uses: Winograd where [`Algo::choose_forward`] picks it
+    /// (3×3 stride 1, ≥ 256 channels), else as [`Algo::choose`], except for pointwise layers
     /// (below). (Wide stride-1
     /// layers used to go through faer on shifted views, whose long-reduction GEMMs beat the
     /// 4-channel dot-product tiles; the output-channel-vector tiles of the direct path now beat
@@ -109,6 +110,9 @@ impl Algo {
     /// 14.6 ms, 512→512 b3 23–24 vs 21 ms: no clear gain), as do all pointwise forwards and
     /// input gradients.
     pub fn choose_weight_grad(g: &Geom) -> Algo {
+        if conv_winograd::applicable(g) {
+            return Algo::Winograd;
+        }
         if is_pointwise(g)
             && g.o < 128
             && isa() == Isa::Avx512
@@ -726,6 +730,9 @@ pub fn backward_weight_with(algo: Algo, g: &Geom, gy: &[f32], x: &[f32], dw: &mu
         Algo::Im2col => backward_weight_im2col(g, gy, x, dw),
         Algo::Shifted => backward_weight_shifted(g, gy, x, dw),
         Algo::Direct(i) => conv_direct::backward_weight(supported(i), g, gy, x, dw),
+        Algo::Winograd if conv_winograd::supports(g) => {
+            conv_winograd::backward_weight(isa(), g, gy, x, dw)
+        }
         Algo::Winograd => backward_weight_with(Algo::choose_weight_grad(g), g, gy, x, dw),
     }
 }

@@ -182,6 +182,71 @@ fn output_body(
 }
 multiversion!(#[allow(clippy::too_many_arguments)] fn output_isa(m: &[f32], ms: usize, ldm: usize, tiles: &[(usize, usize)], dil: (usize, usize), oh_ow: (usize, usize), y: &mut [f32]) => output_body);
 
+/// Runs `f(0..n)`, in parallel when there are several threads.
+fn each(n: usize, f: &(dyn Fn(usize) + Sync)) {
+    if rayon::current_num_threads() > 1 {
+        (0..n).into_par_iter().for_each(f);
+    } else {
+        (0..n).for_each(f);
+    }
+}
+
+/// The input transform of image batch `x` into `v`: 16 planes of `n·tiles × 16⌈c/16⌉` (lanes of
+/// channels past `c` zero), one task per (image, 16-channel block). The block is first
+/// transposed into a zero-padded position-major image (16 lanes per position), extended by one
+/// dilation beyond the padding for the last tiles' reads.
+fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &mut [f32]) {
+    let (dh, dw) = g.dil;
+    let nc = g.c;
+    let ip = g.h * g.w;
+    let ncb = nc.div_ceil(16);
+    let ncp = 16 * ncb;
+    let tpi = tiles.len();
+    let tall = g.n * tpi;
+    assert_eq!(v.len(), 16 * tall * ncp, "conv_winograd: transform buffer");
+    let (hb, wb) = (g.h + 2 * g.pad.0 + dh, g.w + 2 * g.pad.1 + dw);
+    let vptr = SyncPtr(v.as_mut_ptr());
+    let vs = tall * ncp;
+    let f = |k: usize| {
+        let (n, cb) = (k / ncb, k % ncb);
+        let nl = 16.min(nc - 16 * cb);
+        // Only the border is zeroed: retile writes every interior position.
+        let mut xb = Scratch::stale(hb * wb * 16);
+        let (top, bottom) = (g.pad.0 * wb * 16, (g.pad.0 + g.h) * wb * 16);
+        xb[..top].fill(0.0);
+        xb[bottom..].fill(0.0);
+        for yy in 0..g.h {
+            let row = &mut xb[(yy + g.pad.0) * wb * 16..][..wb * 16];
+            row[..g.pad.1 * 16].fill(0.0);
+            row[(g.pad.1 + g.w) * 16..].fill(0.0);
+        }
+        for yy in 0..g.h {
+            // SAFETY: rows 16cb.. of image n hold nl planes of ip; the destination row
+            // (yy + pad, pad ..) has w positions of 16 lanes inside xb.
+            unsafe {
+                conv_ovec::retile(
+                    isa,
+                    x[(n * nc + 16 * cb) * ip + yy * g.w..].as_ptr(),
+                    ip,
+                    nl,
+                    g.w,
+                    xb.as_mut_ptr().add(((yy + g.pad.0) * wb + g.pad.1) * 16),
+                )
+            };
+        }
+        // SAFETY: rows n·tpi .. (n+1)·tpi, lanes 16cb .. 16cb + 16 of every plane are this
+        // task's alone; the view spans them from plane 0 to plane 15.
+        let view = unsafe {
+            std::slice::from_raw_parts_mut(
+                vptr.get().add(n * tpi * ncp + 16 * cb),
+                15 * vs + (tpi - 1) * ncp + 16,
+            )
+        };
+        input_isa(isa, &xb, wb, g.dil, tiles, view, vs, ncp);
+    };
+    each(g.n * ncb, &f);
+}
+
 /// The first `n` elements of `buf` from a 64-byte boundary (`buf` holds `n + 16`): the
 /// transforms store and load whole 16-lane rows, which then never straddle two cache lines.
 fn aligned(buf: &mut [f32], n: usize) -> &mut [f32] {
@@ -286,7 +351,7 @@ unsafe fn run(
     add: bool,
 ) {
     let (nc, no) = (g.c, g.o);
-    let (ip, op) = (g.h * g.w, g.oh * g.ow);
+    let op = g.oh * g.ow;
     let (dh, dw) = g.dil;
     let tiles: Vec<(usize, usize)> = {
         let (rs, cs) = (origins(g.oh, dh), origins(g.ow, dw));
@@ -299,15 +364,6 @@ unsafe fn run(
     let (ncb, nob) = (nc.div_ceil(16), no.div_ceil(16));
     // Lane-padded channel counts: the GEMM operands' row lengths.
     let (ncp, nop) = (16 * ncb, 16 * nob);
-    let par = rayon::current_num_threads() > 1;
-    let run = |n: usize, f: &(dyn Fn(usize) + Sync)| {
-        if par {
-            (0..n).into_par_iter().for_each(f);
-        } else {
-            (0..n).for_each(f);
-        }
-    };
-
     // Weight transform: 16 planes of nop × ncp (padding rows and columns zero).
     // Zeroed only when there are padding rows or columns (every other element is written).
     let mut u = if (nop, ncp) == (no, nc) {
@@ -337,57 +393,12 @@ unsafe fn run(
                 }
             }
         };
-        run(nob, &f);
+        each(nob, &f);
     }
 
-    // Input transform into 16 planes of tall × ncp, one task per (image, 16-channel block):
-    // the block is first transposed into a zero-padded channel-blocked image (16 lanes per
-    // position), extended by one dilation beyond the padding for the last tiles' reads.
-    let (hb, wb) = (g.h + 2 * g.pad.0 + dh, g.w + 2 * g.pad.1 + dw);
     let mut vbuf = Scratch::stale(16 * tall * ncp + 16);
     let v = aligned(&mut vbuf, 16 * tall * ncp);
-    {
-        let vptr = SyncPtr(v.as_mut_ptr());
-        let vs = tall * ncp;
-        let f = |k: usize| {
-            let (n, cb) = (k / ncb, k % ncb);
-            let nl = 16.min(nc - 16 * cb);
-            // Only the border is zeroed: retile writes every interior position.
-            let mut xb = Scratch::stale(hb * wb * 16);
-            let (top, bottom) = (g.pad.0 * wb * 16, (g.pad.0 + g.h) * wb * 16);
-            xb[..top].fill(0.0);
-            xb[bottom..].fill(0.0);
-            for yy in 0..g.h {
-                let row = &mut xb[(yy + g.pad.0) * wb * 16..][..wb * 16];
-                row[..g.pad.1 * 16].fill(0.0);
-                row[(g.pad.1 + g.w) * 16..].fill(0.0);
-            }
-            for yy in 0..g.h {
-                // SAFETY: rows 16cb.. of image n hold nl planes of ip; the destination row
-                // (yy + pad, pad ..) has w positions of 16 lanes inside xb.
-                unsafe {
-                    conv_ovec::retile(
-                        isa,
-                        x[(n * nc + 16 * cb) * ip + yy * g.w..].as_ptr(),
-                        ip,
-                        nl,
-                        g.w,
-                        xb.as_mut_ptr().add(((yy + g.pad.0) * wb + g.pad.1) * 16),
-                    )
-                };
-            }
-            // SAFETY: rows n·tpi .. (n+1)·tpi, lanes 16cb .. 16cb + 16 of every plane are this
-            // task's alone; the view spans them from plane 0 to plane 15.
-            let view = unsafe {
-                std::slice::from_raw_parts_mut(
-                    vptr.get().add(n * tpi * ncp + 16 * cb),
-                    15 * vs + (tpi - 1) * ncp + 16,
-                )
-            };
-            input_isa(isa, &xb, wb, g.dil, &tiles, view, vs, ncp);
-        };
-        run(g.n * ncb, &f);
-    }
+    input_transform(isa, g, x, &tiles, v);
 
     // The 16 GEMMs M[ξ] (tall × nop) = V[ξ] (tall × ncp) · U[ξ]ᵀ, one per task.
     let mut mbuf = Scratch::stale(16 * tall * nop + 16);
@@ -405,7 +416,7 @@ unsafe fn run(
             let mc = MatMut::from_row_major_slice_mut(ms, tall, nop);
             faer::linalg::matmul::matmul(mc, Accum::Replace, vb, ua.transpose(), 1.0, Par::Seq);
         };
-        run(16, &f);
+        each(16, &f);
     }
 
     // Output transform, one task per (image, 16-channel output block): the block's outputs are
@@ -448,6 +459,172 @@ unsafe fn run(
                 };
             }
         };
-        run(g.n * nob, &f);
+        each(g.n * nob, &f);
+    }
+}
+
+/// `(g0, g0 + g1, g0 − g1, −g1)` lane-wise: the transform `A·gy·Aᵀ` along one axis of a 2×2
+/// cotangent tile.
+#[inline(always)]
+fn at(g: [&Lanes; 2]) -> [Lanes; 4] {
+    let mut r = [[0.0f32; 16]; 4];
+    for l in 0..16 {
+        let (g0, g1) = (g[0][l], g[1][l]);
+        r[0][l] = g0;
+        r[1][l] = g0 + g1;
+        r[2][l] = g0 - g1;
+        r[3][l] = -g1;
+    }
+    r
+}
+
+/// The cotangent transform `A·gy·Aᵀ` of the tiles `tiles` (origins in output coordinates) of a
+/// position-major 16-lane cotangent block `yb` (`oh × ow` positions; outside positions count as
+/// zero): tile `k`'s value `ξ` into `v[ξ·vs + k·ldv ..][..16]`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn grad_body(
+    yb: &[f32],
+    (oh, ow): (usize, usize),
+    dil: (usize, usize),
+    tiles: &[(usize, usize)],
+    v: &mut [f32],
+    vs: usize,
+    ldv: usize,
+) {
+    let (dh, dw) = dil;
+    let zero = [0.0f32; 16];
+    for (k, &(r0, c0)) in tiles.iter().enumerate() {
+        let gy = |r: usize, s: usize| -> &Lanes {
+            let (oy, ox) = (r0 + dh * r, c0 + dw * s);
+            if oy < oh && ox < ow {
+                yb[(oy * ow + ox) * 16..][..16].try_into().unwrap()
+            } else {
+                &zero
+            }
+        };
+        let rows: [[Lanes; 4]; 2] = std::array::from_fn(|r| at([gy(r, 0), gy(r, 1)]));
+        for j in 0..4 {
+            let t = at([&rows[0][j], &rows[1][j]]);
+            for (i, ti) in t.iter().enumerate() {
+                v[(i * 4 + j) * vs + k * ldv..][..16].copy_from_slice(ti);
+            }
+        }
+    }
+}
+multiversion!(#[allow(clippy::too_many_arguments)] fn grad_isa(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: &mut [f32], vs: usize, ldv: usize) => grad_body);
+
+/// Weight gradient `dw += Σ_n gy ⋆ x` of a [`supports`]ed convolution: with `Y = Aᵀ[(G·g·Gᵀ) ⊙
+/// V]A` per tile, `∂⟨gy, Y⟩/∂g = Gᵀ[(A·gy·Aᵀ) ⊙ V]G`, so `dU[ξ] = Σ_tiles Ĝ[ξ]ᵀ·V[ξ]` (16 GEMMs
+/// reducing over all tiles of all images, `o × tiles` by `tiles × c`) with the forward's input
+/// transform `V` and the transformed cotangent `Ĝ`, then `dw += Gᵀ·dU·G` per kernel.
+///
+/// # Panics
+/// If `g` is not supported or the slices do not match it.
+pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
+    check(g, x.len(), dw.len(), None);
+    let (nc, no) = (g.c, g.o);
+    let op = g.oh * g.ow;
+    assert_eq!(
+        gy.len(),
+        g.n * no * op,
+        "conv_winograd::backward_weight: gy length"
+    );
+    let (dh, dw_) = g.dil;
+    let tiles: Vec<(usize, usize)> = {
+        let (rs, cs) = (origins(g.oh, dh), origins(g.ow, dw_));
+        rs.iter()
+            .flat_map(|&r| cs.iter().map(move |&c| (r, c)))
+            .collect()
+    };
+    let tpi = tiles.len();
+    let tall = g.n * tpi;
+    let (ncb, nob) = (nc.div_ceil(16), no.div_ceil(16));
+    let (ncp, nop) = (16 * ncb, 16 * nob);
+
+    let mut vbuf = Scratch::stale(16 * tall * ncp + 16);
+    let v = aligned(&mut vbuf, 16 * tall * ncp);
+    input_transform(isa, g, x, &tiles, v);
+
+    // Cotangent transform: 16 planes of tall × nop, one task per (image, 16-channel block).
+    let mut gbuf = Scratch::stale(16 * tall * nop + 16);
+    let gt = aligned(&mut gbuf, 16 * tall * nop);
+    {
+        let gptr = SyncPtr(gt.as_mut_ptr());
+        let vs = tall * nop;
+        let f = |k: usize| {
+            let (n, ob) = (k / nob, k % nob);
+            let nl = 16.min(no - 16 * ob);
+            let mut yb = Scratch::stale(op * 16);
+            for oy in 0..g.oh {
+                // SAFETY: planes 16ob.. of image n hold nl planes of op; row oy of yb holds ow
+                // positions of 16 lanes.
+                unsafe {
+                    conv_ovec::retile(
+                        isa,
+                        gy[(n * no + 16 * ob) * op + oy * g.ow..].as_ptr(),
+                        op,
+                        nl,
+                        g.ow,
+                        yb.as_mut_ptr().add(oy * g.ow * 16),
+                    )
+                };
+            }
+            // SAFETY: rows n·tpi .. (n+1)·tpi, lanes 16ob .. 16ob + 16 of every plane are this
+            // task's alone; the view spans them from plane 0 to plane 15.
+            let view = unsafe {
+                std::slice::from_raw_parts_mut(
+                    gptr.get().add(n * tpi * nop + 16 * ob),
+                    15 * vs + (tpi - 1) * nop + 16,
+                )
+            };
+            grad_isa(isa, &yb, (g.oh, g.ow), g.dil, &tiles, view, vs, nop);
+        };
+        each(g.n * nob, &f);
+    }
+
+    // dU[ξ] (nop × ncp) = Ĝ[ξ]ᵀ · V[ξ], one GEMM per task.
+    let mut du = Scratch::stale(16 * nop * ncp);
+    {
+        let dptr = SyncPtr(du.as_mut_ptr());
+        let (vr, gr): (&[f32], &[f32]) = (v, gt);
+        let f = |xi: usize| {
+            let ga = MatRef::from_row_major_slice(&gr[xi * tall * nop..][..tall * nop], tall, nop);
+            let vb = MatRef::from_row_major_slice(&vr[xi * tall * ncp..][..tall * ncp], tall, ncp);
+            // SAFETY: plane xi of du is this task's alone.
+            let ds = unsafe {
+                std::slice::from_raw_parts_mut(dptr.get().add(xi * nop * ncp), nop * ncp)
+            };
+            let dc = MatMut::from_row_major_slice_mut(ds, nop, ncp);
+            faer::linalg::matmul::matmul(dc, Accum::Replace, ga.transpose(), vb, 1.0, Par::Seq);
+        };
+        each(16, &f);
+    }
+
+    // dw[o][c] += Gᵀ·dU·G, one task per output channel.
+    let ld = nop * ncp;
+    let f = |(o, dwo): (usize, &mut [f32])| {
+        // (m0 + (m1 + m2)/2, (m1 − m2)/2, (m1 + m2)/2 + m3) along one axis.
+        let gtr = |m: [f32; 4]| {
+            let (p, q) = (0.5 * (m[1] + m[2]), 0.5 * (m[1] - m[2]));
+            [m[0] + p, q, p + m[3]]
+        };
+        for (c, k) in dwo.chunks_exact_mut(9).enumerate() {
+            let m: [[f32; 4]; 4] = std::array::from_fn(|i| {
+                std::array::from_fn(|j| du[(i * 4 + j) * ld + o * ncp + c])
+            });
+            let cols: [[f32; 3]; 4] = std::array::from_fn(|i| gtr(m[i]));
+            for kx in 0..3 {
+                let r = gtr([cols[0][kx], cols[1][kx], cols[2][kx], cols[3][kx]]);
+                for (ky, &e) in r.iter().enumerate() {
+                    k[ky * 3 + kx] += e;
+                }
+            }
+        }
+    };
+    if rayon::current_num_threads() > 1 {
+        dw.par_chunks_mut(nc * 9).enumerate().for_each(f);
+    } else {
+        dw.chunks_mut(nc * 9).enumerate().for_each(f);
     }
 }
