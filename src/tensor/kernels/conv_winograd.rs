@@ -63,6 +63,14 @@ fn origins(n: usize, d: usize) -> Vec<usize> {
     (0..n).filter(|&p| p % (2 * d) < d).collect()
 }
 
+/// The tile origins `(row, column)` of one image's output, row-major.
+fn tiles_of(g: &Geom) -> Vec<(usize, usize)> {
+    let (rs, cs) = (origins(g.oh, g.dil.0), origins(g.ow, g.dil.1));
+    rs.iter()
+        .flat_map(|&r| cs.iter().map(move |&c| (r, c)))
+        .collect()
+}
+
 /// `u[ξ·ld + r·nc + c]` (the transformed 3×3 kernels of output rows `r < w.len() / (9·nc)`)
 /// from `w[r][c][3][3]`.
 #[inline(always)]
@@ -352,13 +360,7 @@ unsafe fn run(
 ) {
     let (nc, no) = (g.c, g.o);
     let op = g.oh * g.ow;
-    let (dh, dw) = g.dil;
-    let tiles: Vec<(usize, usize)> = {
-        let (rs, cs) = (origins(g.oh, dh), origins(g.ow, dw));
-        rs.iter()
-            .flat_map(|&r| cs.iter().map(move |&c| (r, c)))
-            .collect()
-    };
+    let tiles = tiles_of(g);
     let tpi = tiles.len();
     let tall = g.n * tpi;
     let (ncb, nob) = (nc.div_ceil(16), no.div_ceil(16));
@@ -530,13 +532,7 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
         g.n * no * op,
         "conv_winograd::backward_weight: gy length"
     );
-    let (dh, dw_) = g.dil;
-    let tiles: Vec<(usize, usize)> = {
-        let (rs, cs) = (origins(g.oh, dh), origins(g.ow, dw_));
-        rs.iter()
-            .flat_map(|&r| cs.iter().map(move |&c| (r, c)))
-            .collect()
-    };
+    let tiles = tiles_of(g);
     let tpi = tiles.len();
     let tall = g.n * tpi;
     let (ncb, nob) = (nc.div_ceil(16), no.div_ceil(16));
