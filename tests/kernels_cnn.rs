@@ -167,6 +167,8 @@ fn conv_paths_match_reference_at_awkward_widths() {
     check_conv([2, 128, 7, 10], [130, 128, 3, 3], 1, 1, 3);
     check_conv([1, 128, 6, 5], [128, 128, 3, 3], 1, 0, 1);
     check_conv([1, 128, 5, 41], [129, 128, 3, 3], 1, 4, 4);
+    // Empty batch (every path must return an empty output and leave the gradients alone).
+    check_conv([0, 20, 5, 7], [18, 20, 3, 3], 1, 1, 1);
     // Wide enough that the direct forward gives each task a single grid tile (L2 budget).
     check_conv([2, 1000, 12, 14], [6, 1000, 3, 3], 1, 1, 1);
 }
