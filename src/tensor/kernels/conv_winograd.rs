@@ -73,8 +73,12 @@ fn tiles_of(g: &Geom) -> Vec<(usize, usize)> {
 
 /// `u[ξ·ld + r·nc + c]` (the transformed 3×3 kernels of output rows `r < w.len() / (9·nc)`)
 /// from `w[r][c][3][3]`.
+///
+/// # Safety
+/// Those elements of `u` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
-fn weight_transform_body(w: &[f32], nc: usize, u: &mut [f32], ld: usize) {
+#[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
+unsafe fn weight_transform_body(w: &[f32], nc: usize, u: SyncPtr, ld: usize) {
     for (r, wr) in w.chunks_exact(9 * nc).enumerate() {
         for (c, k) in wr.chunks_exact(9).enumerate() {
             // G·g (4 × 3), then (G·g)·Gᵀ (4 × 4); g0 + g2 first, as in the 1-D formula.
@@ -85,13 +89,14 @@ fn weight_transform_body(w: &[f32], nc: usize, u: &mut [f32], ld: usize) {
             for i in 0..4 {
                 let row = gt(cols[0][i], cols[1][i], cols[2][i]);
                 for (j, &e) in row.iter().enumerate() {
-                    u[(i * 4 + j) * ld + r * nc + c] = e;
+                    // SAFETY: the contract.
+                    unsafe { *u.get().add((i * 4 + j) * ld + r * nc + c) = e };
                 }
             }
         }
     }
 }
-multiversion!(fn weight_transform_isa(w: &[f32], nc: usize, u: &mut [f32], ld: usize) => weight_transform_body);
+multiversion!(unsafe fn weight_transform_isa(w: &[f32], nc: usize, u: SyncPtr, ld: usize) => weight_transform_body);
 
 type Lanes = [f32; 16];
 
@@ -112,14 +117,18 @@ fn bt(d: [&Lanes; 4]) -> [Lanes; 4] {
 /// The input transform of the tiles `tiles` (origins `(row, col)` in the padded, channel-blocked
 /// image `xb`: position `(r, c)` holds 16 channel lanes at `xb[(r·wb + c)·16..]`), tile `k`'s
 /// value `ξ` into `v[ξ·vs + k·ldv ..][..16]`.
+///
+/// # Safety
+/// Those elements of `v` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn input_body(
+#[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
+unsafe fn input_body(
     xb: &[f32],
     wb: usize,
     dil: (usize, usize),
     tiles: &[(usize, usize)],
-    v: &mut [f32],
+    v: SyncPtr,
     vs: usize,
     ldv: usize,
 ) {
@@ -135,12 +144,19 @@ fn input_body(
         for j in 0..4 {
             let t = bt([&rows[0][j], &rows[1][j], &rows[2][j], &rows[3][j]]);
             for (i, ti) in t.iter().enumerate() {
-                v[(i * 4 + j) * vs + k * ldv..][..16].copy_from_slice(ti);
+                // SAFETY: the contract.
+                unsafe {
+                    std::ptr::copy_nonoverlapping(
+                        ti.as_ptr(),
+                        v.get().add((i * 4 + j) * vs + k * ldv),
+                        16,
+                    )
+                };
             }
         }
     }
 }
-multiversion!(#[allow(clippy::too_many_arguments)] fn input_isa(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: &mut [f32], vs: usize, ldv: usize) => input_body);
+multiversion!(#[allow(clippy::too_many_arguments)] unsafe fn input_isa(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: usize, ldv: usize) => input_body);
 
 /// The output transform `Aᵀ·m·A` of the tiles `tiles` (origins in output coordinates): tile
 /// `k`'s 16 values are `m[ξ·ms + k·ldm ..][..16]` (16 output-channel lanes); its 2×2 outputs go
@@ -228,31 +244,54 @@ fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &
             row[..g.pad.1 * 16].fill(0.0);
             row[(g.pad.1 + g.w) * 16..].fill(0.0);
         }
-        for yy in 0..g.h {
-            // SAFETY: rows 16cb.. of image n hold nl planes of ip; the destination row
-            // (yy + pad, pad ..) has w positions of 16 lanes inside xb.
-            unsafe {
-                conv_ovec::retile(
-                    isa,
-                    x[(n * nc + 16 * cb) * ip + yy * g.w..].as_ptr(),
-                    ip,
-                    nl,
-                    g.w,
-                    xb.as_mut_ptr().add(((yy + g.pad.0) * wb + g.pad.1) * 16),
-                )
-            };
-        }
-        // SAFETY: rows n·tpi .. (n+1)·tpi, lanes 16cb .. 16cb + 16 of every plane are this
-        // task's alone; the view spans them from plane 0 to plane 15.
-        let view = unsafe {
-            std::slice::from_raw_parts_mut(
-                vptr.get().add(n * tpi * ncp + 16 * cb),
-                15 * vs + (tpi - 1) * ncp + 16,
-            )
+        let planes = &x[(n * nc + 16 * cb) * ip..][..(nl - 1) * ip + ip];
+        retile_planes(isa, planes, nl, (g.h, g.w), &mut xb, wb, g.pad);
+        // SAFETY: the task writes rows n·tpi .. (n+1)·tpi, lanes 16cb.. of every plane (inside
+        // v, as asserted above), which are its alone.
+        unsafe {
+            let at = SyncPtr(vptr.get().add(n * tpi * ncp + 16 * cb));
+            input_isa(isa, &xb, wb, g.dil, tiles, at, vs, ncp)
         };
-        input_isa(isa, &xb, wb, g.dil, tiles, view, vs, ncp);
     };
     each(g.n * ncb, &f);
+}
+
+/// Transposes `nl ≤ 16` image planes (`h × w` each, consecutive in `planes`) into the
+/// position-major 16-lane image `dst` of row length `ld`: pixel `(y, x)` goes to position
+/// `(y + top, x + left)`, lanes `nl..16` zero. Other positions are left as they are.
+///
+/// # Panics
+/// If `planes` or `dst` is too short.
+fn retile_planes(
+    isa: Isa,
+    planes: &[f32],
+    nl: usize,
+    (h, w): (usize, usize),
+    dst: &mut [f32],
+    ld: usize,
+    (top, left): (usize, usize),
+) {
+    assert!(
+        (1..=16).contains(&nl)
+            && planes.len() >= nl * h * w
+            && left + w <= ld
+            && dst.len() >= (top + h) * ld * 16,
+        "conv_winograd::retile_planes: sizes"
+    );
+    for y in 0..h {
+        // SAFETY: row y of the nl planes is inside `planes` (asserted); the destination row
+        // holds w positions of 16 lanes inside `dst`.
+        unsafe {
+            conv_ovec::retile(
+                isa,
+                planes[y * w..].as_ptr(),
+                h * w,
+                nl,
+                w,
+                dst.as_mut_ptr().add(((y + top) * ld + left) * 16),
+            )
+        };
+    }
 }
 
 /// The first `n` elements of `buf` from a 64-byte boundary (`buf` holds `n + 16`): the
@@ -379,19 +418,19 @@ unsafe fn run(
         let f = |ob: usize| {
             let (o0, rows) = (16 * ob, 16.min(no - 16 * ob));
             if ncp == nc {
-                // SAFETY: rows o0..o0+rows of every plane are this task's alone; the view spans
-                // from row o0 of plane 0 to the end of those rows in plane 15.
-                let view = unsafe {
-                    std::slice::from_raw_parts_mut(uptr.get().add(o0 * ncp), 15 * ld + rows * ncp)
+                // SAFETY: the task writes rows o0..o0+rows of every plane of u (16·nop·ncp),
+                // which are its alone.
+                unsafe {
+                    let at = SyncPtr(uptr.get().add(o0 * ncp));
+                    weight_transform_isa(isa, &wt[o0 * nc * 9..][..rows * nc * 9], nc, at, ld)
                 };
-                weight_transform_isa(isa, &wt[o0 * nc * 9..][..rows * nc * 9], nc, view, ld);
             } else {
                 for r in 0..rows {
                     // SAFETY: as above, one row at a time (the padded row length differs).
-                    let view = unsafe {
-                        std::slice::from_raw_parts_mut(uptr.get().add((o0 + r) * ncp), 15 * ld + nc)
+                    unsafe {
+                        let at = SyncPtr(uptr.get().add((o0 + r) * ncp));
+                        weight_transform_isa(isa, &wt[(o0 + r) * nc * 9..][..nc * 9], nc, at, ld)
                     };
-                    weight_transform_isa(isa, &wt[(o0 + r) * nc * 9..][..nc * 9], nc, view, ld);
                 }
             }
         };
@@ -483,14 +522,18 @@ fn at(g: [&Lanes; 2]) -> [Lanes; 4] {
 /// The cotangent transform `A·gy·Aᵀ` of the tiles `tiles` (origins in output coordinates) of a
 /// position-major 16-lane cotangent block `yb` (`oh × ow` positions; outside positions count as
 /// zero): tile `k`'s value `ξ` into `v[ξ·vs + k·ldv ..][..16]`.
+///
+/// # Safety
+/// Those elements of `v` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn grad_body(
+#[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
+unsafe fn grad_body(
     yb: &[f32],
     (oh, ow): (usize, usize),
     dil: (usize, usize),
     tiles: &[(usize, usize)],
-    v: &mut [f32],
+    v: SyncPtr,
     vs: usize,
     ldv: usize,
 ) {
@@ -509,12 +552,19 @@ fn grad_body(
         for j in 0..4 {
             let t = at([&rows[0][j], &rows[1][j]]);
             for (i, ti) in t.iter().enumerate() {
-                v[(i * 4 + j) * vs + k * ldv..][..16].copy_from_slice(ti);
+                // SAFETY: the contract.
+                unsafe {
+                    std::ptr::copy_nonoverlapping(
+                        ti.as_ptr(),
+                        v.get().add((i * 4 + j) * vs + k * ldv),
+                        16,
+                    )
+                };
             }
         }
     }
 }
-multiversion!(#[allow(clippy::too_many_arguments)] fn grad_isa(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: &mut [f32], vs: usize, ldv: usize) => grad_body);
+multiversion!(#[allow(clippy::too_many_arguments)] unsafe fn grad_isa(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: usize, ldv: usize) => grad_body);
 
 /// Weight gradient `dw += Σ_n gy ⋆ x` of a [`supports`]ed convolution: with `Y = Aᵀ[(G·g·Gᵀ) ⊙
 /// V]A` per tile, `∂⟨gy, Y⟩/∂g = Gᵀ[(A·gy·Aᵀ) ⊙ V]G`, so `dU[ξ] = Σ_tiles Ĝ[ξ]ᵀ·V[ξ]` (16 GEMMs
@@ -552,29 +602,14 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
             let (n, ob) = (k / nob, k % nob);
             let nl = 16.min(no - 16 * ob);
             let mut yb = Scratch::stale(op * 16);
-            for oy in 0..g.oh {
-                // SAFETY: planes 16ob.. of image n hold nl planes of op; row oy of yb holds ow
-                // positions of 16 lanes.
-                unsafe {
-                    conv_ovec::retile(
-                        isa,
-                        gy[(n * no + 16 * ob) * op + oy * g.ow..].as_ptr(),
-                        op,
-                        nl,
-                        g.ow,
-                        yb.as_mut_ptr().add(oy * g.ow * 16),
-                    )
-                };
-            }
-            // SAFETY: rows n·tpi .. (n+1)·tpi, lanes 16ob .. 16ob + 16 of every plane are this
-            // task's alone; the view spans them from plane 0 to plane 15.
-            let view = unsafe {
-                std::slice::from_raw_parts_mut(
-                    gptr.get().add(n * tpi * nop + 16 * ob),
-                    15 * vs + (tpi - 1) * nop + 16,
-                )
+            let planes = &gy[(n * no + 16 * ob) * op..][..nl * op];
+            retile_planes(isa, planes, nl, (g.oh, g.ow), &mut yb, g.ow, (0, 0));
+            // SAFETY: the task writes rows n·tpi .. (n+1)·tpi, lanes 16ob.. of every plane (inside
+            // gt), which are its alone.
+            unsafe {
+                let at = SyncPtr(gptr.get().add(n * tpi * nop + 16 * ob));
+                grad_isa(isa, &yb, (g.oh, g.ow), g.dil, &tiles, at, vs, nop)
             };
-            grad_isa(isa, &yb, (g.oh, g.ow), g.dil, &tiles, view, vs, nop);
         };
         each(g.n * nob, &f);
     }

@@ -101,5 +101,35 @@ macro_rules! multiversion {
             }
         }
     };
+    // The same for an `unsafe fn` body (one that writes through raw pointers); the wrapper is
+    // `unsafe` with the body's contract.
+    ($(#[$m:meta])* $vis:vis unsafe fn $name:ident($($arg:ident : $ty:ty),*) => $body:path) => {
+        $(#[$m])*
+        /// # Safety
+        /// The contract of the body this dispatches to.
+        $vis unsafe fn $name(isa: $crate::tensor::kernels::simd::Isa, $($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                let isa = $crate::tensor::kernels::simd::supported(isa);
+                #[target_feature(enable = "avx512f")]
+                unsafe fn v512($($arg: $ty),*) { unsafe { $body($($arg),*) } }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn v256($($arg: $ty),*) { unsafe { $body($($arg),*) } }
+                match isa {
+                    // SAFETY: `supported` lowered `isa` to what the CPU has; the body's
+                    // contract is the caller's.
+                    $crate::tensor::kernels::simd::Isa::Avx512 => unsafe { v512($($arg),*) },
+                    $crate::tensor::kernels::simd::Isa::Avx2 => unsafe { v256($($arg),*) },
+                    $crate::tensor::kernels::simd::Isa::Scalar => unsafe { $body($($arg),*) },
+                }
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            {
+                let _ = isa;
+                // SAFETY: the caller's contract.
+                unsafe { $body($($arg),*) }
+            }
+        }
+    };
 }
 pub(crate) use multiversion;
