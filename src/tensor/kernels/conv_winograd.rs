@@ -63,6 +63,35 @@ fn origins(n: usize, d: usize) -> Vec<usize> {
     (0..n).filter(|&p| p % (2 * d) < d).collect()
 }
 
+/// Sizes shared by the passes.
+struct Dims {
+    /// Tile origins of one image ([`tiles_of`]), `tpi` of them; `tall` for the batch.
+    tiles: Vec<(usize, usize)>,
+    tpi: usize,
+    tall: usize,
+    /// 16-channel output blocks.
+    nob: usize,
+    /// Lane-padded channel counts: the GEMM operands' row lengths.
+    ncp: usize,
+    nop: usize,
+}
+
+impl Dims {
+    fn of(g: &Geom) -> Dims {
+        let tiles = tiles_of(g);
+        let tpi = tiles.len();
+        let nob = g.o.div_ceil(16);
+        Dims {
+            tall: g.n * tpi,
+            tpi,
+            tiles,
+            nob,
+            ncp: 16 * g.c.div_ceil(16),
+            nop: 16 * nob,
+        }
+    }
+}
+
 /// The tile origins `(row, column)` of one image's output, row-major.
 fn tiles_of(g: &Geom) -> Vec<(usize, usize)> {
     let (rs, cs) = (origins(g.oh, g.dil.0), origins(g.ow, g.dil.1));
@@ -399,12 +428,14 @@ unsafe fn run(
 ) {
     let (nc, no) = (g.c, g.o);
     let op = g.oh * g.ow;
-    let tiles = tiles_of(g);
-    let tpi = tiles.len();
-    let tall = g.n * tpi;
-    let (ncb, nob) = (nc.div_ceil(16), no.div_ceil(16));
-    // Lane-padded channel counts: the GEMM operands' row lengths.
-    let (ncp, nop) = (16 * ncb, 16 * nob);
+    let Dims {
+        tiles,
+        tpi,
+        tall,
+        nob,
+        ncp,
+        nop,
+    } = Dims::of(g);
     // Weight transform: 16 planes of nop × ncp (padding rows and columns zero).
     // Zeroed only when there are padding rows or columns (every other element is written).
     let mut u = if (nop, ncp) == (no, nc) {
@@ -582,12 +613,14 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
         g.n * no * op,
         "conv_winograd::backward_weight: gy length"
     );
-    let tiles = tiles_of(g);
-    let tpi = tiles.len();
-    let tall = g.n * tpi;
-    let (ncb, nob) = (nc.div_ceil(16), no.div_ceil(16));
-    let (ncp, nop) = (16 * ncb, 16 * nob);
-
+    let Dims {
+        tiles,
+        tpi,
+        tall,
+        nob,
+        ncp,
+        nop,
+    } = Dims::of(g);
     let mut vbuf = Scratch::stale(16 * tall * ncp + 16);
     let v = aligned(&mut vbuf, 16 * tall * ncp);
     input_transform(isa, g, x, &tiles, v);
