@@ -116,6 +116,14 @@ impl std::ops::DerefMut for Scratch {
     }
 }
 
+/// `c·cs + offs[t]` for the (channel, tap) pairs of `channels` channels, channel-major: the
+/// per-step input offsets of a reduction block (one flat loop over its pairs).
+pub(super) fn pair_offsets(channels: usize, offs: &[usize], cs: usize) -> Vec<usize> {
+    (0..channels)
+        .flat_map(|c| offs.iter().map(move |&o| c * cs + o))
+        .collect()
+}
+
 fn round_up(a: usize, b: usize) -> usize {
     a.div_ceil(b) * b
 }
@@ -566,9 +574,7 @@ fn gemm_grid(
             && b.len() >= (nc.max(1) - 1) * cs + offs.iter().max().unwrap() + qpad,
         "conv_direct: buffer sizes"
     );
-    let boffs: Vec<usize> = (0..KC.min(nc) * nt)
-        .map(|p| (p / nt) * cs + offs[p % nt])
-        .collect();
+    let boffs = pair_offsets(KC.min(nc), offs, cs);
     let ytr = SyncPtr(y.as_mut_ptr());
     let tasks_o = otiles.div_ceil(OM);
     let qtiles = qpad / QT;
@@ -670,12 +676,13 @@ fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
     let kk = g.kh * g.kw;
     let p = conv_rows::Packed::new(wt, g.o, g.c, kk, (g.c * kk, kk, 1));
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
-    let full = Layout::new(g, g.c);
     // Bands of output rows whose input layout stays in L2 (a quarter of it) while their tiles
     // run: each task fills its band and computes it, so the layout never goes out to memory
     // (the whole-image layout made the stem's forward memory-bound). At least three bands per
     // thread for balance; the halo rows are filled once per band.
-    let row_bytes = full.cs / full.hq.max(1) * g.c * 4;
+    // One phase row of every phase plane of every channel.
+    let wq = (g.w + 2 * g.pad.1).div_ceil(g.stride.1);
+    let row_bytes = g.stride.0 * g.stride.1 * wq * g.c * 4;
     let halo = (g.kh - 1) * g.dil.0 / g.stride.0;
     let threads = rayon::current_num_threads();
     let rows = ((L2_BUDGET / 4 / row_bytes.max(1)).saturating_sub(halo))
@@ -1057,9 +1064,7 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
     let npairs = g.c * kk;
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
     if g.o >= conv_ovec::MIN_OUTPUTS {
-        let poff: Vec<usize> = (0..npairs)
-            .map(|p| (p / kk) * lay.cs + lay.offs[p % kk])
-            .collect();
+        let poff = pair_offsets(g.c, &lay.offs, lay.cs);
         let mut wg = conv_ovec::WeightGrad::new(g.o, npairs);
         let mut buf = Scratch::stale(lay.len);
         for b in 0..g.n {
@@ -1085,15 +1090,8 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
     let mut gbuf = Scratch::zeroed(otiles * MR * ldg);
     let mut buf = Scratch::stale(lay.len);
     // Pair offsets (c·cs + off_t); padding pairs read channel 0 tap 0 (results dropped).
-    let poff: Vec<usize> = (0..jtiles * NJ)
-        .map(|p| {
-            if p < npairs {
-                (p / kk) * lay.cs + lay.offs[p % kk]
-            } else {
-                0
-            }
-        })
-        .collect();
+    let mut poff = pair_offsets(g.c, &lay.offs, lay.cs);
+    poff.resize(jtiles * NJ, 0);
     // Tasks: (o-tile block, j-tile block); each owns its part of the tap-major accumulator.
     const OB: usize = 8;
     const JB: usize = 8;

@@ -33,7 +33,7 @@
 
 use rayon::prelude::*;
 
-use super::conv_direct::{Scratch, SyncPtr};
+use super::conv_direct::{self, Scratch, SyncPtr};
 use super::simd::Isa;
 
 /// Products with at least this many output channels use these kernels (below, a 16-channel
@@ -350,9 +350,7 @@ pub(super) fn gemm_rows(
         b.len()
     );
     let kcb = p.kc;
-    let boffs: Vec<usize> = (0..kcb.min(nc) * nt)
-        .map(|q| (q / nt) * cs + offs[q % nt])
-        .collect();
+    let boffs = conv_direct::pair_offsets(kcb.min(nc), offs, cs);
     let ytr = SyncPtr(y.as_mut_ptr());
     let threads = rayon::current_num_threads();
     // Several rows per task reuse each block's weights (loaded into L1 once per task) across

@@ -26,7 +26,7 @@
 
 use rayon::prelude::*;
 
-use super::conv_direct::{Scratch, SyncPtr};
+use super::conv_direct::{self, Scratch, SyncPtr};
 use super::conv_ovec::Grid;
 use super::simd::Isa;
 
@@ -301,9 +301,7 @@ pub(super) unsafe fn forward(
         );
     }
     let kcb = p.kc;
-    let boffs: Vec<usize> = (0..kcb.min(nc) * nt)
-        .map(|q| (q / nt) * cs + offs[q % nt])
-        .collect();
+    let boffs = conv_direct::pair_offsets(kcb.min(nc), offs, cs);
     let otiles = no.div_ceil(MR);
     let tiles_per_row = grid.len.div_ceil(TW);
     let items = grid.rows * tiles_per_row;

@@ -323,6 +323,34 @@ fn retile_planes(
     }
 }
 
+/// Plane `xi` of 16 row-major `rows × cols` planes in `s`.
+fn plane(s: &[f32], xi: usize, rows: usize, cols: usize) -> MatRef<'_, f32> {
+    MatRef::from_row_major_slice(&s[xi * rows * cols..][..rows * cols], rows, cols)
+}
+
+/// `dst[ξ] = a(ξ) · b(ξ)` for the 16 row-major `m × n` planes of `dst`, one faer GEMM per task
+/// (each reduces in faer's fixed order, so the sums do not depend on the thread count).
+fn plane_gemms<'a>(
+    dst: &mut [f32],
+    (m, n): (usize, usize),
+    a: impl Fn(usize) -> MatRef<'a, f32> + Sync,
+    b: impl Fn(usize) -> MatRef<'a, f32> + Sync,
+) {
+    assert_eq!(dst.len(), 16 * m * n, "conv_winograd: GEMM planes");
+    if m * n == 0 {
+        return;
+    }
+    let f = |(xi, d): (usize, &mut [f32])| {
+        let c = MatMut::from_row_major_slice_mut(d, m, n);
+        faer::linalg::matmul::matmul(c, Accum::Replace, a(xi), b(xi), 1.0, Par::Seq);
+    };
+    if rayon::current_num_threads() > 1 {
+        dst.par_chunks_mut(m * n).enumerate().for_each(f);
+    } else {
+        dst.chunks_mut(m * n).enumerate().for_each(f);
+    }
+}
+
 /// The first `n` elements of `buf` from a 64-byte boundary (`buf` holds `n + 16`): the
 /// transforms store and load whole 16-lane rows, which then never straddle two cache lines.
 fn aligned(buf: &mut [f32], n: usize) -> &mut [f32] {
@@ -472,24 +500,15 @@ unsafe fn run(
     let v = aligned(&mut vbuf, 16 * tall * ncp);
     input_transform(isa, g, x, &tiles, v);
 
-    // The 16 GEMMs M[ξ] (tall × nop) = V[ξ] (tall × ncp) · U[ξ]ᵀ, one per task.
+    // The 16 GEMMs M[ξ] (tall × nop) = V[ξ] (tall × ncp) · U[ξ]ᵀ.
     let mut mbuf = Scratch::stale(16 * tall * nop + 16);
     let m = aligned(&mut mbuf, 16 * tall * nop);
-    {
-        let mptr = SyncPtr(m.as_mut_ptr());
-        let vr: &[f32] = v;
-        let f = |xi: usize| {
-            let ua = MatRef::from_row_major_slice(&u[xi * nop * ncp..][..nop * ncp], nop, ncp);
-            let vb = MatRef::from_row_major_slice(&vr[xi * tall * ncp..][..tall * ncp], tall, ncp);
-            // SAFETY: plane xi of m is this task's alone.
-            let ms = unsafe {
-                std::slice::from_raw_parts_mut(mptr.get().add(xi * tall * nop), tall * nop)
-            };
-            let mc = MatMut::from_row_major_slice_mut(ms, tall, nop);
-            faer::linalg::matmul::matmul(mc, Accum::Replace, vb, ua.transpose(), 1.0, Par::Seq);
-        };
-        each(16, &f);
-    }
+    plane_gemms(
+        m,
+        (tall, nop),
+        |xi| plane(v, xi, tall, ncp),
+        |xi| plane(&u, xi, nop, ncp).transpose(),
+    );
 
     // Output transform, one task per (image, 16-channel output block): the block's outputs are
     // assembled position-major, then transposed into the NCHW planes with the bias.
@@ -647,23 +666,14 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
         each(g.n * nob, &f);
     }
 
-    // dU[ξ] (nop × ncp) = Ĝ[ξ]ᵀ · V[ξ], one GEMM per task.
+    // dU[ξ] (nop × ncp) = Ĝ[ξ]ᵀ · V[ξ].
     let mut du = Scratch::stale(16 * nop * ncp);
-    {
-        let dptr = SyncPtr(du.as_mut_ptr());
-        let (vr, gr): (&[f32], &[f32]) = (v, gt);
-        let f = |xi: usize| {
-            let ga = MatRef::from_row_major_slice(&gr[xi * tall * nop..][..tall * nop], tall, nop);
-            let vb = MatRef::from_row_major_slice(&vr[xi * tall * ncp..][..tall * ncp], tall, ncp);
-            // SAFETY: plane xi of du is this task's alone.
-            let ds = unsafe {
-                std::slice::from_raw_parts_mut(dptr.get().add(xi * nop * ncp), nop * ncp)
-            };
-            let dc = MatMut::from_row_major_slice_mut(ds, nop, ncp);
-            faer::linalg::matmul::matmul(dc, Accum::Replace, ga.transpose(), vb, 1.0, Par::Seq);
-        };
-        each(16, &f);
-    }
+    plane_gemms(
+        &mut du,
+        (nop, ncp),
+        |xi| plane(gt, xi, tall, nop).transpose(),
+        |xi| plane(v, xi, tall, ncp),
+    );
 
     // dw[o][c] += Gᵀ·dU·G, one task per output channel.
     let ld = nop * ncp;
