@@ -6,13 +6,13 @@
 //!   the backward kernels **accumulate** into their destination.
 //! * [`reference`] is the naive seven-loop definition (the oracle), generic over the float type.
 //!
-//! Four algorithms ([`Algo`], chosen per shape by [`Algo::choose_forward`], [`Algo::choose`]
-//! (input gradient) and [`Algo::choose_weight_grad`]):
+//! Four algorithms ([`Algo`], chosen per shape by [`Algo::choose_forward`],
+//! [`Algo::choose_input_grad`] and [`Algo::choose_weight_grad`]):
 //!
-//! * **Winograd** (forward of 3×3 stride-1 layers with ≥ 256 input and output channels, any
-//!   dilation: DRN layers 5–8 and the wide decoder convolutions): F(2×2, 3×3) minimal filtering,
-//!   16 faer GEMMs on transformed tiles, 2.25× fewer multiply–adds — see
-//!   [`super::conv_winograd`].
+//! * **Winograd** (forward, input and weight gradient of 3×3 stride-1 layers with ≥ 256 input
+//!   and output channels, any dilation: DRN layers 5–8 and the wide decoder convolutions):
+//!   F(2×2, 3×3) minimal filtering, 16 faer GEMMs on transformed tiles, 2.25× fewer
+//!   multiply–adds — see [`super::conv_winograd`].
 //! * **Direct** (default on AVX-512 CPUs): register-blocked implicit GEMM with hand-written
 //!   AVX-512 micro-kernels, any stride for forward and weight gradient (strided inputs are split
 //!   into phase planes), stride 1 for the input gradient — see [`super::conv_direct`] and, for
@@ -70,9 +70,10 @@ impl Algo {
     /// otherwise faer on shifted views (stride 1, ≥ 16 channels) or im2col.
     pub fn choose(g: &Geom) -> Algo {
         if is_pointwise(g) {
-            // A plain GEMM on the image planes: no copies at all. (The direct tiles in place
-            // were slower here: 512→64 at 24×80 forward 1.37 vs 1.12 ms, input gradient 1.38 vs
-            // 1.06 ms; 512→512 at 24×80 b3 28.2 vs 22.1 / 30.3 vs 26.5 ms.)
+            // A plain GEMM on the image planes: no copies at all. (The output-channel-vector
+            // tiles in place were slower here: 512→64 at 24×80 forward 1.37 vs 1.12 ms, input
+            // gradient 1.38 vs 1.06 ms; 512→512 at 24×80 b3 28.2 vs 22.1 / 30.3 vs 26.5 ms.
+            // Narrow pointwise forwards take the row tiles instead, see `choose_forward`.)
             Algo::Im2col
         } else if isa() == Isa::Avx512 {
             Algo::Direct(Isa::Avx512)
@@ -97,6 +98,15 @@ impl Algo {
         Algo::choose(g)
     }
 
+    /// The algorithm [`backward_input`] uses: Winograd where [`Algo::choose_forward`] picks it
+    /// and the transposed convolution exists (padding ≤ 2·dilation), else [`Algo::choose`].
+    pub fn choose_input_grad(g: &Geom) -> Algo {
+        if conv_winograd::applicable(g) && conv_winograd::supports_input_grad(g) {
+            return Algo::Winograd;
+        }
+        Algo::choose(g)
+    }
+
     /// The algorithm [`backward_weight`] uses: Winograd where [`Algo::choose_forward`] picks it
     /// (3×3 stride 1, ≥ 256 channels), else as [`Algo::choose`], except for pointwise layers
     /// (below). (Wide stride-1
@@ -107,8 +117,8 @@ impl Algo {
     /// Narrow pointwise layers (< 128 outputs) that the direct tiles can read in place
     /// ([`conv_direct::pointwise_in_place`]) use them for the weight gradient: 512→64 at 24×80
     /// 0.95 vs 1.11–1.20 ms over three runs each. Wider ones stay on faer (1024→512 13–15 vs
-    /// 14.6 ms, 512→512 b3 23–24 vs 21 ms: no clear gain), as do all pointwise forwards and
-    /// input gradients.
+    /// 14.6 ms, 512→512 b3 23–24 vs 21 ms: no clear gain), as do all pointwise input
+    /// gradients.
     pub fn choose_weight_grad(g: &Geom) -> Algo {
         if conv_winograd::applicable(g) {
             return Algo::Winograd;
@@ -666,12 +676,7 @@ fn forward_im2col(g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<
 
 /// `dx += ∂⟨gy, conv(x)⟩/∂x`: the transposed convolution of `gy` with `wt`.
 pub fn backward_input(g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
-    let algo = if conv_winograd::applicable(g) && conv_winograd::supports_input_grad(g) {
-        Algo::Winograd
-    } else {
-        Algo::choose(g)
-    };
-    backward_input_with(algo, g, gy, wt, dx)
+    backward_input_with(Algo::choose_input_grad(g), g, gy, wt, dx)
 }
 
 /// [`backward_input`] with an explicit algorithm.
