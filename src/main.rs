@@ -90,6 +90,7 @@ fn main() {
         Some(Command::Tcm(args)) => match args.run() {
             Ok(run) => {
                 println!("{}: {} snippets", run.sequence, run.targets.len());
+                println!("protocol: {}", run.protocol);
                 for r in &run.reports {
                     print!("{}", r.table());
                 }

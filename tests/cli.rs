@@ -902,6 +902,70 @@ fn eval_and_tcm_with_a_checkpoint() {
     assert!(e.contains("no_run"), "{e}");
 }
 
+/// TCM of a checkpoint under both protocols: the joint pass differs from per-frame prediction for
+/// TC-Depth (its attention sees all three views) and is identical for the single-image
+/// Monodepth2; the protocol and the scale-free variant are in the JSON.
+#[test]
+fn tcm_protocols_joint_and_per_frame() {
+    let root = drive();
+    let synth = root.join("synth");
+    let tcm = |model: &str, protocol: &str| {
+        let json = root.join(format!("tcm_{model}_{protocol}.json"));
+        let out = ok(&[
+            "tcm",
+            "--dataset",
+            "synth",
+            "--data-path",
+            s(&synth),
+            "--checkpoint",
+            s(&trained(model)),
+            "--k",
+            "3,5",
+            "--frames",
+            "4,9",
+            "--target-depth",
+            "dense",
+            "--protocol",
+            protocol,
+            "--json",
+            s(&json),
+        ]);
+        assert!(out.contains(&format!("protocol: {protocol}")), "{out}");
+        let text = std::fs::read_to_string(&json).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert!(
+            v["protocol"].as_str().unwrap().starts_with(protocol),
+            "{}",
+            v["protocol"]
+        );
+        let rel = json_f64(&json, "/reports/0/rel_abs");
+        assert!(rel.is_finite() && rel > 0.0, "{rel}");
+        [0, 1].map(|k| json_f64(&json, &format!("/reports/{k}/abs")))
+    };
+    let (tj, tp) = (tcm("tcdepth", "joint"), tcm("tcdepth", "per-frame"));
+    for k in 0..2 {
+        assert!(tj[k].is_finite() && tp[k].is_finite());
+        assert_ne!(
+            tj[k], tp[k],
+            "k index {k}: TC-Depth joint and per-frame agree"
+        );
+    }
+    let (mj, mp) = (tcm("monodepth2", "joint"), tcm("monodepth2", "per-frame"));
+    assert_eq!(mj, mp, "Monodepth2 must not depend on the protocol");
+    let e = fails(&[
+        "tcm",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--checkpoint",
+        s(&trained("tcdepth")),
+        "--track-threshold",
+        "-1",
+    ]);
+    assert!(e.contains("--track-threshold"), "{e}");
+}
+
 /// `tcdepth demo` end to end at a toy size: every stage runs, the report has the results table
 /// with the three models and finite numbers, and the pictures and point cloud exist.
 #[test]

@@ -349,6 +349,8 @@ impl DemoArgs {
             densify_radius: None,
             garg_crop: CropMode::Off,
             max_depth: 50.0,
+            protocol: None,
+            track_threshold: 0.3,
             json: None,
         }
         .run()?;

@@ -38,7 +38,7 @@ use crate::export::{write_depth_npy, write_depth_png16, write_disparity_png};
 use crate::metrics::resize::resize_bilinear;
 use crate::tensor::Tensor;
 use crate::tensor::image_io::load_rgb;
-use crate::train::trainer::{Networks, predict_disp_triplets, predict_pose};
+use crate::train::trainer::{Networks, predict_disp_triplets, predict_disp_views, predict_pose};
 use crate::train::{ModelKind, TrainOptions};
 
 /// KITTI's 16-bit depth PNG convention: `value = round(depth · 256)`, 0 = invalid.
@@ -209,6 +209,17 @@ impl Predictor {
         Ok(predict_disp_triplets(&self.nets, &x)?.into_reshape(&[h, w]))
     }
 
+    /// The scale-0 sigmoid disparities `[h, w]` of all three views of one pass on `views`
+    /// (`[0, −1, +1]`); see [`predict_disp_views`].
+    ///
+    /// # Errors
+    /// As the networks' forward.
+    pub fn disparities(&self, views: [&Tensor; 3]) -> Result<[Tensor; 3]> {
+        let (h, w) = self.size();
+        let x = Tensor::concat(&views, 0).into_reshape(&[1, 3, 3, h, w]);
+        Ok(predict_disp_views(&self.nets, &x)?.map(|d| d.into_reshape(&[h, w])))
+    }
+
     /// `(scaled disparity, depth)` of a sigmoid disparity with the checkpoint's depth range.
     pub fn to_depth(&self, sigmoid: &Tensor) -> (Tensor, Tensor) {
         crate::metrics::disp_to_depth(sigmoid, self.options.min_depth, self.options.max_depth)
@@ -254,10 +265,9 @@ impl FrameWindow {
         &self.paths[i]
     }
 
-    /// Loads the frames `idx` (if not cached) and forgets those before `idx`'s smallest.
-    fn load(&mut self, p: &Predictor, idx: &[usize]) -> Result<()> {
-        let lo = idx.iter().copied().min().unwrap_or(0);
-        self.cache.retain(|&k, _| k >= lo);
+    /// Loads the frames `idx` (if not cached) and forgets those before `keep_from`.
+    fn load(&mut self, p: &Predictor, idx: &[usize], keep_from: usize) -> Result<()> {
+        self.cache.retain(|&k, _| k >= keep_from);
         for &j in idx {
             if !self.cache.contains_key(&j) {
                 let f = p.load_frame(&self.paths[j])?;
@@ -278,9 +288,33 @@ impl FrameWindow {
     /// Image errors naming the file; the networks' errors.
     pub fn predict(&mut self, p: &Predictor, i: usize) -> Result<Tensor> {
         let idx = triplet_of(i, self.len());
-        self.load(p, &idx)?;
+        let lo = idx.iter().copied().min().unwrap_or(0);
+        self.load(p, &idx, lo)?;
         let v = idx.map(|j| &self.cache[&j].input);
         p.disparity(v)
+    }
+
+    /// The sigmoid disparities `[h, w]` of the three views of one pass on the frames
+    /// `idx = [centre, before, after]` ([`Predictor::disparities`]); frames before `keep_from`
+    /// are forgotten.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for a frame index outside the sequence; image and network errors.
+    pub fn predict_views(
+        &mut self,
+        p: &Predictor,
+        idx: [usize; 3],
+        keep_from: usize,
+    ) -> Result<[Tensor; 3]> {
+        if let Some(&j) = idx.iter().find(|&&j| j >= self.len()) {
+            return Err(Error::Config(format!(
+                "frame {j} is outside the sequence of {} frames",
+                self.len()
+            )));
+        }
+        self.load(p, &idx, keep_from)?;
+        let v = idx.map(|j| &self.cache[&j].input);
+        p.disparities(v)
     }
 }
 

@@ -17,16 +17,24 @@
 //!
 //! Per-frame maps of the whole sequence: a directory of `.npy` files named by frame index
 //! (`000042.npy`, …) or one `.npy`/`.npz` stack whose map i is frame i (see [`crate::cli::maps`]).
-//! `--pred-kind` says whether they are depth (default) or disparity. Every frame of a snippet uses
-//! its own prediction — the spec's recommended option for k = 5, 7 (predict frame j from the
-//! triplet centred at j). The reference's k = 3 export (views ±1 of the centre triplet's single
-//! forward pass) is not what per-frame files can express, and `--checkpoint` follows the same
-//! per-frame rule.
+//! `--pred-kind` says whether they are depth (default) or disparity. Files hold one map per frame,
+//! so they are evaluated under the **per-frame** protocol.
 //!
-//! Or `--checkpoint DIR`: a trained model is run on the sequence's own frames (frame j from the
-//! triplet `[j, j−1, j+1]`, a missing neighbour replaced by frame j, resized to the checkpoint's
-//! training size; depth = `1 / disp_to_depth(σ)` with its depth range), computed on demand as
-//! the snippets need them.
+//! Or `--checkpoint DIR`: a trained model is run on the sequence's own frames (resized to the
+//! checkpoint's training size; depth = `1 / disp_to_depth(σ)` with its depth range), under
+//! `--protocol` ([`TcmProtocol`]):
+//!
+//! * `joint` (default) — the paper's k = 3 protocol (spec §7.2, the reference's
+//!   `export_snippet_pred`): the depths of frames t, t−1, t+1 are the three views of **one**
+//!   forward pass on `[t, t−1, t+1]`, which is where the spatial-temporal attention makes the views
+//!   agree. For k = 5, 7 the reference has no protocol; ours keeps target and source in one pass:
+//!   the target is view 0 of the pass on `[t, t−1, t+1]`, and sources t ∓ d are views 1 and 2 of the
+//!   dilated pass on `[t, t−d, t+d]` (so k = 7 costs three passes per snippet).
+//! * `per-frame` — frame j from view 0 of its own triplet `[j, j−1, j+1]` (a missing neighbour
+//!   replaced by frame j), what per-frame files hold; the spec's recommendation for k = 5, 7.
+//!
+//! The single-image Monodepth2 baseline predicts every view on its own, so both protocols give it
+//! the same numbers. Every output (terminal, JSON `protocol`, reports) names the protocol.
 //!
 //! Snippets: every frame with (k_max−1)/2 neighbours on both sides (k_max = the largest requested
 //! k), every `--stride`-th, or the `--frames` list; all k are evaluated on the same targets.
@@ -148,9 +156,57 @@ pub struct TcmArgs {
     /// Upper depth cap in metres (the reference uses 50).
     #[arg(long, default_value_t = 50.0, allow_negative_numbers = true)]
     pub max_depth: f64,
+    /// How a checkpoint's depths of a snippet are made: `joint` (default with --checkpoint; the
+    /// paper's: the depths of one pass on [t, t−d, t+d]) or `per-frame` (frame j from the triplet
+    /// centred at j). Prediction files (--pred) are per-frame.
+    #[arg(long, value_enum)]
+    pub protocol: Option<TcmProtocol>,
+    /// GT track threshold in metres: pixels whose ground-truth track is not below it leave the
+    /// observation mask (the paper's 0.3 m; smaller for indoor scenes).
+    #[arg(long, default_value_t = 0.3, allow_negative_numbers = true)]
+    pub track_threshold: f64,
     /// Write the reports (every pair) as JSON.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+}
+
+/// How the predicted depths of one snippet (target t, sources t ± d) are obtained from a model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
+pub enum TcmProtocol {
+    /// The paper's k = 3 protocol (spec §7.2): the depths of frames t, t−1, t+1 are the three views
+    /// of one forward pass on the triplet [t, t−1, t+1]. For k = 5, 7 (no protocol in the
+    /// reference) our extension keeps "target and source in one pass": the target's depth is
+    /// view 0 of the pass on [t, t−1, t+1]; the sources t ∓ d are views 1 and 2 of the dilated
+    /// pass on [t, t−d, t+d].
+    Joint,
+    /// Frame j's depth is view 0 of the pass on its own triplet [j, j−1, j+1] (a missing neighbour
+    /// replaced by frame j) — what per-frame prediction files hold.
+    PerFrame,
+}
+
+impl TcmProtocol {
+    /// One line for reports.
+    pub fn describe(self) -> &'static str {
+        match self {
+            TcmProtocol::Joint => {
+                "joint (paper): one pass on [t, t−1, t+1] gives frames t, t±1; sources t±d (d > 1) from the pass on [t, t−d, t+d]"
+            }
+            TcmProtocol::PerFrame => {
+                "per-frame: frame j from view 0 of its own triplet [j, j−1, j+1]"
+            }
+        }
+    }
+}
+
+/// What [`TcmArgs::run_with`] evaluates.
+pub enum TcmModel<'a> {
+    /// `--pred` files or `--checkpoint`, as the arguments say.
+    FromArgs,
+    /// A model already in memory (e.g. an untrained network), with the arguments' protocol.
+    Predictor(&'a Predictor),
+    /// The constant-depth reference: every frame predicts the same depth everywhere (after the
+    /// per-snippet median scaling, the target's median GT depth).
+    ConstantDepth,
 }
 
 /// How one frame's depth is obtained.
@@ -373,30 +429,29 @@ impl TcmSequence {
     }
 }
 
-/// Per-frame predictions (depth, or what `--pred-kind` says for files).
-enum Predictions {
+/// Where the predicted depths come from.
+enum Predictions<'a> {
     Files(BTreeMap<usize, PathBuf>, PathBuf),
     Stack(Vec<Tensor>),
     /// A checkpoint run on the sequence's frames; yields depth.
-    Model(Box<Predictor>, FrameWindow),
+    Model(&'a Predictor, FrameWindow),
+    Constant,
 }
 
-impl Predictions {
-    fn open(args: &TcmArgs, seq: &TcmSequence) -> Result<Predictions> {
+impl<'a> Predictions<'a> {
+    fn open(
+        args: &TcmArgs,
+        seq: &TcmSequence,
+        model: Option<&'a Predictor>,
+    ) -> Result<Predictions<'a>> {
         let n_frames = seq.n_frames;
-        let path = match (&args.pred, &args.checkpoint) {
-            (_, Some(c)) => {
-                return Ok(Predictions::Model(
-                    Box::new(Predictor::open(c)?),
-                    FrameWindow::new(seq.images.clone()),
-                ));
-            }
-            (Some(p), None) => p,
-            (None, None) => {
-                return Err(Error::Config(
-                    "give the predictions with --pred PATH or a model with --checkpoint DIR".into(),
-                ));
-            }
+        if let Some(p) = model {
+            return Ok(Predictions::Model(p, FrameWindow::new(seq.images.clone())));
+        }
+        let Some(path) = &args.pred else {
+            return Err(Error::Config(
+                "give the predictions with --pred PATH or a model with --checkpoint DIR".into(),
+            ));
         };
         if path.is_dir() {
             return Ok(Predictions::Files(list_frame_files(path)?, path.clone()));
@@ -412,7 +467,7 @@ impl Predictions {
         Ok(Predictions::Stack(maps))
     }
 
-    /// The depth of frame `i`.
+    /// The per-frame depth of frame `i`.
     fn depth(&mut self, i: usize, kind: PredKind) -> Result<Tensor> {
         match self {
             Predictions::Stack(m) => Ok(kind.to_depth(&m[i])),
@@ -428,8 +483,58 @@ impl Predictions {
                 let sigmoid = window.predict(p, i)?;
                 Ok(p.to_depth(&sigmoid).1)
             }
+            Predictions::Constant => Ok(Tensor::full(&[8, 8], 1.0)),
         }
     }
+
+    /// The depths of the snippet around `t` (offsets −half..=half) under `protocol`; per-frame
+    /// maps are shared between neighbouring snippets through `cache`.
+    fn snippet(
+        &mut self,
+        t: usize,
+        half: usize,
+        protocol: TcmProtocol,
+        kind: PredKind,
+        cache: &mut BTreeMap<usize, Tensor>,
+    ) -> Result<SnippetDepths> {
+        let lo = t - half;
+        if let (TcmProtocol::Joint, Predictions::Model(p, window)) = (protocol, &mut *self) {
+            return joint_snippet(t, half, |idx| {
+                let v = window.predict_views(p, idx, lo)?;
+                Ok(v.map(|s| p.to_depth(&s).1))
+            });
+        }
+        cache.retain(|&f, _| f >= lo);
+        let mut snippet = SnippetDepths::new();
+        for f in lo..=t + half {
+            let pred = match cache.entry(f) {
+                Entry::Occupied(o) => o.into_mut(),
+                Entry::Vacant(v) => v.insert(self.depth(f, kind)?),
+            };
+            snippet.insert(f as i32 - t as i32, pred.clone());
+        }
+        Ok(snippet)
+    }
+}
+
+/// The joint-protocol depths of the snippet around `t`: `pass([t, t−d, t+d])` returns the depths
+/// of the three views of one pass; view 0 of the d = 1 pass is the target, views 1 and 2 of the
+/// d pass are frames t − d and t + d ([`TcmProtocol::Joint`]).
+fn joint_snippet(
+    t: usize,
+    half: usize,
+    mut pass: impl FnMut([usize; 3]) -> Result<[Tensor; 3]>,
+) -> Result<SnippetDepths> {
+    let mut snippet = SnippetDepths::new();
+    for d in 1..=half {
+        let [c, before, after] = pass([t, t - d, t + d])?;
+        if d == 1 {
+            snippet.insert(0, c);
+        }
+        snippet.insert(-(d as i32), before);
+        snippet.insert(d as i32, after);
+    }
+    Ok(snippet)
 }
 
 /// What `tcdepth tcm` computed.
@@ -441,6 +546,8 @@ pub struct TcmRun {
     pub targets: Vec<usize>,
     /// Hole-filling radius used for the sources.
     pub densify_radius: usize,
+    /// How the predicted depths were made ([`TcmProtocol::describe`]).
+    pub protocol: String,
     /// One report per requested k.
     pub reports: Vec<TcmReport>,
 }
@@ -476,8 +583,43 @@ impl TcmArgs {
         Ok(t)
     }
 
-    /// Runs the metric; writes the JSON if asked.
+    /// Runs the metric on what the arguments name; writes the JSON if asked.
+    ///
+    /// # Errors
+    /// Bad options, data and prediction errors naming the file, frame or value.
     pub fn run(&self) -> Result<TcmRun> {
+        self.run_with(TcmModel::FromArgs)
+    }
+
+    /// The protocol used for `model`: `--protocol`, else joint for a model and per-frame for
+    /// prediction files.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for `--protocol joint` with prediction files.
+    pub fn protocol_for(&self, model: &TcmModel<'_>) -> Result<TcmProtocol> {
+        let has_model = match model {
+            TcmModel::FromArgs => self.checkpoint.is_some(),
+            TcmModel::Predictor(_) => true,
+            TcmModel::ConstantDepth => false,
+        };
+        match (self.protocol, has_model) {
+            (Some(TcmProtocol::Joint), false) if matches!(model, TcmModel::FromArgs) => {
+                Err(Error::Config(
+                    "--protocol joint needs a model (--checkpoint DIR): prediction files hold one map per frame, i.e. the per-frame protocol".into(),
+                ))
+            }
+            (Some(p), _) => Ok(p),
+            (None, true) => Ok(TcmProtocol::Joint),
+            (None, false) => Ok(TcmProtocol::PerFrame),
+        }
+    }
+
+    /// As [`TcmArgs::run`] on `model` (see [`TcmModel`]).
+    ///
+    /// # Errors
+    /// As [`TcmArgs::run`].
+    pub fn run_with(&self, model: TcmModel<'_>) -> Result<TcmRun> {
+        let protocol = self.protocol_for(&model)?;
         let mut ks = self.k.clone();
         ks.sort_unstable();
         ks.dedup();
@@ -494,9 +636,16 @@ impl TcmArgs {
                 self.max_depth
             )));
         }
+        if !(self.track_threshold > 0.0 && self.track_threshold.is_finite()) {
+            return Err(Error::Config(format!(
+                "--track-threshold {} must be a positive number of metres",
+                self.track_threshold
+            )));
+        }
         let seq = TcmSequence::open(self)?;
         let opts = TcmOptions {
             max_depth: self.max_depth,
+            track_threshold: self.track_threshold,
             garg_crop: match self.garg_crop {
                 CropMode::Auto => seq.default_crop,
                 CropMode::On => true,
@@ -512,7 +661,22 @@ impl TcmArgs {
         };
         let half = (*ks.last().expect("non-empty") - 1) / 2;
         let targets = self.targets(seq.n_frames, half)?;
-        let mut preds = Predictions::open(self, &seq)?;
+        let owned;
+        let predictor = match model {
+            TcmModel::FromArgs => match &self.checkpoint {
+                Some(c) => {
+                    owned = Predictor::open(c)?;
+                    Some(&owned)
+                }
+                None => None,
+            },
+            TcmModel::Predictor(p) => Some(p),
+            TcmModel::ConstantDepth => None,
+        };
+        let mut preds = match model {
+            TcmModel::ConstantDepth => Predictions::Constant,
+            _ => Predictions::open(self, &seq, predictor)?,
+        };
         let mut pairs: Vec<Vec<TcmPairError>> = vec![Vec::new(); ks.len()];
         // Source depths (densified) are shared by neighbouring snippets: keep a window of them.
         let mut src_cache: BTreeMap<usize, Tensor> = BTreeMap::new();
@@ -521,7 +685,6 @@ impl TcmArgs {
         for (si, &t) in targets.iter().enumerate() {
             let lo = t - half;
             src_cache.retain(|&f, _| f >= lo);
-            pred_cache.retain(|&f, _| f >= lo);
             let frame_err = |f: usize, e: Error| {
                 Error::Data(format!(
                     "{}: frame {f}: {}",
@@ -534,13 +697,8 @@ impl TcmArgs {
                 cam_to_world: seq.cam_to_world[t],
             };
             let mut sources = Vec::new();
-            let mut snippet = SnippetDepths::new();
+            let snippet = preds.snippet(t, half, protocol, self.pred_kind, &mut pred_cache)?;
             for f in lo..=t + half {
-                let pred = match pred_cache.entry(f) {
-                    Entry::Occupied(o) => o.into_mut(),
-                    Entry::Vacant(v) => v.insert(preds.depth(f, self.pred_kind)?),
-                };
-                snippet.insert(f as i32 - t as i32, pred.clone());
                 if f == t {
                     continue;
                 }
@@ -596,6 +754,7 @@ impl TcmArgs {
                     abs: mean(|p| p.abs),
                     sq: mean(|p| p.sq),
                     rmse: mean(|p| p.rmse),
+                    rel_abs: mean(|p| p.rel_abs),
                     pairs,
                 }
             })
@@ -604,6 +763,7 @@ impl TcmArgs {
             sequence: seq.name.clone(),
             targets,
             densify_radius: radius,
+            protocol: protocol.describe().to_string(),
             reports,
         };
         if let Some(j) = &self.json {
@@ -612,5 +772,75 @@ impl TcmArgs {
             write_text(j, &text)?;
         }
         Ok(run)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The joint protocol maps pass views to snippet offsets: with a "model" whose views are the
+    /// frames' own maps (ground truth as the prediction), the joint snippet is exactly the
+    /// per-frame one, so both protocols give ground truth a TCM of 0; a swap of views 1 and 2 or
+    /// a wrong dilation would put another frame's map at an offset.
+    #[test]
+    fn joint_snippet_views_land_on_their_offsets() {
+        let map = |j: usize| Tensor::full(&[2, 2], j as f32);
+        for (t, half) in [(1usize, 1usize), (5, 2), (9, 3)] {
+            let mut passes = Vec::new();
+            let snip = joint_snippet(t, half, |idx| {
+                passes.push(idx);
+                Ok(idx.map(map))
+            })
+            .unwrap();
+            assert_eq!(passes.len(), half);
+            assert_eq!(passes[0], [t, t - 1, t + 1]);
+            assert_eq!(snip.len(), 2 * half + 1);
+            for (&o, m) in &snip {
+                let f = (t as i32 + o) as f32;
+                assert!(
+                    m.data().iter().all(|&v| v == f),
+                    "offset {o}: {:?}",
+                    m.data()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn protocol_defaults_and_refusal() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            tcm: TcmArgs,
+        }
+        let parse = |extra: &[&str]| {
+            let mut a = vec!["tcm", "--dataset", "synth", "--data-path", "x"];
+            a.extend_from_slice(extra);
+            Cli::try_parse_from(a).unwrap().tcm
+        };
+        let files = parse(&["--pred", "p"]);
+        assert_eq!(
+            files.protocol_for(&TcmModel::FromArgs).unwrap(),
+            TcmProtocol::PerFrame
+        );
+        let ckpt = parse(&["--checkpoint", "c"]);
+        assert_eq!(
+            ckpt.protocol_for(&TcmModel::FromArgs).unwrap(),
+            TcmProtocol::Joint
+        );
+        let forced = parse(&["--checkpoint", "c", "--protocol", "per-frame"]);
+        assert_eq!(
+            forced.protocol_for(&TcmModel::FromArgs).unwrap(),
+            TcmProtocol::PerFrame
+        );
+        let bad = parse(&["--pred", "p", "--protocol", "joint"]);
+        let e = bad
+            .protocol_for(&TcmModel::FromArgs)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--protocol joint"), "{e}");
+        assert_eq!(files.track_threshold, 0.3);
     }
 }

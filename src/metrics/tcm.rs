@@ -16,6 +16,10 @@
 //!   `AbsErr = mean{e : e < thr}` (strict), `SqErr` = mean of the m smallest e², `RMSE = √SqErr`;
 //! * the report is the arithmetic mean of (AbsErr, SqErr, RMSE) over all (snippet, source) pairs.
 //!
+//! Beside the metric errors (metres), a **scale-free** variant `RelErr` (ours, not the paper's):
+//! the same trimmed mean of `e / D_t` — the track error relative to the target's GT depth at that
+//! pixel — so that scenes of different depth ranges (indoor, driving) compare.
+//!
 //! [`track`]: `ray(p) = K⁻¹(u, v, 1)` (integer pixel coordinates), `z1 = (T·[D_tar(p)·ray; 1])_z`,
 //! `z2 = grid_sample(D_src, G(p))` (bilinear, zeros padding, `align_corners=False`),
 //! `TRACK = |z1 − z2|·‖ray‖` (both points back-projected along the *target* ray).
@@ -177,6 +181,10 @@ pub struct TcmPairError {
     pub sq: f64,
     /// √sq
     pub rmse: f64,
+    /// trimmed mean of |trk_gt − trk_pr| / D_t: the scale-free error, relative to the target's GT
+    /// depth at each pixel (the same 80 % trimming, applied to the relative values)
+    #[serde(default)]
+    pub rel_abs: f64,
     /// pixels in the observation mask for this pair (n)
     pub n_obs: usize,
     /// the per-snippet median ratio s
@@ -200,12 +208,15 @@ pub struct TcmReport {
     pub sq: f64,
     /// mean RMSE over all pairs (mean of per-pair roots)
     pub rmse: f64,
+    /// mean scale-free error ([`TcmPairError::rel_abs`]) over all pairs
+    #[serde(default)]
+    pub rel_abs: f64,
     /// every pair, in snippet then frame-id order
     pub pairs: Vec<TcmPairError>,
 }
 
 impl TcmReport {
-    /// A small terminal table.
+    /// A small terminal table (values to 4 significant digits, so indoor scenes stay readable).
     pub fn table(&self) -> String {
         let mut s = String::new();
         let _ = writeln!(
@@ -219,11 +230,18 @@ impl TcmReport {
             self.options.track_threshold,
             self.options.keep_ratio * 100.0
         );
-        let _ = writeln!(s, "  {:>8} | {:>8} | {:>8} |", "abs", "sq", "rmse");
         let _ = writeln!(
             s,
-            "& {:8.3}  & {:8.3}  & {:8.3}  \\\\",
-            self.abs, self.sq, self.rmse
+            "  {:>10} | {:>10} | {:>10} | {:>10}",
+            "abs (m)", "sq (m²)", "rmse (m)", "rel (abs/D)"
+        );
+        let _ = writeln!(
+            s,
+            "  {:>10} | {:>10} | {:>10} | {:>10}",
+            sig4(self.abs),
+            sig4(self.sq),
+            sig4(self.rmse),
+            sig4(self.rel_abs)
         );
         s
     }
@@ -253,6 +271,19 @@ impl TcmReport {
         serde_json::to_string_pretty(self)
             .map_err(|e| Error::Data(format!("cannot serialise the TCM report: {e}")))
     }
+}
+
+/// `v` to 4 significant digits (plain notation down to 1e-4, scientific below).
+pub fn sig4(v: f64) -> String {
+    if !v.is_finite() || v == 0.0 {
+        return format!("{v}");
+    }
+    let mag = v.abs().log10().floor() as i32;
+    if !(-4..6).contains(&mag) {
+        return format!("{v:.3e}");
+    }
+    let decimals = (3 - mag).max(0) as usize;
+    format!("{v:.decimals$}")
 }
 
 /// `F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=False)` at one
@@ -454,18 +485,27 @@ pub fn tcm_snippet(
             .filter(|&i| obs[i])
             .map(|i| (trk_gt[i] - trk_pr[i]).abs())
             .collect();
+        // obs implies D_t > min_depth > 0, so the ratio is finite.
+        let mut e_rel: Vec<f64> = (0..h * w)
+            .filter(|&i| obs[i])
+            .map(|i| (trk_gt[i] - trk_pr[i]).abs() / dt[i] as f64)
+            .collect();
         let n_obs = e.len();
-        let (abs, sq, rmse) = pair_errors(&mut e, opts.keep_ratio).ok_or_else(|| {
+        let too_few = || {
             ctx(format!(
-                "source frame {f}: only {n_obs} observed pixels left after the track threshold"
+                "source frame {f}: only {n_obs} observed pixels left after the {} m track threshold (--track-threshold)",
+                opts.track_threshold
             ))
-        })?;
+        };
+        let (abs, sq, rmse) = pair_errors(&mut e, opts.keep_ratio).ok_or_else(too_few)?;
+        let (rel_abs, _, _) = pair_errors(&mut e_rel, opts.keep_ratio).ok_or_else(too_few)?;
         out.push(TcmPairError {
             snippet,
             offset: f,
             abs,
             sq,
             rmse,
+            rel_abs,
             n_obs,
             scale: s as f64,
         });
@@ -508,6 +548,7 @@ pub fn evaluate_tcm(
         abs: mean(|p| p.abs),
         sq: mean(|p| p.sq),
         rmse: mean(|p| p.rmse),
+        rel_abs: mean(|p| p.rel_abs),
         frame_ids,
         options: opts.clone(),
         pairs,

@@ -294,6 +294,38 @@ pub fn predict_disp_triplets(nets: &Networks, color: &Tensor) -> Result<Tensor> 
     }
 }
 
+/// The scale-0 sigmoid disparities of **all three views** of one forward pass on image triplets
+/// `[B, 3 (views 0, −1, +1), 3, H, W]`: `[view 0, view −1, view +1]`, each `[B, 1, H, W]`.
+/// TC-Depth's views come from one joint pass (the spatial-temporal attention sees all three;
+/// the paper's k = 3 TCM protocol, spec §7.2); the single-image Monodepth2 baseline predicts each
+/// view on its own, so its views equal per-frame predictions.
+///
+/// # Errors
+/// As [`predict_disp_triplets`].
+pub fn predict_disp_views(nets: &Networks, color: &Tensor) -> Result<[Tensor; 3]> {
+    let tape = Tape::no_grad();
+    let ctx = Ctx::new(&tape, &nets.store, BnMode::Eval);
+    if color.shape().len() != 5 {
+        return Err(Error::Config(format!(
+            "depth network input has shape {:?}, expected (B, 3 views, 3 channels, H, W)",
+            color.shape()
+        )));
+    }
+    if let Some(tc) = nets.tcdepth.as_ref() {
+        let out = tc.forward(&ctx, tape.constant(color.clone()))?;
+        Ok([0, 1, 2].map(|v| out.depth.disp[v][0].to_tensor()))
+    } else {
+        let net = nets.monodepth2.as_ref().expect("a depth network");
+        let mut views = Vec::with_capacity(3);
+        for v in 0..3 {
+            let d = net.forward(&ctx, tape.constant(view(color, v)))?;
+            views.push(d[0].to_tensor());
+        }
+        let [a, b, c]: [Tensor; 3] = views.try_into().expect("three views");
+        Ok([a, b, c])
+    }
+}
+
 /// The pose network's `T_{a→b}` (maps points in camera `a`'s frame to camera `b`'s frame) for two
 /// frames `a`, `b` (`[3, H, W]` in [0, 1] at the training size) in temporal order `a` before `b`
 /// — the non-inverted case of §2.10, without recording (BatchNorm in eval mode).
