@@ -18,6 +18,8 @@ enum Command {
     Synth(tcdepth::data::cli::SynthArgs),
     /// The whole method in minutes: synthetic drive → baseline → TC-Depth → metrics → report.
     Demo(tcdepth::cli::demo::DemoArgs),
+    /// The paper's experiment: Monodepth2 vs TC-Depth over seeds → Eigen + TCM tables, results.json, plots.
+    Reproduce(tcdepth::cli::reproduce::ReproduceArgs),
     /// Train TC-Depth or the Monodepth2 baseline.
     Train(Box<tcdepth::train::cli::TrainArgs>),
     /// Export LiDAR ground truth of a split as a Monodepth2-style gt_depths.npz.
@@ -44,6 +46,23 @@ fn main() {
                 s.val,
                 s.test
             ),
+            Err(e) => fail(e),
+        },
+        Some(Command::Reproduce(args)) => match args.run() {
+            Ok(r) => {
+                for m in &r.models {
+                    let g = |k: &str| m.summary.get(k).map(|v| v.mean).unwrap_or(f64::NAN);
+                    println!(
+                        "{:<48} abs_rel {:.4}  TCM k=3 {:.4}  k=5 {:.4}  k=7 {:.4}",
+                        m.name,
+                        g("abs_rel"),
+                        g("tcm3"),
+                        g("tcm5"),
+                        g("tcm7")
+                    );
+                }
+                println!("report: {}", args.out.join("report.md").display());
+            }
             Err(e) => fail(e),
         },
         Some(Command::Demo(args)) => match args.run() {

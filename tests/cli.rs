@@ -966,6 +966,97 @@ fn tcm_protocols_joint_and_per_frame() {
     assert!(e.contains("--track-threshold"), "{e}");
 }
 
+/// `tcdepth reproduce` at a toy size: every row over two seeds in results.json with finite
+/// numbers and mean ± sd, the report's table and verdict; a second run refuses without
+/// `--resume` and with it reuses every finished run.
+#[test]
+fn reproduce_runs_resumes_and_refuses() {
+    use tcdepth::cli::reproduce::{Budget, Plan, ReproduceArgs};
+    let out = std::env::temp_dir().join(format!("tcdepth_cli_reproduce_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let mut args = ReproduceArgs {
+        out: out.clone(),
+        budget: Budget::Quarter,
+        seeds: 2,
+        data: None,
+        resume: false,
+        steps: None,
+        baseline_steps: None,
+        no_control: false,
+        custom_plan: Some(Plan {
+            height: 64,
+            width: 192,
+            width_multiplier: 0.0625,
+            train_drives: 1,
+            train_frames: 12,
+            test_frames: 10,
+            batch_size: 1,
+            learning_rate: 2e-4,
+            baseline_steps: 3,
+            steps: 2,
+            baseline_min_depth: 0.01,
+            pose_init_scale: 0.0,
+        }),
+    };
+    let res = args.run().expect("reproduce");
+    assert!(res.complete);
+    assert_eq!(res.models.len(), 4);
+    for m in &res.models {
+        assert_eq!(m.seeds, vec![0, 1], "{}", m.name);
+        for k in [
+            "abs_rel",
+            "a1",
+            "tcm3",
+            "tcm5",
+            "tcm7",
+            "tcm3_rel",
+            "tcm3_per_frame",
+        ] {
+            let v = m.summary[k];
+            assert!(
+                v.mean.is_finite() && v.sd.is_finite(),
+                "{} {k}: {v:?}",
+                m.name
+            );
+        }
+        assert_eq!(m.runs[0].tcm3_per_snippet.len(), 10 - 2 * 3, "{}", m.name);
+    }
+    let constant = &res.models[0];
+    assert_eq!(constant.kind, "reference");
+    assert_eq!(
+        constant.summary["tcm3"].sd, 0.0,
+        "the constant row has no seed"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(json["models"][3]["kind"], "tcdepth");
+    assert_eq!(json["models"][3]["switches"]["model"], "tcdepth");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for needle in [
+        "| constant depth",
+        "| Monodepth2 (3 steps)",
+        "| TC-Depth",
+        "## Verdict",
+    ] {
+        assert!(
+            report.contains(needle),
+            "report lacks `{needle}`:\n{report}"
+        );
+    }
+    let e = args.run().unwrap_err().to_string();
+    assert!(e.contains("--resume"), "{e}");
+    args.resume = true;
+    let t0 = std::time::Instant::now();
+    let again = args.run().expect("resume");
+    assert_eq!(again.models, res.models);
+    assert!(
+        t0.elapsed().as_secs() < 30,
+        "resume retrained: {:?}",
+        t0.elapsed()
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 /// `tcdepth demo` end to end at a toy size: every stage runs, the report has the results table
 /// with the three models and finite numbers, and the pictures and point cloud exist.
 #[test]
