@@ -978,6 +978,7 @@ fn reproduce_runs_resumes_and_refuses() {
         out: out.clone(),
         budget: Budget::Quarter,
         seeds: 2,
+        first_seed: 0,
         data: None,
         resume: false,
         steps: None,
@@ -1057,8 +1058,9 @@ fn reproduce_runs_resumes_and_refuses() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
-/// `tcdepth demo` end to end at a toy size: every stage runs, the report has the results table
-/// with the three models and finite numbers, and the pictures and point cloud exist.
+/// `tcdepth demo` end to end at a toy size: every stage runs, the report compares the baseline,
+/// its equal-compute continuation and TC-Depth with each other and with constant depth, with
+/// finite numbers; pictures and point cloud exist; a second run reuses the finished runs.
 #[test]
 fn demo_runs_end_to_end_at_a_toy_size() {
     let out = std::env::temp_dir().join(format!("tcdepth_cli_demo_{}", std::process::id()));
@@ -1068,6 +1070,7 @@ fn demo_runs_end_to_end_at_a_toy_size() {
         steps: 2,
         baseline_steps: 3,
         frames: 16,
+        test_frames: 9,
         height: 64,
         width: 192,
         width_multiplier: 0.0625,
@@ -1077,21 +1080,24 @@ fn demo_runs_end_to_end_at_a_toy_size() {
         seed: 1,
     };
     let summary = args.run().expect("demo");
-    assert_eq!(summary.rows.len(), 3);
+    assert_eq!(summary.rows.len(), 4);
     for r in &summary.rows {
         assert!(
             r.abs_rel.is_finite() && r.a1.is_finite() && r.tcm3.is_finite(),
             "{r:?}"
         );
     }
+    assert_eq!(summary.results.models[3].runs[0].seed, 1);
     let report = std::fs::read_to_string(&summary.report).unwrap();
     for needle in [
+        "# tcdepth demo",
         "## Results",
-        "untrained TC-Depth",
-        "Monodepth2 baseline",
-        "| TC-Depth |",
-        "against the untrained network",
-        "Finished in",
+        "| constant depth (reference)",
+        "| Monodepth2 (3 steps)",
+        "| Monodepth2 (5 steps, equal compute)",
+        "| TC-Depth",
+        "## Verdict",
+        "## Pictures",
     ] {
         assert!(
             report.contains(needle),
@@ -1105,8 +1111,17 @@ fn demo_runs_end_to_end_at_a_toy_size() {
         "tcdepth.ply",
         "loss_monodepth2.png",
         "loss_tcdepth.png",
+        "results.json",
     ] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
+    let t0 = std::time::Instant::now();
+    let again = args.run().expect("demo again");
+    assert_eq!(again.results.models, summary.results.models);
+    assert!(
+        t0.elapsed().as_secs() < 30,
+        "rerun retrained: {:?}",
+        t0.elapsed()
+    );
     let _ = std::fs::remove_dir_all(&out);
 }

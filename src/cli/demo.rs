@@ -1,53 +1,55 @@
-//! `tcdepth demo`: the whole method end to end on this machine, in minutes — render a small
-//! synthetic drive, train the Monodepth2 baseline (which is also the teacher), train TC-Depth with
-//! it, and compare an untrained network, the baseline and TC-Depth on the Eigen metrics (test
-//! split, LiDAR ground truth) and the Temporal Consistency Metric (whole drive, dense ground truth
-//! and true poses). The report (`report.md` + PNGs + a point cloud) is rewritten after every
-//! stage, so stopping the demo (Ctrl-C) leaves a usable partial report.
+//! `tcdepth demo`: the whole method end to end on this machine, in minutes — the machinery of
+//! [`crate::cli::reproduce`] with one seed and a small plan: render a synthetic training drive and a
+//! held-out one, train the Monodepth2 baseline (which is also the teacher), TC-Depth from it, and the
+//! baseline continued for as many steps as TC-Depth (the equal-compute control), then compare them
+//! with each other and with a constant-depth prediction on the Eigen metrics and the Temporal
+//! Consistency Metric (the paper's joint protocol), and add pictures. The report is rewritten after
+//! every stage, so stopping the demo (Ctrl-C) leaves a usable partial report; running it again
+//! with the same options reuses the finished runs.
 
-use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::path::PathBuf;
 
 use clap::Args;
 use nalgebra::Matrix3;
 
-use crate::cli::PredKind;
-use crate::cli::tcm::{CropMode, TargetDepth, TcmArgs, TcmDataset};
+use crate::cli::predict::Predictor;
+use crate::cli::reproduce::{Budget, Plan, ReproduceArgs, Results, copy};
 use crate::data::pipeline::{LoaderOptions, make_batch};
-use crate::data::synth::{SynthOptions, generate};
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
 use crate::export::ply::{PlyFormat, backproject, write_ply};
-use crate::export::{write_depth_npy, write_disparity_png};
-use crate::metrics::{EigenOptions, evaluate_eigen};
-use crate::train::trainer::{Networks, predict_dataset, predict_disp, view};
-use crate::train::{ModelKind, TrainOptions, train};
+use crate::export::write_disparity_png;
+use crate::train::trainer::{predict_disp, view};
 
 /// Run the whole method on a synthetic drive and write a report.
 #[derive(Args, Debug, Clone)]
 #[command(after_help = "Examples:
-  tcdepth demo                              # defaults: about 6 minutes on 2 cores
+  tcdepth demo                              # defaults: about 12 minutes on 2 cores
   tcdepth demo --out /tmp/demo --baseline-steps 200 --steps 60   # a quick look (worse numbers)
   tcdepth demo --pose-init-scale 1 --baseline-min-depth 0.1      # the reference's initialisation
+  tcdepth reproduce                          # the same experiment over 3 seeds (about an hour)
 
-The report folder (printed at the end) holds report.md, loss curves, depth maps and a coloured
-point cloud (tcdepth.ply). Stopping with Ctrl-C keeps the report of the stages finished so far.")]
+The report folder (printed at the end) holds report.md, results.json, loss curves, depth maps and a
+coloured point cloud (tcdepth.ply). Stopping with Ctrl-C keeps the report of the stages finished so
+far; running the demo again with the same options reuses the finished runs.")]
 pub struct DemoArgs {
     /// Report folder (the data and runs go inside it).
     #[arg(long, default_value = "tcdepth_demo")]
     pub out: PathBuf,
-    /// Optimiser steps of the TC-Depth run.
-    #[arg(long, default_value_t = 500)]
+    /// Optimiser steps of the TC-Depth run (and of the baseline's equal-compute continuation).
+    #[arg(long, default_value_t = 400)]
     pub steps: u64,
     /// Optimiser steps of the Monodepth2 baseline run (which is also the teacher and provides
     /// TC-Depth's initial pose network). From scratch, the pose network needs several hundred
     /// steps before depth starts to improve (README, "The demo").
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 800)]
     pub baseline_steps: u64,
-    /// Frames of the synthetic drive.
+    /// Frames of the synthetic training drive.
     #[arg(long, default_value_t = 80)]
     pub frames: usize,
+    /// Frames of the held-out test drive (another world).
+    #[arg(long, default_value_t = 60)]
+    pub test_frames: usize,
     /// Image and training height (multiple of 32).
     #[arg(long, default_value_t = 64)]
     pub height: usize,
@@ -86,11 +88,11 @@ pub struct DemoArgs {
 pub struct DemoRow {
     /// Name in the report.
     pub name: String,
-    /// Mean abs_rel on the test split (median-scaled).
+    /// Mean abs_rel on the held-out drive (median-scaled).
     pub abs_rel: f64,
     /// Mean δ < 1.25.
     pub a1: f64,
-    /// TCM (3 frames), mean absolute error.
+    /// TCM (3 frames, joint protocol), mean absolute error in metres.
     pub tcm3: f64,
 }
 
@@ -99,55 +101,38 @@ pub struct DemoRow {
 pub struct DemoSummary {
     /// The report file.
     pub report: PathBuf,
-    /// Untrained, baseline, TC-Depth.
+    /// Constant depth, baseline, equal-compute baseline, TC-Depth.
     pub rows: Vec<DemoRow>,
-}
-
-struct Report {
-    path: PathBuf,
-    text: String,
-}
-
-impl Report {
-    fn section(&mut self, s: &str) -> Result<()> {
-        self.text.push_str(s);
-        self.text.push('\n');
-        std::fs::write(&self.path, &self.text).map_err(|e| Error::io(&self.path, e))
-    }
+    /// Everything, as in `results.json`.
+    pub results: Results,
 }
 
 impl DemoArgs {
-    fn train_options(
-        &self,
-        model: ModelKind,
-        out: PathBuf,
-        teacher: Option<PathBuf>,
-    ) -> TrainOptions {
-        let (steps, min_depth) = match model {
-            ModelKind::Monodepth2 => (self.baseline_steps, self.baseline_min_depth),
-            ModelKind::TcDepth => (self.steps, TrainOptions::default().min_depth),
-        };
-        TrainOptions {
-            model,
-            data: self.out.join("data"),
-            out,
-            height: self.height,
-            width: self.width,
-            batch_size: 2,
-            epochs: 10_000,
-            max_steps: Some(steps),
-            learning_rate: self.learning_rate,
-            width_multiplier: self.width_multiplier,
-            seed: self.seed,
-            teacher,
-            validate: false,
-            min_depth,
-            pose_init_scale: self.pose_init_scale,
-            // The schedule's epochs are the reference's 30-epoch ones; a few hundred steps are
-            // a handful of epochs here, so keep the rate constant.
-            lr_milestones: Vec::new(),
-            checkpoint_every: steps.max(1),
-            ..TrainOptions::default()
+    fn experiment(&self) -> ReproduceArgs {
+        ReproduceArgs {
+            out: self.out.clone(),
+            budget: Budget::Quarter,
+            seeds: 1,
+            first_seed: self.seed,
+            data: None,
+            resume: true,
+            steps: None,
+            baseline_steps: None,
+            no_control: false,
+            custom_plan: Some(Plan {
+                height: self.height,
+                width: self.width,
+                width_multiplier: self.width_multiplier,
+                train_drives: 1,
+                train_frames: self.frames,
+                test_frames: self.test_frames,
+                batch_size: 2,
+                learning_rate: self.learning_rate,
+                baseline_steps: self.baseline_steps,
+                steps: self.steps,
+                baseline_min_depth: self.baseline_min_depth,
+                pose_init_scale: self.pose_init_scale,
+            }),
         }
     }
 
@@ -156,221 +141,77 @@ impl DemoArgs {
     /// # Errors
     /// Any stage's error (data, training, evaluation), naming the file or value.
     pub fn run(&self) -> Result<DemoSummary> {
-        let t0 = Instant::now();
-        std::fs::create_dir_all(&self.out).map_err(|e| Error::io(&self.out, e))?;
-        let mut rep = Report {
-            path: self.out.join("report.md"),
-            text: String::new(),
-        };
-        rep.section(&format!(
-            "# tcdepth demo\n\nSynthetic drive of {} frames at {}×{}, networks at width ×{}, batch 2, lr {}, seed {}: the Monodepth2 baseline trains {} steps from scratch (min_depth {}, pose output layer ×{}), then TC-Depth trains {} steps with the baseline as its teacher and the baseline's pose network as its starting pose network (the stand-in for the reference's ImageNet initialisation).\n",
-            self.frames, self.width, self.height, self.width_multiplier, self.learning_rate, self.seed, self.baseline_steps, self.baseline_min_depth, self.pose_init_scale, self.steps
-        ))?;
-
-        eprintln!("[1/5] rendering a {}-frame synthetic drive …", self.frames);
-        let data = self.out.join("data");
-        let synth = SynthOptions {
-            out: data.clone(),
-            width: self.width,
-            height: self.height,
-            frames: self.frames,
-            seed: self.seed,
-            ..SynthOptions::default()
-        };
-        let s = generate(&synth)?;
-        rep.section(&format!(
-            "## Data\n\n`{}`: train {} / val {} / test {} samples (KITTI raw layout, LiDAR, dense depth, poses).\n",
-            data.display(),
-            s.train,
-            s.val,
-            s.test
-        ))?;
-
-        eprintln!(
-            "[2/5] training the Monodepth2 baseline (teacher) for {} steps …",
-            self.baseline_steps
-        );
-        let md2_dir = self.out.join("monodepth2");
-        let md2 = train(
-            &self.train_options(ModelKind::Monodepth2, md2_dir.clone(), None),
-            false,
-        )?;
-        copy(
-            &md2_dir.join("loss.png"),
-            &self.out.join("loss_monodepth2.png"),
-        )?;
-        rep.section(&format!(
-            "## Monodepth2 baseline\n\nloss {:.4} → {:.4} over {} steps. Curves: `loss_monodepth2.png` (blue: total loss, then the scale-0 terms in `log.csv` order).\n",
-            md2.first_loss.unwrap_or(f32::NAN),
-            md2.last_loss.unwrap_or(f32::NAN),
-            md2.steps
-        ))?;
-
-        eprintln!(
-            "[3/5] training TC-Depth with the baseline as teacher for {} steps …",
-            self.steps
-        );
-        let tc_dir = self.out.join("tcdepth");
-        // The teacher is the finished baseline at every epoch (the reference's teacher run is
-        // complete before TC-Depth starts; its first epochs are not the random weights ours
-        // start from), and its pose network starts TC-Depth's.
-        let last = last_weights(&md2_dir)?;
-        let teacher = self.out.join("teacher");
-        let t0_dir = teacher.join("weights_0");
-        std::fs::create_dir_all(&t0_dir).map_err(|e| Error::io(&t0_dir, e))?;
-        for c in ["teacher_encoder", "teacher_depth"] {
-            let f = format!("{c}.safetensors");
-            copy(&last.join(&f), &t0_dir.join(&f))?;
+        let exp = self.experiment();
+        let plan_file = self.out.join("plan.json");
+        if plan_file.is_file() {
+            let same = std::fs::read_to_string(&plan_file)
+                .ok()
+                .and_then(|t| serde_json::from_str::<Plan>(&t).ok())
+                .is_some_and(|p| p == exp.plan());
+            if same {
+                eprintln!(
+                    "{}: reusing the finished runs of an earlier demo with these options",
+                    self.out.display()
+                );
+            } else {
+                eprintln!(
+                    "{}: an earlier demo with other options is there; starting over",
+                    self.out.display()
+                );
+                for d in ["runs", "data"] {
+                    let p = self.out.join(d);
+                    if p.exists() {
+                        std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
+                    }
+                }
+                std::fs::remove_file(&plan_file).map_err(|e| Error::io(&plan_file, e))?;
+            }
         }
-        let mut tc_opts = self.train_options(ModelKind::TcDepth, tc_dir.clone(), Some(teacher));
-        tc_opts.init_pose = Some(last);
-        let tc = train(&tc_opts, false)?;
-        copy(&tc_dir.join("loss.png"), &self.out.join("loss_tcdepth.png"))?;
-        rep.section(&format!(
-            "## TC-Depth\n\nloss {:.4} → {:.4} over {} steps. Curves: `loss_tcdepth.png`.\n",
-            tc.first_loss.unwrap_or(f32::NAN),
-            tc.last_loss.unwrap_or(f32::NAN),
-            tc.steps
-        ))?;
-
-        eprintln!("[4/5] evaluating (Eigen metrics on the test split, TCM on the whole drive) …");
-        let untrained =
-            Networks::build(&self.train_options(ModelKind::TcDepth, tc_dir.clone(), None));
-        let (md2_nets, md2_opts) = Networks::from_checkpoint(&md2_dir)?;
-        let (tc_nets, tc_opts) = Networks::from_checkpoint(&tc_dir)?;
-        let models = [
-            ("untrained TC-Depth", "untrained", &untrained, &tc_opts),
-            ("Monodepth2 baseline", "monodepth2", &md2_nets, &md2_opts),
-            ("TC-Depth", "tcdepth", &tc_nets, &tc_opts),
-        ];
-        let mut rows = Vec::new();
-        let mut table = String::from(
-            "## Results\n\n| model | abs_rel ↓ | δ<1.25 ↑ | TCM (3 frames, m) ↓ |\n|---|---|---|---|\n",
-        );
-        for (name, tag, nets, o) in models {
-            let row = self.evaluate(name, tag, nets, (o.min_depth, o.max_depth))?;
-            writeln!(
-                table,
-                "| {} | {:.4} | {:.4} | {:.4} |",
-                row.name, row.abs_rel, row.a1, row.tcm3
-            )
-            .ok();
-            rows.push(row);
-        }
-        table.push_str(
-            "\nabs_rel and δ are Eigen metrics with per-image median scaling against the simulated LiDAR of the test split; TCM is the mean absolute depth disagreement of 3-frame snippets over the whole drive (dense ground truth, true poses, median-scaled per snippet).\n",
-        );
-        if let [u, _, tc] = &rows[..] {
-            let pct = |a: f64, b: f64| 100.0 * (a - b) / b;
-            writeln!(
-                table,
-                "\nTC-Depth against the untrained network: abs_rel {:+.1} %, TCM {:+.1} % (negative = better).",
-                pct(tc.abs_rel, u.abs_rel),
-                pct(tc.tcm3, u.tcm3)
-            )
-            .ok();
-        }
-        rep.section(&table)?;
-
-        eprintln!("[5/5] writing depth maps and a point cloud …");
-        self.pictures(
-            &tc_nets,
-            (tc_opts.min_depth, tc_opts.max_depth),
-            &md2_nets,
-            &mut rep,
-        )?;
-        rep.section(&format!(
-            "\nFinished in {:.0} s.\n",
-            t0.elapsed().as_secs_f64()
-        ))?;
-        Ok(DemoSummary {
-            report: rep.path,
-            rows,
-        })
-    }
-
-    fn all_frames(&self) -> Result<KittiRaw> {
-        let data = self.out.join("data");
-        let split = data.join("splits/synth/train_files.txt");
-        let first = std::fs::read_to_string(&split).map_err(|e| Error::io(&split, e))?;
-        let folder = first
-            .split_whitespace()
-            .next()
-            .ok_or_else(|| Error::parse(&split, 1, "empty split file"))?
-            .to_string();
-        let all = data.join("splits/synth/all_files.txt");
-        let lines: String = (0..self.frames)
-            .map(|i| format!("{folder} {i} l\n"))
+        let results = exp.run()?;
+        let rows = results
+            .models
+            .iter()
+            .map(|m| {
+                let g = |k: &str| m.summary.get(k).map(|v| v.mean).unwrap_or(f64::NAN);
+                DemoRow {
+                    name: m.name.clone(),
+                    abs_rel: g("abs_rel"),
+                    a1: g("a1"),
+                    tcm3: g("tcm3"),
+                }
+            })
             .collect();
-        std::fs::write(&all, lines).map_err(|e| Error::io(&all, e))?;
-        KittiRaw::open(&data, &all)
-    }
-
-    fn evaluate(
-        &self,
-        name: &str,
-        tag: &str,
-        nets: &Networks,
-        (nets_min, nets_max): (f64, f64),
-    ) -> Result<DemoRow> {
-        let data = self.out.join("data");
-        let size = (self.height, self.width);
-        // Eigen metrics on the test split.
-        let test = KittiRaw::open(&data, &data.join("splits/synth/test_files.txt"))?;
-        let (mut gts, mut preds) = (Vec::new(), Vec::new());
-        predict_dataset(nets, &test, size, true, None, |b, batch, d| {
-            let Some(Some(gt)) = batch.depth_gt.first().cloned() else {
-                return Err(Error::Data(format!("test sample {b} has no ground truth")));
-            };
-            preds.push(crate::metrics::disp_to_depth(&d, nets_min, nets_max).0);
-            gts.push(gt);
-            Ok(())
-        })?;
-        let eigen = evaluate_eigen(&gts, &preds, &EigenOptions::default())?;
-        // Per-frame depth of the whole drive for the TCM.
-        let all = self.all_frames()?;
-        let pred_dir = self.out.join(format!("pred_{tag}"));
-        std::fs::create_dir_all(&pred_dir).map_err(|e| Error::io(&pred_dir, e))?;
-        predict_dataset(nets, &all, size, false, None, |i, _, d| {
-            let depth = crate::metrics::disp_to_depth(&d, nets_min, nets_max).1;
-            write_depth_npy(&pred_dir.join(format!("{i:06}.npy")), &depth)
-        })?;
-        let tcm = TcmArgs {
-            dataset: TcmDataset::Synth,
-            data_path: data,
-            sequence: "00".into(),
-            pred: Some(pred_dir),
-            checkpoint: None,
-            pred_kind: PredKind::Depth,
-            k: vec![3],
-            frames: None,
-            stride: 1,
-            target_depth: TargetDepth::Dense,
-            densify_radius: None,
-            garg_crop: CropMode::Off,
-            max_depth: 50.0,
-            protocol: None,
-            track_threshold: 0.3,
-            json: None,
-        }
-        .run()?;
-        let tcm3 = tcm.reports.first().map(|r| r.abs).unwrap_or(f64::NAN);
-        Ok(DemoRow {
-            name: name.to_string(),
-            abs_rel: eigen.mean.abs_rel,
-            a1: eigen.mean.a1,
-            tcm3,
+        let report = self.out.join("report.md");
+        let mut text = std::fs::read_to_string(&report).map_err(|e| Error::io(&report, e))?;
+        text = text.replacen(
+            "# tcdepth reproduce — Monodepth2 vs TC-Depth",
+            "# tcdepth demo — Monodepth2 vs TC-Depth (one seed; `tcdepth reproduce` runs three)",
+            1,
+        );
+        eprintln!("writing pictures …");
+        text.push_str(&self.pictures(&exp)?);
+        std::fs::write(&report, text).map_err(|e| Error::io(&report, e))?;
+        Ok(DemoSummary {
+            report,
+            rows,
+            results,
         })
     }
 
-    fn pictures(
-        &self,
-        tc: &Networks,
-        (tc_min, tc_max): (f64, f64),
-        md2: &Networks,
-        rep: &mut Report,
-    ) -> Result<()> {
-        let all = self.all_frames()?;
+    fn pictures(&self, exp: &ReproduceArgs) -> Result<String> {
+        let test = exp.test_root();
+        let all = KittiRaw::open(&test, &test.join("splits/synth/all_files.txt"))?;
+        let tc = Predictor::open(&exp.tcdepth_run(self.seed))?;
+        let md2 = Predictor::open(&exp.baseline_run(self.seed))?;
+        for (tag, run) in [
+            ("monodepth2", exp.baseline_run(self.seed)),
+            ("tcdepth", exp.tcdepth_run(self.seed)),
+        ] {
+            copy(
+                &run.join("loss.png"),
+                &self.out.join(format!("loss_{tag}.png")),
+            )?;
+        }
         let lopts = LoaderOptions {
             height: self.height,
             width: self.width,
@@ -381,21 +222,19 @@ impl DemoArgs {
         let batch = make_batch(&all, &order, i, &lopts, 0)?;
         let img = view(&batch.color[0], 0);
         let s = img.shape().to_vec();
-        crate::tensor::image_io::save_rgb(
-            &img.reshape(&[3, s[2], s[3]]),
-            &self.out.join("frame.png"),
-        )?;
-        for (tag, nets) in [("tcdepth", tc), ("monodepth2", md2)] {
-            let d = predict_disp(nets, &batch)?;
+        let img = img.reshape(&[3, s[2], s[3]]);
+        crate::tensor::image_io::save_rgb(&img, &self.out.join("frame.png"))?;
+        for (tag, p) in [("tcdepth", &tc), ("monodepth2", &md2)] {
+            let d = predict_disp(&p.nets, &batch)?;
             let ds = d.shape().to_vec();
             write_disparity_png(
                 &self.out.join(format!("disp_{tag}.png")),
                 &d.reshape(&[ds[2], ds[3]]),
             )?;
         }
-        let d = predict_disp(tc, &batch)?;
+        let d = predict_disp(&tc.nets, &batch)?;
         let ds = d.shape().to_vec();
-        let depth = crate::metrics::disp_to_depth(&d.reshape(&[ds[2], ds[3]]), tc_min, tc_max).1;
+        let depth = tc.to_depth(&d.reshape(&[ds[2], ds[3]])).1;
         let kt = &batch.k[0];
         let k = Matrix3::new(
             kt.at(&[0, 0, 0]) as f64,
@@ -408,34 +247,11 @@ impl DemoArgs {
             0.0,
             1.0,
         );
-        let cloud = backproject(&depth, &k, Some(&img.reshape(&[3, s[2], s[3]])), 80.0)?;
+        let cloud = backproject(&depth, &k, Some(&img), 80.0)?;
         write_ply(&self.out.join("tcdepth.ply"), &cloud, PlyFormat::BinaryLe)?;
-        rep.section(&format!(
-            "## Pictures (frame {i})\n\n| input | TC-Depth disparity | Monodepth2 disparity |\n|---|---|---|\n| ![](frame.png) | ![](disp_tcdepth.png) | ![](disp_monodepth2.png) |\n\n`tcdepth.ply`: TC-Depth's depth of that frame as a coloured point cloud (unscaled: monocular depth is known up to scale).\n"
+        Ok(format!(
+            "## Pictures (held-out drive, frame {})\n\n| input | TC-Depth disparity | Monodepth2 disparity |\n|---|---|---|\n| ![](frame.png) | ![](disp_tcdepth.png) | ![](disp_monodepth2.png) |\n\nLoss curves: `loss_monodepth2.png`, `loss_tcdepth.png`. `tcdepth.ply`: TC-Depth's depth of that frame as a coloured point cloud (unscaled: monocular depth is known up to scale).\n",
+            i + 1
         ))
     }
-}
-
-/// The `weights_<e>/` folder of a run with the largest e.
-fn last_weights(run: &Path) -> Result<PathBuf> {
-    let rd = std::fs::read_dir(run).map_err(|e| Error::io(run, e))?;
-    rd.filter_map(|e| {
-        let e = e.ok()?;
-        let n: usize = e
-            .file_name()
-            .to_str()?
-            .strip_prefix("weights_")?
-            .parse()
-            .ok()?;
-        Some((n, e.path()))
-    })
-    .max_by_key(|(n, _)| *n)
-    .map(|(_, p)| p)
-    .ok_or_else(|| Error::Data(format!("{}: no weights_<epoch>/ folder", run.display())))
-}
-
-fn copy(from: &Path, to: &Path) -> Result<()> {
-    std::fs::copy(from, to)
-        .map(|_| ())
-        .map_err(|e| Error::io(from, e))
 }

@@ -134,9 +134,12 @@ pub struct ReproduceArgs {
     /// Size of the experiment.
     #[arg(long, value_enum, default_value_t = Budget::Hour)]
     pub budget: Budget,
-    /// Number of seeds (0, 1, …): every model is trained once per seed.
+    /// Number of seeds (--first-seed, +1, …): every model is trained once per seed.
     #[arg(long, default_value_t = 3)]
     pub seeds: u64,
+    /// The first seed.
+    #[arg(long, default_value_t = 0)]
+    pub first_seed: u64,
     /// Train on this `tcdepth synth` root (its train split) instead of rendering drives; the
     /// held-out test drive is still rendered at the plan's size.
     #[arg(long, value_name = "DIR")]
@@ -317,6 +320,21 @@ impl ReproduceArgs {
         self.data
             .clone()
             .unwrap_or_else(|| self.out.join("data/train"))
+    }
+
+    /// The run folder of the Monodepth2 baseline of `seed`.
+    pub fn baseline_run(&self, seed: u64) -> PathBuf {
+        self.run_dir(Row::Baseline, seed)
+    }
+
+    /// The run folder of TC-Depth of `seed`.
+    pub fn tcdepth_run(&self, seed: u64) -> PathBuf {
+        self.run_dir(Row::TcDepth, seed)
+    }
+
+    /// The rendered held-out test root (a `tcdepth synth` root with one drive).
+    pub fn test_root(&self) -> PathBuf {
+        self.out.join(TEST_DIR)
     }
 
     fn run_dir(&self, row: Row, seed: u64) -> PathBuf {
@@ -633,7 +651,13 @@ impl ReproduceArgs {
         };
         let n_stages = rows.len() as u64 * self.seeds;
         let mut stage = 0u64;
-        for seed in 0..self.seeds {
+        let last_seed = self.first_seed.checked_add(self.seeds - 1).ok_or_else(|| {
+            Error::Config(format!(
+                "--first-seed {} + --seeds {} overflows",
+                self.first_seed, self.seeds
+            ))
+        })?;
+        for (si, seed) in (self.first_seed..=last_seed).enumerate() {
             for &row in &rows {
                 stage += 1;
                 let left: Option<f64> = rate.get("monodepth2").map(|&md2| {
@@ -645,7 +669,7 @@ impl ReproduceArgs {
                         .map(|&r| per_seed(r))
                         .sum();
                     let all_rows: f64 = rows.iter().map(|&r| per_seed(r)).sum();
-                    this_seed + all_rows * (self.seeds - seed - 1) as f64
+                    this_seed + all_rows * (self.seeds - si as u64 - 1) as f64
                 });
                 let eta = left
                     .map(|s| format!(", about {} left", minutes(s)))
