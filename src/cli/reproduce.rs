@@ -494,7 +494,8 @@ impl ReproduceArgs {
                         let Some(Some(gt)) = batch.depth_gt.first().cloned() else {
                             return Err(Error::Data(format!("test frame {b} has no ground truth")));
                         };
-                        preds.push(crate::metrics::disp_to_depth(&d, lo, hi).1);
+                        // evaluate_eigen takes scaled disparities.
+                        preds.push(crate::metrics::disp_to_depth(&d, lo, hi).0);
                         gts.push(gt);
                         Ok(())
                     },
