@@ -1044,6 +1044,37 @@ fn reproduce_runs_resumes_and_refuses() {
             "report lacks `{needle}`:\n{report}"
         );
     }
+    // The same abs_rel as `eval --checkpoint` against camera-z LiDAR ground truth.
+    let test = out.join("data/test");
+    let split = test.join("splits/synth/all_files.txt");
+    let gt = out.join("gt_z.npz");
+    ok(&[
+        "export-gt",
+        "--data-path",
+        s(&test),
+        "--split",
+        s(&split),
+        "--out",
+        s(&gt),
+        "--z-depth",
+    ]);
+    let ev = out.join("eval_tc.json");
+    ok(&[
+        "eval",
+        "--checkpoint",
+        s(&out.join("runs/tcdepth_seed0")),
+        "--data-path",
+        s(&test),
+        "--split",
+        s(&split),
+        "--gt",
+        s(&gt),
+        "--json",
+        s(&ev),
+    ]);
+    let a = json_f64(&ev, "/mean/abs_rel");
+    let r = res.models[3].runs[0].abs_rel;
+    assert!((a - r).abs() < 1e-9, "eval {a} vs reproduce {r}");
     let e = args.run().unwrap_err().to_string();
     assert!(e.contains("--resume"), "{e}");
     args.resume = true;
