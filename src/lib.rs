@@ -14,7 +14,7 @@
 //! | [`data`] | KITTI raw / odometry, own-video folders, split files, velodyne, synthetic world |
 //! | [`train`] | options, trainer, checkpoints, logging |
 //! | [`cli`] | `tcdepth eval` / `tcm` / `predict` / `demo`: arguments, prediction-file readers, the checkpoint `Predictor`, run functions |
-//! | [`export`] | magma disparity PNGs, 16-bit depth PNG, `.npy`, coloured `.ply` point clouds and their fusion |
+//! | [`export`] | magma disparity PNGs, 16-bit depth PNG, `.npy`, coloured `.ply` point clouds and their fusion, report plots |
 //! | [`error`] | the `Error` type for everything touching the outside world |
 
 pub mod autograd;

@@ -7,9 +7,12 @@
 //! | [`disparity_to_rgb`], [`write_disparity_png`] | disparity → magma image, normalised like Monodepth2's demo (`vmin` = min, `vmax` = 95th percentile) |
 //! | [`write_depth_png16`] | `round(depth · scale)` as 16-bit grey (0 = invalid); KITTI scale 256 |
 //! | [`write_depth_npy`], [`read_depth_npy`] | float32 `.npy` `[H, W]` |
+//! | [`colorize`] | any map → colour image over a fixed `[min, max]` (so a colour bar can tell the values) |
+//! | [`plot`] | report figures: line plots, bar charts with error bars, image grids with a colour bar, flicker slices |
 //! | [`ply`] | [`PointCloud`](ply::PointCloud), back-projection from depth + K + image, fusion with 4×4 poses, PLY writer/reader |
 
 pub mod colormap;
+pub mod plot;
 pub mod ply;
 
 use std::path::Path;
@@ -28,7 +31,7 @@ pub use ply::{PlyFormat, PointCloud, backproject, fuse, read_ply, write_ply};
 /// (vmax − vmin)` with `vmin` = the minimum and `vmax` = the 95th percentile of the finite values
 /// (Monodepth2's `test_simple.py` convention), clamped to [0, 1]. Non-finite values are black.
 pub fn disparity_to_rgb(disp: &Tensor) -> Result<RgbImage> {
-    let (h, w) = plane_dims(disp, "disparity")?;
+    plane_dims(disp, "disparity")?;
     let d = disp.data();
     let mut finite: Vec<f32> = d.iter().copied().filter(|v| v.is_finite()).collect();
     if finite.is_empty() {
@@ -43,10 +46,27 @@ pub fn disparity_to_rgb(disp: &Tensor) -> Result<RgbImage> {
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
     let vmax = finite[lo] as f64 + (pos - lo as f64) * (finite[hi] as f64 - finite[lo] as f64);
     let span = if vmax > vmin { vmax - vmin } else { 1.0 };
+    colorize(disp, magma, vmin, vmin + span)
+}
+
+/// Colour-maps a map (`[H, W]`, leading unit axes allowed) with `cmap` at `t = (v − min) / (max −
+/// min)`, clamped to [0, 1]; non-finite values are black. Unlike [`disparity_to_rgb`] the range is
+/// the caller's, so several maps (and a colour bar) share one scale.
+///
+/// # Errors
+/// [`Error::Data`] for a shape that is not one map, or a range without finite `min < max`.
+pub fn colorize(map: &Tensor, cmap: fn(f64) -> [u8; 3], min: f64, max: f64) -> Result<RgbImage> {
+    let (h, w) = plane_dims(map, "colorize")?;
+    if !(min.is_finite() && max.is_finite() && min < max) {
+        return Err(Error::Data(format!(
+            "colorize: range [{min}, {max}] is not finite min < max"
+        )));
+    }
+    let d = map.data();
     Ok(RgbImage::from_fn(w as u32, h as u32, |x, y| {
         let v = d[y as usize * w + x as usize];
         if v.is_finite() {
-            image::Rgb(magma((v as f64 - vmin) / span))
+            image::Rgb(cmap((v as f64 - min) / (max - min)))
         } else {
             image::Rgb([0, 0, 0])
         }

@@ -1,14 +1,14 @@
-//! Training logs: a CSV of every loss term per step, a PNG plot of the curves, and the progress
-//! bar.
+//! Training logs: a CSV of every loss term per step, a PNG plot of the curves (drawn with
+//! [`crate::export::plot`]), and the progress bar.
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use image::{Rgb, RgbImage};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::error::{Error, Result};
+use crate::export::plot::LinePlot;
 
 /// Appends one row per step: `step,epoch,lr,examples_per_s,<term>…`.
 pub struct LossLog {
@@ -97,19 +97,6 @@ pub fn progress_bar(show: bool, total: u64, pos: u64) -> ProgressBar {
     bar
 }
 
-/// Line colours of [`plot_losses`], in column order after `examples_per_s` (the legend lives in
-/// the caller's report).
-pub const PALETTE: [[u8; 3]; 8] = [
-    [31, 119, 180],
-    [255, 127, 14],
-    [44, 160, 44],
-    [214, 39, 40],
-    [148, 103, 189],
-    [140, 86, 75],
-    [227, 119, 194],
-    [127, 127, 127],
-];
-
 /// Column names after `examples_per_s`, and rows of (step, values).
 pub type LogTable = (Vec<String>, Vec<(f64, Vec<f64>)>);
 
@@ -144,86 +131,64 @@ pub fn read_log(path: &Path) -> Result<LogTable> {
     Ok((names, rows))
 }
 
-/// Plots the total loss and the scale-0 terms of a log (log-scale y) as a PNG: total in the first
-/// palette colour, then each plotted term in order. Returns the plotted column names.
+/// Plots a log's loss terms as a PNG: one panel per group of terms (the total with its per-scale
+/// totals and the reference loss, then photometric, consistency, geometric, smoothness in log
+/// order), one line per scale, log₁₀ y axis, a moving average over the raw values once there are
+/// enough steps. Terms that are zero at every step (e.g. the geometric loss of Monodepth2) are
+/// left out. Returns the plotted column names.
 ///
 /// # Errors
-/// I/O errors naming the files.
+/// I/O or parse errors naming the files.
 pub fn plot_losses(csv: &Path, png: &Path) -> Result<Vec<String>> {
     let (names, rows) = read_log(csv)?;
-    let pick: Vec<usize> = names
-        .iter()
-        .enumerate()
-        .filter(|(_, n)| n.as_str() == "loss" || n.ends_with("/s0") || n.as_str() == "reference")
-        .map(|(i, _)| i)
-        .collect();
-    let (w, h) = (800u32, 400u32);
-    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
-    let (x0, y0, x1, y1) = (40i64, 10i64, w as i64 - 10, h as i64 - 30);
-    for x in x0..=x1 {
-        img.put_pixel(x as u32, y1 as u32, Rgb([0, 0, 0]));
-    }
-    for y in y0..=y1 {
-        img.put_pixel(x0 as u32, y as u32, Rgb([0, 0, 0]));
-    }
-    let vals: Vec<f64> = rows
-        .iter()
-        .flat_map(|(_, v)| pick.iter().filter_map(|&i| v.get(i).copied()))
-        .filter(|v| v.is_finite() && *v > 0.0)
-        .collect();
-    if rows.len() >= 2 && !vals.is_empty() {
-        let lo = vals.iter().cloned().fold(f64::INFINITY, f64::min).log10();
-        let hi = vals
-            .iter()
-            .cloned()
-            .fold(f64::NEG_INFINITY, f64::max)
-            .log10()
-            .max(lo + 1e-6);
-        let (s0, s1) = (rows[0].0, rows[rows.len() - 1].0.max(rows[0].0 + 1.0));
-        let px = |s: f64| x0 + ((s - s0) / (s1 - s0) * (x1 - x0) as f64) as i64;
-        let py = |v: f64| y1 - ((v.log10() - lo) / (hi - lo) * (y1 - y0) as f64) as i64;
-        // Decade grid lines.
-        let mut d = lo.floor();
-        while d <= hi {
-            if d >= lo {
-                let y = py(10f64.powf(d));
-                for x in (x0..=x1).step_by(4) {
-                    img.put_pixel(x as u32, y.clamp(y0, y1) as u32, Rgb([200, 200, 200]));
-                }
-            }
-            d += 1.0;
+    let steps: Vec<f64> = rows.iter().map(|(s, _)| *s).collect();
+    let column = |i: usize| -> Vec<f64> {
+        rows.iter()
+            .map(|(_, v)| v.get(i).copied().unwrap_or(f64::NAN))
+            .collect()
+    };
+    let group_of = |n: &str| match n.split('/').next().unwrap_or(n) {
+        "reference" => "loss".to_string(),
+        g => g.to_string(),
+    };
+    let mut groups: Vec<(String, Vec<usize>)> = vec![("loss".into(), Vec::new())];
+    for (i, n) in names.iter().enumerate() {
+        if rows.len() > 0 && column(i).iter().all(|&v| v == 0.0) {
+            continue;
         }
-        for (ci, &col) in pick.iter().enumerate() {
-            let c = Rgb(PALETTE[ci % PALETTE.len()]);
-            let mut prev: Option<(i64, i64)> = None;
-            for (s, v) in &rows {
-                let Some(&v) = v.get(col) else { continue };
-                if !(v.is_finite() && v > 0.0) {
-                    prev = None;
-                    continue;
-                }
-                let p = (px(*s), py(v));
-                if let Some(q) = prev {
-                    line(&mut img, q, p, c);
-                }
-                prev = Some(p);
-            }
+        let g = group_of(n);
+        match groups.iter_mut().find(|(k, _)| *k == g) {
+            Some((_, cols)) => cols.push(i),
+            None => groups.push((g, vec![i])),
         }
     }
-    img.save(png).map_err(|e| Error::Image {
-        path: png.to_path_buf(),
-        reason: e.to_string(),
-    })?;
-    Ok(pick.iter().map(|&i| names[i].clone()).collect())
-}
-
-fn line(img: &mut RgbImage, a: (i64, i64), b: (i64, i64), c: Rgb<u8>) {
-    let n = (b.0 - a.0).abs().max((b.1 - a.1).abs()).max(1);
-    for k in 0..=n {
-        let x = a.0 + (b.0 - a.0) * k / n;
-        let y = a.1 + (b.1 - a.1) * k / n;
-        if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
-            img.put_pixel(x as u32, y as u32, c);
+    groups.retain(|(_, cols)| !cols.is_empty());
+    let window = if rows.len() >= 60 { (rows.len() / 40) | 1 } else { 1 };
+    let mut plot = LinePlot::new(&format!("Training losses over {} steps", rows.len()))
+        .x_label("step")
+        .y_label("loss")
+        .log_y(true)
+        .smooth(window);
+    let mut plotted = Vec::new();
+    for (g, cols) in &groups {
+        plot = plot.panel(&match g.as_str() {
+            "loss" => "total (mean over scales + reference)".to_string(),
+            other => other.to_string(),
+        });
+        for &i in cols {
+            let n = &names[i];
+            let label = match n.split_once('/') {
+                Some((_, s)) => s.strip_prefix('s').map_or(s.to_string(), |k| format!("scale {k}")),
+                None if n == "loss" => "total".to_string(),
+                None => n.clone(),
+            };
+            plot = plot.series(&label, &steps, &column(i));
+            plotted.push(n.clone());
         }
     }
+    if plotted.is_empty() {
+        plot = plot.panel("total").series("loss", &[], &[]);
+    }
+    plot.save(png)?;
+    Ok(plotted)
 }
