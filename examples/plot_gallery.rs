@@ -19,7 +19,11 @@ use tcdepth::tensor::rng::Rng;
 use tcdepth::train::log::{LossLog, plot_losses};
 
 fn main() -> tcdepth::error::Result<()> {
-    let out = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "plot_gallery".into()));
+    let out = PathBuf::from(
+        std::env::args()
+            .nth(1)
+            .unwrap_or_else(|| "plot_gallery".into()),
+    );
     std::fs::create_dir_all(&out).map_err(|e| tcdepth::error::Error::io(&out, e))?;
     let mut rng = Rng::new(7);
 
@@ -52,7 +56,10 @@ fn main() -> tcdepth::error::Result<()> {
 
     // A per-frame line plot, linear axis, several series.
     let xs: Vec<f64> = (0..40).map(|i| i as f64).collect();
-    let md2: Vec<f64> = xs.iter().map(|x| 0.9 + 0.2 * (x * 1.7).sin() + 0.05 * (x * 5.1).cos()).collect();
+    let md2: Vec<f64> = xs
+        .iter()
+        .map(|x| 0.9 + 0.2 * (x * 1.7).sin() + 0.05 * (x * 5.1).cos())
+        .collect();
     let tc: Vec<f64> = xs.iter().map(|x| 0.6 + 0.08 * (x * 0.9).sin()).collect();
     let mut gap = tc.clone();
     gap[12] = f64::NAN;
@@ -66,25 +73,78 @@ fn main() -> tcdepth::error::Result<()> {
     // Bars with error bars and a reference line.
     BarPlot::new("Temporal consistency over 3 seeds (sample data)")
         .y_label("TCM (m), lower is better")
-        .group("k = 3", &[("Monodepth2", 0.880, 0.041), ("TC-Depth", 0.612, 0.052), ("untrained", 1.079, 0.01)])
-        .group("k = 5", &[("Monodepth2", 0.912, 0.038), ("TC-Depth", 0.655, 0.047), ("untrained", 1.09, 0.012)])
-        .group("k = 7", &[("Monodepth2", 0.951, 0.035), ("TC-Depth", 0.701, f64::NAN), ("untrained", 1.1, 0.02)])
+        .group(
+            "k = 3",
+            &[
+                ("Monodepth2", 0.880, 0.041),
+                ("TC-Depth", 0.612, 0.052),
+                ("untrained", 1.079, 0.01),
+            ],
+        )
+        .group(
+            "k = 5",
+            &[
+                ("Monodepth2", 0.912, 0.038),
+                ("TC-Depth", 0.655, 0.047),
+                ("untrained", 1.09, 0.012),
+            ],
+        )
+        .group(
+            "k = 7",
+            &[
+                ("Monodepth2", 0.951, 0.035),
+                ("TC-Depth", 0.701, f64::NAN),
+                ("untrained", 1.1, 0.02),
+            ],
+        )
         .reference_line("constant depth", 1.003)
         .save(&out.join("tcm_bars.png"))?;
 
     // A small drive: RGB, ground truth and two disturbed "models".
-    let opts = SynthOptions { width: 320, height: 96, frames: 24, moving_cars: 2, ..SynthOptions::default() };
+    let opts = SynthOptions {
+        width: 320,
+        height: 96,
+        frames: 24,
+        moving_cars: 2,
+        ..SynthOptions::default()
+    };
     let k = synth_intrinsics(opts.width, opts.height);
     let mut wrng = Rng::new(3);
-    let world = World::build(wrng.next_u64(), 5.0 + opts.frames as f64 + 90.0, opts.moving_cars, opts.speed);
+    let world = World::build(
+        wrng.next_u64(),
+        5.0 + opts.frames as f64 + 90.0,
+        opts.moving_cars,
+        opts.speed,
+    );
     let poses = camera_poses(&world, &opts, &mut wrng);
-    let (mut rgb, mut gt, mut jitter, mut steady) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut rgb, mut gt, mut jitter, mut steady) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for (i, p) in poses.iter().enumerate() {
-        let v = render_view(&world, p, &k, opts.width, opts.height, &world.moving_shapes(i), 1.0, 1);
-        let disp: Vec<f32> = v.depth.data().iter().map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 }).collect();
+        let v = render_view(
+            &world,
+            p,
+            &k,
+            opts.width,
+            opts.height,
+            &world.moving_shapes(i),
+            1.0,
+            1,
+        );
+        let disp: Vec<f32> = v
+            .depth
+            .data()
+            .iter()
+            .map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 })
+            .collect();
         let scale = 1.0 + 0.12 * rng.normal() as f32;
-        jitter.push(Tensor::from_vec(&[opts.height, opts.width], disp.iter().map(|d| d * scale).collect()));
-        steady.push(Tensor::from_vec(&[opts.height, opts.width], disp.iter().map(|d| d * 0.97 + 0.004).collect()));
+        jitter.push(Tensor::from_vec(
+            &[opts.height, opts.width],
+            disp.iter().map(|d| d * scale).collect(),
+        ));
+        steady.push(Tensor::from_vec(
+            &[opts.height, opts.width],
+            disp.iter().map(|d| d * 0.97 + 0.004).collect(),
+        ));
         gt.push(Tensor::from_vec(&[opts.height, opts.width], disp));
         rgb.push(v.image.to_rgb_image());
     }

@@ -141,7 +141,10 @@ pub fn log_ticks(lo: f64, hi: f64, max_ticks: usize) -> Vec<f64> {
     let (d0, d1) = (lo.log10().floor() as i32 - 1, hi.log10().ceil() as i32 + 1);
     let cover = |cands: Vec<f64>| -> Vec<f64> {
         let tol = 1e-9;
-        let first = cands.iter().rposition(|&v| v <= lo * (1.0 + tol)).unwrap_or(0);
+        let first = cands
+            .iter()
+            .rposition(|&v| v <= lo * (1.0 + tol))
+            .unwrap_or(0);
         let last = cands
             .iter()
             .position(|&v| v >= hi * (1.0 - tol))
@@ -155,7 +158,10 @@ pub fn log_ticks(lo: f64, hi: f64, max_ticks: usize) -> Vec<f64> {
             m / 10f64.powi(-d)
         }
     };
-    for set in [&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0][..], &[1.0, 2.0, 5.0]] {
+    for set in [
+        &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0][..],
+        &[1.0, 2.0, 5.0],
+    ] {
         let cands: Vec<f64> = (d0..=d1)
             .flat_map(|d| set.iter().map(move |&m| decade(d, m)))
             .collect();
@@ -232,9 +238,18 @@ fn sci(v: f64) -> String {
     format!("{ms}e{e}")
 }
 
-/// A value with three significant digits for bar labels and colour bars.
+/// A value with three significant digits, trailing zeros kept so labels side by side read alike
+/// (0.880, 1.08, 12.0); scientific outside [1e-3, 1e5).
 fn value_label(v: f64) -> String {
-    significant(v, 3)
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let a = v.abs();
+    if !(1e-3..1e5).contains(&a) {
+        return sci(v);
+    }
+    let decimals = (2 - a.log10().floor() as i32).max(0) as usize;
+    format!("{v:.decimals$}")
 }
 
 /// One axis: data range mapped to [0, 1], its ticks and their labels.
@@ -294,16 +309,64 @@ fn draw_axes(c: &mut Canvas, area: Rect, x: Option<&Axis>, y: &Axis) {
     let py = |a: &Axis, v: f64| area.bottom() as f64 - 1.0 - a.frac(v) * (area.h - 1) as f64;
     for (t, l) in y.ticks.iter().zip(&y.labels) {
         let yy = py(y, *t).round() as i64;
-        c.fill(Rect { x: area.x, y: yy, w: area.w, h: 1 }, GRID);
-        c.fill(Rect { x: area.x - TICK, y: yy, w: TICK, h: 1 }, FRAME);
-        c.text(l, area.x - TICK - 5, yy, BODY, INK, HAlign::Right, VAlign::Middle);
+        c.fill(
+            Rect {
+                x: area.x,
+                y: yy,
+                w: area.w,
+                h: 1,
+            },
+            GRID,
+        );
+        c.fill(
+            Rect {
+                x: area.x - TICK,
+                y: yy,
+                w: TICK,
+                h: 1,
+            },
+            FRAME,
+        );
+        c.text(
+            l,
+            area.x - TICK - 5,
+            yy,
+            BODY,
+            INK,
+            HAlign::Right,
+            VAlign::Middle,
+        );
     }
     if let Some(x) = x {
         for (t, l) in x.ticks.iter().zip(&x.labels) {
             let xx = px(x, *t).round() as i64;
-            c.fill(Rect { x: xx, y: area.y, w: 1, h: area.h }, GRID);
-            c.fill(Rect { x: xx, y: area.bottom(), w: 1, h: TICK }, FRAME);
-            c.text(l, xx, area.bottom() + TICK + 5, BODY, INK, HAlign::Center, VAlign::Top);
+            c.fill(
+                Rect {
+                    x: xx,
+                    y: area.y,
+                    w: 1,
+                    h: area.h,
+                },
+                GRID,
+            );
+            c.fill(
+                Rect {
+                    x: xx,
+                    y: area.bottom(),
+                    w: 1,
+                    h: TICK,
+                },
+                FRAME,
+            );
+            c.text(
+                l,
+                xx,
+                area.bottom() + TICK + 5,
+                BODY,
+                INK,
+                HAlign::Center,
+                VAlign::Top,
+            );
         }
     }
     c.outline(
@@ -329,11 +392,27 @@ fn save_png(img: &RgbImage, path: &Path) -> Result<()> {
 fn draw_title(c: &mut Canvas, title: &str, subtitle: &str) -> i64 {
     let mut y = 12;
     if !title.is_empty() {
-        c.text(title, c.width() / 2, y, TITLE, INK, HAlign::Center, VAlign::Top);
+        c.text(
+            title,
+            c.width() / 2,
+            y,
+            TITLE,
+            INK,
+            HAlign::Center,
+            VAlign::Top,
+        );
         y += font::ROWS * TITLE + 6;
     }
     if !subtitle.is_empty() {
-        c.text(subtitle, c.width() / 2, y, BODY, MUTED, HAlign::Center, VAlign::Top);
+        c.text(
+            subtitle,
+            c.width() / 2,
+            y,
+            BODY,
+            MUTED,
+            HAlign::Center,
+            VAlign::Top,
+        );
         y += TEXT_H + 6;
     }
     y + 4
@@ -371,7 +450,15 @@ fn draw_legend(c: &mut Canvas, entries: &[(usize, String)], r: Rect) {
     for (i, (col, name)) in entries.iter().enumerate() {
         let cy = r.y + 8 + i as i64 * (TEXT_H + 6) + font::CAP_ROWS * BODY / 2;
         let colour = PALETTE[col % PALETTE.len()];
-        c.fill(Rect { x: r.x + 8, y: cy - 1, w: 24, h: 3 }, colour);
+        c.fill(
+            Rect {
+                x: r.x + 8,
+                y: cy - 1,
+                w: 24,
+                h: 3,
+            },
+            colour,
+        );
         c.text(name, r.x + 40, cy, BODY, INK, HAlign::Left, VAlign::Middle);
     }
 }
@@ -515,11 +602,15 @@ impl LinePlot {
         };
         let top = title_height(&self.title, &subtitle);
         let (pw, ph) = self.panel_size;
-        let mut c = Canvas::new(pw * cols as i64 + 10, top + ph * rows as i64 + 6);
+        let grid_w = pw * cols as i64 + 10;
+        let width = grid_w
+            .max(font::text_width(&self.title, TITLE) + 24)
+            .max(font::text_width(&subtitle, BODY) + 24);
+        let mut c = Canvas::new(width, top + ph * rows as i64 + 6);
         draw_title(&mut c, &self.title, &subtitle);
         for (i, p) in self.panels.iter().enumerate() {
             let r = Rect {
-                x: 5 + (i % cols) as i64 * pw,
+                x: (width - grid_w) / 2 + 5 + (i % cols) as i64 * pw,
                 y: top + (i / cols) as i64 * ph,
                 w: pw,
                 h: ph,
@@ -553,7 +644,15 @@ impl LinePlot {
         if !p.title.is_empty() {
             top += TEXT_H + 10;
         }
-        let bottom_margin = TICK + 5 + TEXT_H + 10 + if self.x_label.is_empty() { 0 } else { TEXT_H + 8 };
+        let bottom_margin = TICK
+            + 5
+            + TEXT_H
+            + 10
+            + if self.x_label.is_empty() {
+                0
+            } else {
+                TEXT_H + 8
+            };
         let plot_h = (r.bottom() - bottom_margin - top).max(20);
         let pts: Vec<&(f64, f64)> = p
             .series
@@ -562,7 +661,11 @@ impl LinePlot {
             .filter(|q| self.keep(q))
             .collect();
         let range = |f: fn(&(f64, f64)) -> f64| {
-            pts.iter().map(|q| f(q)).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)))
+            pts.iter()
+                .map(|q| f(q))
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                    (a.min(v), b.max(v))
+                })
         };
         let (x0, x1) = range(|q| q.0);
         let (y0, y1) = range(|q| q.1);
@@ -572,7 +675,12 @@ impl LinePlot {
         } else {
             Axis::new(0.0, 1.0, false, 2)
         };
-        let left = r.x + 10 + if y_label.is_empty() { 0 } else { TEXT_H + 10 } + yaxis.widest_label() + 5 + TICK;
+        let left = r.x
+            + 10
+            + if y_label.is_empty() { 0 } else { TEXT_H + 10 }
+            + yaxis.widest_label()
+            + 5
+            + TICK;
         let mut max_x = 10usize;
         let xaxis = loop {
             let a = if has_data {
@@ -580,7 +688,8 @@ impl LinePlot {
             } else {
                 Axis::new(0.0, 1.0, false, 2)
             };
-            let right = r.right() - 12 - a.labels.last().map_or(0, |l| font::text_width(l, BODY) / 2);
+            let right =
+                r.right() - 12 - a.labels.last().map_or(0, |l| font::text_width(l, BODY) / 2);
             let plot_w = right - left;
             let need = a.ticks.len() as i64 * (a.widest_label() + 24);
             if need <= plot_w || max_x <= 2 {
@@ -589,21 +698,69 @@ impl LinePlot {
             max_x -= 1;
         };
         let (xaxis, plot_w) = xaxis;
-        let area = Rect { x: left, y: top, w: plot_w, h: plot_h };
+        let area = Rect {
+            x: left,
+            y: top,
+            w: plot_w,
+            h: plot_h,
+        };
         if !p.title.is_empty() {
-            c.text(&p.title, area.x + area.w / 2, r.y + 8, BODY, INK, HAlign::Center, VAlign::Top);
+            c.text(
+                &p.title,
+                area.x + area.w / 2,
+                r.y + 8,
+                BODY,
+                INK,
+                HAlign::Center,
+                VAlign::Top,
+            );
         }
         if !y_label.is_empty() {
-            c.text_vertical(&y_label, r.x + 10 + TEXT_H / 2, area.y + area.h / 2, BODY, INK);
+            c.text_vertical(
+                &y_label,
+                r.x + 10 + TEXT_H / 2,
+                area.y + area.h / 2,
+                BODY,
+                INK,
+            );
         }
         if !self.x_label.is_empty() {
             let y = area.bottom() + TICK + 5 + TEXT_H + 8;
-            c.text(&self.x_label, area.x + area.w / 2, y, BODY, INK, HAlign::Center, VAlign::Top);
+            c.text(
+                &self.x_label,
+                area.x + area.w / 2,
+                y,
+                BODY,
+                INK,
+                HAlign::Center,
+                VAlign::Top,
+            );
         }
         if !has_data {
-            draw_axes(c, area, None, &Axis { ticks: Vec::new(), labels: Vec::new(), ..yaxis });
-            let msg = if self.log_y { "no data (no positive finite value)" } else { "no data" };
-            c.text(msg, area.x + area.w / 2, area.y + area.h / 2, BODY, MUTED, HAlign::Center, VAlign::Middle);
+            draw_axes(
+                c,
+                area,
+                None,
+                &Axis {
+                    ticks: Vec::new(),
+                    labels: Vec::new(),
+                    ..yaxis
+                },
+            );
+            let msg = if self.log_y {
+                "no data (no positive finite value)"
+            } else {
+                "no data"
+            };
+            c.text(
+                msg,
+                area.x + area.w / 2,
+                area.y + area.h / 2,
+                BODY,
+                MUTED,
+                HAlign::Center,
+                VAlign::Middle,
+            );
         } else {
             draw_axes(c, area, Some(&xaxis), &yaxis);
         }
@@ -682,7 +839,11 @@ fn probe_w(entries: &[(usize, String)]) -> i64 {
 }
 
 /// Centred moving average over `window` kept points (points that fail `keep` stay gaps).
-fn moving_average(pts: &[(f64, f64)], window: usize, keep: impl Fn(&(f64, f64)) -> bool) -> Vec<(f64, f64)> {
+fn moving_average(
+    pts: &[(f64, f64)],
+    window: usize,
+    keep: impl Fn(&(f64, f64)) -> bool,
+) -> Vec<(f64, f64)> {
     let half = window / 2;
     (0..pts.len())
         .map(|i| {

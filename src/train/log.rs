@@ -163,7 +163,15 @@ pub fn plot_losses(csv: &Path, png: &Path) -> Result<Vec<String>> {
         }
     }
     groups.retain(|(_, cols)| !cols.is_empty());
-    let window = if rows.len() >= 60 { (rows.len() / 40) | 1 } else { 1 };
+    // The total leads its panel (it is what the legend reader looks for first).
+    for (_, cols) in &mut groups {
+        cols.sort_by_key(|&i| names[i] != "loss");
+    }
+    let window = if rows.len() >= 60 {
+        (rows.len() / 40) | 1
+    } else {
+        1
+    };
     let mut plot = LinePlot::new(&format!("Training losses over {} steps", rows.len()))
         .x_label("step")
         .y_label("loss")
@@ -178,7 +186,9 @@ pub fn plot_losses(csv: &Path, png: &Path) -> Result<Vec<String>> {
         for &i in cols {
             let n = &names[i];
             let label = match n.split_once('/') {
-                Some((_, s)) => s.strip_prefix('s').map_or(s.to_string(), |k| format!("scale {k}")),
+                Some((_, s)) => s
+                    .strip_prefix('s')
+                    .map_or(s.to_string(), |k| format!("scale {k}")),
                 None if n == "loss" => "total".to_string(),
                 None => n.clone(),
             };

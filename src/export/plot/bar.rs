@@ -5,7 +5,10 @@ use std::path::Path;
 use image::RgbImage;
 
 use super::canvas::{Canvas, HAlign, Rect, VAlign};
-use super::{Axis, BODY, INK, MUTED, PALETTE, TEXT_H, TICK, draw_axes, draw_title, font, save_png, title_height, value_label};
+use super::{
+    Axis, BODY, INK, MUTED, PALETTE, TEXT_H, TICK, draw_axes, draw_title, font, save_png,
+    title_height, value_label,
+};
 use crate::error::{Error, Result};
 
 /// Bar chart: groups along x (e.g. "k = 3", "k = 5"), inside each a bar per name (e.g. a model)
@@ -68,7 +71,9 @@ impl BarPlot {
     pub fn group(mut self, label: &str, bars: &[(&str, f64, f64)]) -> Self {
         self.groups.push((
             label.into(),
-            bars.iter().map(|&(n, m, s)| (n.to_string(), m, s)).collect(),
+            bars.iter()
+                .map(|&(n, m, s)| (n.to_string(), m, s))
+                .collect(),
         ));
         self
     }
@@ -138,21 +143,46 @@ impl BarPlot {
         let bottom = TICK + 8 + label_lines * (TEXT_H + 4) + 10;
         let plot_h = (self.height - top - bottom - 8).max(60);
         let axis = Axis::new(lo_p, hi_p, false, (plot_h / 60).clamp(3, 8) as usize);
-        let left = 12 + if self.y_label.is_empty() { 0 } else { TEXT_H + 12 } + axis.widest_label() + 5 + TICK;
-        let plot_w: i64 = self.groups.iter().map(|(_, b)| group_width(b.len()) + GROUP_PAD).sum();
+        let left =
+            12 + if self.y_label.is_empty() {
+                0
+            } else {
+                TEXT_H + 12
+            } + axis.widest_label()
+                + 5
+                + TICK;
+        let plot_w: i64 = self
+            .groups
+            .iter()
+            .map(|(_, b)| group_width(b.len()) + GROUP_PAD)
+            .sum();
         let ref_w = self
             .refs
             .iter()
-            .map(|(l, y)| font::text_width(&ref_label(l, *y), BODY) + 24)
+            .map(|(l, y)| font::text_width(&ref_label(l, *y), BODY) + 12)
             .max()
             .unwrap_or(0);
-        let plot_w = plot_w.max(ref_w).max(260);
+        let plot_w = plot_w.max(260);
         let legend_w = legend_row_width(&names);
-        let width = (left + plot_w + 24).max(legend_w + 40).max(font::text_width(&self.title, super::TITLE) + 40);
-        let area = Rect { x: left + (width - 24 - left - plot_w) / 2, y: top, w: plot_w, h: plot_h };
-        let py = |v: f64| (area.bottom() as f64 - 1.0 - axis.frac(v) * (area.h - 1) as f64).round() as i64;
+        let right = 24 + ref_w;
+        let width = (left + plot_w + right)
+            .max(legend_w + 40)
+            .max(font::text_width(&self.title, super::TITLE) + 40);
+        let area = Rect {
+            x: left + (width - right - left - plot_w) / 2,
+            y: top,
+            w: plot_w,
+            h: plot_h,
+        };
+        let py = |v: f64| {
+            (area.bottom() as f64 - 1.0 - axis.frac(v) * (area.h - 1) as f64).round() as i64
+        };
         let mut bars = Vec::new();
-        let total: i64 = self.groups.iter().map(|(_, b)| group_width(b.len()) + GROUP_PAD).sum();
+        let total: i64 = self
+            .groups
+            .iter()
+            .map(|(_, b)| group_width(b.len()) + GROUP_PAD)
+            .sum();
         let mut gx = area.x + (area.w - total) / 2 + GROUP_PAD / 2;
         let base = py(0.0);
         for (_, gb) in &self.groups {
@@ -172,18 +202,37 @@ impl BarPlot {
                     continue;
                 }
                 let ym = py(*m);
-                let rect = Rect { x, y: ym.min(base), w: BAR_W, h: (ym - base).abs().max(1) };
+                let rect = Rect {
+                    x,
+                    y: ym.min(base),
+                    w: BAR_W,
+                    h: (ym - base).abs().max(1),
+                };
                 let err = s.is_finite().then(|| (py(m + s), py(m - s)));
                 let label_y = if *m >= 0.0 {
                     err.map_or(ym, |e| e.0).min(ym) - 8
                 } else {
                     err.map_or(ym, |e| e.1).max(ym) + 8 + font::CAP_ROWS * BODY
                 };
-                bars.push(BarGeom { rect: Some(rect), centre, err, colour, label: value_label(*m), label_y });
+                bars.push(BarGeom {
+                    rect: Some(rect),
+                    centre,
+                    err,
+                    colour,
+                    label: value_label(*m),
+                    label_y,
+                });
             }
             gx += group_width(gb.len()) + GROUP_PAD;
         }
-        Ok(BarLayout { width, top, area, axis, names, bars })
+        Ok(BarLayout {
+            width,
+            top,
+            area,
+            axis,
+            names,
+            bars,
+        })
     }
 
     /// Draws the chart.
@@ -199,7 +248,15 @@ impl BarPlot {
             let y = l.top - TEXT_H - 10;
             let mut x = (l.width - legend_row_width(&l.names)) / 2;
             for (i, n) in l.names.iter().enumerate() {
-                c.fill(Rect { x, y: y + 1, w: 14, h: 14 }, PALETTE[i % PALETTE.len()]);
+                c.fill(
+                    Rect {
+                        x,
+                        y: y + 1,
+                        w: 14,
+                        h: 14,
+                    },
+                    PALETTE[i % PALETTE.len()],
+                );
                 x += 20;
                 x += c.text(n, x, y + 1, BODY, INK, HAlign::Left, VAlign::Top).w + 24;
             }
@@ -207,9 +264,22 @@ impl BarPlot {
         let area = l.area;
         draw_axes(&mut c, area, None, &l.axis);
         if !self.y_label.is_empty() {
-            c.text_vertical(&self.y_label, 12 + TEXT_H / 2, area.y + area.h / 2, BODY, INK);
+            c.text_vertical(
+                &self.y_label,
+                12 + TEXT_H / 2,
+                area.y + area.h / 2,
+                BODY,
+                INK,
+            );
         }
-        let mut gx = area.x + (area.w - self.groups.iter().map(|(_, b)| group_width(b.len()) + GROUP_PAD).sum::<i64>()) / 2;
+        let mut gx = area.x
+            + (area.w
+                - self
+                    .groups
+                    .iter()
+                    .map(|(_, b)| group_width(b.len()) + GROUP_PAD)
+                    .sum::<i64>())
+                / 2;
         for (g, gb) in &self.groups {
             let gw = group_width(gb.len()) + GROUP_PAD;
             for (i, line) in wrap(g, gw - 8).iter().enumerate() {
@@ -223,24 +293,84 @@ impl BarPlot {
                 c.fill(r, PALETTE[b.colour % PALETTE.len()]);
             }
             if let Some((t, bo)) = b.err {
-                c.fill(Rect { x: b.centre - 1, y: t, w: 2, h: bo - t + 1 }, INK);
+                c.fill(
+                    Rect {
+                        x: b.centre - 1,
+                        y: t,
+                        w: 2,
+                        h: bo - t + 1,
+                    },
+                    INK,
+                );
                 for y in [t, bo] {
-                    c.fill(Rect { x: b.centre - 9, y: y - 1, w: 18, h: 2 }, INK);
+                    c.fill(
+                        Rect {
+                            x: b.centre - 9,
+                            y: y - 1,
+                            w: 18,
+                            h: 2,
+                        },
+                        INK,
+                    );
                 }
             }
-            let colour = if b.rect.is_some() { INK } else { MUTED };
-            c.text(&b.label, b.centre, b.label_y, BODY, colour, HAlign::Center, VAlign::Baseline);
         }
-        let py = |v: f64| (area.bottom() as f64 - 1.0 - l.axis.frac(v) * (area.h - 1) as f64).round() as i64;
+        let py = |v: f64| {
+            (area.bottom() as f64 - 1.0 - l.axis.frac(v) * (area.h - 1) as f64).round() as i64
+        };
         // The zero line separates positive and negative bars.
-        c.fill(Rect { x: area.x, y: py(0.0), w: area.w, h: 1 }, [120, 120, 120]);
+        c.fill(
+            Rect {
+                x: area.x,
+                y: py(0.0),
+                w: area.w,
+                h: 1,
+            },
+            [120, 120, 120],
+        );
         for (label, y) in &self.refs {
             let yy = py(*y);
             c.dashed_hline(area.x, area.right(), yy, 2, [60, 60, 60]);
-            let text = ref_label(label, *y);
-            let tr = super::canvas::text_rect(&text, area.right() - 8, yy - 6, BODY, HAlign::Right, VAlign::Baseline);
-            c.fill_alpha(Rect { x: tr.x - 4, y: tr.y - 3, w: tr.w + 8, h: font::CAP_ROWS * BODY + 6 }, [255, 255, 255], 0.85);
-            c.text(&text, area.right() - 8, yy - 6, BODY, INK, HAlign::Right, VAlign::Baseline);
+            c.text(
+                &ref_label(label, *y),
+                area.right() + 10,
+                yy,
+                BODY,
+                INK,
+                HAlign::Left,
+                VAlign::Middle,
+            );
+        }
+        for b in &l.bars {
+            let colour = if b.rect.is_some() { INK } else { MUTED };
+            // A light backing keeps the label readable where it crosses a grid or reference line.
+            let tr = super::canvas::text_rect(
+                &b.label,
+                b.centre,
+                b.label_y,
+                BODY,
+                HAlign::Center,
+                VAlign::Baseline,
+            );
+            c.fill_alpha(
+                Rect {
+                    x: tr.x - 3,
+                    y: tr.y - 2,
+                    w: tr.w + 6,
+                    h: font::CAP_ROWS * BODY + 4,
+                },
+                [255, 255, 255],
+                0.8,
+            );
+            c.text(
+                &b.label,
+                b.centre,
+                b.label_y,
+                BODY,
+                colour,
+                HAlign::Center,
+                VAlign::Baseline,
+            );
         }
         Ok(c.img)
     }

@@ -87,9 +87,23 @@ impl Canvas {
     /// A one-pixel outline just inside `r`.
     pub fn outline(&mut self, r: Rect, c: [u8; 3]) {
         self.fill(Rect { h: 1, ..r }, c);
-        self.fill(Rect { y: r.bottom() - 1, h: 1, ..r }, c);
+        self.fill(
+            Rect {
+                y: r.bottom() - 1,
+                h: 1,
+                ..r
+            },
+            c,
+        );
         self.fill(Rect { w: 1, ..r }, c);
-        self.fill(Rect { x: r.right() - 1, w: 1, ..r }, c);
+        self.fill(
+            Rect {
+                x: r.right() - 1,
+                w: 1,
+                ..r
+            },
+            c,
+        );
     }
 
     /// A horizontal dashed rule `thick` pixels high centred on row `y`.
@@ -98,7 +112,15 @@ impl Canvas {
         let mut x = x0;
         while x < x1 {
             let w = dash.min(x1 - x);
-            self.fill(Rect { x, y: y - thick / 2, w, h: thick }, c);
+            self.fill(
+                Rect {
+                    x,
+                    y: y - thick / 2,
+                    w,
+                    h: thick,
+                },
+                c,
+            );
             x += dash + gap;
         }
     }
@@ -164,7 +186,16 @@ impl Canvas {
 
     /// Draws `s` at integer `scale` anchored at (`x`, `y`); returns the box of its capitals and
     /// descenders.
-    pub fn text(&mut self, s: &str, x: i64, y: i64, scale: i64, c: [u8; 3], h: HAlign, v: VAlign) -> Rect {
+    pub fn text(
+        &mut self,
+        s: &str,
+        x: i64,
+        y: i64,
+        scale: i64,
+        c: [u8; 3],
+        h: HAlign,
+        v: VAlign,
+    ) -> Rect {
         let r = text_rect(s, x, y, scale, h, v);
         let mut cx = r.x;
         for ch in s.chars() {
@@ -174,7 +205,15 @@ impl Canvas {
                     if g.ink(col, row) {
                         let px = cx + (col as i64 - g.left as i64) * scale;
                         let py = r.y + row as i64 * scale;
-                        self.fill(Rect { x: px, y: py, w: scale, h: scale }, c);
+                        self.fill(
+                            Rect {
+                                x: px,
+                                y: py,
+                                w: scale,
+                                h: scale,
+                            },
+                            c,
+                        );
                     }
                 }
             }
@@ -199,13 +238,26 @@ impl Canvas {
                         let u = ux + (col as i64 - g.left as i64) * scale;
                         let v = row as i64 * scale;
                         // (u, v) → (v, −u): a quarter turn anticlockwise.
-                        self.fill(Rect { x: bx + v, y: by - u - scale, w: scale, h: scale }, c);
+                        self.fill(
+                            Rect {
+                                x: bx + v,
+                                y: by - u - scale,
+                                w: scale,
+                                h: scale,
+                            },
+                            c,
+                        );
                     }
                 }
             }
             ux += g.advance as i64 * scale;
         }
-        Rect { x: bx, y: by - len, w: tall, h: len }
+        Rect {
+            x: bx,
+            y: by - len,
+            w: tall,
+            h: len,
+        }
     }
 
     /// Copies `img` with its top-left corner at (`x`, `y`).
@@ -232,5 +284,10 @@ pub fn text_rect(s: &str, x: i64, y: i64, scale: i64, h: HAlign, v: VAlign) -> R
         VAlign::Middle => y - CAP_ROWS * scale / 2,
         VAlign::Baseline => y - CAP_ROWS * scale,
     };
-    Rect { x: x0, y: top, w, h: font::ROWS * scale }
+    Rect {
+        x: x0,
+        y: top,
+        w,
+        h: font::ROWS * scale,
+    }
 }

@@ -6,7 +6,10 @@ use image::RgbImage;
 use image::imageops::{FilterType, resize};
 
 use super::canvas::{Canvas, HAlign, Rect, VAlign};
-use super::{BODY, FRAME, INK, MUTED, TEXT_H, TICK, draw_title, font, format_tick, nice_ticks_step, save_png, title_height};
+use super::{
+    BODY, FRAME, INK, MUTED, TEXT_H, TICK, draw_title, font, format_tick, nice_ticks_step,
+    save_png, title_height,
+};
 use crate::error::{Error, Result};
 use crate::export::colorize;
 use crate::tensor::Tensor;
@@ -49,7 +52,15 @@ impl ColorBar {
             .map(|&v| font::text_width(&format_tick(v, step), BODY))
             .max()
             .unwrap_or(0);
-        BAR + TICK + 5 + lw + if self.label.is_empty() { 0 } else { 12 + TEXT_H } + 6
+        BAR + TICK
+            + 5
+            + lw
+            + if self.label.is_empty() {
+                0
+            } else {
+                12 + TEXT_H
+            }
+            + 6
     }
 
     /// Draws the bar with its top-left at (`x`, `y`), `h` pixels tall (maximum at the top).
@@ -57,15 +68,48 @@ impl ColorBar {
         let h = h.max(2);
         for r in 0..h {
             let t = 1.0 - r as f64 / (h - 1) as f64;
-            c.fill(Rect { x, y: y + r, w: BAR, h: 1 }, (self.cmap)(t));
+            c.fill(
+                Rect {
+                    x,
+                    y: y + r,
+                    w: BAR,
+                    h: 1,
+                },
+                (self.cmap)(t),
+            );
         }
-        c.outline(Rect { x: x - 1, y: y - 1, w: BAR + 2, h: h + 2 }, FRAME);
+        c.outline(
+            Rect {
+                x: x - 1,
+                y: y - 1,
+                w: BAR + 2,
+                h: h + 2,
+            },
+            FRAME,
+        );
         let (ticks, step) = self.ticks();
         let mut lw = 0;
         for v in ticks {
-            let yy = y + ((1.0 - (v - self.min) / (self.max - self.min)) * (h - 1) as f64).round() as i64;
-            c.fill(Rect { x: x + BAR, y: yy, w: TICK, h: 1 }, FRAME);
-            let r = c.text(&format_tick(v, step), x + BAR + TICK + 5, yy, BODY, INK, HAlign::Left, VAlign::Middle);
+            let yy = y
+                + ((1.0 - (v - self.min) / (self.max - self.min)) * (h - 1) as f64).round() as i64;
+            c.fill(
+                Rect {
+                    x: x + BAR,
+                    y: yy,
+                    w: TICK,
+                    h: 1,
+                },
+                FRAME,
+            );
+            let r = c.text(
+                &format_tick(v, step),
+                x + BAR + TICK + 5,
+                yy,
+                BODY,
+                INK,
+                HAlign::Left,
+                VAlign::Middle,
+            );
             lw = lw.max(r.w);
         }
         if !self.label.is_empty() {
@@ -168,14 +212,20 @@ impl ImageGrid {
         }
         for (i, (_, r)) in self.rows.iter().enumerate() {
             if r.len() != ncol {
-                return Err(fail(format!("row {i} has {} images, row 0 has {ncol}", r.len())));
+                return Err(fail(format!(
+                    "row {i} has {} images, row 0 has {ncol}",
+                    r.len()
+                )));
             }
             if let Some(j) = r.iter().position(|m| m.width() == 0 || m.height() == 0) {
                 return Err(fail(format!("row {i}, column {j}: empty image")));
             }
         }
         if !self.columns.is_empty() && self.columns.len() != ncol {
-            return Err(fail(format!("{} column titles for {ncol} columns", self.columns.len())));
+            return Err(fail(format!(
+                "{} column titles for {ncol} columns",
+                self.columns.len()
+            )));
         }
         if let Some(cb) = &self.colorbar {
             cb.check(&what)?;
@@ -201,17 +251,34 @@ impl ImageGrid {
         let grid_w = ncol as i64 * cw + (ncol as i64 - 1) * GAP;
         let grid_h = self.rows.len() as i64 * ch + (self.rows.len() as i64 - 1) * GAP;
         let cb_w = self.colorbar.as_ref().map_or(0, |cb| 20 + cb.width());
-        let width = (left + grid_w + cb_w + 12).max(font::text_width(&self.title, super::TITLE) + 24);
+        let width =
+            (left + grid_w + cb_w + 12).max(font::text_width(&self.title, super::TITLE) + 24);
         let mut c = Canvas::new(width, top + grid_h + 12);
         draw_title(&mut c, &self.title, "");
         for (j, t) in self.columns.iter().enumerate() {
             let x = left + j as i64 * (cw + GAP);
-            c.text(&fit(t, cw), x + cw / 2, top - TEXT_H - 4, BODY, INK, HAlign::Center, VAlign::Top);
+            c.text(
+                &fit(t, cw),
+                x + cw / 2,
+                top - TEXT_H - 4,
+                BODY,
+                INK,
+                HAlign::Center,
+                VAlign::Top,
+            );
         }
         for (i, (label, imgs)) in self.rows.iter().enumerate() {
             let y = top + i as i64 * (ch + GAP);
             if !label.is_empty() {
-                c.text(label, left - 12, y + ch / 2, BODY, INK, HAlign::Right, VAlign::Middle);
+                c.text(
+                    label,
+                    left - 12,
+                    y + ch / 2,
+                    BODY,
+                    INK,
+                    HAlign::Right,
+                    VAlign::Middle,
+                );
             }
             for (j, img) in imgs.iter().enumerate() {
                 let x = left + j as i64 * (cw + GAP);
@@ -369,7 +436,10 @@ impl FlickerPlot {
         let slices = self
             .models
             .iter()
-            .map(|(n, f)| flicker_slice(f, self.at).map_err(|e| Error::Data(format!("{what}, model `{n}`: {e}"))))
+            .map(|(n, f)| {
+                flicker_slice(f, self.at)
+                    .map_err(|e| Error::Data(format!("{what}, model `{n}`: {e}")))
+            })
             .collect::<Result<Vec<_>>>()?;
         let cb = match &self.colorbar {
             Some(cb) => cb.clone(),
@@ -378,12 +448,19 @@ impl FlickerPlot {
                     .iter()
                     .flat_map(|s| s.data().iter().copied())
                     .filter(|v| v.is_finite())
-                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v as f64), b.max(v as f64)));
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                        (a.min(v as f64), b.max(v as f64))
+                    });
                 if !lo.is_finite() {
                     return Err(Error::Data(format!("{what}: no finite value")));
                 }
                 let hi = if hi > lo { hi } else { lo + 1.0 };
-                ColorBar { cmap: crate::export::magma, min: lo, max: hi, label: String::new() }
+                ColorBar {
+                    cmap: crate::export::magma,
+                    min: lo,
+                    max: hi,
+                    label: String::new(),
+                }
             }
         };
         cb.check(&what)?;
@@ -402,10 +479,12 @@ impl FlickerPlot {
             SliceAt::Column(x) => ("column", x),
             SliceAt::Row(y) => ("row", y),
         };
-        let subtitle = format!("image {kind} {idx} of every frame, time left to right: flicker shows as vertical stripes");
+        let subtitle = format!(
+            "image {kind} {idx} of every frame, time left to right: flicker shows as vertical stripes"
+        );
         let top = title_height(&self.title, &subtitle) + TEXT_H + 8;
         let ylab = format!("image {}", if kind == "column" { "row" } else { "column" });
-        let left = 12 + TEXT_H + 10 + font::text_width(&format!("{}", len - 1), BODY) + 5 + TICK;
+        let yaxis_w = TEXT_H + 10 + font::text_width(&format!("{}", len - 1), BODY) + 5 + TICK;
         let ctx = self.context.as_ref().map(|m| {
             let w = (m.width() as i64 * ih / m.height().max(1) as i64).max(1);
             let mut img = fit_image(m, w, ih);
@@ -431,41 +510,111 @@ impl FlickerPlot {
             img
         });
         let ctx_w = ctx.as_ref().map_or(0, |m| m.width() as i64 + 3 * GAP);
+        let left = 12 + ctx_w + yaxis_w;
         let cols = imgs.len() as i64;
         let grid_w = cols * panel_w + (cols - 1) * 3 * GAP;
         let bottom = TICK + 5 + TEXT_H + 8 + TEXT_H + 12;
-        let width = (left + ctx_w + grid_w + 20 + cb.width() + 12)
+        let width = (left + grid_w + 20 + cb.width() + 12)
             .max(font::text_width(&subtitle, BODY) + 24)
             .max(font::text_width(&self.title, super::TITLE) + 24);
         let mut c = Canvas::new(width, top + ih + bottom);
         draw_title(&mut c, &self.title, &subtitle);
-        let mut x = left;
         if let Some(m) = &ctx {
-            c.text(&fit("frame 0", m.width() as i64), x + m.width() as i64 / 2, top - TEXT_H - 4, BODY, INK, HAlign::Center, VAlign::Top);
-            c.blit(m, x, top);
-            x += ctx_w;
+            c.text(
+                &fit("frame 0", m.width() as i64),
+                12 + m.width() as i64 / 2,
+                top - TEXT_H - 4,
+                BODY,
+                INK,
+                HAlign::Center,
+                VAlign::Top,
+            );
+            c.blit(m, 12, top);
         }
+        let x = left;
         // Row ticks of the slice's spatial axis, left of the first slice.
         let (yt, ystep) = nice_ticks_step(0.0, (len - 1) as f64, (ih / 50).clamp(2, 6) as usize);
         for v in yt.iter().filter(|&&v| v <= (len - 1) as f64) {
             let yy = top + (*v as i64) * sy + sy / 2;
-            c.fill(Rect { x: x - TICK, y: yy, w: TICK, h: 1 }, FRAME);
-            c.text(&format_tick(*v, ystep), x - TICK - 5, yy, BODY, INK, HAlign::Right, VAlign::Middle);
+            c.fill(
+                Rect {
+                    x: x - TICK,
+                    y: yy,
+                    w: TICK,
+                    h: 1,
+                },
+                FRAME,
+            );
+            c.text(
+                &format_tick(*v, ystep),
+                x - TICK - 5,
+                yy,
+                BODY,
+                INK,
+                HAlign::Right,
+                VAlign::Middle,
+            );
         }
-        c.text_vertical(&ylab, x - TICK - 5 - font::text_width(&format!("{}", len - 1), BODY) - 10 - TEXT_H / 2, top + ih / 2, BODY, INK);
+        c.text_vertical(
+            &ylab,
+            x - TICK - 5 - font::text_width(&format!("{}", len - 1), BODY) - 10 - TEXT_H / 2,
+            top + ih / 2,
+            BODY,
+            INK,
+        );
         let (tt, tstep) = nice_ticks_step(0.0, (n - 1) as f64, (iw / 60).clamp(2, 8) as usize);
         for (i, ((name, _), img)) in self.models.iter().zip(&imgs).enumerate() {
             let px = x + i as i64 * (panel_w + 3 * GAP);
             let ix = px + (panel_w - iw) / 2;
-            c.text(&fit(name, panel_w), px + panel_w / 2, top - TEXT_H - 4, BODY, INK, HAlign::Center, VAlign::Top);
+            c.text(
+                &fit(name, panel_w),
+                px + panel_w / 2,
+                top - TEXT_H - 4,
+                BODY,
+                INK,
+                HAlign::Center,
+                VAlign::Top,
+            );
             c.blit(img, ix, top);
-            c.outline(Rect { x: ix - 1, y: top - 1, w: iw + 2, h: ih + 2 }, FRAME);
+            c.outline(
+                Rect {
+                    x: ix - 1,
+                    y: top - 1,
+                    w: iw + 2,
+                    h: ih + 2,
+                },
+                FRAME,
+            );
             for v in tt.iter().filter(|&&v| v <= (n - 1) as f64) {
                 let xx = ix + (*v as i64) * st + st / 2;
-                c.fill(Rect { x: xx, y: top + ih + 1, w: 1, h: TICK }, FRAME);
-                c.text(&format_tick(*v, tstep), xx, top + ih + TICK + 5, BODY, INK, HAlign::Center, VAlign::Top);
+                c.fill(
+                    Rect {
+                        x: xx,
+                        y: top + ih + 1,
+                        w: 1,
+                        h: TICK,
+                    },
+                    FRAME,
+                );
+                c.text(
+                    &format_tick(*v, tstep),
+                    xx,
+                    top + ih + TICK + 5,
+                    BODY,
+                    INK,
+                    HAlign::Center,
+                    VAlign::Top,
+                );
             }
-            c.text("frame", px + panel_w / 2, top + ih + TICK + 5 + TEXT_H + 8, BODY, MUTED, HAlign::Center, VAlign::Top);
+            c.text(
+                "frame",
+                px + panel_w / 2,
+                top + ih + TICK + 5 + TEXT_H + 8,
+                BODY,
+                MUTED,
+                HAlign::Center,
+                VAlign::Top,
+            );
         }
         cb.draw(&mut c, x + grid_w + 20, top, ih);
         Ok(c.img)

@@ -20,7 +20,10 @@ fn ink_in(img: &RgbImage, r: Rect) -> usize {
 
 fn check_linear(t: &[f64], lo: f64, hi: f64, max: usize) {
     assert!(t.len() >= 2 && t.len() <= max, "{t:?}");
-    assert!(t[0] <= lo && *t.last().unwrap() >= hi, "{t:?} does not cover [{lo}, {hi}]");
+    assert!(
+        t[0] <= lo && *t.last().unwrap() >= hi,
+        "{t:?} does not cover [{lo}, {hi}]"
+    );
     let step = t[1] - t[0];
     let m = step / 10f64.powf(step.log10().floor());
     assert!(
@@ -28,14 +31,20 @@ fn check_linear(t: &[f64], lo: f64, hi: f64, max: usize) {
         "step {step} is not 1-2-5"
     );
     for w in t.windows(2) {
-        assert!(((w[1] - w[0]) - step).abs() < 1e-9 * step.abs().max(1.0), "{t:?}");
+        assert!(
+            ((w[1] - w[0]) - step).abs() < 1e-9 * step.abs().max(1.0),
+            "{t:?}"
+        );
     }
 }
 
 #[test]
 fn linear_ticks_are_nice_and_cover_the_range() {
     assert_eq!(nice_ticks(0.0, 1.0, 6), vec![0.0, 0.2, 0.4, 0.6, 0.8, 1.0]);
-    assert_eq!(nice_ticks(0.0, 999.0, 6), vec![0.0, 200.0, 400.0, 600.0, 800.0, 1000.0]);
+    assert_eq!(
+        nice_ticks(0.0, 999.0, 6),
+        vec![0.0, 200.0, 400.0, 600.0, 800.0, 1000.0]
+    );
     for &(lo, hi, n) in &[
         (0.013, 0.087, 5),
         (-3.0, 7.0, 6),
@@ -88,7 +97,9 @@ fn tick_labels_have_just_enough_digits() {
     assert_eq!(format_tick(0.08, f64::NAN), "0.08");
     assert_eq!(format_tick(20.0, f64::NAN), "20");
     assert_eq!(value_label(0.95512), "0.955");
-    assert_eq!(value_label(1.0), "1");
+    assert_eq!(value_label(1.0), "1.00");
+    assert_eq!(value_label(12.0), "12.0");
+    assert_eq!(value_label(2e-5), "2e-5");
 }
 
 fn steps(n: usize) -> Vec<f64> {
@@ -99,24 +110,42 @@ fn steps(n: usize) -> Vec<f64> {
 fn line_plot_size_and_text() {
     let xs = steps(50);
     let ys: Vec<f64> = xs.iter().map(|x| 0.3 * (-x / 20.0).exp() + 0.05).collect();
-    let one = LinePlot::new("Loss").x_label("step").series("loss", &xs, &ys).render().unwrap();
+    let one = LinePlot::new("Loss")
+        .x_label("step")
+        .series("loss", &xs, &ys)
+        .render()
+        .unwrap();
     let top = title_height("Loss", "");
     assert_eq!((one.width(), one.height()), (650, (top + 426) as u32));
     // The title is drawn in its band, centred.
-    let band = Rect { x: 250, y: 10, w: 150, h: top - 10 };
+    let band = Rect {
+        x: 250,
+        y: 10,
+        w: 150,
+        h: top - 10,
+    };
     assert!(ink_in(&one, band) > 50);
     let mut p = LinePlot::new("Loss").columns(2).panel_size(500, 300);
     for k in 0..5 {
         p = p.panel(&format!("term {k}")).series("a", &xs, &ys);
     }
     let five = p.render().unwrap();
-    assert_eq!((five.width(), five.height()), (1010, (top + 900 + 6) as u32));
-    // The y label is drawn in the strip left of the tick labels, and only when asked for.
-    let strip = Rect { x: 10, y: top + 40, w: TEXT_H + 4, h: 300 };
-    let without = LinePlot::new("Loss").series("loss", &xs, &ys).render().unwrap();
-    let with = LinePlot::new("Loss").y_label("loss").series("loss", &xs, &ys).render().unwrap();
-    assert_eq!(ink_in(&without, strip), 0);
-    assert!(ink_in(&with, strip) > 30);
+    assert_eq!(
+        (five.width(), five.height()),
+        (1010, (top + 900 + 6) as u32)
+    );
+    // The y label is drawn, rotated, in the strip left of the tick labels: the inked rows of
+    // that strip span the label's length.
+    let span = |label: &str| {
+        let img = LinePlot::new("Loss").y_label(label).series("loss", &xs, &ys).render().unwrap();
+        let rows: Vec<i64> = (0..img.height() as i64)
+            .filter(|&y| ink_in(&img, Rect { x: 15, y, w: TEXT_H, h: 1 }) > 0)
+            .collect();
+        rows.last().unwrap() - rows.first().unwrap() + 1
+    };
+    for label in ["loss", "photometric loss (log scale)"] {
+        assert_eq!(span(label), font::text_width(label, BODY), "{label}");
+    }
 }
 
 #[test]
@@ -127,9 +156,22 @@ fn log_scale_is_stated_in_the_axis_label() {
     let strip = |img: &RgbImage| {
         image::imageops::crop_imm(img, 10, top as u32, TEXT_H as u32 + 4, 380).to_image()
     };
-    let log = LinePlot::new("L").y_label("loss").log_y(true).series("a", &xs, &ys).render().unwrap();
-    let stated = LinePlot::new("L").y_label("loss (log scale)").series("a", &xs, &ys).render().unwrap();
-    let plain = LinePlot::new("L").y_label("loss").series("a", &xs, &ys).render().unwrap();
+    let log = LinePlot::new("L")
+        .y_label("loss")
+        .log_y(true)
+        .series("a", &xs, &ys)
+        .render()
+        .unwrap();
+    let stated = LinePlot::new("L")
+        .y_label("loss (log scale)")
+        .series("a", &xs, &ys)
+        .render()
+        .unwrap();
+    let plain = LinePlot::new("L")
+        .y_label("loss")
+        .series("a", &xs, &ys)
+        .render()
+        .unwrap();
     assert_eq!(strip(&log), strip(&stated));
     assert_ne!(strip(&log), strip(&plain));
 }
@@ -137,9 +179,20 @@ fn log_scale_is_stated_in_the_axis_label() {
 #[test]
 fn line_plot_bad_and_missing_values() {
     let xs = steps(10);
-    let e = LinePlot::new("T").series("short", &xs, &xs[..9]).render().unwrap_err().to_string();
-    assert!(e.contains("`T`") && e.contains("short") && e.contains("10 x") && e.contains("9 y"), "{e}");
-    let e = LinePlot::new("T").panel("empty").render().unwrap_err().to_string();
+    let e = LinePlot::new("T")
+        .series("short", &xs, &xs[..9])
+        .render()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`T`") && e.contains("short") && e.contains("10 x") && e.contains("9 y"),
+        "{e}"
+    );
+    let e = LinePlot::new("T")
+        .panel("empty")
+        .render()
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("no series"), "{e}");
     // NaN, infinities, non-positive values on a log axis and empty series are skipped.
     let mut ys: Vec<f64> = xs.iter().map(|x| x + 1.0).collect();
@@ -156,7 +209,9 @@ fn line_plot_bad_and_missing_values() {
         .render()
         .unwrap();
     assert!(img.width() > 0);
-    let all_nan = LinePlot::new("T").series("nan", &xs, &[f64::NAN; 10]).render();
+    let all_nan = LinePlot::new("T")
+        .series("nan", &xs, &[f64::NAN; 10])
+        .render();
     assert!(all_nan.is_ok());
     let single = LinePlot::new("T").series("one", &[3.0], &[2.0]).render();
     assert!(single.is_ok());
@@ -183,7 +238,9 @@ fn error_bars_span_mean_plus_minus_sd() {
         .group("k = 5", &[("A", 0.9, f64::NAN), ("B", f64::NAN, 0.1)])
         .reference_line("constant depth", 1.0);
     let l = p.layout().unwrap();
-    let py = |v: f64| (l.area.bottom() as f64 - 1.0 - l.axis.frac(v) * (l.area.h - 1) as f64).round() as i64;
+    let py = |v: f64| {
+        (l.area.bottom() as f64 - 1.0 - l.axis.frac(v) * (l.area.h - 1) as f64).round() as i64
+    };
     assert_eq!(l.bars.len(), 4);
     assert_eq!(l.bars[0].err, Some((py(0.9), py(0.7))));
     assert_eq!(l.bars[1].err, Some((py(0.55), py(0.45))));
@@ -191,7 +248,7 @@ fn error_bars_span_mean_plus_minus_sd() {
     assert!(l.bars[3].rect.is_none() && l.bars[3].label == "n/a");
     assert_eq!(l.bars[0].colour, l.bars[2].colour);
     assert_ne!(l.bars[0].colour, l.bars[1].colour);
-    assert_eq!(l.bars[0].label, "0.8");
+    assert_eq!(l.bars[0].label, "0.800");
     // The axis reaches above the reference line, and each label sits above its error bar.
     assert!(l.axis.hi >= 1.0 && l.axis.lo == 0.0);
     assert!(l.bars[0].label_y < l.bars[0].err.unwrap().0);
@@ -202,21 +259,49 @@ fn error_bars_span_mean_plus_minus_sd() {
     let (t, b) = l.bars[0].err.unwrap();
     let cx = l.bars[0].centre as u32;
     assert!(is_ink(img.get_pixel(cx, t as u32)) && is_ink(img.get_pixel(cx, b as u32)));
-    assert!(!is_ink(img.get_pixel(cx, (t - 4) as u32)), "error bar stops at mean + sd");
-    assert_eq!(img.get_pixel(cx, (b + 4) as u32).0, PALETTE[0], "bar below the error bar");
+    assert!(
+        !is_ink(img.get_pixel(cx, (t - 4) as u32)),
+        "error bar stops at mean + sd"
+    );
+    assert_eq!(
+        img.get_pixel(cx, (b + 4) as u32).0,
+        PALETTE[0],
+        "bar below the error bar"
+    );
     // The value label is drawn above the error bar.
-    let lab = Rect { x: cx as i64 - 30, y: l.bars[0].label_y - 14, w: 60, h: 14 };
+    let lab = Rect {
+        x: cx as i64 - 30,
+        y: l.bars[0].label_y - 14,
+        w: 60,
+        h: 14,
+    };
     assert!(ink_in(&img, lab) > 20);
 }
 
 #[test]
 fn bar_plot_rejects_bad_input() {
-    let e = BarPlot::new("X").group("g", &[("A", 1.0, -0.1)]).render().unwrap_err().to_string();
-    assert!(e.contains("`X`") && e.contains("`A`") && e.contains("-0.1"), "{e}");
+    let e = BarPlot::new("X")
+        .group("g", &[("A", 1.0, -0.1)])
+        .render()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`X`") && e.contains("`A`") && e.contains("-0.1"),
+        "{e}"
+    );
     assert!(BarPlot::new("X").render().is_err());
-    assert!(BarPlot::new("X").group("g", &[("A", 1.0, 0.1)]).reference_line("r", f64::NAN).render().is_err());
+    assert!(
+        BarPlot::new("X")
+            .group("g", &[("A", 1.0, 0.1)])
+            .reference_line("r", f64::NAN)
+            .render()
+            .is_err()
+    );
     // Negative means grow downwards from zero.
-    let l = BarPlot::new("X").group("g", &[("A", -2.0, 0.5), ("B", 1.0, 0.0)]).layout().unwrap();
+    let l = BarPlot::new("X")
+        .group("g", &[("A", -2.0, 0.5), ("B", 1.0, 0.0)])
+        .layout()
+        .unwrap();
     assert!(l.axis.lo <= -2.5 && l.axis.hi >= 1.0);
     let r = l.bars[0].rect.unwrap();
     assert!(r.y < r.bottom() && l.bars[0].label_y > r.bottom());
@@ -238,7 +323,10 @@ fn image_grid_layout_and_colour_bar() {
     let label_w = canvas::text_rect("frame 1", 0, 0, BODY, HAlign::Left, VAlign::Top).w;
     let left = 12 + label_w + 12;
     assert_eq!(img.width() as i64, left + 3 * 320 + 2 * 8 + 12);
-    assert_eq!(img.height() as i64, title_height("", "") + TEXT_H + 8 + 2 * 160 + 8 + 12);
+    assert_eq!(
+        img.height() as i64,
+        title_height("", "") + TEXT_H + 8 + 2 * 160 + 8 + 12
+    );
     let cb = g.colorbar(magma, 0.0, 80.0, "depth (m)").render().unwrap();
     assert!(cb.width() > img.width() + 40);
     // The bar runs from the top colour of the map to the bottom one.
@@ -248,12 +336,33 @@ fn image_grid_layout_and_colour_bar() {
     assert_eq!(cb.get_pixel(x, top + 2 * 160 + 8 - 1).0, magma(0.0));
     // Errors, not panics.
     assert!(ImageGrid::new().render().is_err());
-    let e = ImageGrid::new().row(&[a.clone()]).row(&[a.clone(), a.clone()]).render().unwrap_err().to_string();
+    let e = ImageGrid::new()
+        .row(&[a.clone()])
+        .row(&[a.clone(), a.clone()])
+        .render()
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("row 1 has 2 images"), "{e}");
-    let e = ImageGrid::new().column_titles(&["x", "y"]).row(&[a.clone()]).render().unwrap_err().to_string();
+    let e = ImageGrid::new()
+        .column_titles(&["x", "y"])
+        .row(&[a.clone()])
+        .render()
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("2 column titles"), "{e}");
-    assert!(ImageGrid::new().row(&[a.clone()]).colorbar(magma, 1.0, 1.0, "d").render().is_err());
-    assert!(ImageGrid::new().row(&[test_image(0, 0, [0; 3])]).render().is_err());
+    assert!(
+        ImageGrid::new()
+            .row(&[a.clone()])
+            .colorbar(magma, 1.0, 1.0, "d")
+            .render()
+            .is_err()
+    );
+    assert!(
+        ImageGrid::new()
+            .row(&[test_image(0, 0, [0; 3])])
+            .render()
+            .is_err()
+    );
 }
 
 fn frames(t: usize, h: usize, w: usize) -> Vec<Tensor> {
@@ -261,7 +370,9 @@ fn frames(t: usize, h: usize, w: usize) -> Vec<Tensor> {
         .map(|k| {
             Tensor::from_vec(
                 &[1, h, w],
-                (0..h * w).map(|i| (k * 100 + (i / w) * 10 + i % w) as f32).collect(),
+                (0..h * w)
+                    .map(|i| (k * 100 + (i / w) * 10 + i % w) as f32)
+                    .collect(),
             )
         })
         .collect()
@@ -288,7 +399,10 @@ fn flicker_slice_takes_one_line_per_frame() {
 #[test]
 fn flicker_view_renders_models_side_by_side() {
     let f = frames(12, 16, 20);
-    let one = FlickerPlot::new("F", SliceAt::Column(3)).model("A", &f).render().unwrap();
+    let one = FlickerPlot::new("F", SliceAt::Column(3))
+        .model("A", &f)
+        .render()
+        .unwrap();
     let two = FlickerPlot::new("F", SliceAt::Column(3))
         .model("A", &f)
         .model("B", &f)
@@ -296,11 +410,27 @@ fn flicker_view_renders_models_side_by_side() {
         .context(&test_image(20, 16, [90, 90, 90]))
         .render()
         .unwrap();
-    assert!(two.width() > one.width() + 200);
+    let four = FlickerPlot::new("F", SliceAt::Column(3))
+        .model("A", &f)
+        .model("B", &f)
+        .model("C", &f)
+        .model("D", &f)
+        .render()
+        .unwrap();
+    assert!(four.width() > one.width() + 300, "{} vs {}", four.width(), one.width());
     assert_eq!(one.height(), two.height());
-    let e = FlickerPlot::new("F", SliceAt::Row(40)).model("A", &f).render().unwrap_err().to_string();
+    let e = FlickerPlot::new("F", SliceAt::Row(40))
+        .model("A", &f)
+        .render()
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("`A`"), "{e}");
     assert!(FlickerPlot::new("F", SliceAt::Row(0)).render().is_err());
     let nan = vec![Tensor::full(&[4, 4], f32::NAN); 3];
-    assert!(FlickerPlot::new("F", SliceAt::Row(0)).model("A", &nan).render().is_err());
+    assert!(
+        FlickerPlot::new("F", SliceAt::Row(0))
+            .model("A", &nan)
+            .render()
+            .is_err()
+    );
 }
