@@ -153,7 +153,7 @@ pub fn plot_losses(csv: &Path, png: &Path) -> Result<Vec<String>> {
     };
     let mut groups: Vec<(String, Vec<usize>)> = vec![("loss".into(), Vec::new())];
     for (i, n) in names.iter().enumerate() {
-        if rows.len() > 0 && column(i).iter().all(|&v| v == 0.0) {
+        if !rows.is_empty() && column(i).iter().all(|&v| v == 0.0) {
             continue;
         }
         let g = group_of(n);

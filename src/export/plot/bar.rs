@@ -11,6 +11,9 @@ use super::{
 };
 use crate::error::{Error, Result};
 
+/// A group label and its bars (name, mean, sd).
+type Group = (String, Vec<(String, f64, f64)>);
+
 /// Bar chart: groups along x (e.g. "k = 3", "k = 5"), inside each a bar per name (e.g. a model)
 /// with height `mean` and an error bar `mean ± sd` (omitted when `sd` is NaN, e.g. one seed).
 /// A name keeps its colour across groups; the legend under the title lists the names. Each bar
@@ -20,7 +23,7 @@ use crate::error::{Error, Result};
 pub struct BarPlot {
     title: String,
     y_label: String,
-    groups: Vec<(String, Vec<(String, f64, f64)>)>,
+    groups: Vec<Group>,
     refs: Vec<(String, f64)>,
     height: i64,
 }

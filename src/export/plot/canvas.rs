@@ -67,8 +67,8 @@ impl Canvas {
         }
         let p = self.img.get_pixel_mut(x as u32, y as u32);
         let a = a.min(1.0);
-        for k in 0..3 {
-            p.0[k] = (p.0[k] as f64 * (1.0 - a) + c[k] as f64 * a).round() as u8;
+        for (v, &t) in p.0.iter_mut().zip(&c) {
+            *v = (*v as f64 * (1.0 - a) + t as f64 * a).round() as u8;
         }
     }
 
@@ -186,6 +186,8 @@ impl Canvas {
 
     /// Draws `s` at integer `scale` anchored at (`x`, `y`); returns the box of its capitals and
     /// descenders.
+    // Position, scale, colour and the two anchors are all needed at every call site.
+    #[allow(clippy::too_many_arguments)]
     pub fn text(
         &mut self,
         s: &str,

@@ -358,9 +358,10 @@ pub fn flicker_slice(frames: &[Tensor], at: SliceAt) -> Result<Tensor> {
         }
     }
     let n = frames.len();
-    let (len, get): (usize, Box<dyn Fn(&[f32], usize) -> f32>) = match at {
-        SliceAt::Column(x) if x < w => (h, Box::new(move |d, i| d[i * w + x])),
-        SliceAt::Row(y) if y < h => (w, Box::new(move |d, i| d[y * w + i])),
+    // Element i of the line sits at offset + i · stride of the row-major frame.
+    let (len, stride, offset) = match at {
+        SliceAt::Column(x) if x < w => (h, w, x),
+        SliceAt::Row(y) if y < h => (w, 1, y * w),
         _ => {
             return Err(Error::Data(format!(
                 "flicker slice: {at:?} is outside the {h}×{w} frames"
@@ -369,8 +370,9 @@ pub fn flicker_slice(frames: &[Tensor], at: SliceAt) -> Result<Tensor> {
     };
     let mut out = vec![0f32; len * n];
     for (t, f) in frames.iter().enumerate() {
+        let d = f.data();
         for i in 0..len {
-            out[i * n + t] = get(f.data(), i);
+            out[i * n + t] = d[offset + i * stride];
         }
     }
     Ok(Tensor::from_vec(&[len, n], out))

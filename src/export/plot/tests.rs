@@ -137,9 +137,23 @@ fn line_plot_size_and_text() {
     // The y label is drawn, rotated, in the strip left of the tick labels: the inked rows of
     // that strip span the label's length.
     let span = |label: &str| {
-        let img = LinePlot::new("Loss").y_label(label).series("loss", &xs, &ys).render().unwrap();
+        let img = LinePlot::new("Loss")
+            .y_label(label)
+            .series("loss", &xs, &ys)
+            .render()
+            .unwrap();
         let rows: Vec<i64> = (0..img.height() as i64)
-            .filter(|&y| ink_in(&img, Rect { x: 15, y, w: TEXT_H, h: 1 }) > 0)
+            .filter(|&y| {
+                ink_in(
+                    &img,
+                    Rect {
+                        x: 15,
+                        y,
+                        w: TEXT_H,
+                        h: 1,
+                    },
+                ) > 0
+            })
             .collect();
         rows.last().unwrap() - rows.first().unwrap() + 1
     };
@@ -337,7 +351,7 @@ fn image_grid_layout_and_colour_bar() {
     // Errors, not panics.
     assert!(ImageGrid::new().render().is_err());
     let e = ImageGrid::new()
-        .row(&[a.clone()])
+        .row(std::slice::from_ref(&a))
         .row(&[a.clone(), a.clone()])
         .render()
         .unwrap_err()
@@ -345,14 +359,14 @@ fn image_grid_layout_and_colour_bar() {
     assert!(e.contains("row 1 has 2 images"), "{e}");
     let e = ImageGrid::new()
         .column_titles(&["x", "y"])
-        .row(&[a.clone()])
+        .row(std::slice::from_ref(&a))
         .render()
         .unwrap_err()
         .to_string();
     assert!(e.contains("2 column titles"), "{e}");
     assert!(
         ImageGrid::new()
-            .row(&[a.clone()])
+            .row(std::slice::from_ref(&a))
             .colorbar(magma, 1.0, 1.0, "d")
             .render()
             .is_err()
@@ -417,7 +431,12 @@ fn flicker_view_renders_models_side_by_side() {
         .model("D", &f)
         .render()
         .unwrap();
-    assert!(four.width() > one.width() + 300, "{} vs {}", four.width(), one.width());
+    assert!(
+        four.width() > one.width() + 300,
+        "{} vs {}",
+        four.width(),
+        one.width()
+    );
     assert_eq!(one.height(), two.height());
     let e = FlickerPlot::new("F", SliceAt::Row(40))
         .model("A", &f)
