@@ -12,7 +12,12 @@ use std::path::PathBuf;
 use clap::Args;
 use nalgebra::Matrix3;
 
-use crate::cli::predict::Predictor;
+use crate::cli::predict::{FrameWindow, Predictor};
+use crate::data::depth_png::{KITTI_DEPTH_SCALE, read_depth_png};
+use crate::data::synth::drive_folder;
+use crate::export::colormap::magma;
+use crate::export::colorize;
+use crate::export::plot::{FlickerPlot, ImageGrid, SliceAt};
 use crate::cli::reproduce::{Budget, Plan, ReproduceArgs, Results, copy};
 use crate::data::pipeline::{LoaderOptions, make_batch};
 use crate::data::{Dataset, KittiRaw};
@@ -198,6 +203,83 @@ impl DemoArgs {
         })
     }
 
+    /// `depth_grid.png` (RGB | ground truth | Monodepth2 | TC-Depth for three frames) and
+    /// `flicker.png` (the x–t slice of the centre column over the held-out drive).
+    fn grid_and_flicker(&self, exp: &ReproduceArgs, tc: &Predictor, md2: &Predictor) -> Result<()> {
+        let test = exp.test_root();
+        let drive = test.join(drive_folder(1));
+        let n = self.test_frames;
+        let mut windows = [
+            FrameWindow::new(
+                (0..n)
+                    .map(|i| drive.join(format!("image_02/data/{i:010}.png")))
+                    .collect(),
+            ),
+            FrameWindow::new(
+                (0..n)
+                    .map(|i| drive.join(format!("image_02/data/{i:010}.png")))
+                    .collect(),
+            ),
+        ];
+        let picks = [n / 4, n / 2, 3 * n / 4];
+        let (mut gt, mut pred_md2, mut pred_tc, mut rgb) = (vec![], vec![], vec![], vec![]);
+        for i in 0..n {
+            let g = read_depth_png(
+                &drive.join(format!("proj_depth/groundtruth/image_02/{i:010}.png")),
+                KITTI_DEPTH_SCALE,
+            )?;
+            let mut gvals: Vec<f32> = g.data().iter().copied().filter(|&v| v > 0.0).collect();
+            let gm = crate::metrics::median_lower(&mut gvals).unwrap_or(1.0);
+            let mut models = Vec::new();
+            for (w, p) in windows.iter_mut().zip([md2, tc]) {
+                let depth = p.to_depth(&w.predict(p, i)?).1;
+                let mut dv = depth.data().to_vec();
+                let dm = crate::metrics::median_lower(&mut dv).unwrap_or(1.0);
+                let s = gm / dm;
+                models.push(depth.map(|d| if d > 0.0 { 1.0 / (s * d) } else { 0.0 }));
+            }
+            if picks.contains(&i) {
+                let f = windows[0].frame(i).expect("loaded by predict");
+                rgb.push(f.input.to_rgb_image());
+            }
+            pred_tc.push(models.pop().expect("two models"));
+            pred_md2.push(models.pop().expect("two models"));
+            gt.push(g.map(|d| if d > 0.0 { 1.0 / d } else { 0.0 }));
+        }
+        let hi = gt
+            .iter()
+            .flat_map(|g| g.data().iter().copied())
+            .fold(0.0f32, f32::max)
+            .max(1e-3) as f64;
+        let hi = (hi * 0.8).min(0.5);
+        let mut grid = ImageGrid::new()
+            .title("Held-out drive: disparity after per-frame median scaling")
+            .column_titles(&["RGB", "ground truth", "Monodepth2", "TC-Depth"])
+            .colorbar(magma, 0.0, hi, "disparity (1/m)");
+        for (j, &f) in picks.iter().enumerate() {
+            grid = grid.labeled_row(
+                &format!("frame {f}"),
+                &[
+                    rgb[j].clone(),
+                    colorize(&gt[f], magma, 0.0, hi)?,
+                    colorize(&pred_md2[f], magma, 0.0, hi)?,
+                    colorize(&pred_tc[f], magma, 0.0, hi)?,
+                ],
+            );
+        }
+        grid.save(&self.out.join("depth_grid.png"))?;
+        FlickerPlot::new(
+            "Flicker over time: the centre column of every frame",
+            SliceAt::Column(self.width / 2),
+        )
+        .context(&rgb[1])
+        .model("ground truth", &gt)
+        .model("Monodepth2", &pred_md2)
+        .model("TC-Depth", &pred_tc)
+        .colorbar(magma, 0.0, hi, "disparity (1/m)")
+        .save(&self.out.join("flicker.png"))
+    }
+
     fn pictures(&self, exp: &ReproduceArgs) -> Result<String> {
         let test = exp.test_root();
         let all = KittiRaw::open(&test, &test.join("splits/synth/all_files.txt"))?;
@@ -249,8 +331,9 @@ impl DemoArgs {
         );
         let cloud = backproject(&depth, &k, Some(&img), 80.0)?;
         write_ply(&self.out.join("tcdepth.ply"), &cloud, PlyFormat::BinaryLe)?;
+        self.grid_and_flicker(exp, &tc, &md2)?;
         Ok(format!(
-            "## Pictures (held-out drive, frame {})\n\n| input | TC-Depth disparity | Monodepth2 disparity |\n|---|---|---|\n| ![](frame.png) | ![](disp_tcdepth.png) | ![](disp_monodepth2.png) |\n\nLoss curves: `loss_monodepth2.png`, `loss_tcdepth.png`. `tcdepth.ply`: TC-Depth's depth of that frame as a coloured point cloud (unscaled: monocular depth is known up to scale).\n",
+            "## Pictures (held-out drive)\n\n![depth of three frames](depth_grid.png)\n\nDisparity (1/m) after per-frame median scaling to the ground truth, one colour bar for all. Flicker over time: one image column (marked in the frame) of every frame's disparity, time left to right — a temporally consistent model draws smooth streaks:\n\n![flicker](flicker.png)\n\n### Frame {}\n\n| input | TC-Depth disparity | Monodepth2 disparity |\n|---|---|---|\n| ![](frame.png) | ![](disp_tcdepth.png) | ![](disp_monodepth2.png) |\n\nLoss curves: `loss_monodepth2.png`, `loss_tcdepth.png`. `tcdepth.ply`: TC-Depth's depth of that frame as a coloured point cloud (unscaled: monocular depth is known up to scale).\n",
             i + 1
         ))
     }

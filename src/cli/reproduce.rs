@@ -39,6 +39,7 @@ use crate::data::pipeline::{LoaderOptions, make_batch};
 use crate::data::synth::{SynthOptions, drive_folder, generate};
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
+use crate::export::plot::{BarPlot, LinePlot};
 use crate::metrics::{EigenOptions, evaluate_eigen};
 use crate::tensor::Tensor;
 use crate::train::trainer::predict_dataset;
@@ -212,6 +213,8 @@ impl MeanSd {
 pub struct ModelResults {
     /// Row name.
     pub name: String,
+    /// Short name for plots.
+    pub label: String,
     /// `monodepth2`, `tcdepth` or `reference`.
     pub kind: String,
     /// The training switches (the run's `options.json` without paths), null for references.
@@ -265,6 +268,15 @@ impl Row {
                 "TC-Depth ({} steps, from the {}-step baseline)",
                 plan.steps, plan.baseline_steps
             ),
+        }
+    }
+
+    fn label(self, plan: &Plan) -> String {
+        match self {
+            Row::Constant => "constant depth".into(),
+            Row::Baseline => format!("MD2 {}", plan.baseline_steps),
+            Row::Control => format!("MD2 {} (eq.)", plan.baseline_steps + plan.steps),
+            Row::TcDepth => format!("TC-Depth {}", plan.steps),
         }
     }
 
@@ -632,6 +644,7 @@ impl ReproduceArgs {
                 .iter()
                 .map(|&r| ModelResults {
                     name: r.name(&plan),
+                    label: r.label(&plan),
                     kind: r.kind().into(),
                     switches: serde_json::Value::Null,
                     seeds: Vec::new(),
@@ -724,6 +737,7 @@ impl ReproduceArgs {
                 }
                 m.summary = summarise(&m.runs);
                 results.complete = stage == n_stages;
+                self.write_plots(&results)?;
                 self.write_report(&results, started.elapsed().as_secs_f64())?;
                 write_text(
                     &results_path,
@@ -733,6 +747,61 @@ impl ReproduceArgs {
             }
         }
         Ok(results)
+    }
+
+    /// `tcm.png` (TCM per k, mean ± sd over seeds), `abs_rel.png` and `tcm_along_drive.png`
+    /// (k = 3 TCM of every snippet of the held-out drive, first seed).
+    fn write_plots(&self, res: &Results) -> Result<()> {
+        let done: Vec<&ModelResults> = res.models.iter().filter(|m| !m.runs.is_empty()).collect();
+        let n = done.iter().map(|m| m.runs.len()).max().unwrap_or(0);
+        let sd = |v: &MeanSd, m: &ModelResults| if m.runs.len() > 1 { v.sd } else { f64::NAN };
+        let mut tcm = BarPlot::new(&format!(
+            "TCM, joint protocol (mean ± sd over {n} seed{})",
+            if n == 1 { "" } else { "s" }
+        ))
+        .y_label("TCM (m), lower is more consistent");
+        for k in ["3", "5", "7"] {
+            let bars: Vec<(&str, f64, f64)> = done
+                .iter()
+                .filter_map(|m| {
+                    let v = m.summary.get(&format!("tcm{k}"))?;
+                    Some((m.label.as_str(), v.mean, sd(v, m)))
+                })
+                .collect();
+            tcm = tcm.group(&format!("k = {k}"), &bars);
+        }
+        tcm.save(&self.out.join("tcm.png"))?;
+        let bars: Vec<(&str, f64, f64)> = done
+            .iter()
+            .filter(|m| m.kind != "reference")
+            .filter_map(|m| {
+                let v = m.summary.get("abs_rel")?;
+                Some((m.label.as_str(), v.mean, sd(v, m)))
+            })
+            .collect();
+        let mut acc = BarPlot::new("abs_rel on the held-out drive (mean ± sd)")
+            .y_label("abs_rel, lower is better");
+        if !bars.is_empty() {
+            acc = acc.group("Eigen abs_rel", &bars);
+        }
+        if let Some(c) = done.iter().find(|m| m.kind == "reference")
+            && let Some(v) = c.summary.get("abs_rel")
+        {
+            acc = acc.reference_line("constant depth", v.mean);
+        }
+        if !bars.is_empty() {
+            acc.save(&self.out.join("abs_rel.png"))?;
+        }
+        let mut line = LinePlot::new("TCM (k = 3, joint) along the held-out drive, first seed")
+            .x_label("target frame")
+            .y_label("TCM (m)");
+        let half = 3;
+        for m in &done {
+            let ys = &m.runs[0].tcm3_per_snippet;
+            let xs: Vec<f64> = (0..ys.len()).map(|i| (i + half) as f64).collect();
+            line = line.series(&m.label, &xs, ys);
+        }
+        line.save(&self.out.join("tcm_along_drive.png"))
     }
 
     /// `report.md`: the tables in the paper's shape and the verdict.
@@ -796,6 +865,10 @@ impl ReproduceArgs {
         if let Some(v) = verdict(res) {
             let _ = writeln!(s, "## Verdict\n\n{v}\n");
         }
+        let _ = writeln!(
+            s,
+            "## Plots\n\n![TCM per k](tcm.png)\n\n![abs_rel](abs_rel.png)\n\n![TCM along the drive](tcm_along_drive.png)\n"
+        );
         write_text(&self.out.join("report.md"), &s)
     }
 }
