@@ -60,7 +60,7 @@ fn fwd_bwd(c: &mut Criterion) {
             let _t = teacher
                 .forward(&t_ctx, t_tape.constant(f0.to_tensor()))
                 .unwrap();
-            let mut loss = o.ref_disp.mean();
+            let mut loss = o.ref_disp.expect("reference decoder").mean();
             for v in 0..3 {
                 for s in 0..4 {
                     loss = loss + o.depth.disp[v][s].mean();

@@ -195,6 +195,57 @@ fn geometric_loss_case(g: &mut Gen) -> Case {
     )
 }
 
+/// The paper text's M_min variant: per-pixel minimum of the two sources' errors (kept apart by
+/// drawing the second source's depth ratio from a range that never meets the first's).
+fn geometric_min_case(g: &mut Gen) -> Case {
+    let (b, h, w) = (2, g.size(1, 4), g.size(2, 9));
+    let n = b * h * w;
+    let s = [b, 1, h, w];
+    let mut inputs = Vec::new();
+    let flip: Vec<bool> = (0..n).map(|_| g.rng().below(2) == 1).collect();
+    for src in 0..2 {
+        let dw = g.uniform(n, 0.5, 5.0);
+        let di: Vec<f64> = dw
+            .iter()
+            .zip(&flip)
+            .map(|(d, &f)| {
+                let small = (src == 0) != f;
+                let r = if small {
+                    0.05 + 0.1 * g.rng().uniform(0.0, 1.0)
+                } else {
+                    0.3 + 0.2 * g.rng().uniform(0.0, 1.0)
+                };
+                d * r.exp()
+            })
+            .collect();
+        inputs.push(Input::var(&s, dw));
+        inputs.push(Input::var(&s, di));
+    }
+    let am: Vec<f64> = (0..n).map(|_| g.rng().below(2) as f64).collect();
+    inputs.push(Input::constant(&s, am));
+    Case::new(
+        "min_axis",
+        format!("geometric_loss_min 2 sources {s:?}"),
+        inputs,
+        Box::new(move |v| {
+            let e = [
+                loss::geometric_error(v[0], v[1]),
+                loss::geometric_error(v[2], v[3]),
+            ];
+            loss::geometric_loss_min(&e, &v[4].to_tensor(), 0.1)
+        }),
+        Box::new(move |x| {
+            let mut s = 0.0;
+            for i in 0..n {
+                let g0 = geo_ref(x[0][i], x[1][i]);
+                let g1 = geo_ref(x[2][i], x[3][i]);
+                s += g0.min(g1) * x[4][i];
+            }
+            vec![0.1 * s / n as f64]
+        }),
+    )
+}
+
 fn motion_case(g: &mut Gen) -> Case {
     let (b, h, w) = (g.size(1, 2), g.size(1, 5), g.inner());
     let n = b * h * w;
@@ -357,6 +408,11 @@ fn geometric_error() {
 #[test]
 fn geometric_loss_masked() {
     run(geometric_loss_case);
+}
+
+#[test]
+fn geometric_loss_min_over_sources() {
+    run(geometric_min_case);
 }
 
 #[test]

@@ -32,7 +32,8 @@ use tcdepth::model::attention::{
 };
 use tcdepth::model::decoders::{DepthDecoder, RefDepthDecoder, TeacherDepthDecoder};
 use tcdepth::model::{
-    DrnArch, DrnEncoder, ModelConfig, PoseDecoder, ResnetEncoder, SpaTempModule, TcDepth,
+    Attention, DrnArch, DrnEncoder, ModelConfig, PoseDecoder, ResnetEncoder, SpaTempModule,
+    TcDepth, TcDepthVariant,
 };
 use tcdepth::nn::{BnMode, Builder, Ctx, ParamStore};
 use tcdepth::tensor::Rng;
@@ -440,18 +441,44 @@ fn spatial_and_temporal_attention() {
 #[test]
 fn spatial_temporal_module() {
     let dist = latent_dist(3, 2, 4);
-    let mut store = ParamStore::new();
-    let m = SpaTempModule::new(&mut Builder::new(&mut store, 7), "spa_temp/module", 8);
-    for mode in [BnMode::Train, BnMode::Eval] {
-        let d = dist.clone();
-        let m = m.clone();
-        check_module(
-            &format!("spa_temp {mode:?}"),
-            &store,
-            &[image(&[3, 8, 2, 4], 7)],
-            mode,
-            &move |c, x| m.forward(c, x[0], &d).fused,
+    // The published module and the two single-layer ablations (spec §8.3); `none` has no blocks.
+    for attention in [
+        Attention::SpatialTemporal,
+        Attention::Spatial,
+        Attention::Temporal,
+    ] {
+        let mut store = ParamStore::new();
+        let m = SpaTempModule::with_attention(
+            &mut Builder::new(&mut store, 7),
+            "spa_temp/module",
+            8,
+            attention,
         );
+        let names: Vec<&str> = store.ids().map(|id| store.name(id)).collect();
+        assert_eq!(
+            names.iter().any(|n| n.contains("spatial_attn")),
+            attention.spatial()
+        );
+        assert_eq!(
+            names.iter().any(|n| n.contains("temp_attn")),
+            attention.temporal()
+        );
+        let modes: &[BnMode] = if attention == Attention::SpatialTemporal {
+            &[BnMode::Train, BnMode::Eval]
+        } else {
+            &[BnMode::Train]
+        };
+        for &mode in modes {
+            let d = dist.clone();
+            let m = m.clone();
+            check_module(
+                &format!("spa_temp {attention:?} {mode:?}"),
+                &store,
+                &[image(&[3, 8, 2, 4], 7)],
+                mode,
+                &move |c, x| m.forward(c, x[0], attention.spatial().then_some(&d)).fused,
+            );
+        }
     }
 }
 
@@ -520,25 +547,39 @@ fn depth_teacher_and_pose_decoders() {
 
 #[test]
 fn tcdepth_end_to_end() {
-    let mut store = ParamStore::new();
-    let m = TcDepth::new(&mut store, &ModelConfig { width: W, seed: 11 });
-    // The distance matrix and the reference decoder's input are detached by design (§2.4,
-    // §2.5.1); hold the distance fixed and leave r out of the objective, so the finite
-    // difference sees only differentiable paths.
-    let dist = latent_dist(3, 2, 4);
-    check_module(
-        "tcdepth",
-        &store,
-        &[image(&[1, 3, 3, 16, 32], 11)],
-        BnMode::Eval,
-        &move |c, x| {
-            let o = m
-                .forward_with_distance(c, x[0], Some(dist.clone()))
-                .expect("legal size");
-            let d = &o.depth.disp;
-            d[0][0].mean_axes(&[1], false) + d[1][1].mean() + d[2][3].mean()
-        },
-    );
+    // Every attention ablation (spec §8.3) changes the graph between encoder and decoder.
+    for attention in [
+        Attention::SpatialTemporal,
+        Attention::Spatial,
+        Attention::Temporal,
+        Attention::None,
+    ] {
+        let mut store = ParamStore::new();
+        let variant = TcDepthVariant {
+            encoder: DrnArch::C26,
+            attention,
+        };
+        let m = TcDepth::with_variant(&mut store, &ModelConfig { width: W, seed: 11 }, variant);
+        assert_eq!(m.ref_depth.is_some(), attention.spatial());
+        // The distance matrix and the reference decoder's input are detached by design (§2.4,
+        // §2.5.1); hold the distance fixed and leave r out of the objective, so the finite
+        // difference sees only differentiable paths.
+        let dist = attention.spatial().then(|| latent_dist(3, 2, 4));
+        check_module(
+            &format!("tcdepth {attention:?}"),
+            &store,
+            &[image(&[1, 3, 3, 16, 32], 11)],
+            BnMode::Eval,
+            &move |c, x| {
+                let o = m
+                    .forward_with_distance(c, x[0], dist.clone())
+                    .expect("legal size");
+                assert_eq!(o.ref_disp.is_some(), attention.spatial());
+                let d = &o.depth.disp;
+                d[0][0].mean_axes(&[1], false) + d[1][1].mean() + d[2][3].mean()
+            },
+        );
+    }
 }
 
 #[test]

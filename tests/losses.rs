@@ -130,7 +130,7 @@ fn run<'t>(
         inv_k: &w.inv_k,
         disp,
         teacher_disp: Some(&w.teacher),
-        ref_disp,
+        ref_disp: Some(ref_disp),
         poses: [pose, pose],
     };
     loss::full_loss(&inputs, opt, noise)
@@ -200,7 +200,46 @@ fn motion_masking_off_drops_the_consistency_term() {
     );
     // The total is the mean of the per-scale totals plus the reference term.
     let mean: f32 = out.scales.iter().map(|s| s.total.item()).sum::<f32>() / NUM_SCALES as f32;
-    assert!((out.total.item() - (mean + out.reference.item())).abs() < 1e-6);
+    let reference = out.reference.expect("reference term").item();
+    assert!((out.total.item() - (mean + reference)).abs() < 1e-6);
+}
+
+#[test]
+fn ablation_switches_change_the_geometric_and_reference_terms() {
+    use tcdepth::loss::{GeometricMask, Switch};
+    let w = world(false);
+    let terms = |opt: &LossOptions| {
+        let tape = Tape::new();
+        let out = run(&tape, &w, opt, TieNoise::Off, 0.5);
+        out.check_finite().unwrap();
+        out.terms()
+    };
+    let value = |t: &[(String, f32)], name: &str| t.iter().find(|(n, _)| n == name).map(|p| p.1);
+    let base = terms(&LossOptions::default());
+    let off = terms(&LossOptions {
+        geometric_loss: Switch::Off,
+        ..LossOptions::default()
+    });
+    assert!(
+        !off.iter().any(|(n, _)| n.starts_with("geometric")),
+        "{off:?}"
+    );
+    for s in 0..NUM_SCALES {
+        let key = format!("loss/s{s}");
+        let g = value(&base, &format!("geometric/s{s}")).unwrap();
+        let diff = value(&base, &key).unwrap() - value(&off, &key).unwrap();
+        assert!((diff - g).abs() < 1e-6, "scale {s}: {diff} vs {g}");
+    }
+    // M_min takes the smaller source error everywhere and no cycle mask: a different value.
+    let min = terms(&LossOptions {
+        geometric_mask: GeometricMask::Min,
+        ..LossOptions::default()
+    });
+    let (gc, gm) = (
+        value(&base, "geometric/s0").unwrap(),
+        value(&min, "geometric/s0").unwrap(),
+    );
+    assert!(gm > 0.0 && gm != gc, "cycle {gc} min {gm}");
 }
 
 #[test]

@@ -2,7 +2,7 @@
 //! (spec §2.10, §3, Appendix B).
 
 use tcdepth::autograd::ops::grid_sample::{self as gs, Padding};
-use tcdepth::geometry::{self, Intrinsics};
+use tcdepth::geometry::{self, Intrinsics, PoseRotation};
 use tcdepth::tensor::kernels::grid_sample as k;
 use tcdepth::tensor::kernels::simd::Isa;
 use tcdepth::{Tape, Tensor};
@@ -218,8 +218,8 @@ fn pose_transform_inverts_and_rotation_is_orthonormal() {
         &[2, 1, 3],
         vec![0.1, 0.02, 0.8, -0.4, 0.3, 0.2],
     ));
-    let fwd = geometry::transformation_from_parameters(aa, tr, false);
-    let inv = geometry::transformation_from_parameters(aa, tr, true);
+    let fwd = geometry::transformation_from_parameters(aa, tr, false, PoseRotation::Reference);
+    let inv = geometry::transformation_from_parameters(aa, tr, true, PoseRotation::Reference);
     let eye = geometry::compose(inv, fwd).to_tensor();
     let inv2 = geometry::rigid_inverse(fwd).to_tensor();
     for b in 0..2 {
@@ -244,7 +244,8 @@ fn pose_transform_inverts_and_rotation_is_orthonormal() {
     }
     // zero pose → identity (Appendix B.4)
     let z = tape.leaf(Tensor::zeros(&[1, 1, 3]));
-    let id = geometry::transformation_from_parameters(z, z, false).to_tensor();
+    let id =
+        geometry::transformation_from_parameters(z, z, false, PoseRotation::Reference).to_tensor();
     assert_eq!(
         geometry::tensor_to_matrix(&id, 0),
         nalgebra::Matrix4::identity()
@@ -380,6 +381,49 @@ fn image_gradient_is_the_adjoint_at_awkward_sizes() {
                     }
                 }
             }
+        }
+    }
+}
+
+#[test]
+fn smooth_rotation_matches_the_reference_and_turns_from_zero() {
+    // Same matrix as the reference's Rodrigues at ordinary and tiny angles.
+    let tape = Tape::new();
+    for v in [[0.3f32, -0.2, 0.5], [1e-4, -2e-5, 3e-5], [0.0, 0.0, 0.0]] {
+        let aa = tape.leaf(Tensor::from_vec(&[1, 1, 3], v.to_vec()));
+        let a = geometry::rot_from_axisangle(aa).to_tensor();
+        let b = geometry::rot_from_axisangle_smooth(aa).to_tensor();
+        let d = a
+            .data()
+            .iter()
+            .zip(b.data())
+            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(d < 1e-6, "{v:?}: smooth and reference differ by {d}");
+    }
+    // At exactly zero rotation: dR[i][j]/dv_k is the generator [e_k]× for the smooth form and
+    // 0 for the reference's (which is why a zero-started pose network cannot learn to turn).
+    let generators = [
+        [[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+        [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]],
+        [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+    ];
+    for (i, j) in [(0, 1), (0, 2), (1, 2), (1, 0), (2, 0), (2, 1)] {
+        for (rotation, smooth) in [
+            (PoseRotation::Smooth, true),
+            (PoseRotation::Reference, false),
+        ] {
+            let tape = Tape::new();
+            let aa = tape.leaf(Tensor::zeros(&[1, 1, 3]));
+            let r = rotation.matrix(aa);
+            let mut pick = Tensor::zeros(&[1, 4, 4]);
+            pick.data_mut()[i * 4 + j] = 1.0;
+            let y = (r * tape.constant(pick)).sum();
+            let g = tape.backward(y);
+            let got = g.get(aa).expect("gradient").data().to_vec();
+            let want: Vec<f32> = (0..3)
+                .map(|k| if smooth { generators[k][i][j] } else { 0.0 })
+                .collect();
+            assert_eq!(got, want, "{rotation:?}: dR[{i}][{j}]/dv at v = 0");
         }
     }
 }

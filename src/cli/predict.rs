@@ -544,7 +544,12 @@ impl PredictArgs {
                         // camera-to-world pose of frame i: P_i = P_{i−1} · T_{i−1→i}⁻¹
                         let p = match (&prev_input, pred_poses.last()) {
                             (Some(a), Some(last)) => {
-                                let mut t = predict_pose(&pred.nets, a, &frame.input)?;
+                                let mut t = predict_pose(
+                                    &pred.nets,
+                                    a,
+                                    &frame.input,
+                                    pred.options.pose_rotation,
+                                )?;
                                 for r in 0..3 {
                                     t[(r, 3)] *= self.scale;
                                 }

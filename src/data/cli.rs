@@ -50,6 +50,10 @@ pub struct SynthArgs {
     /// Colour rays per pixel along each axis (anti-aliasing; 1 = one ray per pixel).
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=8))]
     pub supersample: u32,
+    /// Factor on the road curvature: 1 = the default gentle bends (≤ 1/180 m⁻¹); e.g. 6 for
+    /// drives that turn (≈ 1/30 m⁻¹), to check that a pose network learns yaw.
+    #[arg(long, default_value_t = 1.0)]
+    pub curvature: f64,
 }
 
 impl SynthArgs {
@@ -69,6 +73,7 @@ impl SynthArgs {
             lidar_azimuths: self.lidar_azimuths,
             jpeg: self.jpeg,
             supersample: self.supersample as usize,
+            curvature: self.curvature,
         }
     }
 

@@ -7,6 +7,7 @@
 //! | [`backproject`] | §3.1 | `BackprojectDepth` |
 //! | [`project`] | §3.2 | `Project3D` (grid normalised for `align_corners=True`, eps 1e−7) |
 //! | [`rot_from_axisangle`], [`transformation_from_parameters`] | §2.10 | same names in `layers.py` |
+//! | [`rot_from_axisangle_smooth`], [`PoseRotation`] | §2.10 | — (a rotation gradient at θ = 0) |
 //! | [`compose`], [`rigid_inverse`] | — | `torch.matmul`, `[Rᵀ, −Rᵀt]` |
 //! | [`depth_warp`] | §3.3 | `DepthWarping` |
 //! | [`warp`] | §5.2 | back-project → project → `F.grid_sample` |
@@ -21,7 +22,9 @@ pub mod masks;
 use nalgebra::Matrix4;
 
 use crate::autograd::Var;
-use crate::autograd::ops::geometry::{Backproject, Project, RotFromAxisAngle};
+use crate::autograd::ops::geometry::{
+    Backproject, Project, RotFromAxisAngle, RotFromAxisAngleSmooth,
+};
 pub use crate::autograd::ops::grid_sample::Padding;
 use crate::tensor::Tensor;
 
@@ -208,6 +211,59 @@ pub fn rot_from_axisangle<'t>(axisangle: Var<'t>) -> Var<'t> {
     axisangle.apply(Box::new(RotFromAxisAngle), &[])
 }
 
+/// `R = I + (sin θ/θ)·[v]× + ((1 − cos θ)/θ²)·[v]×²` (the same rotation as
+/// [`rot_from_axisangle`]), `[B,1,3]` → `[B,4,4]`, with a Taylor-series branch near `θ = 0` so that
+/// its derivative there is the skew-matrix derivative `∂R/∂vₖ = [eₖ]×` instead of the reference's 0.
+///
+/// # Panics
+/// If the last axis is not 3.
+#[track_caller]
+pub fn rot_from_axisangle_smooth<'t>(axisangle: Var<'t>) -> Var<'t> {
+    axisangle.apply(Box::new(RotFromAxisAngleSmooth), &[])
+}
+
+/// How the pose decoder's axis-angle becomes a rotation matrix (`train --pose-rotation`).
+///
+/// Both give the same matrix (to ~1e−7); they differ in the derivative at exactly zero rotation.
+/// A pose decoder whose output layer starts at zero (`--pose-init-scale 0`) predicts `v = 0`
+/// for every pair; with [`PoseRotation::Reference`] the rotation then receives no gradient, its
+/// output rows never leave zero, and the network can only ever translate. [`PoseRotation::Smooth`]
+/// has the derivative of `exp([v]×)` there, so the same start learns to turn.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum PoseRotation {
+    /// The reference's `rot_from_axisangle` (`a = v/(θ + 1e−7)`): parity with the released code;
+    /// zero gradient at `θ = 0`.
+    #[default]
+    Reference,
+    /// [`rot_from_axisangle_smooth`]: exact value and derivative at and near `θ = 0`.
+    Smooth,
+}
+
+impl PoseRotation {
+    /// The rotation `[B,4,4]` of axis-angle vectors `[B,1,3]` in this parameterisation.
+    ///
+    /// # Panics
+    /// If the last axis is not 3.
+    #[track_caller]
+    pub fn matrix<'t>(self, axisangle: Var<'t>) -> Var<'t> {
+        match self {
+            PoseRotation::Reference => rot_from_axisangle(axisangle),
+            PoseRotation::Smooth => rot_from_axisangle_smooth(axisangle),
+        }
+    }
+}
+
 /// `get_translation_matrix`: `[B,1,3]` (or `[B,3]`) → `[B,4,4]` = `[I t; 0 1]`.
 ///
 /// # Panics
@@ -240,7 +296,8 @@ pub fn translation_matrix<'t>(translation: Var<'t>) -> Var<'t> {
 }
 
 /// `transformation_from_parameters(axisangle, translation, invert)` (spec §2.10): `T(t)·R`, or
-/// with `invert` `Rᵀ·T(−t)` (the exact inverse). Inputs `[B,1,3]`, output `[B,4,4]`.
+/// with `invert` `Rᵀ·T(−t)` (the exact inverse). Inputs `[B,1,3]`, output `[B,4,4]`; `rotation`
+/// chooses how R is formed ([`PoseRotation::Reference`] is the released code's).
 ///
 /// # Panics
 /// If the shapes hold different numbers of 3-vectors.
@@ -249,8 +306,9 @@ pub fn transformation_from_parameters<'t>(
     axisangle: Var<'t>,
     translation: Var<'t>,
     invert: bool,
+    rotation: PoseRotation,
 ) -> Var<'t> {
-    let r = rot_from_axisangle(axisangle);
+    let r = rotation.matrix(axisangle);
     if invert {
         let t = translation_matrix(translation.neg());
         r.transpose(1, 2).bmm(t)

@@ -1,7 +1,25 @@
-//! The geometric (depth) consistency loss (spec §5.8).
+//! The geometric (depth) consistency loss (spec §5.8) and its two source-combining masks
+//! ([`GeometricMask`], spec §8.3).
 
+use serde::{Deserialize, Serialize};
+
+use super::automask::min_over_sources;
 use crate::autograd::Var;
 use crate::tensor::Tensor;
+
+/// How the per-source geometric errors G_f are masked and combined (`train --geometric-mask`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum GeometricMask {
+    /// The released code: G = mean_f (G_f · M_cyc,f), the cycle mask M_cyc of §5.7
+    /// ([`geometric_loss`]).
+    #[default]
+    Cycle,
+    /// The paper text's M_min (the ablation row "L_geo without M_cycle", spec §8.3): per pixel the
+    /// smaller of the two sources' errors, G = min_f G_f, no cycle mask
+    /// ([`geometric_loss_min`]; the released code has this as a commented-out line).
+    Min,
+}
 
 /// The reference weight λ_geo (`geo_consistency`).
 pub const GEO_WEIGHT: f32 = 0.1;
@@ -51,4 +69,18 @@ pub fn geometric_loss<'t>(
         .collect();
     let g = Var::concat(&masked, 1).mean_axes(&[1], true);
     g.mask_mul(auto_mask).mean().scale(weight)
+}
+
+/// L_geo of one scale with the paper text's M_min ([`GeometricMask::Min`]): G = min over the
+/// sources of the error maps (the gradient goes to the arg-min source only, first source at a
+/// tie), then `weight · mean(G · M_auto)` over all B·H·W pixels, as [`geometric_loss`].
+///
+/// # Panics
+/// If `errors` is empty, their shapes differ, or the mask does not broadcast.
+#[track_caller]
+pub fn geometric_loss_min<'t>(errors: &[Var<'t>], auto_mask: &Tensor, weight: f32) -> Var<'t> {
+    min_over_sources(errors)
+        .mask_mul(auto_mask)
+        .mean()
+        .scale(weight)
 }

@@ -26,11 +26,25 @@ pub mod reference;
 pub mod smoothness;
 pub mod total;
 
+use serde::{Deserialize, Serialize};
+
+/// An optional loss term, on or off (`train --geometric-loss`, `--motion-loss`; spec §8.3's
+/// ablation columns).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Switch {
+    /// The term is part of the objective (the reference).
+    #[default]
+    On,
+    /// The term is left out.
+    Off,
+}
+
 pub use automask::{
     TieNoise, add_tie_noise, auto_mask, masked_mean, min_over_sources, min_over_sources_tensor,
 };
 pub use cycle::{CycleMask, cycle_mask, quantile_linear};
-pub use geometric::{geometric_error, geometric_loss};
+pub use geometric::{GeometricMask, geometric_error, geometric_loss, geometric_loss_min};
 pub use motion::{motion_consistency_loss, motion_mask};
 pub use photometric::photometric_error;
 pub use reference::reference_loss;

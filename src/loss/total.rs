@@ -5,7 +5,10 @@
 //! align_corners = False) and turned into depth; the sources are warped into the target with the
 //! scale-0 intrinsics and full-resolution raw images; then the photometric, motion-consistency,
 //! geometric and smoothness terms are formed. The total is the mean over scales plus the
-//! reference loss. Every term is returned on its own ([`LossOutput::terms`],
+//! reference loss. The ablations of spec §8.3 leave terms out: [`LossOptions::geometric_loss`]
+//! (L_geo), [`LossOptions::geometric_mask`] (M_cyc or the paper text's M_min),
+//! [`LossOptions::motion_masking`] (M_m and L_m), and a network without a reference decoder
+//! passes no reference disparities (no L_ref). Every term is returned on its own ([`LossOutput::terms`],
 //! [`LossOutput::check_finite`]) so the trainer can name a non-finite one.
 
 use serde::{Deserialize, Serialize};
@@ -16,11 +19,12 @@ use crate::error::{Error, Result};
 use crate::geometry::{backproject, depth_warp_points, disp_to_depth, project};
 use crate::tensor::Tensor;
 
+use super::Switch;
 use super::automask::{
     TieNoise, add_tie_noise, auto_mask, masked_mean, min_over_sources, min_over_sources_tensor,
 };
 use super::cycle::{CycleMask, cycle_mask};
-use super::geometric::{geometric_error, geometric_loss};
+use super::geometric::{GeometricMask, geometric_error, geometric_loss, geometric_loss_min};
 use super::motion::{motion_consistency_loss, motion_mask};
 use super::photometric::photometric_error;
 use super::reference::reference_loss;
@@ -50,6 +54,12 @@ pub struct LossOptions {
     /// `align_corners` of the source-depth interpolation. The reference uses `false` although its
     /// grid is normalised for `true` ([BUG] §9.7); `false` reproduces it, `true` is the fix.
     pub depth_interp_align_corners: bool,
+    /// Whether L_geo is part of the objective (reference: on).
+    #[serde(default)]
+    pub geometric_loss: Switch,
+    /// How L_geo masks and combines the two sources (reference: the cycle mask).
+    #[serde(default)]
+    pub geometric_mask: GeometricMask,
 }
 
 impl Default for LossOptions {
@@ -62,6 +72,8 @@ impl Default for LossOptions {
             cycle_ratio: 0.3,
             motion_masking: true,
             depth_interp_align_corners: false,
+            geometric_loss: Switch::On,
+            geometric_mask: GeometricMask::Cycle,
         }
     }
 }
@@ -91,8 +103,9 @@ pub struct LossInputs<'a, 't> {
     /// The teacher's scale-0 sigmoid disparity of frame 0 (B,1,H,W) (needed when
     /// `motion_masking`; only scale 0 enters the losses, §5.6).
     pub teacher_disp: Option<&'a Tensor>,
-    /// Reference-decoder scaled disparities of frames [0, −1, +1], (B,1,H/8,W/8).
-    pub ref_disp: [Var<'t>; NUM_FRAMES],
+    /// Reference-decoder scaled disparities of frames [0, −1, +1], (B,1,H/8,W/8); `None` for a
+    /// network without the reference decoder (no spatial attention), which has no L_ref.
+    pub ref_disp: Option<[Var<'t>; NUM_FRAMES]>,
     /// Poses of the sources [−1, +1].
     pub poses: [SourcePose<'t>; 2],
 }
@@ -128,8 +141,8 @@ pub struct ScaleLoss<'t> {
     pub photometric: Var<'t>,
     /// L_m^s (`None` outside the motion-masking epochs).
     pub consistency: Option<Var<'t>>,
-    /// λ_geo · L_geo^s.
-    pub geometric: Var<'t>,
+    /// λ_geo · L_geo^s (`None` with the geometric loss off).
+    pub geometric: Option<Var<'t>>,
     /// (1e-3 / 2^s) · L_s^s.
     pub smoothness: Var<'t>,
     /// Their sum (`loss/<s>` of the reference).
@@ -148,8 +161,8 @@ pub struct LossOutput<'t> {
     pub total: Var<'t>,
     /// Per-scale terms.
     pub scales: Vec<ScaleLoss<'t>>,
-    /// L_ref.
-    pub reference: Var<'t>,
+    /// L_ref (`None` without reference disparities).
+    pub reference: Option<Var<'t>>,
 }
 
 impl LossOutput<'_> {
@@ -162,11 +175,15 @@ impl LossOutput<'_> {
             if let Some(c) = sc.consistency {
                 out.push((format!("consistency/s{s}"), c.item()));
             }
-            out.push((format!("geometric/s{s}"), sc.geometric.item()));
+            if let Some(g) = sc.geometric {
+                out.push((format!("geometric/s{s}"), g.item()));
+            }
             out.push((format!("smoothness/s{s}"), sc.smoothness.item()));
             out.push((format!("loss/s{s}"), sc.total.item()));
         }
-        out.push(("reference".into(), self.reference.item()));
+        if let Some(r) = self.reference {
+            out.push(("reference".into(), r.item()));
+        }
         out.push(("loss".into(), self.total.item()));
         out
     }
@@ -316,9 +333,19 @@ pub fn full_loss<'t>(
             }
             None => (None, None, am.clone()),
         };
-        let cyc: Vec<&Tensor> = sources.iter().map(|so| &so.cycle_mask.mask).collect();
-        let geometric = geometric_loss(&geo_errs, &cyc, &geo_mask, opt.geo_weight);
-        loss = loss + geometric;
+        let geometric = match (opt.geometric_loss, opt.geometric_mask) {
+            (Switch::Off, _) => None,
+            (Switch::On, GeometricMask::Cycle) => {
+                let cyc: Vec<&Tensor> = sources.iter().map(|so| &so.cycle_mask.mask).collect();
+                Some(geometric_loss(&geo_errs, &cyc, &geo_mask, opt.geo_weight))
+            }
+            (Switch::On, GeometricMask::Min) => {
+                Some(geometric_loss_min(&geo_errs, &geo_mask, opt.geo_weight))
+            }
+        };
+        if let Some(g) = geometric {
+            loss = loss + g;
+        }
 
         let img_s = tape.constant(inputs.target_pyramid[s].clone());
         let smoothness = edge_aware_smoothness(inputs.disp[0][s], img_s)
@@ -351,24 +378,28 @@ pub fn full_loss<'t>(
         .expect("at least one scale")
         .div(tape.constant(Tensor::scalar(NUM_SCALES as f32)));
 
-    let mut reference: Option<Var<'t>> = None;
-    for f in 0..NUM_FRAMES {
-        let r = reference_loss(
-            inputs.ref_disp[f],
-            inputs.disp[f][0].detach(),
-            opt.min_depth,
-            opt.max_depth,
-        );
-        reference = Some(match reference {
-            None => r,
-            Some(t) => t + r,
-        });
-    }
-    let reference = reference
-        .expect("three frames")
-        .div(tape.constant(Tensor::scalar(NUM_FRAMES as f32)));
+    let reference = inputs.ref_disp.map(|ref_disp| {
+        let mut sum: Option<Var<'t>> = None;
+        for f in 0..NUM_FRAMES {
+            let r = reference_loss(
+                ref_disp[f],
+                inputs.disp[f][0].detach(),
+                opt.min_depth,
+                opt.max_depth,
+            );
+            sum = Some(match sum {
+                None => r,
+                Some(t) => t + r,
+            });
+        }
+        sum.expect("three frames")
+            .div(tape.constant(Tensor::scalar(NUM_FRAMES as f32)))
+    });
     LossOutput {
-        total: mean_scales + reference,
+        total: match reference {
+            Some(r) => mean_scales + r,
+            None => mean_scales,
+        },
         scales,
         reference,
     }

@@ -5,8 +5,18 @@
 //! Names under a prefix (the reference uses `spa_temp/module`): `{b}.spatial_attn.{value_conv,
 //! gamma, sigma_3d, context_conv.{0,1}, ca_conv.{0,1}, conv1.{0,1}}`, `{b}.temp_attn.{f_key.{0,1},
 //! f_value, f_out, fuse_layer}` (`f_query` is the same module as `f_key` and is not duplicated).
+//!
+//! **Ablations** ([`Attention`], spec §8.3). Of the two layers only the *spatial* one reads the
+//! reference depth: its kernel is exp(−‖P_i − P_j‖/(2σ)) over the pairwise 3-D distances of the
+//! latent pixels back-projected with depth 1/r, r from the reference decoder (§2.5.1). The temporal
+//! layer is a softmax over feature dot products between views (§2.6) and needs no depth. So:
+//! `spatial-temporal` = the published three [spatial → temporal] blocks; `spatial` = the three
+//! blocks with their spatial layers only (reference decoder kept); `temporal` = the three blocks
+//! with their temporal layers only (no reference decoder, no distance matrix); `none` = no blocks
+//! at all, F = X (the depth decoder reads the encoder features directly; no reference decoder).
 
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::autograd::Var;
 use crate::nn::Conv2dParams;
@@ -306,70 +316,150 @@ impl TemporalQk {
 pub struct SpaTempOutputs<'t> {
     /// Fused features F (B·3, C, h, w).
     pub fused: Var<'t>,
-    /// The spatial kernel A of view 0 of every sample (B, N, N) (identical for all blocks).
-    pub spatial_attn: Tensor,
-    /// Block 1's temporal query and keys; [`SpaTempOutputs::temporal_attn`] derives its maps.
-    pub temporal_qk: TemporalQk,
+    /// The spatial kernel A of view 0 of every sample (B, N, N) (identical for all blocks);
+    /// `None` without spatial layers.
+    pub spatial_attn: Option<Tensor>,
+    /// Block 1's temporal query and keys, from which [`SpaTempOutputs::temporal_attn`] derives
+    /// its maps; `None` without temporal layers.
+    pub temporal_qk: Option<TemporalQk>,
 }
 
 impl SpaTempOutputs<'_> {
-    /// Temporal attention of block 1: [A(0→−1), A(0→+1)] (B, 2, N, N), no gradient.
-    pub fn temporal_attn(&self) -> Tensor {
-        self.temporal_qk.maps()
+    /// Temporal attention of block 1: [A(0→−1), A(0→+1)] (B, 2, N, N), no gradient; `None`
+    /// without temporal layers.
+    pub fn temporal_attn(&self) -> Option<Tensor> {
+        self.temporal_qk.as_ref().map(TemporalQk::maps)
     }
 }
 
-/// Three [spatial → temporal] blocks (§2.7).
+/// Which attention layers the depth network has (`train --attention`, spec §8.3; the module docs
+/// give the reading of each).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Attention {
+    /// No attention: the depth decoder reads the encoder features X; no reference decoder.
+    None,
+    /// Spatial attention only (geometry-guided by the reference depth), three blocks.
+    Spatial,
+    /// Temporal attention only (between the three views), three blocks; no reference decoder.
+    Temporal,
+    /// The published spatial-temporal module: three [spatial → temporal] blocks.
+    #[default]
+    SpatialTemporal,
+}
+
+impl Attention {
+    /// Whether the blocks have a spatial layer (and the network therefore the reference decoder
+    /// whose depth builds the spatial kernel).
+    pub fn spatial(self) -> bool {
+        matches!(self, Attention::Spatial | Attention::SpatialTemporal)
+    }
+
+    /// Whether the blocks have a temporal layer.
+    pub fn temporal(self) -> bool {
+        matches!(self, Attention::Temporal | Attention::SpatialTemporal)
+    }
+}
+
+/// One block: a spatial layer, then a temporal layer; an ablation leaves one out.
+#[derive(Clone, Debug)]
+pub struct SpaTempBlock {
+    /// `{b}.spatial_attn` (absent with [`Attention::Temporal`]).
+    pub spatial: Option<SpatialAttention>,
+    /// `{b}.temp_attn` (absent with [`Attention::Spatial`]).
+    pub temporal: Option<TemporalAttention>,
+}
+
+/// Three [spatial → temporal] blocks (§2.7), or the layers an [`Attention`] ablation keeps.
 #[derive(Clone, Debug)]
 pub struct SpaTempModule {
-    /// The blocks.
-    pub blocks: Vec<(SpatialAttention, TemporalAttention)>,
+    /// The blocks (none with [`Attention::None`]).
+    pub blocks: Vec<SpaTempBlock>,
+    /// Which layers the blocks have.
+    pub attention: Attention,
 }
 
 /// Number of stacked blocks (a code fact, §2.7).
 pub const SPA_TEMP_BLOCKS: usize = 3;
 
 impl SpaTempModule {
-    /// Registers the module for `ch` channels (reference prefix `spa_temp/module`).
+    /// Registers the published module for `ch` channels (reference prefix `spa_temp/module`).
     pub fn new(b: &mut Builder, prefix: &str, ch: usize) -> Self {
-        let blocks = (0..SPA_TEMP_BLOCKS)
+        Self::with_attention(b, prefix, ch, Attention::SpatialTemporal)
+    }
+
+    /// Registers the layers `attention` keeps, under the published names (a block without its
+    /// spatial layer still calls its temporal layer `{b}.temp_attn`).
+    pub fn with_attention(b: &mut Builder, prefix: &str, ch: usize, attention: Attention) -> Self {
+        let n_blocks = if attention == Attention::None {
+            0
+        } else {
+            SPA_TEMP_BLOCKS
+        };
+        let blocks = (0..n_blocks)
             .map(|k| {
                 let name = join(prefix, &k.to_string());
-                (
-                    SpatialAttention::new(b, &join(&name, "spatial_attn"), ch),
-                    TemporalAttention::new(b, &join(&name, "temp_attn"), ch),
-                )
+                SpaTempBlock {
+                    spatial: attention
+                        .spatial()
+                        .then(|| SpatialAttention::new(b, &join(&name, "spatial_attn"), ch)),
+                    temporal: attention
+                        .temporal()
+                        .then(|| TemporalAttention::new(b, &join(&name, "temp_attn"), ch)),
+                }
             })
             .collect();
-        SpaTempModule { blocks }
+        SpaTempModule { blocks, attention }
     }
 
-    /// Channels (from the registered shapes).
-    pub fn channels(&self, store: &crate::nn::ParamStore) -> usize {
-        store.get(self.blocks[0].0.value_conv.weight).shape()[0]
-    }
-
-    /// `x` (B·3, C, h, w) and the distance matrix (B·3, N, N) → fused features and maps.
-    pub fn forward<'t>(&self, c: &Ctx<'t, '_>, x: Var<'t>, dist: &Tensor) -> SpaTempOutputs<'t> {
+    /// `x` (B·3, C, h, w) and, when the blocks have spatial layers, the distance matrix
+    /// (B·3, N, N) → fused features and maps. With [`Attention::None`], F = x.
+    ///
+    /// # Panics
+    /// If the blocks have spatial layers and `dist` is `None`.
+    #[track_caller]
+    pub fn forward<'t>(
+        &self,
+        c: &Ctx<'t, '_>,
+        x: Var<'t>,
+        dist: Option<&Tensor>,
+    ) -> SpaTempOutputs<'t> {
         let m = x.shape()[0];
         let b = m / 3;
-        let n = dist.shape()[1];
-        let sigma = c.store.get(self.blocks[0].0.sigma).data()[0];
-        let (kernel, colsum) = spatial_kernel(dist, sigma);
+        let kernel = self
+            .blocks
+            .iter()
+            .find_map(|blk| blk.spatial.as_ref())
+            .map(|sa| {
+                let dist = dist.unwrap_or_else(|| {
+                    panic!(
+                        "spa_temp: attention {:?} has spatial layers but no distance matrix was given",
+                        self.attention
+                    )
+                });
+                spatial_kernel(dist, c.store.get(sa.sigma).data()[0])
+            });
         let mut y = x;
         let mut temporal = None;
-        for (sa, ta) in &self.blocks {
-            y = sa.forward(c, y, &kernel, &colsum);
-            let (out, qk) = ta.forward(c, y);
-            y = out;
-            temporal.get_or_insert(qk);
+        for blk in &self.blocks {
+            if let (Some(sa), Some((kernel, colsum))) = (blk.spatial.as_ref(), kernel.as_ref()) {
+                y = sa.forward(c, y, kernel, colsum);
+            }
+            if let Some(ta) = blk.temporal.as_ref() {
+                let (out, qk) = ta.forward(c, y);
+                y = out;
+                temporal.get_or_insert(qk);
+            }
         }
-        let view0: Vec<usize> = (0..b).map(|i| 3 * i).collect();
-        let spatial = kernel.index_select(0, &view0).reshape(&[b, n, n]);
+        let spatial_attn = kernel.map(|(kernel, _)| {
+            let n = kernel.shape()[1];
+            let view0: Vec<usize> = (0..b).map(|i| 3 * i).collect();
+            kernel.index_select(0, &view0).reshape(&[b, n, n])
+        });
         SpaTempOutputs {
             fused: y,
-            spatial_attn: spatial,
-            temporal_qk: temporal.expect("at least one block"),
+            spatial_attn,
+            temporal_qk: temporal,
         }
     }
 }

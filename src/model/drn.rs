@@ -228,12 +228,27 @@ impl Block {
     }
 }
 
-/// Which DRN.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Which DRN (`train --encoder`).
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 pub enum DrnArch {
     /// DRN-C-26: BasicBlocks [1,1,2,2,2,2,1,1] (the TC-Depth encoder).
+    #[default]
+    #[serde(rename = "drn-c-26")]
+    #[value(name = "drn-c-26")]
     C26,
-    /// DRN-D-54: Bottlenecks [1,1,3,4,6,3,1,1].
+    /// DRN-D-54: Bottlenecks [1,1,3,4,6,3,1,1] (the paper's larger variant; weights not released).
+    #[serde(rename = "drn-d-54")]
+    #[value(name = "drn-d-54")]
     D54,
 }
 

@@ -11,6 +11,12 @@
 //! networks becomes `max(1, round(c · width))` (same topology; the temporal key width stays
 //! `C/8`, the reference decoder keeps its 256 bins). `width = 1.0` (the default) is the
 //! published configuration and the only one the released weights fit.
+//!
+//! **Ablations** ([`TcDepthVariant`], spec §8.3): the encoder ([`DrnArch`]) and which attention
+//! layers the depth network has ([`Attention`]; see [`attention`] for the reading of each). A
+//! variant without spatial attention has no reference decoder (`ref_depth`), since only the
+//! spatial kernel reads the reference depth; a variant without any attention has no `spa_temp`
+//! tensors either and decodes the encoder features X directly.
 
 pub mod attention;
 pub mod decoders;
@@ -24,7 +30,8 @@ use crate::nn::layers::{Builder, Ctx};
 use crate::tensor::Tensor;
 
 pub use attention::{
-    SpaTempModule, SpaTempOutputs, SpatialAttention, TemporalAttention, pairwise_distance,
+    Attention, SpaTempBlock, SpaTempModule, SpaTempOutputs, SpatialAttention, TemporalAttention,
+    pairwise_distance,
 };
 pub use decoders::{DepthDecoder, RefDepthDecoder, TeacherDepthDecoder};
 pub use drn::{DrnArch, DrnEncoder, DrnFeatures};
@@ -64,10 +71,11 @@ pub struct DepthOutputs<'t> {
 pub struct TcDepthOutputs<'t> {
     /// Encoder features over the B·3 images (sample-major views).
     pub features: DrnFeatures<'t>,
-    /// Reference disparity r (B·3, 1, H/8, W/8), scaled-disparity space; computed from X.detach().
-    pub ref_disp: Var<'t>,
-    /// Pairwise latent distances (B·3, N, N), no gradient.
-    pub distance: Tensor,
+    /// Reference disparity r (B·3, 1, H/8, W/8), scaled-disparity space; computed from
+    /// X.detach(). `None` without spatial attention (no reference decoder).
+    pub ref_disp: Option<Var<'t>>,
+    /// Pairwise latent distances (B·3, N, N), no gradient; `None` without spatial attention.
+    pub distance: Option<Tensor>,
     /// Spatial-temporal module outputs (fused F and the attention maps).
     pub spa_temp: SpaTempOutputs<'t>,
     /// Main-decoder disparities.
@@ -103,15 +111,25 @@ pub fn check_teacher_size(h: usize, w: usize) -> Result<()> {
     Ok(())
 }
 
+/// Which TC-Depth network is built: the encoder and the attention layers (spec §8.3 ablations).
+/// The default is the published network (DRN-C-26, spatial-temporal attention).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TcDepthVariant {
+    /// The DRN encoder.
+    pub encoder: DrnArch,
+    /// The attention layers.
+    pub attention: Attention,
+}
+
 /// The TC-Depth depth network: DRN-C-26 encoder, reference decoder, spatial-temporal module and
 /// depth decoder (components `encoder`, `ref_depth`, `spa_temp`, `depth`).
 #[derive(Clone, Debug)]
 pub struct TcDepth {
     /// DRN encoder (`encoder/encoder.*`).
     pub encoder: DrnEncoder,
-    /// Reference decoder (`ref_depth/*`).
-    pub ref_depth: RefDepthDecoder,
-    /// Attention module (`spa_temp/module.*`).
+    /// Reference decoder (`ref_depth/*`); only with spatial attention, whose kernel reads its depth.
+    pub ref_depth: Option<RefDepthDecoder>,
+    /// Attention module (`spa_temp/module.*`; no blocks with [`Attention::None`]).
     pub spa_temp: SpaTempModule,
     /// Main depth decoder (`depth/decoder.*`).
     pub depth: DepthDecoder,
@@ -132,12 +150,33 @@ impl TcDepth {
         config: &ModelConfig,
         arch: DrnArch,
     ) -> Self {
+        Self::with_variant(
+            store,
+            config,
+            TcDepthVariant {
+                encoder: arch,
+                attention: Attention::SpatialTemporal,
+            },
+        )
+    }
+
+    /// As [`TcDepth::new`] for an ablation variant (components in the same order; the ones the
+    /// variant leaves out are not registered).
+    pub fn with_variant(
+        store: &mut crate::nn::ParamStore,
+        config: &ModelConfig,
+        variant: TcDepthVariant,
+    ) -> Self {
         let w = config.width;
         let mut b = Builder::new(store, config.seed);
-        let encoder = DrnEncoder::new(&mut b, "encoder/encoder", arch, w);
+        let encoder = DrnEncoder::new(&mut b, "encoder/encoder", variant.encoder, w);
         let [c1, c2, c3, cx] = encoder.out_channels();
-        let ref_depth = RefDepthDecoder::new(&mut b, "ref_depth/", cx, w);
-        let spa_temp = SpaTempModule::new(&mut b, "spa_temp/module", cx);
+        let ref_depth = variant
+            .attention
+            .spatial()
+            .then(|| RefDepthDecoder::new(&mut b, "ref_depth/", cx, w));
+        let spa_temp =
+            SpaTempModule::with_attention(&mut b, "spa_temp/module", cx, variant.attention);
         let depth = DepthDecoder::new(&mut b, "depth/decoder", [c1, c2, c3], cx, w);
         TcDepth {
             encoder,
@@ -161,7 +200,8 @@ impl TcDepth {
     /// non-differentiable path fixed (finite differences).
     ///
     /// # Errors
-    /// As [`TcDepth::forward`], and [`Error::Config`] if `distance` is not (B·3, N, N).
+    /// As [`TcDepth::forward`], and [`Error::Config`] if `distance` is not (B·3, N, N) or is
+    /// given to a variant without spatial attention.
     pub fn forward_with_distance<'t>(
         &self,
         c: &Ctx<'t, '_>,
@@ -178,20 +218,30 @@ impl TcDepth {
         let (b, h, w) = (s[0], s[3], s[4]);
         let x = images.reshape(&[3 * b, 3, h, w]);
         let features = self.encoder.forward(c, x);
-        let ref_disp = self.ref_depth.forward(c, features.x.detach());
+        let ref_disp = self
+            .ref_depth
+            .as_ref()
+            .map(|r| r.forward(c, features.x.detach()));
         let n = (h / 8) * (w / 8);
-        let distance = match distance {
-            Some(d) if d.shape() == [3 * b, n, n] => d,
-            Some(d) => {
+        let distance = match (distance, ref_disp) {
+            (Some(_), None) => {
+                return Err(Error::Config(format!(
+                    "a distance matrix was given, but attention {:?} has no spatial layer",
+                    self.spa_temp.attention
+                )));
+            }
+            (Some(d), Some(_)) if d.shape() == [3 * b, n, n] => Some(d),
+            (Some(d), Some(_)) => {
                 return Err(Error::Config(format!(
                     "distance has shape {:?}, expected [{}, {n}, {n}]",
                     d.shape(),
                     3 * b
                 )));
             }
-            None => pairwise_distance(&ref_disp.value()),
+            (None, Some(r)) => Some(pairwise_distance(&r.value())),
+            (None, None) => None,
         };
-        let spa_temp = self.spa_temp.forward(c, features.x, &distance);
+        let spa_temp = self.spa_temp.forward(c, features.x, distance.as_ref());
         let d = self
             .depth
             .forward(c, features.s1, features.s2, features.s3, spa_temp.fused);

@@ -7,6 +7,9 @@ use clap::{Args, ValueEnum};
 use super::options::{ModelKind, TrainOptions};
 use super::trainer::{TrainSummary, train};
 use crate::error::Result;
+use crate::geometry::PoseRotation;
+use crate::loss::{GeometricMask, Switch};
+use crate::model::{Attention, DrnArch};
 
 /// Network to train.
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -24,6 +27,13 @@ pub enum ModelArg {
   tcdepth train --model monodepth2 --data data/synth --out runs/md2 --height 96 --width 320 --width-multiplier 0.25
   tcdepth train --data data/synth --out runs/tc --teacher runs/md2 --height 96 --width 320 --width-multiplier 0.25
   tcdepth train --data data/synth --out runs/tc --resume      # continue a stopped run exactly
+  tcdepth train --data data/synth --out runs/tc0 --pose-init-scale 0 --pose-rotation smooth   # identity start that can turn
+
+Ablations (spec §8.3; TC-Depth only, recorded in options.json and the checkpoint):
+  tcdepth train --data data/synth --out runs/no-attn --attention none --geometric-loss off --motion-loss off   # DRN-C-26 baseline row
+  tcdepth train --data data/synth --out runs/geo-min --attention none --geometric-mask min --motion-loss off   # L_geo with M_min
+  tcdepth train --data data/synth --out runs/sa --attention spatial --geometric-loss off --motion-loss off     # S-A row
+  tcdepth train --data data/synth --out runs/d54 --encoder drn-d-54 --teacher runs/md2                        # DRN-D-54 (full)
 
 Outputs in --out: checkpoint.safetensors (full state, written atomically), weights_<epoch>/<component>.safetensors,
 options.json, log.csv (every loss term per step) and loss.png.")]
@@ -96,6 +106,28 @@ pub struct TrainArgs {
     /// Epochs after which the learning rate is multiplied by 0.25 (MultiStepLR milestones).
     #[arg(long, value_delimiter = ',', default_values_t = [15usize, 20])]
     pub lr_milestones: Vec<usize>,
+    /// Axis-angle → rotation: `reference` (the released code; no gradient at zero rotation, so
+    /// with --pose-init-scale 0 the network never turns) or `smooth` (series near zero; learns to
+    /// turn from the identity start).
+    #[arg(long, value_enum, default_value = "reference")]
+    pub pose_rotation: PoseRotation,
+    /// TC-Depth attention: `none` (decoder reads the encoder features; no reference decoder),
+    /// `spatial`, `temporal` (no reference decoder) or `spatial-temporal` (the paper's).
+    #[arg(long, value_enum, default_value = "spatial-temporal")]
+    pub attention: Attention,
+    /// TC-Depth encoder.
+    #[arg(long, value_enum, default_value = "drn-c-26")]
+    pub encoder: DrnArch,
+    /// TC-Depth geometric consistency loss L_geo.
+    #[arg(long, value_enum, default_value = "on")]
+    pub geometric_loss: Switch,
+    /// Mask of L_geo: `cycle` (the released code: cycle mask, mean over sources) or `min` (the
+    /// paper text's M_min: per-pixel minimum over sources, no cycle mask).
+    #[arg(long, value_enum, default_value = "cycle")]
+    pub geometric_mask: GeometricMask,
+    /// TC-Depth motion mask + motion-consistency loss L_m (needs --teacher; `off` ignores it).
+    #[arg(long, value_enum, default_value = "on")]
+    pub motion_loss: Switch,
 }
 
 impl TrainArgs {
@@ -126,6 +158,12 @@ impl TrainArgs {
             lr_milestones: self.lr_milestones.clone(),
             init_pose: self.init_pose.clone(),
             pose_init_scale: self.pose_init_scale,
+            pose_rotation: self.pose_rotation,
+            attention: self.attention,
+            encoder: self.encoder,
+            geometric_loss: self.geometric_loss,
+            geometric_mask: self.geometric_mask,
+            motion_loss: self.motion_loss,
             ..TrainOptions::default()
         }
     }

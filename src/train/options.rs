@@ -6,6 +6,9 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::geometry::PoseRotation;
+use crate::loss::{GeometricMask, Switch};
+use crate::model::{Attention, DrnArch, TcDepthVariant};
 
 /// Which network is trained.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -87,6 +90,27 @@ pub struct TrainOptions {
     pub validate: bool,
     /// Show a progress bar.
     pub progress: bool,
+    /// How the pose decoder's axis-angle becomes a rotation. [`PoseRotation::Reference`] (the
+    /// released code's) has no gradient at exactly zero rotation, so with `pose_init_scale = 0`
+    /// the rotation stays exactly zero; [`PoseRotation::Smooth`] learns to turn from that start.
+    #[serde(default)]
+    pub pose_rotation: PoseRotation,
+    /// TC-Depth's attention layers (spec §8.3 ablation; reference: spatial-temporal).
+    #[serde(default)]
+    pub attention: Attention,
+    /// TC-Depth's DRN encoder (reference: DRN-C-26).
+    #[serde(default)]
+    pub encoder: DrnArch,
+    /// TC-Depth's geometric consistency loss L_geo (§5.8; reference: on).
+    #[serde(default)]
+    pub geometric_loss: Switch,
+    /// The mask of L_geo: the released code's cycle mask, or the paper text's M_min (§8.3).
+    #[serde(default)]
+    pub geometric_mask: GeometricMask,
+    /// TC-Depth's motion mask and motion-consistency loss L_m (§5.6; reference: on). They need a
+    /// teacher (`teacher`); off, the teacher is neither built nor loaded.
+    #[serde(default)]
+    pub motion_loss: Switch,
 }
 
 impl Default for TrainOptions {
@@ -120,6 +144,12 @@ impl Default for TrainOptions {
             checkpoint_every: 500,
             validate: true,
             progress: true,
+            pose_rotation: PoseRotation::Reference,
+            attention: Attention::SpatialTemporal,
+            encoder: DrnArch::C26,
+            geometric_loss: Switch::On,
+            geometric_mask: GeometricMask::Cycle,
+            motion_loss: Switch::On,
         }
     }
 }
@@ -154,7 +184,43 @@ impl TrainOptions {
                 self.height, self.width
             ));
         }
-        if self.model == ModelKind::Monodepth2 || self.teacher.is_some() {
+        if self.model == ModelKind::Monodepth2 {
+            let reference = TrainOptions::default();
+            let tc_only = [
+                (
+                    "--attention",
+                    self.attention != reference.attention,
+                    cli_name(self.attention),
+                ),
+                (
+                    "--encoder",
+                    self.encoder != reference.encoder,
+                    cli_name(self.encoder),
+                ),
+                (
+                    "--geometric-loss",
+                    self.geometric_loss != reference.geometric_loss,
+                    cli_name(self.geometric_loss),
+                ),
+                (
+                    "--geometric-mask",
+                    self.geometric_mask != reference.geometric_mask,
+                    cli_name(self.geometric_mask),
+                ),
+                (
+                    "--motion-loss",
+                    self.motion_loss != reference.motion_loss,
+                    cli_name(self.motion_loss),
+                ),
+            ];
+            if let Some((flag, _, v)) = tc_only.iter().find(|t| t.1) {
+                return bad(format!(
+                    "{flag} {v}: a TC-Depth ablation switch, but --model is monodepth2 \
+                     (the baseline has no attention, DRN encoder, geometric or motion loss)"
+                ));
+            }
+        }
+        if self.model == ModelKind::Monodepth2 || self.uses_teacher() {
             crate::model::check_teacher_size(self.height, self.width).map_err(|e| {
                 Error::Config(format!(
                     "--height {} / --width {}: {}",
@@ -200,11 +266,32 @@ impl TrainOptions {
         self.learning_rate * self.lr_gamma.powi(k as i32)
     }
 
-    /// Whether epoch `e` uses the motion mask (needs a teacher).
+    /// Whether epoch `e` uses the motion mask (needs a teacher and the motion loss on).
     pub fn motion_masking(&self, epoch: usize) -> bool {
-        self.teacher.is_some()
+        self.uses_teacher()
             && (self.motion_masking_begin..=self.motion_masking_end).contains(&epoch)
     }
+
+    /// Whether a TC-Depth run builds and loads the Monodepth2 teacher: a teacher folder is given
+    /// and the motion loss, the only term that reads it, is on.
+    pub fn uses_teacher(&self) -> bool {
+        self.model == ModelKind::TcDepth && self.teacher.is_some() && self.motion_loss == Switch::On
+    }
+
+    /// The TC-Depth network these options describe.
+    pub fn tcdepth_variant(&self) -> TcDepthVariant {
+        TcDepthVariant {
+            encoder: self.encoder,
+            attention: self.attention,
+        }
+    }
+}
+
+/// The spelling of `v` on the command line.
+fn cli_name<T: clap::ValueEnum>(v: T) -> String {
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_default()
 }
 
 fn one() -> f64 {
@@ -260,5 +347,44 @@ mod tests {
         );
         let json = serde_json::to_string(&o).unwrap();
         assert_eq!(serde_json::from_str::<TrainOptions>(&json).unwrap(), o);
+        // Options files without the ablation fields load with the reference's choices.
+        let mut v = serde_json::to_value(&o).unwrap();
+        for k in [
+            "pose_rotation",
+            "attention",
+            "encoder",
+            "geometric_loss",
+            "geometric_mask",
+            "motion_loss",
+        ] {
+            assert!(v.as_object_mut().unwrap().remove(k).is_some(), "{k}");
+        }
+        let back: TrainOptions = serde_json::from_value(v).unwrap();
+        assert_eq!(back, o);
+        let switched = TrainOptions {
+            pose_rotation: PoseRotation::Smooth,
+            attention: Attention::Temporal,
+            encoder: DrnArch::D54,
+            geometric_loss: Switch::Off,
+            geometric_mask: GeometricMask::Min,
+            motion_loss: Switch::Off,
+            ..o.clone()
+        };
+        let v = serde_json::to_value(&switched).unwrap();
+        assert_eq!(v["attention"], "temporal");
+        assert_eq!(v["encoder"], "drn-d-54");
+        assert_eq!(v["pose_rotation"], "smooth");
+        assert_eq!(v["geometric_mask"], "min");
+        assert_eq!(v["motion_loss"], "off");
+        assert_eq!(serde_json::from_value::<TrainOptions>(v).unwrap(), switched);
+        let e = TrainOptions {
+            model: ModelKind::Monodepth2,
+            attention: Attention::None,
+            ..o.clone()
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--attention none"), "{e}");
     }
 }

@@ -9,7 +9,7 @@ use crate::autograd::{Tape, Var};
 use crate::data::pipeline::{Batch, EpochLoader, LoaderOptions, batches_per_epoch, make_batch};
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
-use crate::geometry::transformation_from_parameters;
+use crate::geometry::{PoseRotation, transformation_from_parameters};
 use crate::loss::{LossInputs, LossOptions, SourcePose, TieNoise, full_loss};
 use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen};
 use crate::model::{ModelConfig, PoseNet, TcDepth, Teacher};
@@ -46,11 +46,8 @@ impl Networks {
         let mut store = ParamStore::new();
         let (tcdepth, monodepth2) = match opts.model {
             ModelKind::TcDepth => {
-                let tc = TcDepth::new(&mut store, &cfg);
-                let teacher = opts
-                    .teacher
-                    .as_ref()
-                    .map(|_| Teacher::new(&mut store, &cfg));
+                let tc = TcDepth::with_variant(&mut store, &cfg, opts.tcdepth_variant());
+                let teacher = opts.uses_teacher().then(|| Teacher::new(&mut store, &cfg));
                 (Some(tc), teacher)
             }
             ModelKind::Monodepth2 => {
@@ -77,8 +74,8 @@ impl Networks {
 
     /// Loads a trained model: `path` is a `tcdepth train --out` folder or a checkpoint file.
     /// The networks are built from the options recorded in the checkpoint's metadata (model kind,
-    /// input size, width multiplier, teacher), then every tensor is loaded. When an
-    /// `options.json` sits next to the checkpoint it must agree on those fields.
+    /// input size, width multiplier, teacher, the ablation switches), then every tensor is loaded.
+    /// When an `options.json` sits next to the checkpoint it must agree on those fields.
     ///
     /// # Errors
     /// [`Error::Data`] / [`Error::Weights`] / [`Error::Config`] naming the file and the
@@ -108,6 +105,26 @@ impl Networks {
                     "teacher",
                     opts.teacher.is_some().to_string(),
                     side.teacher.is_some().to_string(),
+                ),
+                (
+                    "attention",
+                    format!("{:?}", opts.attention),
+                    format!("{:?}", side.attention),
+                ),
+                (
+                    "encoder",
+                    format!("{:?}", opts.encoder),
+                    format!("{:?}", side.encoder),
+                ),
+                (
+                    "motion_loss",
+                    format!("{:?}", opts.motion_loss),
+                    format!("{:?}", side.motion_loss),
+                ),
+                (
+                    "pose_rotation",
+                    format!("{:?}", opts.pose_rotation),
+                    format!("{:?}", side.pose_rotation),
                 ),
             ];
             if let Some((k, a, b)) = fields.iter().find(|(_, a, b)| a != b) {
@@ -151,8 +168,15 @@ pub fn view(t: &Tensor, v: usize) -> Tensor {
     t.slice(1, v, v + 1).into_reshape(&[s[0], s[2], s[3], s[4]])
 }
 
-/// T_{0→f} and T_{f→0} for f = −1 (index 0) and f = +1 (index 1) from the pose network (§2.10).
-fn poses<'t>(net: &PoseNet, tape: &'t Tape, c: &Ctx<'t, '_>, aug: &Tensor) -> [SourcePose<'t>; 2] {
+/// T_{0→f} and T_{f→0} for f = −1 (index 0) and f = +1 (index 1) from the pose network (§2.10),
+/// rotations formed as `rotation` says.
+fn poses<'t>(
+    net: &PoseNet,
+    tape: &'t Tape,
+    c: &Ctx<'t, '_>,
+    aug: &Tensor,
+    rotation: PoseRotation,
+) -> [SourcePose<'t>; 2] {
     let frames: Vec<Tensor> = (0..3).map(|v| view(aug, v)).collect();
     let pairs = [
         (&frames[1], &frames[0], true),
@@ -165,8 +189,8 @@ fn poses<'t>(net: &PoseNet, tape: &'t Tape, c: &Ctx<'t, '_>, aug: &Tensor) -> [S
         let aa = out.axisangle.slice(1, 0, 1).reshape(&[bsz, 1, 3]);
         let tr = out.translation.slice(1, 0, 1).reshape(&[bsz, 1, 3]);
         SourcePose {
-            target_to_source: transformation_from_parameters(aa, tr, inverted),
-            source_to_target: transformation_from_parameters(aa, tr, !inverted),
+            target_to_source: transformation_from_parameters(aa, tr, inverted, rotation),
+            source_to_target: transformation_from_parameters(aa, tr, !inverted, rotation),
         }
     })
 }
@@ -192,7 +216,13 @@ pub fn forward_loss<'t>(
 ) -> Result<(Var<'t>, Terms)> {
     let color0: Vec<Tensor> = (0..3).map(|v| view(&batch.color[0], v)).collect();
     let pyramid: Vec<Tensor> = (0..4).map(|s| view(&batch.color[s], 0)).collect();
-    let pose = poses(&nets.pose, tape, ctx, &batch.color_aug[0]);
+    let pose = poses(
+        &nets.pose,
+        tape,
+        ctx,
+        &batch.color_aug[0],
+        opts.pose_rotation,
+    );
     match opts.model {
         ModelKind::TcDepth => {
             let tc = nets
@@ -208,10 +238,11 @@ pub fn forward_loss<'t>(
                 _ => None,
             };
             let b = color0[0].shape()[0];
-            let rs = out.ref_disp.shape();
-            let ref5 = out.ref_disp.reshape(&[b, 3, 1, rs[2], rs[3]]);
-            let ref_disp =
-                [0, 1, 2].map(|v| ref5.slice(1, v, v + 1).reshape(&[b, 1, rs[2], rs[3]]));
+            let ref_disp = out.ref_disp.map(|r| {
+                let rs = r.shape();
+                let ref5 = r.reshape(&[b, 3, 1, rs[2], rs[3]]);
+                [0, 1, 2].map(|v| ref5.slice(1, v, v + 1).reshape(&[b, 1, rs[2], rs[3]]))
+            });
             let inputs = LossInputs {
                 color: [&color0[0], &color0[1], &color0[2]],
                 target_pyramid: [&pyramid[0], &pyramid[1], &pyramid[2], &pyramid[3]],
@@ -228,6 +259,8 @@ pub fn forward_loss<'t>(
                 smoothness_weight: opts.disparity_smoothness,
                 geo_weight: opts.geo_weight,
                 motion_masking: teacher_disp.is_some(),
+                geometric_loss: opts.geometric_loss,
+                geometric_mask: opts.geometric_mask,
                 ..LossOptions::default()
             };
             let lo = full_loss(&inputs, &lopts, TieNoise::Seeded(rng));
@@ -296,11 +329,17 @@ pub fn predict_disp_triplets(nets: &Networks, color: &Tensor) -> Result<Tensor> 
 
 /// The pose network's `T_{a→b}` (maps points in camera `a`'s frame to camera `b`'s frame) for two
 /// frames `a`, `b` (`[3, H, W]` in [0, 1] at the training size) in temporal order `a` before `b`
-/// — the non-inverted case of §2.10, without recording (BatchNorm in eval mode).
+/// — the non-inverted case of §2.10, without recording (BatchNorm in eval mode). `rotation` is
+/// the run's [`TrainOptions::pose_rotation`].
 ///
 /// # Errors
 /// [`Error::Config`] if the frames' shapes differ or are not `[3, H, W]`.
-pub fn predict_pose(nets: &Networks, a: &Tensor, b: &Tensor) -> Result<nalgebra::Matrix4<f64>> {
+pub fn predict_pose(
+    nets: &Networks,
+    a: &Tensor,
+    b: &Tensor,
+    rotation: PoseRotation,
+) -> Result<nalgebra::Matrix4<f64>> {
     if a.shape() != b.shape() || a.shape().len() != 3 || a.shape()[0] != 3 {
         return Err(Error::Config(format!(
             "pose network: frames of shapes {:?} and {:?}, expected two equal [3, H, W]",
@@ -315,7 +354,7 @@ pub fn predict_pose(nets: &Networks, a: &Tensor, b: &Tensor) -> Result<nalgebra:
     let out = nets.pose.forward(&ctx, tape.constant(pair));
     let aa = out.axisangle.slice(1, 0, 1).reshape(&[1, 1, 3]);
     let tr = out.translation.slice(1, 0, 1).reshape(&[1, 1, 3]);
-    let t = transformation_from_parameters(aa, tr, false).to_tensor();
+    let t = transformation_from_parameters(aa, tr, false, rotation).to_tensor();
     Ok(crate::geometry::tensor_to_matrix(&t, 0))
 }
 
@@ -430,6 +469,46 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
                 opts.width_multiplier
             )));
         }
+        let (was, now) = (&loaded.options, opts);
+        let switches = [
+            (
+                "--attention",
+                format!("{:?}", was.attention),
+                format!("{:?}", now.attention),
+            ),
+            (
+                "--encoder",
+                format!("{:?}", was.encoder),
+                format!("{:?}", now.encoder),
+            ),
+            (
+                "--pose-rotation",
+                format!("{:?}", was.pose_rotation),
+                format!("{:?}", now.pose_rotation),
+            ),
+            (
+                "--geometric-loss",
+                format!("{:?}", was.geometric_loss),
+                format!("{:?}", now.geometric_loss),
+            ),
+            (
+                "--geometric-mask",
+                format!("{:?}", was.geometric_mask),
+                format!("{:?}", now.geometric_mask),
+            ),
+            (
+                "--motion-loss",
+                format!("{:?}", was.motion_loss),
+                format!("{:?}", now.motion_loss),
+            ),
+        ];
+        if let Some((flag, a, b)) = switches.iter().find(|(_, a, b)| a != b) {
+            return Err(Error::Config(format!(
+                "{}: checkpoint was trained with {flag} {a}, the resumed run asks for {b}; \
+                 resume with the same switches",
+                ckpt.display()
+            )));
+        }
         (
             Adam::from_state(acfg, &loaded.adam, &nets.store)?,
             loaded.progress,
@@ -526,10 +605,7 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         let epoch = progress.epoch;
         adam.set_lr(opts.lr_at(epoch));
         let motion = opts.motion_masking(epoch);
-        if let (Some(dir), true) = (
-            opts.teacher.as_ref(),
-            nets.monodepth2.is_some() && opts.model == ModelKind::TcDepth,
-        ) {
+        if let (Some(dir), true) = (opts.teacher.as_ref(), opts.uses_teacher()) {
             load_teacher(&mut nets.store, dir, epoch)?;
         }
         let first = progress.batch_in_epoch;

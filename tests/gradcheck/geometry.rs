@@ -24,6 +24,7 @@ pub fn cases() -> Vec<CaseGen> {
         ("backproject", backproject),
         ("project", project),
         ("rot_from_axisangle", rot),
+        ("rot_from_axisangle_smooth", rot_smooth),
     ]
 }
 
@@ -287,6 +288,37 @@ fn rot(g: &mut Gen) -> Case {
             let mut out = Vec::new();
             for i in 0..b {
                 let r = geo::rot_reference([x[0][3 * i], x[0][3 * i + 1], x[0][3 * i + 2]]);
+                for row in 0..3 {
+                    out.extend_from_slice(&r[row * 3..row * 3 + 3]);
+                    out.push(0.0);
+                }
+                out.extend([0.0, 0.0, 0.0, 1.0]);
+            }
+            out
+        }),
+    )
+}
+
+/// Exactly zero rotation, θ ≈ 1e−4 (the series branch) and ordinary angles (the closed form),
+/// against the textbook formula.
+fn rot_smooth(g: &mut Gen) -> Case {
+    let b = g.size(1, 4);
+    let regime = g.size(0, 3);
+    let v: Vec<f64> = match regime {
+        0 => vec![0.0; b * 3],
+        1 => (0..b * 3).map(|_| g.rng().uniform(-6e-5, 6e-5)).collect(),
+        2 => (0..b * 3).map(|_| g.rng().uniform(-0.05, 0.05)).collect(),
+        _ => (0..b * 3).map(|_| g.rng().uniform(-1.5, 1.5)).collect(),
+    };
+    Case::new(
+        "rot_from_axisangle_smooth",
+        format!("[{b}, 1, 3] regime {regime}"),
+        vec![Input::var(&[b, 1, 3], v)],
+        Box::new(|v: &[Var]| geometry::rot_from_axisangle_smooth(v[0])),
+        Box::new(move |x| {
+            let mut out = Vec::new();
+            for i in 0..b {
+                let r = geo::rot_smooth_reference([x[0][3 * i], x[0][3 * i + 1], x[0][3 * i + 2]]);
                 for row in 0..3 {
                     out.extend_from_slice(&r[row * 3..row * 3 + 3]);
                     out.push(0.0);

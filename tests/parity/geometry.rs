@@ -1,7 +1,7 @@
 //! Parity runners for the geometry / vision kinds: `geometry`, `grid_sample`, `pose_transform`,
 //! `ssim`, `disp_to_depth` (MANIFEST.md §3).
 
-use tcdepth::geometry::{self, Padding};
+use tcdepth::geometry::{self, Padding, PoseRotation};
 use tcdepth::parity::{CaseFile, Check};
 use tcdepth::{Error, Result, Tape, Var};
 
@@ -152,11 +152,11 @@ fn pose_transform_case(c: &CaseFile) -> Result<Vec<Check>> {
         ("R".to_string(), geometry::rot_from_axisangle(aa)),
         (
             "T_fwd".to_string(),
-            geometry::transformation_from_parameters(aa, tr, false),
+            geometry::transformation_from_parameters(aa, tr, false, PoseRotation::Reference),
         ),
         (
             "T_inv".to_string(),
-            geometry::transformation_from_parameters(aa, tr, true),
+            geometry::transformation_from_parameters(aa, tr, true, PoseRotation::Reference),
         ),
     ];
     let mut checks = Vec::new();

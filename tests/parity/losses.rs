@@ -1,7 +1,7 @@
 //! Parity runners for the loss kinds (MANIFEST.md §3: ssim, reprojection_loss, smooth_loss,
 //! geometric_loss, cycle_mask, motion_mask, auto_mask, reference_loss, full_loss).
 
-use tcdepth::geometry::transformation_from_parameters;
+use tcdepth::geometry::{PoseRotation, transformation_from_parameters};
 use tcdepth::loss::{self, LossInputs, LossOptions, SourcePose, TieNoise};
 use tcdepth::parity::{CaseFile, Check};
 use tcdepth::{Tape, Tensor, Var};
@@ -226,8 +226,18 @@ fn full_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
         // predict_poses: cam_T_cam(0, f) inverts for f < 0, cam_T_cam(f, 0) for f > 0.
         let negative = i == 0;
         poses.push(SourcePose {
-            target_to_source: transformation_from_parameters(aa, t, negative),
-            source_to_target: transformation_from_parameters(aa, t, !negative),
+            target_to_source: transformation_from_parameters(
+                aa,
+                t,
+                negative,
+                PoseRotation::Reference,
+            ),
+            source_to_target: transformation_from_parameters(
+                aa,
+                t,
+                !negative,
+                PoseRotation::Reference,
+            ),
         });
         pose_leaves.push((format!("axisangle_{f}"), aa));
         pose_leaves.push((format!("translation_{f}"), t));
@@ -239,7 +249,7 @@ fn full_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
         inv_k: &inv_k,
         disp,
         teacher_disp: Some(&teacher),
-        ref_disp,
+        ref_disp: Some(ref_disp),
         poses: [poses[0], poses[1]],
     };
     let epoch = case.option("epoch").as_u64().unwrap_or(0);
@@ -257,7 +267,10 @@ fn full_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
         Ok(())
     };
     cmp("loss", &out.total.to_tensor())?;
-    cmp("reference", &out.reference.to_tensor())?;
+    cmp(
+        "reference",
+        &out.reference.expect("reference term").to_tensor(),
+    )?;
     for (f, p) in ["m1", "p1"].iter().zip(&poses) {
         cmp(&format!("T_0_{f}"), &p.target_to_source.to_tensor())?;
         cmp(&format!("T_{f}_0"), &p.source_to_target.to_tensor())?;
@@ -265,7 +278,10 @@ fn full_loss(case: &CaseFile) -> tcdepth::Result<Vec<Check>> {
     for (s, sc) in out.scales.iter().enumerate() {
         cmp(&format!("loss_s{s}"), &sc.total.to_tensor())?;
         cmp(&format!("photometric_s{s}"), &sc.photometric.to_tensor())?;
-        cmp(&format!("geometric_s{s}"), &sc.geometric.to_tensor())?;
+        cmp(
+            &format!("geometric_s{s}"),
+            &sc.geometric.expect("geometric term").to_tensor(),
+        )?;
         cmp(&format!("smooth_s{s}"), &sc.smoothness.to_tensor())?;
         if let Some(c) = sc.consistency {
             cmp(&format!("consistency_s{s}"), &c.to_tensor())?;

@@ -5,7 +5,7 @@
 //! `L = Σ_t Σ_i objective_weights(t)_i · t_i` on the tape and compare the named `grad.*`.
 
 use tcdepth::autograd::{Grads, Tape, Var};
-use tcdepth::geometry::transformation_from_parameters;
+use tcdepth::geometry::{PoseRotation, transformation_from_parameters};
 use tcdepth::model::attention::latent_intrinsics;
 use tcdepth::model::decoders::{DepthDecoder, RefDepthDecoder, TeacherDepthDecoder};
 use tcdepth::model::{
@@ -259,15 +259,18 @@ fn spa_temp(case: &CaseFile) -> Result<Vec<Check>> {
     let s = rd.shape().to_vec();
     let dist = pairwise_distance(&rd.reshape(&[s[0] * s[1], 1, s[3], s[4]]));
     let ctx = Ctx::new(&tape, &store, bn_mode(case));
-    let o = m.forward(&ctx, flat_views(x), &dist);
+    let o = m.forward(&ctx, flat_views(x), Some(&dist));
     let mut checks = outputs(
         case,
         &[
             ("inv_K_latent", inv_k_tensor(s[3], s[4])),
             ("distance", dist.clone()),
             ("fused", o.fused.to_tensor()),
-            ("spatial_attn", o.spatial_attn.clone()),
-            ("temp_attn", o.temporal_attn()),
+            (
+                "spatial_attn",
+                o.spatial_attn.clone().expect("spatial layers"),
+            ),
+            ("temp_attn", o.temporal_attn().expect("temporal layers")),
         ],
     )?;
     if std::env::var_os("TCDEPTH_PARITY_DEBUG").is_some() {
@@ -435,8 +438,8 @@ fn pose_decoder(case: &CaseFile) -> Result<Vec<Check>> {
     // The first of the two predicted transforms (§2.10), (B, 1, 3) each.
     let aa = o.axisangle.slice(1, 0, 1).reshape(&[b, 1, 3]);
     let tr = o.translation.slice(1, 0, 1).reshape(&[b, 1, 3]);
-    let t_fwd = transformation_from_parameters(aa, tr, false);
-    let t_inv = transformation_from_parameters(aa, tr, true);
+    let t_fwd = transformation_from_parameters(aa, tr, false, PoseRotation::Reference);
+    let t_inv = transformation_from_parameters(aa, tr, true, PoseRotation::Reference);
     let outs = [
         ("axisangle", o.axisangle),
         ("translation", o.translation),
@@ -488,11 +491,17 @@ fn full_forward(case: &CaseFile) -> Result<Vec<Check>> {
         ("S2", v5(o.features.s2)),
         ("S3", v5(o.features.s3)),
         ("X", v5(o.features.x)),
-        ("ref_disp", v5(o.ref_disp)),
-        ("distance", o.distance.clone()),
+        ("ref_disp", v5(o.ref_disp.expect("reference decoder"))),
+        ("distance", o.distance.clone().expect("distance")),
         ("fused", v5(o.spa_temp.fused)),
-        ("spatial_attn", o.spa_temp.spatial_attn.clone()),
-        ("temp_attn", o.spa_temp.temporal_attn()),
+        (
+            "spatial_attn",
+            o.spa_temp.spatial_attn.clone().expect("spatial layers"),
+        ),
+        (
+            "temp_attn",
+            o.spa_temp.temporal_attn().expect("temporal layers"),
+        ),
     ];
     outs.extend(named.iter().map(|(n, v)| (n.as_str(), v.to_tensor())));
     let mut checks = outputs(case, &outs)?;

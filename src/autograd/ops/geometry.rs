@@ -5,7 +5,8 @@
 //! |---|---|---|---|---|
 //! | backproject | `X[:, n] = (D(n)·K⁻¹[:3,:3]·(u, v, 1)ᵀ ; 1)`, depth `[B,1,H,W]`, K⁻¹ `[B,4,4]` → `[B,4,H·W]` | `dD(n) += Σᵢ gᵢ(n)·rᵢ(n)`, `dK⁻¹[i][j] += Σₙ gᵢ(n)·D(n)·p̃ⱼ(n)` | none | `BackprojectDepth` |
 //! | project | `P = (K·T)[:3]`, `c = P·X`, `u' = c₀/(c₂+1e−7)`, `g_x = (u'/(W−1) − 0.5)·2` (same for y), points `[B,4,N]`, K, T `[B,4,4]` → `[B,H,W,2]` | `g_u' = 2g_x/(W−1)`, `dc₀ = g_u'/z`, `dc₂ = −(g_u'u' + g_v'v')/z`, `dX += Pᵀ·dc`, `dP = dc·Xᵀ`, `dK += dP·Tᵀ`, `dT += Kᵀ·dP` | `c₂ = −1e−7` | `Project3D` |
-//! | rot_from_axisangle | Rodrigues with `θ = ‖v‖`, `a = v/(θ + 1e−7)` (spec §2.10), `[B,1,3]` → `[B,4,4]` | chain rule through `a`, `cos θ`, `sin θ` (`∂θ/∂v = v/θ`, 0 at `θ = 0` like `torch.norm`) | `θ = 0` | `rot_from_axisangle` |
+//! | rot_from_axisangle | Rodrigues with `θ = ‖v‖`, `a = v/(θ + 1e−7)` (spec §2.10), `[B,1,3]` → `[B,4,4]` | chain rule through `a`, `cos θ`, `sin θ` (`∂θ/∂v = v/θ`, 0 at `θ = 0` like `torch.norm`) | `θ = 0`: the gradient is exactly 0 there | `rot_from_axisangle` |
+//! | rot_from_axisangle_smooth | `R = I + A(t)·K + B(t)·K²`, `K = [v]×`, `t = θ² = ‖v‖²`, `A = sin θ/θ`, `B = (1 − cos θ)/θ²` (Taylor series in `t` for `t < 10⁻²`), `[B,1,3]` → `[B,4,4]` | `gₖ = 2vₖ(A′⟨G,K⟩ + B′⟨G,K²⟩) + A⟨G,[eₖ]×⟩ + B⟨GKᵀ + KᵀG, [eₖ]×⟩` (`A′ = dA/dt`, `B′ = dB/dt`); at `v = 0` it is `⟨G,[eₖ]×⟩`, the derivative of `exp([v]×)` | none (smooth everywhere) | `kornia.geometry.conversions.axis_angle_to_rotation_matrix` (same matrix; its small-angle branch is first order) |
 
 use num_traits::Float;
 
@@ -376,6 +377,156 @@ pub fn rodrigues_vjp(v: [f64; 3], gr: &dyn Fn(usize, usize) -> f64) -> [f64; 3] 
         out[i] = ga[i] / den + g_theta * dtheta;
     }
     out
+}
+
+/// `rot_from_axisangle_smooth`: input `[B,1,3]` (or any `[.., 3]`) → `[B,4,4]`. The same rotation
+/// as [`RotFromAxisAngle`] (up to its `1e−7`), written so that value and derivative are exact and
+/// finite at and near `θ = 0`: there it is `I + [v]×`, whose derivative gives a pose network that
+/// starts at the identity a rotation gradient (the reference's has none at exactly zero).
+pub struct RotFromAxisAngleSmooth;
+
+/// Below this `t = θ²` the coefficients use their Taylor series: at `t = 10⁻²` the five-term series
+/// is exact to ~10⁻¹⁸ and the closed forms lose ~10⁻¹⁴ to cancellation (in f64), so the two
+/// branches meet to far below what any finite difference or f32 forward can see.
+const SERIES_BELOW: f64 = 1e-2;
+
+/// `(A, B, A′, B′)` at `t = θ²`: `A = sin θ/θ`, `B = (1 − cos θ)/θ²`, `A′ = dA/dt`, `B′ = dB/dt`.
+fn smooth_coefficients(t: f64) -> (f64, f64, f64, f64) {
+    if t < SERIES_BELOW {
+        // sin θ/θ = Σ (−t)ⁿ/(2n+1)!, (1 − cos θ)/θ² = Σ (−t)ⁿ/(2n+2)!, and their t-derivatives.
+        let a = 1.0 - t / 6.0 * (1.0 - t / 20.0 * (1.0 - t / 42.0 * (1.0 - t / 72.0)));
+        let b = 0.5 - t / 24.0 * (1.0 - t / 30.0 * (1.0 - t / 56.0 * (1.0 - t / 90.0)));
+        let da = -1.0 / 6.0 + t / 60.0 - t * t / 1680.0 + t * t * t / 90720.0;
+        let db = -1.0 / 24.0 + t / 360.0 - t * t / 13440.0 + t * t * t / 907200.0;
+        (a, b, da, db)
+    } else {
+        let th = t.sqrt();
+        let (s, c) = th.sin_cos();
+        let a = s / th;
+        let b = (1.0 - c) / t;
+        let da = (th * c - s) / (2.0 * t * th);
+        let db = (th * s - 2.0 * (1.0 - c)) / (2.0 * t * t);
+        (a, b, da, db)
+    }
+}
+
+/// `[v]×` row-major.
+fn skew(v: [f64; 3]) -> [f64; 9] {
+    [0.0, -v[2], v[1], v[2], 0.0, -v[0], -v[1], v[0], 0.0]
+}
+
+fn mat3_mul(a: &[f64; 9], b: &[f64; 9]) -> [f64; 9] {
+    std::array::from_fn(|k| {
+        let (i, j) = (k / 3, k % 3);
+        (0..3).map(|m| a[i * 3 + m] * b[m * 3 + j]).sum()
+    })
+}
+
+fn mat3_transpose(a: &[f64; 9]) -> [f64; 9] {
+    std::array::from_fn(|k| a[(k % 3) * 3 + k / 3])
+}
+
+/// `⟨M, [eₖ]×⟩` for k = 0, 1, 2.
+fn skew_inner(m: &[f64; 9]) -> [f64; 3] {
+    [m[7] - m[5], m[2] - m[6], m[3] - m[1]]
+}
+
+/// The smooth Rodrigues matrix (row-major 3×3), computed in f64.
+fn rodrigues_smooth(v: [f64; 3]) -> [f64; 9] {
+    let t = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    let (a, b, _, _) = smooth_coefficients(t);
+    let k = skew(v);
+    let k2 = mat3_mul(&k, &k);
+    std::array::from_fn(|i| {
+        let id = if i % 4 == 0 { 1.0 } else { 0.0 };
+        id + a * k[i] + b * k2[i]
+    })
+}
+
+/// `Σᵢⱼ G[i][j]·∂R[i][j]/∂v` of [`RotFromAxisAngleSmooth`] (f64), `g` row-major 3×3.
+pub fn rodrigues_smooth_vjp(v: [f64; 3], g: &[f64; 9]) -> [f64; 3] {
+    let t = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    let (a, b, da, db) = smooth_coefficients(t);
+    let k = skew(v);
+    let k2 = mat3_mul(&k, &k);
+    let kt = mat3_transpose(&k);
+    let dot = |m: &[f64; 9]| -> f64 { m.iter().zip(g).map(|(x, y)| x * y).sum() };
+    let radial = 2.0 * (da * dot(&k) + db * dot(&k2));
+    let h: [f64; 9] = {
+        let (p, q) = (mat3_mul(g, &kt), mat3_mul(&kt, g));
+        std::array::from_fn(|i| p[i] + q[i])
+    };
+    let (ga, gh) = (skew_inner(g), skew_inner(&h));
+    std::array::from_fn(|i| radial * v[i] + a * ga[i] + b * gh[i])
+}
+
+impl Op for RotFromAxisAngleSmooth {
+    fn name(&self) -> &'static str {
+        "rot_from_axisangle_smooth"
+    }
+    #[track_caller]
+    fn forward(&mut self, x: &[&Tensor]) -> Tensor {
+        let b = aa_batch(x[0].shape());
+        let d = x[0].data();
+        let mut out = vec![0.0f32; b * 16];
+        for bi in 0..b {
+            let v = std::array::from_fn(|i| d[bi * 3 + i] as f64);
+            let r = rodrigues_smooth(v);
+            let o = &mut out[bi * 16..(bi + 1) * 16];
+            for i in 0..3 {
+                for j in 0..3 {
+                    o[i * 4 + j] = r[i * 3 + j] as f32;
+                }
+            }
+            o[15] = 1.0;
+        }
+        Tensor::from_vec(&[b, 4, 4], out)
+    }
+    fn backward(&self, x: &[&Tensor], _y: &Tensor, g: &Tensor, dx: &mut [Option<&mut Tensor>]) {
+        let Some(dv) = dx[0].as_deref_mut() else {
+            return;
+        };
+        let b = aa_batch(x[0].shape());
+        for bi in 0..b {
+            let v: [f64; 3] = std::array::from_fn(|i| x[0].data()[bi * 3 + i] as f64);
+            let gg = &g.data()[bi * 16..(bi + 1) * 16];
+            let g3: [f64; 9] = std::array::from_fn(|k| gg[(k / 3) * 4 + k % 3] as f64);
+            let grad = rodrigues_smooth_vjp(v, &g3);
+            for (i, gv) in grad.iter().enumerate() {
+                dv.data_mut()[bi * 3 + i] += *gv as f32;
+            }
+        }
+    }
+}
+
+/// Naive reference of [`RotFromAxisAngleSmooth`] (row-major 3×3): the textbook closed form
+/// `R = cos θ·I + sin θ·[a]× + (1 − cos θ)·a·aᵀ` with `a = v/θ`, and `I + [v]×` at `θ = 0`
+/// — a different formula from the op's, so the gradient check compares two derivations.
+pub fn rot_smooth_reference<F: Float>(v: [F; 3]) -> [F; 9] {
+    let theta = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if theta == F::zero() {
+        let o = F::one();
+        return [o, -v[2], v[1], v[2], o, -v[0], -v[1], v[0], o];
+    }
+    let a = [v[0] / theta, v[1] / theta, v[2] / theta];
+    let (s, c) = (theta.sin(), theta.cos());
+    let cc = F::one() - c;
+    let sk = [
+        F::zero(),
+        -a[2],
+        a[1],
+        a[2],
+        F::zero(),
+        -a[0],
+        -a[1],
+        a[0],
+        F::zero(),
+    ];
+    std::array::from_fn(|k| {
+        let (i, j) = (k / 3, k % 3);
+        let id = if i == j { c } else { F::zero() };
+        id + s * sk[k] + cc * a[i] * a[j]
+    })
 }
 
 /// Reference Rodrigues matrix (row-major 3×3) for tests.

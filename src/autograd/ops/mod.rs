@@ -92,6 +92,7 @@ pub static OPS: &[&str] = &[
     "backproject",
     "project",
     "rot_from_axisangle",
+    "rot_from_axisangle_smooth",
 ];
 
 impl<'t> Var<'t> {

@@ -80,6 +80,11 @@ pub struct SynthOptions {
     /// and aliased texture changes between frames, which no depth can explain photometrically.
     /// Depth, the moving mask and the LiDAR come from the pixel-centre ray only.
     pub supersample: usize,
+    /// Factor on the road's curvature (1 = a slow sinusoid of at most ≈ 1/180 m⁻¹, ≈ 0.3° of
+    /// yaw per metre; the output is then byte-identical to a build without this option). Larger
+    /// values give drives with real turns, e.g. 6 ≈ 1/30 m⁻¹ (≈ 1.9° per metre) to test that a
+    /// pose network learns yaw.
+    pub curvature: f64,
 }
 
 impl Default for SynthOptions {
@@ -98,6 +103,7 @@ impl Default for SynthOptions {
             lidar_azimuths: 2000,
             jpeg: false,
             supersample: 3,
+            curvature: 1.0,
         }
     }
 }
@@ -364,6 +370,12 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
     if opts.drives > 99 {
         return Err(Error::Config("synth: at most 99 drives".into()));
     }
+    if !(opts.curvature.is_finite() && (0.0..=10.0).contains(&opts.curvature)) {
+        return Err(Error::Config(format!(
+            "synth: --curvature {} out of [0, 10] (1 = the default roads, ≤ 1/180 m⁻¹)",
+            opts.curvature
+        )));
+    }
     if !(opts.speed > 0.0 && opts.speed < 10.0) {
         return Err(Error::Config(format!(
             "synth: speed {} m/frame out of (0, 10)",
@@ -391,7 +403,13 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
     for d in 1..=opts.drives {
         let mut rng = base_rng.fork(d as u64);
         let length = 5.0 + opts.frames as f64 * opts.speed + 90.0;
-        let world = World::build(rng.next_u64(), length, opts.moving_cars, opts.speed);
+        let world = World::build_curved(
+            rng.next_u64(),
+            length,
+            opts.moving_cars,
+            opts.speed,
+            opts.curvature,
+        );
         let poses0 = camera_poses(&world, opts, &mut rng);
         let folder = drive_folder(d);
         let drive_dir = root.join(&folder);

@@ -345,12 +345,24 @@ pub const SIDEWALK_W: f64 = 3.0;
 impl World {
     /// Builds a drive of `length` metres from `seed`.
     pub fn build(seed: u64, length: f64, n_moving: usize, ego_speed: f64) -> World {
+        Self::build_curved(seed, length, n_moving, ego_speed, 1.0)
+    }
+
+    /// As [`World::build`] with the centreline's curvature multiplied by `curvature` (1 = the
+    /// same world as [`World::build`]; the random draws do not depend on it).
+    pub fn build_curved(
+        seed: u64,
+        length: f64,
+        n_moving: usize,
+        ego_speed: f64,
+        curvature: f64,
+    ) -> World {
         let mut rng = Rng::new(seed);
-        // Centreline: curvature a slow sinusoid, max ≈ 1/180 m⁻¹.
+        // Centreline: curvature a slow sinusoid, max ≈ curvature/180 m⁻¹.
         let step = 0.5;
         let n = (length / step).ceil() as usize + 2;
         let (k_amp, k_wl, k_ph) = (
-            rng.uniform(0.002, 0.0055),
+            curvature * rng.uniform(0.002, 0.0055),
             rng.uniform(120.0, 260.0),
             rng.uniform(0.0, std::f64::consts::TAU),
         );
