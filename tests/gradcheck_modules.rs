@@ -547,7 +547,33 @@ fn depth_teacher_and_pose_decoders() {
 
 #[test]
 fn tcdepth_end_to_end() {
-    // Every attention ablation (spec §8.3) changes the graph between encoder and decoder.
+    let mut store = ParamStore::new();
+    let m = TcDepth::new(&mut store, &ModelConfig { width: W, seed: 11 });
+    // The distance matrix and the reference decoder's input are detached by design (§2.4,
+    // §2.5.1); hold the distance fixed and leave r out of the objective, so the finite
+    // difference sees only differentiable paths.
+    let dist = latent_dist(3, 2, 4);
+    check_module(
+        "tcdepth",
+        &store,
+        &[image(&[1, 3, 3, 16, 32], 11)],
+        BnMode::Eval,
+        &move |c, x| {
+            let o = m
+                .forward_with_distance(c, x[0], Some(dist.clone()))
+                .expect("legal size");
+            let d = &o.depth.disp;
+            d[0][0].mean_axes(&[1], false) + d[1][1].mean() + d[2][3].mean()
+        },
+    );
+}
+
+/// Every attention ablation (spec §8.3) changes the graph between the encoder and the depth
+/// decoder. The encoder is checked on its own (`drn_c26`, per tensor: its kinks are too dense
+/// for an all-at-once difference), so here it is frozen and its input fixed, and every tensor
+/// after it — attention layers, reference decoder, depth decoder — is perturbed at once.
+#[test]
+fn tcdepth_attention_variants() {
     for attention in [
         Attention::SpatialTemporal,
         Attention::Spatial,
@@ -561,18 +587,34 @@ fn tcdepth_end_to_end() {
         };
         let m = TcDepth::with_variant(&mut store, &ModelConfig { width: W, seed: 11 }, variant);
         assert_eq!(m.ref_depth.is_some(), attention.spatial());
-        // The distance matrix and the reference decoder's input are detached by design (§2.4,
-        // §2.5.1); hold the distance fixed and leave r out of the objective, so the finite
-        // difference sees only differentiable paths.
+        let names: Vec<String> = store.ids().map(|id| store.name(id).to_string()).collect();
+        assert_eq!(
+            names.iter().any(|n| n.starts_with("ref_depth/")),
+            attention.spatial(),
+            "{attention:?}"
+        );
+        assert_eq!(
+            names.iter().any(|n| n.starts_with("spa_temp/")),
+            attention != Attention::None,
+            "{attention:?}"
+        );
+        let ids: Vec<_> = store.ids().collect();
+        for id in ids {
+            if store.name(id).starts_with("encoder/") && store.kind(id) == tcdepth::nn::Kind::Param
+            {
+                store.set_trainable(id, false);
+            }
+        }
         let dist = attention.spatial().then(|| latent_dist(3, 2, 4));
+        let img = image(&[1, 3, 3, 16, 32], 11);
         check_module(
             &format!("tcdepth {attention:?}"),
             &store,
-            &[image(&[1, 3, 3, 16, 32], 11)],
+            &[],
             BnMode::Eval,
-            &move |c, x| {
+            &move |c, _| {
                 let o = m
-                    .forward_with_distance(c, x[0], dist.clone())
+                    .forward_with_distance(c, c.tape.constant(img.clone()), dist.clone())
                     .expect("legal size");
                 assert_eq!(o.ref_disp.is_some(), attention.spatial());
                 let d = &o.depth.disp;

@@ -233,3 +233,189 @@ fn init_pose_and_pose_init_scale_set_the_starting_pose_network() {
     .to_string();
     assert!(e.contains("nowhere"), "{e}");
 }
+
+/// Every ablation switch of spec §8.3 trains two steps, is recorded in `options.json` and the
+/// checkpoint, and `Networks::from_checkpoint` rebuilds the graph it was trained with and predicts.
+#[test]
+fn every_ablation_switch_trains_reloads_and_predicts() {
+    use tcdepth::geometry::PoseRotation;
+    use tcdepth::loss::{GeometricMask, Switch};
+    use tcdepth::model::{Attention, DrnArch};
+    use tcdepth::train::trainer::predict_disp_triplets;
+    let dir = tmp("ablation");
+    let data = drive(&dir, 8);
+    let teacher = dir.join("teacher");
+    train(&options(&data, &teacher, ModelKind::Monodepth2, 1), false).expect("teacher");
+    let base = |name: &str| TrainOptions {
+        teacher: Some(teacher.clone()),
+        ..options(&data, &dir.join(name), ModelKind::TcDepth, 2)
+    };
+    let variants: Vec<(&str, TrainOptions)> = vec![
+        (
+            "attention-none",
+            TrainOptions {
+                attention: Attention::None,
+                ..base("attention-none")
+            },
+        ),
+        (
+            "attention-spatial",
+            TrainOptions {
+                attention: Attention::Spatial,
+                ..base("attention-spatial")
+            },
+        ),
+        (
+            "attention-temporal",
+            TrainOptions {
+                attention: Attention::Temporal,
+                ..base("attention-temporal")
+            },
+        ),
+        (
+            "geometric-off",
+            TrainOptions {
+                geometric_loss: Switch::Off,
+                ..base("geometric-off")
+            },
+        ),
+        (
+            "geometric-min",
+            TrainOptions {
+                geometric_mask: GeometricMask::Min,
+                ..base("geometric-min")
+            },
+        ),
+        (
+            "motion-off",
+            TrainOptions {
+                motion_loss: Switch::Off,
+                ..base("motion-off")
+            },
+        ),
+        (
+            "drn-d-54",
+            TrainOptions {
+                encoder: DrnArch::D54,
+                ..base("drn-d-54")
+            },
+        ),
+        (
+            "pose-smooth",
+            TrainOptions {
+                pose_rotation: PoseRotation::Smooth,
+                ..base("pose-smooth")
+            },
+        ),
+    ];
+    let image = tcdepth::Tensor::rand_uniform(&[1, 3, 3, 64, 192], 0.05, 0.95, 5);
+    for (name, o) in variants {
+        let s = train(&o, false).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(s.steps, 2, "{name}");
+        let (nets, back) =
+            Networks::from_checkpoint(&o.out).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(back, o, "{name}: recorded options");
+        let json: TrainOptions =
+            serde_json::from_str(&std::fs::read_to_string(o.out.join("options.json")).unwrap())
+                .unwrap();
+        assert_eq!(json, o, "{name}: options.json");
+        let comps = nets.components();
+        let tc = nets.tcdepth.as_ref().expect("TC-Depth");
+        assert_eq!(
+            comps.iter().any(|c| c == "ref_depth"),
+            o.attention.spatial(),
+            "{name}: {comps:?}"
+        );
+        assert_eq!(tc.ref_depth.is_some(), o.attention.spatial(), "{name}");
+        assert_eq!(
+            comps.iter().any(|c| c == "spa_temp"),
+            o.attention != Attention::None,
+            "{name}"
+        );
+        assert_eq!(
+            comps.iter().any(|c| c == "teacher_encoder"),
+            o.motion_loss == Switch::On,
+            "{name}"
+        );
+        let d = predict_disp_triplets(&nets, &image).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(d.shape(), [1, 1, 64, 192], "{name}");
+        assert!(
+            d.data()
+                .iter()
+                .all(|v| v.is_finite() && *v > 0.0 && *v < 1.0),
+            "{name}"
+        );
+        // The loss terms the switches leave out are not logged.
+        let (cols, _) = tcdepth::train::log::read_log(&o.out.join("log.csv")).unwrap();
+        let has = |p: &str| cols.iter().any(|c| c.starts_with(p));
+        assert_eq!(
+            has("geometric"),
+            o.geometric_loss == Switch::On,
+            "{name}: {cols:?}"
+        );
+        assert_eq!(
+            has("consistency"),
+            o.motion_loss == Switch::On,
+            "{name}: {cols:?}"
+        );
+        assert_eq!(has("reference"), o.attention.spatial(), "{name}: {cols:?}");
+    }
+    // Resuming with a different switch is refused, naming it.
+    let o = TrainOptions {
+        attention: Attention::None,
+        ..base("attention-none")
+    };
+    let e = train(
+        &TrainOptions {
+            max_steps: Some(3),
+            attention: Attention::Temporal,
+            ..o
+        },
+        true,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--attention"), "{e}");
+    // The baseline refuses TC-Depth-only switches.
+    let e = train(
+        &TrainOptions {
+            geometric_loss: Switch::Off,
+            ..options(&data, &dir.join("md2-bad"), ModelKind::Monodepth2, 1)
+        },
+        false,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--geometric-loss off"), "{e}");
+}
+
+/// With the smooth rotation the zero-started pose decoder's rotation rows receive a gradient in
+/// the very first step (with the reference's they stay exactly zero, see
+/// `init_pose_and_pose_init_scale_set_the_starting_pose_network`).
+#[test]
+fn smooth_rotation_gives_the_zero_start_a_rotation_gradient() {
+    let dir = tmp("smoothpose");
+    let data = drive(&dir, 8);
+    let out = dir.join("md2");
+    let o = TrainOptions {
+        pose_init_scale: 0.0,
+        pose_rotation: tcdepth::geometry::PoseRotation::Smooth,
+        ..options(&data, &out, ModelKind::Monodepth2, 1)
+    };
+    train(&o, false).expect("baseline");
+    let (nets, _) = Networks::from_checkpoint(&out).unwrap();
+    let w = nets
+        .store
+        .get(nets.store.find("pose/net.3.weight").unwrap());
+    let per_row = w.numel() / 12;
+    let row_abs = |r: usize| -> f32 {
+        w.data()[r * per_row..(r + 1) * per_row]
+            .iter()
+            .map(|v| v.abs())
+            .sum()
+    };
+    assert!(
+        (0..3).all(|r| row_abs(r) > 0.0),
+        "rotation rows stayed zero"
+    );
+}

@@ -456,59 +456,10 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         ..AdamConfig::default()
     };
     let (mut adam, mut progress) = if resume {
+        // The recorded options first: a network built for other switches would fail to load
+        // with a message about a missing tensor instead of naming the switch.
+        check_resume_options(&checkpoint::read_options(&ckpt)?, opts, &ckpt)?;
         let loaded = checkpoint::load(&ckpt, &mut nets.store)?;
-        if loaded.options.model != opts.model
-            || loaded.options.width_multiplier != opts.width_multiplier
-        {
-            return Err(Error::Config(format!(
-                "{}: checkpoint was made for model {:?} at width {}, not {:?} at {}",
-                ckpt.display(),
-                loaded.options.model,
-                loaded.options.width_multiplier,
-                opts.model,
-                opts.width_multiplier
-            )));
-        }
-        let (was, now) = (&loaded.options, opts);
-        let switches = [
-            (
-                "--attention",
-                format!("{:?}", was.attention),
-                format!("{:?}", now.attention),
-            ),
-            (
-                "--encoder",
-                format!("{:?}", was.encoder),
-                format!("{:?}", now.encoder),
-            ),
-            (
-                "--pose-rotation",
-                format!("{:?}", was.pose_rotation),
-                format!("{:?}", now.pose_rotation),
-            ),
-            (
-                "--geometric-loss",
-                format!("{:?}", was.geometric_loss),
-                format!("{:?}", now.geometric_loss),
-            ),
-            (
-                "--geometric-mask",
-                format!("{:?}", was.geometric_mask),
-                format!("{:?}", now.geometric_mask),
-            ),
-            (
-                "--motion-loss",
-                format!("{:?}", was.motion_loss),
-                format!("{:?}", now.motion_loss),
-            ),
-        ];
-        if let Some((flag, a, b)) = switches.iter().find(|(_, a, b)| a != b) {
-            return Err(Error::Config(format!(
-                "{}: checkpoint was trained with {flag} {a}, the resumed run asks for {b}; \
-                 resume with the same switches",
-                ckpt.display()
-            )));
-        }
         (
             Adam::from_state(acfg, &loaded.adam, &nets.store)?,
             loaded.progress,
@@ -727,6 +678,62 @@ pub fn train_step(
     adam.step(&mut nets.store, &grads)?;
     updates.apply(&mut nets.store);
     Ok(terms)
+}
+
+/// A resumed run must have the options that shaped its checkpoint: the model, the width and
+/// every switch that changes the graph or the objective.
+fn check_resume_options(was: &TrainOptions, opts: &TrainOptions, ckpt: &Path) -> Result<()> {
+    if was.model != opts.model || was.width_multiplier != opts.width_multiplier {
+        return Err(Error::Config(format!(
+            "{}: checkpoint was made for model {:?} at width {}, not {:?} at {}",
+            ckpt.display(),
+            was.model,
+            was.width_multiplier,
+            opts.model,
+            opts.width_multiplier
+        )));
+    }
+    let now = opts;
+    let switches = [
+        (
+            "--attention",
+            format!("{:?}", was.attention),
+            format!("{:?}", now.attention),
+        ),
+        (
+            "--encoder",
+            format!("{:?}", was.encoder),
+            format!("{:?}", now.encoder),
+        ),
+        (
+            "--pose-rotation",
+            format!("{:?}", was.pose_rotation),
+            format!("{:?}", now.pose_rotation),
+        ),
+        (
+            "--geometric-loss",
+            format!("{:?}", was.geometric_loss),
+            format!("{:?}", now.geometric_loss),
+        ),
+        (
+            "--geometric-mask",
+            format!("{:?}", was.geometric_mask),
+            format!("{:?}", now.geometric_mask),
+        ),
+        (
+            "--motion-loss",
+            format!("{:?}", was.motion_loss),
+            format!("{:?}", now.motion_loss),
+        ),
+    ];
+    if let Some((flag, a, b)) = switches.iter().find(|(_, a, b)| a != b) {
+        return Err(Error::Config(format!(
+            "{}: checkpoint was trained with {flag} {a}, the resumed run asks for {b}; \
+                 resume with the same switches",
+            ckpt.display()
+        )));
+    }
+    Ok(())
 }
 
 fn step_error(e: Error, step: u64, ckpt: &Path) -> Error {
