@@ -380,13 +380,8 @@ pub fn full_loss<'t>(
 
     let reference = inputs.ref_disp.map(|ref_disp| {
         let mut sum: Option<Var<'t>> = None;
-        for f in 0..NUM_FRAMES {
-            let r = reference_loss(
-                ref_disp[f],
-                inputs.disp[f][0].detach(),
-                opt.min_depth,
-                opt.max_depth,
-            );
+        for (r_f, disp_f) in ref_disp.iter().zip(&inputs.disp) {
+            let r = reference_loss(*r_f, disp_f[0].detach(), opt.min_depth, opt.max_depth);
             sum = Some(match sum {
                 None => r,
                 Some(t) => t + r,

@@ -306,7 +306,7 @@ fn spa_temp(case: &CaseFile) -> Result<Vec<Check>> {
         let eval = |st: &ParamStore| -> f64 {
             let t2 = Tape::no_grad();
             let c2 = Ctx::new(&t2, st, bn_mode(case));
-            let f = m.forward(&c2, flat_views(t2.constant(xin.clone())), &dist);
+            let f = m.forward(&c2, flat_views(t2.constant(xin.clone())), Some(&dist));
             let f = f.fused.to_tensor();
             f.data()
                 .iter()
