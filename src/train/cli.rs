@@ -100,7 +100,8 @@ pub struct TrainArgs {
     #[arg(long, value_name = "DIR")]
     pub init_pose: Option<PathBuf>,
     /// Factor on the pose decoder's initial output layer (1 = the reference's initialisation;
-    /// e.g. 0.01 starts from near-zero motion, which helps short runs from scratch).
+    /// e.g. 0.01 starts from near-zero motion, which helps short runs from scratch; 0 starts at
+    /// exactly the identity, which can only learn to turn with --pose-rotation smooth).
     #[arg(long, default_value_t = 1.0)]
     pub pose_init_scale: f64,
     /// Epochs after which the learning rate is multiplied by 0.25 (MultiStepLR milestones).

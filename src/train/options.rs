@@ -76,8 +76,9 @@ pub struct TrainOptions {
     pub init_pose: Option<PathBuf>,
     /// Factor on the pose decoder's randomly initialised output layer (`pose/net.3`; 1 = PyTorch's
     /// default initialisation, as the reference). 0 starts every motion at exactly the identity;
-    /// the reference's axis-angle → rotation has a zero gradient at exactly zero rotation, so the
-    /// rotation then stays zero and the network predicts translation only.
+    /// the reference's axis-angle → rotation has a zero gradient at exactly zero rotation, so with
+    /// [`PoseRotation::Reference`] the rotation then stays zero and the network predicts
+    /// translation only; [`PoseRotation::Smooth`] (`pose_rotation`) learns to turn from there.
     #[serde(default = "one")]
     pub pose_init_scale: f64,
     /// Flip and colour-jitter augmentation (reference: on).
