@@ -246,7 +246,8 @@ pub enum PoseRotation {
     /// zero gradient at `θ = 0`.
     #[default]
     Reference,
-    /// [`rot_from_axisangle_smooth`]: exact value and derivative at and near `θ = 0`.
+    /// The series-safe Rodrigues formula (`rot_from_axisangle_smooth`): exact value and
+    /// derivative at and near `θ = 0`.
     Smooth,
 }
 
