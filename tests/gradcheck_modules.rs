@@ -32,7 +32,8 @@ use tcdepth::model::attention::{
 };
 use tcdepth::model::decoders::{DepthDecoder, RefDepthDecoder, TeacherDepthDecoder};
 use tcdepth::model::{
-    DrnArch, DrnEncoder, ModelConfig, PoseDecoder, ResnetEncoder, SpaTempModule, TcDepth,
+    Attention, DrnArch, DrnEncoder, ModelConfig, PoseDecoder, ResnetEncoder, SpaTempModule,
+    TcDepth, TcDepthVariant,
 };
 use tcdepth::nn::{BnMode, Builder, Ctx, ParamStore};
 use tcdepth::tensor::Rng;
@@ -440,18 +441,44 @@ fn spatial_and_temporal_attention() {
 #[test]
 fn spatial_temporal_module() {
     let dist = latent_dist(3, 2, 4);
-    let mut store = ParamStore::new();
-    let m = SpaTempModule::new(&mut Builder::new(&mut store, 7), "spa_temp/module", 8);
-    for mode in [BnMode::Train, BnMode::Eval] {
-        let d = dist.clone();
-        let m = m.clone();
-        check_module(
-            &format!("spa_temp {mode:?}"),
-            &store,
-            &[image(&[3, 8, 2, 4], 7)],
-            mode,
-            &move |c, x| m.forward(c, x[0], &d).fused,
+    // The published module and the two single-layer ablations (spec §8.3); `none` has no blocks.
+    for attention in [
+        Attention::SpatialTemporal,
+        Attention::Spatial,
+        Attention::Temporal,
+    ] {
+        let mut store = ParamStore::new();
+        let m = SpaTempModule::with_attention(
+            &mut Builder::new(&mut store, 7),
+            "spa_temp/module",
+            8,
+            attention,
         );
+        let names: Vec<&str> = store.ids().map(|id| store.name(id)).collect();
+        assert_eq!(
+            names.iter().any(|n| n.contains("spatial_attn")),
+            attention.spatial()
+        );
+        assert_eq!(
+            names.iter().any(|n| n.contains("temp_attn")),
+            attention.temporal()
+        );
+        let modes: &[BnMode] = if attention == Attention::SpatialTemporal {
+            &[BnMode::Train, BnMode::Eval]
+        } else {
+            &[BnMode::Train]
+        };
+        for &mode in modes {
+            let d = dist.clone();
+            let m = m.clone();
+            check_module(
+                &format!("spa_temp {attention:?} {mode:?}"),
+                &store,
+                &[image(&[3, 8, 2, 4], 7)],
+                mode,
+                &move |c, x| m.forward(c, x[0], attention.spatial().then_some(&d)).fused,
+            );
+        }
     }
 }
 
@@ -539,6 +566,62 @@ fn tcdepth_end_to_end() {
             d[0][0].mean_axes(&[1], false) + d[1][1].mean() + d[2][3].mean()
         },
     );
+}
+
+/// Every attention ablation (spec §8.3) changes the graph between the encoder and the depth
+/// decoder. The encoder is checked on its own (`drn_c26`, per tensor: its kinks are too dense
+/// for an all-at-once difference), so here it is frozen and its input fixed, and every tensor
+/// after it — attention layers, reference decoder, depth decoder — is perturbed at once.
+#[test]
+fn tcdepth_attention_variants() {
+    for attention in [
+        Attention::SpatialTemporal,
+        Attention::Spatial,
+        Attention::Temporal,
+        Attention::None,
+    ] {
+        let mut store = ParamStore::new();
+        let variant = TcDepthVariant {
+            encoder: DrnArch::C26,
+            attention,
+        };
+        let m = TcDepth::with_variant(&mut store, &ModelConfig { width: W, seed: 11 }, variant);
+        assert_eq!(m.ref_depth.is_some(), attention.spatial());
+        let names: Vec<String> = store.ids().map(|id| store.name(id).to_string()).collect();
+        assert_eq!(
+            names.iter().any(|n| n.starts_with("ref_depth/")),
+            attention.spatial(),
+            "{attention:?}"
+        );
+        assert_eq!(
+            names.iter().any(|n| n.starts_with("spa_temp/")),
+            attention != Attention::None,
+            "{attention:?}"
+        );
+        let ids: Vec<_> = store.ids().collect();
+        for id in ids {
+            if store.name(id).starts_with("encoder/") && store.kind(id) == tcdepth::nn::Kind::Param
+            {
+                store.set_trainable(id, false);
+            }
+        }
+        let dist = attention.spatial().then(|| latent_dist(3, 2, 4));
+        let img = image(&[1, 3, 3, 16, 32], 11);
+        check_module(
+            &format!("tcdepth {attention:?}"),
+            &store,
+            &[],
+            BnMode::Eval,
+            &move |c, _| {
+                let o = m
+                    .forward_with_distance(c, c.tape.constant(img.clone()), dist.clone())
+                    .expect("legal size");
+                assert_eq!(o.ref_disp.is_some(), attention.spatial());
+                let d = &o.depth.disp;
+                d[0][0].mean_axes(&[1], false) + d[1][1].mean() + d[2][3].mean()
+            },
+        );
+    }
 }
 
 #[test]
