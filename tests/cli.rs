@@ -984,6 +984,7 @@ fn reproduce_runs_resumes_and_refuses() {
         steps: None,
         baseline_steps: None,
         no_control: false,
+        ablation: true,
         custom_plan: Some(Plan {
             height: 64,
             width: 192,
@@ -997,11 +998,12 @@ fn reproduce_runs_resumes_and_refuses() {
             steps: 2,
             baseline_min_depth: 0.01,
             pose_init_scale: 0.0,
+            pose_rotation: tcdepth::geometry::PoseRotation::Smooth,
         }),
     };
     let res = args.run().expect("reproduce");
     assert!(res.complete);
-    assert_eq!(res.models.len(), 4);
+    assert_eq!(res.models.len(), 4 + 6, "four rows and six ablation rows");
     for m in &res.models {
         assert_eq!(m.seeds, vec![0, 1], "{}", m.name);
         for k in [
@@ -1108,6 +1110,7 @@ fn demo_runs_end_to_end_at_a_toy_size() {
         learning_rate: 2e-4,
         baseline_min_depth: 0.01,
         pose_init_scale: 0.0,
+        pose_rotation: tcdepth::geometry::PoseRotation::Smooth,
         seed: 1,
     };
     let summary = args.run().expect("demo");

@@ -22,6 +22,7 @@ use crate::cli::reproduce::{Budget, Plan, ReproduceArgs, Results, copy};
 use crate::data::pipeline::{LoaderOptions, make_batch};
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
+use crate::geometry::PoseRotation;
 use crate::export::ply::{PlyFormat, backproject, write_ply};
 use crate::export::write_disparity_png;
 use crate::train::trainer::{predict_disp, view};
@@ -77,12 +78,15 @@ pub struct DemoArgs {
     /// Factor on the baseline pose decoder's initial output layer (1 = the reference's). The
     /// default 0 starts from the identity motion, where the photometric gradient points towards
     /// the true motion (the default initialisation's first warps move pixels by tens of pixels in
-    /// a random direction), and — because the reference's axis-angle has no gradient at exactly
-    /// zero — keeps the rotation at zero: the demo's networks predict translation only, which
-    /// suits its nearly straight drive and avoided the rotation/translation confusions short runs
-    /// from scratch fell into (README, "The demo").
+    /// a random direction). With `--pose-rotation smooth` the rotation can still grow from there;
+    /// with `reference` it stays exactly zero (README, "The demo").
     #[arg(long, default_value_t = 0.0)]
     pub pose_init_scale: f64,
+    /// Axis-angle → rotation: `smooth` (default) has a rotation gradient at the zero start, so
+    /// the pose networks learn to turn; `reference` (the reference's) keeps the rotation at zero
+    /// from `--pose-init-scale 0`.
+    #[arg(long, value_enum, default_value_t = PoseRotation::Smooth)]
+    pub pose_rotation: PoseRotation,
     /// Seed of the world, the weights and the data order.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -124,6 +128,7 @@ impl DemoArgs {
             steps: None,
             baseline_steps: None,
             no_control: false,
+            ablation: false,
             custom_plan: Some(Plan {
                 height: self.height,
                 width: self.width,
@@ -137,6 +142,7 @@ impl DemoArgs {
                 steps: self.steps,
                 baseline_min_depth: self.baseline_min_depth,
                 pose_init_scale: self.pose_init_scale,
+                pose_rotation: self.pose_rotation,
             }),
         }
     }

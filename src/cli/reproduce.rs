@@ -43,6 +43,9 @@ use crate::export::plot::{BarPlot, LinePlot};
 use crate::metrics::{EigenOptions, evaluate_eigen};
 use crate::tensor::Tensor;
 use crate::train::trainer::predict_dataset;
+use crate::geometry::PoseRotation;
+use crate::loss::{GeometricMask, Switch};
+use crate::model::Attention;
 use crate::train::{ModelKind, TrainOptions, train};
 
 const EXAMPLES: &str = "\
@@ -96,6 +99,8 @@ pub struct Plan {
     pub baseline_min_depth: f64,
     /// Factor on the baseline pose decoder's initial output layer.
     pub pose_init_scale: f64,
+    /// Axis-angle → rotation of every run: `smooth` has a rotation gradient at the zero start.
+    pub pose_rotation: PoseRotation,
 }
 
 impl Budget {
@@ -121,6 +126,7 @@ impl Budget {
             steps,
             baseline_min_depth: 0.01,
             pose_init_scale: 0.0,
+            pose_rotation: PoseRotation::Smooth,
         }
     }
 }
@@ -157,6 +163,11 @@ pub struct ReproduceArgs {
     /// Skip the equal-compute baseline continuation (faster).
     #[arg(long)]
     pub no_control: bool,
+    /// Also train the paper's ablation rows (spec §8.3): TC-Depth without attention, with only
+    /// spatial or only temporal attention, without the geometric loss, with the M_min mask,
+    /// without the motion-consistency loss — six more TC-Depth runs per seed.
+    #[arg(long)]
+    pub ablation: bool,
     /// A whole plan instead of the budget's (library use, e.g. toy sizes in tests).
     #[arg(skip)]
     pub custom_plan: Option<Plan>,
@@ -246,13 +257,72 @@ pub struct Results {
     pub models: Vec<ModelResults>,
 }
 
+/// The paper's ablation rows (spec §8.3): TC-Depth with one part switched off.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Ablation {
+    Full,
+    NoAttention,
+    SpatialOnly,
+    TemporalOnly,
+    NoGeometric,
+    MinMask,
+    NoMotion,
+}
+
+impl Ablation {
+    const ROWS: [Ablation; 6] = [
+        Ablation::NoAttention,
+        Ablation::SpatialOnly,
+        Ablation::TemporalOnly,
+        Ablation::NoGeometric,
+        Ablation::MinMask,
+        Ablation::NoMotion,
+    ];
+
+    fn what(self) -> &'static str {
+        match self {
+            Ablation::Full => "",
+            Ablation::NoAttention => "no attention",
+            Ablation::SpatialOnly => "spatial attention only",
+            Ablation::TemporalOnly => "temporal attention only",
+            Ablation::NoGeometric => "no geometric loss",
+            Ablation::MinMask => "geometric loss with M_min",
+            Ablation::NoMotion => "no motion-consistency loss",
+        }
+    }
+
+    fn tag(self) -> &'static str {
+        match self {
+            Ablation::Full => "",
+            Ablation::NoAttention => "_noatt",
+            Ablation::SpatialOnly => "_spatial",
+            Ablation::TemporalOnly => "_temporal",
+            Ablation::NoGeometric => "_nogeo",
+            Ablation::MinMask => "_minmask",
+            Ablation::NoMotion => "_nomotion",
+        }
+    }
+
+    fn apply(self, o: &mut TrainOptions) {
+        match self {
+            Ablation::Full => {}
+            Ablation::NoAttention => o.attention = Attention::None,
+            Ablation::SpatialOnly => o.attention = Attention::Spatial,
+            Ablation::TemporalOnly => o.attention = Attention::Temporal,
+            Ablation::NoGeometric => o.geometric_loss = Switch::Off,
+            Ablation::MinMask => o.geometric_mask = GeometricMask::Min,
+            Ablation::NoMotion => o.motion_loss = Switch::Off,
+        }
+    }
+}
+
 /// Rows evaluated on the held-out drive.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Row {
     Constant,
     Baseline,
     Control,
-    TcDepth,
+    TcDepth(Ablation),
 }
 
 impl Row {
@@ -264,10 +334,11 @@ impl Row {
                 "Monodepth2 ({} steps, equal compute)",
                 plan.baseline_steps + plan.steps
             ),
-            Row::TcDepth => format!(
+            Row::TcDepth(Ablation::Full) => format!(
                 "TC-Depth ({} steps, from the {}-step baseline)",
                 plan.steps, plan.baseline_steps
             ),
+            Row::TcDepth(a) => format!("TC-Depth, {} ({} steps)", a.what(), plan.steps),
         }
     }
 
@@ -276,16 +347,17 @@ impl Row {
             Row::Constant => "constant depth".into(),
             Row::Baseline => format!("MD2 {}", plan.baseline_steps),
             Row::Control => format!("MD2 {} (eq.)", plan.baseline_steps + plan.steps),
-            Row::TcDepth => format!("TC-Depth {}", plan.steps),
+            Row::TcDepth(Ablation::Full) => format!("TC-Depth {}", plan.steps),
+            Row::TcDepth(a) => format!("TC {}", a.what()),
         }
     }
 
-    fn tag(self) -> &'static str {
+    fn tag(self) -> String {
         match self {
-            Row::Constant => "constant",
-            Row::Baseline => "monodepth2",
-            Row::Control => "monodepth2_long",
-            Row::TcDepth => "tcdepth",
+            Row::Constant => "constant".into(),
+            Row::Baseline => "monodepth2".into(),
+            Row::Control => "monodepth2_long".into(),
+            Row::TcDepth(a) => format!("tcdepth{}", a.tag()),
         }
     }
 
@@ -293,7 +365,8 @@ impl Row {
         match self {
             Row::Constant => "reference",
             Row::Baseline | Row::Control => "monodepth2",
-            Row::TcDepth => "tcdepth",
+            Row::TcDepth(Ablation::Full) => "tcdepth",
+            Row::TcDepth(_) => "tcdepth-ablation",
         }
     }
 }
@@ -324,7 +397,10 @@ impl ReproduceArgs {
         if !self.no_control {
             r.push(Row::Control);
         }
-        r.push(Row::TcDepth);
+        r.push(Row::TcDepth(Ablation::Full));
+        if self.ablation {
+            r.extend(Ablation::ROWS.map(Row::TcDepth));
+        }
         r
     }
 
@@ -341,7 +417,7 @@ impl ReproduceArgs {
 
     /// The run folder of TC-Depth of `seed`.
     pub fn tcdepth_run(&self, seed: u64) -> PathBuf {
-        self.run_dir(Row::TcDepth, seed)
+        self.run_dir(Row::TcDepth(Ablation::Full), seed)
     }
 
     /// The rendered held-out test root (a `tcdepth synth` root with one drive).
@@ -371,7 +447,7 @@ impl ReproduceArgs {
                 TrainOptions::default().min_depth,
             ),
         };
-        TrainOptions {
+        let mut o = TrainOptions {
             model,
             data: self.train_root(),
             out: self.run_dir(row, seed),
@@ -390,8 +466,13 @@ impl ReproduceArgs {
             // handful of epochs, so the rate stays constant.
             lr_milestones: Vec::new(),
             checkpoint_every: 100,
+            pose_rotation: plan.pose_rotation,
             ..TrainOptions::default()
+        };
+        if let Row::TcDepth(a) = row {
+            a.apply(&mut o);
         }
+        o
     }
 
     /// Renders the data sets that are not there yet.
@@ -453,7 +534,7 @@ impl ReproduceArgs {
         let ckpt = crate::train::trainer::checkpoint_path(&dir);
         let mut resume = ckpt.is_file();
         match row {
-            Row::TcDepth => {
+            Row::TcDepth(_) => {
                 // The teacher is the finished baseline at every epoch, and its pose network
                 // starts TC-Depth's.
                 let base = self.run_dir(Row::Baseline, seed);
@@ -660,7 +741,7 @@ impl ReproduceArgs {
             match row {
                 Row::Constant => 0.0,
                 Row::Baseline => plan.baseline_steps as f64,
-                Row::Control | Row::TcDepth => plan.steps as f64,
+                Row::Control | Row::TcDepth(_) => plan.steps as f64,
             }
         };
         let n_stages = rows.len() as u64 * self.seeds;
@@ -676,7 +757,9 @@ impl ReproduceArgs {
                 stage += 1;
                 let left: Option<f64> = rate.get("monodepth2").map(|&md2| {
                     let tc = rate.get("tcdepth").copied().unwrap_or(4.0 * md2);
-                    let per_seed = |r: Row| steps_of(r) * if r == Row::TcDepth { tc } else { md2 };
+                    let per_seed = |r: Row| {
+                        steps_of(r) * if matches!(r, Row::TcDepth(_)) { tc } else { md2 }
+                    };
                     let this_seed: f64 = rows
                         .iter()
                         .skip_while(|&&r| r != row)
