@@ -39,12 +39,13 @@
 //! Without AVX-512, **Shifted** is used for stride 1 with ≥ 16 input channels and **Im2col**
 //! otherwise. All paths are checked against [`reference`] in `tests/kernels_cnn.rs`.
 //! Images are processed in order and each GEMM reduces in a fixed order, so results do not depend
-//! on the thread count (faer parallelises over output blocks only).
+//! on the thread count (every parallel faer product goes through [`super::gemm::matmul`], which
+//! never lets faer split a reduction among threads).
 
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
-use super::gemm::{Operand, gemm};
+use super::gemm::{Operand, gemm, matmul};
 use super::simd::{Isa, isa, supported};
 use super::{conv_direct, conv_winograd};
 
@@ -182,26 +183,18 @@ impl<'a> View<'a> {
     }
 }
 
-/// `dst[off + i·rs + j] (+)= alpha · (a·b)[i, j]`, with rows of `dst` not overlapping (`rs ≥ n`).
+/// `dst[off + i·rs + j] (+)= (a·b)[i, j]`, with rows of `dst` not overlapping (`rs ≥ n`):
+/// [`Threads::Any`] through [`super::gemm::matmul`] (the same result at any thread count),
+/// [`Threads::One`] on the calling thread (inside a parallel loop of the caller's).
 #[track_caller]
-fn gemm_view(dst: &mut [f32], off: usize, rs: usize, a: View, b: View, accumulate: bool) {
-    let par = if a.rows * b.cols * a.cols < 1 << 18 || rayon::current_num_threads() == 1 {
-        Par::Seq
-    } else {
-        Par::rayon(rayon::current_num_threads())
-    };
-    gemm_view_par(dst, off, rs, a, b, accumulate, par)
-}
-
-/// [`gemm_view`] with an explicit faer parallelism.
-fn gemm_view_par(
+fn gemm_view(
     dst: &mut [f32],
     off: usize,
     rs: usize,
     a: View,
     b: View,
     accumulate: bool,
-    par: Par,
+    threads: Threads,
 ) {
     let (m, n) = (a.rows, b.cols);
     assert!(
@@ -219,7 +212,19 @@ fn gemm_view_par(
     } else {
         Accum::Replace
     };
-    faer::linalg::matmul::matmul(c, beta, a.mat(), b.mat(), 1.0, par);
+    match threads {
+        Threads::Any => matmul(c, beta, a.mat(), b.mat(), 1.0),
+        Threads::One => faer::linalg::matmul::matmul(c, beta, a.mat(), b.mat(), 1.0, Par::Seq),
+    }
+}
+
+/// Where [`gemm_view`] may run.
+#[derive(Clone, Copy)]
+enum Threads {
+    /// On rayon's threads (the result does not depend on how many).
+    Any,
+    /// On the calling thread only.
+    One,
 }
 
 /// Layout of the padded input of the shifted algorithm.
@@ -488,7 +493,7 @@ fn forward_shifted(g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec
                     rs: pd.cs,
                     cs: 1,
                 };
-                gemm_view(&mut ybig, 0, pd.q, a, bm, tap > 0);
+                gemm_view(&mut ybig, 0, pd.q, a, bm, tap > 0, Threads::Any);
             }
         }
         let ob = &mut out[b * g.o * p..(b + 1) * g.o * p];
@@ -552,7 +557,15 @@ fn backward_input_shifted(g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
                     rs: pd.q,
                     cs: 1,
                 };
-                gemm_view(&mut dxp, pd.shift(g, ky, kx), pd.cs, a, bm, true);
+                gemm_view(
+                    &mut dxp,
+                    pd.shift(g, ky, kx),
+                    pd.cs,
+                    a,
+                    bm,
+                    true,
+                    Threads::Any,
+                );
             }
         }
         let db = &mut dx[b * g.c * g.in_plane()..][..g.c * g.in_plane()];
@@ -610,7 +623,7 @@ fn backward_weight_shifted(g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
                 rs: pd.cs,
                 cs: 1,
             };
-            gemm_view_par(dst, 0, g.c, a, xs.t(), b > 0, Par::Seq);
+            gemm_view(dst, 0, g.c, a, xs.t(), b > 0, Threads::One);
         };
         let per_tap = (g.o * g.c).max(1);
         if kk > 1 && rayon::current_num_threads() > 1 {
