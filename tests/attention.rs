@@ -84,6 +84,155 @@ fn attention_large_scores_do_not_overflow() {
     assert_close("large scores", &f, &c, 2e-5);
 }
 
+/// Fused and composite attention on one tape each: `(dq, dk, dv)` for cotangent `g`.
+fn attention_grads(q: &Tensor, k: &Tensor, v: &Tensor, g: &Tensor, scale: f32) -> [[Tensor; 3]; 2] {
+    [true, false].map(|fused| {
+        let tape = Tape::new();
+        let (qv, kv, vv) = (
+            tape.leaf(q.clone()),
+            tape.leaf(k.clone()),
+            tape.leaf(v.clone()),
+        );
+        let y = if fused {
+            qv.attention(kv, vv, scale)
+        } else {
+            att::attention_composite(qv, kv, vv, scale)
+        };
+        let grads = tape.backward_with(y, g.clone());
+        [qv, kv, vv].map(|x| grads.get(x).unwrap().clone())
+    })
+}
+
+#[test]
+fn saturated_attention_backward_is_exactly_zero_like_the_composite() {
+    // Every row one-hot (scores ~10⁶ apart): dS = P ⊙ (dP − D) must vanish exactly, as it does in
+    // the composition and in float64, however large |V| (rounding of D used to leave ≈ ulp(dO·V),
+    // times |K|·scale: max |dq| = 86, max |dk| = 70).
+    let (n, d) = (1920, 64);
+    let q = Tensor::rand_normal(&[1, n, d], 0.0, 3000.0, 1);
+    let k = Tensor::rand_normal(&[1, n, d], 0.0, 3000.0, 2);
+    let v = Tensor::rand_normal(&[1, n, d], 0.0, 1e4, 3);
+    let g = Tensor::rand_normal(&[1, n, d], 0.0, 1.0, 4);
+    let [fused, comp] = attention_grads(&q, &k, &v, &g, 0.125);
+    for (name, f, c) in [("dq", &fused[0], &comp[0]), ("dk", &fused[1], &comp[1])] {
+        assert_eq!(c.abs_max(), 0.0, "composite {name} should be exactly 0");
+        assert_eq!(
+            f.abs_max(),
+            0.0,
+            "fused {name}: max |{name}| {:e}",
+            f.abs_max()
+        );
+    }
+    assert_close("saturated dv", &fused[2], &comp[2], 1e-6);
+}
+
+/// `(dq, dk, dv)` of `softmax(scale·q kᵀ) v` with cotangent `g`, in float64 (plain loops).
+#[allow(clippy::too_many_arguments)]
+fn attention_grads_f64(
+    q: &[f64],
+    k: &[f64],
+    v: &[f64],
+    g: &[f64],
+    nq: usize,
+    nk: usize,
+    d: usize,
+    dv: usize,
+    scale: f64,
+) -> [Vec<f64>; 3] {
+    let (mut gq, mut gk, mut gv) = (vec![0.0; nq * d], vec![0.0; nk * d], vec![0.0; nk * dv]);
+    for i in 0..nq {
+        let s: Vec<f64> = (0..nk)
+            .map(|j| scale * (0..d).map(|t| q[i * d + t] * k[j * d + t]).sum::<f64>())
+            .collect();
+        let m = s.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let e: Vec<f64> = s.iter().map(|x| (x - m).exp()).collect();
+        let l: f64 = e.iter().sum();
+        let p: Vec<f64> = e.iter().map(|x| x / l).collect();
+        let dp: Vec<f64> = (0..nk)
+            .map(|j| (0..dv).map(|c| g[i * dv + c] * v[j * dv + c]).sum())
+            .collect();
+        let dd: f64 = p.iter().zip(&dp).map(|(a, b)| a * b).sum();
+        for j in 0..nk {
+            let ds = p[j] * (dp[j] - dd);
+            for t in 0..d {
+                gq[i * d + t] += scale * ds * k[j * d + t];
+                gk[j * d + t] += scale * ds * q[i * d + t];
+            }
+            for c in 0..dv {
+                gv[j * dv + c] += p[j] * g[i * dv + c];
+            }
+        }
+    }
+    [gq, gk, gv]
+}
+
+#[test]
+fn attention_gradients_match_float64_at_large_and_mixed_magnitudes() {
+    // Saturated, partly saturated and ordinary rows side by side, |V| from 1e-2 to 1e4: every
+    // gradient within 1e-4 of its largest float64 entry, exactly 0 where float64 gives exactly 0,
+    // for the fused op and the composition alike.
+    let (nq, nk, d, dv) = (150, 140, 16, 24);
+    let scale = 0.25;
+    let row_gain = |i: usize| [1.0f32, 30.0, 3000.0][i % 3];
+    let q = Tensor::rand_normal(&[1, nq, d], 0.0, 1.0, 31);
+    let q = Tensor::from_vec(
+        &[1, nq, d],
+        q.data()
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| x * row_gain(i / d))
+            .collect(),
+    );
+    let k = Tensor::rand_normal(&[1, nk, d], 0.0, 2.0, 32);
+    let v = Tensor::rand_normal(&[1, nk, dv], 0.0, 1.0, 33);
+    let v = Tensor::from_vec(
+        &[1, nk, dv],
+        v.data()
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| x * [1e4f32, 1e-2, 1.0][i % dv % 3])
+            .collect(),
+    );
+    let g = Tensor::rand_normal(&[1, nq, dv], 0.0, 1.0, 34);
+    let f64s = |t: &Tensor| t.data().iter().map(|&x| x as f64).collect::<Vec<f64>>();
+    let want = attention_grads_f64(
+        &f64s(&q),
+        &f64s(&k),
+        &f64s(&v),
+        &f64s(&g),
+        nq,
+        nk,
+        d,
+        dv,
+        scale as f64,
+    );
+    let [fused, comp] = attention_grads(&q, &k, &v, &g, scale);
+    for (path, got) in [("fused", &fused), ("composite", &comp)] {
+        for (name, (t, w)) in ["dq", "dk", "dv"].iter().zip(got.iter().zip(&want)) {
+            let wmax = w.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            let mut zeros = 0;
+            for (i, (&a, &b)) in t.data().iter().zip(w).enumerate() {
+                let err = (a as f64 - b).abs();
+                assert!(
+                    err <= 1e-4 * wmax,
+                    "{path} {name}[{i}]: {a:e} vs float64 {b:e} (max |{name}| {wmax:e})"
+                );
+                if b == 0.0 {
+                    zeros += 1;
+                    assert_eq!(a, 0.0, "{path} {name}[{i}]: {a:e}, float64 gives exactly 0");
+                }
+            }
+            if name == &"dq" {
+                // Most of the ×3000 third of the rows is one-hot even in float64.
+                assert!(
+                    zeros >= nq / 6 * d,
+                    "{path}: only {zeros} exact zeros in dq"
+                );
+            }
+        }
+    }
+}
+
 /// Runs the kernels at `isa` in a pool of `threads`: forward output, lse and all three gradients.
 fn attention_kernels(isa: Isa, threads: usize) -> Vec<Vec<f32>> {
     let dims = ka::AttnDims {

@@ -15,13 +15,22 @@
 //!   interact, so the result does not depend on the thread count.
 //! * backward (FlashAttention-2 algebra) runs strips of about [`ATTN_KEY_BLOCK`] keys against all
 //!   queries: `P = exp(scale·Q K_cᵀ − lse)` (recomputed, never stored), `dV_c += Pᵀ dO`,
-//!   `dP = dO V_cᵀ`, `dS = P ⊙ (dP − D)` with `D = rowsum(dO ⊙ O)`, `dK_c += scale·dSᵀ Q`, and a
-//!   per-strip partial `scale·dS K_c` of `dQ`. A strip owns its rows of `dK`/`dV`; the `dQ`
+//!   `dP = dO V_cᵀ`, `dS = P ⊙ (dP − D)` with `D = Σ_j P_j dP_j` (below), `dK_c += scale·dSᵀ Q`,
+//!   and a per-strip partial `scale·dS K_c` of `dQ`. A strip owns its rows of `dK`/`dV`; the `dQ`
 //!   partials are added in strip order afterwards, so the result does not depend on the thread
 //!   count either. At most one `nq × strip` pair of blocks (`P`, `dP`) is live per
 //!   worker thread, never the `nq × nk` matrix; the `dQ` partials of the batch item being processed
 //!   take `strips · nq · d` floats (16 · 1920 · 64 · 4 B ≈ 7.9 MB at the model's shape, about half
 //!   of one N×N matrix). Batch items are processed one after another, strips in parallel.
+//! * `D` per row: FlashAttention's `rowsum(dO ⊙ O)` equals `Σ_j P_j dP_j` only up to rounding,
+//!   and in a saturated (one-hot) row, where `dP_j − D` should vanish, that rounding (≈ ulp of
+//!   `dO·V`) is all that is left and is multiplied by `|K|·scale` into `dQ` and `dK`. Since
+//!   `Σ_j P_j V_j = O`, for **any** key `a`: `D = P_a dP_a + dO·(O − P_a V_a)`. Each strip uses
+//!   its own largest `P_a` of the row (the first one on ties): in a one-hot row the strip holding
+//!   the 1 gets `O − V_a = 0` exactly and `dP_a − D = 0` exactly, as in the composition
+//!   (`softmax` backward), and strips whose `P` is all zero give `dS = 0` whatever their `D`. In
+//!   other rows it is as accurate as `rowsum(dO ⊙ O)`, at `O(nq·(strip + dv))` extra work per
+//!   strip (< 1 % of the strip's products).
 //!
 //! **Spatial aggregation** (per batch item `V: C×N`, `dist: N×N`): the kernel matrix is recomputed
 //! block by block from `dist` (exp is ~1 % of the product's cost) instead of being stored;
@@ -440,36 +449,75 @@ fn ds_rows_body(p: &[f32], dp: &mut [f32], cols: usize, d: &[f32]) {
 }
 multiversion!(fn ds_rows(p: &[f32], dp: &mut [f32], cols: usize, d: &[f32]) => ds_rows_body);
 
-/// `out[r] = Σ_j a[r][j]·b[r][j]` (16 lanes).
+/// The first index of the largest element (0 for an empty or all-NaN row).
 #[inline(always)]
-fn row_dots_body(a: &[f32], b: &[f32], cols: usize, out: &mut [f32]) {
-    for ((a, b), o) in a
-        .chunks_exact(cols)
-        .zip(b.chunks_exact(cols))
-        .zip(out.iter_mut())
-    {
-        let mut acc = [0.0f32; LANES];
-        let (ac, bc) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
-        let (ar, br) = (ac.remainder(), bc.remainder());
-        for (x, y) in ac.zip(bc) {
-            for l in 0..LANES {
-                acc[l] += x[l] * y[l];
-            }
+fn first_argmax(row: &[f32]) -> usize {
+    let mut a = 0;
+    for (j, &x) in row.iter().enumerate() {
+        if x > row[a] {
+            a = j;
         }
-        for l in 0..ar.len() {
-            acc[l] += ar[l] * br[l];
+    }
+    a
+}
+
+/// `Σ_c g[c]·(o[c] − pa·va[c])` (16 lanes, combined pairwise).
+#[inline(always)]
+fn dot_minus_scaled(g: &[f32], o: &[f32], pa: f32, va: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let (gc, oc, vc) = (
+        g.chunks_exact(LANES),
+        o.chunks_exact(LANES),
+        va.chunks_exact(LANES),
+    );
+    let (gr, or, vr) = (gc.remainder(), oc.remainder(), vc.remainder());
+    for ((x, y), z) in gc.zip(oc).zip(vc) {
+        for l in 0..LANES {
+            acc[l] += x[l] * (y[l] - pa * z[l]);
         }
-        let mut w = LANES / 2;
-        while w > 0 {
-            for l in 0..w {
-                acc[l] += acc[l + w];
-            }
-            w /= 2;
+    }
+    for l in 0..gr.len() {
+        acc[l] += gr[l] * (or[l] - pa * vr[l]);
+    }
+    let mut w = LANES / 2;
+    while w > 0 {
+        for l in 0..w {
+            acc[l] += acc[l + w];
         }
-        *o = acc[0];
+        w /= 2;
+    }
+    acc[0]
+}
+
+/// One strip's `D` (module docs): `d[r] = P[r][a]·dP[r][a] + g[r]·(o[r] − P[r][a]·v[a])` with
+/// `a` the first largest `P[r][·]` of the strip; `p`, `dp` are `rows × w`, `g`, `o` are
+/// `rows × dv`, `v` is the strip's `w × dv` values.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn strip_d_body(
+    p: &[f32],
+    dp: &[f32],
+    w: usize,
+    g: &[f32],
+    o: &[f32],
+    v: &[f32],
+    dv: usize,
+    d: &mut [f32],
+) {
+    for (r, dr) in d.iter_mut().enumerate() {
+        let pr = &p[r * w..(r + 1) * w];
+        let a = first_argmax(pr);
+        let pa = pr[a];
+        let rest = dot_minus_scaled(
+            &g[r * dv..(r + 1) * dv],
+            &o[r * dv..(r + 1) * dv],
+            pa,
+            &v[a * dv..(a + 1) * dv],
+        );
+        *dr = pa * dp[r * w + a] + rest;
     }
 }
-multiversion!(fn row_dots(a: &[f32], b: &[f32], cols: usize, out: &mut [f32]) => row_dots_body);
+multiversion!(#[allow(clippy::too_many_arguments)] fn strip_d(p: &[f32], dp: &[f32], w: usize, g: &[f32], o: &[f32], v: &[f32], dv: usize, d: &mut [f32]) => strip_d_body);
 
 /// `dst += src`.
 #[inline(always)]
@@ -696,21 +744,13 @@ pub fn attention_backward_with(
     } else {
         Vec::new()
     };
-    let mut dvec = vec![0.0f32; nq];
     for b in 0..batch {
         let qb = &q[b * nq * d..(b + 1) * nq * d];
         let kb = &k[b * nk * d..(b + 1) * nk * d];
         let vb = &v[b * nk * dv..(b + 1) * nk * dv];
         let gb = &g[b * nq * dv..(b + 1) * nq * dv];
         let lb = &lse[b * nq..(b + 1) * nq];
-        if need_ds {
-            if dv > 0 {
-                row_dots(isa, gb, &out[b * nq * dv..(b + 1) * nq * dv], dv, &mut dvec);
-            } else {
-                dvec.fill(0.0);
-            }
-        }
-        let dvec = &dvec;
+        let ob = &out[b * nq * dv..(b + 1) * nq * dv];
         let tasks: Vec<_> = pieces(dk_b[b].take(), kb_ * d, strips)
             .into_iter()
             .zip(pieces(dv_b[b].take(), kb_ * dv, strips))
@@ -731,8 +771,9 @@ pub fn attention_backward_with(
             let w = kb_.min(nk - j0);
             let kc = &kb[j0 * d..(j0 + w) * d];
             let vc = &vb[j0 * dv..(j0 + w) * dv];
-            with_scratch(2 * nq * w, |buf| {
-                let (p, dp) = buf.split_at_mut(nq * w);
+            with_scratch(2 * nq * w + nq, |buf| {
+                let (p, rest) = buf.split_at_mut(nq * w);
+                let (dp, dvec) = rest.split_at_mut(nq * w);
                 mm(
                     p,
                     nq,
@@ -766,6 +807,7 @@ pub fn attention_backward_with(
                     1.0,
                     false,
                 );
+                strip_d(isa, p, dp, w, gb, ob, vc, dv, dvec);
                 ds_rows(isa, p, dp, w, dvec);
                 if let Some(dk) = dk {
                     mm(
