@@ -380,6 +380,37 @@ impl CaseFile {
         Ok(None)
     }
 
+    /// Applies the case's **buffer overrides** (README "Files"): each key `<component>/<name>` of
+    /// the entry's `buffers` object replaces the store tensor of that name (stored under
+    /// `<component>/<name>` as well, e.g. `teacher_encoder/encoder.bn1.running_var`) with the
+    /// case's tensor `buffers.<key>.tensor`. Returns how many were replaced; an error names the
+    /// case and the tensor when a key is not in the store or the shapes differ.
+    pub fn apply_buffers(&self, store: &mut ParamStore) -> Result<usize> {
+        let Some(buffers) = self.entry["buffers"].as_object() else {
+            return Ok(0);
+        };
+        for (key, e) in buffers {
+            let tname = e["tensor"].as_str().unwrap_or_default();
+            let t = self.raw(tname)?;
+            let id = store.find(key).ok_or_else(|| {
+                Error::Data(format!(
+                    "case {}: buffer override `{key}` names no tensor of the model",
+                    self.name()
+                ))
+            })?;
+            let want = store.get(id).shape().to_vec();
+            if t.numel() != numel(&want) {
+                return Err(Error::Data(format!(
+                    "case {}: buffer override `{key}` ({tname}) has shape {:?}, the model's is {want:?}",
+                    self.name(),
+                    t.shape()
+                )));
+            }
+            *store.get_mut(id) = t.reshape(&want);
+        }
+        Ok(buffers.len())
+    }
+
     /// Names of the outputs in the manifest.
     pub fn output_names(&self) -> Vec<String> {
         self.entry["outputs"]

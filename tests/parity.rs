@@ -89,7 +89,41 @@ fn default_dir_in_repo() -> std::path::PathBuf {
 
 #[test]
 fn parity_cases() {
-    let dir = default_dir();
+    run_cases(&default_dir(), KNOWN_FAILURES);
+}
+
+/// Batch-2, 96×320 ResNet18-encoder cases made by `tests/data/parity_kinks/generate.py`
+/// (train-mode BatchNorm, and eval mode with running statistics from the case file's buffer
+/// overrides). Always this in-repo directory.
+#[test]
+fn parity_kink_cases() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/parity_kinks");
+    run_cases(&dir, KINK_CASE_FAILURES);
+}
+
+/// The generated cases' gradients differ from the reference by 0.3–12 % while their outputs agree
+/// and the reference's own float32-vs-float64 spread (with the float32 ReLU masks and max-pool
+/// arg-maxes replayed) is about 1e-5: ReLU inputs within rounding of zero and max-pool near-ties
+/// take the other branch on one side. The comparison that detects those elements and lets their
+/// decisions differ is not implemented yet, so the cases are listed here and still printed.
+const KINK_CASE_FAILURES: &[(&str, &str)] = &[
+    (
+        "teacher_encoder_b2_train",
+        "ReLU kinks / max-pool ties not yet handled by the comparison",
+    ),
+    (
+        "pose_encoder_b2_train",
+        "ReLU kinks / max-pool ties not yet handled by the comparison",
+    ),
+    (
+        "teacher_encoder_b2_eval",
+        "ReLU kinks / max-pool ties not yet handled by the comparison",
+    ),
+];
+
+/// Runs every case of `dir` and fails on a failure not in `known`.
+fn run_cases(dir: &std::path::Path, known: &[(&str, &str)]) {
+    let dir = dir.to_path_buf();
     let manifest = Manifest::open(&dir).expect("parity manifest");
     let table = runners();
     let mut failures = Vec::new();
@@ -152,13 +186,13 @@ fn parity_cases() {
     let mut unexpected = Vec::new();
     for f in &failures {
         let case = f.split(':').next().unwrap_or("");
-        match KNOWN_FAILURES.iter().find(|(n, _)| *n == case) {
+        match known.iter().find(|(n, _)| *n == case) {
             Some((_, why)) => println!("parity {case}: known failure ({why})"),
             None => unexpected.push(f.clone()),
         }
     }
     let only = std::env::var("TCDEPTH_PARITY_ONLY").ok();
-    for (n, _) in KNOWN_FAILURES {
+    for (n, _) in known {
         let ran = only.as_deref().is_none_or(|o| n.contains(o));
         if ran && !failures.iter().any(|f| f.split(':').next() == Some(n)) {
             unexpected.push(format!(

@@ -54,8 +54,9 @@ fn tape_for(case: &CaseFile) -> Tape {
     }
 }
 
-/// Fills every component of the case from the README formula.
-fn init(store: &mut ParamStore, case: &CaseFile) {
+/// Fills every component of the case from the README formula, then applies the case's buffer
+/// overrides (for example running statistics that make eval mode really normalise).
+fn init(store: &mut ParamStore, case: &CaseFile) -> Result<()> {
     let comps: Vec<String> = case.entry["components"]
         .as_array()
         .map(|a| {
@@ -67,6 +68,11 @@ fn init(store: &mut ParamStore, case: &CaseFile) {
     for c in comps {
         init_store(store, &c, &format!("{c}/"));
     }
+    let n = case.apply_buffers(store)?;
+    if n > 0 {
+        println!("  {}: {n} buffer(s) from the case file", case.name());
+    }
+    Ok(())
 }
 
 /// Compares the named outputs.
@@ -167,7 +173,7 @@ fn drn_encoder(case: &CaseFile) -> Result<Vec<Check>> {
         DrnArch::C26,
         1.0,
     );
-    init(&mut store, case);
+    init(&mut store, case)?;
     let tape = tape_for(case);
     let image = leaf(&tape, case, "image")?;
     let s = image.shape();
@@ -196,7 +202,7 @@ fn resnet_encoder(case: &CaseFile) -> Result<Vec<Check>> {
         n_img,
         1.0,
     );
-    init(&mut store, case);
+    init(&mut store, case)?;
     let tape = tape_for(case);
     let in_name = if n_img == 1 { "image" } else { "image_pair" };
     let x = leaf(&tape, case, in_name)?;
@@ -227,7 +233,7 @@ fn flat_views(v: Var<'_>) -> Var<'_> {
 fn ref_depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
     let mut store = ParamStore::new();
     let dec = RefDepthDecoder::new(&mut Builder::new(&mut store, 0), "ref_depth/", 512, 1.0);
-    init(&mut store, case);
+    init(&mut store, case)?;
     let tape = tape_for(case);
     let x = leaf(&tape, case, "X")?;
     let ctx = Ctx::new(&tape, &store, BnMode::Eval);
@@ -252,7 +258,7 @@ fn inv_k_tensor(h: usize, w: usize) -> Tensor {
 fn spa_temp(case: &CaseFile) -> Result<Vec<Check>> {
     let mut store = ParamStore::new();
     let m = SpaTempModule::new(&mut Builder::new(&mut store, 0), "spa_temp/module", 512);
-    init(&mut store, case);
+    init(&mut store, case)?;
     let tape = tape_for(case);
     let x = leaf(&tape, case, "X")?;
     let rd = case.input("ref_disp")?;
@@ -343,7 +349,7 @@ fn depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
         512,
         1.0,
     );
-    init(&mut store, case);
+    init(&mut store, case)?;
     let tape = tape_for(case);
     let [s1, s2, s3, f] = ["S1", "S2", "S3", "F"].map(|n| leaf(&tape, case, n));
     let (s1, s2, s3, f) = (s1?, s2?, s3?, f?);
@@ -397,7 +403,7 @@ fn teacher_depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
         [64, 64, 128, 256, 512],
         1.0,
     );
-    init(&mut store, case);
+    init(&mut store, case)?;
     let tape = tape_for(case);
     let mut t = Vec::new();
     for k in 0..5 {
@@ -426,7 +432,7 @@ fn teacher_depth_decoder(case: &CaseFile) -> Result<Vec<Check>> {
 fn pose_decoder(case: &CaseFile) -> Result<Vec<Check>> {
     let mut store = ParamStore::new();
     let dec = PoseDecoder::new(&mut Builder::new(&mut store, 0), "pose/net", 512, 1.0);
-    init(&mut store, case);
+    init(&mut store, case)?;
     let tape = tape_for(case);
     let p4 = leaf(&tape, case, "P4")?;
     let ctx = Ctx::new(&tape, &store, BnMode::Eval);
@@ -455,7 +461,7 @@ fn pose_decoder(case: &CaseFile) -> Result<Vec<Check>> {
 fn full_forward(case: &CaseFile) -> Result<Vec<Check>> {
     let mut store = ParamStore::new();
     let model = TcDepth::new(&mut store, &ModelConfig::default());
-    init(&mut store, case);
+    init(&mut store, case)?;
     // full_forward_eval stores all-zero gradients (the reference ran its eval path without
     // gradients): only its outputs are compared.
     let grads_meaningful = case.grad_names().iter().any(|n| {
