@@ -1,4 +1,5 @@
-//! Per-op time accounting, switched on with the environment variable `TCDEPTH_PROFILE=1`.
+//! Per-op time accounting, switched on with the environment variable `TCDEPTH_PROFILE=1`, or for
+//! one closure on the current thread with [`record`].
 //!
 //! Every [`Tape::apply`](super::Tape::apply) (forward) and every op's backward in
 //! [`Tape::backward`](super::Tape::backward) is timed under the key (op name, pass, input shapes),
@@ -9,7 +10,12 @@
 //! Times are wall-clock and include everything the op does (its parallel kernels, allocation of
 //! its output or gradient buffers); engine-level work outside ops (zeroing gradient slots,
 //! accumulating repeated inputs) is not attributed.
+//!
+//! [`record`] books into a table of its own thread, never the process-wide one, and switches
+//! nothing for other threads: a test (or a caller) profiling one computation cannot see, clear or
+//! be disturbed by ops that other threads run at the same time.
 
+use std::cell::RefCell;
 use std::collections::HashMap;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU8, Ordering};
@@ -22,7 +28,14 @@ static STATE: AtomicU8 = AtomicU8::new(0);
 
 type Key = (&'static str, Pass, String);
 
-static TABLE: Mutex<Option<HashMap<Key, (u64, Duration)>>> = Mutex::new(None);
+type Table = HashMap<Key, (u64, Duration)>;
+
+static TABLE: Mutex<Option<Table>> = Mutex::new(None);
+
+thread_local! {
+    /// The table of a running [`record`] on this thread (`None` outside one).
+    static LOCAL: RefCell<Option<Table>> = const { RefCell::new(None) };
+}
 
 /// Which half of an op a measurement belongs to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -33,8 +46,7 @@ pub enum Pass {
     Backward,
 }
 
-/// True when `TCDEPTH_PROFILE` is set to anything but `0` or empty (read once), or after
-/// [`set_enabled`]`(true)`.
+/// True when `TCDEPTH_PROFILE` is set to anything but `0` or empty (read once at the first call).
 pub fn enabled() -> bool {
     match STATE.load(Ordering::Relaxed) {
         1 => false,
@@ -47,9 +59,30 @@ pub fn enabled() -> bool {
     }
 }
 
-/// Switches profiling on or off regardless of the environment.
-pub fn set_enabled(on: bool) {
-    STATE.store(if on { 2 } else { 1 }, Ordering::Relaxed);
+fn recording_here() -> bool {
+    LOCAL.with(|l| l.borrow().is_some())
+}
+
+/// Runs `f` with profiling on for the ops this thread applies and back-propagates, and returns
+/// its result with what those ops cost, most expensive first. The process-wide table and switch
+/// are untouched, so concurrent callers on other threads are neither recorded nor affected.
+/// Nested calls book into the innermost one.
+pub fn record<T>(f: impl FnOnce() -> T) -> (T, Vec<Row>) {
+    let outer = LOCAL.with(|l| l.borrow_mut().replace(HashMap::new()));
+    // Restores the outer table even if `f` unwinds.
+    struct Restore(Option<Option<Table>>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            if let Some(outer) = self.0.take() {
+                LOCAL.with(|l| *l.borrow_mut() = outer);
+            }
+        }
+    }
+    let mut restore = Restore(Some(outer));
+    let out = f();
+    let outer = restore.0.take().expect("restored once");
+    let table = LOCAL.with(|l| std::mem::replace(&mut *l.borrow_mut(), outer));
+    (out, rows_of(table.unwrap_or_default()))
 }
 
 /// A running measurement; [`Timer::finish`] books it.
@@ -57,7 +90,7 @@ pub struct Timer(Option<Instant>);
 
 /// Starts timing an op if profiling is on.
 pub fn start() -> Timer {
-    Timer(enabled().then(Instant::now))
+    Timer((recording_here() || enabled()).then(Instant::now))
 }
 
 impl Timer {
@@ -70,13 +103,18 @@ impl Timer {
             .map(|t| format!("{:?}", t.shape()))
             .collect::<Vec<_>>()
             .join(" ");
-        let mut table = TABLE.lock().unwrap_or_else(|e| e.into_inner());
-        let e = table
-            .get_or_insert_with(HashMap::new)
-            .entry((name, pass, shapes))
-            .or_insert((0, Duration::ZERO));
-        e.0 += 1;
-        e.1 += dt;
+        let book = |t: &mut Table| {
+            let e = t.entry((name, pass, shapes)).or_insert((0, Duration::ZERO));
+            e.0 += 1;
+            e.1 += dt;
+        };
+        LOCAL.with(|l| match l.borrow_mut().as_mut() {
+            Some(local) => book(local),
+            None => {
+                let mut table = TABLE.lock().unwrap_or_else(|e| e.into_inner());
+                book(table.get_or_insert_with(HashMap::new))
+            }
+        });
     }
 }
 
@@ -97,10 +135,12 @@ pub struct Row {
 
 /// Everything booked so far, most expensive first, and clears the table.
 pub fn take() -> Vec<Row> {
-    let mut table = TABLE.lock().unwrap_or_else(|e| e.into_inner());
+    let table = TABLE.lock().unwrap_or_else(|e| e.into_inner()).take();
+    rows_of(table.unwrap_or_default())
+}
+
+fn rows_of(table: Table) -> Vec<Row> {
     let mut rows: Vec<Row> = table
-        .take()
-        .unwrap_or_default()
         .into_iter()
         .map(|((name, pass, shapes), (calls, total))| Row {
             name,
@@ -164,17 +204,38 @@ mod tests {
 
     #[test]
     fn records_forward_and_backward_of_each_op_by_shape() {
-        set_enabled(true);
-        let _ = take();
-        let tape = Tape::new();
-        let x = tape.leaf(Tensor::from_vec(&[5], vec![1.0, -2.0, 3.0, 0.5, -0.25]));
-        let y = x.relu().sum();
-        let _ = tape.backward(y);
-        set_enabled(false);
-        let rows = take();
+        let ((), rows) = record(|| {
+            let tape = Tape::new();
+            let x = tape.leaf(Tensor::from_vec(&[5], vec![1.0, -2.0, 3.0, 0.5, -0.25]));
+            let y = x.relu().sum();
+            let _ = tape.backward(y);
+        });
         let relu: Vec<_> = rows.iter().filter(|r| r.name == "relu").collect();
         assert_eq!(relu.len(), 2, "{rows:?}");
         assert!(relu.iter().all(|r| r.calls == 1 && r.shapes == "[5]"));
         assert!(relu.iter().any(|r| r.pass == Pass::Backward));
+    }
+
+    /// Ops on another thread at the same time are not booked, and nested calls stay separate.
+    #[test]
+    fn record_sees_only_its_own_thread() {
+        let ((inner, other), outer) = record(|| {
+            let other = std::thread::spawn(|| {
+                let tape = Tape::new();
+                let x = tape.leaf(Tensor::from_vec(&[3], vec![1.0, 2.0, 3.0]));
+                let _ = tape.backward(x.relu().sum());
+            });
+            let ((), inner) = record(|| {
+                let tape = Tape::new();
+                let _ = tape.leaf(Tensor::from_vec(&[2], vec![1.0, 2.0])).relu();
+            });
+            let tape = Tape::new();
+            let _ = tape.leaf(Tensor::from_vec(&[4], vec![1.0; 4])).sum();
+            (inner, other.join())
+        });
+        assert!(other.is_ok());
+        assert_eq!(inner.len(), 1, "{inner:?}");
+        assert_eq!((inner[0].name, inner[0].shapes.as_str()), ("relu", "[2]"));
+        assert!(outer.iter().all(|r| r.shapes == "[4]"), "{outer:?}");
     }
 }

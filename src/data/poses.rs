@@ -221,7 +221,7 @@ mod tests {
 
     #[test]
     fn kitti_and_tum_roundtrip() {
-        let dir = std::env::temp_dir().join("tcdepth_poses_unit");
+        let dir = std::env::temp_dir().join(format!("tcdepth_poses_unit_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let r = nalgebra::Rotation3::from_euler_angles(0.1, -0.2, 0.3);
         let mut m = Matrix4::identity();

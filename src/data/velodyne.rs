@@ -220,7 +220,7 @@ mod tests {
 
     #[test]
     fn bin_roundtrip_and_bad_length() {
-        let dir = std::env::temp_dir().join("tcdepth_velo_unit");
+        let dir = std::env::temp_dir().join(format!("tcdepth_velo_unit_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("a.bin");
         let pts = vec![[1.0, 2.0, 3.0, 0.5], [-1.0, 0.0, 1e-3, 0.0]];

@@ -112,7 +112,7 @@ mod tests {
 
     #[test]
     fn corrupt_file_names_the_path() {
-        let dir = std::env::temp_dir().join("tcdepth_image_io_test");
+        let dir = std::env::temp_dir().join(format!("tcdepth_image_io_test_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("broken.png");
         std::fs::write(&p, b"not a png").unwrap();
