@@ -128,7 +128,9 @@ pub(crate) fn decode_numeric(
         _ => ('<', descr),
     };
     let big = order == '>';
-    let n: usize = shape.iter().product();
+    let n = element_count(shape).ok_or_else(|| {
+        format!("{what}: shape {shape:?} has more elements than fit in memory")
+    })?;
     let size = match kind {
         "f4" | "i4" => 4,
         "f8" | "i8" => 8,
@@ -136,14 +138,16 @@ pub(crate) fn decode_numeric(
         "u1" | "b1" => 1,
         _ => return Err(format!("{what}: unsupported dtype {descr:?}")),
     };
-    if bytes.len() < n * size {
+    let need = n
+        .checked_mul(size)
+        .ok_or_else(|| format!("{what}: shape {shape:?} of {descr} is larger than memory"))?;
+    if bytes.len() < need {
         return Err(format!(
-            "{what}: {} bytes of data, shape {shape:?} of {descr} needs {}",
+            "{what}: {} bytes of data, shape {shape:?} of {descr} needs {need}",
             bytes.len(),
-            n * size
         ));
     }
-    let b = &bytes[..n * size];
+    let b = &bytes[..need];
     macro_rules! conv {
         ($t:ty, $w:expr) => {
             b.chunks_exact($w)
@@ -171,6 +175,12 @@ pub(crate) fn decode_numeric(
         shape: shape.to_vec(),
         data,
     })
+}
+
+/// The number of elements of `shape`, or `None` if the product overflows `usize` (a corrupt or
+/// hostile header; wrapping would pass the size check and index out of range later).
+pub(crate) fn element_count(shape: &[usize]) -> Option<usize> {
+    shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d))
 }
 
 /// Serialises an array in `.npy` format (version 1.0; object arrays as a protocol-3 pickle, as
@@ -212,7 +222,7 @@ pub fn from_npy_bytes(bytes: &[u8], what: &str) -> std::result::Result<NpyArray,
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err(format!("{what}: not a .npy file (bad magic)"));
     }
-    let (hlen, start) = match bytes[6] {
+    let (hlen, start): (usize, usize) = match bytes[6] {
         1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
         2 | 3 if bytes.len() >= 12 => (
             u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
@@ -220,8 +230,9 @@ pub fn from_npy_bytes(bytes: &[u8], what: &str) -> std::result::Result<NpyArray,
         ),
         v => return Err(format!("{what}: unsupported .npy version {v}")),
     };
-    let header = bytes
-        .get(start..start + hlen)
+    let header = start
+        .checked_add(hlen)
+        .and_then(|end| bytes.get(start..end))
         .ok_or_else(|| format!("{what}: truncated .npy header"))?;
     let header = String::from_utf8_lossy(header);
     let descr = dict_value(&header, "descr")
@@ -245,6 +256,11 @@ pub fn from_npy_bytes(bytes: &[u8], what: &str) -> std::result::Result<NpyArray,
     if fortran && shape.iter().filter(|&&d| d > 1).count() > 1 {
         return Err(format!(
             "{what}: Fortran-ordered arrays are not supported (shape {shape:?})"
+        ));
+    }
+    if element_count(&shape).is_none() {
+        return Err(format!(
+            "{what}: shape {shape:?} has more elements than fit in memory"
         ));
     }
     let body = &bytes[start + hlen..];

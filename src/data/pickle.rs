@@ -8,7 +8,9 @@
 //! or, for object arrays, a list of the element objects.
 //!
 //! The reader is a small stack machine over protocols 2–5 (no out-of-band buffers); anything outside
-//! this subset is reported as an error, never a panic. The writer emits protocol 3, which
+//! this subset is reported as an error, never a panic. The parsed value is checked to nest at most
+//! [`MAX_DEPTH`] levels (and to have no cycles) before anything walks it, and it is dropped
+//! iteratively, so a hostile stream cannot overflow the stack. The writer emits protocol 3, which
 //! `np.load(..., allow_pickle=True)` reads on numpy 1.x and 2.x.
 
 use std::cell::RefCell;
@@ -16,6 +18,10 @@ use std::collections::BTreeMap;
 use std::rc::Rc;
 
 use crate::data::npy::{NpyArray, NpyData, decode_numeric};
+
+/// The deepest nesting of containers and objects accepted. A numpy object array of arrays nests
+/// about a dozen levels; the limit bounds every recursive walk of the parsed value.
+pub const MAX_DEPTH: usize = 64;
 
 #[derive(Debug)]
 enum Py {
@@ -37,6 +43,84 @@ enum Py {
     },
 }
 
+impl Py {
+    /// The values this one holds directly.
+    fn children(&self) -> Vec<Rc<Py>> {
+        match self {
+            Py::Tuple(v) => v.clone(),
+            Py::List(v) => v.borrow().clone(),
+            Py::Dict(d) => d
+                .borrow()
+                .iter()
+                .flat_map(|(k, v)| [k.clone(), v.clone()])
+                .collect(),
+            Py::Object { func, args, state } => {
+                let mut c = vec![func.clone(), args.clone()];
+                c.extend(state.borrow().clone());
+                c
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    /// Moves the values this one holds into `out`, leaving it without children.
+    fn take_children(&mut self, out: &mut Vec<Rc<Py>>) {
+        match self {
+            Py::Tuple(v) => out.append(v),
+            Py::List(v) => out.append(v.get_mut()),
+            Py::Dict(d) => out.extend(d.get_mut().drain(..).flat_map(|(k, v)| [k, v])),
+            Py::Object { func, args, state } => {
+                let none = || Rc::new(Py::None);
+                out.push(std::mem::replace(func, none()));
+                out.push(std::mem::replace(args, none()));
+                out.extend(state.get_mut().take());
+            }
+            _ => {}
+        }
+    }
+}
+
+impl Drop for Py {
+    /// Iterative, so that a deeply nested value (even one rejected by the depth check) is freed
+    /// without one stack frame per level.
+    fn drop(&mut self) {
+        let mut pending = Vec::new();
+        self.take_children(&mut pending);
+        while let Some(rc) = pending.pop() {
+            if let Ok(mut inner) = Rc::try_unwrap(rc) {
+                inner.take_children(&mut pending);
+            }
+        }
+    }
+}
+
+/// Fails if `root` nests deeper than [`MAX_DEPTH`] or contains itself. Shared values (memo `GET`)
+/// are measured once, so the walk is linear in the number of distinct values.
+fn check_depth(root: &Rc<Py>) -> Result<(), String> {
+    fn depth(
+        o: &Rc<Py>,
+        level: usize,
+        seen: &mut std::collections::HashMap<*const Py, usize>,
+    ) -> Result<usize, String> {
+        if level > MAX_DEPTH {
+            return Err(format!(
+                "pickle nests deeper than {MAX_DEPTH} levels (or contains itself); numpy arrays \
+                 never do"
+            ));
+        }
+        if let Some(&d) = seen.get(&Rc::as_ptr(o)) {
+            return Ok(d);
+        }
+        let mut d = 0;
+        for c in o.children() {
+            d = d.max(1 + depth(&c, level + 1, seen)?);
+        }
+        seen.insert(Rc::as_ptr(o), d);
+        Ok(d)
+    }
+    depth(root, 0, &mut Default::default()).map(|_| ())
+}
+
 struct Reader<'a> {
     b: &'a [u8],
     p: usize,
@@ -45,8 +129,9 @@ struct Reader<'a> {
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
         let s = self
-            .b
-            .get(self.p..self.p + n)
+            .p
+            .checked_add(n)
+            .and_then(|end| self.b.get(self.p..end))
             .ok_or("truncated pickle stream")?;
         self.p += n;
         Ok(s)
@@ -387,7 +472,8 @@ fn to_ndarray(o: &Py, depth: usize) -> Result<NpyArray, String> {
             return Err("object array data is not a list".into());
         };
         let items = items.borrow();
-        let n: usize = shape.iter().product();
+        let n = crate::data::npy::element_count(&shape)
+            .ok_or_else(|| format!("object array shape {shape:?} overflows"))?;
         if items.len() != n {
             return Err(format!(
                 "object array of shape {shape:?} holds {} items",
@@ -410,6 +496,7 @@ fn to_ndarray(o: &Py, depth: usize) -> Result<NpyArray, String> {
 /// Reads a pickled numpy array (the body of an `|O` `.npy` file).
 pub fn load_ndarray(b: &[u8]) -> Result<NpyArray, String> {
     let o = load(b)?;
+    check_depth(&o)?;
     to_ndarray(&o, 0)
 }
 
@@ -563,5 +650,25 @@ mod tests {
         assert!(load_ndarray(b"\x80\x03K\x01.").is_err());
         assert!(load_ndarray(b"\x80\x03").is_err());
         assert!(load_ndarray(b"\x80\x03\xff").is_err());
+    }
+
+    /// Deep nesting and self-reference are errors, not stack overflows (in the walk or the drop).
+    #[test]
+    fn deep_and_cyclic_pickles_are_errors() {
+        let mut b = vec![0x80, 3];
+        for _ in 0..200_000 {
+            b.push(b']');
+        }
+        for _ in 0..200_000 - 1 {
+            b.push(b'a');
+        }
+        b.push(b'.');
+        let e = load_ndarray(&b).unwrap_err();
+        assert!(e.contains("deeper"), "{e}");
+        // A list appended to itself.
+        let e = load_ndarray(b"\x80\x03]\x94h\x00a.").unwrap_err();
+        assert!(e.contains("contains itself"), "{e}");
+        let deep_tuples: Vec<u8> = [&[0x80u8, 3][..], &[b')'], &[0x85; 100_000], b"."].concat();
+        assert!(load_ndarray(&deep_tuples).is_err());
     }
 }

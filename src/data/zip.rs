@@ -27,26 +27,52 @@ pub fn crc32(data: &[u8]) -> u32 {
     !c
 }
 
+/// The largest member this reader inflates: the directory's size is only a claim, and a hostile
+/// archive could otherwise make it allocate without bound.
+pub const MAX_MEMBER_BYTES: u64 = 1 << 33;
+
+/// `b[i..i + n]`, or an error if that runs past the end (or `i + n` overflows).
+fn bytes_at(b: &[u8], i: usize, n: usize) -> Result<&[u8], String> {
+    i.checked_add(n)
+        .and_then(|end| b.get(i..end))
+        .ok_or_else(|| "truncated zip".to_string())
+}
+
+/// `i + n` for offsets read from the archive.
+fn add(i: usize, n: usize) -> Result<usize, String> {
+    i.checked_add(n)
+        .ok_or_else(|| "truncated zip (offset past the end)".to_string())
+}
+
 fn u16_at(b: &[u8], i: usize) -> Result<u16, String> {
-    b.get(i..i + 2)
+    bytes_at(b, i, 2)
+        .ok()
         .map(|s| u16::from_le_bytes([s[0], s[1]]))
         .ok_or_else(|| "truncated zip".to_string())
 }
 
 fn u32_at(b: &[u8], i: usize) -> Result<u32, String> {
-    b.get(i..i + 4)
+    bytes_at(b, i, 4)
+        .ok()
         .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
         .ok_or_else(|| "truncated zip".to_string())
 }
 
 fn u64_at(b: &[u8], i: usize) -> Result<u64, String> {
-    b.get(i..i + 8)
+    bytes_at(b, i, 8)
+        .ok()
         .map(|s| u64::from_le_bytes(s.try_into().unwrap()))
         .ok_or_else(|| "truncated zip".to_string())
 }
 
 /// Reads all members (name, uncompressed bytes) in central-directory order.
 pub fn read_zip(b: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
+    if b.len() < 22 {
+        return Err(format!(
+            "not a zip archive ({} bytes, shorter than an end-of-central-directory record)",
+            b.len()
+        ));
+    }
     // End of central directory: search backwards (comment up to 64 KiB).
     let lo = b.len().saturating_sub(22 + 65535);
     let eocd = (lo..=b.len().saturating_sub(22))
@@ -57,7 +83,7 @@ pub fn read_zip(b: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
     let mut cd_off = u32_at(b, eocd + 16)? as u64;
     // ZIP64 end-of-central-directory locator just before the EOCD.
     if eocd >= 20 && b[eocd - 20..eocd - 16] == [0x50, 0x4b, 0x06, 0x07] {
-        let z64 = u64_at(b, eocd - 12)? as usize;
+        let z64 = usize::try_from(u64_at(b, eocd - 12)?).map_err(|_| "truncated zip")?;
         if u32_at(b, z64)? != 0x0606_4b50 {
             return Err("bad ZIP64 end-of-central-directory record".into());
         }
@@ -65,7 +91,7 @@ pub fn read_zip(b: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
         cd_off = u64_at(b, z64 + 48)?;
     }
     let mut out = Vec::new();
-    let mut p = cd_off as usize;
+    let mut p = usize::try_from(cd_off).map_err(|_| "truncated zip")?;
     for _ in 0..count {
         if u32_at(b, p)? != 0x0201_4b50 {
             return Err(format!("bad central directory entry at byte {p}"));
@@ -78,12 +104,11 @@ pub fn read_zip(b: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
         let xlen = u16_at(b, p + 30)? as usize;
         let clen = u16_at(b, p + 32)? as usize;
         let mut loff = u32_at(b, p + 42)? as u64;
-        let name = String::from_utf8_lossy(b.get(p + 46..p + 46 + nlen).ok_or("truncated zip")?)
-            .into_owned();
+        let name = String::from_utf8_lossy(bytes_at(b, add(p, 46)?, nlen)?).into_owned();
         // ZIP64 extended information: present fields in order usize, csize, offset.
-        let mut x = p + 46 + nlen;
-        let xend = x + xlen;
-        while x + 4 <= xend {
+        let mut x = add(p, 46 + nlen)?;
+        let xend = add(x, xlen)?;
+        while add(x, 4)? <= xend {
             let id = u16_at(b, x)?;
             let sz = u16_at(b, x + 2)? as usize;
             if id == 1 {
@@ -100,16 +125,26 @@ pub fn read_zip(b: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
                     loff = u64_at(b, q)?;
                 }
             }
-            x += 4 + sz;
+            x = add(x, 4 + sz)?;
         }
-        p = xend + clen;
-        let l = loff as usize;
+        p = add(xend, clen)?;
+        if usize_ > MAX_MEMBER_BYTES {
+            return Err(format!(
+                "{name}: {usize_} bytes uncompressed, more than the {MAX_MEMBER_BYTES} this reader \
+                 accepts (a corrupt directory entry?)"
+            ));
+        }
+        let l = usize::try_from(loff).map_err(|_| format!("{name}: bad local header offset"))?;
         if u32_at(b, l)? != 0x0403_4b50 {
             return Err(format!("{name}: bad local header"));
         }
-        let start = l + 30 + u16_at(b, l + 26)? as usize + u16_at(b, l + 28)? as usize;
-        let data = b
-            .get(start..start + csize as usize)
+        let start = add(
+            l,
+            30 + u16_at(b, add(l, 26)?)? as usize + u16_at(b, add(l, 28)?)? as usize,
+        )?;
+        let data = usize::try_from(csize)
+            .ok()
+            .and_then(|c| bytes_at(b, start, c).ok())
             .ok_or_else(|| format!("{name}: truncated member"))?;
         let raw = match method {
             0 => data.to_vec(),
