@@ -5,6 +5,13 @@
 //! numbers (e.g. `calib_time: 09-Jan-2012 13:57:47`) are kept as text, like Monodepth2's
 //! `read_calib_file`. Every entry remembers its line so that a bad value is reported as
 //! `file:line: key …`.
+//!
+//! Matrices are validated when they are read, by what KITTI's key names say they are, so that a
+//! broken file fails at load time naming its line instead of producing empty or mirrored ground
+//! truth later: every value finite; a projection (`P…`, `P_rect_…`) has positive focal lengths
+//! and the bottom row `0 0 1 ·`; a rotation (`R`, `R_rect_…`, `R_0…`) and the rotation part of
+//! `Tr` are orthonormal within [`ROTATION_TOLERANCE`] with determinant +1; an image size
+//! (`S_rect_…`) is at most [`MAX_IMAGE_SIDE`] pixels a side and [`MAX_IMAGE_PIXELS`] in all.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -12,6 +19,51 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector3};
 
 use crate::error::{Error, Result};
+
+/// Largest accepted image side in pixels (KITTI's are 1242×375); a larger size in a calibration
+/// file is a typo or corruption, and believing it would mean allocating maps of that size.
+pub const MAX_IMAGE_SIDE: usize = 16_384;
+
+/// Largest accepted image area in pixels (64 Mpx: one f32 depth map of it is 256 MB).
+pub const MAX_IMAGE_PIXELS: usize = 1 << 26;
+
+/// Largest `max |RᵀR − I|` accepted for a rotation; KITTI's files are printed to 7 digits, a
+/// scaled or sheared matrix is far beyond this.
+pub const ROTATION_TOLERANCE: f64 = 1e-3;
+
+/// Why `r` is not a rotation (orthonormal within [`ROTATION_TOLERANCE`], determinant +1), if it
+/// is not one.
+pub fn rotation_problem(r: &Matrix3<f64>) -> Option<String> {
+    if r.iter().any(|x| !x.is_finite()) {
+        return Some("has a non-finite value".into());
+    }
+    let err = (r.transpose() * r - Matrix3::identity()).abs().max();
+    if err > ROTATION_TOLERANCE {
+        return Some(format!(
+            "is not a rotation: max |RᵀR − I| = {err:.3e} (tolerance {ROTATION_TOLERANCE:e})"
+        ));
+    }
+    let det = r.determinant();
+    if det < 0.0 {
+        return Some(format!("is a reflection, not a rotation (determinant {det:.4})"));
+    }
+    None
+}
+
+/// Why `(width, height)` is not an image size this crate accepts, if it is not one.
+pub fn image_size_problem(width: usize, height: usize) -> Option<String> {
+    if width == 0 || height == 0 {
+        return Some(format!("{width}×{height} is empty"));
+    }
+    if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE || width * height > MAX_IMAGE_PIXELS {
+        let gb = (width as f64) * (height as f64) * 4.0 / 1e9;
+        return Some(format!(
+            "{width}×{height} is larger than accepted (at most {MAX_IMAGE_SIDE} px a side and \
+             {MAX_IMAGE_PIXELS} px in all; one float map of it would take {gb:.1} GB)"
+        ));
+    }
+    None
+}
 
 /// One `key: value` line.
 #[derive(Clone, Debug, PartialEq)]
@@ -109,14 +161,71 @@ impl CalibFile {
         }
     }
 
-    /// A 3×4 row-major matrix under `key`.
-    pub fn mat3x4(&self, key: &str) -> Result<Matrix3x4<f64>> {
-        Ok(Matrix3x4::from_row_slice(&self.floats(key, 12)?))
+    /// An error at the line of `key`.
+    fn invalid(&self, key: &str, why: impl std::fmt::Display) -> Error {
+        let e = self.entry(key);
+        Error::parse(
+            &self.path,
+            e.map_or(0, |e| e.line),
+            format!("`{key}` {why} (value {:?})", e.map_or("", |e| &e.text)),
+        )
     }
 
-    /// A 3×3 row-major matrix under `key`.
+    /// `n` numbers under `key`, all finite.
+    fn finite(&self, key: &str, n: usize) -> Result<Vec<f64>> {
+        let v = self.floats(key, n)?;
+        if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+            return Err(self.invalid(key, format!("has a non-finite value {x}")));
+        }
+        Ok(v)
+    }
+
+    /// A 3×4 row-major matrix under `key`, validated by its name: a projection (`P…`) needs
+    /// positive focal lengths and the bottom row `0 0 1 ·`; `Tr` needs a rotation on the left.
+    pub fn mat3x4(&self, key: &str) -> Result<Matrix3x4<f64>> {
+        let m = Matrix3x4::from_row_slice(&self.finite(key, 12)?);
+        if key.starts_with('P') {
+            if !(m[(0, 0)] > 0.0 && m[(1, 1)] > 0.0) {
+                return Err(self.invalid(
+                    key,
+                    format!(
+                        "is not a camera projection: focal lengths fx = {}, fy = {} must be positive",
+                        m[(0, 0)],
+                        m[(1, 1)]
+                    ),
+                ));
+            }
+            let bottom = [m[(2, 0)], m[(2, 1)], m[(2, 2)] - 1.0];
+            if bottom.iter().any(|x| x.abs() > 1e-3) {
+                return Err(self.invalid(
+                    key,
+                    "is not a rectified projection: its bottom row must be `0 0 1 t`",
+                ));
+            }
+        } else if key == "Tr" {
+            let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into();
+            if let Some(why) = rotation_problem(&r) {
+                return Err(self.invalid(key, format!("(rigid transform): rotation part {why}")));
+            }
+        }
+        Ok(m)
+    }
+
+    /// A 3×3 row-major matrix under `key`; a rotation by its name (`R`, `R_rect_…`, `R_0…`) must
+    /// be one (orthonormal, determinant +1).
     pub fn mat3(&self, key: &str) -> Result<Matrix3<f64>> {
-        Ok(Matrix3::from_row_slice(&self.floats(key, 9)?))
+        let m = Matrix3::from_row_slice(&self.finite(key, 9)?);
+        let is_rotation = key == "R" || key.starts_with("R_");
+        if is_rotation && let Some(why) = rotation_problem(&m) {
+            return Err(self.invalid(key, why));
+        }
+        Ok(m)
+    }
+
+    /// A translation (3 finite numbers) under `key`.
+    pub fn vec3(&self, key: &str) -> Result<Vector3<f64>> {
+        let t = self.finite(key, 3)?;
+        Ok(Vector3::new(t[0], t[1], t[2]))
     }
 
     /// An image size `W H` under `key` (e.g. `S_rect_02`), as positive integers.
@@ -134,7 +243,33 @@ impl CalibFile {
                 ))
             }
         };
-        Ok((to_dim(v[0])?, to_dim(v[1])?))
+        let (w, h) = (to_dim(v[0])?, to_dim(v[1])?);
+        if let Some(why) = image_size_problem(w, h) {
+            return Err(self.invalid(key, format!("image size {why}")));
+        }
+        Ok((w, h))
+    }
+
+    /// Fails unless `S_rect_<cam>` (when the file has it) is the size of the images it describes.
+    pub fn check_image_size(&self, key: &str, image: &Path, size: (usize, usize)) -> Result<()> {
+        if self.entry(key).is_none() {
+            return Ok(());
+        }
+        let s = self.size(key)?;
+        if s != size {
+            return Err(self.invalid(
+                key,
+                format!(
+                    "says {}×{} but image {} is {}×{}",
+                    s.0,
+                    s.1,
+                    image.display(),
+                    size.0,
+                    size.1
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -180,12 +315,12 @@ impl KittiRawCalib {
             c2c.mat3x4("P_rect_03")?,
         ];
         let r = v2c.mat3("R")?;
-        let t = v2c.floats("T", 3)?;
+        let t = v2c.vec3("T")?;
         Ok(KittiRawCalib {
             p_rect,
             r_rect_00: c2c.mat3("R_rect_00")?,
             size_02: c2c.size("S_rect_02")?,
-            velo_to_cam: rigid(&r, &Vector3::new(t[0], t[1], t[2])),
+            velo_to_cam: rigid(&r, &t),
         })
     }
 
@@ -284,6 +419,39 @@ mod tests {
         assert_eq!(c.size("S_rect_02").unwrap(), (1242, 375));
         assert_eq!(c.mat3("R").unwrap(), Matrix3::identity());
         assert_eq!(c.entry("R").unwrap().line, 4);
+    }
+
+    #[test]
+    fn invalid_matrices_and_sizes_are_refused_with_their_line() {
+        let p = "P_rect_02: 700 0 600 0 0 700 180 0 0 0 1 0\n";
+        let eye = "R_rect_00: 1 0 0 0 1 0 0 0 1\n";
+        let ok = CalibFile::parse(&format!("{p}{eye}S_rect_02: 1242 375\n"), Path::new("c.txt"))
+            .unwrap();
+        assert!(ok.mat3x4("P_rect_02").is_ok() && ok.mat3("R_rect_00").is_ok());
+        for (text, key, want) in [
+            ("P_rect_02: nan 0 600 0 0 700 180 0 0 0 1 0", "P_rect_02", "non-finite"),
+            ("P_rect_02: -700 0 600 0 0 700 180 0 0 0 1 0", "P_rect_02", "focal"),
+            ("P_rect_02: 0 0 0 0 0 0 0 0 0 0 0 0", "P_rect_02", "focal"),
+            ("R_rect_00: 2 0 0 0 2 0 0 0 2", "R_rect_00", "not a rotation"),
+            ("R: 1 0 0 0 1 0 0 0 -1", "R", "reflection"),
+            ("Tr: 2 0 0 0 0 2 0 0 0 0 2 0", "Tr", "rotation part"),
+            ("S_rect_02: 999999 999999", "S_rect_02", "larger than accepted"),
+        ] {
+            let c = CalibFile::parse(&format!("x: 1\n{text}\n"), Path::new("c.txt")).unwrap();
+            let e = match key {
+                "S_rect_02" => c.size(key).map(|_| ()),
+                k if k.starts_with('P') || k == "Tr" => c.mat3x4(key).map(|_| ()),
+                _ => c.mat3(key).map(|_| ()),
+            }
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains("c.txt:2") && e.contains(want), "{text}: {e}");
+        }
+        let e = ok
+            .check_image_size("S_rect_02", Path::new("i.png"), (640, 192))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("c.txt:3") && e.contains("i.png"), "{e}");
     }
 
     #[test]

@@ -14,7 +14,8 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
-use crate::data::calib::KittiRawCalib;
+use crate::data::calib::{CalibFile, KittiRawCalib};
+use crate::data::kitti_raw::raw_image_path;
 use crate::data::npy::{NpyArray, NpyData, read_npz, write_npz};
 use crate::data::split::read_split;
 use crate::data::velodyne::{DepthMapOptions, generate_depth_map, read_velodyne};
@@ -108,7 +109,14 @@ pub fn eigen_gt_depths(root: &Path, split: &Path, opts: &DepthMapOptions) -> Res
     for e in &entries {
         let date = date_of(&e.folder);
         if !calibs.contains_key(date) {
-            calibs.insert(date.to_string(), KittiRawCalib::read(&root.join(date))?);
+            let dir = root.join(date);
+            let c2c = CalibFile::read(&dir.join("calib_cam_to_cam.txt"))?;
+            let image = raw_image_path(root, &e.folder, e.frame, 2);
+            if let Ok((w, h)) = image::image_dimensions(&image) {
+                c2c.check_image_size("S_rect_02", &image, (w as usize, h as usize))?;
+            }
+            let v2c = CalibFile::read(&dir.join("calib_velo_to_cam.txt"))?;
+            calibs.insert(date.to_string(), KittiRawCalib::from_files(&c2c, &v2c)?);
         }
     }
     entries
@@ -126,7 +134,21 @@ pub fn eigen_gt_depths(root: &Path, split: &Path, opts: &DepthMapOptions) -> Res
                 ));
             }
             let pts = read_velodyne(&velo)?;
-            Ok(generate_depth_map(&calibs[date_of(&e.folder)], &pts, opts))
+            let map = generate_depth_map(&calibs[date_of(&e.folder)], &pts, opts);
+            if !map.data().iter().any(|&d| d > 0.0) {
+                return Err(Error::parse(
+                    split,
+                    e.line,
+                    format!(
+                        "none of the {} points of {} projects into the image: is the \
+                         calibration of {} right?",
+                        pts.len(),
+                        velo.display(),
+                        root.join(date_of(&e.folder)).display()
+                    ),
+                ));
+            }
+            Ok(map)
         })
         .collect()
 }

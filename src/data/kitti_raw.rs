@@ -79,6 +79,14 @@ impl KittiRaw {
             let c = CalibFile::read(&self.root.join(&date).join("calib_cam_to_cam.txt"))?;
             let p = c.mat3x4(&format!("P_rect_{cam:02}"))?;
             let (w, h) = c.size(&format!("S_rect_{cam:02}"))?;
+            let image = raw_image_path(&self.root, &e.folder, e.frame, cam);
+            if let Ok((iw, ih)) = image::image_dimensions(&image) {
+                c.check_image_size(
+                    &format!("S_rect_{cam:02}"),
+                    &image,
+                    (iw as usize, ih as usize),
+                )?;
+            }
             let k = Intrinsics {
                 fx: p[(0, 0)],
                 fy: p[(1, 1)],

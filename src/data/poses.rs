@@ -62,9 +62,29 @@ pub fn parse_kitti_poses(text: &str, path: &Path) -> Result<Vec<Matrix4<f64>>> {
                 ));
             }
             check_finite(&v, path, n)?;
-            Ok(from_3x4(&v))
+            let m = from_3x4(&v);
+            check_rigid(&m, path, n)?;
+            Ok(m)
         })
         .collect()
+}
+
+/// A camera pose must be rigid: its rotation part a rotation (a scaled or mirrored matrix would
+/// silently scale or mirror every back-projected point).
+fn check_rigid(m: &Matrix4<f64>, path: &Path, n: usize) -> Result<()> {
+    let r: nalgebra::Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into();
+    if let Some(why) = crate::data::calib::rotation_problem(&r) {
+        return Err(Error::parse(path, n, format!("pose rotation {why}")));
+    }
+    let last = [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]];
+    if last != [0.0, 0.0, 0.0, 1.0] {
+        return Err(Error::parse(
+            path,
+            n,
+            format!("pose bottom row must be 0 0 0 1, got {last:?}"),
+        ));
+    }
+    Ok(())
 }
 
 fn check_finite(v: &[f64], path: &Path, n: usize) -> Result<()> {
@@ -189,7 +209,9 @@ pub fn read_matrix4_text(path: &Path) -> Result<Matrix4<f64>> {
         ));
     }
     check_finite(&v, path, last)?;
-    Ok(Matrix4::from_row_slice(&v))
+    let m = Matrix4::from_row_slice(&v);
+    check_rigid(&m, path, last)?;
+    Ok(m)
 }
 
 /// `T_{t→s} = P_s⁻¹ · P_t` for camera-to-world poses (maps target-camera points to the source camera).
@@ -257,5 +279,10 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("t.txt:1") && e.contains("quaternion"), "{e}");
+        let t = "1 0 0 0 0 1 0 0 0 0 1 0\n2 0 0 0 0 2 0 0 0 0 2 0\n";
+        let e = parse_kitti_poses(t, Path::new("p.txt"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("p.txt:2") && e.contains("not a rotation"), "{e}");
     }
 }

@@ -55,6 +55,13 @@ impl fmt::Display for SplitEntry {
 pub fn parse_split(text: &str, path: &Path) -> Result<Vec<SplitEntry>> {
     let mut out = Vec::new();
     for (i, raw) in text.lines().enumerate() {
+        if raw.contains('\u{feff}') {
+            return Err(Error::parse(
+                path,
+                i + 1,
+                "has a byte-order mark (U+FEFF); save the split file as plain UTF-8 without BOM",
+            ));
+        }
         let line = raw.trim();
         if line.is_empty() {
             continue;
@@ -85,8 +92,23 @@ pub fn parse_split(text: &str, path: &Path) -> Result<Vec<SplitEntry>> {
                 ));
             }
         };
+        let folder = toks[0];
+        if folder.starts_with('/')
+            || folder.starts_with('\\')
+            || folder.split(['/', '\\']).any(|c| c == ".." || c.is_empty())
+            || folder.contains(':')
+        {
+            return Err(Error::parse(
+                path,
+                i + 1,
+                format!(
+                    "folder {folder:?} must be a relative path inside the data root like \
+                     `2011_09_26/2011_09_26_drive_0022_sync` (no `..`, no leading `/`)"
+                ),
+            ));
+        }
         out.push(SplitEntry {
-            folder: toks[0].to_string(),
+            folder: folder.to_string(),
             frame,
             side,
             line: i + 1,
@@ -136,6 +158,9 @@ mod tests {
             ("a 1 l\nb 2\n", "s.txt:2"),
             ("a -1 l\n", "s.txt:1"),
             ("a 1 l\na 1 x\n", "s.txt:2"),
+            ("\u{feff}a/b 1 l\n", "s.txt:1: has a byte-order mark"),
+            ("a 1 l\n../x/y 1 l\n", "s.txt:2: folder \"../x/y\""),
+            ("/etc/x 1 l\n", "s.txt:1"),
         ] {
             let e = parse_split(t, Path::new("s.txt")).unwrap_err().to_string();
             assert!(e.contains(want), "{e}");

@@ -22,13 +22,23 @@ pub fn read_velodyne(path: &Path) -> Result<Vec<VeloPoint>> {
             bytes.len()
         )));
     }
-    Ok(bytes
+    let points: Vec<VeloPoint> = bytes
         .chunks_exact(16)
         .map(|c| {
             let f = |i: usize| f32::from_le_bytes([c[i], c[i + 1], c[i + 2], c[i + 3]]);
             [f(0), f(4), f(8), f(12)]
         })
-        .collect())
+        .collect();
+    // An empty or all-NaN scan would give a ground-truth map without a single measurement.
+    if !points.iter().any(|p| p[..3].iter().all(|v| v.is_finite())) {
+        return Err(Error::Data(format!(
+            "{}: velodyne scan has no finite points ({} points in {} bytes)",
+            path.display(),
+            points.len(),
+            bytes.len()
+        )));
+    }
+    Ok(points)
 }
 
 /// Writes a velodyne `.bin` file.
