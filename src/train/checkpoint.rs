@@ -74,6 +74,116 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
+/// Removes a `<checkpoint>.tmp` left by a save that was killed before its rename, so that it can
+/// neither be mistaken for a checkpoint nor fill the disk.
+///
+/// # Errors
+/// [`Error::Io`] naming the file when it exists but cannot be removed.
+pub fn remove_stale_tmp(checkpoint: &Path) -> Result<()> {
+    let mut tmp = checkpoint.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    match std::fs::remove_file(&tmp) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::io(&tmp, e)),
+        _ => Ok(()),
+    }
+}
+
+/// Fails unless the checkpoint was saved for the same kind of model as `opts` (read from its
+/// metadata before any tensor, so a Monodepth2 run resumed as TC-Depth is reported as that and
+/// not as a missing tensor).
+///
+/// # Errors
+/// [`Error::Config`] naming the file and both models.
+pub fn check_model_kind(checkpoint: &Path, opts: &TrainOptions) -> Result<()> {
+    let saved = read_options(checkpoint)?;
+    if saved.model != opts.model || saved.width_multiplier != opts.width_multiplier {
+        return Err(Error::Config(format!(
+            "{}: the run was trained as model {:?} at width multiplier {}; it cannot be resumed \
+             as {:?} at {} (use another --out, or the same --model / --width-multiplier)",
+            checkpoint.display(),
+            saved.model,
+            saved.width_multiplier,
+            opts.model,
+            opts.width_multiplier
+        )));
+    }
+    Ok(())
+}
+
+/// The options whose change breaks a bit-exact resume, as (option, saved, requested) for each
+/// one that differs between the checkpoint's recorded options and `opts`.
+pub fn resume_differences(saved: &TrainOptions, opts: &TrainOptions) -> Vec<(String, String, String)> {
+    let fields: [(&str, String, String); 13] = [
+        ("--model", format!("{:?}", saved.model), format!("{:?}", opts.model)),
+        ("--seed", saved.seed.to_string(), opts.seed.to_string()),
+        (
+            "--learning-rate",
+            saved.learning_rate.to_string(),
+            opts.learning_rate.to_string(),
+        ),
+        ("--batch-size", saved.batch_size.to_string(), opts.batch_size.to_string()),
+        ("--height", saved.height.to_string(), opts.height.to_string()),
+        ("--width", saved.width.to_string(), opts.width.to_string()),
+        (
+            "--width-multiplier",
+            saved.width_multiplier.to_string(),
+            opts.width_multiplier.to_string(),
+        ),
+        ("--data", saved.data.display().to_string(), opts.data.display().to_string()),
+        (
+            "--split-dir",
+            saved.split_dir().display().to_string(),
+            opts.split_dir().display().to_string(),
+        ),
+        ("--no-augment", (!saved.augment).to_string(), (!opts.augment).to_string()),
+        (
+            "--teacher",
+            format!("{:?}", saved.teacher),
+            format!("{:?}", opts.teacher),
+        ),
+        (
+            "--lr-milestones",
+            format!("{:?}", saved.lr_milestones),
+            format!("{:?}", opts.lr_milestones),
+        ),
+        (
+            "--min-depth/--max-depth",
+            format!("{}..{}", saved.min_depth, saved.max_depth),
+            format!("{}..{}", opts.min_depth, opts.max_depth),
+        ),
+    ];
+    fields
+        .into_iter()
+        .filter(|(_, a, b)| a != b)
+        .map(|(k, a, b)| (k.to_string(), a, b))
+        .collect()
+}
+
+/// Fails if resuming `checkpoint` with `opts` would not continue the run bit-exactly (another
+/// seed, learning rate, batch size, input size, data or model), naming every option that differs.
+///
+/// # Errors
+/// [`Error::Config`] listing the differences and how to override.
+pub fn check_resume(checkpoint: &Path, opts: &TrainOptions) -> Result<()> {
+    let saved = read_options(checkpoint)?;
+    let diff = resume_differences(&saved, opts);
+    if diff.is_empty() {
+        return Ok(());
+    }
+    let list: Vec<String> = diff
+        .iter()
+        .map(|(k, a, b)| format!("{k} {b} (checkpoint: {a})"))
+        .collect();
+    Err(Error::Config(format!(
+        "--resume {}: {} option(s) differ from the run being resumed, which breaks bit-exact \
+         continuation: {}; pass the same values, or --force-resume to continue anyway",
+        checkpoint.display(),
+        diff.len(),
+        list.join(", ")
+    )))
+}
+
 /// File name of the full checkpoint inside a run folder.
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 

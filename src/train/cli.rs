@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 
 use super::options::{ModelKind, TrainOptions};
-use super::trainer::{TrainSummary, train};
+use super::trainer::{TrainSummary, checkpoint_path, train};
 use crate::error::Result;
 
 /// Network to train.
@@ -79,6 +79,10 @@ pub struct TrainArgs {
     /// Resume from <out>/checkpoint.safetensors.
     #[arg(long)]
     pub resume: bool,
+    /// With --resume: continue even if seed, learning rate, batch size, input size, data or
+    /// model differ from the checkpoint's (the run is then no longer bit-exact).
+    #[arg(long, requires = "resume")]
+    pub force_resume: bool,
     /// Depth of disparity 1 (`disp_to_depth`'s min_depth; Monodepth2's --min_depth).
     #[arg(long, default_value_t = 0.1)]
     pub min_depth: f64,
@@ -135,6 +139,11 @@ impl TrainArgs {
     /// # Errors
     /// As [`train`].
     pub fn run(&self) -> Result<TrainSummary> {
-        train(&self.options(), self.resume)
+        let opts = self.options();
+        if self.resume && !self.force_resume {
+            opts.validate()?;
+            crate::train::checkpoint::check_resume(&checkpoint_path(&opts.out), &opts)?;
+        }
+        train(&opts, self.resume)
     }
 }

@@ -18,27 +18,40 @@ pub struct LossLog {
 }
 
 impl LossLog {
-    /// Opens (or, when `append`, continues) a log file.
+    /// Opens a new log file, or with `resume_at = Some(step)` continues one cut back to the rows
+    /// of steps ≤ `step` (the checkpoint's), so that the steps redone after a resume are not
+    /// logged twice.
     ///
     /// # Errors
     /// I/O errors naming the file.
-    pub fn open(path: &Path, append: bool) -> Result<LossLog> {
-        let exists = append
-            && path.exists()
-            && std::fs::metadata(path)
-                .map(|m| m.len() > 0)
-                .unwrap_or(false);
-        let f = OpenOptions::new()
+    pub fn open(path: &Path, resume_at: Option<u64>) -> Result<LossLog> {
+        let kept = match resume_at {
+            Some(step) if path.exists() => {
+                let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+                let mut kept = String::new();
+                for (i, line) in text.lines().enumerate() {
+                    let row_step = line.split(',').next().and_then(|t| t.parse::<u64>().ok());
+                    if (i == 0 && row_step.is_none()) || row_step.is_some_and(|s| s <= step) {
+                        kept.push_str(line);
+                        kept.push('\n');
+                    }
+                }
+                kept
+            }
+            _ => String::new(),
+        };
+        let mut f = OpenOptions::new()
             .create(true)
-            .append(append)
             .write(true)
-            .truncate(!append)
+            .truncate(true)
             .open(path)
+            .map_err(|e| Error::io(path, e))?;
+        f.write_all(kept.as_bytes())
             .map_err(|e| Error::io(path, e))?;
         Ok(LossLog {
             path: path.to_path_buf(),
             out: BufWriter::new(f),
-            header_written: exists,
+            header_written: !kept.is_empty(),
         })
     }
 

@@ -7,6 +7,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+
+/// Upper bound of `--epochs`: far beyond any real run, low enough that epochs × batches cannot
+/// overflow a step counter.
+pub const MAX_EPOCHS: usize = 1_000_000;
+
 /// Which network is trained.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -132,7 +137,8 @@ impl TrainOptions {
             .unwrap_or_else(|| self.data.join("splits").join("synth"))
     }
 
-    /// Checks the options before any work is done.
+    /// Checks the options before any work is done (sizes bounded so that step counts cannot
+    /// overflow).
     ///
     /// # Errors
     /// [`Error::Config`] naming the first bad value.
@@ -167,8 +173,11 @@ impl TrainOptions {
         if self.batch_size == 0 {
             return bad("--batch-size must be at least 1".into());
         }
-        if self.epochs == 0 {
-            return bad("--epochs must be at least 1".into());
+        if self.epochs == 0 || self.epochs > MAX_EPOCHS {
+            return bad(format!(
+                "--epochs {}: must be in 1..={MAX_EPOCHS} (the reference trains 20 to 30)",
+                self.epochs
+            ));
         }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
             return bad(format!(

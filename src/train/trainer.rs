@@ -416,7 +416,9 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         lr: opts.learning_rate,
         ..AdamConfig::default()
     };
+    checkpoint::remove_stale_tmp(&ckpt)?;
     let (mut adam, mut progress) = if resume {
+        checkpoint::check_model_kind(&ckpt, opts)?;
         let loaded = checkpoint::load(&ckpt, &mut nets.store)?;
         if loaded.options.model != opts.model
             || loaded.options.width_multiplier != opts.width_multiplier
@@ -513,8 +515,8 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
     let total_steps = opts
         .max_steps
         .unwrap_or(u64::MAX)
-        .min((opts.epochs * per_epoch) as u64);
-    let mut log = LossLog::open(&opts.out.join("log.csv"), resume)?;
+        .min((opts.epochs as u64).saturating_mul(per_epoch as u64));
+    let mut log = LossLog::open(&opts.out.join("log.csv"), resume.then_some(progress.step))?;
     let bar = super::log::progress_bar(opts.progress, total_steps, progress.step);
     let mut validation = Vec::new();
     let mut first_loss = None;
@@ -655,11 +657,14 @@ pub fn train_step(
 
 fn step_error(e: Error, step: u64, ckpt: &Path) -> Error {
     match e {
-        Error::Numeric(m) | Error::MissingGradient(m) => Error::Numeric(format!(
-            "step {}: {m}; training stopped, the last good checkpoint {} is kept",
-            step + 1,
-            ckpt.display()
-        )),
+        Error::Numeric(m) | Error::MissingGradient(m) => {
+            let kept = if ckpt.is_file() {
+                format!("the last good checkpoint {} is kept", ckpt.display())
+            } else {
+                format!("no checkpoint was written yet ({} does not exist)", ckpt.display())
+            };
+            Error::Numeric(format!("step {}: {m}; training stopped, {kept}", step + 1))
+        }
         e => e,
     }
 }
