@@ -1,6 +1,6 @@
 //! The `tcdepth` command line: wiring only; the logic lives in the library.
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 /// tcdepth — temporally consistent self-supervised monocular depth (TC-Depth), in pure Rust.
 #[derive(Parser)]
@@ -32,7 +32,7 @@ enum Command {
 
 fn main() {
     tcdepth::tensor::alloc::tune_allocator();
-    let cli = Cli::parse();
+    let cli = parse_args();
     match cli.command {
         Some(Command::Synth(args)) => match args.run() {
             Ok(s) => println!(
@@ -131,6 +131,30 @@ fn main() {
     if tcdepth::autograd::profile::enabled() {
         eprint!("{}", tcdepth::autograd::profile::report(40));
     }
+}
+
+/// Parses the command line with every option that takes a value accepting a leading `-`: a
+/// negative number then reaches the option's own parser, whose message names the option
+/// (`invalid value '-1' for '--epochs <EPOCHS>'`) instead of clap's `unexpected argument '-1'`.
+fn parse_args() -> Cli {
+    let mut cmd = Cli::command();
+    let names: Vec<String> = cmd
+        .get_subcommands()
+        .map(|c| c.get_name().to_string())
+        .collect();
+    for name in names {
+        cmd = cmd.mut_subcommand(name, |c| {
+            c.mut_args(|a| {
+                if a.get_action().takes_values() {
+                    a.allow_negative_numbers(true)
+                } else {
+                    a
+                }
+            })
+        });
+    }
+    let matches = cmd.get_matches();
+    Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
 }
 
 fn fail(e: tcdepth::Error) -> ! {

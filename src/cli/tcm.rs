@@ -450,7 +450,7 @@ impl TcmArgs {
     fn targets(&self, n: usize, half: usize) -> Result<Vec<usize>> {
         if let Some(f) = &self.frames {
             for &t in f {
-                if t < half || t + half >= n {
+                if t < half || t.checked_add(half).is_none_or(|end| end >= n) {
                     return Err(Error::Config(format!(
                         "--frames: frame {t} needs {half} neighbours on each side; the sequence has frames 0..{}",
                         n.saturating_sub(1)

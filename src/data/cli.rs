@@ -6,7 +6,7 @@ use clap::Args;
 
 use crate::data::synth::{SynthOptions, SynthSummary, generate};
 use crate::data::velodyne::{DepthMapOptions, DuplicateIndex};
-use crate::error::Result;
+use crate::error::{Error, Result};
 
 /// `tcdepth synth`: render a synthetic KITTI-format driving data set.
 #[derive(Args, Debug, Clone)]
@@ -50,6 +50,10 @@ pub struct SynthArgs {
     /// Colour rays per pixel along each axis (anti-aliasing; 1 = one ray per pixel).
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=8))]
     pub supersample: u32,
+    /// Write into a non-empty --out folder, replacing an earlier synth output there
+    /// (`2011_09_26/`, `odometry/`, `splits/synth/` are deleted first).
+    #[arg(long)]
+    pub force: bool,
 }
 
 impl SynthArgs {
@@ -74,6 +78,15 @@ impl SynthArgs {
 
     /// Runs the command; returns the summary.
     pub fn run(&self) -> Result<SynthSummary> {
+        let non_empty = std::fs::read_dir(&self.out).is_ok_and(|mut d| d.next().is_some());
+        if non_empty && !self.force {
+            return Err(Error::Config(format!(
+                "--out {}: the folder is not empty; pass --force to replace an earlier synth \
+                 output there (its 2011_09_26/, odometry/ and splits/synth/ are deleted), or \
+                 choose another folder",
+                self.out.display()
+            )));
+        }
         generate(&self.options())
     }
 }

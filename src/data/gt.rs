@@ -159,7 +159,16 @@ pub fn export_gt(root: &Path, split: &Path, out: &Path, opts: &DepthMapOptions) 
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
-    write_gt_depths(out, &maps, GtLayout::Auto)?;
+    // Written next to `out` and renamed over it when complete: an interrupted export must not
+    // leave a truncated `gt_depths.npz` that a later `eval` would read.
+    let mut tmp = out.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    if let Err(e) = write_gt_depths(&tmp, &maps, GtLayout::Auto) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    std::fs::rename(&tmp, out).map_err(|e| Error::io(out, e))?;
     Ok(maps.len())
 }
 

@@ -353,7 +353,14 @@ pub struct SynthSummary {
     pub test: usize,
 }
 
-/// Generates the whole data set (see the module docs for the layout).
+/// Most frames per drive (frame numbers have ten digits; more would be a typo).
+pub const MAX_FRAMES: usize = 1_000_000;
+
+/// Most LiDAR azimuth steps per revolution (a real Velodyne HDL-64E has about 4000).
+pub const MAX_LIDAR_AZIMUTHS: usize = 100_000;
+
+/// Generates the whole data set (see the module docs for the layout), replacing what an earlier
+/// run wrote under `out` (`2011_09_26/`, `odometry/`, `splits/synth/`).
 pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
     if opts.width < 16 || opts.height < 8 || opts.frames < 3 || opts.drives == 0 {
         return Err(Error::Config(format!(
@@ -370,7 +377,36 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
             opts.speed
         )));
     }
+    if let Some(why) = crate::data::calib::image_size_problem(opts.width, opts.height) {
+        return Err(Error::Config(format!("synth: --width/--height {why}")));
+    }
+    if opts.frames > MAX_FRAMES {
+        return Err(Error::Config(format!(
+            "synth: --frames {}: at most {MAX_FRAMES} per drive",
+            opts.frames
+        )));
+    }
+    if !(opts.exposure_jitter.is_finite() && (0.0..1.0).contains(&opts.exposure_jitter)) {
+        return Err(Error::Config(format!(
+            "synth: --exposure-jitter {}: must be a number in [0, 1) (the gain is drawn from \
+             U(1 − j, 1 + j))",
+            opts.exposure_jitter
+        )));
+    }
+    if !(1..=MAX_LIDAR_AZIMUTHS).contains(&opts.lidar_azimuths) {
+        return Err(Error::Config(format!(
+            "synth: --lidar-azimuths {}: must be in 1..={MAX_LIDAR_AZIMUTHS} (0 would give scans \
+             without a point)",
+            opts.lidar_azimuths
+        )));
+    }
     let root = &opts.out;
+    // A previous run's frames would otherwise survive next to the new ones.
+    for owned in [root.join(SYNTH_DATE), root.join("odometry"), root.join("splits/synth")] {
+        if owned.exists() {
+            std::fs::remove_dir_all(&owned).map_err(|e| Error::io(&owned, e))?;
+        }
+    }
     let date_dir = root.join(SYNTH_DATE);
     mkdir(&date_dir)?;
     let k = synth_intrinsics(opts.width, opts.height);
