@@ -106,6 +106,42 @@ pub fn read_maps(path: &Path, key: Option<&str>) -> Result<Vec<Tensor>> {
             path.display()
         ))),
     }
+    .and_then(|maps| check_values(&maps, path).map(|()| maps))
+}
+
+/// Every prediction value must be finite and positive: depth, scaled disparity and a sigmoid are
+/// all > 0, and a NaN, infinite, zero or negative value would otherwise be clamped or turn the
+/// metric into NaN without notice.
+///
+/// # Errors
+/// [`Error::Data`] naming the file, the map, the first bad pixel and how many there are.
+pub fn check_values(maps: &[Tensor], path: &Path) -> Result<()> {
+    for (i, m) in maps.iter().enumerate() {
+        let bad = |v: f32| !(v.is_finite() && v > 0.0);
+        let Some(first) = m.data().iter().position(|&v| bad(v)) else {
+            continue;
+        };
+        let count = m.data().iter().filter(|&&v| bad(v)).count();
+        let w = m.shape()[m.ndim() - 1].max(1);
+        let v = m.data()[first];
+        let what = if v.is_nan() {
+            "NaN"
+        } else if v.is_infinite() {
+            "infinite"
+        } else if v == 0.0 {
+            "zero"
+        } else {
+            "negative"
+        };
+        return Err(Error::Data(format!(
+            "{}: map {i} has {count} value(s) that are not finite and positive, the first {what} \
+             ({v}) at row {}, column {}: predictions must be positive depths or disparities",
+            path.display(),
+            first / w,
+            first % w
+        )));
+    }
+    Ok(())
 }
 
 /// The frame index of a per-frame file: the last run of ASCII digits of its stem.

@@ -70,22 +70,46 @@ fn to_u8(v: f32) -> u8 {
     (v.clamp(0.0, 1.0) * 255.0).round() as u8
 }
 
+/// Decodes an image file. JPEG goes through a strict decoder: `image` conceals corrupt or
+/// truncated entropy-coded data (grey blocks, exit 0), which would train or evaluate on garbage.
+pub fn open_image(path: &Path) -> Result<image::DynamicImage> {
+    let err = |reason: String| Error::Image {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    if image::guess_format(&bytes).ok() != Some(image::ImageFormat::Jpeg) {
+        return image::load_from_memory(&bytes).map_err(|e| err(e.to_string()));
+    }
+    use zune_core::colorspace::ColorSpace;
+    let options = zune_core::options::DecoderOptions::default()
+        .set_strict_mode(true)
+        .jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut dec = zune_jpeg::JpegDecoder::new_with_options(
+        zune_core::bytestream::ZCursor::new(bytes.as_slice()),
+        options,
+    );
+    let pixels = dec
+        .decode()
+        .map_err(|e| err(format!("corrupt JPEG data: {e:?}")))?;
+    let (w, h) = dec
+        .dimensions()
+        .ok_or_else(|| err("JPEG without dimensions".into()))?;
+    let rgb = RgbImage::from_raw(w as u32, h as u32, pixels)
+        .ok_or_else(|| err(format!("JPEG decoded to the wrong number of bytes for {w}×{h}")))?;
+    Ok(image::DynamicImage::ImageRgb8(rgb))
+}
+
 /// Reads an image file (PNG, JPEG, PGM/PPM) as a `[3, H, W]` RGB tensor in `[0, 1]`; grey files are
 /// replicated to three channels.
 pub fn load_rgb(path: &Path) -> Result<Tensor> {
-    let img = image::open(path).map_err(|e| Error::Image {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+    let img = open_image(path)?;
     Ok(Tensor::from_rgb_image(&img.to_rgb8()))
 }
 
 /// Reads an image file as a `[1, H, W]` grey tensor in `[0, 1]`.
 pub fn load_gray(path: &Path) -> Result<Tensor> {
-    let img = image::open(path).map_err(|e| Error::Image {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+    let img = open_image(path)?;
     Ok(Tensor::from_gray_image(&img.to_luma8()))
 }
 
@@ -118,5 +142,14 @@ mod tests {
         std::fs::write(&p, b"not a png").unwrap();
         let e = load_rgb(&p).unwrap_err().to_string();
         assert!(e.contains("broken.png"), "{e}");
+        // A JPEG cut in its entropy-coded data decodes to an error, not to grey blocks.
+        let img = RgbImage::from_fn(64, 48, |x, y| image::Rgb([(x * 4) as u8, (y * 5) as u8, 9]));
+        let jpg = dir.join("cut.jpg");
+        img.save(&jpg).unwrap();
+        assert_eq!(load_rgb(&jpg).unwrap().shape(), &[3, 48, 64]);
+        let bytes = std::fs::read(&jpg).unwrap();
+        std::fs::write(&jpg, &bytes[..bytes.len() * 2 / 3]).unwrap();
+        let e = load_rgb(&jpg).unwrap_err().to_string();
+        assert!(e.contains("cut.jpg") && e.contains("JPEG"), "{e}");
     }
 }
