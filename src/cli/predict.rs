@@ -228,6 +228,9 @@ pub fn triplet_of(i: usize, n: usize) -> [usize; 3] {
 pub struct FrameWindow {
     paths: Vec<PathBuf>,
     cache: BTreeMap<usize, Frame>,
+    /// Native (H, W) and file of the first frame loaded: every frame of a sequence must match it
+    /// (the intrinsics, the fused cloud and the triplets assume one camera).
+    first: Option<((usize, usize), PathBuf)>,
 }
 
 impl FrameWindow {
@@ -236,6 +239,7 @@ impl FrameWindow {
         FrameWindow {
             paths,
             cache: BTreeMap::new(),
+            first: None,
         }
     }
 
@@ -261,6 +265,23 @@ impl FrameWindow {
         for &j in idx {
             if !self.cache.contains_key(&j) {
                 let f = p.load_frame(&self.paths[j])?;
+                let size = (f.native.shape()[1], f.native.shape()[2]);
+                match &self.first {
+                    None => self.first = Some((size, self.paths[j].clone())),
+                    Some((s0, p0)) if *s0 != size => {
+                        return Err(Error::Data(format!(
+                            "{} is {}×{} but {} is {}×{}: all frames of a sequence must have one \
+                             size (one camera)",
+                            self.paths[j].display(),
+                            size.1,
+                            size.0,
+                            p0.display(),
+                            s0.1,
+                            s0.0
+                        )));
+                    }
+                    Some(_) => {}
+                }
                 self.cache.insert(j, f);
             }
         }
@@ -406,6 +427,39 @@ impl PredictArgs {
         Ok(())
     }
 
+    /// Refuses an `--out` inside the `--folder` it reads: the written `_disp.png` files would be
+    /// read as frames by the next run.
+    fn check_out_outside_input(&self) -> Result<()> {
+        let Some(dir) = &self.folder else {
+            return Ok(());
+        };
+        // `--out` may not exist yet: canonicalise its deepest existing ancestor.
+        let abs = |p: &Path| -> Option<PathBuf> {
+            let mut base = p.to_path_buf();
+            let mut rest = Vec::new();
+            while !base.exists() {
+                rest.push(base.file_name()?.to_owned());
+                base = base.parent().filter(|b| !b.as_os_str().is_empty())?.to_path_buf();
+            }
+            let mut c = base.canonicalize().ok()?;
+            c.extend(rest.iter().rev());
+            Some(c)
+        };
+        let out = abs(&self.out).or_else(|| std::path::absolute(&self.out).ok());
+        let input = dir.canonicalize().ok();
+        if let (Some(out), Some(input)) = (out, input)
+            && out.starts_with(&input)
+        {
+            return Err(Error::Config(format!(
+                "--out {} is inside --folder {}: its outputs would be read as frames by the next \
+                 run; choose an output folder outside the input",
+                self.out.display(),
+                dir.display()
+            )));
+        }
+        Ok(())
+    }
+
     /// The image files and the frames to predict (indices into them).
     fn inputs(&self) -> Result<(Vec<PathBuf>, Vec<usize>)> {
         let exists = |p: &Path| {
@@ -496,6 +550,7 @@ impl PredictArgs {
             }
             None => None,
         };
+        self.check_out_outside_input()?;
         let pred = Predictor::open(&self.checkpoint)?;
         std::fs::create_dir_all(&self.out).map_err(|e| Error::io(&self.out, e))?;
         let format = if self.ascii_ply {

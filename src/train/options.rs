@@ -12,6 +12,10 @@ use crate::error::{Error, Result};
 /// overflow a step counter.
 pub const MAX_EPOCHS: usize = 1_000_000;
 
+/// Upper bound of the input height and width: checked before networks are built, so that a
+/// corrupt checkpoint claiming a 32768×32768 input fails at once instead of allocating tens of GB.
+pub const MAX_INPUT_SIDE: usize = 2048;
+
 /// Which network is trained.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -157,6 +161,14 @@ impl TrainOptions {
         {
             return bad(format!(
                 "--height {} / --width {}: both must be positive multiples of 32 (e.g. 192×640, 96×320)",
+                self.height, self.width
+            ));
+        }
+        if self.height > MAX_INPUT_SIDE || self.width > MAX_INPUT_SIDE {
+            return bad(format!(
+                "--height {} / --width {}: at most {MAX_INPUT_SIDE} each (the networks' \
+                 activations at a larger input would need far more memory than a machine has; \
+                 the reference trains at 192×640)",
                 self.height, self.width
             ));
         }

@@ -109,6 +109,8 @@ impl Networks {
                     opts.teacher.is_some().to_string(),
                     side.teacher.is_some().to_string(),
                 ),
+                ("min_depth", opts.min_depth.to_string(), side.min_depth.to_string()),
+                ("max_depth", opts.max_depth.to_string(), side.max_depth.to_string()),
             ];
             if let Some((k, a, b)) = fields.iter().find(|(_, a, b)| a != b) {
                 return Err(Error::Config(format!(
