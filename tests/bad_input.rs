@@ -39,12 +39,28 @@ fn ok(args: &[&str]) -> String {
 fn refused(args: &[&str], needles: &[&str]) -> String {
     let out = run(args);
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success(), "tcdepth {args:?} succeeded on bad input");
-    assert_ne!(out.status.code(), Some(101), "tcdepth {args:?} panicked: {err}");
-    assert!(out.status.code().is_some(), "tcdepth {args:?} was killed by a signal: {err}");
-    assert!(!err.contains("panicked"), "tcdepth {args:?} panicked: {err}");
+    assert!(
+        !out.status.success(),
+        "tcdepth {args:?} succeeded on bad input"
+    );
+    assert_ne!(
+        out.status.code(),
+        Some(101),
+        "tcdepth {args:?} panicked: {err}"
+    );
+    assert!(
+        out.status.code().is_some(),
+        "tcdepth {args:?} was killed by a signal: {err}"
+    );
+    assert!(
+        !err.contains("panicked"),
+        "tcdepth {args:?} panicked: {err}"
+    );
     for n in needles {
-        assert!(err.contains(n), "tcdepth {args:?}: {err:?} does not mention {n:?}");
+        assert!(
+            err.contains(n),
+            "tcdepth {args:?}: {err:?} does not mention {n:?}"
+        );
     }
     err
 }
@@ -71,22 +87,61 @@ fn fixture() -> &'static Fixture {
         std::fs::create_dir_all(&root).unwrap();
         let synth = root.join("synth");
         ok(&[
-            "synth", "--out", s(&synth), "--width", "64", "--height", "32", "--frames",
-            &FRAMES.to_string(), "--lidar-azimuths", "300", "--moving-cars", "0",
-            "--supersample", "1",
+            "synth",
+            "--out",
+            s(&synth),
+            "--width",
+            "64",
+            "--height",
+            "32",
+            "--frames",
+            &FRAMES.to_string(),
+            "--lidar-azimuths",
+            "300",
+            "--moving-cars",
+            "0",
+            "--supersample",
+            "1",
         ]);
         let gt = root.join("gt_depths.npz");
         ok(&[
-            "export-gt", "--data-path", s(&synth), "--split",
-            s(&synth.join("splits/synth/test_files.txt")), "--out", s(&gt),
+            "export-gt",
+            "--data-path",
+            s(&synth),
+            "--split",
+            s(&synth.join("splits/synth/test_files.txt")),
+            "--out",
+            s(&gt),
         ]);
         let run = root.join("run_md2");
         ok(&[
-            "train", "--model", "monodepth2", "--data", s(&synth), "--out", s(&run), "--height",
-            "64", "--width", "64", "--width-multiplier", "0.0625", "--batch-size", "1",
-            "--max-steps", "1", "--epochs", "1", "--no-validate",
+            "train",
+            "--model",
+            "monodepth2",
+            "--data",
+            s(&synth),
+            "--out",
+            s(&run),
+            "--height",
+            "64",
+            "--width",
+            "64",
+            "--width-multiplier",
+            "0.0625",
+            "--batch-size",
+            "1",
+            "--max-steps",
+            "1",
+            "--epochs",
+            "1",
+            "--no-validate",
         ]);
-        Fixture { root, synth, gt, run }
+        Fixture {
+            root,
+            synth,
+            gt,
+            run,
+        }
     })
 }
 
@@ -116,8 +171,13 @@ fn data_root(name: &str) -> PathBuf {
     let velo = f.synth.join(DRIVE).join("velodyne_points/data");
     for e in std::fs::read_dir(&velo).unwrap() {
         let p = e.unwrap().path();
-        std::fs::copy(&p, root.join(DRIVE).join("velodyne_points/data").join(p.file_name().unwrap()))
-            .unwrap();
+        std::fs::copy(
+            &p,
+            root.join(DRIVE)
+                .join("velodyne_points/data")
+                .join(p.file_name().unwrap()),
+        )
+        .unwrap();
     }
     std::fs::write(root.join("split.txt"), format!("{DRIVE} 2 l\n")).unwrap();
     root
@@ -142,8 +202,15 @@ fn set_calib(path: &Path, key: &str, value: &str) {
 fn export_gt(root: &Path, needles: &[&str]) -> String {
     let out = root.join("gt.npz");
     let e = refused(
-        &["export-gt", "--data-path", s(root), "--split", s(&root.join("split.txt")), "--out",
-            s(&out)],
+        &[
+            "export-gt",
+            "--data-path",
+            s(root),
+            "--split",
+            s(&root.join("split.txt")),
+            "--out",
+            s(&out),
+        ],
         needles,
     );
     assert!(!out.exists(), "a failed export left {}", out.display());
@@ -152,28 +219,52 @@ fn export_gt(root: &Path, needles: &[&str]) -> String {
 
 #[test]
 fn calibration_is_validated_at_load_with_file_and_line() {
-    let p_ok = "1.0e2 0 3.2e1 0 0 1.0e2 1.6e1 0 0 0 1 0";
     let cases: [(&str, &str, &str, &str); 9] = [
-        ("cam", "P_rect_02", "nan 0 32 0 0 100 16 0 0 0 1 0", "non-finite"),
-        ("cam", "P_rect_02", "inf 0 32 0 0 100 16 0 0 0 1 0", "non-finite"),
+        (
+            "cam",
+            "P_rect_02",
+            "nan 0 32 0 0 100 16 0 0 0 1 0",
+            "non-finite",
+        ),
+        (
+            "cam",
+            "P_rect_02",
+            "inf 0 32 0 0 100 16 0 0 0 1 0",
+            "non-finite",
+        ),
         ("cam", "P_rect_02", "0 0 0 0 0 0 0 0 0 0 0 0", "focal"),
-        ("cam", "P_rect_02", "-100 0 32 0 0 100 16 0 0 0 1 0", "focal"),
+        (
+            "cam",
+            "P_rect_02",
+            "-100 0 32 0 0 100 16 0 0 0 1 0",
+            "focal",
+        ),
         ("cam", "R_rect_00", "2 0 0 0 2 0 0 0 2", "not a rotation"),
         ("velo", "R", "2 0 0 0 2 0 0 0 2", "not a rotation"),
         ("velo", "R", "1 0 0 0 1 0 0 0 -1", "reflection"),
         ("velo", "T", "nan 0 0", "non-finite"),
         ("cam", "S_rect_02", "999999 999999", "larger than accepted"),
     ];
-    assert!(!p_ok.is_empty());
     for (i, (file, key, value, why)) in cases.into_iter().enumerate() {
         let root = data_root(&format!("calib_{i}"));
-        let name = if file == "cam" { "calib_cam_to_cam.txt" } else { "calib_velo_to_cam.txt" };
+        let name = if file == "cam" {
+            "calib_cam_to_cam.txt"
+        } else {
+            "calib_velo_to_cam.txt"
+        };
         set_calib(&root.join(DATE).join(name), key, value);
         export_gt(&root, &[name, key, why]);
     }
     let root = data_root("calib_size_mismatch");
-    set_calib(&root.join(DATE).join("calib_cam_to_cam.txt"), "S_rect_02", "100 40");
-    export_gt(&root, &["calib_cam_to_cam.txt", "S_rect_02", "0000000002.png"]);
+    set_calib(
+        &root.join(DATE).join("calib_cam_to_cam.txt"),
+        "S_rect_02",
+        "100 40",
+    );
+    export_gt(
+        &root,
+        &["calib_cam_to_cam.txt", "S_rect_02", "0000000002.png"],
+    );
 }
 
 #[test]
@@ -188,14 +279,22 @@ fn empty_and_nan_scans_and_bad_splits() {
     std::fs::write(&bin, [0u8; 15]).unwrap();
     export_gt(&root, &["0000000002.bin", "multiple of 16"]);
     // Points all behind the camera: nothing projects.
-    let behind: Vec<u8> = [-5.0f32, 0.0, 0.0, 1.0].repeat(50).iter().flat_map(|v| v.to_le_bytes()).collect();
+    let behind: Vec<u8> = [-5.0f32, 0.0, 0.0, 1.0]
+        .repeat(50)
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
     std::fs::write(&bin, behind).unwrap();
     export_gt(&root, &["split.txt:1", "projects into the image"]);
 
     let root = data_root("split_bom");
     std::fs::write(root.join("split.txt"), format!("\u{feff}{DRIVE} 2 l\n")).unwrap();
     export_gt(&root, &["split.txt:1", "byte-order mark"]);
-    std::fs::write(root.join("split.txt"), format!("{DRIVE} 2 l\n../{DRIVE} 2 l\n")).unwrap();
+    std::fs::write(
+        root.join("split.txt"),
+        format!("{DRIVE} 2 l\n../{DRIVE} 2 l\n"),
+    )
+    .unwrap();
     export_gt(&root, &["split.txt:2", ".."]);
     std::fs::write(root.join("split.txt"), format!("{DRIVE} 99 l\n")).unwrap();
     export_gt(&root, &["split.txt:1"]);
@@ -206,10 +305,21 @@ fn export_gt_is_atomic() {
     let root = data_root("atomic");
     let out = root.join("gt.npz");
     std::fs::write(&out, b"previous").unwrap();
-    set_calib(&root.join(DATE).join("calib_velo_to_cam.txt"), "R", "0 0 0 0 0 0 0 0 0");
+    set_calib(
+        &root.join(DATE).join("calib_velo_to_cam.txt"),
+        "R",
+        "0 0 0 0 0 0 0 0 0",
+    );
     refused(
-        &["export-gt", "--data-path", s(&root), "--split", s(&root.join("split.txt")), "--out",
-            s(&out)],
+        &[
+            "export-gt",
+            "--data-path",
+            s(&root),
+            "--split",
+            s(&root.join("split.txt")),
+            "--out",
+            s(&out),
+        ],
         &["calib_velo_to_cam.txt"],
     );
     assert_eq!(std::fs::read(&out).unwrap(), b"previous");
@@ -234,20 +344,34 @@ fn npy_npz_and_pickle_files_fail_cleanly() {
         ("three.npz".into(), b"PK\x03".to_vec()),
         ("garbage.npy".into(), b"hello".to_vec()),
         // 2^32 · 2^32 wraps to 0 without checked arithmetic.
-        ("overflow.npy".into(), npy_header("<f4", "(4294967296, 4294967296, 1)")),
-        ("short.npy".into(), [npy_header("<f4", "(2, 4, 4)"), vec![0; 7]].concat()),
+        (
+            "overflow.npy".into(),
+            npy_header("<f4", "(4294967296, 4294967296, 1)"),
+        ),
+        (
+            "short.npy".into(),
+            [npy_header("<f4", "(2, 4, 4)"), vec![0; 7]].concat(),
+        ),
     ];
     // A pickled object array whose item claims an overflowing shape.
     let item = NpyArray::f32(&[1, 1], vec![1.0]);
     let obj = to_npy_bytes(&NpyArray::object(vec![item]));
     let mut bad = obj.clone();
-    let at = bad.windows(4).position(|w| w == [b'(', b'K', 1, b'K']).unwrap();
+    let at = bad
+        .windows(4)
+        .position(|w| w == [b'(', b'K', 1, b'K'])
+        .unwrap();
     let big = [&[0x8a, 8][..], &(1u64 << 62).to_le_bytes()[..]].concat();
     bad.splice(at + 1..at + 5, [big.clone(), big].concat());
     cases.push(("pickle_overflow.npy".into(), bad));
     // A pickle nested 100 000 deep.
-    let deep = [npy_header("|O", "(1,)"), vec![0x80, 3], vec![b']'; 100_000],
-        vec![b'a'; 99_999], vec![b'.']]
+    let deep = [
+        npy_header("|O", "(1,)"),
+        vec![0x80, 3],
+        vec![b']'; 100_000],
+        vec![b'a'; 99_999],
+        vec![b'.'],
+    ]
     .concat();
     cases.push(("pickle_deep.npy".into(), deep));
     let full = std::fs::read(&f.gt).unwrap();
@@ -264,16 +388,34 @@ fn npy_npz_and_pickle_files_fail_cleanly() {
 fn predictions_must_be_finite_and_positive() {
     let f = fixture();
     let dir = case_dir("preds");
-    for (name, v) in [("nan", f32::NAN), ("inf", f32::INFINITY), ("neg", -1.0), ("zero", 0.0)] {
+    for (name, v) in [
+        ("nan", f32::NAN),
+        ("inf", f32::INFINITY),
+        ("neg", -1.0),
+        ("zero", 0.0),
+    ] {
         let mut data = vec![5.0f32; FRAMES * 32 * 64];
         data[3 * 64 + 7] = v;
         let p = dir.join(format!("{name}.npy"));
         write_npy(&p, &NpyArray::f32(&[FRAMES, 32, 64], data)).unwrap();
         refused(
-            &["tcm", "--dataset", "synth", "--data-path", s(&f.synth), "--pred", s(&p), "--k", "3"],
+            &[
+                "tcm",
+                "--dataset",
+                "synth",
+                "--data-path",
+                s(&f.synth),
+                "--pred",
+                s(&p),
+                "--k",
+                "3",
+            ],
             &[&format!("{name}.npy"), "row 3, column 7"],
         );
-        refused(&["eval", "--ext-disp", s(&p), "--gt", s(&f.gt)], &[&format!("{name}.npy")]);
+        refused(
+            &["eval", "--ext-disp", s(&p), "--gt", s(&f.gt)],
+            &[&format!("{name}.npy")],
+        );
     }
 }
 
@@ -284,29 +426,143 @@ fn numeric_options_name_the_option() {
     let data = s(&f.synth);
     let out = d.join("o");
     for (args, needle) in [
-        (vec!["train", "--data", data, "--out", s(&out), "--epochs", "-1"], "--epochs"),
-        (vec!["train", "--data", data, "--out", s(&out), "--epochs", "9223372036854775808"], "--epochs"),
-        (vec!["train", "--data", data, "--out", s(&out), "--batch-size", "-2"], "--batch-size"),
-        (vec!["train", "--data", data, "--out", s(&out), "--learning-rate", "-1"], "--learning-rate"),
-        (vec!["train", "--data", data, "--out", s(&out), "--learning-rate", "nan"], "--learning-rate"),
-        (vec!["synth", "--out", s(&out), "--exposure-jitter", "nan"], "--exposure-jitter"),
-        (vec!["synth", "--out", s(&out), "--exposure-jitter", "-0.5"], "--exposure-jitter"),
-        (vec!["synth", "--out", s(&out), "--lidar-azimuths", "0"], "--lidar-azimuths"),
-        (vec!["synth", "--out", s(&out), "--frames", "-3"], "--frames"),
-        (vec!["synth", "--out", s(&out), "--width", "100000"], "--width"),
         (
-            vec!["tcm", "--dataset", "synth", "--data-path", data, "--pred", s(&f.gt), "--frames",
-                "18446744073709551615", "--k", "3"],
+            vec!["train", "--data", data, "--out", s(&out), "--epochs", "-1"],
+            "--epochs",
+        ),
+        (
+            vec![
+                "train",
+                "--data",
+                data,
+                "--out",
+                s(&out),
+                "--epochs",
+                "9223372036854775808",
+            ],
+            "--epochs",
+        ),
+        (
+            vec![
+                "train",
+                "--data",
+                data,
+                "--out",
+                s(&out),
+                "--batch-size",
+                "-2",
+            ],
+            "--batch-size",
+        ),
+        (
+            vec![
+                "train",
+                "--data",
+                data,
+                "--out",
+                s(&out),
+                "--learning-rate",
+                "-1",
+            ],
+            "--learning-rate",
+        ),
+        (
+            vec![
+                "train",
+                "--data",
+                data,
+                "--out",
+                s(&out),
+                "--learning-rate",
+                "nan",
+            ],
+            "--learning-rate",
+        ),
+        (
+            vec!["synth", "--out", s(&out), "--exposure-jitter", "nan"],
+            "--exposure-jitter",
+        ),
+        (
+            vec!["synth", "--out", s(&out), "--exposure-jitter", "-0.5"],
+            "--exposure-jitter",
+        ),
+        (
+            vec!["synth", "--out", s(&out), "--lidar-azimuths", "0"],
+            "--lidar-azimuths",
+        ),
+        (
+            vec!["synth", "--out", s(&out), "--frames", "-3"],
             "--frames",
         ),
         (
-            vec!["tcm", "--dataset", "synth", "--data-path", data, "--pred", s(&f.gt), "--stride", "-1"],
+            vec!["synth", "--out", s(&out), "--width", "100000"],
+            "--width",
+        ),
+        (
+            vec![
+                "tcm",
+                "--dataset",
+                "synth",
+                "--data-path",
+                data,
+                "--pred",
+                s(&f.gt),
+                "--frames",
+                "18446744073709551615",
+                "--k",
+                "3",
+            ],
+            "--frames",
+        ),
+        (
+            vec![
+                "tcm",
+                "--dataset",
+                "synth",
+                "--data-path",
+                data,
+                "--pred",
+                s(&f.gt),
+                "--stride",
+                "-1",
+            ],
             "--stride",
         ),
-        (vec!["eval", "--ext-disp", s(&f.gt), "--gt", s(&f.gt), "--min-depth", "-1"], "depth"),
+        (
+            vec![
+                "eval",
+                "--ext-disp",
+                s(&f.gt),
+                "--gt",
+                s(&f.gt),
+                "--min-depth",
+                "-1",
+            ],
+            "depth",
+        ),
         (vec!["demo", "--out", s(&out), "--steps", "-1"], "--steps"),
-        (vec!["predict", "--checkpoint", s(&f.run), "--out", s(&out), "--scale", "-1"], "--scale"),
-        (vec!["export-gt", "--data-path", data, "--split", s(&d.join("none.txt"))], "none.txt"),
+        (
+            vec![
+                "predict",
+                "--checkpoint",
+                s(&f.run),
+                "--out",
+                s(&out),
+                "--scale",
+                "-1",
+            ],
+            "--scale",
+        ),
+        (
+            vec![
+                "export-gt",
+                "--data-path",
+                data,
+                "--split",
+                s(&d.join("none.txt")),
+            ],
+            "none.txt",
+        ),
     ] {
         refused(&args, &[needle]);
     }
@@ -317,8 +573,23 @@ fn numeric_options_name_the_option() {
 fn synth_refuses_a_non_empty_folder_unless_forced() {
     let d = case_dir("synth_force");
     let args = |force: bool| {
-        let mut a = vec!["synth", "--out", s(&d), "--width", "32", "--height", "16", "--frames",
-            "3", "--lidar-azimuths", "50", "--moving-cars", "0", "--supersample", "1"];
+        let mut a = vec![
+            "synth",
+            "--out",
+            s(&d),
+            "--width",
+            "32",
+            "--height",
+            "16",
+            "--frames",
+            "3",
+            "--lidar-azimuths",
+            "50",
+            "--moving-cars",
+            "0",
+            "--supersample",
+            "1",
+        ];
         if force {
             a.push("--force");
         }
@@ -326,7 +597,10 @@ fn synth_refuses_a_non_empty_folder_unless_forced() {
     };
     std::fs::write(d.join("notes.txt"), "mine").unwrap();
     let a = args(false);
-    refused(&a.iter().map(String::as_str).collect::<Vec<_>>(), &["--out", "--force"]);
+    refused(
+        &a.iter().map(String::as_str).collect::<Vec<_>>(),
+        &["--out", "--force"],
+    );
     let a = args(true);
     ok(&a.iter().map(String::as_str).collect::<Vec<_>>());
     // An earlier, longer drive's frames are gone after a forced rewrite.
@@ -360,17 +634,37 @@ fn edit_checkpoint_options(file: &Path, edit: impl Fn(&mut serde_json::Value)) {
     edit(&mut opts);
     meta["options"] = serde_json::Value::String(opts.to_string());
     let mut h = serde_json::to_vec(&header).unwrap();
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
-    let out = [(h.len() as u64).to_le_bytes().to_vec(), h, b[8 + n..].to_vec()].concat();
+    let out = [
+        (h.len() as u64).to_le_bytes().to_vec(),
+        h,
+        b[8 + n..].to_vec(),
+    ]
+    .concat();
     std::fs::write(file, out).unwrap();
 }
 
 fn train_args<'a>(f: &'a Fixture, out: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
     let mut a = vec![
-        "train", "--model", "monodepth2", "--data", s(&f.synth), "--out", s(out), "--height", "64",
-        "--width", "64", "--width-multiplier", "0.0625", "--batch-size", "1", "--epochs", "1",
+        "train",
+        "--model",
+        "monodepth2",
+        "--data",
+        s(&f.synth),
+        "--out",
+        s(out),
+        "--height",
+        "64",
+        "--width",
+        "64",
+        "--width-multiplier",
+        "0.0625",
+        "--batch-size",
+        "1",
+        "--epochs",
+        "1",
         "--no-validate",
     ];
     a.extend_from_slice(extra);
@@ -381,10 +675,17 @@ fn train_args<'a>(f: &'a Fixture, out: &'a Path, extra: &[&'a str]) -> Vec<&'a s
 fn resume_refuses_changed_options_and_keeps_the_log_exact() {
     let f = fixture();
     let run = run_copy("resume");
-    let e = refused(&train_args(f, &run, &["--resume", "--seed", "5", "--max-steps", "2"]), &["--seed 5"]);
+    let e = refused(
+        &train_args(f, &run, &["--resume", "--seed", "5", "--max-steps", "2"]),
+        &["--seed 5"],
+    );
     assert!(e.contains("--force-resume"), "{e}");
     refused(
-        &train_args(f, &run, &["--resume", "--learning-rate", "0.001", "--max-steps", "2"]),
+        &train_args(
+            f,
+            &run,
+            &["--resume", "--learning-rate", "0.001", "--max-steps", "2"],
+        ),
         &["--learning-rate"],
     );
     // The same run as the other model kind: a model mismatch, not a missing tensor.
@@ -392,6 +693,11 @@ fn resume_refuses_changed_options_and_keeps_the_log_exact() {
     a[2] = "tcdepth";
     a[8] = "32";
     refused(&a, &["Monodepth2", "TcDepth"]);
+    a.push("--force-resume");
+    refused(
+        &a,
+        &["checkpoint.safetensors", "trained as model Monodepth2"],
+    );
     // A stale temp file is removed, and log.csv holds each step once after the resume.
     std::fs::write(run.join("checkpoint.safetensors.tmp"), b"half a checkpoint").unwrap();
     let log = run.join("log.csv");
@@ -406,7 +712,39 @@ fn resume_refuses_changed_options_and_keeps_the_log_exact() {
         .map(|l| l.split(',').next().unwrap().to_string())
         .collect();
     assert_eq!(steps, ["1", "2"], "{steps:?}");
-    ok(&train_args(f, &run, &["--resume", "--force-resume", "--seed", "5", "--max-steps", "3"]));
+    ok(&train_args(
+        f,
+        &run,
+        &[
+            "--resume",
+            "--force-resume",
+            "--seed",
+            "5",
+            "--max-steps",
+            "3",
+        ],
+    ));
+}
+
+#[test]
+fn nan_guard_does_not_claim_a_checkpoint_that_does_not_exist() {
+    let f = fixture();
+    let out = case_dir("nan_guard");
+    refused(
+        &train_args(
+            f,
+            &out,
+            &[
+                "--max-steps",
+                "4",
+                "--learning-rate",
+                "1e30",
+                "--checkpoint-every",
+                "100",
+            ],
+        ),
+        &["NaN", "no checkpoint was written yet"],
+    );
 }
 
 #[test]
@@ -422,24 +760,49 @@ fn checkpoints_with_bad_metadata_are_refused() {
     let out = case_dir("huge_out");
     let started = std::time::Instant::now();
     refused(
-        &["predict", "--checkpoint", s(&run), "--image", s(&image), "--out", s(&out)],
+        &[
+            "predict",
+            "--checkpoint",
+            s(&run),
+            "--image",
+            s(&image),
+            "--out",
+            s(&out),
+        ],
         &["checkpoint.safetensors", "32768"],
     );
     assert!(started.elapsed().as_secs() < 20);
     // options.json with another depth range than the checkpoint.
     let run = run_copy("depth_range");
     let j = run.join("options.json");
-    let mut o: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&j).unwrap()).unwrap();
+    let mut o: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&j).unwrap()).unwrap();
     o["max_depth"] = 50.0.into();
     std::fs::write(&j, o.to_string()).unwrap();
     refused(
-        &["predict", "--checkpoint", s(&run), "--image", s(&image), "--out", s(&out)],
+        &[
+            "predict",
+            "--checkpoint",
+            s(&run),
+            "--image",
+            s(&image),
+            "--out",
+            s(&out),
+        ],
         &["options.json", "max_depth"],
     );
     let empty = case_dir("not_a_checkpoint");
     std::fs::write(empty.join("checkpoint.safetensors"), [0xffu8; 16]).unwrap();
     refused(
-        &["predict", "--checkpoint", s(&empty), "--image", s(&image), "--out", s(&out)],
+        &[
+            "predict",
+            "--checkpoint",
+            s(&empty),
+            "--image",
+            s(&image),
+            "--out",
+            s(&out),
+        ],
         &["checkpoint.safetensors"],
     );
 }
@@ -452,27 +815,78 @@ fn predict_inputs_are_checked() {
     // A folder with a frame of another size.
     let dir = case_dir("mixed_sizes");
     for i in 0..3 {
-        std::fs::copy(frames.join(format!("{i:010}.png")), dir.join(format!("{i:03}.png"))).unwrap();
+        std::fs::copy(
+            frames.join(format!("{i:010}.png")),
+            dir.join(format!("{i:03}.png")),
+        )
+        .unwrap();
     }
-    image::RgbImage::new(40, 20).save(dir.join("003.png")).unwrap();
+    image::RgbImage::new(40, 20)
+        .save(dir.join("003.png"))
+        .unwrap();
     let out = case_dir("mixed_out");
-    refused(&["predict", "--checkpoint", ck, "--folder", s(&dir), "--out", s(&out)], &["003.png", "40×20"]);
+    refused(
+        &[
+            "predict",
+            "--checkpoint",
+            ck,
+            "--folder",
+            s(&dir),
+            "--out",
+            s(&out),
+        ],
+        &["003.png", "40×20"],
+    );
     // --out inside the input folder.
     std::fs::remove_file(dir.join("003.png")).unwrap();
     refused(
-        &["predict", "--checkpoint", ck, "--folder", s(&dir), "--out", s(&dir.join("pred"))],
+        &[
+            "predict",
+            "--checkpoint",
+            ck,
+            "--folder",
+            s(&dir),
+            "--out",
+            s(&dir.join("pred")),
+        ],
         &["--out", "inside"],
     );
     // Corrupt JPEG data.
     let jpg = dir.join("cut.jpg");
-    image::open(frames.join("0000000001.png")).unwrap().to_rgb8().save(&jpg).unwrap();
+    image::open(frames.join("0000000001.png"))
+        .unwrap()
+        .to_rgb8()
+        .save(&jpg)
+        .unwrap();
     let b = std::fs::read(&jpg).unwrap();
     std::fs::write(&jpg, &b[..b.len() * 2 / 3]).unwrap();
-    refused(&["predict", "--checkpoint", ck, "--image", s(&jpg), "--out", s(&out)], &["cut.jpg", "JPEG"]);
+    refused(
+        &[
+            "predict",
+            "--checkpoint",
+            ck,
+            "--image",
+            s(&jpg),
+            "--out",
+            s(&out),
+        ],
+        &["cut.jpg", "JPEG"],
+    );
     let png = dir.join("cut.png");
     let b = std::fs::read(frames.join("0000000001.png")).unwrap();
     std::fs::write(&png, &b[..b.len() / 2]).unwrap();
-    refused(&["predict", "--checkpoint", ck, "--image", s(&png), "--out", s(&out)], &["cut.png"]);
+    refused(
+        &[
+            "predict",
+            "--checkpoint",
+            ck,
+            "--image",
+            s(&png),
+            "--out",
+            s(&out),
+        ],
+        &["cut.png"],
+    );
     // Intrinsics: --calib, --intrinsics and intrinsics.txt.
     let img = frames.join("0000000001.png");
     let calib = dir.join("calib.txt");
@@ -484,30 +898,86 @@ fn predict_inputs_are_checked() {
     ] {
         std::fs::write(&calib, text).unwrap();
         refused(
-            &["predict", "--checkpoint", ck, "--image", s(&img), "--out", s(&out), "--calib", s(&calib)],
+            &[
+                "predict",
+                "--checkpoint",
+                ck,
+                "--image",
+                s(&img),
+                "--out",
+                s(&out),
+                "--calib",
+                s(&calib),
+            ],
             &[needle],
         );
     }
     refused(
-        &["predict", "--checkpoint", ck, "--image", s(&img), "--out", s(&out), "--intrinsics", "nan,1,2,3"],
+        &[
+            "predict",
+            "--checkpoint",
+            ck,
+            "--image",
+            s(&img),
+            "--out",
+            s(&out),
+            "--intrinsics",
+            "nan,1,2,3",
+        ],
         &["--intrinsics"],
     );
     std::fs::write(dir.join("intrinsics.txt"), "-100 100 32 16\n").unwrap();
-    refused(&["predict", "--checkpoint", ck, "--folder", s(&dir), "--out", s(&out)], &["intrinsics.txt:1"]);
+    refused(
+        &[
+            "predict",
+            "--checkpoint",
+            ck,
+            "--folder",
+            s(&dir),
+            "--out",
+            s(&out),
+        ],
+        &["intrinsics.txt:1"],
+    );
     std::fs::remove_file(dir.join("intrinsics.txt")).unwrap();
     std::fs::remove_file(&jpg).unwrap();
     std::fs::remove_file(&png).unwrap();
     std::fs::remove_file(&calib).unwrap();
     // Poses for --fuse: a scaled rotation.
     let poses = case_dir("poses").join("poses.txt");
-    std::fs::write(&poses, "1 0 0 0 0 1 0 0 0 0 1 0\n2 0 0 0 0 2 0 0 0 0 2 0\n1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
+    std::fs::write(
+        &poses,
+        "1 0 0 0 0 1 0 0 0 0 1 0\n2 0 0 0 0 2 0 0 0 0 2 0\n1 0 0 0 0 1 0 0 0 0 1 0\n",
+    )
+    .unwrap();
     refused(
-        &["predict", "--checkpoint", ck, "--folder", s(&dir), "--out", s(&out), "--fuse", "3",
-            "--poses", s(&poses)],
+        &[
+            "predict",
+            "--checkpoint",
+            ck,
+            "--folder",
+            s(&dir),
+            "--out",
+            s(&out),
+            "--fuse",
+            "3",
+            "--poses",
+            s(&poses),
+        ],
         &["poses.txt:2", "rotation"],
     );
     refused(
-        &["predict", "--checkpoint", ck, "--folder", s(&dir), "--out", s(&out), "--fuse", "-3"],
+        &[
+            "predict",
+            "--checkpoint",
+            ck,
+            "--folder",
+            s(&dir),
+            "--out",
+            s(&out),
+            "--fuse",
+            "-3",
+        ],
         &["--fuse"],
     );
 }
@@ -533,18 +1003,36 @@ fn seeds() -> &'static Seeds {
         let members = vec![("data.npy".to_string(), obj_npy.clone())];
         let npz = tcdepth::data::zip::write_zip(&members, true);
         let mut png = Vec::new();
-        let img = image::RgbImage::from_fn(12, 8, |x, y| image::Rgb([x as u8 * 20, y as u8 * 30, 7]));
-        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).unwrap();
+        let img =
+            image::RgbImage::from_fn(12, 8, |x, y| image::Rgb([x as u8 * 20, y as u8 * 30, 7]));
+        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .unwrap();
         let mut jpg = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut jpg), image::ImageFormat::Jpeg).unwrap();
-        let velo: Vec<u8> = [5.0f32, 1.0, -1.0, 0.5].repeat(8).iter().flat_map(|v| v.to_le_bytes()).collect();
+        img.write_to(
+            &mut std::io::Cursor::new(&mut jpg),
+            image::ImageFormat::Jpeg,
+        )
+        .unwrap();
+        let velo: Vec<u8> = [5.0f32, 1.0, -1.0, 0.5]
+            .repeat(8)
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
         let safetensors = {
             let meta = serde_json::json!({"__metadata__": {"format": "tcdepth-checkpoint-1",
                 "options": "{}"}, "t": {"dtype": "F32", "shape": [1], "data_offsets": [0, 4]}});
             let h = serde_json::to_vec(&meta).unwrap();
             [(h.len() as u64).to_le_bytes().to_vec(), h, vec![0; 4]].concat()
         };
-        Seeds { npy, obj_npy, npz, png, jpg, velo, safetensors }
+        Seeds {
+            npy,
+            obj_npy,
+            npz,
+            png,
+            jpg,
+            velo,
+            safetensors,
+        }
     })
 }
 

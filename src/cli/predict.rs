@@ -439,7 +439,10 @@ impl PredictArgs {
             let mut rest = Vec::new();
             while !base.exists() {
                 rest.push(base.file_name()?.to_owned());
-                base = base.parent().filter(|b| !b.as_os_str().is_empty())?.to_path_buf();
+                base = base
+                    .parent()
+                    .filter(|b| !b.as_os_str().is_empty())?
+                    .to_path_buf();
             }
             let mut c = base.canonicalize().ok()?;
             c.extend(rest.iter().rev());

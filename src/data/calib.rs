@@ -45,7 +45,9 @@ pub fn rotation_problem(r: &Matrix3<f64>) -> Option<String> {
     }
     let det = r.determinant();
     if det < 0.0 {
-        return Some(format!("is a reflection, not a rotation (determinant {det:.4})"));
+        return Some(format!(
+            "is a reflection, not a rotation (determinant {det:.4})"
+        ));
     }
     None
 }
@@ -425,17 +427,36 @@ mod tests {
     fn invalid_matrices_and_sizes_are_refused_with_their_line() {
         let p = "P_rect_02: 700 0 600 0 0 700 180 0 0 0 1 0\n";
         let eye = "R_rect_00: 1 0 0 0 1 0 0 0 1\n";
-        let ok = CalibFile::parse(&format!("{p}{eye}S_rect_02: 1242 375\n"), Path::new("c.txt"))
-            .unwrap();
+        let ok = CalibFile::parse(
+            &format!("{p}{eye}S_rect_02: 1242 375\n"),
+            Path::new("c.txt"),
+        )
+        .unwrap();
         assert!(ok.mat3x4("P_rect_02").is_ok() && ok.mat3("R_rect_00").is_ok());
         for (text, key, want) in [
-            ("P_rect_02: nan 0 600 0 0 700 180 0 0 0 1 0", "P_rect_02", "non-finite"),
-            ("P_rect_02: -700 0 600 0 0 700 180 0 0 0 1 0", "P_rect_02", "focal"),
+            (
+                "P_rect_02: nan 0 600 0 0 700 180 0 0 0 1 0",
+                "P_rect_02",
+                "non-finite",
+            ),
+            (
+                "P_rect_02: -700 0 600 0 0 700 180 0 0 0 1 0",
+                "P_rect_02",
+                "focal",
+            ),
             ("P_rect_02: 0 0 0 0 0 0 0 0 0 0 0 0", "P_rect_02", "focal"),
-            ("R_rect_00: 2 0 0 0 2 0 0 0 2", "R_rect_00", "not a rotation"),
+            (
+                "R_rect_00: 2 0 0 0 2 0 0 0 2",
+                "R_rect_00",
+                "not a rotation",
+            ),
             ("R: 1 0 0 0 1 0 0 0 -1", "R", "reflection"),
             ("Tr: 2 0 0 0 0 2 0 0 0 0 2 0", "Tr", "rotation part"),
-            ("S_rect_02: 999999 999999", "S_rect_02", "larger than accepted"),
+            (
+                "S_rect_02: 999999 999999",
+                "S_rect_02",
+                "larger than accepted",
+            ),
         ] {
             let c = CalibFile::parse(&format!("x: 1\n{text}\n"), Path::new("c.txt")).unwrap();
             let e = match key {

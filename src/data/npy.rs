@@ -128,9 +128,8 @@ pub(crate) fn decode_numeric(
         _ => ('<', descr),
     };
     let big = order == '>';
-    let n = element_count(shape).ok_or_else(|| {
-        format!("{what}: shape {shape:?} has more elements than fit in memory")
-    })?;
+    let n = element_count(shape)
+        .ok_or_else(|| format!("{what}: shape {shape:?} has more elements than fit in memory"))?;
     let size = match kind {
         "f4" | "i4" => 4,
         "f8" | "i8" => 8,

@@ -655,20 +655,13 @@ mod tests {
     /// Deep nesting and self-reference are errors, not stack overflows (in the walk or the drop).
     #[test]
     fn deep_and_cyclic_pickles_are_errors() {
-        let mut b = vec![0x80, 3];
-        for _ in 0..200_000 {
-            b.push(b']');
-        }
-        for _ in 0..200_000 - 1 {
-            b.push(b'a');
-        }
-        b.push(b'.');
+        let b = [&[0x80, 3][..], &[b']'; 200_000], &[b'a'; 200_000 - 1], b"."].concat();
         let e = load_ndarray(&b).unwrap_err();
         assert!(e.contains("deeper"), "{e}");
         // A list appended to itself.
         let e = load_ndarray(b"\x80\x03]\x94h\x00a.").unwrap_err();
         assert!(e.contains("contains itself"), "{e}");
-        let deep_tuples: Vec<u8> = [&[0x80u8, 3][..], &[b')'], &[0x85; 100_000], b"."].concat();
+        let deep_tuples: Vec<u8> = [&[0x80u8, 3][..], b")", &[0x85; 100_000], b"."].concat();
         assert!(load_ndarray(&deep_tuples).is_err());
     }
 }

@@ -95,8 +95,11 @@ pub fn open_image(path: &Path) -> Result<image::DynamicImage> {
     let (w, h) = dec
         .dimensions()
         .ok_or_else(|| err("JPEG without dimensions".into()))?;
-    let rgb = RgbImage::from_raw(w as u32, h as u32, pixels)
-        .ok_or_else(|| err(format!("JPEG decoded to the wrong number of bytes for {w}×{h}")))?;
+    let rgb = RgbImage::from_raw(w as u32, h as u32, pixels).ok_or_else(|| {
+        err(format!(
+            "JPEG decoded to the wrong number of bytes for {w}×{h}"
+        ))
+    })?;
     Ok(image::DynamicImage::ImageRgb8(rgb))
 }
 
@@ -136,7 +139,8 @@ mod tests {
 
     #[test]
     fn corrupt_file_names_the_path() {
-        let dir = std::env::temp_dir().join(format!("tcdepth_image_io_test_{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("tcdepth_image_io_test_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("broken.png");
         std::fs::write(&p, b"not a png").unwrap();

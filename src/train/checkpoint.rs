@@ -113,30 +113,53 @@ pub fn check_model_kind(checkpoint: &Path, opts: &TrainOptions) -> Result<()> {
 
 /// The options whose change breaks a bit-exact resume, as (option, saved, requested) for each
 /// one that differs between the checkpoint's recorded options and `opts`.
-pub fn resume_differences(saved: &TrainOptions, opts: &TrainOptions) -> Vec<(String, String, String)> {
+pub fn resume_differences(
+    saved: &TrainOptions,
+    opts: &TrainOptions,
+) -> Vec<(String, String, String)> {
     let fields: [(&str, String, String); 13] = [
-        ("--model", format!("{:?}", saved.model), format!("{:?}", opts.model)),
+        (
+            "--model",
+            format!("{:?}", saved.model),
+            format!("{:?}", opts.model),
+        ),
         ("--seed", saved.seed.to_string(), opts.seed.to_string()),
         (
             "--learning-rate",
             saved.learning_rate.to_string(),
             opts.learning_rate.to_string(),
         ),
-        ("--batch-size", saved.batch_size.to_string(), opts.batch_size.to_string()),
-        ("--height", saved.height.to_string(), opts.height.to_string()),
+        (
+            "--batch-size",
+            saved.batch_size.to_string(),
+            opts.batch_size.to_string(),
+        ),
+        (
+            "--height",
+            saved.height.to_string(),
+            opts.height.to_string(),
+        ),
         ("--width", saved.width.to_string(), opts.width.to_string()),
         (
             "--width-multiplier",
             saved.width_multiplier.to_string(),
             opts.width_multiplier.to_string(),
         ),
-        ("--data", saved.data.display().to_string(), opts.data.display().to_string()),
+        (
+            "--data",
+            saved.data.display().to_string(),
+            opts.data.display().to_string(),
+        ),
         (
             "--split-dir",
             saved.split_dir().display().to_string(),
             opts.split_dir().display().to_string(),
         ),
-        ("--no-augment", (!saved.augment).to_string(), (!opts.augment).to_string()),
+        (
+            "--no-augment",
+            (!saved.augment).to_string(),
+            (!opts.augment).to_string(),
+        ),
         (
             "--teacher",
             format!("{:?}", saved.teacher),

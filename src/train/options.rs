@@ -7,7 +7,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
-
 /// Upper bound of `--epochs`: far beyond any real run, low enough that epochs × batches cannot
 /// overflow a step counter.
 pub const MAX_EPOCHS: usize = 1_000_000;

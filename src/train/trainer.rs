@@ -109,8 +109,16 @@ impl Networks {
                     opts.teacher.is_some().to_string(),
                     side.teacher.is_some().to_string(),
                 ),
-                ("min_depth", opts.min_depth.to_string(), side.min_depth.to_string()),
-                ("max_depth", opts.max_depth.to_string(), side.max_depth.to_string()),
+                (
+                    "min_depth",
+                    opts.min_depth.to_string(),
+                    side.min_depth.to_string(),
+                ),
+                (
+                    "max_depth",
+                    opts.max_depth.to_string(),
+                    side.max_depth.to_string(),
+                ),
             ];
             if let Some((k, a, b)) = fields.iter().find(|(_, a, b)| a != b) {
                 return Err(Error::Config(format!(
@@ -663,7 +671,10 @@ fn step_error(e: Error, step: u64, ckpt: &Path) -> Error {
             let kept = if ckpt.is_file() {
                 format!("the last good checkpoint {} is kept", ckpt.display())
             } else {
-                format!("no checkpoint was written yet ({} does not exist)", ckpt.display())
+                format!(
+                    "no checkpoint was written yet ({} does not exist)",
+                    ckpt.display()
+                )
             };
             Error::Numeric(format!("step {}: {m}; training stopped, {kept}", step + 1))
         }

@@ -402,7 +402,11 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
     }
     let root = &opts.out;
     // A previous run's frames would otherwise survive next to the new ones.
-    for owned in [root.join(SYNTH_DATE), root.join("odometry"), root.join("splits/synth")] {
+    for owned in [
+        root.join(SYNTH_DATE),
+        root.join("odometry"),
+        root.join("splits/synth"),
+    ] {
         if owned.exists() {
             std::fs::remove_dir_all(&owned).map_err(|e| Error::io(&owned, e))?;
         }
