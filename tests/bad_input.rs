@@ -385,14 +385,14 @@ fn npy_npz_and_pickle_files_fail_cleanly() {
 }
 
 #[test]
-fn predictions_must_be_finite_and_positive() {
+fn predictions_must_be_finite_and_not_negative() {
     let f = fixture();
     let dir = case_dir("preds");
     for (name, v) in [
         ("nan", f32::NAN),
         ("inf", f32::INFINITY),
         ("neg", -1.0),
-        ("zero", 0.0),
+        ("ninf", f32::NEG_INFINITY),
     ] {
         let mut data = vec![5.0f32; FRAMES * 32 * 64];
         data[3 * 64 + 7] = v;

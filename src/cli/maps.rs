@@ -109,15 +109,16 @@ pub fn read_maps(path: &Path, key: Option<&str>) -> Result<Vec<Tensor>> {
     .and_then(|maps| check_values(&maps, path).map(|()| maps))
 }
 
-/// Every prediction value must be finite and positive: depth, scaled disparity and a sigmoid are
-/// all > 0, and a NaN, infinite, zero or negative value would otherwise be clamped or turn the
-/// metric into NaN without notice.
+/// Every prediction value must be finite and not negative: depth, scaled disparity and a sigmoid
+/// are all ≥ 0, and a NaN, infinite or negative value would otherwise be clamped or turn the
+/// metric into NaN without notice. Zero stays allowed: it marks a pixel without a prediction (as
+/// in a sparse GT map used as a prediction), and `eval` reports one that falls inside its mask.
 ///
 /// # Errors
 /// [`Error::Data`] naming the file, the map, the first bad pixel and how many there are.
 pub fn check_values(maps: &[Tensor], path: &Path) -> Result<()> {
     for (i, m) in maps.iter().enumerate() {
-        let bad = |v: f32| !(v.is_finite() && v > 0.0);
+        let bad = |v: f32| !(v.is_finite() && v >= 0.0);
         let Some(first) = m.data().iter().position(|&v| bad(v)) else {
             continue;
         };
@@ -128,14 +129,12 @@ pub fn check_values(maps: &[Tensor], path: &Path) -> Result<()> {
             "NaN"
         } else if v.is_infinite() {
             "infinite"
-        } else if v == 0.0 {
-            "zero"
         } else {
             "negative"
         };
         return Err(Error::Data(format!(
-            "{}: map {i} has {count} value(s) that are not finite and positive, the first {what} \
-             ({v}) at row {}, column {}: predictions must be positive depths or disparities",
+            "{}: map {i} has {count} value(s) that are not finite and ≥ 0, the first {what} ({v}) \
+             at row {}, column {}: predictions must be depths or disparities (0 = none)",
             path.display(),
             first / w,
             first % w
