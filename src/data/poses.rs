@@ -134,6 +134,15 @@ pub fn parse_tum_poses(text: &str, path: &Path) -> Result<Vec<StampedPose>> {
             if q.norm() < 1e-9 {
                 return Err(Error::parse(path, n, "zero quaternion"));
             }
+            // TUM stores unit quaternions; another norm means a corrupt or mis-ordered line
+            // (normalising it would hide that).
+            if (q.norm() - 1.0).abs() > 1e-3 {
+                return Err(Error::parse(
+                    path,
+                    n,
+                    format!("quaternion (qx qy qz qw) has norm {:.6}, not 1", q.norm()),
+                ));
+            }
             let r = UnitQuaternion::from_quaternion(q).to_rotation_matrix();
             let mut m = Matrix4::identity();
             m.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());

@@ -91,6 +91,7 @@ pub fn read_zip(b: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
         cd_off = u64_at(b, z64 + 48)?;
     }
     let mut out = Vec::new();
+    let mut total: u64 = 0;
     let mut p = usize::try_from(cd_off).map_err(|_| "truncated zip")?;
     for _ in 0..count {
         if u32_at(b, p)? != 0x0201_4b50 {
@@ -132,6 +133,14 @@ pub fn read_zip(b: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
             return Err(format!(
                 "{name}: {usize_} bytes uncompressed, more than the {MAX_MEMBER_BYTES} this reader \
                  accepts (a corrupt directory entry?)"
+            ));
+        }
+        // Members may share one compressed body; bound their sum too.
+        total = total.saturating_add(usize_);
+        if total > 2 * MAX_MEMBER_BYTES {
+            return Err(format!(
+                "{name}: the members add up to more than {} bytes uncompressed",
+                2 * MAX_MEMBER_BYTES
             ));
         }
         let l = usize::try_from(loff).map_err(|_| format!("{name}: bad local header offset"))?;
