@@ -29,7 +29,7 @@ fn main() -> tcdepth::error::Result<()> {
 
     // Loss curves as the trainer logs them.
     let csv = out.join("log.csv");
-    let mut log = LossLog::open(&csv, false)?;
+    let mut log = LossLog::open(&csv, None)?;
     for step in 0..1500u64 {
         let t = step as f64;
         let mut terms = Vec::new();

@@ -14,7 +14,8 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
-use crate::data::calib::KittiRawCalib;
+use crate::data::calib::{CalibFile, KittiRawCalib};
+use crate::data::kitti_raw::raw_image_path;
 use crate::data::npy::{NpyArray, NpyData, read_npz, write_npz};
 use crate::data::split::read_split;
 use crate::data::velodyne::{DepthMapOptions, generate_depth_map, read_velodyne};
@@ -108,7 +109,14 @@ pub fn eigen_gt_depths(root: &Path, split: &Path, opts: &DepthMapOptions) -> Res
     for e in &entries {
         let date = date_of(&e.folder);
         if !calibs.contains_key(date) {
-            calibs.insert(date.to_string(), KittiRawCalib::read(&root.join(date))?);
+            let dir = root.join(date);
+            let c2c = CalibFile::read(&dir.join("calib_cam_to_cam.txt"))?;
+            let image = raw_image_path(root, &e.folder, e.frame, 2);
+            if let Ok((w, h)) = image::image_dimensions(&image) {
+                c2c.check_image_size("S_rect_02", &image, (w as usize, h as usize))?;
+            }
+            let v2c = CalibFile::read(&dir.join("calib_velo_to_cam.txt"))?;
+            calibs.insert(date.to_string(), KittiRawCalib::from_files(&c2c, &v2c)?);
         }
     }
     entries
@@ -126,7 +134,21 @@ pub fn eigen_gt_depths(root: &Path, split: &Path, opts: &DepthMapOptions) -> Res
                 ));
             }
             let pts = read_velodyne(&velo)?;
-            Ok(generate_depth_map(&calibs[date_of(&e.folder)], &pts, opts))
+            let map = generate_depth_map(&calibs[date_of(&e.folder)], &pts, opts);
+            if !map.data().iter().any(|&d| d > 0.0) {
+                return Err(Error::parse(
+                    split,
+                    e.line,
+                    format!(
+                        "none of the {} points of {} projects into the image: is the \
+                         calibration of {} right?",
+                        pts.len(),
+                        velo.display(),
+                        root.join(date_of(&e.folder)).display()
+                    ),
+                ));
+            }
+            Ok(map)
         })
         .collect()
 }
@@ -137,7 +159,16 @@ pub fn export_gt(root: &Path, split: &Path, out: &Path, opts: &DepthMapOptions) 
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
-    write_gt_depths(out, &maps, GtLayout::Auto)?;
+    // Written next to `out` and renamed over it when complete: an interrupted export must not
+    // leave a truncated `gt_depths.npz` that a later `eval` would read.
+    let mut tmp = out.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    if let Err(e) = write_gt_depths(&tmp, &maps, GtLayout::Auto) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    std::fs::rename(&tmp, out).map_err(|e| Error::io(out, e))?;
     Ok(maps.len())
 }
 
@@ -152,7 +183,7 @@ mod tests {
 
     #[test]
     fn both_layouts_roundtrip() {
-        let dir = std::env::temp_dir().join("tcdepth_gt_unit");
+        let dir = std::env::temp_dir().join(format!("tcdepth_gt_unit_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let a = Tensor::from_vec(&[2, 3], vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
         let b = Tensor::from_vec(&[1, 2], vec![7.0, 8.0]);

@@ -10,6 +10,14 @@ use crate::geometry::PoseRotation;
 use crate::loss::{GeometricMask, Switch};
 use crate::model::{Attention, DrnArch, TcDepthVariant};
 
+/// Upper bound of `--epochs`: far beyond any real run, low enough that epochs × batches cannot
+/// overflow a step counter.
+pub const MAX_EPOCHS: usize = 1_000_000;
+
+/// Upper bound of the input height and width: checked before networks are built, so that a
+/// corrupt checkpoint claiming a 32768×32768 input fails at once instead of allocating tens of GB.
+pub const MAX_INPUT_SIDE: usize = 2048;
+
 /// Which network is trained.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -163,7 +171,8 @@ impl TrainOptions {
             .unwrap_or_else(|| self.data.join("splits").join("synth"))
     }
 
-    /// Checks the options before any work is done.
+    /// Checks the options before any work is done (sizes bounded so that step counts cannot
+    /// overflow).
     ///
     /// # Errors
     /// [`Error::Config`] naming the first bad value.
@@ -182,6 +191,14 @@ impl TrainOptions {
         {
             return bad(format!(
                 "--height {} / --width {}: both must be positive multiples of 32 (e.g. 192×640, 96×320)",
+                self.height, self.width
+            ));
+        }
+        if self.height > MAX_INPUT_SIDE || self.width > MAX_INPUT_SIDE {
+            return bad(format!(
+                "--height {} / --width {}: at most {MAX_INPUT_SIDE} each (the networks' \
+                 activations at a larger input would need far more memory than a machine has; \
+                 the reference trains at 192×640)",
                 self.height, self.width
             ));
         }
@@ -234,8 +251,11 @@ impl TrainOptions {
         if self.batch_size == 0 {
             return bad("--batch-size must be at least 1".into());
         }
-        if self.epochs == 0 {
-            return bad("--epochs must be at least 1".into());
+        if self.epochs == 0 || self.epochs > MAX_EPOCHS {
+            return bad(format!(
+                "--epochs {}: must be in 1..={MAX_EPOCHS} (the reference trains 20 to 30)",
+                self.epochs
+            ));
         }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
             return bad(format!(

@@ -126,6 +126,16 @@ impl Networks {
                     format!("{:?}", opts.pose_rotation),
                     format!("{:?}", side.pose_rotation),
                 ),
+                (
+                    "min_depth",
+                    opts.min_depth.to_string(),
+                    side.min_depth.to_string(),
+                ),
+                (
+                    "max_depth",
+                    opts.max_depth.to_string(),
+                    side.max_depth.to_string(),
+                ),
             ];
             if let Some((k, a, b)) = fields.iter().find(|(_, a, b)| a != b) {
                 return Err(Error::Config(format!(
@@ -487,7 +497,9 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         lr: opts.learning_rate,
         ..AdamConfig::default()
     };
+    checkpoint::remove_stale_tmp(&ckpt)?;
     let (mut adam, mut progress) = if resume {
+        checkpoint::check_model_kind(&ckpt, opts)?;
         // The recorded options first: a network built for other switches would fail to load
         // with a message about a missing tensor instead of naming the switch.
         check_resume_options(&checkpoint::read_options(&ckpt)?, opts, &ckpt)?;
@@ -575,8 +587,8 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
     let total_steps = opts
         .max_steps
         .unwrap_or(u64::MAX)
-        .min((opts.epochs * per_epoch) as u64);
-    let mut log = LossLog::open(&opts.out.join("log.csv"), resume)?;
+        .min((opts.epochs as u64).saturating_mul(per_epoch as u64));
+    let mut log = LossLog::open(&opts.out.join("log.csv"), resume.then_some(progress.step))?;
     let bar = super::log::progress_bar(opts.progress, total_steps, progress.step);
     let mut validation = Vec::new();
     let mut first_loss = None;
@@ -770,11 +782,17 @@ fn check_resume_options(was: &TrainOptions, opts: &TrainOptions, ckpt: &Path) ->
 
 fn step_error(e: Error, step: u64, ckpt: &Path) -> Error {
     match e {
-        Error::Numeric(m) | Error::MissingGradient(m) => Error::Numeric(format!(
-            "step {}: {m}; training stopped, the last good checkpoint {} is kept",
-            step + 1,
-            ckpt.display()
-        )),
+        Error::Numeric(m) | Error::MissingGradient(m) => {
+            let kept = if ckpt.is_file() {
+                format!("the last good checkpoint {} is kept", ckpt.display())
+            } else {
+                format!(
+                    "no checkpoint was written yet ({} does not exist)",
+                    ckpt.display()
+                )
+            };
+            Error::Numeric(format!("step {}: {m}; training stopped, {kept}", step + 1))
+        }
         e => e,
     }
 }
