@@ -83,14 +83,39 @@ pub trait Dataset: Send + Sync {
 }
 
 /// The `--dataset` kinds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum DatasetKind {
     /// `kitti-raw`: Monodepth2 layout + split file.
+    #[default]
+    #[value(alias = "kitti")]
     KittiRaw,
     /// `kitti-odom`: odometry sequences (with poses).
+    #[value(alias = "odom")]
     KittiOdom,
     /// `folder`: an own-video folder.
     Folder,
+}
+
+impl DatasetKind {
+    /// The `--dataset` name.
+    pub fn name(self) -> &'static str {
+        match self {
+            DatasetKind::KittiRaw => "kitti-raw",
+            DatasetKind::KittiOdom => "kitti-odom",
+            DatasetKind::Folder => "folder",
+        }
+    }
 }
 
 impl std::str::FromStr for DatasetKind {
@@ -104,6 +129,47 @@ impl std::str::FromStr for DatasetKind {
                 "--dataset {s:?}: expected kitti-raw, kitti-odom or folder"
             ))),
         }
+    }
+}
+
+/// The samples `indices` of `inner`, in that order: a training or validation part of a data set
+/// that has no split file.
+pub struct Subset {
+    inner: std::sync::Arc<dyn Dataset>,
+    indices: Vec<usize>,
+}
+
+impl Subset {
+    /// The every-`k`-th split of a data set without split files: samples `k−1, 2k−1, …` (every
+    /// `k`-th, counted from 1) are the validation part, the others the training part. A data set
+    /// with fewer than `k` samples has an empty validation part.
+    ///
+    /// # Panics
+    /// If `k` is 0.
+    pub fn every_kth(inner: std::sync::Arc<dyn Dataset>, k: usize) -> (Subset, Subset) {
+        assert!(k > 0, "Subset::every_kth: k must be at least 1");
+        let (val, train): (Vec<usize>, Vec<usize>) =
+            (0..inner.len()).partition(|i| (i + 1) % k == 0);
+        (
+            Subset {
+                inner: inner.clone(),
+                indices: train,
+            },
+            Subset {
+                inner,
+                indices: val,
+            },
+        )
+    }
+}
+
+impl Dataset for Subset {
+    fn len(&self) -> usize {
+        self.indices.len()
+    }
+
+    fn item(&self, index: usize) -> Result<FrameItem> {
+        self.inner.item(self.indices[index])
     }
 }
 

@@ -42,7 +42,7 @@ pub mod velodyne;
 pub mod visp;
 pub mod zip;
 
-pub use dataset::{Dataset, DatasetKind, DepthSource, FRAME_IDS, FrameItem, open_dataset};
+pub use dataset::{Dataset, DatasetKind, DepthSource, FRAME_IDS, FrameItem, Subset, open_dataset};
 pub use folder::FolderDataset;
 pub use intrinsics::{Intrinsics, KITTI_NORMALISED};
 pub use kitti_odom::{KittiOdom, OdomSequence};

@@ -13,6 +13,7 @@ use rayon::prelude::*;
 use crate::data::augment::ColorJitter;
 use crate::data::dataset::{Dataset, FrameItem};
 use crate::data::intrinsics::{Intrinsics, matrix4_tensor};
+use crate::data::poses::{mirrored, relative_pose};
 use crate::data::resize::{flip_horizontal, pyramid};
 use crate::error::{Error, Result};
 use crate::tensor::image_io::load_rgb;
@@ -85,6 +86,20 @@ pub struct Sample {
     pub flipped: bool,
     /// Index in the data set.
     pub index: usize,
+}
+
+impl Sample {
+    /// The ground-truth `[T_{0→−1}, T_{0→+1}]` of this sample's images, `T_{0→f} = P_f⁻¹·P_0`
+    /// from the camera-to-world poses (spec §2.10 / §6.5: it maps points in camera 0's frame into
+    /// camera f's), mirrored ([`mirrored`]) when the images were flipped. `None` when the data set
+    /// has no poses.
+    pub fn relative_poses(&self) -> Option<[Matrix4<f64>; 2]> {
+        let p = self.poses.as_ref()?;
+        Some([1, 2].map(|f| {
+            let t = relative_pose(&p[0], &p[f]);
+            if self.flipped { mirrored(&t) } else { t }
+        }))
+    }
 }
 
 /// A batch, stacked for the networks.

@@ -205,6 +205,14 @@ pub fn relative_pose(p_target: &Matrix4<f64>, p_source: &Matrix4<f64>) -> Matrix
         * p_target
 }
 
+/// `F·T·F` with `F = diag(−1, 1, 1, 1)`: the motion `T` as seen through left-right mirrored
+/// images (a point `(x, y, z)` of the mirrored camera is `(−x, y, z)` of the real one, and `F` is
+/// its own inverse). The rotation keeps its angle and mirrors its axis, `t_x` changes sign.
+pub fn mirrored(t: &Matrix4<f64>) -> Matrix4<f64> {
+    let f = Matrix4::from_diagonal(&nalgebra::Vector4::new(-1.0, 1.0, 1.0, 1.0));
+    f * t * f
+}
+
 /// Inverse of a rigid transform `[R t; 0 1]` as `[Rᵀ −Rᵀt; 0 1]`.
 pub fn rigid_inverse(m: &Matrix4<f64>) -> Matrix4<f64> {
     let r = m.fixed_view::<3, 3>(0, 0).transpose();

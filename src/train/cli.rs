@@ -4,8 +4,9 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 
-use super::options::{ModelKind, TrainOptions};
+use super::options::{ModelKind, PoseSource, TrainOptions};
 use super::trainer::{TrainSummary, train};
+use crate::data::DatasetKind;
 use crate::error::Result;
 
 /// Network to train.
@@ -17,13 +18,21 @@ pub enum ModelArg {
     Monodepth2,
 }
 
-/// Train TC-Depth or the Monodepth2 baseline on a KITTI-raw-layout data set.
+/// Train TC-Depth or the Monodepth2 baseline on a KITTI-raw, KITTI-odometry or own-video data set.
 #[derive(Args, Debug)]
 #[command(after_help = "Examples:
   tcdepth synth --out data/synth --width 640 --height 192 --frames 100
   tcdepth train --model monodepth2 --data data/synth --out runs/md2 --height 96 --width 320 --width-multiplier 0.25
   tcdepth train --data data/synth --out runs/tc --teacher runs/md2 --height 96 --width 320 --width-multiplier 0.25
   tcdepth train --data data/synth --out runs/tc --resume      # continue a stopped run exactly
+  tcdepth train --dataset kitti-odom --data data/synth/odometry --pose-source ground-truth \
+      --out runs/tc_gt --height 96 --width 320 --width-multiplier 0.25   # true poses, no pose network
+  tcdepth train --dataset folder --data my_video --out runs/my_video --height 192 --width 320
+
+--dataset kitti-raw reads <split-dir>/train_files.txt and val_files.txt; kitti-odom (every sequence
+with a poses/<XX>.txt, colour camera image_2, intrinsics from calib.txt P2) and folder (images/,
+intrinsics.txt, optional poses.txt and depth/) send every 10th sample (the 10th, 20th, ...) to
+validation and train on the rest. Intrinsics are each data set's own, scaled to --width x --height.
 
 Outputs in --out: checkpoint.safetensors (full state, written atomically), weights_<epoch>/<component>.safetensors,
 options.json, log.csv (every loss term per step) and loss.png.")]
@@ -31,10 +40,19 @@ pub struct TrainArgs {
     /// Network to train.
     #[arg(long, value_enum, default_value = "tcdepth")]
     pub model: ModelArg,
-    /// KITTI-raw root (e.g. the output of `tcdepth synth`).
+    /// Data set root: a KITTI-raw root (e.g. the output of `tcdepth synth`), a KITTI odometry root
+    /// (e.g. `<synth>/odometry`) or an own-video folder, as --dataset says.
     #[arg(long)]
     pub data: PathBuf,
-    /// Folder with train_files.txt / val_files.txt [default: <data>/splits/synth].
+    /// Layout of --data.
+    #[arg(long, value_enum, default_value = "kitti-raw")]
+    pub dataset: DatasetKind,
+    /// Where the warps' camera motion comes from: the pose network, or the data set's poses
+    /// (T_{0→f} = P_f⁻¹·P_0; the pose network is then frozen; needs kitti-odom or a folder with
+    /// poses.txt).
+    #[arg(long, value_enum, default_value = "network")]
+    pub pose_source: PoseSource,
+    /// Folder with train_files.txt / val_files.txt, --dataset kitti-raw only [default: <data>/splits/synth].
     #[arg(long)]
     pub split_dir: Option<PathBuf>,
     /// Output folder.
@@ -126,6 +144,8 @@ impl TrainArgs {
             lr_milestones: self.lr_milestones.clone(),
             init_pose: self.init_pose.clone(),
             pose_init_scale: self.pose_init_scale,
+            dataset: self.dataset,
+            pose_source: self.pose_source,
             ..TrainOptions::default()
         }
     }

@@ -9,5 +9,5 @@ pub mod log;
 pub mod options;
 pub mod trainer;
 
-pub use options::{ModelKind, TrainOptions};
+pub use options::{ModelKind, PoseSource, TrainOptions};
 pub use trainer::{Networks, TrainSummary, predict_disp, train};

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+use crate::data::DatasetKind;
 use crate::error::{Error, Result};
 
 /// Which network is trained.
@@ -17,6 +18,30 @@ pub enum ModelKind {
     /// The Monodepth2 baseline (ResNet18 + Monodepth2 decoder + pose network), which is also the
     /// teacher of TC-Depth (spec §4.4).
     Monodepth2,
+}
+
+/// Where the relative camera motion of the warps comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PoseSource {
+    /// The pose network (the reference), trained with the depth network.
+    #[default]
+    Network,
+    /// The data set's camera poses: `T_{0→f} = P_f⁻¹·P_0` (mirrored for flipped samples) drive
+    /// the photometric warps, the geometric loss and the cycle mask; the pose network is built
+    /// (checkpoints keep their layout) but frozen and never run. Needs a data set with poses
+    /// (`kitti-odom`, or a `folder` with `poses.txt`).
+    GroundTruth,
+}
+
+impl PoseSource {
+    /// The `--pose-source` name.
+    pub fn name(self) -> &'static str {
+        match self {
+            PoseSource::Network => "network",
+            PoseSource::GroundTruth => "ground-truth",
+        }
+    }
 }
 
 /// Every option of a training run.
@@ -87,6 +112,15 @@ pub struct TrainOptions {
     pub validate: bool,
     /// Show a progress bar.
     pub progress: bool,
+    /// Data set layout of `data`. `kitti-raw` reads `<split_dir>/{train,val}_files.txt`;
+    /// `kitti-odom` (an odometry root: every sequence with a poses file) and `folder` have no
+    /// split files: every 10th sample (the 10th, 20th, … in the data set's order) validates, the
+    /// rest trains.
+    #[serde(default)]
+    pub dataset: DatasetKind,
+    /// Where the poses of the warps come from.
+    #[serde(default)]
+    pub pose_source: PoseSource,
 }
 
 impl Default for TrainOptions {
@@ -120,6 +154,8 @@ impl Default for TrainOptions {
             checkpoint_every: 500,
             validate: true,
             progress: true,
+            dataset: DatasetKind::KittiRaw,
+            pose_source: PoseSource::Network,
         }
     }
 }
@@ -191,6 +227,15 @@ impl TrainOptions {
         if self.checkpoint_every == 0 {
             return bad("--checkpoint-every must be at least 1".into());
         }
+        if let (Some(dir), false) = (&self.split_dir, self.dataset == DatasetKind::KittiRaw) {
+            return bad(format!(
+                "--split-dir {}: split files apply to --dataset kitti-raw only (--dataset {} \
+                 sends every {}th sample to validation)",
+                dir.display(),
+                self.dataset.name(),
+                Self::VAL_EVERY
+            ));
+        }
         Ok(())
     }
 
@@ -199,6 +244,9 @@ impl TrainOptions {
         let k = self.lr_milestones.iter().filter(|&&m| epoch >= m).count();
         self.learning_rate * self.lr_gamma.powi(k as i32)
     }
+
+    /// Number of samples per validation sample of the split of a data set without split files.
+    pub const VAL_EVERY: usize = 10;
 
     /// Whether epoch `e` uses the motion mask (needs a teacher).
     pub fn motion_masking(&self, epoch: usize) -> bool {

@@ -6,8 +6,10 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::autograd::{Tape, Var};
+use crate::data::intrinsics::matrix4_tensor;
 use crate::data::pipeline::{Batch, EpochLoader, LoaderOptions, batches_per_epoch, make_batch};
-use crate::data::{Dataset, KittiRaw};
+use crate::data::poses::rigid_inverse;
+use crate::data::{Dataset, DatasetKind, Subset, open_dataset};
 use crate::error::{Error, Result};
 use crate::geometry::transformation_from_parameters;
 use crate::loss::{LossInputs, LossOptions, SourcePose, TieNoise, full_loss};
@@ -21,7 +23,7 @@ use crate::tensor::{Rng, Tensor};
 use super::baseline::monodepth2_loss;
 use super::checkpoint::{self, Progress};
 use super::log::{LossLog, plot_losses};
-use super::options::{ModelKind, TrainOptions};
+use super::options::{ModelKind, PoseSource, TrainOptions};
 
 /// The networks of a run and the store holding their tensors.
 pub struct Networks {
@@ -66,7 +68,16 @@ impl Networks {
                 (None, Some(md2))
             }
         };
+        let first = store.len();
         let pose = PoseNet::new(&mut store, &cfg);
+        if opts.pose_source == PoseSource::GroundTruth {
+            // Never run with ground-truth poses: frozen, so the optimiser does not report its
+            // parameters as missing a gradient.
+            let ids: Vec<_> = store.ids().skip(first).collect();
+            for id in ids {
+                store.set_trainable(id, false);
+            }
+        }
         Networks {
             store,
             tcdepth,
@@ -171,6 +182,43 @@ fn poses<'t>(net: &PoseNet, tape: &'t Tape, c: &Ctx<'t, '_>, aug: &Tensor) -> [S
     })
 }
 
+/// T_{0→f} and T_{f→0} for f = −1 (index 0) and f = +1 (index 1) from the data set's camera
+/// poses ([`Sample::relative_poses`](crate::data::Sample::relative_poses): mirrored for flipped
+/// samples), as tape constants.
+///
+/// # Errors
+/// [`Error::Data`] naming a sample without poses.
+fn ground_truth_poses<'t>(tape: &'t Tape, batch: &Batch) -> Result<[SourcePose<'t>; 2]> {
+    let b = batch.samples.len();
+    let mut to_source = [Vec::with_capacity(16 * b), Vec::with_capacity(16 * b)];
+    let mut to_target = [Vec::with_capacity(16 * b), Vec::with_capacity(16 * b)];
+    for smp in &batch.samples {
+        let rel = smp.relative_poses().ok_or_else(|| {
+            Error::Data(format!(
+                "--pose-source ground-truth: sample {} of the data set has no camera poses",
+                smp.index
+            ))
+        })?;
+        for f in 0..2 {
+            to_source[f].extend_from_slice(matrix4_tensor(&rel[f]).data());
+            to_target[f].extend_from_slice(matrix4_tensor(&rigid_inverse(&rel[f])).data());
+        }
+    }
+    let [a0, a1] = to_source;
+    let [b0, b1] = to_target;
+    let var = |d: Vec<f32>| tape.constant(Tensor::from_vec(&[b, 4, 4], d));
+    Ok([
+        SourcePose {
+            target_to_source: var(a0),
+            source_to_target: var(b0),
+        },
+        SourcePose {
+            target_to_source: var(a1),
+            source_to_target: var(b1),
+        },
+    ])
+}
+
 /// One optimiser step's scalar terms (name, value), `loss` last.
 pub type Terms = Vec<(String, f32)>;
 
@@ -192,7 +240,10 @@ pub fn forward_loss<'t>(
 ) -> Result<(Var<'t>, Terms)> {
     let color0: Vec<Tensor> = (0..3).map(|v| view(&batch.color[0], v)).collect();
     let pyramid: Vec<Tensor> = (0..4).map(|s| view(&batch.color[s], 0)).collect();
-    let pose = poses(&nets.pose, tape, ctx, &batch.color_aug[0]);
+    let pose = match opts.pose_source {
+        PoseSource::Network => poses(&nets.pose, tape, ctx, &batch.color_aug[0]),
+        PoseSource::GroundTruth => ground_truth_poses(tape, batch)?,
+    };
     match opts.model {
         ModelKind::TcDepth => {
             let tc = nets
@@ -435,6 +486,67 @@ fn load_teacher(store: &mut ParamStore, dir: &Path, epoch: usize) -> Result<()> 
     )))
 }
 
+/// The training set of `opts` and, when validating, its validation set: `kitti-raw` reads the
+/// split files `<split_dir>/{train,val}_files.txt`; the other kinds send every
+/// [`TrainOptions::VAL_EVERY`]-th sample to validation. With ground-truth poses the data set must
+/// have them.
+///
+/// # Errors
+/// The data set's errors, [`Error::Data`] for an empty training set and [`Error::Config`] for
+/// ground-truth poses on a data set without poses.
+fn open_train_val(opts: &TrainOptions) -> Result<(Arc<dyn Dataset>, Option<Arc<dyn Dataset>>)> {
+    let (train_ds, val_ds): (Arc<dyn Dataset>, Option<Arc<dyn Dataset>>) = match opts.dataset {
+        DatasetKind::KittiRaw => {
+            let split = opts.split_dir();
+            let train_ds = open_dataset(
+                DatasetKind::KittiRaw,
+                &opts.data,
+                Some(&split.join("train_files.txt")),
+            )?;
+            if train_ds.is_empty() {
+                return Err(Error::Data(format!(
+                    "{}: the training split is empty",
+                    split.display()
+                )));
+            }
+            let val_split = split.join("val_files.txt");
+            let val_ds = if opts.validate && val_split.exists() {
+                Some(open_dataset(
+                    DatasetKind::KittiRaw,
+                    &opts.data,
+                    Some(&val_split),
+                )?)
+            } else {
+                None
+            };
+            (train_ds, val_ds)
+        }
+        kind => {
+            let all = open_dataset(kind, &opts.data, None)?;
+            let (train_ds, val_ds) = Subset::every_kth(all, TrainOptions::VAL_EVERY);
+            if train_ds.is_empty() {
+                return Err(Error::Data(format!(
+                    "{} (--dataset {}): no training samples",
+                    opts.data.display(),
+                    kind.name()
+                )));
+            }
+            let val_ds: Option<Arc<dyn Dataset>> =
+                (opts.validate && !val_ds.is_empty()).then(|| Arc::new(val_ds) as _);
+            (Arc::new(train_ds), val_ds)
+        }
+    };
+    if opts.pose_source == PoseSource::GroundTruth && train_ds.item(0)?.poses.is_none() {
+        return Err(Error::Config(format!(
+            "--pose-source ground-truth: {} (--dataset {}) has no camera poses; use \
+             --dataset kitti-odom, or a folder data set with poses.txt",
+            opts.data.display(),
+            opts.dataset.name()
+        )));
+    }
+    Ok((train_ds, val_ds))
+}
+
 /// Trains from scratch, or resumes from `<out>/checkpoint.safetensors` when `resume` is set.
 ///
 /// # Errors
@@ -450,6 +562,14 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
     };
     let (mut adam, mut progress) = if resume {
         let loaded = checkpoint::load(&ckpt, &mut nets.store)?;
+        if loaded.options.pose_source != opts.pose_source {
+            return Err(Error::Config(format!(
+                "{}: checkpoint was trained with --pose-source {}, not {}",
+                ckpt.display(),
+                loaded.options.pose_source.name(),
+                opts.pose_source.name()
+            )));
+        }
         if loaded.options.model != opts.model
             || loaded.options.width_multiplier != opts.width_multiplier
         {
@@ -510,21 +630,7 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             .as_bytes(),
     )?;
 
-    let split = opts.split_dir();
-    let train_ds: Arc<dyn Dataset> =
-        Arc::new(KittiRaw::open(&opts.data, &split.join("train_files.txt"))?);
-    if train_ds.is_empty() {
-        return Err(Error::Data(format!(
-            "{}: the training split is empty",
-            split.display()
-        )));
-    }
-    let val_split = split.join("val_files.txt");
-    let val_ds: Option<Arc<dyn Dataset>> = if opts.validate && val_split.exists() {
-        Some(Arc::new(KittiRaw::open(&opts.data, &val_split)?))
-    } else {
-        None
-    };
+    let (train_ds, val_ds) = open_train_val(opts)?;
     let lopts = LoaderOptions {
         height: opts.height,
         width: opts.width,
