@@ -9,7 +9,7 @@ use nalgebra::{Matrix4, Vector4};
 use tcdepth::Tape;
 use tcdepth::data::pipeline::{Sample, make_batch};
 use tcdepth::data::synth::{SynthOptions, generate};
-use tcdepth::data::{Dataset, DatasetKind, LoaderOptions, open_dataset};
+use tcdepth::data::{DatasetKind, LoaderOptions, open_dataset};
 use tcdepth::geometry::{Padding, matrix_to_tensor, warp};
 use tcdepth::loss::photometric::photometric_error;
 use tcdepth::tensor::Tensor;

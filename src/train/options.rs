@@ -290,9 +290,23 @@ mod tests {
         let mut v = serde_json::to_value(&o).unwrap();
         v.as_object_mut().unwrap().remove("pose_init_scale");
         v.as_object_mut().unwrap().remove("init_pose");
+        v.as_object_mut().unwrap().remove("dataset");
+        v.as_object_mut().unwrap().remove("pose_source");
         let back: TrainOptions = serde_json::from_value(v).unwrap();
         assert_eq!(back.pose_init_scale, 1.0);
         assert_eq!(back.init_pose, None);
+        assert_eq!(back.dataset, DatasetKind::KittiRaw);
+        assert_eq!(back.pose_source, PoseSource::Network);
+        let v = serde_json::to_value(TrainOptions {
+            dataset: DatasetKind::KittiOdom,
+            pose_source: PoseSource::GroundTruth,
+            ..o.clone()
+        })
+        .unwrap();
+        assert_eq!(
+            (&v["dataset"], &v["pose_source"]),
+            (&"kitti-odom".into(), &"ground-truth".into())
+        );
         let e = TrainOptions {
             model: ModelKind::Monodepth2,
             height: 32,
