@@ -158,3 +158,44 @@ impl TrainArgs {
         train(&self.options(), self.resume)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cmd {
+        #[command(flatten)]
+        train: TrainArgs,
+    }
+
+    fn options(extra: &[&str]) -> std::result::Result<TrainOptions, clap::Error> {
+        let mut argv = vec!["train", "--data", "d", "--out", "o"];
+        argv.extend_from_slice(extra);
+        Cmd::try_parse_from(argv).map(|c| c.train.options())
+    }
+
+    #[test]
+    fn dataset_and_pose_source_flags() {
+        let o = options(&[]).unwrap();
+        assert_eq!(
+            (o.dataset, o.pose_source),
+            (DatasetKind::KittiRaw, PoseSource::Network)
+        );
+        let o = options(&["--dataset", "kitti-odom", "--pose-source", "ground-truth"]).unwrap();
+        assert_eq!(
+            (o.dataset, o.pose_source),
+            (DatasetKind::KittiOdom, PoseSource::GroundTruth)
+        );
+        assert_eq!(
+            options(&["--dataset", "folder"]).unwrap().dataset,
+            DatasetKind::Folder
+        );
+        let e = options(&["--pose-source", "gps"])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("gps") && e.contains("ground-truth"), "{e}");
+    }
+}

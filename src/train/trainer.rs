@@ -494,8 +494,8 @@ fn load_teacher(store: &mut ParamStore, dir: &Path, epoch: usize) -> Result<()> 
 /// # Errors
 /// The data set's errors, [`Error::Data`] for an empty training set and [`Error::Config`] for
 /// ground-truth poses on a data set without poses.
-fn open_train_val(opts: &TrainOptions) -> Result<(Arc<dyn Dataset>, Option<Arc<dyn Dataset>>)> {
-    let (train_ds, val_ds): (Arc<dyn Dataset>, Option<Arc<dyn Dataset>>) = match opts.dataset {
+fn open_train_val(opts: &TrainOptions) -> Result<TrainVal> {
+    let (train_ds, val_ds): (Arc<dyn Dataset>, _) = match opts.dataset {
         DatasetKind::KittiRaw => {
             let split = opts.split_dir();
             let train_ds = open_dataset(
@@ -544,7 +544,17 @@ fn open_train_val(opts: &TrainOptions) -> Result<(Arc<dyn Dataset>, Option<Arc<d
             opts.dataset.name()
         )));
     }
-    Ok((train_ds, val_ds))
+    Ok(TrainVal {
+        train: train_ds,
+        val: val_ds,
+    })
+}
+
+/// The data sets of a run.
+struct TrainVal {
+    train: Arc<dyn Dataset>,
+    /// `None` when not validating or there is nothing to validate on.
+    val: Option<Arc<dyn Dataset>>,
 }
 
 /// Trains from scratch, or resumes from `<out>/checkpoint.safetensors` when `resume` is set.
@@ -630,7 +640,10 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             .as_bytes(),
     )?;
 
-    let (train_ds, val_ds) = open_train_val(opts)?;
+    let TrainVal {
+        train: train_ds,
+        val: val_ds,
+    } = open_train_val(opts)?;
     let lopts = LoaderOptions {
         height: opts.height,
         width: opts.width,
