@@ -96,14 +96,14 @@ pub trait Dataset: Send + Sync {
 )]
 #[serde(rename_all = "kebab-case")]
 pub enum DatasetKind {
-    /// `kitti-raw`: Monodepth2 layout + split file.
+    /// Monodepth2's KITTI-raw layout read through a split file.
     #[default]
     #[value(alias = "kitti")]
     KittiRaw,
-    /// `kitti-odom`: odometry sequences (with poses).
+    /// KITTI odometry sequences with poses (colour camera `image_2`, K from `calib.txt` P2).
     #[value(alias = "odom")]
     KittiOdom,
-    /// `folder`: an own-video folder.
+    /// An own-video folder (`images/`, `intrinsics.txt`, optional `poses.txt`, `depth/`).
     Folder,
 }
 
