@@ -13,18 +13,18 @@ use clap::Args;
 use nalgebra::Matrix3;
 
 use crate::cli::predict::{FrameWindow, Predictor};
-use crate::data::depth_png::{KITTI_DEPTH_SCALE, read_depth_png};
-use crate::data::synth::drive_folder;
-use crate::export::colormap::magma;
-use crate::export::colorize;
-use crate::export::plot::{FlickerPlot, ImageGrid, SliceAt};
 use crate::cli::reproduce::{Budget, Plan, ReproduceArgs, Results, copy};
+use crate::data::depth_png::{KITTI_DEPTH_SCALE, read_depth_png};
 use crate::data::pipeline::{LoaderOptions, make_batch};
+use crate::data::synth::drive_folder;
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
-use crate::geometry::PoseRotation;
+use crate::export::colorize;
+use crate::export::colormap::magma;
+use crate::export::plot::{FlickerPlot, ImageGrid, SliceAt};
 use crate::export::ply::{PlyFormat, backproject, write_ply};
 use crate::export::write_disparity_png;
+use crate::geometry::PoseRotation;
 use crate::train::trainer::{predict_disp, view};
 
 /// Run the whole method on a synthetic drive and write a report.

@@ -40,12 +40,12 @@ use crate::data::synth::{SynthOptions, drive_folder, generate};
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
 use crate::export::plot::{BarPlot, LinePlot};
-use crate::metrics::{EigenOptions, evaluate_eigen};
-use crate::tensor::Tensor;
-use crate::train::trainer::predict_dataset;
 use crate::geometry::PoseRotation;
 use crate::loss::{GeometricMask, Switch};
+use crate::metrics::{EigenOptions, evaluate_eigen};
 use crate::model::Attention;
+use crate::tensor::Tensor;
+use crate::train::trainer::predict_dataset;
 use crate::train::{ModelKind, TrainOptions, train};
 
 const EXAMPLES: &str = "\
@@ -758,7 +758,12 @@ impl ReproduceArgs {
                 let left: Option<f64> = rate.get("monodepth2").map(|&md2| {
                     let tc = rate.get("tcdepth").copied().unwrap_or(4.0 * md2);
                     let per_seed = |r: Row| {
-                        steps_of(r) * if matches!(r, Row::TcDepth(_)) { tc } else { md2 }
+                        steps_of(r)
+                            * if matches!(r, Row::TcDepth(_)) {
+                                tc
+                            } else {
+                                md2
+                            }
                     };
                     let this_seed: f64 = rows
                         .iter()

@@ -4,8 +4,9 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 
-use super::options::{ModelKind, TrainOptions};
+use super::options::{ModelKind, PoseSource, TrainOptions};
 use super::trainer::{TrainSummary, checkpoint_path, train};
+use crate::data::DatasetKind;
 use crate::error::Result;
 use crate::geometry::PoseRotation;
 use crate::loss::{GeometricMask, Switch};
@@ -20,7 +21,7 @@ pub enum ModelArg {
     Monodepth2,
 }
 
-/// Train TC-Depth or the Monodepth2 baseline on a KITTI-raw-layout data set.
+/// Train TC-Depth or the Monodepth2 baseline on a KITTI-raw, KITTI-odometry or own-video data set.
 #[derive(Args, Debug)]
 #[command(after_help = "Examples:
   tcdepth synth --out data/synth --width 640 --height 192 --frames 100
@@ -34,6 +35,14 @@ Ablations (spec §8.3; TC-Depth only, recorded in options.json and the checkpoin
   tcdepth train --data data/synth --out runs/geo-min --attention none --geometric-mask min --motion-loss off   # L_geo with M_min
   tcdepth train --data data/synth --out runs/sa --attention spatial --geometric-loss off --motion-loss off     # S-A row
   tcdepth train --data data/synth --out runs/d54 --encoder drn-d-54 --teacher runs/md2                        # DRN-D-54 (full)
+  tcdepth train --dataset kitti-odom --data data/synth/odometry --pose-source ground-truth \
+      --out runs/tc_gt --height 96 --width 320 --width-multiplier 0.25   # true poses, no pose network
+  tcdepth train --dataset folder --data my_video --out runs/my_video --height 192 --width 320
+
+--dataset kitti-raw reads <split-dir>/train_files.txt and val_files.txt; kitti-odom (every sequence
+with a poses/<XX>.txt, colour camera image_2, intrinsics from calib.txt P2) and folder (images/,
+intrinsics.txt, optional poses.txt and depth/) send every 10th sample (the 10th, 20th, ...) to
+validation and train on the rest. Intrinsics are each data set's own, scaled to --width x --height.
 
 Outputs in --out: checkpoint.safetensors (full state, written atomically), weights_<epoch>/<component>.safetensors,
 options.json, log.csv (every loss term per step) and loss.png.")]
@@ -41,10 +50,19 @@ pub struct TrainArgs {
     /// Network to train.
     #[arg(long, value_enum, default_value = "tcdepth")]
     pub model: ModelArg,
-    /// KITTI-raw root (e.g. the output of `tcdepth synth`).
+    /// Data set root: a KITTI-raw root (e.g. the output of `tcdepth synth`), a KITTI odometry root
+    /// (e.g. `<synth>/odometry`) or an own-video folder, as --dataset says.
     #[arg(long)]
     pub data: PathBuf,
-    /// Folder with train_files.txt / val_files.txt [default: <data>/splits/synth].
+    /// Layout of --data.
+    #[arg(long, value_enum, default_value = "kitti-raw")]
+    pub dataset: DatasetKind,
+    /// Where the warps' camera motion comes from: the pose network, or the data set's poses
+    /// (T_{0→f} = P_f⁻¹·P_0; the pose network is then frozen; needs kitti-odom or a folder with
+    /// poses.txt).
+    #[arg(long, value_enum, default_value = "network")]
+    pub pose_source: PoseSource,
+    /// Folder with train_files.txt / val_files.txt, --dataset kitti-raw only [default: <data>/splits/synth].
     #[arg(long)]
     pub split_dir: Option<PathBuf>,
     /// Output folder.
@@ -169,6 +187,8 @@ impl TrainArgs {
             geometric_loss: self.geometric_loss,
             geometric_mask: self.geometric_mask,
             motion_loss: self.motion_loss,
+            dataset: self.dataset,
+            pose_source: self.pose_source,
             ..TrainOptions::default()
         }
     }
@@ -184,5 +204,46 @@ impl TrainArgs {
             crate::train::checkpoint::check_resume(&checkpoint_path(&opts.out), &opts)?;
         }
         train(&opts, self.resume)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cmd {
+        #[command(flatten)]
+        train: TrainArgs,
+    }
+
+    fn options(extra: &[&str]) -> std::result::Result<TrainOptions, clap::Error> {
+        let mut argv = vec!["train", "--data", "d", "--out", "o"];
+        argv.extend_from_slice(extra);
+        Cmd::try_parse_from(argv).map(|c| c.train.options())
+    }
+
+    #[test]
+    fn dataset_and_pose_source_flags() {
+        let o = options(&[]).unwrap();
+        assert_eq!(
+            (o.dataset, o.pose_source),
+            (DatasetKind::KittiRaw, PoseSource::Network)
+        );
+        let o = options(&["--dataset", "kitti-odom", "--pose-source", "ground-truth"]).unwrap();
+        assert_eq!(
+            (o.dataset, o.pose_source),
+            (DatasetKind::KittiOdom, PoseSource::GroundTruth)
+        );
+        assert_eq!(
+            options(&["--dataset", "folder"]).unwrap().dataset,
+            DatasetKind::Folder
+        );
+        let e = options(&["--pose-source", "gps"])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("gps") && e.contains("ground-truth"), "{e}");
     }
 }
