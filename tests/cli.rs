@@ -985,6 +985,7 @@ fn reproduce_runs_resumes_and_refuses() {
         baseline_steps: None,
         no_control: false,
         ablation: true,
+        true_poses: false,
         custom_plan: Some(Plan {
             height: 64,
             width: 192,

@@ -129,6 +129,7 @@ impl DemoArgs {
             baseline_steps: None,
             no_control: false,
             ablation: false,
+            true_poses: false,
             custom_plan: Some(Plan {
                 height: self.height,
                 width: self.width,

@@ -35,6 +35,7 @@ use crate::cli::PredKind;
 use crate::cli::predict::Predictor;
 use crate::cli::tcm::{CropMode, TargetDepth, TcmArgs, TcmDataset, TcmModel, TcmProtocol};
 use crate::cli::write_text;
+use crate::data::DatasetKind;
 use crate::data::pipeline::{LoaderOptions, make_batch};
 use crate::data::synth::{SynthOptions, drive_folder, generate};
 use crate::data::{Dataset, KittiRaw};
@@ -45,6 +46,7 @@ use crate::loss::{GeometricMask, Switch};
 use crate::metrics::{EigenOptions, evaluate_eigen};
 use crate::model::Attention;
 use crate::tensor::Tensor;
+use crate::train::options::PoseSource;
 use crate::train::trainer::predict_dataset;
 use crate::train::{ModelKind, TrainOptions, train};
 
@@ -168,6 +170,11 @@ pub struct ReproduceArgs {
     /// without the motion-consistency loss — six more TC-Depth runs per seed.
     #[arg(long)]
     pub ablation: bool,
+    /// Train every run with the drives' true camera poses instead of the pose network (the
+    /// drives' KITTI-odometry copy, `--pose-source ground-truth`): tells whether the predicted
+    /// poses are what holds the networks back.
+    #[arg(long)]
+    pub true_poses: bool,
     /// A whole plan instead of the budget's (library use, e.g. toy sizes in tests).
     #[arg(skip)]
     pub custom_plan: Option<Plan>,
@@ -471,6 +478,11 @@ impl ReproduceArgs {
         };
         if let Row::TcDepth(a) = row {
             a.apply(&mut o);
+        }
+        if self.true_poses {
+            o.dataset = DatasetKind::KittiOdom;
+            o.data = self.train_root().join("odometry");
+            o.pose_source = PoseSource::GroundTruth;
         }
         o
     }
@@ -1103,6 +1115,31 @@ mod tests {
         assert_eq!(m.mean, 2.0);
         assert!((m.sd - 1.0).abs() < 1e-12);
         assert_eq!(MeanSd::of(&[5.0]).sd, 0.0);
+    }
+
+    #[test]
+    fn rows_get_their_switches() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            r: ReproduceArgs,
+        }
+        let args = Cli::try_parse_from(["x", "--true-poses", "--ablation"])
+            .unwrap()
+            .r;
+        let plan = args.plan();
+        let o = args.train_options(&plan, Row::TcDepth(Ablation::NoGeometric), 2);
+        assert_eq!(o.pose_source, PoseSource::GroundTruth);
+        assert_eq!(o.dataset, DatasetKind::KittiOdom);
+        assert!(o.data.ends_with("data/train/odometry"));
+        assert_eq!(o.geometric_loss, Switch::Off);
+        assert_eq!(o.pose_rotation, PoseRotation::Smooth);
+        assert_eq!((o.seed, o.max_steps), (2, Some(plan.steps)));
+        let b = args.train_options(&plan, Row::Control, 0);
+        assert_eq!(b.model, ModelKind::Monodepth2);
+        assert_eq!(b.max_steps, Some(plan.baseline_steps + plan.steps));
+        assert_eq!(args.rows().len(), 4 + 6);
     }
 
     #[test]
