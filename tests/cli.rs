@@ -1025,6 +1025,11 @@ fn reproduce_runs_resumes_and_refuses() {
         }
         assert_eq!(m.runs[0].tcm3_per_snippet.len(), 10 - 2 * 3, "{}", m.name);
     }
+    let md2 = &res.models[1].runs[0];
+    assert_eq!(
+        md2.tcm["3"], md2.tcm3_per_frame,
+        "Monodepth2 scores the same under both protocols on the same targets"
+    );
     let constant = &res.models[0];
     assert_eq!(constant.kind, "reference");
     assert_eq!(

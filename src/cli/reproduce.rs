@@ -649,7 +649,8 @@ impl ReproduceArgs {
             None => TcmModel::ConstantDepth,
         };
         let joint = tcm_args(vec![3, 5, 7], TcmProtocol::Joint).run_with(which())?;
-        let per_frame = tcm_args(vec![3], TcmProtocol::PerFrame).run_with(which())?;
+        // All k again so that both protocols are scored on the same targets.
+        let per_frame = tcm_args(vec![3, 5, 7], TcmProtocol::PerFrame).run_with(which())?;
         let mut tcm = BTreeMap::new();
         let mut tcm_rel = BTreeMap::new();
         for r in &joint.reports {
@@ -671,7 +672,11 @@ impl ReproduceArgs {
             a1: eigen.mean.a1,
             tcm,
             tcm_rel,
-            tcm3_per_frame: per_frame.reports[0].abs,
+            tcm3_per_frame: per_frame
+                .reports
+                .iter()
+                .find(|r| r.k == 3)
+                .map_or(f64::NAN, |r| r.abs),
             tcm3_per_snippet,
         })
     }
