@@ -1028,6 +1028,18 @@ fn verdict(res: &Results) -> Option<String> {
             "- constant depth scores TCM (k = 3) {:.4}: a model above it flickers more than a flat wall.",
             v.mean
         );
+        if let Some(ca) = c.summary.get("abs_rel")
+            && tc
+                .summary
+                .get("abs_rel")
+                .is_some_and(|t| t.mean > 0.9 * ca.mean)
+        {
+            let _ = writeln!(
+                out,
+                "- the trained models are hardly more accurate than constant depth (abs_rel {:.4}): at this budget the TCM mostly measures depth error, not flicker, and cannot show TC-Depth's consistency gain (README, \"Reproducing the consistency claim\").",
+                ca.mean
+            );
+        }
     }
     Some(out)
 }
