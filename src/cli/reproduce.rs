@@ -52,7 +52,7 @@ use crate::train::{ModelKind, TrainOptions, train};
 
 const EXAMPLES: &str = "\
 Examples:
-  tcdepth reproduce                          # 3 seeds, about an hour on 2 cores
+  tcdepth reproduce                          # 3 seeds, planned for about an hour on 2 idle cores
   tcdepth reproduce --budget 15m --seeds 1   # a quick look (noisier numbers)
   tcdepth reproduce --budget 4h --out big    # longer runs
   tcdepth reproduce --resume                 # continue a stopped run in the same --out
@@ -66,7 +66,8 @@ pub enum Budget {
     /// About 15 minutes for 3 seeds on 2 cores.
     #[value(name = "15m")]
     Quarter,
-    /// About an hour for 3 seeds on 2 cores (the default).
+    /// Planned for about an hour for 3 seeds on 2 idle AVX2 cores (the default; one seed took
+    /// 29 minutes on a shared 2-core machine, BENCHMARKS.md).
     #[value(name = "1h")]
     Hour,
     /// About four hours for 3 seeds on 2 cores.
