@@ -626,14 +626,6 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         // with a message about a missing tensor instead of naming the switch.
         check_resume_options(&checkpoint::read_options(&ckpt)?, opts, &ckpt)?;
         let loaded = checkpoint::load(&ckpt, &mut nets.store)?;
-        if loaded.options.pose_source != opts.pose_source {
-            return Err(Error::Config(format!(
-                "{}: checkpoint was trained with --pose-source {}, not {}",
-                ckpt.display(),
-                loaded.options.pose_source.name(),
-                opts.pose_source.name()
-            )));
-        }
         (
             Adam::from_state(acfg, &loaded.adam, &nets.store)?,
             loaded.progress,
@@ -887,6 +879,11 @@ fn check_resume_options(was: &TrainOptions, opts: &TrainOptions, ckpt: &Path) ->
             "--motion-loss",
             format!("{:?}", was.motion_loss),
             format!("{:?}", now.motion_loss),
+        ),
+        (
+            "--pose-source",
+            was.pose_source.name().to_string(),
+            now.pose_source.name().to_string(),
         ),
     ];
     if let Some((flag, a, b)) = switches.iter().find(|(_, a, b)| a != b) {
