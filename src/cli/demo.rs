@@ -216,18 +216,11 @@ impl DemoArgs {
         let test = exp.test_root();
         let drive = test.join(drive_folder(1));
         let n = self.test_frames;
-        let mut windows = [
-            FrameWindow::new(
-                (0..n)
-                    .map(|i| drive.join(format!("image_02/data/{i:010}.png")))
-                    .collect(),
-            ),
-            FrameWindow::new(
-                (0..n)
-                    .map(|i| drive.join(format!("image_02/data/{i:010}.png")))
-                    .collect(),
-            ),
-        ];
+        let frames: Vec<PathBuf> = (0..n)
+            .map(|i| drive.join(format!("image_02/data/{i:010}.png")))
+            .collect();
+        // Both checkpoints train at the demo's size, so one window of decoded frames serves both.
+        let mut window = FrameWindow::new(frames);
         let picks = [n / 4, n / 2, 3 * n / 4];
         let (mut gt, mut pred_md2, mut pred_tc, mut rgb) = (vec![], vec![], vec![], vec![]);
         for i in 0..n {
@@ -238,15 +231,15 @@ impl DemoArgs {
             let mut gvals: Vec<f32> = g.data().iter().copied().filter(|&v| v > 0.0).collect();
             let gm = crate::metrics::median_lower(&mut gvals).unwrap_or(1.0);
             let mut models = Vec::new();
-            for (w, p) in windows.iter_mut().zip([md2, tc]) {
-                let depth = p.to_depth(&w.predict(p, i)?).1;
+            for p in [md2, tc] {
+                let depth = p.to_depth(&window.predict(p, i)?).1;
                 let mut dv = depth.data().to_vec();
                 let dm = crate::metrics::median_lower(&mut dv).unwrap_or(1.0);
                 let s = gm / dm;
                 models.push(depth.map(|d| if d > 0.0 { 1.0 / (s * d) } else { 0.0 }));
             }
             if picks.contains(&i) {
-                let f = windows[0].frame(i).expect("loaded by predict");
+                let f = window.frame(i).expect("loaded by predict");
                 rgb.push(f.input.to_rgb_image());
             }
             pred_tc.push(models.pop().expect("two models"));
