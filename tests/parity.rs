@@ -101,25 +101,41 @@ fn parity_kink_cases() {
     run_cases(&dir, KINK_CASE_FAILURES);
 }
 
-/// The generated cases' gradients differ from the reference by 0.3–12 % while their outputs agree
-/// and the reference's own float32-vs-float64 spread (with the float32 ReLU masks and max-pool
-/// arg-maxes replayed) is about 1e-5: ReLU inputs within rounding of zero and max-pool near-ties
-/// take the other branch on one side. The comparison that detects those elements and lets their
-/// decisions differ is not implemented yet, so the cases are listed here and still printed.
-const KINK_CASE_FAILURES: &[(&str, &str)] = &[
-    (
-        "teacher_encoder_b2_train",
-        "ReLU kinks / max-pool ties not yet handled by the comparison",
-    ),
-    (
-        "pose_encoder_b2_train",
-        "ReLU kinks / max-pool ties not yet handled by the comparison",
-    ),
-    (
-        "teacher_encoder_b2_eval",
-        "ReLU kinks / max-pool ties not yet handled by the comparison",
-    ),
-];
+/// Without the replay the same comparison fails: the few decisions taken the other way here move
+/// whole-layer gradients by more than the floor. (Keeps the kink cases from passing by tolerance.)
+#[test]
+fn parity_kink_case_fails_without_replay() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/parity_kinks");
+    let manifest = Manifest::open(&dir).expect("parity manifest");
+    let mut entry = manifest
+        .cases
+        .iter()
+        .find(|c| c["name"] == "teacher_encoder_b2_eval")
+        .expect("eval kink case")
+        .clone();
+    entry.as_object_mut().expect("case object").remove("kinks");
+    let case = manifest.case(&entry).expect("case");
+    let run = runners()
+        .into_iter()
+        .find(|(k, _)| *k == "resnet_encoder")
+        .expect("runner")
+        .1;
+    let checks = run(&case).expect("run");
+    let worst = checks
+        .iter()
+        .filter(|c| !c.ok())
+        .map(|c| format!("{} {:.2e} > {:.2e}", c.tensor, c.rel_err, c.tol))
+        .collect::<Vec<_>>();
+    println!("without the kink replay: {worst:?}");
+    assert!(
+        !worst.is_empty(),
+        "the eval kink case passed without replaying its kinks"
+    );
+}
+
+/// Failing kink cases (none): each case's ReLU-kink and max-pool-tie decisions are replayed
+/// from its `kinks` file, and everything else is compared at the usual floor.
+const KINK_CASE_FAILURES: &[(&str, &str)] = &[];
 
 /// Runs every case of `dir` and fails on a failure not in `known`.
 fn run_cases(dir: &std::path::Path, known: &[(&str, &str)]) {

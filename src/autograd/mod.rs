@@ -53,11 +53,15 @@ struct Node {
     requires_grad: bool,
 }
 
+/// See [`Tape::set_input_hook`]: called with an op's name and its first input before the op runs.
+pub type InputHook = Box<dyn FnMut(&str, &mut Tensor)>;
+
 /// The tape: every value computed in one forward pass, in order.
 pub struct Tape {
     nodes: RefCell<Vec<Node>>,
     params: RefCell<BTreeMap<usize, usize>>, // ParamId index → node id
     recording: bool,
+    input_hook: RefCell<Option<InputHook>>,
 }
 
 impl Default for Tape {
@@ -86,6 +90,7 @@ impl Tape {
             nodes: RefCell::new(Vec::new()),
             params: RefCell::new(BTreeMap::new()),
             recording: true,
+            input_hook: RefCell::new(None),
         }
     }
 
@@ -95,6 +100,16 @@ impl Tape {
             recording: false,
             ..Tape::new()
         }
+    }
+
+    /// Installs `hook`, called before every later op with the op's name and its first input,
+    /// which it may change in place (the stored value, seen by every consumer and by backward).
+    ///
+    /// For comparison harnesses only: parity with another implementation replays that
+    /// implementation's branch decisions at kinks (a ReLU input or max-pool tie within rounding)
+    /// by nudging those elements by a rounding-sized amount. Training never installs one.
+    pub fn set_input_hook(&self, hook: InputHook) {
+        *self.input_hook.borrow_mut() = Some(hook);
     }
 
     /// True for a recording tape.
@@ -171,6 +186,11 @@ impl Tape {
                 op.name(),
                 v.id
             );
+        }
+        if let Some(first) = inputs.first()
+            && let Some(hook) = self.input_hook.borrow_mut().as_mut()
+        {
+            hook(op.name(), &mut self.nodes.borrow_mut()[first.id].value);
         }
         let (value, rg) = {
             let nodes = self.nodes.borrow();

@@ -13,6 +13,7 @@ use tcdepth::model::{
     pairwise_distance,
 };
 use tcdepth::nn::{BnMode, Builder, Ctx, ParamStore};
+use tcdepth::parity::kinks::{KinkReplay, KinkStats};
 use tcdepth::parity::{CaseFile, Check, init_store};
 use tcdepth::{Error, Result, Tensor};
 
@@ -206,8 +207,12 @@ fn resnet_encoder(case: &CaseFile) -> Result<Vec<Check>> {
     let tape = tape_for(case);
     let in_name = if n_img == 1 { "image" } else { "image_pair" };
     let x = leaf(&tape, case, in_name)?;
+    let kinks = replay_kinks(case, &tape)?;
     let ctx = Ctx::new(&tape, &store, bn_mode(case));
     let f = enc.forward(&ctx, x).f;
+    if let Some(k) = kinks {
+        k.finish(case)?;
+    }
     let outs = [
         ("f0", f[0]),
         ("f1", f[1]),
@@ -222,6 +227,48 @@ fn resnet_encoder(case: &CaseFile) -> Result<Vec<Check>> {
         checks.extend(gradients(case, &store, &g, &[(in_name, x)])?);
     }
     Ok(checks)
+}
+
+/// A case's kink replay (its `kinks` file, see `tcdepth::parity::kinks`), installed on `tape`.
+struct Kinks {
+    calls: (usize, usize),
+    seen: std::rc::Rc<std::cell::RefCell<(KinkStats, Vec<String>)>>,
+}
+
+fn replay_kinks(case: &CaseFile, tape: &Tape) -> Result<Option<Kinks>> {
+    let Some(file) = case.entry["kinks"].as_str() else {
+        return Ok(None);
+    };
+    let path = case.path.with_file_name(file);
+    let replay = KinkReplay::open(&path)?;
+    let calls = (replay.relu.len(), replay.pool.len());
+    Ok(Some(Kinks {
+        calls,
+        seen: replay.install(tape),
+    }))
+}
+
+impl Kinks {
+    /// Fails on a replay error or a call count that differs from the file's, and prints what
+    /// was replayed.
+    fn finish(self, case: &CaseFile) -> Result<()> {
+        let (stats, errors) = &*self.seen.borrow();
+        if let Some(e) = errors.first() {
+            return Err(Error::Data(format!("{}: kink replay: {e}", case.name())));
+        }
+        if (stats.relu_calls, stats.pool_calls) != self.calls {
+            return Err(Error::Data(format!(
+                "{}: the kinks file lists {} ReLU and {} max-pool calls, the model made {} and {}",
+                case.name(),
+                self.calls.0,
+                self.calls.1,
+                stats.relu_calls,
+                stats.pool_calls
+            )));
+        }
+        println!("parity {}: {}", case.name(), stats.summary());
+        Ok(())
+    }
 }
 
 /// (B, 3, C, h, w) → (3B, C, h, w).

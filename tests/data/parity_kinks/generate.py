@@ -18,9 +18,13 @@ Cases:
   (stored in the case): the batch statistics of a train-mode pass over the same input, so that eval
   mode really normalises and the whole-network gradients are meaningful.
 
-f64_rel_dev is measured against a float64 run that replays the float32 run's ReLU masks, (and max-pool
-arg-maxes), so it is the rounding floor away from kinks and ties; elements whose ReLU input is within rounding of zero are the
-harness's business (it detects them and lets their decisions differ).
+f64_rel_dev is measured against a float64 run that replays the float32 run's ReLU masks and max-pool
+arg-maxes, so it is the rounding floor away from kinks and ties. Each case's "kinks" entry lists, per
+ReLU call and per max-pool call in execution order, the elements inside the kink band (KINK_TOL times
+the rms of the op's input) with the float32 run's decision: ReLU [flat index, passed], max-pool
+[output index, winning input index] (flat indices), in <case>.kinks.json. An implementation that rounds
+differently may decide those elements the other way; the harness replays these decisions so that
+the comparison stays at the rounding floor everywhere else.
 """
 
 import json
@@ -80,6 +84,35 @@ def weight_value(key, name, shape):
     return v.astype(np.float32).reshape(shape)
 
 
+# Kink band, relative to the rms of the op's input: ReLU inputs and max-pool top-two gaps
+# inside it are recorded with the float32 run's decision, so that the harness can replay them.
+# Implementations that round differently disagree by about 1e-6 of the rms; the band is
+# 300 times wider than that.
+KINK_TOL = 3e-4
+
+
+def pool_ties(x, idx):
+    """3x3/2/1 max-pool windows whose two largest entries are within the kink band.
+
+    Returns [out_flat, winner_flat] with flat indices into the [N,C,Ho,Wo] output and the
+    [N,C,H,W] input."""
+    n, c, h, w = x.shape
+    tol = KINK_TOL * float(x.double().pow(2).mean().sqrt())
+    cols = F.unfold(
+        F.pad(x, (1, 1, 1, 1), value=float("-inf")), kernel_size=3, stride=2
+    )  # [N, C*9, L]
+    cols = cols.view(n, c, 9, -1)
+    top = cols.topk(2, dim=2).values
+    ties = torch.nonzero((top[:, :, 0] > 0) & (top[:, :, 0] - top[:, :, 1] <= tol))
+    ho, wo = idx.shape[2], idx.shape[3]
+    out = []
+    for b, ch, l in ties.tolist():
+        oi, oj = divmod(l, wo)
+        winner = (b * c + ch) * h * w + int(idx[b, ch, oi, oj])
+        out.append([((b * c + ch) * ho + oi) * wo + oj, winner])
+    return out
+
+
 class Relu(nn.Module):
     """ReLU that records its masks (float32 run) or replays them (float64 run)."""
 
@@ -93,6 +126,12 @@ class Relu(nn.Module):
             self.log["i"] += 1
             return x * m
         self.log["masks"].append((x > 0).detach())
+        xs = x.detach().reshape(-1)
+        tol = KINK_TOL * float(xs.double().pow(2).mean().sqrt())
+        near = torch.nonzero(xs.abs() < tol).reshape(-1)
+        self.log["kinks"]["relu"].append(
+            [[int(i), bool(xs[i] > 0)] for i in near.tolist()]
+        )
         return F.relu(x)
 
 
@@ -109,6 +148,7 @@ class MaxPool(nn.Module):
             return x.flatten(2).gather(2, idx.flatten(2)).view(idx.shape)
         y, idx = F.max_pool2d(x, 3, 2, 1, return_indices=True)
         self.log["pool"] = idx
+        self.log["kinks"]["max_pool2d"].append(pool_ties(x.detach(), idx))
         return y
 
 
@@ -167,7 +207,13 @@ class Encoder(nn.Module):
 
 
 def build(component, n_img, overrides=None):
-    log = {"masks": [], "replay": False, "i": 0, "pool": None}
+    log = {
+        "masks": [],
+        "replay": False,
+        "i": 0,
+        "pool": None,
+        "kinks": {"relu": [], "max_pool2d": []},
+    }
     m = Encoder(n_img, log)
     sd = m.state_dict()
     for name, t in sd.items():
@@ -272,6 +318,7 @@ def make_case(name, component, n_img, bn_mode, files, cases, calibrate=False):
         },
         "outputs": {},
         "grads": {},
+        "kinks": f"{name}.kinks.json",
     }
     tensors[f"inputsample.{in_name}"] = x.reshape(-1)[::7].numpy().copy()
     for k in range(5):
@@ -324,6 +371,9 @@ def make_case(name, component, n_img, bn_mode, files, cases, calibrate=False):
     )
     entry["tensors"] = sorted(tensors)
     save_file(tensors, f"{name}.safetensors")
+    with open(f"{name}.kinks.json", "w") as f:
+        kinks = {"tolerance": KINK_TOL, "pool": {"kernel": 3, "stride": 2, "padding": 1}}
+        json.dump({**kinks, **log["kinks"]}, f, separators=(",", ":"))
     files.append(f"{name}.safetensors")
     cases.append(entry)
     print(name, {k: v["f64_rel_dev"] for k, v in entry["grads"].items()})

@@ -7,6 +7,8 @@
 //! `hwave(key, i) = sin(2π·u)` for weights, `wave(key, i) = sin(2π·frac(phase + i·φ))` for inputs and
 //! objectives, and the per-tensor weight rules (conv weight, BatchNorm weight, bias, running stats).
 
+pub mod kinks;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
