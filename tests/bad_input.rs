@@ -267,6 +267,44 @@ fn calibration_is_validated_at_load_with_file_and_line() {
     );
 }
 
+/// `tcm --dataset synth` sizes its LiDAR ground truth by `S_rect_02`: one that disagrees with the
+/// drive's images is refused, naming the calibration file and both sizes.
+#[test]
+fn tcm_synth_refuses_a_calibration_of_another_size() {
+    let f = fixture();
+    let root = case_dir("tcm_s_rect");
+    let date = root.join(DATE);
+    std::fs::create_dir_all(&date).unwrap();
+    for c in ["calib_cam_to_cam.txt", "calib_velo_to_cam.txt"] {
+        std::fs::copy(f.synth.join(DATE).join(c), date.join(c)).unwrap();
+    }
+    std::os::unix::fs::symlink(f.synth.join(DRIVE), root.join(DRIVE)).unwrap();
+    std::os::unix::fs::symlink(f.synth.join("odometry"), root.join("odometry")).unwrap();
+    let pred = root.join("pred.npy");
+    write_npy(
+        &pred,
+        &NpyArray::f32(&[FRAMES, 32, 64], vec![5.0; FRAMES * 32 * 64]),
+    )
+    .unwrap();
+    let args = [
+        "tcm",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&root),
+        "--pred",
+        s(&pred),
+        "--k",
+        "3",
+    ];
+    ok(&args);
+    set_calib(&date.join("calib_cam_to_cam.txt"), "S_rect_02", "128 64");
+    refused(
+        &args,
+        &["calib_cam_to_cam.txt", "S_rect_02 says 128×64", "64×32"],
+    );
+}
+
 #[test]
 fn empty_and_nan_scans_and_bad_splits() {
     let root = data_root("scan_empty");
@@ -417,6 +455,55 @@ fn predictions_must_be_finite_and_not_negative() {
             &[&format!("{name}.npy")],
         );
     }
+}
+
+/// A zero marks a pixel without a prediction: `tcm` accepts one outside the observed target
+/// pixels (ground truth used as a prediction has zeros in the sky) and refuses one inside them,
+/// which the reference's clamp would silently score as 1e-3 m.
+#[test]
+fn tcm_refuses_zero_predictions_at_observed_pixels() {
+    let f = fixture();
+    let dir = case_dir("preds_zero");
+    let gt = tcdepth::data::depth_png::read_depth_png(
+        &f.synth
+            .join(DRIVE)
+            .join("proj_depth/groundtruth/image_02/0000000001.png"),
+        256.0,
+    )
+    .unwrap();
+    let (px, _) = gt
+        .data()
+        .iter()
+        .enumerate()
+        .find(|(i, d)| {
+            let (r, c) = (i / 64, i % 64);
+            **d > 1.0 && **d < 40.0 && (14..31).contains(&r) && (3..60).contains(&c)
+        })
+        .expect("an observed GT pixel");
+    let mut data = vec![5.0f32; FRAMES * 32 * 64];
+    data[32 * 64 + px] = 0.0;
+    let stack = dir.join("zero.npy");
+    write_npy(&stack, &NpyArray::f32(&[FRAMES, 32, 64], data)).unwrap();
+    refused(
+        &[
+            "tcm",
+            "--dataset",
+            "synth",
+            "--data-path",
+            s(&f.synth),
+            "--pred",
+            s(&stack),
+            "--k",
+            "3",
+            "--target-depth",
+            "dense",
+        ],
+        &[
+            "snippet",
+            "0 (no prediction) at 1 observed pixel",
+            &format!("row {}, column {}", px / 64, px % 64),
+        ],
+    );
 }
 
 #[test]

@@ -325,7 +325,22 @@ fn tcm_gt_as_prediction_and_perturbed() {
         }
         last = now;
     }
-    // LiDAR target (the reference's GT) runs too, k = 3 only, two snippets
+    // LiDAR target (the reference's GT) runs too, k = 3 only, two snippets. A few scan points
+    // project next to a silhouette onto sky pixels, where the rendered depth is 0 (no prediction,
+    // which tcm refuses at observed pixels): the prediction there is the far plane.
+    let filled = root.join("tcm_pred_filled");
+    std::fs::create_dir_all(&filled).unwrap();
+    for f in 0..FRAMES {
+        let name = format!("{f:06}.npy");
+        let a = tcdepth::data::npy::read_npy(&root.join("tcm_pred_0").join(&name)).unwrap();
+        let v = a
+            .to_f32()
+            .unwrap()
+            .into_iter()
+            .map(|d| if d == 0.0 { 80.0 } else { d })
+            .collect();
+        write_npy(&filled.join(&name), &NpyArray::f32(&a.shape, v)).unwrap();
+    }
     let json = root.join("tcm_lidar.json");
     ok(&[
         "tcm",
@@ -334,7 +349,7 @@ fn tcm_gt_as_prediction_and_perturbed() {
         "--data-path",
         s(&synth),
         "--pred",
-        s(&root.join("tcm_pred_0")),
+        s(&filled),
         "--k",
         "3",
         "--frames",

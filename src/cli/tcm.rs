@@ -301,6 +301,25 @@ fn odom_poses(seq: &OdomSequence, root: &Path) -> Result<Vec<Matrix4<f64>>> {
         .collect()
 }
 
+/// The LiDAR calibration of a synth root, whose `S_rect_02` sizes the projected ground truth: it
+/// must be the size of the drive's images, or every GT map would be of another size than the
+/// predictions (a drive re-rendered at another size over an old root, say).
+fn synth_lidar_calib(calib_dir: &Path, seq: &OdomSequence) -> Result<KittiRawCalib> {
+    let calib = KittiRawCalib::read(calib_dir)?;
+    if calib.size_02 != seq.size {
+        return Err(Error::Data(format!(
+            "{}: S_rect_02 says {}×{} but the images of {} are {}×{}",
+            calib_dir.join("calib_cam_to_cam.txt").display(),
+            calib.size_02.0,
+            calib.size_02.1,
+            seq.image_dir.display(),
+            seq.size.0,
+            seq.size.1
+        )));
+    }
+    Ok(calib)
+}
+
 impl TcmSequence {
     /// Opens the sequence the arguments describe.
     pub fn open(args: &TcmArgs) -> Result<TcmSequence> {
@@ -334,7 +353,7 @@ impl TcmSequence {
                 let target = match args.target_depth {
                     TargetDepth::Dense => dense.clone(),
                     TargetDepth::Lidar => DepthFiles::Velodyne {
-                        calib: Box::new(KittiRawCalib::read(&root.join(SYNTH_DATE))?),
+                        calib: Box::new(synth_lidar_calib(&root.join(SYNTH_DATE), &seq)?),
                         files: (0..n)
                             .map(|i| drive.join(format!("velodyne_points/data/{i:010}.bin")))
                             .collect(),

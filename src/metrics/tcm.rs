@@ -383,8 +383,9 @@ fn pair_errors(e: &mut [f64], keep_ratio: f64) -> Option<(f64, f64, f64)> {
 /// TCM errors of one snippet: one [`TcmPairError`] per source in `frame_ids[1..]` order.
 ///
 /// `pred` must hold offset 0 and every source offset; `gt` must hold every source offset. Errors
-/// (naming the value): missing frames, size mismatches, an empty observation mask, a zero or
-/// non-finite median of the predicted target depth, a pair with fewer than two observed pixels.
+/// (naming the value): missing frames, size mismatches, an empty observation mask, a predicted
+/// target depth of 0 (no prediction) at an observed pixel, a zero or non-finite median of the
+/// predicted target depth, a pair with fewer than two observed pixels.
 pub fn tcm_snippet(
     snippet: usize,
     gt: &TcmGroundTruth,
@@ -425,6 +426,17 @@ pub fn tcm_snippet(
         Ok(resize_plane(p.data(), ph, pw, h, w))
     };
     let mut pt = resized(0)?;
+    // A zero marks a pixel without a prediction (a sparse map used as one); the clamp below would
+    // silently turn it into 1e-3 m and score that. Observed target pixels need a prediction.
+    if let Some(first) = (0..h * w).find(|&i| obs[i] && pt[i] == 0.0) {
+        let count = (0..h * w).filter(|&i| obs[i] && pt[i] == 0.0).count();
+        return Err(ctx(format!(
+            "the predicted depth of the target is 0 (no prediction) at {count} observed pixel(s), \
+             the first at row {}, column {} of the {h}x{w} GT grid",
+            first / w,
+            first % w
+        )));
+    }
     let mut g_obs: Vec<f32> = (0..h * w).filter(|&i| obs[i]).map(|i| dt[i]).collect();
     let mut p_obs: Vec<f32> = (0..h * w).filter(|&i| obs[i]).map(|i| pt[i]).collect();
     let mg = median_lower(&mut g_obs).ok_or_else(|| {
