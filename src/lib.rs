@@ -28,6 +28,7 @@ pub mod metrics;
 pub mod model;
 pub mod nn;
 pub mod parity;
+pub mod progress;
 pub mod tensor;
 pub mod train;
 

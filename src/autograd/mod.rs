@@ -8,7 +8,7 @@
 //!   zero-initialises and frees every gradient buffer; an op never allocates one.
 //! * [`Tape::no_grad`]: the same ops without recording backward information; outputs are
 //!   bit-identical to the recorded path because the forward code is the same.
-//! * Parameters enter through [`Tape::param`] from a [`ParamStore`](crate::nn::ParamStore); each
+//! * Parameters enter through [`Tape::param`] from a [`ParamStore`]; each
 //!   parameter is one leaf per tape however often it is used, so shared weights accumulate.
 //!   [`Grads::for_params`] fails with [`Error::MissingGradient`] for a trainable parameter that got
 //!   no gradient.
@@ -18,13 +18,14 @@
 
 pub mod gradcheck;
 pub mod ops;
+pub mod params;
 pub mod profile;
 
 use std::cell::{Ref, RefCell};
 use std::collections::BTreeMap;
 
+use crate::autograd::params::{ParamId, ParamStore};
 use crate::error::{Error, Result};
-use crate::nn::{ParamId, ParamStore};
 use crate::tensor::Tensor;
 
 /// A differentiable operation: forward and its vector–Jacobian product.

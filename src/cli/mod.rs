@@ -65,18 +65,6 @@ impl PredKind {
     }
 }
 
-/// A hidden-when-not-a-terminal progress bar with the crate's style.
-pub(crate) fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
-    let pb = indicatif::ProgressBar::new(len as u64);
-    if let Ok(style) =
-        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({eta})")
-    {
-        pb.set_style(style.progress_chars("=> "));
-    }
-    pb.set_message(what.to_string());
-    pb
-}
-
 /// Writes `text` to `path`, creating the parent folder.
 pub(crate) fn write_text(path: &std::path::Path, text: &str) -> crate::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

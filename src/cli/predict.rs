@@ -599,7 +599,7 @@ impl PredictArgs {
         let mut window = FrameWindow::new(paths);
         // Triplet input: views are stored [prev, cur, next]; the window's triplet_of(1, 3) is
         // [1, 0, 2], i.e. exactly (cur, prev, next).
-        let bar = crate::cli::progress(targets.len(), "predicting");
+        let bar = crate::progress::bar("predicting", targets.len() as u64, 0, true);
         let mut files = Vec::new();
         let mut fused = Vec::new();
         let mut chunk: Vec<(usize, PointCloud)> = Vec::new();

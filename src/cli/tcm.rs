@@ -49,7 +49,7 @@ use nalgebra::{Matrix3, Matrix4};
 
 use crate::cli::maps::{list_frame_files, read_maps, read_single_map};
 use crate::cli::predict::{FrameWindow, Predictor};
-use crate::cli::{PredKind, progress, write_text};
+use crate::cli::{PredKind, write_text};
 use crate::data::calib::{CalibFile, KittiRawCalib};
 use crate::data::depth_png::{KITTI_DEPTH_SCALE, read_depth_png};
 use crate::data::folder::FolderDataset;
@@ -700,7 +700,7 @@ impl TcmArgs {
         // Source depths (densified) are shared by neighbouring snippets: keep a window of them.
         let mut src_cache: BTreeMap<usize, Tensor> = BTreeMap::new();
         let mut pred_cache: BTreeMap<usize, Tensor> = BTreeMap::new();
-        let pb = progress(targets.len(), "TCM snippets");
+        let pb = crate::progress::bar("TCM snippets", targets.len() as u64, 0, true);
         for (si, &t) in targets.iter().enumerate() {
             let lo = t - half;
             src_cache.retain(|&f, _| f >= lo);

@@ -14,8 +14,8 @@ use std::cell::RefCell;
 use crate::autograd::{Tape, Var};
 use crate::nn::compat::{BnBatchStats, BnMode, Conv2dParams, update_running_stats};
 use crate::nn::{ParamId, ParamStore};
-use crate::parity::fnv1a64;
 use crate::tensor::Tensor;
+use crate::tensor::rng::fnv1a64;
 
 /// BatchNorm ε (PyTorch default, §0).
 pub const BN_EPS: f32 = 1e-5;

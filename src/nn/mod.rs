@@ -7,7 +7,6 @@
 
 pub mod layers;
 pub mod optim;
-mod params;
 pub mod weights;
 
 /// The CNN op types the layers use (from `autograd::ops::{conv, norm}`).
@@ -16,6 +15,6 @@ pub mod compat {
     pub use crate::autograd::ops::norm::{BnBatchStats, BnMode, update_running_stats};
 }
 
+pub use crate::autograd::params::{Kind, ParamId, ParamStore};
 pub use compat::{BnMode, Conv2dParams};
 pub use layers::{BatchNorm2d, Builder, Conv2d, Conv3x3, ConvBlock, Ctx, RunningStatUpdates};
-pub use params::{Kind, ParamId, ParamStore};

@@ -19,20 +19,7 @@ use crate::nn::ParamStore;
 use crate::tensor::rng::mix64;
 use crate::tensor::{Tensor, numel};
 
-/// 64-bit FNV-1a of the UTF-8 bytes of `s`.
-pub fn fnv1a64(s: &str) -> u64 {
-    fnv1a64_bytes(s.as_bytes())
-}
-
-/// 64-bit FNV-1a of a byte string (also identifies the case file a correction was made for).
-pub fn fnv1a64_bytes(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
-}
+pub use crate::tensor::rng::{fnv1a64, fnv1a64_bytes};
 
 /// The weight sequence `hwave(key, i)` (f64; round once to f32).
 pub fn hwave(key: &str, i: usize) -> f64 {

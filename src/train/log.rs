@@ -5,8 +5,6 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-
 use crate::error::{Error, Result};
 use crate::export::plot::LinePlot;
 
@@ -90,24 +88,6 @@ impl LossLog {
     pub fn flush(&mut self) -> Result<()> {
         self.out.flush().map_err(|e| Error::io(&self.path, e))
     }
-}
-
-/// A progress bar over `total` steps (hidden when `show` is false or stderr is not a terminal).
-pub fn progress_bar(show: bool, total: u64, pos: u64) -> ProgressBar {
-    let bar = ProgressBar::with_draw_target(
-        Some(total),
-        if show {
-            ProgressDrawTarget::stderr()
-        } else {
-            ProgressDrawTarget::hidden()
-        },
-    );
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} steps [{elapsed} < {eta}] {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar.set_position(pos);
-    bar
 }
 
 /// Column names after `examples_per_s`, and rows of (step, values).

@@ -473,7 +473,7 @@ pub fn predict_dataset(
         ..LoaderOptions::eval()
     };
     let order: Vec<usize> = (0..ds.len()).collect();
-    let bar = progress.map(|m| crate::cli::progress(ds.len(), m));
+    let bar = progress.map(|m| crate::progress::bar(m, ds.len() as u64, 0, true));
     for i in 0..ds.len() {
         let batch = make_batch(ds, &order, i, &lopts, 0)?;
         let d = predict_disp(nets, &batch)?;
@@ -700,7 +700,7 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         .unwrap_or(u64::MAX)
         .min((opts.epochs as u64).saturating_mul(per_epoch as u64));
     let mut log = LossLog::open(&opts.out.join("log.csv"), resume.then_some(progress.step))?;
-    let bar = super::log::progress_bar(opts.progress, total_steps, progress.step);
+    let bar = crate::progress::bar("steps", total_steps, progress.step, opts.progress);
     let mut validation = Vec::new();
     let mut first_loss = None;
     let mut last_loss = None;
