@@ -36,7 +36,7 @@ use crate::cli::predict::Predictor;
 use crate::cli::tcm::{CropMode, TargetDepth, TcmArgs, TcmDataset, TcmModel, TcmProtocol};
 use crate::cli::write_text;
 use crate::data::DatasetKind;
-use crate::data::pipeline::{LoaderOptions, make_batch};
+use crate::data::pipeline::{Batch, LoaderOptions, make_batch};
 use crate::data::synth::{SynthOptions, drive_folder, generate};
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
@@ -333,48 +333,53 @@ enum Row {
     TcDepth(Ablation),
 }
 
+/// How a row is named in tables and plot labels, and its model kind.
+struct RowNames {
+    name: String,
+    label: String,
+    kind: &'static str,
+}
+
 impl Row {
-    fn name(self, plan: &Plan) -> String {
-        match self {
-            Row::Constant => "constant depth (reference)".into(),
-            Row::Baseline => format!("Monodepth2 ({} steps)", plan.baseline_steps),
-            Row::Control => format!(
-                "Monodepth2 ({} steps, equal compute)",
-                plan.baseline_steps + plan.steps
+    fn names(self, plan: &Plan) -> RowNames {
+        let (b, s) = (plan.baseline_steps, plan.steps);
+        let (name, label, kind) = match self {
+            Row::Constant => (
+                "constant depth (reference)".into(),
+                "constant depth".into(),
+                "reference",
             ),
-            Row::TcDepth(Ablation::Full) => format!(
-                "TC-Depth ({} steps, from the {}-step baseline)",
-                plan.steps, plan.baseline_steps
+            Row::Baseline => (
+                format!("Monodepth2 ({b} steps)"),
+                format!("MD2 {b}"),
+                "monodepth2",
             ),
-            Row::TcDepth(a) => format!("TC-Depth, {} ({} steps)", a.what(), plan.steps),
-        }
+            Row::Control => (
+                format!("Monodepth2 ({} steps, equal compute)", b + s),
+                format!("MD2 {} (eq.)", b + s),
+                "monodepth2",
+            ),
+            Row::TcDepth(Ablation::Full) => (
+                format!("TC-Depth ({s} steps, from the {b}-step baseline)"),
+                format!("TC-Depth {s}"),
+                "tcdepth",
+            ),
+            Row::TcDepth(a) => (
+                format!("TC-Depth, {} ({s} steps)", a.what()),
+                format!("TC {}", a.what()),
+                "tcdepth-ablation",
+            ),
+        };
+        RowNames { name, label, kind }
     }
 
-    fn label(self, plan: &Plan) -> String {
-        match self {
-            Row::Constant => "constant depth".into(),
-            Row::Baseline => format!("MD2 {}", plan.baseline_steps),
-            Row::Control => format!("MD2 {} (eq.)", plan.baseline_steps + plan.steps),
-            Row::TcDepth(Ablation::Full) => format!("TC-Depth {}", plan.steps),
-            Row::TcDepth(a) => format!("TC {}", a.what()),
-        }
-    }
-
+    /// The row's name in file names.
     fn tag(self) -> String {
         match self {
             Row::Constant => "constant".into(),
             Row::Baseline => "monodepth2".into(),
             Row::Control => "monodepth2_long".into(),
             Row::TcDepth(a) => format!("tcdepth{}", a.tag()),
-        }
-    }
-
-    fn kind(self) -> &'static str {
-        match self {
-            Row::Constant => "reference",
-            Row::Baseline | Row::Control => "monodepth2",
-            Row::TcDepth(Ablation::Full) => "tcdepth",
-            Row::TcDepth(_) => "tcdepth-ablation",
         }
     }
 }
@@ -587,6 +592,14 @@ impl ReproduceArgs {
         let test = self.out.join(TEST_DIR);
         let all = KittiRaw::open(&test, &test.join("splits/synth/all_files.txt"))?;
         let (mut gts, mut preds) = (Vec::new(), Vec::new());
+        let gt_of = |i: usize, batch: &Batch| {
+            batch
+                .depth_gt
+                .first()
+                .cloned()
+                .flatten()
+                .ok_or_else(|| Error::Data(format!("test frame {i} has no ground truth")))
+        };
         let nets_for_eigen = model.map(|p| (&p.nets, p.options.min_depth, p.options.max_depth));
         match nets_for_eigen {
             Some((nets, lo, hi)) => {
@@ -597,12 +610,9 @@ impl ReproduceArgs {
                     true,
                     None,
                     |b, batch, d| {
-                        let Some(Some(gt)) = batch.depth_gt.first().cloned() else {
-                            return Err(Error::Data(format!("test frame {b} has no ground truth")));
-                        };
+                        gts.push(gt_of(b, batch)?);
                         // evaluate_eigen takes scaled disparities.
                         preds.push(crate::metrics::disp_to_depth(&d, lo, hi).0);
-                        gts.push(gt);
                         Ok(())
                     },
                 )?;
@@ -618,11 +628,8 @@ impl ReproduceArgs {
                 let order: Vec<usize> = (0..all.len()).collect();
                 for i in 0..all.len() {
                     let batch = make_batch(&all, &order, i, &lopts, 0)?;
-                    let Some(Some(gt)) = batch.depth_gt.first().cloned() else {
-                        return Err(Error::Data(format!("test frame {i} has no ground truth")));
-                    };
+                    gts.push(gt_of(i, &batch)?);
                     preds.push(Tensor::full(&[plan.height, plan.width], 1.0));
-                    gts.push(gt);
                 }
             }
         }
@@ -741,10 +748,11 @@ impl ReproduceArgs {
             complete: false,
             models: rows
                 .iter()
-                .map(|&r| ModelResults {
-                    name: r.name(&plan),
-                    label: r.label(&plan),
-                    kind: r.kind().into(),
+                .map(|&r| r.names(&plan))
+                .map(|n| ModelResults {
+                    name: n.name,
+                    label: n.label,
+                    kind: n.kind.into(),
                     switches: serde_json::Value::Null,
                     seeds: Vec::new(),
                     runs: Vec::new(),
@@ -796,7 +804,7 @@ impl ReproduceArgs {
                     .unwrap_or_default();
                 eprintln!(
                     "[{stage}/{n_stages}] seed {seed}: {} (elapsed {}{eta})",
-                    row.name(&plan),
+                    row.names(&plan).name,
                     minutes(started.elapsed().as_secs_f64())
                 );
                 let eval_file = self
@@ -827,12 +835,12 @@ impl ReproduceArgs {
                     r
                 };
                 if steps_of(row) > 0.0 && r.train_seconds > 0.0 {
-                    rate.insert(row.kind(), r.train_seconds / steps_of(row));
+                    rate.insert(row.names(&plan).kind, r.train_seconds / steps_of(row));
                 }
                 let m = results
                     .models
                     .iter_mut()
-                    .find(|m| m.name == row.name(&plan))
+                    .find(|m| m.name == row.names(&plan).name)
                     .expect("every row has an entry");
                 if row != Row::Constant && m.switches.is_null() {
                     m.switches = switches(&self.run_dir(row, seed))?;
