@@ -6,68 +6,15 @@
 //! are shared; every case writes its broken copy into a folder of its own.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::OnceLock;
+
+mod common;
+use common::{ok, refused, s};
 
 use proptest::prelude::*;
 use tcdepth::data::npy::{NpyArray, from_npy_bytes, to_npy_bytes, write_npy};
 
 const FRAMES: usize = 6;
-
-fn run(args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_tcdepth"))
-        .args(args)
-        .output()
-        .expect("run tcdepth");
-    println!(
-        "$ tcdepth {}\n{}{}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = run(args);
-    assert!(out.status.success(), "tcdepth {args:?} failed");
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// Runs a case that must fail cleanly and returns its stderr, checked to contain every needle.
-#[track_caller]
-fn refused(args: &[&str], needles: &[&str]) -> String {
-    let out = run(args);
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(
-        !out.status.success(),
-        "tcdepth {args:?} succeeded on bad input"
-    );
-    assert_ne!(
-        out.status.code(),
-        Some(101),
-        "tcdepth {args:?} panicked: {err}"
-    );
-    assert!(
-        out.status.code().is_some(),
-        "tcdepth {args:?} was killed by a signal: {err}"
-    );
-    assert!(
-        !err.contains("panicked"),
-        "tcdepth {args:?} panicked: {err}"
-    );
-    for n in needles {
-        assert!(
-            err.contains(n),
-            "tcdepth {args:?}: {err:?} does not mention {n:?}"
-        );
-    }
-    err
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 struct Fixture {
     root: PathBuf,

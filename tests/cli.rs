@@ -5,8 +5,10 @@
 //! (2 steps, width ×0.0625) are shared by all tests.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::OnceLock;
+
+mod common;
+use common::{fails, ok, s};
 
 use tcdepth::Tensor;
 use tcdepth::data::depth_png::read_depth_png;
@@ -14,42 +16,6 @@ use tcdepth::data::gt::read_gt_depths;
 use tcdepth::data::npy::{NpyArray, write_npy};
 
 const FRAMES: usize = 14;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_tcdepth"))
-}
-
-fn run(args: &[&str]) -> Output {
-    let out = bin().args(args).output().expect("run tcdepth");
-    println!(
-        "$ tcdepth {}\n{}{}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = run(args);
-    assert!(
-        out.status.success(),
-        "tcdepth {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// Fails with a non-zero exit and returns stderr.
-fn fails(args: &[&str]) -> String {
-    let out = run(args);
-    assert!(!out.status.success(), "tcdepth {args:?} should have failed");
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 /// The shared drive: `<tmp>/synth` and its `gt_depths.npz`.
 fn drive() -> &'static PathBuf {
