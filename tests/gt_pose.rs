@@ -158,7 +158,7 @@ fn ground_truth_poses_and_depth_explain_the_images_better_than_identity() {
         ));
         let mut depth = tcdepth::data::depth_png::read_depth_png(&png, 256.0).unwrap();
         if smp.flipped {
-            depth = tcdepth::data::resize::flip_horizontal(&depth);
+            depth = depth.flip_last_axis();
         }
         let gt = smp.relative_poses().unwrap();
         let e_gt = warp_error(&batch, b, &depth, gt);

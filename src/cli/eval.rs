@@ -11,9 +11,7 @@ use crate::cli::{PredKind, write_text};
 use crate::data::gt::read_gt_depths;
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
-use crate::metrics::{
-    EigenOptions, EigenReport, evaluate_eigen, flip_horizontal, post_process_disparity,
-};
+use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen, post_process_disparity};
 use crate::tensor::Tensor;
 use crate::train::trainer::{predict_dataset, predict_disp_triplets};
 
@@ -176,7 +174,7 @@ impl EvalArgs {
             .zip(&flipped)
             .enumerate()
             .map(|(i, (l, r))| {
-                post_process_disparity(l, &flip_horizontal(r))
+                post_process_disparity(l, &r.flip_last_axis())
                     .map_err(|e| Error::Data(format!("{}: map {i}: {e}", path.display())))
             })
             .collect()
@@ -210,10 +208,10 @@ impl EvalArgs {
             |i, batch, disp| {
                 let d = if self.post_process {
                     let flipped =
-                        predict_disp_triplets(&pred.nets, &flip_horizontal(&batch.color[0]))?;
+                        predict_disp_triplets(&pred.nets, &batch.color[0].flip_last_axis())?;
                     let s = flipped.shape().to_vec();
                     let r = pred.to_depth(&flipped.into_reshape(&[s[2], s[3]])).0;
-                    post_process_disparity(&pred.to_depth(&disp).0, &flip_horizontal(&r))
+                    post_process_disparity(&pred.to_depth(&disp).0, &r.flip_last_axis())
                         .map_err(|e| Error::Data(format!("{}: sample {i}: {e}", split.display())))?
                 } else {
                     pred.to_depth(&disp).0

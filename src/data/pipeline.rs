@@ -14,7 +14,7 @@ use crate::data::augment::ColorJitter;
 use crate::data::dataset::{Dataset, FrameItem};
 use crate::data::intrinsics::{Intrinsics, matrix4_tensor};
 use crate::data::poses::{mirrored, relative_pose};
-use crate::data::resize::{flip_horizontal, pyramid};
+use crate::data::resize::pyramid;
 use crate::error::{Error, Result};
 use crate::tensor::image_io::load_rgb;
 use crate::tensor::{Rng, Tensor};
@@ -157,7 +157,7 @@ pub fn load_sample(
         let img = load_image(path, &item.origin)?;
         let mut p = pyramid(&img, h, w, NUM_SCALES);
         if flip {
-            p = p.iter().map(flip_horizontal).collect();
+            p = p.iter().map(Tensor::flip_last_axis).collect();
         }
         let aug: Vec<Tensor> = match &jit[v] {
             Some(j) => p.iter().map(|t| j.apply(t)).collect(),
@@ -176,7 +176,7 @@ pub fn load_sample(
     let depth_gt = match (&item.depth, opts.load_depth) {
         (Some(src), true) => {
             let d = src.load()?;
-            Some(if flip { flip_horizontal(&d) } else { d })
+            Some(if flip { d.flip_last_axis() } else { d })
         }
         _ => None,
     };

@@ -122,16 +122,6 @@ pub fn resize_nearest(depth: &Tensor, out_h: usize, out_w: usize) -> Tensor {
     Tensor::from_vec(&[out_h, out_w], out)
 }
 
-/// Mirrors the last axis of a `[..., W]` tensor.
-pub fn flip_horizontal(t: &Tensor) -> Tensor {
-    let w = *t.shape().last().expect("flip_horizontal: 0-d tensor");
-    let mut d = t.data().to_vec();
-    for row in d.chunks_exact_mut(w) {
-        row.reverse();
-    }
-    Tensor::from_vec(t.shape(), d)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -166,9 +156,6 @@ mod tests {
     fn nearest_and_flip() {
         let d = Tensor::from_vec(&[2, 4], vec![1., 2., 3., 4., 5., 6., 7., 8.]);
         assert_eq!(resize_nearest(&d, 1, 2).data(), &[6.0, 8.0]);
-        assert_eq!(
-            flip_horizontal(&d).data(),
-            &[4., 3., 2., 1., 8., 7., 6., 5.]
-        );
+        assert_eq!(d.flip_last_axis().data(), &[4., 3., 2., 1., 8., 7., 6., 5.]);
     }
 }

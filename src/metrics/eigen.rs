@@ -174,21 +174,9 @@ pub fn disp_to_depth(disp: &Tensor, min_depth: f64, max_depth: f64) -> (Tensor, 
     (scaled, depth)
 }
 
-/// Mirrors a map left–right (last axis).
-pub fn flip_horizontal(t: &Tensor) -> Tensor {
-    let w = *t.shape().last().expect("flip_horizontal: 0-d tensor");
-    let mut out = t.data().to_vec();
-    if w > 0 {
-        for row in out.chunks_mut(w) {
-            row.reverse();
-        }
-    }
-    Tensor::from_vec(t.shape(), out)
-}
-
 /// Monodepth2's `batch_post_process_disparity(l_disp, r_disp)` (`--post_process`): blends the
 /// disparity `l_disp` of the image with `r_disp`, the disparity predicted for the horizontally
-/// mirrored image **mirrored back** ([`flip_horizontal`]) to the original orientation.
+/// mirrored image **mirrored back** ([`Tensor::flip_last_axis`]) to the original orientation.
 ///
 /// With `x ∈ [0, 1]` the column position (`linspace(0, 1, W)`, i.e. `c / (W−1)`),
 /// `l_mask(c) = 1 − clip(20·(x − 0.05), 0, 1)`, `r_mask(c) = l_mask(W−1−c)`:
@@ -623,7 +611,7 @@ mod tests {
         // identical inputs pass through
         let t = Tensor::from_vec(&[2, 4], (0..8).map(|i| i as f32 + 1.0).collect());
         assert_eq!(post_process_disparity(&t, &t).unwrap(), t);
-        let f = flip_horizontal(&t);
+        let f = t.flip_last_axis();
         assert_eq!(f.data(), &[4.0, 3.0, 2.0, 1.0, 8.0, 7.0, 6.0, 5.0]);
     }
 

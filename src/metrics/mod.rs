@@ -17,8 +17,7 @@ pub mod tcm;
 
 pub use eigen::{
     DepthErrors, EigenCrop, EigenOptions, EigenReport, ImageEval, RatioStats, compute_errors,
-    disp_to_depth, eigen_crop, evaluate_eigen, evaluate_image, flip_horizontal,
-    post_process_disparity,
+    disp_to_depth, eigen_crop, evaluate_eigen, evaluate_image, post_process_disparity,
 };
 pub use resize::resize_bilinear;
 pub use tcm::{

@@ -188,6 +188,18 @@ impl Tensor {
         }
     }
 
+    /// The tensor mirrored along its last axis (a horizontal flip of `[.., H, W]` images and
+    /// maps). A 0-d tensor or an empty last axis is returned unchanged.
+    pub fn flip_last_axis(&self) -> Self {
+        let mut d = self.data().to_vec();
+        if let Some(&w) = self.shape().last().filter(|&&w| w > 0) {
+            for row in d.chunks_exact_mut(w) {
+                row.reverse();
+            }
+        }
+        Tensor::from_vec(self.shape(), d)
+    }
+
     /// A tensor with the same shape whose elements are `f(x)`.
     pub fn map(&self, f: impl Fn(f32) -> f32) -> Self {
         Tensor {
