@@ -26,6 +26,8 @@ enum Command {
     ExportGt(tcdepth::data::cli::ExportGtArgs),
     /// Eigen depth metrics (abs_rel … δ<1.25³) of external predictions against gt_depths.npz.
     Eval(tcdepth::cli::EvalArgs),
+    /// Absolute trajectory error over 5-frame snippets of a pose network or external poses.
+    EvalPose(tcdepth::cli::EvalPoseArgs),
     /// Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions on a sequence with GT.
     Tcm(tcdepth::cli::TcmArgs),
     /// Depth maps, 16-bit PNGs and point clouds from a checkpoint for an image, a triplet or a video folder.
@@ -102,6 +104,18 @@ fn main() {
                 print!("{}", report.table());
                 if let Some(j) = &args.json {
                     println!("wrote {}", j.display());
+                }
+            }
+            Err(e) => fail(e),
+        },
+        Some(Command::EvalPose(args)) => match args.run() {
+            Ok(r) => {
+                println!("{}: {} frames; {}", r.sequence, r.frames, r.prediction);
+                print!("{}", r.report.table());
+                for (what, p) in [("json", &args.json), ("plot", &args.plot)] {
+                    if let Some(p) = p {
+                        println!("wrote {what} {}", p.display());
+                    }
                 }
             }
             Err(e) => fail(e),

@@ -4,6 +4,7 @@
 //! | item | command |
 //! |---|---|
 //! | [`eval::EvalArgs`] | `tcdepth eval`: Eigen depth metrics of external predictions (`--ext-disp`) or of a checkpoint (`--checkpoint`) against `gt_depths.npz` |
+//! | [`eval_pose::EvalPoseArgs`] | `tcdepth eval-pose`: absolute trajectory error over 5-frame snippets (Monodepth2's odometry protocol) of a checkpoint's pose network or external poses, JSON and a top-view trajectory plot |
 //! | [`tcm::TcmArgs`] | `tcdepth tcm`: the Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions or a checkpoint on a synthetic drive, a KITTI odometry sequence or a folder data set |
 //! | [`predict::PredictArgs`] | `tcdepth predict`: depth PNG / `.npy` / 16-bit PNG / point clouds from a checkpoint for an image, a triplet or a video folder; [`predict::Predictor`] is shared with `eval` and `tcm` |
 //! | [`reproduce::ReproduceArgs`] | `tcdepth reproduce`: Monodepth2 against TC-Depth over seeds on held-out synthetic drives, the paper's tables as Markdown, `results.json` and plots |
@@ -11,12 +12,14 @@
 
 pub mod demo;
 pub mod eval;
+pub mod eval_pose;
 pub mod maps;
 pub mod predict;
 pub mod reproduce;
 pub mod tcm;
 
 pub use eval::EvalArgs;
+pub use eval_pose::EvalPoseArgs;
 pub use predict::PredictArgs;
 pub use tcm::TcmArgs;
 

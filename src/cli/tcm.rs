@@ -273,7 +273,7 @@ fn k_matrix(fx: f64, fy: f64, cx: f64, cy: f64) -> Matrix3<f64> {
     Matrix3::new(fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0)
 }
 
-fn odom_root(root: &Path) -> Result<PathBuf> {
+pub(crate) fn odom_root(root: &Path) -> Result<PathBuf> {
     if root.join("sequences").is_dir() {
         Ok(root.to_path_buf())
     } else if root.join("dataset/sequences").is_dir() {
@@ -286,7 +286,7 @@ fn odom_root(root: &Path) -> Result<PathBuf> {
     }
 }
 
-fn odom_poses(seq: &OdomSequence, root: &Path) -> Result<Vec<Matrix4<f64>>> {
+pub(crate) fn odom_poses(seq: &OdomSequence, root: &Path) -> Result<Vec<Matrix4<f64>>> {
     (0..seq.images.len())
         .map(|i| {
             seq.colour_camera_pose(i).ok_or_else(|| {

@@ -4,6 +4,7 @@
 //!
 //! | file | what lives there |
 //! |---|---|
+//! | [`ate`] | absolute trajectory error over 5-frame snippets with per-snippet scale alignment (Monodepth2's odometry evaluation) |
 //! | [`eigen`] | `compute_errors`, the §7.1 evaluation protocol (disp → depth, resize to GT, Garg/Eigen crop, caps, median scaling, flip post-processing), reports (table + JSON) |
 //! | [`tcm`] | the §7.2 Temporal Consistency Metric (tracks, one ratio per snippet, outlier trimming) and the §7.2.1 ground-truth generator |
 //! | [`resize`] | bilinear resize with half-pixel centres and clamped edges (= cv2 INTER_LINEAR = `F.interpolate(bilinear, align_corners=False)`) |
@@ -11,10 +12,15 @@
 //! Input maps may be given as `[H, W]`, `[1, H, W]` or `[1, 1, H, W]` tensors (any number of leading
 //! unit axes); see [`plane_dims`].
 
+pub mod ate;
 pub mod eigen;
 pub mod resize;
 pub mod tcm;
 
+pub use ate::{
+    AteReport, AteSnippet, MONODEPTH2_SNIPPET, SnippetChain, chain_trajectory, evaluate_ate,
+    local_poses, snippet_ate, snippet_positions, trajectory_scale,
+};
 pub use eigen::{
     DepthErrors, EigenCrop, EigenOptions, EigenReport, ImageEval, RatioStats, compute_errors,
     disp_to_depth, eigen_crop, evaluate_eigen, evaluate_image, flip_horizontal,
