@@ -68,6 +68,10 @@ pub struct FrameItem {
     pub poses: Option<[Matrix4<f64>; 3]>,
     /// Human-readable origin for error messages, e.g. `split.txt:12` or the frame file.
     pub origin: String,
+    /// Fraction of each frame's rows the network sees, counted from the top (the rest is cut off
+    /// before resizing; Cityscapes: 0.75 removes the ego-car hood); `None` = the whole frame.
+    /// `intrinsics` refer to the cropped frame.
+    pub keep_rows: Option<f64>,
 }
 
 /// A data set the loading pipeline can draw from.
@@ -105,6 +109,8 @@ pub enum DatasetKind {
     KittiOdom,
     /// An own-video folder (`images/`, `intrinsics.txt`, optional `poses.txt`, `depth/`).
     Folder,
+    /// Cityscapes sequences (`leftImg8bit_sequence/`, `camera/`), bottom 25 % cropped.
+    Cityscapes,
 }
 
 impl DatasetKind {
@@ -114,6 +120,7 @@ impl DatasetKind {
             DatasetKind::KittiRaw => "kitti-raw",
             DatasetKind::KittiOdom => "kitti-odom",
             DatasetKind::Folder => "folder",
+            DatasetKind::Cityscapes => "cityscapes",
         }
     }
 }
@@ -125,8 +132,9 @@ impl std::str::FromStr for DatasetKind {
             "kitti-raw" | "kitti" => Ok(DatasetKind::KittiRaw),
             "kitti-odom" | "odom" => Ok(DatasetKind::KittiOdom),
             "folder" => Ok(DatasetKind::Folder),
+            "cityscapes" => Ok(DatasetKind::Cityscapes),
             _ => Err(crate::error::Error::Config(format!(
-                "--dataset {s:?}: expected kitti-raw, kitti-odom or folder"
+                "--dataset {s:?}: expected kitti-raw, kitti-odom, folder or cityscapes"
             ))),
         }
     }
@@ -179,6 +187,9 @@ impl Dataset for Subset {
 /// * `KittiOdom`: `path` = odometry root, `split` = optional file listing sequence names (one per
 ///   line, e.g. `00`); without it, every folder in `sequences/` that has a `poses/<XX>.txt`.
 /// * `Folder`: `path` = the folder; `split` unused.
+/// * `Cityscapes`: `path` = the root holding `leftImg8bit_sequence/` and `camera/`; `split` = a
+///   split name (`val`, …) or a file of `<split>/<city>` lines, default `train`
+///   ([`crate::data::cityscapes`]).
 pub fn open_dataset(
     kind: DatasetKind,
     path: &std::path::Path,
@@ -230,5 +241,8 @@ pub fn open_dataset(
             )?)
         }
         DatasetKind::Folder => std::sync::Arc::new(crate::data::FolderDataset::open(path, false)?),
+        DatasetKind::Cityscapes => {
+            std::sync::Arc::new(crate::data::cityscapes::Cityscapes::open(path, split)?)
+        }
     })
 }

@@ -230,6 +230,7 @@ impl Dataset for FolderDataset {
             }),
             poses: self.poses.as_ref().map(|p| idx.map(|j| p[j])),
             origin: self.frames[f].display().to_string(),
+            keep_rows: None,
         })
     }
 }

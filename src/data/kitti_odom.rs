@@ -212,6 +212,7 @@ impl Dataset for KittiOdom {
             depth: None,
             poses,
             origin: format!("sequence {} frame {f}", s.name),
+            keep_rows: None,
         })
     }
 }

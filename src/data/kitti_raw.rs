@@ -150,6 +150,7 @@ impl Dataset for KittiRaw {
             depth,
             poses: None,
             origin: format!("{}:{}", self.split_path.display(), e.line),
+            keep_rows: None,
         })
     }
 }

@@ -15,6 +15,7 @@
 //! | [`kitti_raw`] | KITTI raw (Monodepth2 layout) |
 //! | [`kitti_odom`] | KITTI odometry sequences with poses |
 //! | [`folder`] | own videos: frames + `intrinsics.txt` (+ `poses.txt`, `depth/`) |
+//! | [`cityscapes`] | Cityscapes sequences: 30-frame snippets, camera JSON intrinsics, the ego-car hood crop |
 //! | [`visp`] | ViSP Castle-simu reader and converter to a folder data set |
 //! | [`resize`], [`augment`] | Lanczos-3 pyramid, nearest depth resize, flip, colour jitter |
 //! | [`pipeline`] | [`pipeline::Sample`], [`pipeline::Batch`], the prefetching [`pipeline::EpochLoader`] |
@@ -23,6 +24,7 @@
 
 pub mod augment;
 pub mod calib;
+pub mod cityscapes;
 pub mod cli;
 pub mod dataset;
 pub mod depth_png;

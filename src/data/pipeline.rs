@@ -134,6 +134,13 @@ fn load_image(path: &std::path::Path, origin: &str) -> Result<Tensor> {
     })
 }
 
+/// The top `⌊keep · H⌉` rows (at least 1) of a `[C, H, W]` image.
+pub fn crop_top_rows(img: &Tensor, keep: f64) -> Tensor {
+    let h = img.shape()[1];
+    let rows = ((keep * h as f64).round() as usize).clamp(1, h);
+    img.slice(1, 0, rows)
+}
+
 /// Decodes one item: pyramid, flip, jitter, intrinsics (flip mirrors cx; identity for cx = 0.5).
 pub fn load_sample(
     item: &FrameItem,
@@ -154,7 +161,10 @@ pub fn load_sample(
     let mut color: Vec<[Tensor; NUM_SCALES]> = Vec::with_capacity(3);
     let mut color_aug: Vec<[Tensor; NUM_SCALES]> = Vec::with_capacity(3);
     for (v, path) in item.frames.iter().enumerate() {
-        let img = load_image(path, &item.origin)?;
+        let mut img = load_image(path, &item.origin)?;
+        if let Some(keep) = item.keep_rows {
+            img = crop_top_rows(&img, keep);
+        }
         let mut p = pyramid(&img, h, w, NUM_SCALES);
         if flip {
             p = p.iter().map(flip_horizontal).collect();

@@ -38,10 +38,13 @@ Ablations (spec §8.3; TC-Depth only, recorded in options.json and the checkpoin
   tcdepth train --dataset kitti-odom --data data/synth/odometry --pose-source ground-truth \
       --out runs/tc_gt --height 96 --width 320 --width-multiplier 0.25   # true poses, no pose network
   tcdepth train --dataset folder --data my_video --out runs/my_video --height 192 --width 320
+  tcdepth train --dataset cityscapes --data /data/cityscapes --out runs/cs --height 192 --width 512
 
 --dataset kitti-raw reads <split-dir>/train_files.txt and val_files.txt; kitti-odom (every sequence
 with a poses/<XX>.txt, colour camera image_2, intrinsics from calib.txt P2) and folder (images/,
-intrinsics.txt, optional poses.txt and depth/) send every 10th sample (the 10th, 20th, ...) to
+intrinsics.txt, optional poses.txt and depth/) and cityscapes (leftImg8bit_sequence/train, camera/
+JSON intrinsics, triplets inside each 30-frame snippet, bottom 25 % cropped off: the ego-car hood)
+send every 10th sample (the 10th, 20th, ...) to
 validation and train on the rest. Intrinsics are each data set's own, scaled to --width x --height.
 
 Outputs in --out: checkpoint.safetensors (full state, written atomically), weights_<epoch>/<component>.safetensors,
@@ -51,7 +54,7 @@ pub struct TrainArgs {
     #[arg(long, value_enum, default_value = "tcdepth")]
     pub model: ModelArg,
     /// Data set root: a KITTI-raw root (e.g. the output of `tcdepth synth`), a KITTI odometry root
-    /// (e.g. `<synth>/odometry`) or an own-video folder, as --dataset says.
+    /// (e.g. `<synth>/odometry`), an own-video folder or a Cityscapes root, as --dataset says.
     #[arg(long)]
     pub data: PathBuf,
     /// Layout of --data.
