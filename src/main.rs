@@ -30,6 +30,8 @@ enum Command {
     EvalPose(tcdepth::cli::EvalPoseArgs),
     /// Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions on a sequence with GT.
     Tcm(tcdepth::cli::TcmArgs),
+    /// Test-time refinement: fine-tune a copy of a checkpoint on each sample, then predict it.
+    Refine(tcdepth::cli::RefineArgs),
     /// Depth maps, 16-bit PNGs and point clouds from a checkpoint for an image, a triplet or a video folder.
     Predict(tcdepth::cli::PredictArgs),
 }
@@ -131,6 +133,16 @@ fn main() {
                     println!("wrote {}", j.display());
                 }
             }
+            Err(e) => fail(e),
+        },
+        Some(Command::Refine(args)) => match args.run() {
+            Ok(s) => println!(
+                "refined {} sample(s) × {} steps ({:.2} s per sample): {}",
+                s.samples.len(),
+                s.options.steps,
+                s.seconds_per_sample,
+                args.out.join("disp.npy").display()
+            ),
             Err(e) => fail(e),
         },
         Some(Command::Predict(args)) => match args.run() {

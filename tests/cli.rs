@@ -1165,3 +1165,182 @@ fn demo_runs_end_to_end_at_a_toy_size() {
     );
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn eval_pose_of_a_checkpoint_and_of_its_written_poses_agree() {
+    let root = drive();
+    let run = trained("tcdepth");
+    let synth = root.join("synth");
+    let (json, png, poses) = (
+        root.join("pose.json"),
+        root.join("pose.png"),
+        root.join("pose_pred.txt"),
+    );
+    let out = ok(&[
+        "eval-pose",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--checkpoint",
+        s(&run),
+        "--json",
+        s(&json),
+        "--plot",
+        s(&png),
+        "--write-poses",
+        s(&poses),
+    ]);
+    assert!(out.contains("ATE over 10 snippets of 5 frames"), "{out}");
+    let a = json_f64(&json, "/report/ate_mean");
+    assert!(a.is_finite() && a > 0.0, "{a}");
+    assert!(image::open(&png).is_ok());
+    // the written camera-to-world poses, evaluated as external poses, give the same ATE
+    let json2 = root.join("pose2.json");
+    ok(&[
+        "eval-pose",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--poses",
+        s(&poses),
+        "--json",
+        s(&json2),
+    ]);
+    let b = json_f64(&json2, "/report/ate_mean");
+    assert!((a - b).abs() < 1e-6 * a.max(1e-3), "{a} vs {b}");
+    // --checkpoint needs frames
+    let e = fails(&[
+        "eval-pose",
+        "--gt-poses",
+        s(&poses),
+        "--checkpoint",
+        s(&run),
+    ]);
+    assert!(e.contains("--checkpoint"), "{e}");
+}
+
+#[test]
+fn refine_leaves_the_checkpoint_alone_and_feeds_eval_and_tcm() {
+    let root = drive();
+    let synth = root.join("synth");
+    let gt = root.join("gt_depths.npz");
+    let split = synth.join("splits/synth/test_files.txt");
+    let tc = trained("tcdepth");
+    let ck = tc.join("checkpoint.safetensors");
+    let before = std::fs::read(&ck).unwrap();
+    let refine = |steps: &str, out: &Path| {
+        ok(&[
+            "refine",
+            "--checkpoint",
+            s(&tc),
+            "--dataset",
+            "kitti-raw",
+            "--data-path",
+            s(&synth),
+            "--split",
+            s(&split),
+            "--steps",
+            steps,
+            "--out",
+            s(out),
+        ])
+    };
+    // 0 steps = the checkpoint's own predictions: the same abs_rel as `eval --checkpoint`
+    let plain = root.join("refine0");
+    refine("0", &plain);
+    let (j0, jc) = (root.join("refine0.json"), root.join("refine_ck.json"));
+    let ext = plain.join("disp.npy");
+    ok(&[
+        "eval",
+        "--ext-disp",
+        s(&ext),
+        "--gt",
+        s(&gt),
+        "--json",
+        s(&j0),
+    ]);
+    ok(&[
+        "eval",
+        "--checkpoint",
+        s(&tc),
+        "--data-path",
+        s(&synth),
+        "--split",
+        s(&split),
+        "--gt",
+        s(&gt),
+        "--json",
+        s(&jc),
+    ]);
+    let (a0, ac) = (
+        json_f64(&j0, "/mean/abs_rel"),
+        json_f64(&jc, "/mean/abs_rel"),
+    );
+    assert!((a0 - ac).abs() < 1e-6, "{a0} vs {ac}");
+    // refined twice with the same seed: the same bytes, different from the plain predictions
+    let (r1, r2) = (root.join("refine3a"), root.join("refine3b"));
+    let out = refine("3", &r1);
+    assert!(out.contains("× 3 steps"), "{out}");
+    refine("3", &r2);
+    let d1 = std::fs::read(r1.join("disp.npy")).unwrap();
+    assert_eq!(d1, std::fs::read(r2.join("disp.npy")).unwrap());
+    assert_ne!(d1, std::fs::read(plain.join("disp.npy")).unwrap());
+    let rec = root.join("refine3a/refine.json");
+    assert!(json_f64(&rec, "/samples/0/loss_first").is_finite());
+    assert!(json_f64(&rec, "/seconds_per_sample") > 0.0);
+    // every frame of the odometry copy, read back by tcm as map i = frame i
+    let seq = root.join("refine_seq");
+    ok(&[
+        "refine",
+        "--checkpoint",
+        s(&tc),
+        "--dataset",
+        "kitti-odom",
+        "--data-path",
+        s(&synth.join("odometry")),
+        "--steps",
+        "1",
+        "--out",
+        s(&seq),
+    ]);
+    let tj = root.join("refine_tcm.json");
+    ok(&[
+        "tcm",
+        "--dataset",
+        "synth",
+        "--data-path",
+        s(&synth),
+        "--pred",
+        s(&seq.join("disp.npy")),
+        "--pred-kind",
+        "scaled-disp",
+        "--k",
+        "3",
+        "--json",
+        s(&tj),
+    ]);
+    assert!(json_f64(&tj, "/reports/0/abs").is_finite());
+    assert_eq!(
+        std::fs::read(&ck).unwrap(),
+        before,
+        "refine modified the checkpoint"
+    );
+    let e = fails(&[
+        "refine",
+        "--checkpoint",
+        s(&tc),
+        "--dataset",
+        "kitti-raw",
+        "--data-path",
+        s(&synth),
+        "--split",
+        s(&split),
+        "--lr",
+        "-1",
+        "--out",
+        s(&root.join("refine_bad")),
+    ]);
+    assert!(e.contains("--lr -1"), "{e}");
+}

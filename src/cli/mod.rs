@@ -7,6 +7,7 @@
 //! | [`eval_pose::EvalPoseArgs`] | `tcdepth eval-pose`: absolute trajectory error over 5-frame snippets (Monodepth2's odometry protocol) of a checkpoint's pose network or external poses, JSON and a top-view trajectory plot |
 //! | [`tcm::TcmArgs`] | `tcdepth tcm`: the Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions or a checkpoint on a synthetic drive, a KITTI odometry sequence or a folder data set |
 //! | [`predict::PredictArgs`] | `tcdepth predict`: depth PNG / `.npy` / 16-bit PNG / point clouds from a checkpoint for an image, a triplet or a video folder; [`predict::Predictor`] is shared with `eval` and `tcm` |
+//! | [`refine::RefineArgs`] | `tcdepth refine`: test-time refinement of a checkpoint on each sample, then its prediction (`disp.npy` for `eval --ext-disp` / `tcm --pred`) |
 //! | [`reproduce::ReproduceArgs`] | `tcdepth reproduce`: Monodepth2 against TC-Depth over seeds on held-out synthetic drives, the paper's tables as Markdown, `results.json` and plots |
 //! | [`maps`] | reading prediction files: `.npy` / `.npz` stacks, object arrays, directories of per-frame `.npy` |
 
@@ -15,12 +16,14 @@ pub mod eval;
 pub mod eval_pose;
 pub mod maps;
 pub mod predict;
+pub mod refine;
 pub mod reproduce;
 pub mod tcm;
 
 pub use eval::EvalArgs;
 pub use eval_pose::EvalPoseArgs;
 pub use predict::PredictArgs;
+pub use refine::RefineArgs;
 pub use tcm::TcmArgs;
 
 use clap::ValueEnum;

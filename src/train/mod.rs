@@ -1,12 +1,14 @@
 //! Training: options ([`TrainOptions`], every field documented, reference defaults), the trainer
 //! ([`train`]: TC-Depth or the Monodepth2 baseline/teacher), checkpoints (atomic, exact resume),
-//! logging (CSV + PNG plot + progress bar) and per-epoch validation.
+//! logging (CSV + PNG plot + progress bar), per-epoch validation, and test-time refinement
+//! ([`refine`]).
 
 pub mod baseline;
 pub mod checkpoint;
 pub mod cli;
 pub mod log;
 pub mod options;
+pub mod refine;
 pub mod trainer;
 
 pub use options::{ModelKind, PoseSource, TrainOptions};
