@@ -109,6 +109,9 @@ pub fn read_camera_json(path: &Path) -> Result<Intrinsics> {
     Ok(k)
 }
 
+/// A frame found on disk: (frame number, file, `<split>/<city>` folder it is in).
+type FoundFrame = (u64, PathBuf, PathBuf);
+
 /// The Cityscapes sequence frames of some cities as one data set.
 #[derive(Clone, Debug)]
 pub struct Cityscapes {
@@ -178,7 +181,7 @@ impl Cityscapes {
                 v
             }
         };
-        let mut groups: BTreeMap<(String, String), Vec<(u64, PathBuf, PathBuf)>> = BTreeMap::new();
+        let mut groups: BTreeMap<(String, String), Vec<FoundFrame>> = BTreeMap::new();
         for rel in &cities {
             let dir = seq_root.join(rel);
             let rd = std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))?;
@@ -266,7 +269,7 @@ impl Cityscapes {
         rel: &Path,
         city: &str,
         seq: &str,
-        frames: &[(u64, PathBuf, PathBuf)],
+        frames: &[FoundFrame],
     ) -> Result<Intrinsics> {
         let cam_dir = root.join("camera").join(rel);
         let file = |f: u64| cam_dir.join(format!("{city}_{seq}_{f:06}_camera.json"));
