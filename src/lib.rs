@@ -10,10 +10,10 @@
 //! | [`geometry`] | intrinsics, back-projection, projection, axis-angle → SE(3), depth warping |
 //! | [`model`] | DRN-C-26 / DRN-D-54, ResNet18, decoders, spatial/temporal attention, pose, TC-Depth |
 //! | [`loss`] | photometric + SSIM, auto-mask, smoothness, cycle mask, geometric, motion, reference |
-//! | [`metrics`] | Eigen depth metrics and the Temporal Consistency Metric (plain tensors in, f64 out) |
-//! | [`data`] | KITTI raw / odometry, own-video folders, split files, velodyne, synthetic world |
-//! | [`train`] | options, trainer, checkpoints, logging |
-//! | [`cli`] | `tcdepth eval` / `tcm` / `predict` / `demo`: arguments, prediction-file readers, the checkpoint `Predictor`, run functions |
+//! | [`metrics`] | Eigen depth metrics, the Temporal Consistency Metric, snippet ATE of poses (plain tensors / matrices in, f64 out) |
+//! | [`data`] | KITTI raw / odometry, Cityscapes sequences, own-video folders, split files, velodyne, synthetic world |
+//! | [`train`] | options, trainer, checkpoints, logging, test-time refinement |
+//! | [`cli`] | `tcdepth eval` / `eval-pose` / `tcm` / `predict` / `refine` / `demo`: arguments, prediction-file readers, the checkpoint `Predictor`, run functions |
 //! | [`export`] | magma disparity PNGs, 16-bit depth PNG, `.npy`, coloured `.ply` point clouds and their fusion, report plots |
 //! | [`error`] | the `Error` type for everything touching the outside world |
 
