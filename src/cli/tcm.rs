@@ -90,7 +90,7 @@ pub enum TcmDataset {
     Synth,
     /// A KITTI odometry root (`sequences/`, `poses/`; or its `dataset/` folder).
     KittiOdom,
-    /// A folder data set with `depth/` and `poses.txt`.
+    /// A folder data set with `poses.txt` (and `depth/` for TCM).
     Folder,
 }
 
