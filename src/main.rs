@@ -26,8 +26,12 @@ enum Command {
     ExportGt(tcdepth::data::cli::ExportGtArgs),
     /// Eigen depth metrics (abs_rel … δ<1.25³) of external predictions against gt_depths.npz.
     Eval(tcdepth::cli::EvalArgs),
+    /// Absolute trajectory error over 5-frame snippets of a pose network or external poses.
+    EvalPose(tcdepth::cli::EvalPoseArgs),
     /// Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions on a sequence with GT.
     Tcm(tcdepth::cli::TcmArgs),
+    /// Test-time refinement: fine-tune a copy of a checkpoint on each sample, then predict it.
+    Refine(tcdepth::cli::RefineArgs),
     /// Depth maps, 16-bit PNGs and point clouds from a checkpoint for an image, a triplet or a video folder.
     Predict(tcdepth::cli::PredictArgs),
 }
@@ -106,6 +110,18 @@ fn main() {
             }
             Err(e) => fail(e),
         },
+        Some(Command::EvalPose(args)) => match args.run() {
+            Ok(r) => {
+                println!("{}: {} frames; {}", r.sequence, r.frames, r.prediction);
+                print!("{}", r.report.table());
+                for (what, p) in [("json", &args.json), ("plot", &args.plot)] {
+                    if let Some(p) = p {
+                        println!("wrote {what} {}", p.display());
+                    }
+                }
+            }
+            Err(e) => fail(e),
+        },
         Some(Command::Tcm(args)) => match args.run() {
             Ok(run) => {
                 println!("{}: {} snippets", run.sequence, run.targets.len());
@@ -117,6 +133,16 @@ fn main() {
                     println!("wrote {}", j.display());
                 }
             }
+            Err(e) => fail(e),
+        },
+        Some(Command::Refine(args)) => match args.run() {
+            Ok(s) => println!(
+                "refined {} sample(s) × {} steps ({:.2} s per sample): {}",
+                s.samples.len(),
+                s.options.steps,
+                s.seconds_per_sample,
+                args.out.join("disp.npy").display()
+            ),
             Err(e) => fail(e),
         },
         Some(Command::Predict(args)) => match args.run() {
