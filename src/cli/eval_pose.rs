@@ -27,7 +27,6 @@ use nalgebra::{Matrix4, Vector3};
 use serde::Serialize;
 
 use crate::cli::predict::Predictor;
-use crate::cli::progress;
 use crate::cli::tcm::{TcmDataset, odom_poses, odom_root};
 use crate::cli::write_text;
 use crate::data::folder::FolderDataset;
@@ -277,7 +276,12 @@ impl EvalPoseArgs {
     /// `T_{i→i+1}` from the pose network for every consecutive pair of `images`.
     fn network_poses(&self, ck: &Path, images: &[PathBuf]) -> Result<Vec<Matrix4<f64>>> {
         let p = Predictor::open(ck)?;
-        let pb = progress(images.len().saturating_sub(1), "pose network");
+        let pb = crate::progress::bar(
+            "pose network",
+            images.len().saturating_sub(1) as u64,
+            0,
+            true,
+        );
         let mut prev = p.load_frame(&images[0])?;
         let mut out = Vec::with_capacity(images.len().saturating_sub(1));
         for f in &images[1..] {

@@ -17,7 +17,7 @@ use std::sync::Arc;
 
 use clap::Args;
 
-use crate::cli::{progress, write_text};
+use crate::cli::write_text;
 use crate::data::cityscapes::Cityscapes;
 use crate::data::npy::{NpyArray, write_npy};
 use crate::data::pipeline::{LoaderOptions, make_batch};
@@ -140,7 +140,7 @@ impl RefineArgs {
             ..LoaderOptions::eval()
         };
         let order: Vec<usize> = (0..ds.len()).collect();
-        let bar = progress(ds.len(), "refine");
+        let bar = crate::progress::bar("refine", ds.len() as u64, 0, true);
         let mut maps = Vec::with_capacity(ds.len() * h * w);
         let mut records = Vec::with_capacity(ds.len());
         for i in 0..ds.len() {
