@@ -8,6 +8,7 @@
 //! | [`intrinsics`] | normalised K (§6.4), scaling to any size / scale, K⁻¹ |
 //! | [`velodyne`] | `.bin` scans and `generate_depth_map` (§6.3) |
 //! | [`npy`], [`zip`], [`pickle`] | `.npy` / `.npz` without Python, numpy object arrays |
+//! | [`pth`] | PyTorch `torch.save` state dicts (the official `.pth` checkpoints), no code run |
 //! | [`gt`] | `gt_depths.npz` read/write and the Eigen GT export |
 //! | [`depth_png`] | 16-bit depth PNG (`depth · scale`, 0 = invalid) |
 //! | [`poses`] | KITTI 3×4 / TUM / 4×4 trajectories, relative poses |
@@ -35,6 +36,7 @@ pub mod npy;
 pub mod pickle;
 pub mod pipeline;
 pub mod poses;
+pub mod pth;
 pub mod resize;
 pub mod split;
 pub mod synth;

@@ -8,7 +8,10 @@
 //! or, for object arrays, a list of the element objects.
 //!
 //! The reader is a small stack machine over protocols 2–5 (no out-of-band buffers); anything outside
-//! this subset is reported as an error, never a panic. The parsed value is checked to nest at most
+//! this subset is reported as an error, never a panic. It runs no code: a `GLOBAL` is only a name,
+//! and each caller passes the [`Rules`] it accepts — an allow-list of globals (anything else is an
+//! error naming it) and whether persistent ids are allowed (PyTorch's `torch.save` uses them for
+//! tensor storages; [`crate::data::pth`] interprets the parsed value). The parsed value is checked to nest at most
 //! [`MAX_DEPTH`] levels (and to have no cycles) before anything walks it, and it is dropped
 //! iteratively, so a hostile stream cannot overflow the stack. The writer emits protocol 3, which
 //! `np.load(..., allow_pickle=True)` reads on numpy 1.x and 2.x.
@@ -23,8 +26,30 @@ use crate::data::npy::{NpyArray, NpyData, decode_numeric};
 /// about a dozen levels; the limit bounds every recursive walk of the parsed value.
 pub const MAX_DEPTH: usize = 64;
 
+/// What a caller of the reader accepts.
+pub(crate) struct Rules {
+    /// `(module, name)` of every global the stream may name.
+    pub globals: &'static [(&'static str, &'static str)],
+    /// Whether `BINPERSID` is accepted (the pid is kept as [`Py::Persistent`]).
+    pub persistent_ids: bool,
+}
+
+/// The globals a pickled numpy array names (numpy 1.x and 2.x module paths).
+const NUMPY_RULES: Rules = Rules {
+    globals: &[
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+        ("_codecs", "encode"),
+    ],
+    persistent_ids: false,
+};
+
+/// A parsed pickle value. Nothing is executed: `REDUCE` / `NEWOBJ` record the callable and its
+/// arguments, except `collections.OrderedDict()`, which becomes a [`Py::Dict`].
 #[derive(Debug)]
-enum Py {
+pub(crate) enum Py {
     None,
     Bool(bool),
     Int(i64),
@@ -41,6 +66,8 @@ enum Py {
         args: Rc<Py>,
         state: RefCell<Option<Rc<Py>>>,
     },
+    /// `BINPERSID`: the persistent id object, resolved by the caller.
+    Persistent(Rc<Py>),
 }
 
 impl Py {
@@ -59,6 +86,7 @@ impl Py {
                 c.extend(state.borrow().clone());
                 c
             }
+            Py::Persistent(p) => vec![p.clone()],
             _ => Vec::new(),
         }
     }
@@ -75,6 +103,7 @@ impl Py {
                 out.push(std::mem::replace(args, none()));
                 out.extend(state.get_mut().take());
             }
+            Py::Persistent(p) => out.push(std::mem::replace(p, Rc::new(Py::None))),
             _ => {}
         }
     }
@@ -162,7 +191,37 @@ impl<'a> Reader<'a> {
     }
 }
 
-fn load(b: &[u8]) -> Result<Rc<Py>, String> {
+/// Parses one pickle (up to its `STOP`) under `rules` and checks its nesting ([`MAX_DEPTH`]).
+pub(crate) fn load(b: &[u8], rules: &Rules) -> Result<Rc<Py>, String> {
+    load_prefix(b, rules).map(|(o, _)| o)
+}
+
+/// As [`load`] for a pickle at the start of `b` that may be followed by other data; also returns
+/// the number of bytes it took (through its `STOP`).
+pub(crate) fn load_prefix(b: &[u8], rules: &Rules) -> Result<(Rc<Py>, usize), String> {
+    let (o, end) = parse(b, rules)?;
+    check_depth(&o)?;
+    Ok((o, end))
+}
+
+/// Fails unless `rules` allow the global `m.n`.
+fn allow(rules: &Rules, m: &str, n: &str, at: usize) -> Result<Rc<Py>, String> {
+    if rules.globals.iter().any(|&(am, an)| am == m && an == n) {
+        return Ok(Rc::new(Py::Global(m.to_string(), n.to_string())));
+    }
+    let list: Vec<String> = rules
+        .globals
+        .iter()
+        .map(|(m, n)| format!("{m}.{n}"))
+        .collect();
+    Err(format!(
+        "pickle names the global `{m}.{n}` (byte {at}), which is not allowed: this reader runs no \
+         code and accepts only {}",
+        list.join(", ")
+    ))
+}
+
+fn parse(b: &[u8], rules: &Rules) -> Result<(Rc<Py>, usize), String> {
     let mut r = Reader { b, p: 0 };
     let mut stack: Vec<Rc<Py>> = Vec::new();
     let mut marks: Vec<usize> = Vec::new();
@@ -189,7 +248,7 @@ fn load(b: &[u8]) -> Result<Rc<Py>, String> {
             0x95 => {
                 r.u64()?; // FRAME length: frames are inline, nothing to do
             }
-            b'.' => return pop(&mut stack),
+            b'.' => return Ok((pop(&mut stack)?, r.p)),
             b'(' => marks.push(stack.len()),
             b'N' => stack.push(Rc::new(Py::None)),
             0x88 => stack.push(Rc::new(Py::Bool(true))),
@@ -305,33 +364,45 @@ fn load(b: &[u8]) -> Result<Rc<Py>, String> {
                 }
             }
             b'c' => {
+                let at = r.p - 1;
                 let m = r.line()?;
                 let n = r.line()?;
-                stack.push(Rc::new(Py::Global(m, n)))
+                stack.push(allow(rules, &m, &n, at)?)
             }
             0x93 => {
                 let n = pop(&mut stack)?;
                 let m = pop(&mut stack)?;
                 match (&*m, &*n) {
-                    (Py::Str(m), Py::Str(n)) => {
-                        stack.push(Rc::new(Py::Global(m.clone(), n.clone())))
-                    }
+                    (Py::Str(m), Py::Str(n)) => stack.push(allow(rules, m, n, r.p - 1)?),
                     _ => return Err("pickle: STACK_GLOBAL needs two strings".into()),
                 }
+            }
+            b'Q' if rules.persistent_ids => {
+                let pid = pop(&mut stack)?;
+                stack.push(Rc::new(Py::Persistent(pid)))
             }
             b'R' | 0x81 => {
                 let args = pop(&mut stack)?;
                 let func = pop(&mut stack)?;
-                stack.push(Rc::new(Py::Object {
-                    func,
-                    args,
-                    state: RefCell::new(None),
+                let ordered_dict = matches!((&*func, &*args),
+                    (Py::Global(m, n), Py::Tuple(a)) if m == "collections" && n == "OrderedDict" && a.is_empty());
+                stack.push(Rc::new(if ordered_dict {
+                    Py::Dict(RefCell::new(vec![]))
+                } else {
+                    Py::Object {
+                        func,
+                        args,
+                        state: RefCell::new(None),
+                    }
                 }))
             }
             b'b' => {
                 let st = pop(&mut stack)?;
                 match stack.last().map(|t| &**t) {
                     Some(Py::Object { state, .. }) => *state.borrow_mut() = Some(st),
+                    // An OrderedDict's instance attributes (a state dict's `_metadata`: module
+                    // versions), which no reader here needs.
+                    Some(Py::Dict(_)) => {}
                     _ => return Err("pickle: BUILD on a non-object".into()),
                 }
             }
@@ -370,7 +441,7 @@ fn load(b: &[u8]) -> Result<Rc<Py>, String> {
     }
 }
 
-fn as_int(o: &Py) -> Option<i64> {
+pub(crate) fn as_int(o: &Py) -> Option<i64> {
     match o {
         Py::Int(v) => Some(*v),
         Py::Bool(b) => Some(*b as i64),
@@ -378,7 +449,7 @@ fn as_int(o: &Py) -> Option<i64> {
     }
 }
 
-fn as_str(o: &Py) -> Option<String> {
+pub(crate) fn as_str(o: &Py) -> Option<String> {
     match o {
         Py::Str(s) => Some(s.clone()),
         Py::Bytes(b) => Some(b.iter().map(|&c| c as char).collect()),
@@ -495,8 +566,7 @@ fn to_ndarray(o: &Py, depth: usize) -> Result<NpyArray, String> {
 
 /// Reads a pickled numpy array (the body of an `|O` `.npy` file).
 pub fn load_ndarray(b: &[u8]) -> Result<NpyArray, String> {
-    let o = load(b)?;
-    check_depth(&o)?;
+    let o = load(b, &NUMPY_RULES)?;
     to_ndarray(&o, 0)
 }
 
