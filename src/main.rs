@@ -30,6 +30,8 @@ enum Command {
     Tcm(tcdepth::cli::TcmArgs),
     /// Depth maps, 16-bit PNGs and point clouds from a checkpoint for an image, a triplet or a video folder.
     Predict(tcdepth::cli::PredictArgs),
+    /// Import the official TC-Depth / Monodepth2 .pth checkpoints (no Python needed).
+    Import(tcdepth::cli::import::ImportArgs),
 }
 
 fn main() {
@@ -132,6 +134,22 @@ fn main() {
                 for f in &s.fused {
                     println!("fused cloud {}", f.display());
                 }
+            }
+            Err(e) => fail(e),
+        },
+        Some(Command::Import(args)) => match args.run() {
+            Ok(s) => {
+                for (f, n) in &s.files {
+                    println!("{}: {n} tensors", f.display());
+                }
+                println!(
+                    "{:?} at {}×{} (width ×{}): {}",
+                    s.options.model,
+                    s.options.width,
+                    s.options.height,
+                    s.options.width_multiplier,
+                    s.checkpoint.display()
+                );
             }
             Err(e) => fail(e),
         },

@@ -5,12 +5,14 @@
 //! |---|---|
 //! | [`eval::EvalArgs`] | `tcdepth eval`: Eigen depth metrics of external predictions (`--ext-disp`) or of a checkpoint (`--checkpoint`) against `gt_depths.npz` |
 //! | [`tcm::TcmArgs`] | `tcdepth tcm`: the Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions or a checkpoint on a synthetic drive, a KITTI odometry sequence or a folder data set |
+//! | [`import::ImportArgs`] | `tcdepth import`: the official TC-Depth / Monodepth2 `.pth` files as a checkpoint folder |
 //! | [`predict::PredictArgs`] | `tcdepth predict`: depth PNG / `.npy` / 16-bit PNG / point clouds from a checkpoint for an image, a triplet or a video folder; [`predict::Predictor`] is shared with `eval` and `tcm` |
 //! | [`reproduce::ReproduceArgs`] | `tcdepth reproduce`: Monodepth2 against TC-Depth over seeds on held-out synthetic drives, the paper's tables as Markdown, `results.json` and plots |
 //! | [`maps`] | reading prediction files: `.npy` / `.npz` stacks, object arrays, directories of per-frame `.npy` |
 
 pub mod demo;
 pub mod eval;
+pub mod import;
 pub mod maps;
 pub mod predict;
 pub mod reproduce;

@@ -92,7 +92,7 @@ pub fn f16_to_f32(h: u16) -> f32 {
         (0, 0) => sign,
         (0, m) => {
             // Subnormal: value m·2⁻²⁴; shift the leading one into the implicit bit.
-            let lz = m.leading_zeros() - 21; // zeros above bit 9 within the 10-bit field
+            let lz = m.leading_zeros() - 22; // zeros above bit 9 within the 10-bit field
             let m = (m << (lz + 1)) & 0x3ff;
             sign | ((127 - 15 - lz) << 23) | (m << 13)
         }

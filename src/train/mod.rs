@@ -5,6 +5,7 @@
 pub mod baseline;
 pub mod checkpoint;
 pub mod cli;
+pub mod import;
 pub mod log;
 pub mod options;
 pub mod trainer;
