@@ -241,13 +241,11 @@ fn parse_zip(b: &[u8]) -> std::result::Result<StateDict, String> {
             .find(|(m, _)| m.strip_prefix(prefix) == Some(n))
             .map(|(_, d)| d.as_slice())
     };
-    if let Some(order) = member("byteorder") {
-        if order != b"little" {
-            return Err(format!(
-                "{prefix}byteorder is {:?}: only little-endian storages are supported",
-                String::from_utf8_lossy(order)
-            ));
-        }
+    if let Some(order) = member("byteorder").filter(|o| *o != b"little") {
+        return Err(format!(
+            "{prefix}byteorder is {:?}: only little-endian storages are supported",
+            String::from_utf8_lossy(order)
+        ));
     }
     let root = pickle::load(&pkl.1, &TORCH_RULES).map_err(|e| format!("{}: {e}", pkl.0))?;
     let entries = entries(&root).map_err(|e| format!("{}: {e}", pkl.0))?;
@@ -369,7 +367,10 @@ enum Entry {
     Value(PthValue),
 }
 
-fn dict_items(o: &Py) -> std::result::Result<Vec<(Rc<Py>, Rc<Py>)>, String> {
+/// A dict's `(key, value)` pairs.
+type Items = Vec<(Rc<Py>, Rc<Py>)>;
+
+fn dict_items(o: &Py) -> std::result::Result<Items, String> {
     match o {
         Py::Dict(d) => Ok(d.borrow().clone()),
         other => Err(format!(
