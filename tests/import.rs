@@ -335,3 +335,26 @@ fn bad_pth_files_fail_naming_the_file_and_the_tensor() {
     assert!(e.contains(s(&f)) && e.contains("truncated"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Truncations and byte flips of both layouts are errors or values, never panics.
+#[test]
+fn mutated_pth_bytes_never_panic() {
+    use tcdepth::data::pth::parse_pth;
+    for file in ["views.pth", "views_legacy.pth"] {
+        let b = std::fs::read(fixture().join(file)).unwrap();
+        assert!(parse_pth(&b).is_ok());
+        for cut in (0..b.len()).step_by(7) {
+            assert!(parse_pth(&b[..cut]).is_err(), "{file} cut at {cut}");
+        }
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        for _ in 0..3000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let mut m = b.clone();
+            let i = (state % m.len() as u64) as usize;
+            m[i] = (state >> 32) as u8;
+            let _ = parse_pth(&m);
+        }
+    }
+}
