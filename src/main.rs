@@ -78,7 +78,11 @@ fn main() {
             Err(e) => fail(e),
         },
         Some(Command::Train(args)) => match args.run() {
+            Ok(s) if s.rank != 0 => {}
             Ok(s) => {
+                if let Some(c) = &s.communication {
+                    println!("{c}");
+                }
                 println!(
                     "trained {} steps; checkpoint {}",
                     s.steps,

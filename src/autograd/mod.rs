@@ -16,6 +16,7 @@
 //! Values are read through [`Var::value`], which borrows the tape: drop the borrow before recording
 //! another op on the same tape (a held borrow makes the next op panic with a `RefCell` message).
 
+pub mod collective;
 pub mod gradcheck;
 pub mod ops;
 pub mod profile;
@@ -211,6 +212,39 @@ impl Tape {
     /// If `seed`'s shape differs from `output`'s or `output` is on another tape.
     #[track_caller]
     pub fn backward_with(&self, output: Var<'_>, seed: Tensor) -> Grads {
+        self.backward_observed(output, seed, &mut |_, _| {})
+    }
+
+    /// [`Tape::backward`] that calls `ready(id, gradient)` for each parameter as soon as its
+    /// gradient is final, while the rest of the backward pass still runs: a parameter's leaf
+    /// precedes every node that reads it, so when the reverse loop reaches the leaf nothing can
+    /// add to it any more. Parameters come in reverse order of their first use (the same order
+    /// on every run of the same graph). Data-parallel training starts the all-reduce of the
+    /// finished gradients here (DDP's bucket hooks).
+    ///
+    /// # Panics
+    /// As [`Tape::backward`].
+    #[track_caller]
+    pub fn backward_hooked(&self, loss: Var<'_>, ready: &mut dyn FnMut(ParamId, &Tensor)) -> Grads {
+        let n = loss.shape().iter().product::<usize>();
+        assert_eq!(
+            n,
+            1,
+            "backward: loss has shape {:?}, expected a scalar",
+            loss.shape()
+        );
+        self.backward_observed(loss, Tensor::ones(&loss.shape()), ready)
+    }
+
+    #[track_caller]
+    fn backward_observed(
+        &self,
+        output: Var<'_>,
+        seed: Tensor,
+        ready: &mut dyn FnMut(ParamId, &Tensor),
+    ) -> Grads {
+        let param_of: BTreeMap<usize, usize> =
+            self.params.borrow().iter().map(|(&p, &n)| (n, p)).collect();
         assert!(
             std::ptr::eq(output.tape, self),
             "backward: output belongs to another tape"
@@ -229,7 +263,12 @@ impl Tape {
         }
         for i in (0..=output.id).rev() {
             let node = &nodes[i];
-            let Some(op) = node.op.as_ref() else { continue };
+            let Some(op) = node.op.as_ref() else {
+                if let (Some(&p), Some(g)) = (param_of.get(&i), grads[i].as_ref()) {
+                    ready(ParamId::from_index(p), g);
+                }
+                continue;
+            };
             let Some(g) = grads[i].take() else { continue };
             // One engine-owned buffer per input slot: the first slot of an input takes that input's
             // running gradient; a repeated input (x·x) gets a fresh zero buffer added afterwards.
@@ -364,6 +403,15 @@ impl Grads {
             .and_then(|g| g.as_ref())
     }
 
+    /// The gradient of parameter `id`, to overwrite (e.g. with the average over data-parallel
+    /// ranks); `None` as [`Grads::param`].
+    pub fn param_mut(&mut self, id: ParamId) -> Option<&mut Tensor> {
+        self.params
+            .get(&id.index())
+            .and_then(|&n| self.grads.get_mut(n))
+            .and_then(|g| g.as_mut())
+    }
+
     /// The gradient of every trainable parameter of `store`, in the store's order.
     ///
     /// # Errors
@@ -403,6 +451,27 @@ mod tests {
         assert!(e.contains("unused"), "{e}");
         store.set_trainable(unused, false);
         assert_eq!(g.for_params(&store).unwrap().len(), 1);
+    }
+
+    #[test]
+    fn hook_sees_each_final_parameter_gradient_once_in_reverse_first_use_order() {
+        let mut store = ParamStore::new();
+        let a = store.add("a", Tensor::from_vec(&[2], vec![1.0, 2.0]), true);
+        let b = store.add("b", Tensor::from_vec(&[2], vec![3.0, -1.0]), true);
+        let tape = Tape::new();
+        let (va, vb) = (tape.param(&store, a), tape.param(&store, b));
+        // `a` is read again after `b`'s first use: its gradient is complete only at its leaf.
+        let y = ((va * vb).sum() + (va * va).sum()).exp().scale(1e-2);
+        let mut seen = Vec::new();
+        let g = tape.backward_hooked(y, &mut |id, t| seen.push((id.index(), t.clone())));
+        let plain = tape.backward(y);
+        assert_eq!(
+            seen.iter().map(|s| s.0).collect::<Vec<_>>(),
+            [b.index(), a.index()]
+        );
+        assert_eq!(&seen[0].1, plain.param(b).unwrap());
+        assert_eq!(&seen[1].1, plain.param(a).unwrap());
+        assert_eq!(g.param(a), plain.param(a));
     }
 
     #[test]

@@ -38,6 +38,25 @@ pub struct LoaderOptions {
     pub prefetch: usize,
     /// Load the ground-truth depth of the centre frame when the data set has it.
     pub load_depth: bool,
+    /// Which part of every batch this process loads (data-parallel training).
+    pub shard: DataShard,
+}
+
+/// Shard `index` of `count` equal shards of every global batch: the global batch holds
+/// `count · batch_size` samples of the epoch order and shard i is its i-th run of
+/// `batch_size`, so the shards together are exactly the batch one process would load at
+/// batch size `count · batch_size` (same samples, same per-sample augmentation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct DataShard {
+    /// This shard, `0..count`.
+    pub index: usize,
+    /// Number of shards (ranks).
+    pub count: usize,
+}
+
+impl DataShard {
+    /// The whole batch (one process).
+    pub const WHOLE: DataShard = DataShard { index: 0, count: 1 };
 }
 
 impl LoaderOptions {
@@ -53,6 +72,7 @@ impl LoaderOptions {
             seed,
             prefetch: 2,
             load_depth: false,
+            shard: DataShard::WHOLE,
         }
     }
 
@@ -276,7 +296,8 @@ pub fn make_batch(
     opts: &LoaderOptions,
     epoch: u64,
 ) -> Result<Batch> {
-    let lo = b * opts.batch_size;
+    let global = opts.batch_size * opts.shard.count;
+    let lo = (b * global + opts.shard.index * opts.batch_size).min(order.len());
     let hi = (lo + opts.batch_size).min(order.len());
     let samples = order[lo..hi]
         .par_iter()
@@ -289,12 +310,13 @@ pub fn make_batch(
     Ok(collate(samples))
 }
 
-/// Number of batches per epoch.
+/// Number of (global) batches per epoch.
 pub fn batches_per_epoch(n: usize, opts: &LoaderOptions) -> usize {
+    let global = opts.batch_size * opts.shard.count;
     if opts.drop_last {
-        n / opts.batch_size
+        n / global
     } else {
-        n.div_ceil(opts.batch_size)
+        n.div_ceil(global)
     }
 }
 
@@ -321,6 +343,13 @@ impl EpochLoader {
     ) -> Result<EpochLoader> {
         if opts.batch_size == 0 {
             return Err(Error::Config("batch size must be ≥ 1".into()));
+        }
+        if opts.shard.count > 1 && !opts.drop_last {
+            // A last partial global batch would leave some shards short or empty.
+            return Err(Error::Config(format!(
+                "a batch split into {} shards needs drop_last (equal shards)",
+                opts.shard.count
+            )));
         }
         let (tx, rx) = sync_channel(opts.prefetch.max(1));
         let handle = std::thread::spawn(move || {

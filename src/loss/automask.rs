@@ -61,6 +61,17 @@ pub enum TieNoise<'a> {
     Off,
     /// `1e-5 · n`, n ~ N(0, 1) i.i.d. per pixel drawn from this generator (the reference).
     Seeded(&'a mut Rng),
+    /// Rank `rank`'s slice of the [`TieNoise::Seeded`] draw for a global batch of `ranks` equal
+    /// shards (data-parallel training): every call draws the whole batch's noise and keeps the
+    /// shard's, so the ranks together add exactly the noise one process would at the global batch.
+    SeededShard {
+        /// The generator of the global batch's noise (the same on every rank).
+        rng: &'a mut Rng,
+        /// This rank.
+        rank: usize,
+        /// Number of ranks (shards).
+        ranks: usize,
+    },
 }
 
 /// `identity + 1e-5 · N(0, 1)` per pixel (or `identity` unchanged with [`TieNoise::Off`]).
@@ -75,6 +86,16 @@ pub fn add_tie_noise(identity: &Tensor, noise: &mut TieNoise<'_>) -> Tensor {
                 let n = rng.normal() as f32 * IDENTITY_NOISE_STD;
                 *v += n;
             }
+            out
+        }
+        TieNoise::SeededShard { rng, rank, ranks } => {
+            let mut out = identity.clone();
+            let n = out.numel() as u64;
+            rng.skip_normals(*rank as u64 * n);
+            for v in out.data_mut() {
+                *v += rng.normal() as f32 * IDENTITY_NOISE_STD;
+            }
+            rng.skip_normals((*ranks - *rank - 1) as u64 * n);
             out
         }
     }

@@ -55,10 +55,16 @@ pub fn quantile_linear(values: &[f32], q: f32) -> f32 {
 /// PyTorch); the trainer's finiteness check then stops the step.
 pub fn cycle_mask(cycle_weight: &Tensor, ratio: f32) -> CycleMask {
     let m: Vec<f32> = cycle_weight.data().iter().map(|&e| 1.0 - e).collect();
-    let q = quantile_linear(&m, ratio);
+    mask_at_threshold(cycle_weight, quantile_linear(&m, ratio))
+}
+
+/// The mask of [`cycle_mask`] for a given threshold `q` on `m = 1 − E_cyc`.
+pub(crate) fn mask_at_threshold(cycle_weight: &Tensor, q: f32) -> CycleMask {
     let mut n_at = 0;
-    let data = m
-        .into_iter()
+    let data = cycle_weight
+        .data()
+        .iter()
+        .map(|&e| 1.0 - e)
         .map(|v| {
             if v > q {
                 1.0

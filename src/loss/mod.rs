@@ -15,6 +15,7 @@
 //! | [`geometric`] | §5.8 1 − min/max depth ratio, cycle- and auto-masked, averaged over sources |
 //! | [`motion`] | §5.6 teacher motion mask and inverse-depth consistency loss |
 //! | [`reference`] | §5.10 reference-decoder loss (disparity space, full resolution) |
+//! | [`shard`] | the terms on one rank's shard of a data-parallel global batch |
 //! | [`total`] | §5.1–5.11 the multi-scale total with every term and mask ([`full_loss`]) |
 
 pub mod automask;
@@ -23,6 +24,7 @@ pub mod geometric;
 pub mod motion;
 pub mod photometric;
 pub mod reference;
+pub mod shard;
 pub mod smoothness;
 pub mod total;
 
@@ -48,8 +50,9 @@ pub use geometric::{GeometricMask, geometric_error, geometric_loss, geometric_lo
 pub use motion::{motion_consistency_loss, motion_mask};
 pub use photometric::photometric_error;
 pub use reference::reference_loss;
+pub use shard::{BatchShard, BatchStatistics};
 pub use smoothness::{edge_aware_smoothness, normalise_disp, smooth_loss};
 pub use total::{
     LossInputs, LossOptions, LossOutput, NUM_FRAMES, NUM_SCALES, ScaleLoss, SourceOutputs,
-    SourcePose, full_loss,
+    SourcePose, full_loss, full_loss_sharded,
 };

@@ -21,13 +21,14 @@ use crate::tensor::Tensor;
 
 use super::Switch;
 use super::automask::{
-    TieNoise, add_tie_noise, auto_mask, masked_mean, min_over_sources, min_over_sources_tensor,
+    TieNoise, add_tie_noise, auto_mask, min_over_sources, min_over_sources_tensor,
 };
-use super::cycle::{CycleMask, cycle_mask};
+use super::cycle::CycleMask;
 use super::geometric::{GeometricMask, geometric_error, geometric_loss, geometric_loss_min};
 use super::motion::{motion_consistency_loss, motion_mask};
 use super::photometric::photometric_error;
 use super::reference::reference_loss;
+use super::shard::{BatchShard, cycle_mask_sharded, masked_mean_sharded};
 use super::smoothness::edge_aware_smoothness;
 
 /// Number of decoder scales (s = 0 full resolution … 3 = 1/8).
@@ -215,7 +216,24 @@ fn check_shape(what: &str, t: &[usize], want: &[usize]) {
 pub fn full_loss<'t>(
     inputs: &LossInputs<'_, 't>,
     opt: &LossOptions,
+    noise: TieNoise<'_>,
+) -> LossOutput<'t> {
+    full_loss_sharded(inputs, opt, noise, None)
+}
+
+/// [`full_loss`] of one rank's shard of a data-parallel global batch ([`super::shard`]: the
+/// masked mean divides by the global batch's mask count, the cycle-mask percentile follows the
+/// shard's [`BatchStatistics`](super::shard::BatchStatistics)); `None` is [`full_loss`]. Every
+/// rank must call it in step.
+///
+/// # Panics
+/// As [`full_loss`].
+#[track_caller]
+pub fn full_loss_sharded<'t>(
+    inputs: &LossInputs<'_, 't>,
+    opt: &LossOptions,
     mut noise: TieNoise<'_>,
+    shard: Option<&BatchShard>,
 ) -> LossOutput<'t> {
     let target_t = inputs.color[0];
     let cs = target_t.shape().to_vec();
@@ -296,7 +314,7 @@ pub fn full_loss<'t>(
             let color_0f = target.grid_sample(grid_back, Padding::Border, true);
             let color_back = color_0f.grid_sample(grid.detach(), Padding::Zeros, true);
             let cycle_weighting = photometric_error(color_back, target).to_tensor();
-            let cm = cycle_mask(&cycle_weighting, opt.cycle_ratio);
+            let cm = cycle_mask_sharded(&cycle_weighting, opt.cycle_ratio, shard);
 
             reps.push(photometric_error(color_pred, target));
             geo_errs.push(geometric_error(depth_warped, depth_interp));
@@ -313,7 +331,7 @@ pub fn full_loss<'t>(
         let rep = min_over_sources(&reps);
         let id = add_tie_noise(&identity_min, &mut noise);
         let am = auto_mask(&rep.value(), &id);
-        let photometric = masked_mean(rep, &am);
+        let photometric = masked_mean_sharded(rep, &am, shard);
         let mut loss = photometric;
 
         let (consistency, mm, geo_mask) = match &teacher_depth {

@@ -10,7 +10,9 @@
 //! `named_parameters()` / `named_buffers()` would call them (`num_batches_tracked` is not kept).
 
 use std::cell::RefCell;
+use std::rc::Rc;
 
+use crate::autograd::collective::Collective;
 use crate::autograd::{Tape, Var};
 use crate::nn::compat::{BnBatchStats, BnMode, Conv2dParams, update_running_stats};
 use crate::nn::{ParamId, ParamStore};
@@ -108,6 +110,9 @@ pub struct Ctx<'t, 's> {
     pub store: &'s ParamStore,
     /// BatchNorm mode of every BatchNorm in this pass.
     pub bn: BnMode,
+    /// Train-mode BatchNorm statistics over every rank's shard (`--sync-bn`); `None`: this
+    /// process's batch.
+    bn_sync: Option<Rc<dyn Collective>>,
     updates: RefCell<RunningStatUpdates>,
 }
 
@@ -118,8 +123,16 @@ impl<'t, 's> Ctx<'t, 's> {
             tape,
             store,
             bn,
+            bn_sync: None,
             updates: RefCell::new(RunningStatUpdates::default()),
         }
+    }
+
+    /// This context with train-mode BatchNorm computing its statistics over the batch of every
+    /// rank of `sync` (`SyncBatchNorm`); `None` keeps them per process.
+    pub fn with_bn_sync(mut self, sync: Option<Rc<dyn Collective>>) -> Self {
+        self.bn_sync = sync;
+        self
     }
 
     /// Parameter `id` as a leaf on the tape.
@@ -199,13 +212,14 @@ impl BatchNorm2d {
     /// Normalises with batch (train) or running (eval) statistics; in train mode the batch
     /// statistics are queued in `c` for the running-statistics update.
     pub fn forward<'t>(&self, c: &Ctx<'t, '_>, x: Var<'t>) -> Var<'t> {
-        let (y, stats) = x.batch_norm(
+        let (y, stats) = x.batch_norm_synced(
             c.p(self.weight),
             c.p(self.bias),
             c.store.get(self.running_mean),
             c.store.get(self.running_var),
             c.bn,
             BN_EPS,
+            c.bn_sync.clone(),
         );
         if let Some(s) = stats {
             c.updates

@@ -14,6 +14,11 @@ impl ParamId {
     pub fn index(self) -> usize {
         self.0
     }
+
+    /// The id at position `index` of a store's order (the inverse of [`ParamId::index`]).
+    pub(crate) fn from_index(index: usize) -> ParamId {
+        ParamId(index)
+    }
 }
 
 /// What an entry of the store is.

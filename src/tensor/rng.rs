@@ -64,6 +64,14 @@ impl Rng {
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 
+    /// Advances the generator past `n` calls of [`Rng::normal`] in O(1) (each takes two
+    /// [`Rng::next_u64`] steps of the counter).
+    pub fn skip_normals(&mut self, n: u64) {
+        self.state = self
+            .state
+            .wrapping_add(n.wrapping_mul(2).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    }
+
     /// Uniform integer in `0..n`.
     ///
     /// # Panics
@@ -82,6 +90,17 @@ impl Rng {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn skip_normals_equals_drawing() {
+        let mut a = Rng::new(9).fork(4);
+        let mut b = a.clone();
+        for _ in 0..37 {
+            a.normal();
+        }
+        b.skip_normals(37);
+        assert_eq!(a.normal(), b.normal());
+    }
 
     #[test]
     fn same_seed_same_stream() {

@@ -44,6 +44,13 @@ with a poses/<XX>.txt, colour camera image_2, intrinsics from calib.txt P2) and 
 intrinsics.txt, optional poses.txt and depth/) send every 10th sample (the 10th, 20th, ...) to
 validation and train on the rest. Intrinsics are each data set's own, scaled to --width x --height.
 
+Data parallel (a build with `--features mpi`; --batch-size is per rank, the global batch is N × it):
+  mpirun -np 2 tcdepth train --data data/synth --out runs/tc2 --batch-size 3 --sync-bn
+  mpirun -np 8 --hostfile hosts --map-by ppr:1:node --bind-to none -x RAYON_NUM_THREADS=16 \
+      tcdepth train --data /shared/kitti --out /shared/runs/tc8 --batch-size 6
+  mpirun -np 2 tcdepth train --data data/synth --out runs/tc2 --resume   # same N as before
+Rank 0 alone writes --out; the others only read (the data set, --teacher, the checkpoint).
+
 Outputs in --out: checkpoint.safetensors (full state, written atomically), weights_<epoch>/<component>.safetensors,
 options.json, log.csv (every loss term per step) and loss.png.")]
 pub struct TrainArgs {
@@ -151,6 +158,18 @@ pub struct TrainArgs {
     /// TC-Depth motion mask + motion-consistency loss L_m (needs --teacher; `off` ignores it).
     #[arg(long, value_enum, default_value = "on")]
     pub motion_loss: Switch,
+    /// Under mpirun: BatchNorm statistics (forward and backward sums) and the cycle-mask
+    /// percentile over the global batch of every rank instead of each rank's own (then N ranks
+    /// at --batch-size b train as one process at batch N·b). No effect on one process.
+    #[arg(long)]
+    pub sync_bn: bool,
+    /// Under mpirun: check every this many steps that all ranks hold the same parameters.
+    #[arg(long, default_value_t = 100)]
+    pub param_check_every: u64,
+    /// Under mpirun: size of a gradient all-reduce bucket in MiB (each bucket starts as soon as
+    /// the backward pass has filled it).
+    #[arg(long, default_value_t = 25.0)]
+    pub bucket_mb: f64,
 }
 
 impl TrainArgs {
@@ -189,6 +208,8 @@ impl TrainArgs {
             motion_loss: self.motion_loss,
             dataset: self.dataset,
             pose_source: self.pose_source,
+            sync_bn: self.sync_bn,
+            param_check_every: self.param_check_every,
             ..TrainOptions::default()
         }
     }
@@ -198,12 +219,33 @@ impl TrainArgs {
     /// # Errors
     /// As [`train`].
     pub fn run(&self) -> Result<TrainSummary> {
+        #[cfg(feature = "mpi")]
+        if let Some(job) = crate::train::mpi::Mpi::from_env()? {
+            let bucket = self.bucket_bytes()?;
+            let resume = crate::train::mpi::Resume {
+                resume: self.resume,
+                check: self.resume && !self.force_resume,
+            };
+            return crate::train::mpi::train_job(job, self.options(), resume, bucket);
+        }
         let opts = self.options();
         if self.resume && !self.force_resume {
             opts.validate()?;
             crate::train::checkpoint::check_resume(&checkpoint_path(&opts.out), &opts)?;
         }
         train(&opts, self.resume)
+    }
+
+    /// `--bucket-mb` in bytes.
+    #[cfg_attr(not(feature = "mpi"), allow(dead_code))]
+    fn bucket_bytes(&self) -> Result<usize> {
+        let mb = self.bucket_mb;
+        if !(mb.is_finite() && mb > 0.0 && mb <= 4096.0) {
+            return Err(crate::Error::Config(format!(
+                "--bucket-mb {mb}: must be a size in MiB in (0, 4096]"
+            )));
+        }
+        Ok((mb * (1 << 20) as f64) as usize)
     }
 }
 

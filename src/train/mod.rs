@@ -1,11 +1,15 @@
 //! Training: options ([`TrainOptions`], every field documented, reference defaults), the trainer
 //! ([`train`]: TC-Depth or the Monodepth2 baseline/teacher), checkpoints (atomic, exact resume),
-//! logging (CSV + PNG plot + progress bar) and per-epoch validation.
+//! logging (CSV + PNG plot + progress bar), per-epoch validation, and data parallelism over
+//! ranks ([`dist`]: the gradient hook; `mpi`: its MPI implementation, feature `mpi`).
 
 pub mod baseline;
 pub mod checkpoint;
 pub mod cli;
+pub mod dist;
 pub mod log;
+#[cfg(feature = "mpi")]
+pub mod mpi;
 pub mod options;
 pub mod trainer;
 

@@ -154,6 +154,21 @@ pub struct TrainOptions {
     /// Where the poses of the warps come from.
     #[serde(default)]
     pub pose_source: PoseSource,
+    /// Data-parallel processes (`mpirun -np N`, feature `mpi`; 1 otherwise). Every global batch
+    /// holds `ranks · batch_size` samples, rank r taking the r-th run of `batch_size` of them;
+    /// the gradients are averaged over the ranks before Adam. Set by the launcher, recorded so
+    /// that a resumed run has the same global batch.
+    #[serde(default = "one_rank")]
+    pub ranks: usize,
+    /// Batch statistics over the global batch instead of each rank's shard: BatchNorm's mean and
+    /// variance (and its backward's sums, `SyncBatchNorm`) and the cycle mask's percentile. With
+    /// it N ranks at batch b train as one process at batch N·b.
+    #[serde(default)]
+    pub sync_bn: bool,
+    /// With several ranks, compare a hash of the parameters across them every this many steps
+    /// (they must stay identical; a difference stops the run).
+    #[serde(default = "param_check_default")]
+    pub param_check_every: u64,
 }
 
 impl Default for TrainOptions {
@@ -195,6 +210,9 @@ impl Default for TrainOptions {
             motion_loss: Switch::On,
             dataset: DatasetKind::KittiRaw,
             pose_source: PoseSource::Network,
+            ranks: 1,
+            sync_bn: false,
+            param_check_every: param_check_default(),
         }
     }
 }
@@ -314,6 +332,15 @@ impl TrainOptions {
         if self.checkpoint_every == 0 {
             return bad("--checkpoint-every must be at least 1".into());
         }
+        if self.param_check_every == 0 {
+            return bad("--param-check-every must be at least 1".into());
+        }
+        if self.ranks == 0 || self.batch_size.checked_mul(self.ranks).is_none() {
+            return bad(format!(
+                "{} ranks × --batch-size {}: the global batch must be a positive size",
+                self.ranks, self.batch_size
+            ));
+        }
         if let (Some(dir), false) = (&self.split_dir, self.dataset == DatasetKind::KittiRaw) {
             return bad(format!(
                 "--split-dir {}: split files apply to --dataset kitti-raw only (--dataset {} \
@@ -365,6 +392,14 @@ fn cli_name<T: clap::ValueEnum>(v: T) -> String {
 
 fn one() -> f64 {
     1.0
+}
+
+fn one_rank() -> usize {
+    1
+}
+
+fn param_check_default() -> u64 {
+    100
 }
 
 #[cfg(test)]

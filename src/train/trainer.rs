@@ -7,12 +7,16 @@ use std::time::Instant;
 
 use crate::autograd::{Tape, Var};
 use crate::data::intrinsics::matrix4_tensor;
-use crate::data::pipeline::{Batch, EpochLoader, LoaderOptions, batches_per_epoch, make_batch};
+use crate::data::pipeline::{
+    Batch, DataShard, EpochLoader, LoaderOptions, batches_per_epoch, make_batch,
+};
 use crate::data::poses::rigid_inverse;
 use crate::data::{Dataset, DatasetKind, Subset, open_dataset};
 use crate::error::{Error, Result};
 use crate::geometry::{PoseRotation, transformation_from_parameters};
-use crate::loss::{LossInputs, LossOptions, SourcePose, TieNoise, full_loss};
+use crate::loss::{
+    BatchShard, BatchStatistics, LossInputs, LossOptions, SourcePose, TieNoise, full_loss_sharded,
+};
 use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen};
 use crate::model::{ModelConfig, PoseNet, TcDepth, Teacher};
 use crate::nn::layers::Ctx;
@@ -22,6 +26,7 @@ use crate::tensor::{Rng, Tensor};
 
 use super::baseline::monodepth2_loss;
 use super::checkpoint::{self, Progress};
+use super::dist::{GradientSync, SingleProcess};
 use super::log::{LossLog, plot_losses};
 use super::options::{ModelKind, PoseSource, TrainOptions};
 
@@ -272,6 +277,27 @@ pub fn forward_loss<'t>(
     motion: bool,
     rng: &mut Rng,
 ) -> Result<(Var<'t>, Terms)> {
+    forward_loss_sharded(nets, tape, ctx, teacher_ctx, batch, opts, motion, rng, None)
+}
+
+/// [`forward_loss`] on this rank's shard of a data-parallel global batch (the objective's
+/// batch-wide quantities reduced over `shard`'s ranks, [`crate::loss::shard`]); `None` is
+/// [`forward_loss`].
+///
+/// # Errors
+/// As [`forward_loss`].
+#[allow(clippy::too_many_arguments)]
+pub fn forward_loss_sharded<'t>(
+    nets: &Networks,
+    tape: &'t Tape,
+    ctx: &Ctx<'t, '_>,
+    teacher_ctx: Option<&Ctx<'t, '_>>,
+    batch: &Batch,
+    opts: &TrainOptions,
+    motion: bool,
+    rng: &mut Rng,
+    shard: Option<&BatchShard>,
+) -> Result<(Var<'t>, Terms)> {
     let color0: Vec<Tensor> = (0..3).map(|v| view(&batch.color[0], v)).collect();
     let pyramid: Vec<Tensor> = (0..4).map(|s| view(&batch.color[s], 0)).collect();
     let pose = match opts.pose_source {
@@ -324,7 +350,7 @@ pub fn forward_loss<'t>(
                 geometric_mask: opts.geometric_mask,
                 ..LossOptions::default()
             };
-            let lo = full_loss(&inputs, &lopts, TieNoise::Seeded(rng));
+            let lo = full_loss_sharded(&inputs, &lopts, tie_noise(rng, shard), shard);
             lo.check_finite()?;
             Ok((lo.total, lo.terms()))
         }
@@ -344,7 +370,7 @@ pub fn forward_loss<'t>(
                 opts.min_depth,
                 opts.max_depth,
                 opts.disparity_smoothness,
-                TieNoise::Seeded(rng),
+                tie_noise(rng, shard),
             );
             let terms = lo.terms();
             if let Some((name, v)) = terms.iter().find(|(_, v)| !v.is_finite()) {
@@ -352,6 +378,19 @@ pub fn forward_loss<'t>(
             }
             Ok((lo.total, terms))
         }
+    }
+}
+
+/// The auto-mask tie noise of a step: the whole batch's, or this rank's slice of the global
+/// batch's.
+fn tie_noise<'a>(rng: &'a mut Rng, shard: Option<&BatchShard>) -> TieNoise<'a> {
+    match shard {
+        Some(sh) => TieNoise::SeededShard {
+            rng,
+            rank: sh.ranks.rank(),
+            ranks: sh.ranks.size(),
+        },
+        None => TieNoise::Seeded(rng),
     }
 }
 
@@ -502,6 +541,10 @@ pub struct TrainSummary {
     pub first_loss: Option<f32>,
     /// Last logged total loss.
     pub last_loss: Option<f32>,
+    /// What the data-parallel communication cost (`None` with one process).
+    pub communication: Option<String>,
+    /// The rank that ran this (0 with one process); only rank 0 wrote files.
+    pub rank: usize,
 }
 
 /// Path of the full checkpoint of a run.
@@ -612,14 +655,39 @@ struct TrainVal {
 /// Data, configuration, numeric (naming the term or parameter) and I/O errors. A failed step
 /// never writes a checkpoint; the last good one stays.
 pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
+    train_with(opts, resume, &mut SingleProcess)
+}
+
+/// [`train`] as one rank of a data-parallel job: this rank loads its shard of every global
+/// batch and `sync` combines the gradients ([`super::dist`]). Rank 0 alone writes the
+/// checkpoints, weights, options, log, plot and runs the validation; every rank reads the
+/// checkpoint when resuming. `opts.ranks` must be `sync.ranks()`.
+///
+/// # Errors
+/// As [`train`]; a failure of any rank's step stops every rank.
+pub fn train_with(
+    opts: &TrainOptions,
+    resume: bool,
+    sync: &mut dyn GradientSync,
+) -> Result<TrainSummary> {
     opts.validate()?;
+    if opts.ranks != sync.ranks() {
+        return Err(Error::Config(format!(
+            "the options say {} ranks but the job has {}",
+            opts.ranks,
+            sync.ranks()
+        )));
+    }
+    let lead = sync.rank() == 0;
     let mut nets = Networks::build(opts);
     let ckpt = checkpoint_path(&opts.out);
     let acfg = AdamConfig {
         lr: opts.learning_rate,
         ..AdamConfig::default()
     };
-    checkpoint::remove_stale_tmp(&ckpt)?;
+    if lead {
+        checkpoint::remove_stale_tmp(&ckpt)?;
+    }
     let (mut adam, mut progress) = if resume {
         checkpoint::check_model_kind(&ckpt, opts)?;
         // The recorded options first: a network built for other switches would fail to load
@@ -666,13 +734,15 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             },
         )
     };
-    std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
-    checkpoint::write_atomic(
-        &opts.out.join(checkpoint::OPTIONS_FILE),
-        serde_json::to_string_pretty(opts)
-            .map_err(|e| Error::Config(e.to_string()))?
-            .as_bytes(),
-    )?;
+    if lead {
+        std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
+        checkpoint::write_atomic(
+            &opts.out.join(checkpoint::OPTIONS_FILE),
+            serde_json::to_string_pretty(opts)
+                .map_err(|e| Error::Config(e.to_string()))?
+                .as_bytes(),
+        )?;
+    }
 
     let TrainVal {
         train: train_ds,
@@ -685,22 +755,39 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         augment: opts.augment,
         seed: opts.seed,
         prefetch: opts.prefetch,
+        shard: DataShard {
+            index: sync.rank(),
+            count: sync.ranks(),
+        },
         ..LoaderOptions::train(opts.seed)
     };
     let per_epoch = batches_per_epoch(train_ds.len(), &lopts);
     if per_epoch == 0 {
         return Err(Error::Data(format!(
-            "{} training samples are fewer than one batch of {}",
+            "{} training samples are fewer than one batch of {}{}",
             train_ds.len(),
-            opts.batch_size
+            opts.batch_size * opts.ranks,
+            if opts.ranks > 1 {
+                format!(" ({} ranks × --batch-size {})", opts.ranks, opts.batch_size)
+            } else {
+                String::new()
+            }
         )));
     }
     let total_steps = opts
         .max_steps
         .unwrap_or(u64::MAX)
         .min((opts.epochs as u64).saturating_mul(per_epoch as u64));
-    let mut log = LossLog::open(&opts.out.join("log.csv"), resume.then_some(progress.step))?;
-    let bar = super::log::progress_bar(opts.progress, total_steps, progress.step);
+    let mut log = if lead {
+        Some(LossLog::open(
+            &opts.out.join("log.csv"),
+            resume.then_some(progress.step),
+        )?)
+    } else {
+        None
+    };
+    let show = opts.progress && lead;
+    let bar = super::log::progress_bar(show, total_steps, progress.step);
     let mut validation = Vec::new();
     let mut first_loss = None;
     let mut last_loss = None;
@@ -718,26 +805,41 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
         let stream = EpochLoader::start_from(train_ds.clone(), lopts.clone(), epoch as u64, first)?;
         for (b, batch) in (first..).zip(stream) {
             let batch = batch?;
-            let terms = train_step(&mut nets, &mut adam, &batch, opts, motion, progress.step)
-                .map_err(|e| step_error(e, progress.step, &ckpt))?;
+            let terms = train_step_synced(
+                &mut nets,
+                &mut adam,
+                &batch,
+                opts,
+                motion,
+                progress.step,
+                sync,
+            )
+            .map_err(|e| step_error(e, progress.step, &ckpt))?;
             progress.step += 1;
             progress.batch_in_epoch = b + 1;
             let total = terms.last().map(|t| t.1).unwrap_or(f32::NAN);
             first_loss.get_or_insert(total);
             last_loss = Some(total);
             let elapsed = started.elapsed().as_secs_f64().max(1e-9);
-            let rate = (progress.step - start_step) as f64 * opts.batch_size as f64 / elapsed;
-            log.append(progress.step, epoch, adam.lr(), rate, &terms)?;
+            let rate = (progress.step - start_step) as f64 * (opts.batch_size * opts.ranks) as f64
+                / elapsed;
+            if let Some(log) = log.as_mut() {
+                log.append(progress.step, epoch, adam.lr(), rate, &terms)?;
+            }
             bar.set_position(progress.step);
             bar.set_message(format!("epoch {epoch} loss {total:.4} {rate:.2} ex/s"));
             // Without a terminal the bar draws nothing: log a plain line now and then instead.
-            if opts.progress && bar.is_hidden() && progress.step % (total_steps / 20).max(1) == 0 {
+            if show && bar.is_hidden() && progress.step % (total_steps / 20).max(1) == 0 {
                 eprintln!(
                     "step {}/{total_steps} epoch {epoch} loss {total:.4} {rate:.2} ex/s",
                     progress.step
                 );
             }
-            if progress.step % opts.checkpoint_every == 0 {
+            if sync.ranks() > 1 && progress.step % opts.param_check_every == 0 {
+                sync.check_identical(&nets.store, progress.step)
+                    .map_err(|e| step_error(e, progress.step - 1, &ckpt))?;
+            }
+            if lead && progress.step % opts.checkpoint_every == 0 {
                 checkpoint::save(
                     &ckpt,
                     &nets.store,
@@ -751,9 +853,12 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             }
         }
         // Epoch finished.
-        save_epoch_weights(&nets, &opts.out, epoch)?;
         progress.epoch += 1;
         progress.batch_in_epoch = 0;
+        if !lead {
+            continue;
+        }
+        save_epoch_weights(&nets, &opts.out, epoch)?;
         checkpoint::save(
             &ckpt,
             &nets.store,
@@ -765,7 +870,7 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             && let Some(r) = validate(&nets, v.clone(), opts)?
         {
             let line = format!("epoch {epoch} validation: abs_rel {:.4}", r.mean.abs_rel);
-            if opts.progress && bar.is_hidden() {
+            if show && bar.is_hidden() {
                 eprintln!("{line}");
             } else {
                 bar.println(line);
@@ -773,22 +878,33 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             validation.push((epoch, r));
         }
     }
-    if progress.batch_in_epoch > 0 {
-        // Stopped inside an epoch (max_steps): its weights are still worth keeping, e.g. as a
-        // teacher for a short TC-Depth run.
-        save_epoch_weights(&nets, &opts.out, progress.epoch)?;
+    if sync.ranks() > 1 {
+        // The final weights are the job's result: they must be every rank's.
+        sync.check_identical(&nets.store, progress.step)
+            .map_err(|e| step_error(e, progress.step.saturating_sub(1), &ckpt))?;
     }
-    checkpoint::save(
-        &ckpt,
-        &nets.store,
-        &adam.state(&nets.store),
-        &progress,
-        opts,
-    )?;
+    if lead {
+        if progress.batch_in_epoch > 0 {
+            // Stopped inside an epoch (max_steps): its weights are still worth keeping, e.g.
+            // as a teacher for a short TC-Depth run.
+            save_epoch_weights(&nets, &opts.out, progress.epoch)?;
+        }
+        checkpoint::save(
+            &ckpt,
+            &nets.store,
+            &adam.state(&nets.store),
+            &progress,
+            opts,
+        )?;
+    }
     bar.finish_and_clear();
-    log.flush()?;
-    plot_losses(&opts.out.join("log.csv"), &opts.out.join("loss.png"))?;
+    if let Some(mut log) = log {
+        log.flush()?;
+        plot_losses(&opts.out.join("log.csv"), &opts.out.join("loss.png"))?;
+    }
     Ok(TrainSummary {
+        communication: sync.report(),
+        rank: sync.rank(),
         steps: progress.step,
         checkpoint: ckpt,
         validation,
@@ -811,13 +927,42 @@ pub fn train_step(
     motion: bool,
     step: u64,
 ) -> Result<Terms> {
+    train_step_synced(nets, adam, batch, opts, motion, step, &mut SingleProcess)
+}
+
+/// [`train_step`] on this rank's shard of the global batch, the gradients combined by `sync`
+/// before Adam (so every rank applies the same update). With [`SingleProcess`] it is
+/// [`train_step`].
+///
+/// # Errors
+/// As [`train_step`], on every rank when any rank fails.
+#[allow(clippy::too_many_arguments)]
+pub fn train_step_synced(
+    nets: &mut Networks,
+    adam: &mut Adam,
+    batch: &Batch,
+    opts: &TrainOptions,
+    motion: bool,
+    step: u64,
+    sync: &mut dyn GradientSync,
+) -> Result<Terms> {
     let mut rng = Rng::new(opts.seed ^ 0x7ead_5eed).fork(step);
+    let collective = sync.collective();
+    let shard = collective.as_deref().map(|c| BatchShard {
+        ranks: c,
+        statistics: if opts.sync_bn {
+            BatchStatistics::Global
+        } else {
+            BatchStatistics::PerRank
+        },
+    });
+    let bn_sync = collective.clone().filter(|_| opts.sync_bn);
     let tape = Tape::new();
-    let ctx = Ctx::new(&tape, &nets.store, BnMode::Train);
+    let ctx = Ctx::new(&tape, &nets.store, BnMode::Train).with_bn_sync(bn_sync.clone());
     // The frozen teacher's BatchNorms run on batch statistics (§2.3 [QUIRK]); its running
     // statistics are never used and are reloaded every epoch, so their updates are dropped.
-    let tctx = Ctx::new(&tape, &nets.store, BnMode::Train);
-    let (loss, terms) = forward_loss(
+    let tctx = Ctx::new(&tape, &nets.store, BnMode::Train).with_bn_sync(bn_sync);
+    let forward = forward_loss_sharded(
         nets,
         &tape,
         &ctx,
@@ -826,8 +971,15 @@ pub fn train_step(
         opts,
         motion,
         &mut rng,
-    )?;
-    let grads = tape.backward(loss);
+        shard.as_ref(),
+    );
+    let (loss, local) = match forward {
+        Ok(v) => v,
+        Err(e) => return sync.agree(Err(e)),
+    };
+    let terms = sync.agree(Ok(local))?;
+    let mut grads = tape.backward_hooked(loss, &mut |id, g| sync.gradient_ready(id, g));
+    sync.finish(&mut grads)?;
     let updates = ctx.into_updates();
     drop(tctx);
     adam.step(&mut nets.store, &grads)?;
@@ -884,6 +1036,17 @@ fn check_resume_options(was: &TrainOptions, opts: &TrainOptions, ckpt: &Path) ->
             "--pose-source",
             was.pose_source.name().to_string(),
             now.pose_source.name().to_string(),
+        ),
+        // A different number of ranks is a different global batch (and data order per step).
+        (
+            "ranks (mpirun -np)",
+            was.ranks.to_string(),
+            now.ranks.to_string(),
+        ),
+        (
+            "--sync-bn",
+            was.sync_bn.to_string(),
+            now.sync_bn.to_string(),
         ),
     ];
     if let Some((flag, a, b)) = switches.iter().find(|(_, a, b)| a != b) {

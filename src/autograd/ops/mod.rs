@@ -362,6 +362,27 @@ impl<'t> Var<'t> {
         mode: norm::BnMode,
         eps: f32,
     ) -> (Var<'t>, Option<norm::BnBatchStats>) {
+        self.batch_norm_synced(gamma, beta, running_mean, running_var, mode, eps, None)
+    }
+
+    /// As [`Var::batch_norm`]; in train mode with `sync`, the statistics are those of the global
+    /// batch (every rank's shard) and the backward's channel sums are reduced over the ranks too
+    /// (`SyncBatchNorm`), see [`norm`]. Every rank must call this in the same order.
+    ///
+    /// # Panics
+    /// As [`Var::batch_norm`].
+    #[track_caller]
+    #[allow(clippy::too_many_arguments)]
+    pub fn batch_norm_synced(
+        &self,
+        gamma: Var<'t>,
+        beta: Var<'t>,
+        running_mean: &Tensor,
+        running_var: &Tensor,
+        mode: norm::BnMode,
+        eps: f32,
+        sync: Option<std::rc::Rc<dyn crate::autograd::collective::Collective>>,
+    ) -> (Var<'t>, Option<norm::BnBatchStats>) {
         let s = self.shape();
         assert!(
             s.len() == 4,
@@ -370,12 +391,16 @@ impl<'t> Var<'t> {
         let c = s[1];
         let (mean, var, stats) = match mode {
             norm::BnMode::Train => {
-                let m = s[0] * s[2] * s[3];
+                let ranks = sync.as_ref().map_or(1, |c| c.size());
+                let m = s[0] * s[2] * s[3] * ranks;
                 assert!(
                     m > 1,
                     "batch_norm: expected more than 1 value per channel when training, got input {s:?}"
                 );
-                let (mean, var) = norm::batch_stats(&self.value());
+                let (mean, var) = match sync.as_deref() {
+                    Some(c) => norm::batch_stats_synced(&self.value(), c),
+                    None => norm::batch_stats(&self.value()),
+                };
                 let stats = norm::BnBatchStats {
                     mean: mean.iter().map(|&v| v as f32).collect(),
                     var_unbiased: var
@@ -398,6 +423,11 @@ impl<'t> Var<'t> {
         };
         let op = norm::BatchNorm {
             mode,
+            sync: if mode == norm::BnMode::Train {
+                sync
+            } else {
+                None
+            },
             mean: mean.iter().map(|&v| v as f32).collect(),
             inv_std: var
                 .iter()

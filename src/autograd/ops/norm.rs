@@ -12,10 +12,22 @@
 //!
 //! Channel sums are accumulated blockwise and combined in f64 in a fixed order (deterministic
 //! whatever the thread count).
+//!
+//! **Synchronised (`SyncBatchNorm`)**: with a [`Collective`] over R ranks, each holding a shard
+//! of the batch, `M = R·N·H·W` and every channel sum above is a sum over all shards: the forward
+//! reduces `Σx` (then `Σ(x−μ)²` about the global μ) and the backward reduces `Σg·(x−μ)` and `Σg`
+//! before forming `dx`, so the statistics and `dx` are those of the concatenated batch. `dγ` and
+//! `dβ` stay the shard's own sums: they are parameter gradients, which data-parallel training
+//! sums over the ranks afterwards anyway (each rank's cotangent is its own loss's, R × its share
+//! of the mean loss, the same factor the gradient average divides out). PyTorch:
+//! `nn.SyncBatchNorm`.
 
 use rayon::prelude::*;
 
+use std::rc::Rc;
+
 use crate::autograd::Op;
+use crate::autograd::collective::Collective;
 use crate::tensor::Tensor;
 use crate::tensor::kernels::norm as k;
 use crate::tensor::kernels::reduce;
@@ -105,10 +117,45 @@ pub fn batch_stats(x: &Tensor) -> (Vec<f64>, Vec<f64>) {
     st.into_iter().unzip()
 }
 
+/// As [`batch_stats`] over the batch made of every rank's shard `x` (all shards the same shape).
+///
+/// # Panics
+/// If the tensor is not 4-D.
+pub fn batch_stats_synced(x: &Tensor, sync: &dyn Collective) -> (Vec<f64>, Vec<f64>) {
+    let (n, c, p) = dims(x.shape(), "batch_norm");
+    let d = x.data();
+    let m = (n * p * sync.size()) as f64;
+    let sums = |f: &(dyn Fn(usize) -> f64 + Sync)| -> Vec<f64> {
+        if x.numel() >= 1 << 15 {
+            (0..c).into_par_iter().map(f).collect()
+        } else {
+            (0..c).map(f).collect()
+        }
+    };
+    let mut mean = sums(&|ch| {
+        (0..n)
+            .map(|b| reduce::sum(&d[(b * c + ch) * p..][..p]) as f64)
+            .sum::<f64>()
+    });
+    sync.sum_f64(&mut mean);
+    mean.iter_mut().for_each(|v| *v /= m);
+    let mut var = sums(&|ch| {
+        (0..n)
+            .map(|b| k::sq_dev(&d[(b * c + ch) * p..][..p], mean[ch] as f32))
+            .sum::<f64>()
+    });
+    sync.sum_f64(&mut var);
+    var.iter_mut().for_each(|v| *v /= m);
+    (mean, var)
+}
+
 /// The batch-norm op; inputs `[x, γ, β]`. Holds the statistics it normalises with.
 pub struct BatchNorm {
     /// Train (statistics are the batch's, gradients flow through them) or eval.
     pub mode: BnMode,
+    /// Train mode over a batch sharded across ranks: the backward's channel sums are reduced
+    /// over them (the statistics already were, by [`batch_stats_synced`]).
+    pub sync: Option<Rc<dyn Collective>>,
     /// Per-channel mean used.
     pub mean: Vec<f32>,
     /// Per-channel `1/√(σ² + ε)` used.
@@ -160,10 +207,11 @@ impl Op for BatchNorm {
         let (n, c, p) = self.check(x);
         let (xd, gd, gam) = (x[0].data(), g.data(), x[1].data());
         // Per channel: (Σ g·(x−μ), Σ g).
+        let mean = &self.mean;
         let one = |ch: usize| {
             (0..n).fold((0.0f64, 0.0f64), |(s, t), b| {
                 let r = (b * c + ch) * p..(b * c + ch + 1) * p;
-                let (u, v) = k::dot_dev(&gd[r.clone()], &xd[r], self.mean[ch]);
+                let (u, v) = k::dot_dev(&gd[r.clone()], &xd[r], mean[ch]);
                 (s + u, t + v)
             })
         };
@@ -172,6 +220,17 @@ impl Op for BatchNorm {
         } else {
             (0..c).map(one).collect()
         };
+        // dx needs the global batch's sums; dγ and dβ keep the shard's (see the module doc).
+        let (global, ranks) = match self.sync.as_deref() {
+            Some(sync) => {
+                let mut flat: Vec<f64> = sums.iter().flat_map(|&(u, v)| [u, v]).collect();
+                sync.sum_f64(&mut flat);
+                let g: Vec<(f64, f64)> = flat.chunks_exact(2).map(|p| (p[0], p[1])).collect();
+                (Some(g), sync.size())
+            }
+            None => (None, 1),
+        };
+        let global = global.as_deref().unwrap_or(&sums);
         let (dxs, rest) = dx.split_at_mut(1);
         let (dgs, dbs) = rest.split_at_mut(1);
         if let Some(dg) = dgs[0].as_deref_mut() {
@@ -185,7 +244,7 @@ impl Op for BatchNorm {
             }
         }
         if let Some(dxt) = dxs[0].as_deref_mut() {
-            let m = (n * p) as f64;
+            let m = (n * p * ranks) as f64;
             let coef: Vec<[f32; 4]> = (0..c)
                 .map(|ch| {
                     let s = self.inv_std[ch] as f64;
@@ -194,8 +253,8 @@ impl Op for BatchNorm {
                         BnMode::Train => [
                             self.mean[ch],
                             a,
-                            (sums[ch].1 / m) as f32,
-                            (sums[ch].0 * s * s / m) as f32,
+                            (global[ch].1 / m) as f32,
+                            (global[ch].0 * s * s / m) as f32,
                         ],
                         BnMode::Eval => [self.mean[ch], a, 0.0, 0.0],
                     }
