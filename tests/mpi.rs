@@ -104,17 +104,17 @@ fn load(out: &Path) -> (Networks, Loaded) {
     (nets, l)
 }
 
-/// Largest |a − b| relative to the tensor's largest |b| over Adam's first moments (after one step
-/// `m = 0.1 · gradient`), and the name of the worst tensor.
+/// Largest |a − b| over Adam's first moments (after one step `m = 0.1 · gradient`) relative to
+/// the tensor's largest |b|, or to 1e-4 of the largest over all tensors for the tensors whose
+/// gradient is zero but for rounding (a convolution's bias before a BatchNorm), and the name of
+/// the worst tensor.
 fn worst_moment_diff(a: &Loaded, b: &Loaded) -> (f32, String) {
+    let amax = |t: &Tensor| t.data().iter().fold(0.0f32, |s, v| s.max(v.abs()));
+    let global = b.adam.moments.iter().fold(0.0f32, |s, m| s.max(amax(&m.1)));
     let mut worst = (0.0f32, String::new());
     for ((n1, m1, _), (n2, m2, _)) in a.adam.moments.iter().zip(&b.adam.moments) {
         assert_eq!(n1, n2);
-        let scale = m2
-            .data()
-            .iter()
-            .fold(0.0f32, |s, v| s.max(v.abs()))
-            .max(1e-12);
+        let scale = amax(m2).max(1e-4 * global).max(f32::MIN_POSITIVE);
         let d = m1.max_abs_diff(m2) / scale;
         if d > worst.0 {
             worst = (d, n1.clone());
@@ -168,18 +168,50 @@ fn two_ranks_stay_identical_and_sync_bn_equals_one_process_at_the_double_batch()
     );
 }
 
+/// Every tensor, Adam's moments, the progress and the options of two checkpoints are equal
+/// bit for bit (the file bytes are not: the metadata's key order follows a `HashMap`).
+fn assert_same_state(a: &Path, b: &Path) {
+    let ((na, la), (nb, lb)) = (load(a), load(b));
+    assert_eq!(la.progress, lb.progress);
+    assert_eq!(la.adam.step, lb.adam.step);
+    for id in na.store.ids() {
+        let (x, y) = (na.store.get(id), nb.store.get(id));
+        assert!(x == y, "{} differs", na.store.name(id));
+    }
+    for ((n, m1, v1), (_, m2, v2)) in la.adam.moments.iter().zip(&lb.adam.moments) {
+        assert!(m1 == m2 && v1 == v2, "Adam moments of {n} differ");
+    }
+    assert_eq!(
+        serde_json::to_string(&la.options).unwrap(),
+        serde_json::to_string(&lb.options).unwrap()
+    );
+}
+
+/// The loss columns of `log.csv` (everything but the examples-per-second rate).
+fn losses(out: &Path) -> Vec<Vec<u64>> {
+    let (names, rows) = tcdepth::train::log::read_log(&out.join("log.csv")).unwrap();
+    let keep: Vec<usize> = (0..names.len())
+        .filter(|&i| !names[i].contains("per_s") && !names[i].contains("rate"))
+        .collect();
+    rows.iter()
+        .map(|(_, v)| keep.iter().map(|&i| v[i].to_bits()).collect())
+        .collect()
+}
+
 #[test]
 fn one_rank_under_mpirun_is_bit_identical_to_the_plain_binary() {
     let dir = tmp("np1");
     let data = drive(&dir);
+    let (a, b) = (dir.join("plain"), dir.join("mpi"));
+    // The same --out for both: it is recorded in the checkpoint.
     let out = dir.join("run");
     let args = train_args(&data, &out, &["--max-steps", "2", "--batch-size", "2"]);
     ok(plain(&args));
-    let a = std::fs::read(out.join("checkpoint.safetensors")).unwrap();
-    std::fs::remove_dir_all(&out).unwrap();
+    std::fs::rename(&out, &a).unwrap();
     ok(mpirun(1, &args));
-    let b = std::fs::read(out.join("checkpoint.safetensors")).unwrap();
-    assert!(a == b, "mpirun -np 1 wrote a different checkpoint");
+    std::fs::rename(&out, &b).unwrap();
+    assert_same_state(&a, &b);
+    assert_eq!(losses(&a), losses(&b), "logged losses differ");
 }
 
 #[test]
