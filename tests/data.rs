@@ -10,7 +10,7 @@ use tcdepth::Tensor;
 use tcdepth::data::depth_png::{KITTI_DEPTH_SCALE, read_depth_png};
 use tcdepth::data::gt::{eigen_gt_depths, export_gt, read_gt_depths};
 use tcdepth::data::intrinsics::{Intrinsics, KITTI_NORMALISED};
-use tcdepth::data::pipeline::{EpochLoader, LoaderOptions};
+use tcdepth::data::pipeline::{DataShard, EpochLoader, LoaderOptions};
 use tcdepth::data::poses::{read_kitti_poses, relative_pose};
 use tcdepth::data::split::{Side, read_split};
 use tcdepth::data::synth::{SynthOptions, drive_folder, generate, synth_intrinsics};
@@ -376,6 +376,37 @@ fn visp_castle_as_folder_dataset_with_poses_and_depth() {
 }
 
 // ------------------------------------------------------------------------------- pipeline
+
+#[test]
+fn pipeline_shards_together_are_the_global_batch() {
+    let root = synth();
+    let split = root.join("splits/synth/train_files.txt");
+    let ds: Arc<dyn Dataset> = Arc::new(KittiRaw::open(root, &split).unwrap());
+    let opts = |batch_size, shard| LoaderOptions {
+        height: 48,
+        width: 160,
+        batch_size,
+        shard,
+        ..LoaderOptions::train(11)
+    };
+    let run = |o: LoaderOptions| -> Vec<tcdepth::data::Batch> {
+        EpochLoader::start(ds.clone(), o, 1)
+            .unwrap()
+            .map(|b| b.unwrap())
+            .collect()
+    };
+    let whole = run(opts(4, DataShard::WHOLE));
+    let shards: Vec<_> = (0..2)
+        .map(|index| run(opts(2, DataShard { index, count: 2 })))
+        .collect();
+    assert_eq!(shards[0].len(), whole.len());
+    for (b, w) in whole.iter().enumerate() {
+        let (x, y) = (&shards[0][b], &shards[1][b]);
+        assert_eq!([&x.indices[..], &y.indices[..]].concat(), w.indices);
+        let aug = Tensor::concat(&[&x.color_aug[0], &y.color_aug[0]], 0);
+        assert_eq!(aug.data(), w.color_aug[0].data(), "batch {b}");
+    }
+}
 
 #[test]
 fn pipeline_batches_are_shaped_and_deterministic() {

@@ -162,6 +162,30 @@ mod tests {
     }
 
     #[test]
+    fn sharded_tie_noise_is_the_whole_batch_draw_split_by_rank() {
+        let (whole, part) = (Tensor::zeros(&[4, 1, 2, 3]), Tensor::zeros(&[2, 1, 2, 3]));
+        let mut r = Rng::new(5);
+        // Two calls: successive scales draw successive noise, sharded or not.
+        let a = [0, 1].map(|_| add_tie_noise(&whole, &mut TieNoise::Seeded(&mut r)));
+        let shards: Vec<[Tensor; 2]> = (0..2)
+            .map(|rank| {
+                let mut r = Rng::new(5);
+                [0, 1].map(|_| {
+                    let mut n = TieNoise::SeededShard {
+                        rng: &mut r,
+                        rank,
+                        ranks: 2,
+                    };
+                    add_tie_noise(&part, &mut n)
+                })
+            })
+            .collect();
+        for s in 0..2 {
+            assert_eq!(Tensor::concat(&[&shards[0][s], &shards[1][s]], 0), a[s]);
+        }
+    }
+
+    #[test]
     fn min_over_sources_routes_gradient_to_first_minimum() {
         let tape = Tape::new();
         let a = tape.leaf(Tensor::from_vec(&[1, 1, 1, 3], vec![1.0, 2.0, 3.0]));
