@@ -1,6 +1,8 @@
-//! Data-parallel training under `mpirun` (feature `mpi`): two ranks on localhost stay identical,
-//! `--sync-bn` at 2 × batch 1 equals one process at batch 2, `mpirun -np 1` is bit-identical to
-//! a run without MPI, resume needs the same N, and a killed rank fails the job with the last
+//! Data-parallel training under `mpirun` (feature `mpi`): two ranks on localhost stay identical
+//! (every 2-rank run here passes `--param-check-every 1`: the ranks compare a hash of their
+//! parameters after every step and at the end, and the run fails if they differ), `--sync-bn` at
+//! 2 × batch 1 equals one process at batch 2, `mpirun -np 1` is bit-identical to a run without
+//! MPI, resume needs the same N and is exact, and a killed rank fails the job with the last
 //! checkpoint intact. Tiny sizes (TC-Depth at 64×192, width 0.25) so each run takes seconds.
 #![cfg(feature = "mpi")]
 
@@ -124,7 +126,7 @@ fn worst_moment_diff(a: &Loaded, b: &Loaded) -> (f32, String) {
 }
 
 #[test]
-fn two_ranks_stay_identical_and_sync_bn_equals_one_process_at_the_double_batch() {
+fn sync_bn_at_two_ranks_equals_one_process_at_the_double_batch() {
     let dir = tmp("equal");
     let data = drive(&dir);
     let one = dir.join("one");
