@@ -61,6 +61,17 @@ pub enum TieNoise<'a> {
     Off,
     /// `1e-5 · n`, n ~ N(0, 1) i.i.d. per pixel drawn from this generator (the reference).
     Seeded(&'a mut Rng),
+    /// Rank `rank`'s slice of the [`TieNoise::Seeded`] draw for a global batch of `ranks` equal
+    /// shards (data-parallel training): every call draws the whole batch's noise and keeps the
+    /// shard's, so the ranks together add exactly the noise one process would at the global batch.
+    SeededShard {
+        /// The generator of the global batch's noise (the same on every rank).
+        rng: &'a mut Rng,
+        /// This rank.
+        rank: usize,
+        /// Number of ranks (shards).
+        ranks: usize,
+    },
 }
 
 /// `identity + 1e-5 · N(0, 1)` per pixel (or `identity` unchanged with [`TieNoise::Off`]).
@@ -75,6 +86,16 @@ pub fn add_tie_noise(identity: &Tensor, noise: &mut TieNoise<'_>) -> Tensor {
                 let n = rng.normal() as f32 * IDENTITY_NOISE_STD;
                 *v += n;
             }
+            out
+        }
+        TieNoise::SeededShard { rng, rank, ranks } => {
+            let mut out = identity.clone();
+            let n = out.numel() as u64;
+            rng.skip_normals(*rank as u64 * n);
+            for v in out.data_mut() {
+                *v += rng.normal() as f32 * IDENTITY_NOISE_STD;
+            }
+            rng.skip_normals((*ranks - *rank - 1) as u64 * n);
             out
         }
     }
@@ -138,6 +159,30 @@ mod tests {
         assert_eq!(a, b);
         assert!(a.max_abs_diff(&id) < 1e-4 && a != id);
         assert_eq!(add_tie_noise(&id, &mut TieNoise::Off), id);
+    }
+
+    #[test]
+    fn sharded_tie_noise_is_the_whole_batch_draw_split_by_rank() {
+        let (whole, part) = (Tensor::zeros(&[4, 1, 2, 3]), Tensor::zeros(&[2, 1, 2, 3]));
+        let mut r = Rng::new(5);
+        // Two calls: successive scales draw successive noise, sharded or not.
+        let a = [0, 1].map(|_| add_tie_noise(&whole, &mut TieNoise::Seeded(&mut r)));
+        let shards: Vec<[Tensor; 2]> = (0..2)
+            .map(|rank| {
+                let mut r = Rng::new(5);
+                [0, 1].map(|_| {
+                    let mut n = TieNoise::SeededShard {
+                        rng: &mut r,
+                        rank,
+                        ranks: 2,
+                    };
+                    add_tie_noise(&part, &mut n)
+                })
+            })
+            .collect();
+        for s in 0..2 {
+            assert_eq!(Tensor::concat(&[&shards[0][s], &shards[1][s]], 0), a[s]);
+        }
     }
 
     #[test]

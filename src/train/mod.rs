@@ -1,13 +1,17 @@
 //! Training: options ([`TrainOptions`], every field documented, reference defaults), the trainer
 //! ([`train`]: TC-Depth or the Monodepth2 baseline/teacher), checkpoints (atomic, exact resume),
-//! logging (CSV + PNG plot + progress bar), per-epoch validation, and test-time refinement
-//! ([`refine`]).
+//! logging (CSV + PNG plot + progress bar), per-epoch validation, test-time refinement
+//! ([`refine`]), and data parallelism over ranks ([`dist`]: the gradient hook; `mpi`: its MPI
+//! implementation, feature `mpi`).
 
 pub mod baseline;
 pub mod checkpoint;
 pub mod cli;
+pub mod dist;
 pub mod import;
 pub mod log;
+#[cfg(feature = "mpi")]
+pub mod mpi;
 pub mod options;
 pub mod refine;
 pub mod trainer;
