@@ -55,7 +55,36 @@ pub fn write_tensors(
         .collect::<Result<Vec<_>>>()?;
     let buf = safetensors::tensor::serialize(views, Some(meta))
         .map_err(|e| Error::Weights(format!("{}: {e}", path.display())))?;
-    write_atomic(path, &buf)
+    write_atomic(path, &canonical_header(buf, path)?)
+}
+
+/// The same file with its JSON header's keys in sorted order. `serialize` writes the metadata in
+/// `HashMap` order, which differs from process to process; sorted, the same training run writes
+/// the same bytes. The data section is untouched (its offsets are relative to its start).
+fn canonical_header(buf: Vec<u8>, path: &Path) -> Result<Vec<u8>> {
+    let bad = |why: &str| Error::Weights(format!("{}: {why}", path.display()));
+    let len_bytes: [u8; 8] = buf
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .ok_or_else(|| bad("serialised file shorter than its header length"))?;
+    let n = usize::try_from(u64::from_le_bytes(len_bytes))
+        .ok()
+        .filter(|&n| n <= buf.len() - 8)
+        .ok_or_else(|| bad("serialised header length past the end"))?;
+    // serde_json's `Value` keeps object keys in a BTreeMap: re-serialising sorts them.
+    let header: serde_json::Value = serde_json::from_slice(&buf[8..8 + n])
+        .map_err(|e| bad(&format!("serialised header: {e}")))?;
+    let mut text =
+        serde_json::to_vec(&header).map_err(|e| bad(&format!("serialised header: {e}")))?;
+    // The data section starts 8-byte aligned, as the format's writer pads it.
+    while text.len() % 8 != 0 {
+        text.push(b' ');
+    }
+    let mut out = Vec::with_capacity(8 + text.len() + buf.len() - 8 - n);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&buf[8 + n..]);
+    Ok(out)
 }
 
 /// Writes `bytes` to `path` atomically: `<path>.tmp` first, renamed over `path` when complete
@@ -408,4 +437,32 @@ pub fn load(path: &Path, store: &mut ParamStore) -> Result<Loaded> {
         },
         options,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_same_checkpoint_is_the_same_bytes() {
+        let dir = std::env::temp_dir().join(format!("tcdepth_ckpt_bytes_{}", std::process::id()));
+        let t = Tensor::from_vec(&[2, 3], vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        let u = Tensor::from_vec(&[1], vec![7.0]);
+        let tensors = [("b/x".to_string(), &t), ("a/y".to_string(), &u)];
+        let meta = || -> HashMap<String, String> {
+            (0..24)
+                .map(|i| (format!("key{i}"), format!("{i}")))
+                .collect()
+        };
+        let (p1, p2) = (dir.join("1.safetensors"), dir.join("2.safetensors"));
+        write_tensors(&p1, &tensors, meta()).unwrap();
+        write_tensors(&p2, &tensors, meta()).unwrap();
+        let (b1, b2) = (std::fs::read(&p1).unwrap(), std::fs::read(&p2).unwrap());
+        assert_eq!(b1, b2);
+        let (_, m) = safetensors::SafeTensors::read_metadata(&b1).unwrap();
+        assert_eq!(m.metadata().as_ref().map(|m| m.len()), Some(24));
+        let st = safetensors::SafeTensors::deserialize(&b1).unwrap();
+        assert_eq!(st.tensor("b/x").unwrap().data(), bytes_of(&t).as_slice());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
