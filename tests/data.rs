@@ -129,14 +129,15 @@ fn synth_kitti_raw_loads_with_triplets_and_intrinsics() {
     assert!(it.frames[0].to_str().unwrap().contains("image_02/data"));
     assert_eq!(it.intrinsics, KITTI_NORMALISED);
     assert!(it.depth.is_some(), "velodyne exists");
-    // Calibrated intrinsics of the synthetic rig equal the default normalised K (cx + 1 for MATLAB).
+    // Calibrated intrinsics of the synthetic rig equal the default normalised K: the calibration's
+    // 1-based principal point (cx + 1) is read back 0-based.
     let dsc = KittiRaw::open(root, &split)
         .unwrap()
         .with_calib_intrinsics()
         .unwrap();
     let kc = dsc.item(0).unwrap().intrinsics;
     assert!((kc.fx - 0.58).abs() < 1e-9 && (kc.fy - 1.92).abs() < 1e-9);
-    assert!((kc.cx - (0.5 + 1.0 / W as f64)).abs() < 1e-9);
+    assert!((kc.cx - 0.5).abs() < 1e-9 && (kc.cy - 0.5).abs() < 1e-9, "{kc:?}");
 }
 
 #[test]
@@ -265,6 +266,19 @@ fn synth_odometry_poses_are_consistent_with_depth() {
     // on static pixels.
     let k = synth_intrinsics(W, H);
     assert_eq!(seq.k.fx, k.fx);
+    // The odometry calib.txt holds KITTI's 1-based principal point; the reader makes it 0-based,
+    // the rendering camera's.
+    assert!((seq.k.cx - k.cx).abs() < 1e-9 && (seq.k.cy - k.cy).abs() < 1e-9, "{:?}", seq.k);
+    // The odometry copy has the scans too (tcm --dataset kitti-odom reads them).
+    let velo = root.join("odometry/sequences/00/velodyne/000003.bin");
+    assert_eq!(
+        std::fs::read(&velo).unwrap(),
+        std::fs::read(
+            root.join(drive_folder(1))
+                .join("velodyne_points/data/0000000003.bin")
+        )
+        .unwrap()
+    );
     let drive = root.join(drive_folder(1));
     let depth = |i: usize| {
         read_depth_png(

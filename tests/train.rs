@@ -419,3 +419,121 @@ fn smooth_rotation_gives_the_zero_start_a_rotation_gradient() {
         "rotation rows stayed zero"
     );
 }
+
+/// A folder data set (`images/`, `intrinsics.txt`, `depth/`) of `n` textured frames of
+/// `w × h` pixels whose camera is not KITTI's.
+fn own_video(dir: &Path, n: usize, (w, h): (u32, u32), k: &str) -> PathBuf {
+    let root = dir.join("video");
+    std::fs::create_dir_all(root.join("images")).unwrap();
+    std::fs::create_dir_all(root.join("depth")).unwrap();
+    for i in 0..n {
+        let img = image::RgbImage::from_fn(w, h, |x, y| {
+            let u = x as f32 + 2.0 * i as f32;
+            let v = y as f32;
+            let a = (0.5 + 0.5 * (u * 0.31).sin() * (v * 0.23).cos()) * 255.0;
+            image::Rgb([a as u8, (255.0 - a) as u8, ((u + v) * 3.0) as u8])
+        });
+        // Names as a phone export makes them: 1-based, not the frame index.
+        img.save(root.join(format!("images/Image_{:04}.png", i + 1)))
+            .unwrap();
+        let depth = tcdepth::Tensor::from_vec(
+            &[h as usize, w as usize],
+            (0..h * w).map(|p| 4.0 + (p / w) as f32 * 0.05).collect(),
+        );
+        tcdepth::data::depth_png::write_depth_png(
+            &root.join(format!("depth/Image_{:04}.png", i + 1)),
+            &depth,
+            256.0,
+        )
+        .unwrap();
+    }
+    std::fs::write(root.join("intrinsics.txt"), k).unwrap();
+    root
+}
+
+#[test]
+fn a_folder_trains_with_its_own_intrinsics_and_records_them() {
+    use tcdepth::data::intrinsics::Intrinsics;
+    use tcdepth::data::pipeline::{LoaderOptions, make_batch};
+    use tcdepth::data::{Dataset, DatasetKind, FolderDataset};
+    let dir = tmp("folder_k");
+    // 144×96 frames, fx/W = 0.83, fy/H = 1.04: far from KITTI's 0.58 / 1.92.
+    let data = own_video(&dir, 12, (144, 96), "# a phone\n120 100 70 50\n");
+    let out = dir.join("run");
+    let opts = TrainOptions {
+        dataset: DatasetKind::Folder,
+        height: 64,
+        width: 96,
+        validate: true,
+        ..options(&data, &out, ModelKind::TcDepth, 2)
+    };
+    let s = train(&opts, false).expect("train on a folder");
+    assert_eq!(s.steps, 2);
+    // The K the loss sees at the 96×64 training size: row 0 × 96/144, row 1 × 64/96.
+    let expected = Intrinsics {
+        fx: 80.0,
+        fy: 100.0 * 64.0 / 96.0,
+        cx: 70.0 * 96.0 / 144.0,
+        cy: 50.0 * 64.0 / 96.0,
+    };
+    let ds = FolderDataset::open(&data, false).unwrap();
+    let lopts = LoaderOptions {
+        height: 64,
+        width: 96,
+        load_depth: false,
+        ..LoaderOptions::eval()
+    };
+    let batch = make_batch(&ds, &[0], 0, &lopts, 0).unwrap();
+    let k0 = batch.k[0].data();
+    let got = [k0[0], k0[5], k0[2], k0[6]];
+    let want = [expected.fx, expected.fy, expected.cx, expected.cy];
+    for (g, w) in got.iter().zip(want) {
+        assert!((*g as f64 - w).abs() < 1e-4, "loss K {got:?}, expected {want:?}");
+    }
+    // Scale 3 (12×8): the same normalised K times the smaller size.
+    let k3 = batch.k[3].data();
+    assert!((k3[0] as f64 - 10.0).abs() < 1e-5, "{}", k3[0]);
+    // The checkpoint and options.json record that camera, normalised.
+    let recorded = checkpoint::read_options(&s.checkpoint)
+        .unwrap()
+        .intrinsics
+        .expect("the checkpoint records the camera");
+    let px = Intrinsics::from_normalised(&recorded, 96, 64);
+    for (g, w) in [px.fx, px.fy, px.cx, px.cy].iter().zip(want) {
+        assert!((g - w).abs() < 1e-9, "recorded {px:?}, expected {expected:?}");
+    }
+    let json: TrainOptions =
+        serde_json::from_str(&std::fs::read_to_string(out.join("options.json")).unwrap()).unwrap();
+    assert_eq!(json.intrinsics, Some(recorded));
+    // Ten samples: the 10th validates, against depth/, although the run stopped mid-epoch.
+    assert_eq!(ds.len(), 10);
+    assert_eq!(s.validation.len(), 1, "{:?}", s.validation);
+    assert!(s.validation[0].1.mean.abs_rel.is_finite());
+    assert!(out.join("weights_0").is_dir());
+}
+
+#[test]
+fn per_epoch_weights_are_thinned_and_pruned() {
+    let dir = tmp("keep");
+    let data = drive(&dir, 8);
+    let out = dir.join("run");
+    let o = TrainOptions {
+        epochs: 5,
+        max_steps: None,
+        batch_size: 5,
+        save_every: 2,
+        keep_epochs: 2,
+        ..options(&data, &out, ModelKind::Monodepth2, 100)
+    };
+    let s = train(&o, false).unwrap();
+    assert_eq!(s.steps, 5);
+    let mut kept: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("weights_"))
+        .collect();
+    kept.sort();
+    // Epochs 1 and 3 (every 2nd) and the last, 4; the newest two stay.
+    assert_eq!(kept, ["weights_3", "weights_4"]);
+}

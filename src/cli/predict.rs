@@ -30,7 +30,7 @@ use crate::cli::write_text;
 use crate::data::calib::CalibFile;
 use crate::data::folder::{list_images, parse_intrinsics};
 use crate::data::intrinsics::{Intrinsics, KITTI_NORMALISED};
-use crate::data::poses::{read_kitti_poses, write_kitti_poses};
+use crate::data::poses::{read_kitti_poses, read_poses_auto, write_kitti_poses};
 use crate::data::resize::resize_lanczos;
 use crate::error::{Error, Result};
 use crate::export::ply::{PlyFormat, PointCloud, backproject, fuse, write_ply};
@@ -387,12 +387,7 @@ pub fn read_calib_intrinsics(path: &Path) -> Result<Intrinsics> {
         for key in ["P_rect_02", "P2"] {
             if c.entry(key).is_some() {
                 let p = c.mat3x4(key)?;
-                return Ok(Intrinsics {
-                    fx: p[(0, 0)],
-                    fy: p[(1, 1)],
-                    cx: p[(0, 2)],
-                    cy: p[(1, 2)],
-                });
+                return Ok(crate::data::calib::intrinsics_from_projection(&p));
             }
         }
         if !c.entries.is_empty() {
@@ -430,6 +425,61 @@ impl KSource {
         };
         Matrix3::new(k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0)
     }
+}
+
+/// Compares the intrinsics in use with the camera the checkpoint was trained with (`recorded`,
+/// normalised) at the frame size `w × h`: the JSON record of `predict.json`, with a `note` when
+/// they differ by more than 0.5 % (a network trained on another camera sees a different focal
+/// length, which changes its depth scale).
+fn camera_check(
+    ksrc: &KSource,
+    origin: &str,
+    recorded: Option<Intrinsics>,
+    w: usize,
+    h: usize,
+) -> serde_json::Value {
+    let Some(rec) = recorded else {
+        return serde_json::json!({ "recorded": false });
+    };
+    let used = ksrc.at(w, h);
+    let used = Intrinsics {
+        fx: used[(0, 0)],
+        fy: used[(1, 1)],
+        cx: used[(0, 2)],
+        cy: used[(1, 2)],
+    }
+    .normalised(w, h);
+    let pairs = [
+        (used.fx, rec.fx),
+        (used.fy, rec.fy),
+        (used.cx, rec.cx),
+        (used.cy, rec.cy),
+    ];
+    let agree = pairs
+        .iter()
+        .all(|(a, b)| (a - b).abs() <= 5e-3 * b.abs().max(1e-3));
+    let px = Intrinsics::from_normalised(&rec, w, h);
+    let mut v = serde_json::json!({
+        "recorded": true,
+        "normalised": { "fx": rec.fx, "fy": rec.fy, "cx": rec.cx, "cy": rec.cy },
+        "agree": agree,
+    });
+    if !agree {
+        v["note"] = serde_json::Value::String(format!(
+            "the intrinsics from {origin} ({:.2}, {:.2}, {:.2}, {:.2} px at {w}×{h}) differ from \
+             the camera the checkpoint was trained with ({:.2}, {:.2}, {:.2}, {:.2} px at this \
+             size); the given ones are used",
+            used.fx * w as f64,
+            used.fy * h as f64,
+            used.cx * w as f64,
+            used.cy * h as f64,
+            px.fx,
+            px.fy,
+            px.cx,
+            px.cy
+        ));
+    }
+    v
 }
 
 impl PredictArgs {
@@ -544,21 +594,42 @@ impl PredictArgs {
         Ok((frames, (0..n).collect()))
     }
 
-    fn intrinsics(&self) -> Result<KSource> {
+    /// The intrinsics of the point clouds and where they come from: `--intrinsics`, `--calib`, a
+    /// folder's `intrinsics.txt`, the camera the checkpoint was trained with (`recorded`), else
+    /// KITTI's normalised K.
+    fn intrinsics(&self, recorded: Option<Intrinsics>) -> Result<(KSource, String)> {
         if let Some(s) = &self.intrinsics {
-            return Ok(KSource::Pixels(parse_intrinsics_arg(s)?));
+            return Ok((
+                KSource::Pixels(parse_intrinsics_arg(s)?),
+                "--intrinsics".into(),
+            ));
         }
         if let Some(c) = &self.calib {
-            return Ok(KSource::Pixels(read_calib_intrinsics(c)?));
+            return Ok((
+                KSource::Pixels(read_calib_intrinsics(c)?),
+                format!("--calib {}", c.display()),
+            ));
         }
         if let Some(dir) = &self.folder {
             let f = dir.join("intrinsics.txt");
             if f.is_file() {
                 let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
-                return Ok(KSource::Pixels(parse_intrinsics(&text, &f)?));
+                return Ok((
+                    KSource::Pixels(parse_intrinsics(&text, &f)?),
+                    f.display().to_string(),
+                ));
             }
         }
-        Ok(KSource::Normalised(KITTI_NORMALISED))
+        Ok(match recorded {
+            Some(k) => (
+                KSource::Normalised(k),
+                "the checkpoint (the camera it was trained with)".into(),
+            ),
+            None => (
+                KSource::Normalised(KITTI_NORMALISED),
+                "KITTI's normalised default (the checkpoint records no camera)".into(),
+            ),
+        })
     }
 
     /// Runs the prediction and writes the files.
@@ -569,24 +640,35 @@ impl PredictArgs {
     pub fn run(&self) -> Result<PredictSummary> {
         self.check()?;
         // fail on a missing checkpoint before touching the images
-        crate::train::checkpoint::resolve(&self.checkpoint)?;
-        let ksrc = self.intrinsics()?;
+        let recorded = crate::train::checkpoint::read_options(&crate::train::checkpoint::resolve(
+            &self.checkpoint,
+        )?)?
+        .intrinsics;
+        let (ksrc, k_origin) = self.intrinsics(recorded)?;
         let (paths, targets) = self.inputs()?;
-        let given_poses = match &self.poses {
-            Some(p) => {
-                let v = read_kitti_poses(p)?;
-                if v.len() != paths.len() {
-                    return Err(Error::Data(format!(
-                        "--poses {}: {} poses for {} frames (one line per image, file-name order)",
-                        p.display(),
-                        v.len(),
-                        paths.len()
-                    )));
-                }
-                Some(v)
-            }
-            None => None,
+        let folder_poses = self
+            .folder
+            .as_ref()
+            .map(|d| d.join("poses.txt"))
+            .filter(|p| self.fuse.is_some() && self.poses.is_none() && p.is_file());
+        let given_poses = match (&self.poses, &folder_poses) {
+            (Some(p), _) => Some((read_kitti_poses(p)?, format!("--poses {}", p.display()))),
+            (None, Some(p)) => Some((
+                read_poses_auto(p)?.into_iter().map(|s| s.pose).collect(),
+                p.display().to_string(),
+            )),
+            (None, None) => None,
         };
+        if let Some((v, what)) = &given_poses
+            && v.len() != paths.len()
+        {
+            return Err(Error::Data(format!(
+                "{what}: {} poses for {} frames (one line per image, file-name order)",
+                v.len(),
+                paths.len()
+            )));
+        }
+        let given_poses = given_poses.map(|(v, _)| v);
         self.check_out_outside_input()?;
         let pred = Predictor::open(&self.checkpoint)?;
         std::fs::create_dir_all(&self.out).map_err(|e| Error::io(&self.out, e))?;
@@ -605,11 +687,18 @@ impl PredictArgs {
         let mut chunk: Vec<(usize, PointCloud)> = Vec::new();
         let mut pred_poses: Vec<Matrix4<f64>> = Vec::new();
         let mut prev_input: Option<Tensor> = None;
+        let mut k_check = serde_json::Value::Null;
         for (n_done, &i) in targets.iter().enumerate() {
             let sigmoid = window.predict(&pred, i)?;
             let frame = window.frame(i).expect("loaded by predict").clone();
             let stem = stem_of(window.path(i), i);
             let (h0, w0) = (frame.native.shape()[1], frame.native.shape()[2]);
+            if n_done == 0 {
+                k_check = camera_check(&ksrc, &k_origin, recorded, w0, h0);
+                if let Some(note) = k_check.get("note").and_then(|n| n.as_str()) {
+                    bar.suspend(|| eprintln!("note: {note}"));
+                }
+            }
             let native_sigmoid = resize_bilinear(&sigmoid, h0, w0)?;
             let (disp, depth) = pred.to_depth(&native_sigmoid);
             let depth = depth.map(|d| d * self.scale as f32);
@@ -696,6 +785,8 @@ impl PredictArgs {
                 "max_depth": self.max_depth,
                 "png16_scale": PNG16_SCALE,
                 "intrinsics": ksrc.describe(),
+                "intrinsics_from": k_origin,
+                "checkpoint_camera": k_check,
             }))
             .map_err(|e| Error::Data(e.to_string()))?,
         )?;
@@ -754,7 +845,8 @@ mod tests {
         )
         .unwrap();
         let k = read_calib_intrinsics(&odo).unwrap();
-        assert_eq!((k.fx, k.fy, k.cx, k.cy), (718.0, 718.0, 607.0, 185.0));
+        // KITTI's matrices hold the 1-based principal point (calib::intrinsics_from_projection)
+        assert_eq!((k.fx, k.fy, k.cx, k.cy), (718.0, 718.0, 606.0, 184.0));
         let plain = dir.join("intrinsics.txt");
         std::fs::write(&plain, "500 510 320 240\n").unwrap();
         assert_eq!(read_calib_intrinsics(&plain).unwrap().fy, 510.0);

@@ -7,8 +7,8 @@
 //!
 //! | `--dataset` | target depth `depth[0]` | source depth `depth[f]` | poses | K (pixels) |
 //! |---|---|---|---|---|
-//! | `synth` (a `tcdepth synth` root, drive = sequence + 1) | LiDAR scan of frame t projected with `generate_depth_map` (camera 2, camera z, Monodepth2 duplicate rule); `--target-depth dense`: the rendered depth PNG | the rendered dense depth PNG (`proj_depth/groundtruth/image_02`) | `odometry/poses/XX.txt` moved to camera 2 | `P2[:, :3]` of `odometry/sequences/XX/calib.txt` with synth's MATLAB +1 removed from the principal point |
-//! | `kitti-odom` | LiDAR of `sequences/XX/velodyne/%06d.bin` projected with `P2 · Tr` (camera z) | the same projection of frame f, hole-filled by inverse-distance weighting (`--densify-radius`, default 8 px; [`crate::metrics::densify_depth`]) | `poses/XX.txt` (camera 0) moved to camera 2 by `P2[0,3]/fx` | `P2[:, :3]` as the reference does |
+//! | `synth` (a `tcdepth synth` root, drive = sequence + 1) | LiDAR scan of frame t projected with `generate_depth_map` (camera 2, camera z, Monodepth2 duplicate rule); `--target-depth dense`: the rendered depth PNG | the rendered dense depth PNG (`proj_depth/groundtruth/image_02`) | `odometry/poses/XX.txt` moved to camera 2 | `P2[:, :3]` of `odometry/sequences/XX/calib.txt`, its 1-based principal point made 0-based ([`crate::data::calib::intrinsics_from_projection`]) |
+//! | `kitti-odom` | LiDAR of `sequences/XX/velodyne/%06d.bin` projected with `P2 · Tr` (camera z) | the same projection of frame f, hole-filled by inverse-distance weighting (`--densify-radius`, default 8 px; [`crate::metrics::densify_depth`]) | `poses/XX.txt` (camera 0) moved to camera 2 by `P2[0,3]/fx` | `P2[:, :3]`, principal point made 0-based as for synth (the LiDAR projection's −1 is the same convention) |
 //! | `folder` | `depth/<stem>.png` as given | the same file of frame f (optionally hole-filled) | `poses.txt` (camera → world) | `intrinsics.txt` |
 //!
 //! Flow `flow[f]` is the rigid flow induced by the target's GT depth and `T_{0→f} = P_f⁻¹·P_0`.
@@ -345,8 +345,8 @@ impl TcmSequence {
                     name: format!("synth drive {} ({})", d + 1, root.display()),
                     n_frames: n,
                     images: seq.images.clone(),
-                    // synth's calibration stores KITTI's 1-based principal point (data::synth)
-                    intrinsics: k_matrix(k.fx, k.fy, k.cx - 1.0, k.cy - 1.0),
+                    // 0-based: the odometry reader converts KITTI's 1-based principal point
+                    intrinsics: k_matrix(k.fx, k.fy, k.cx, k.cy),
                     cam_to_world: odom_poses(&seq, &odo)?,
                     target,
                     source: dense,

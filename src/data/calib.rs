@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector3};
 
+use crate::data::intrinsics::Intrinsics;
 use crate::error::{Error, Result};
 
 /// Largest accepted image side in pixels (KITTI's are 1242×375); a larger size in a calibration
@@ -272,6 +273,21 @@ impl CalibFile {
             ));
         }
         Ok(())
+    }
+}
+
+/// The 0-based pixel intrinsics of a KITTI projection matrix (`P_rect_0c` of
+/// `calib_cam_to_cam.txt`, `P2`/`P3` of an odometry `calib.txt`). KITTI's matrices project to
+/// MATLAB's 1-based pixel coordinates (the devkit; `generate_depth_map` subtracts 1, spec §6.3)
+/// while every tcdepth pixel coordinate is 0-based (spec §0), so the principal point moves by −1
+/// here, the one place a KITTI matrix becomes intrinsics. (`tcdepth synth` writes its 0-based
+/// rendering camera as `cx + 1, cy + 1` for the same reason.)
+pub fn intrinsics_from_projection(p: &Matrix3x4<f64>) -> Intrinsics {
+    Intrinsics {
+        fx: p[(0, 0)],
+        fy: p[(1, 1)],
+        cx: p[(0, 2)] - 1.0,
+        cy: p[(1, 2)] - 1.0,
     }
 }
 

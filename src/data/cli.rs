@@ -78,6 +78,7 @@ impl SynthArgs {
             jpeg: self.jpeg,
             supersample: self.supersample as usize,
             curvature: self.curvature,
+            progress: true,
         }
     }
 

@@ -96,9 +96,10 @@ pub trait Dataset: Send + Sync {
 )]
 #[serde(rename_all = "kebab-case")]
 pub enum DatasetKind {
-    /// Monodepth2's KITTI-raw layout read through a split file.
+    /// Monodepth2's KITTI-raw layout read through a split file. `synth` names the same layout:
+    /// a `tcdepth synth` root is a KITTI-raw tree whose split files are in `splits/synth/`.
     #[default]
-    #[value(alias = "kitti")]
+    #[value(aliases = ["kitti", "synth"])]
     KittiRaw,
     /// KITTI odometry sequences with poses (colour camera `image_2`, K from `calib.txt` P2).
     #[value(alias = "odom")]
@@ -122,11 +123,11 @@ impl std::str::FromStr for DatasetKind {
     type Err = crate::error::Error;
     fn from_str(s: &str) -> Result<Self> {
         match s {
-            "kitti-raw" | "kitti" => Ok(DatasetKind::KittiRaw),
+            "kitti-raw" | "kitti" | "synth" => Ok(DatasetKind::KittiRaw),
             "kitti-odom" | "odom" => Ok(DatasetKind::KittiOdom),
             "folder" => Ok(DatasetKind::Folder),
             _ => Err(crate::error::Error::Config(format!(
-                "--dataset {s:?}: expected kitti-raw, kitti-odom or folder"
+                "--dataset {s:?}: expected kitti-raw (or synth), kitti-odom or folder"
             ))),
         }
     }

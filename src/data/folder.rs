@@ -117,6 +117,39 @@ pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(v)
 }
 
+/// The (width, height) every frame shares, read from the file headers (one camera: the
+/// intrinsics hold at one size).
+///
+/// # Errors
+/// [`Error::Image`] for an unreadable header, [`Error::Data`] naming the first frame whose size
+/// differs from the first frame's.
+fn same_size(frames: &[PathBuf]) -> Result<(usize, usize)> {
+    let dims = |p: &PathBuf| {
+        image::image_dimensions(p).map_err(|e| Error::Image {
+            path: p.clone(),
+            reason: e.to_string(),
+        })
+    };
+    let first = dims(&frames[0])?;
+    for f in &frames[1..] {
+        let d = dims(f)?;
+        if d != first {
+            return Err(Error::Data(format!(
+                "{} is {}×{} but {} is {}×{}: all frames of a folder data set must have one size \
+                 (one camera; resize them all, e.g. with ffmpeg's -vf scale=W:H, and scale \
+                 intrinsics.txt with them)",
+                f.display(),
+                d.0,
+                d.1,
+                frames[0].display(),
+                first.0,
+                first.1
+            )));
+        }
+    }
+    Ok((first.0 as usize, first.1 as usize))
+}
+
 impl FolderDataset {
     /// Opens an own-video folder (see the module docs).
     pub fn open(dir: &Path, include_ends: bool) -> Result<FolderDataset> {
@@ -133,12 +166,15 @@ impl FolderDataset {
             )));
         }
         let kp = dir.join("intrinsics.txt");
+        if !kp.is_file() {
+            return Err(Error::Data(format!(
+                "{}: missing; a folder data set needs its camera's intrinsics there: one line                  `fx fy cx cy` in pixels of the frames' size, or a 3×3 K (see the README's                  own-video section)",
+                kp.display()
+            )));
+        }
         let ktext = std::fs::read_to_string(&kp).map_err(|e| Error::io(&kp, e))?;
         let k = parse_intrinsics(&ktext, &kp)?;
-        let (w, h) = image::image_dimensions(&frames[0]).map_err(|e| Error::Image {
-            path: frames[0].clone(),
-            reason: e.to_string(),
-        })?;
+        let (w, h) = same_size(&frames)?;
         let pp = dir.join("poses.txt");
         let poses = if pp.is_file() {
             let p = read_poses_auto(&pp)?;

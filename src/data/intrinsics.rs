@@ -12,7 +12,7 @@ use nalgebra::Matrix4;
 use crate::tensor::Tensor;
 
 /// Pinhole intrinsics in pixels (or normalised units when `normalised` is documented).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Intrinsics {
     pub fx: f64,
     pub fy: f64,

@@ -7,7 +7,7 @@
 //! `<odom>` may also be the `dataset/` folder of the official archive. Samples are every frame of
 //! the chosen sequences that has both neighbours (or all frames, with missing neighbours replaced
 //! by the centre, when `include_ends`). Intrinsics come from `P2` (or `P3`) normalised by the size
-//! of the first image.
+//! of the first image, the principal point made 0-based ([`crate::data::calib::intrinsics_from_projection`]).
 
 use std::path::{Path, PathBuf};
 
@@ -88,12 +88,7 @@ impl OdomSequence {
             path: images[0].clone(),
             reason: e.to_string(),
         })?;
-        let k = Intrinsics {
-            fx: p[(0, 0)],
-            fy: p[(1, 1)],
-            cx: p[(0, 2)],
-            cy: p[(1, 2)],
-        };
+        let k = crate::data::calib::intrinsics_from_projection(&p);
         let poses_path = root.join("poses").join(format!("{name}.txt"));
         let poses = if poses_path.is_file() {
             let p = read_kitti_poses(&poses_path)?;

@@ -87,12 +87,7 @@ impl KittiRaw {
                     (iw as usize, ih as usize),
                 )?;
             }
-            let k = Intrinsics {
-                fx: p[(0, 0)],
-                fy: p[(1, 1)],
-                cx: p[(0, 2)],
-                cy: p[(1, 2)],
-            };
+            let k = crate::data::calib::intrinsics_from_projection(&p);
             self.calib_k.insert((date, cam), k.normalised(w, h));
         }
         self.calib_intrinsics = true;

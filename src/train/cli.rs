@@ -42,10 +42,13 @@ Ablations (spec §8.3; TC-Depth only, recorded in options.json and the checkpoin
 --dataset kitti-raw reads <split-dir>/train_files.txt and val_files.txt; kitti-odom (every sequence
 with a poses/<XX>.txt, colour camera image_2, intrinsics from calib.txt P2) and folder (images/,
 intrinsics.txt, optional poses.txt and depth/) send every 10th sample (the 10th, 20th, ...) to
-validation and train on the rest. Intrinsics are each data set's own, scaled to --width x --height.
+validation and train on the rest. Intrinsics are each data set's own, scaled to --width x --height,
+and recorded in the checkpoint (predict and tcm use them when given none). --dataset synth is
+kitti-raw on a `tcdepth synth` root.
 
-Outputs in --out: checkpoint.safetensors (full state, written atomically), weights_<epoch>/<component>.safetensors,
-options.json, log.csv (every loss term per step) and loss.png.")]
+Outputs in --out: checkpoint.safetensors (full state, written atomically), weights_<epoch>/<component>.safetensors
+(every --save-every epochs, the newest --keep-epochs kept), options.json, log.csv (every loss term per
+step) and loss.png.")]
 pub struct TrainArgs {
     /// Network to train.
     #[arg(long, value_enum, default_value = "tcdepth")]
@@ -54,7 +57,8 @@ pub struct TrainArgs {
     /// (e.g. `<synth>/odometry`) or an own-video folder, as --dataset says.
     #[arg(long)]
     pub data: PathBuf,
-    /// Layout of --data.
+    /// Layout of --data (`synth` = kitti-raw: a `tcdepth synth` root is a KITTI-raw tree with
+    /// its split files in splits/synth/, the default --split-dir).
     #[arg(long, value_enum, default_value = "kitti-raw")]
     pub dataset: DatasetKind,
     /// Where the warps' camera motion comes from: the pose network, or the data set's poses
@@ -126,9 +130,17 @@ pub struct TrainArgs {
     /// exactly the identity, which can only learn to turn with --pose-rotation smooth).
     #[arg(long, default_value_t = 1.0)]
     pub pose_init_scale: f64,
-    /// Epochs after which the learning rate is multiplied by 0.25 (MultiStepLR milestones).
-    #[arg(long, value_delimiter = ',', default_values_t = [15usize, 20])]
-    pub lr_milestones: Vec<usize>,
+    /// Epochs after which the learning rate is multiplied by 0.25 (MultiStepLR milestones),
+    /// comma-separated; an empty list (`--lr-milestones ''`) or `none` keeps it constant.
+    #[arg(long, value_name = "E1,E2,..", default_value = "15,20", value_parser = parse_milestones)]
+    pub lr_milestones: Milestones,
+    /// Write the per-epoch weights weights_<e>/ every this many epochs (the last epoch always).
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub save_every: usize,
+    /// Keep only the newest N weights_<e>/ folders (0 = keep all; checkpoint.safetensors is
+    /// separate and always kept). A baseline used as --teacher for every epoch needs 0.
+    #[arg(long, default_value_t = 3, value_name = "N")]
+    pub keep_epochs: usize,
     /// Axis-angle → rotation: `reference` (the released code; no gradient at zero rotation, so
     /// with --pose-init-scale 0 the network never turns) or `smooth` (series near zero; learns to
     /// turn from the identity start).
@@ -151,6 +163,27 @@ pub struct TrainArgs {
     /// TC-Depth motion mask + motion-consistency loss L_m (needs --teacher; `off` ignores it).
     #[arg(long, value_enum, default_value = "on")]
     pub motion_loss: Switch,
+}
+
+/// The `--lr-milestones` list (clap treats a `Vec` field as repeated values, which cannot be
+/// empty; this one value can).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Milestones(pub Vec<usize>);
+
+/// Parses `--lr-milestones`: comma-separated epochs, or `''` / `none` for no milestone.
+fn parse_milestones(s: &str) -> std::result::Result<Milestones, String> {
+    let t = s.trim();
+    if t.is_empty() || t.eq_ignore_ascii_case("none") {
+        return Ok(Milestones(Vec::new()));
+    }
+    t.split(',')
+        .map(|p| {
+            p.trim().parse::<usize>().map_err(|_| {
+                format!("{p:?} is not an epoch number (expected e.g. 15,20, or '' for none)")
+            })
+        })
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map(Milestones)
 }
 
 impl TrainArgs {
@@ -178,7 +211,9 @@ impl TrainArgs {
             validate: !self.no_validate,
             min_depth: self.min_depth,
             max_depth: self.max_depth,
-            lr_milestones: self.lr_milestones.clone(),
+            lr_milestones: self.lr_milestones.0.clone(),
+            save_every: self.save_every,
+            keep_epochs: self.keep_epochs,
             init_pose: self.init_pose.clone(),
             pose_init_scale: self.pose_init_scale,
             pose_rotation: self.pose_rotation,
@@ -240,6 +275,27 @@ mod tests {
             options(&["--dataset", "folder"]).unwrap().dataset,
             DatasetKind::Folder
         );
+        assert_eq!(
+            options(&["--dataset", "synth"]).unwrap().dataset,
+            DatasetKind::KittiRaw
+        );
+        assert_eq!(options(&[]).unwrap().lr_milestones, vec![15, 20]);
+        assert_eq!(
+            options(&["--lr-milestones", "3,7"]).unwrap().lr_milestones,
+            vec![3, 7]
+        );
+        for none in ["", "none"] {
+            let o = options(&["--lr-milestones", none]).unwrap();
+            assert!(o.lr_milestones.is_empty(), "{none:?}");
+            assert_eq!(o.lr_at(100), o.learning_rate);
+        }
+        let e = options(&["--lr-milestones", "3,x"])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("\"x\""), "{e}");
+        let o = options(&["--save-every", "5", "--keep-epochs", "0"]).unwrap();
+        assert_eq!((o.save_every, o.keep_epochs), (5, 0));
         let e = options(&["--pose-source", "gps"])
             .err()
             .unwrap()

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::data::DatasetKind;
+use crate::data::{DatasetKind, Intrinsics};
 use crate::error::{Error, Result};
 use crate::geometry::PoseRotation;
 use crate::loss::{GeometricMask, Switch};
@@ -154,6 +154,22 @@ pub struct TrainOptions {
     /// Where the poses of the warps come from.
     #[serde(default)]
     pub pose_source: PoseSource,
+    /// The camera the loss saw: the normalised intrinsics (fx/W, fy/H, cx/W, cy/H) shared by every
+    /// training sample (before flipping), which the loader scales to each pyramid level of the
+    /// training size. Recorded by the trainer from the data set, never read from the command
+    /// line; `predict` and `tcm` use it when the user gives no intrinsics. `None` in checkpoints
+    /// written before it was recorded and when the training samples have different intrinsics.
+    #[serde(default)]
+    pub intrinsics: Option<Intrinsics>,
+    /// Write the per-epoch weights `weights_<e>/` after every this many epochs (epochs
+    /// `save_every − 1, 2·save_every − 1, …`); the run's last epoch is always written.
+    #[serde(default = "one_usize")]
+    pub save_every: usize,
+    /// Keep only the newest this many `weights_<e>/` folders in `out` (0 = keep all). The full
+    /// checkpoint is separate and always kept. A TC-Depth run whose teacher folder lacks an
+    /// epoch takes the teacher's newest epoch below it, else its earliest.
+    #[serde(default)]
+    pub keep_epochs: usize,
 }
 
 impl Default for TrainOptions {
@@ -195,6 +211,9 @@ impl Default for TrainOptions {
             motion_loss: Switch::On,
             dataset: DatasetKind::KittiRaw,
             pose_source: PoseSource::Network,
+            intrinsics: None,
+            save_every: 1,
+            keep_epochs: 3,
         }
     }
 }
@@ -311,6 +330,11 @@ impl TrainOptions {
                 self.min_depth, self.max_depth
             ));
         }
+        if self.save_every == 0 {
+            return bad(
+                "--save-every must be at least 1 (epochs between weights_<e>/ folders)".into(),
+            );
+        }
         if self.checkpoint_every == 0 {
             return bad("--checkpoint-every must be at least 1".into());
         }
@@ -367,6 +391,10 @@ fn one() -> f64 {
     1.0
 }
 
+fn one_usize() -> usize {
+    1
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -400,7 +428,9 @@ mod tests {
         v.as_object_mut().unwrap().remove("init_pose");
         v.as_object_mut().unwrap().remove("dataset");
         v.as_object_mut().unwrap().remove("pose_source");
+        v.as_object_mut().unwrap().remove("intrinsics");
         let back: TrainOptions = serde_json::from_value(v).unwrap();
+        assert_eq!(back.intrinsics, None);
         assert_eq!(back.pose_init_scale, 1.0);
         assert_eq!(back.init_pose, None);
         assert_eq!(back.dataset, DatasetKind::KittiRaw);

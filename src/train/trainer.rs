@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::autograd::{Tape, Var};
-use crate::data::intrinsics::matrix4_tensor;
+use crate::data::intrinsics::{Intrinsics, matrix4_tensor};
 use crate::data::pipeline::{Batch, EpochLoader, LoaderOptions, batches_per_epoch, make_batch};
 use crate::data::poses::rigid_inverse;
 use crate::data::{Dataset, DatasetKind, Subset, open_dataset};
@@ -509,28 +509,50 @@ pub fn checkpoint_path(out: &Path) -> PathBuf {
     out.join("checkpoint.safetensors")
 }
 
-/// Loads teacher weights for epoch `epoch` from a baseline run folder (the last available
-/// epoch at or below `epoch`).
+/// Loads teacher weights for epoch `epoch` from a baseline run folder: the newest saved epoch at
+/// or below `epoch`, else (a baseline that kept only its last epochs, `--keep-epochs`) its
+/// earliest saved epoch.
 fn load_teacher(store: &mut ParamStore, dir: &Path, epoch: usize) -> Result<()> {
-    let mut e = epoch as i64;
-    while e >= 0 {
+    let has = |e: usize| {
+        dir.join(format!("weights_{e}"))
+            .join("teacher_encoder.safetensors")
+            .exists()
+    };
+    let saved: Vec<usize> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .filter_map(|e| {
+                    e.file_name()
+                        .to_str()?
+                        .strip_prefix("weights_")?
+                        .parse()
+                        .ok()
+                })
+                .filter(|&e| has(e))
+                .collect()
+        })
+        .unwrap_or_default();
+    let pick = saved
+        .iter()
+        .copied()
+        .filter(|&e| e <= epoch)
+        .max()
+        .or_else(|| saved.iter().copied().min());
+    if let Some(e) = pick {
         let d = dir.join(format!("weights_{e}"));
-        if d.join("teacher_encoder.safetensors").exists() {
-            weights::load_component(
-                store,
-                "teacher_encoder/",
-                d.join("teacher_encoder.safetensors"),
-            )?;
-            return weights::load_component(
-                store,
-                "teacher_depth/",
-                d.join("teacher_depth.safetensors"),
-            );
-        }
-        e -= 1;
+        weights::load_component(
+            store,
+            "teacher_encoder/",
+            d.join("teacher_encoder.safetensors"),
+        )?;
+        return weights::load_component(
+            store,
+            "teacher_depth/",
+            d.join("teacher_depth.safetensors"),
+        );
     }
     Err(Error::Data(format!(
-        "teacher folder {}: no weights_<e>/teacher_encoder.safetensors for epoch ≤ {epoch} (train the baseline with `tcdepth train --model monodepth2` first)",
+        "teacher folder {}: no weights_<e>/teacher_encoder.safetensors (train the baseline with `tcdepth train --model monodepth2` first)",
         dir.display()
     )))
 }
@@ -599,6 +621,24 @@ fn open_train_val(opts: &TrainOptions) -> Result<TrainVal> {
     })
 }
 
+/// The normalised intrinsics every sample of `ds` shares (what [`TrainOptions::intrinsics`]
+/// records), or `None` when they differ (e.g. KITTI odometry sequences with different `P2`).
+///
+/// # Errors
+/// The data set's errors.
+pub fn shared_intrinsics(ds: &dyn Dataset) -> Result<Option<Intrinsics>> {
+    let mut first = None;
+    for i in 0..ds.len() {
+        let k = ds.item(i)?.intrinsics;
+        match first {
+            None => first = Some(k),
+            Some(k0) if k0 != k => return Ok(None),
+            Some(_) => {}
+        }
+    }
+    Ok(first)
+}
+
 /// The data sets of a run.
 struct TrainVal {
     train: Arc<dyn Dataset>,
@@ -613,6 +653,17 @@ struct TrainVal {
 /// never writes a checkpoint; the last good one stays.
 pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
     opts.validate()?;
+    // The data first: a bad data set is reported before anything is written, and the camera the
+    // loss sees goes into options.json and every checkpoint.
+    let TrainVal {
+        train: train_ds,
+        val: val_ds,
+    } = open_train_val(opts)?;
+    let recorded = TrainOptions {
+        intrinsics: shared_intrinsics(train_ds.as_ref())?,
+        ..opts.clone()
+    };
+    let opts = &recorded;
     let mut nets = Networks::build(opts);
     let ckpt = checkpoint_path(&opts.out);
     let acfg = AdamConfig {
@@ -674,10 +725,6 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             .as_bytes(),
     )?;
 
-    let TrainVal {
-        train: train_ds,
-        val: val_ds,
-    } = open_train_val(opts)?;
     let lopts = LoaderOptions {
         height: opts.height,
         width: opts.width,
@@ -751,7 +798,11 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
             }
         }
         // Epoch finished.
-        save_epoch_weights(&nets, &opts.out, epoch)?;
+        let last_epoch = epoch + 1 == opts.epochs || progress.step >= total_steps;
+        if last_epoch || (epoch + 1).is_multiple_of(opts.save_every) {
+            save_epoch_weights(&nets, &opts.out, epoch)?;
+            prune_epoch_weights(&opts.out, opts.keep_epochs)?;
+        }
         progress.epoch += 1;
         progress.batch_in_epoch = 0;
         checkpoint::save(
@@ -775,8 +826,24 @@ pub fn train(opts: &TrainOptions, resume: bool) -> Result<TrainSummary> {
     }
     if progress.batch_in_epoch > 0 {
         // Stopped inside an epoch (max_steps): its weights are still worth keeping, e.g. as a
-        // teacher for a short TC-Depth run.
+        // teacher for a short TC-Depth run, and they are what the run hands on, so they are
+        // validated like a finished epoch.
         save_epoch_weights(&nets, &opts.out, progress.epoch)?;
+        prune_epoch_weights(&opts.out, opts.keep_epochs)?;
+        if let Some(v) = val_ds.as_ref()
+            && let Some(r) = validate(&nets, v.clone(), opts)?
+        {
+            let line = format!(
+                "epoch {} (stopped after {} of its batches) validation: abs_rel {:.4}",
+                progress.epoch, progress.batch_in_epoch, r.mean.abs_rel
+            );
+            if opts.progress && bar.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                bar.println(line);
+            }
+            validation.push((progress.epoch, r));
+        }
     }
     checkpoint::save(
         &ckpt,
@@ -926,6 +993,32 @@ pub fn save_epoch_weights(nets: &Networks, out: &Path, epoch: usize) -> Result<(
             &format!("{c}/"),
             dir.join(format!("{c}.safetensors")),
         )?;
+    }
+    Ok(())
+}
+
+/// Deletes the `weights_<e>/` folders of the run in `out` except the `keep` with the largest
+/// `e` (`keep` = 0 keeps all). Only folders named `weights_<number>` are touched.
+///
+/// # Errors
+/// I/O errors naming the folder.
+pub fn prune_epoch_weights(out: &Path, keep: usize) -> Result<()> {
+    if keep == 0 {
+        return Ok(());
+    }
+    let mut epochs: Vec<(usize, PathBuf)> = std::fs::read_dir(out)
+        .map_err(|e| Error::io(out, e))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .filter_map(|e| {
+            let n = e.file_name().to_str()?.strip_prefix("weights_")?.parse().ok()?;
+            Some((n, e.path()))
+        })
+        .collect();
+    epochs.sort();
+    let n = epochs.len().saturating_sub(keep);
+    for (_, dir) in &epochs[..n] {
+        std::fs::remove_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
     Ok(())
 }

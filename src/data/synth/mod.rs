@@ -8,7 +8,7 @@
 //! <out>/<date>/<date>_drive_<dddd>_sync/velodyne_points/data/<%010d>.bin  64-beam scan, KITTI mounting
 //! <out>/<date>/<date>_drive_<dddd>_sync/proj_depth/groundtruth/image_02/<%010d>.png  dense z-depth · 256 (uint16, 0 = sky)
 //! <out>/<date>/<date>_drive_<dddd>_sync/moving_mask/image_02/<%010d>.png  255 where a moving car is seen
-//! <out>/odometry/sequences/<%02d>/image_2/<%06d>.png (hard links), calib.txt, times.txt
+//! <out>/odometry/sequences/<%02d>/image_2/<%06d>.png, velodyne/<%06d>.bin (hard links), calib.txt, times.txt
 //! <out>/odometry/poses/<%02d>.txt        camera-0 poses (3×4 camera-to-world, frame 0 = identity)
 //! <out>/splits/synth/{train,val,test}_files.txt   Monodepth2 split files
 //! ```
@@ -85,6 +85,8 @@ pub struct SynthOptions {
     /// values give drives with real turns, e.g. 6 ≈ 1/30 m⁻¹ (≈ 1.9° per metre) to test that a
     /// pose network learns yaw.
     pub curvature: f64,
+    /// Show a progress bar of the frames rendered (on stderr, when it is a terminal).
+    pub progress: bool,
 }
 
 impl Default for SynthOptions {
@@ -104,6 +106,7 @@ impl Default for SynthOptions {
             jpeg: false,
             supersample: 3,
             curvature: 1.0,
+            progress: false,
         }
     }
 }
@@ -440,6 +443,19 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
     let (mut train, mut val, mut test) = (Vec::new(), Vec::new(), Vec::new());
     let mut drives = Vec::new();
     let base_rng = Rng::new(opts.seed);
+    let bar = indicatif::ProgressBar::with_draw_target(
+        Some((opts.drives as u64).saturating_mul(opts.frames as u64)),
+        if opts.progress {
+            indicatif::ProgressDrawTarget::stderr()
+        } else {
+            indicatif::ProgressDrawTarget::hidden()
+        },
+    );
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("rendering [{bar:30}] {pos}/{len} frames ({eta})")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
     for d in 1..=opts.drives {
         let mut rng = base_rng.fork(d as u64);
         let length = 5.0 + opts.frames as f64 * opts.speed + 90.0;
@@ -510,20 +526,33 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
                 write_velodyne(
                     &drive_dir.join(format!("velodyne_points/data/{i:010}.bin")),
                     &scan,
-                )
+                )?;
+                bar.inc(1);
+                Ok(())
             })?;
         // Odometry view of the same drive: sequence d − 1.
         let seq = format!("{:02}", d - 1);
         let odo = root.join("odometry");
         let seq_dir = odo.join("sequences").join(&seq);
         mkdir(&seq_dir.join("image_2"))?;
+        mkdir(&seq_dir.join("velodyne"))?;
         mkdir(&odo.join("poses"))?;
         for i in 0..opts.frames {
-            let src = drive_dir.join(format!("image_02/data/{i:010}.{ext}"));
-            let dst = seq_dir.join(format!("image_2/{i:06}.{ext}"));
-            let _ = std::fs::remove_file(&dst);
-            if std::fs::hard_link(&src, &dst).is_err() {
-                std::fs::copy(&src, &dst).map_err(|e| Error::io(&dst, e))?;
+            let pairs = [
+                (
+                    drive_dir.join(format!("image_02/data/{i:010}.{ext}")),
+                    seq_dir.join(format!("image_2/{i:06}.{ext}")),
+                ),
+                (
+                    drive_dir.join(format!("velodyne_points/data/{i:010}.bin")),
+                    seq_dir.join(format!("velodyne/{i:06}.bin")),
+                ),
+            ];
+            for (src, dst) in pairs {
+                let _ = std::fs::remove_file(&dst);
+                if std::fs::hard_link(&src, &dst).is_err() {
+                    std::fs::copy(&src, &dst).map_err(|e| Error::io(&dst, e))?;
+                }
             }
         }
         let mut calib = String::new();
@@ -581,6 +610,7 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthSummary> {
     if val.is_empty() {
         val.push(train[0].clone());
     }
+    bar.finish_and_clear();
     let sd = root.join("splits/synth");
     write_split(&sd.join("train_files.txt"), &train)?;
     write_split(&sd.join("val_files.txt"), &val)?;
