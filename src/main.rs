@@ -22,7 +22,9 @@ enum Command {
     Reproduce(tcdepth::cli::reproduce::ReproduceArgs),
     /// Train TC-Depth or the Monodepth2 baseline.
     Train(Box<tcdepth::train::cli::TrainArgs>),
-    /// Export LiDAR ground truth of a split as a Monodepth2-style gt_depths.npz.
+    /// Convert a ViSP Castle-simu sequence (frames, true depth and poses) into a folder data set.
+    VispToFolder(tcdepth::data::cli::VispArgs),
+    /// Export LiDAR ground truth of a split (or a folder's depth/) as a Monodepth2-style gt_depths.npz.
     ExportGt(tcdepth::data::cli::ExportGtArgs),
     /// Eigen depth metrics (abs_rel … δ<1.25³) of external predictions against gt_depths.npz.
     Eval(tcdepth::cli::EvalArgs),
@@ -91,6 +93,10 @@ fn main() {
                     println!("epoch {e} validation abs_rel {:.4}", r.mean.abs_rel);
                 }
             }
+            Err(e) => fail(e),
+        },
+        Some(Command::VispToFolder(args)) => match args.run() {
+            Ok(n) => println!("wrote {n} frames to {}", args.out.display()),
             Err(e) => fail(e),
         },
         Some(Command::ExportGt(args)) => match args.run() {

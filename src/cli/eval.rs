@@ -33,6 +33,10 @@ Examples:
   # flip post-processing: the file holds 2N maps, N for the images then N for the mirrored images
   tcdepth eval --ext-disp disps_pp.npy --gt gt_depths.npz --post-process
 
+  # an own-video folder with depth/: a checkpoint on its frames, or predict's --stack of it
+  tcdepth eval --checkpoint runs/my_video --folder my_video
+  tcdepth eval --ext-disp pred/disp.npy --folder my_video
+
   # a tcdepth checkpoint run on the split the GT was exported from (same file order)
   tcdepth eval --checkpoint runs/tc --data-path synth --split synth/splits/synth/test_files.txt \
       --gt synth/gt_depths.npz
@@ -54,7 +58,7 @@ pub struct EvalArgs {
     pub ext_disp: Option<PathBuf>,
     /// Evaluate a tcdepth checkpoint instead: a `tcdepth train --out` folder or checkpoint file,
     /// run on the images of --split under --data-path.
-    #[arg(long, value_name = "DIR", conflicts_with = "ext_disp", requires_all = ["data_path", "split"])]
+    #[arg(long, value_name = "DIR", conflicts_with = "ext_disp")]
     pub checkpoint: Option<PathBuf>,
     /// KITTI-raw root holding the split's images (with --checkpoint).
     #[arg(long, value_name = "DIR", requires = "checkpoint")]
@@ -63,9 +67,15 @@ pub struct EvalArgs {
     /// --checkpoint; line i must belong to GT map i).
     #[arg(long, value_name = "FILE", requires = "checkpoint")]
     pub split: Option<PathBuf>,
-    /// Ground truth: `gt_depths.npz` from `tcdepth export-gt` or Monodepth2's export_gt_depth.py.
-    #[arg(long, value_name = "FILE")]
-    pub gt: PathBuf,
+    /// A folder data set (`images/`, `depth/` + `scale.txt`; see the README): ground truth from
+    /// its depth/ maps (map i = frame i, unless --gt is given), and with --checkpoint the model
+    /// runs on its frames (triplet [i, i-1, i+1], the ends using themselves). No Garg crop.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["data_path", "split"])]
+    pub folder: Option<PathBuf>,
+    /// Ground truth: `gt_depths.npz` from `tcdepth export-gt` or Monodepth2's export_gt_depth.py
+    /// [default with --folder: the folder's depth/].
+    #[arg(long, value_name = "FILE", required_unless_present = "folder")]
+    pub gt: Option<PathBuf>,
     /// `.npz` member holding the predictions.
     #[arg(long)]
     pub key: Option<String>,
@@ -116,7 +126,7 @@ impl EvalArgs {
         Ok(EigenOptions {
             min_depth: self.min_depth,
             max_depth: self.max_depth,
-            garg_crop: !self.no_garg_crop,
+            garg_crop: !self.no_garg_crop && self.folder.is_none(),
             median_scaling: !self.no_median_scaling,
             pred_depth_scale_factor: self.pred_depth_scale_factor,
         })
@@ -144,7 +154,7 @@ impl EvalArgs {
                     "{}: {} predictions but {} holds {n_gt} ground-truth maps",
                     path.display(),
                     maps.len(),
-                    self.gt.display()
+                    self.gt_name()
                 )));
             }
             return Ok(maps);
@@ -168,7 +178,7 @@ impl EvalArgs {
                 path.display(),
                 maps.len(),
                 2 * n_gt,
-                self.gt.display()
+                self.gt_name()
             )));
         };
         maps[..n_gt]
@@ -182,28 +192,50 @@ impl EvalArgs {
             .collect()
     }
 
-    /// Scaled disparities of the checkpoint on the images of `--split` (one per GT map).
+    /// What the ground truth is, for messages.
+    fn gt_name(&self) -> String {
+        match (&self.gt, &self.folder) {
+            (Some(g), _) => g.display().to_string(),
+            (None, Some(f)) => f.join("depth").display().to_string(),
+            (None, None) => "--gt".into(),
+        }
+    }
+
+    /// Scaled disparities of the checkpoint on the images of `--split` or `--folder` (one per GT
+    /// map).
     fn checkpoint_predictions(&self, checkpoint: &Path, n_gt: usize) -> Result<Vec<Tensor>> {
-        let (Some(root), Some(split)) = (&self.data_path, &self.split) else {
-            return Err(Error::Config(
-                "--checkpoint needs --data-path DIR and --split FILE (the images to run the model on)"
-                    .into(),
-            ));
-        };
-        let ds = KittiRaw::open(root, split)?;
+        let (ds, split): (Box<dyn Dataset>, PathBuf) =
+            match (&self.folder, &self.data_path, &self.split) {
+                (Some(dir), _, _) => (
+                    Box::new(crate::data::FolderDataset::open(dir, true)?),
+                    dir.clone(),
+                ),
+                (None, Some(root), Some(split)) => {
+                    (Box::new(KittiRaw::open(root, split)?), split.clone())
+                }
+                _ => {
+                    return Err(Error::Config(
+                        "--checkpoint needs --data-path DIR and --split FILE, or --folder DIR (the \
+                         images to run the model on)"
+                            .into(),
+                    ));
+                }
+            };
+        let ds = ds.as_ref();
+        let split = split.as_path();
         if ds.len() != n_gt {
             return Err(Error::Data(format!(
-                "--split {}: {} samples but {} holds {n_gt} ground-truth maps (export the GT from the same split)",
+                "{}: {} samples but {} holds {n_gt} ground-truth maps (export the GT from the same split or folder)",
                 split.display(),
                 ds.len(),
-                self.gt.display()
+                self.gt_name()
             )));
         }
         let pred = Predictor::open(checkpoint)?;
         let mut out = Vec::with_capacity(n_gt);
         predict_dataset(
             &pred.nets,
-            &ds,
+            ds,
             pred.size(),
             false,
             Some("eval"),
@@ -229,17 +261,27 @@ impl EvalArgs {
     /// [`EigenReport::table`]).
     pub fn run(&self) -> Result<EigenReport> {
         let opts = self.options()?;
-        if !self.gt.is_file() {
-            return Err(Error::Data(format!(
-                "{}: no such ground-truth file",
-                self.gt.display()
-            )));
-        }
-        let gts = read_gt_depths(&self.gt)?;
+        let gts = match (&self.gt, &self.folder) {
+            (Some(gt), _) => {
+                if !gt.is_file() {
+                    return Err(Error::Data(format!(
+                        "{}: no such ground-truth file",
+                        gt.display()
+                    )));
+                }
+                read_gt_depths(gt)?
+            }
+            (None, Some(dir)) => crate::data::gt::folder_gt_depths(dir)?,
+            (None, None) => {
+                return Err(Error::Config(
+                    "give the ground truth with --gt FILE (or --folder DIR with depth/)".into(),
+                ));
+            }
+        };
         if gts.is_empty() {
             return Err(Error::Data(format!(
                 "{}: no ground-truth maps",
-                self.gt.display()
+                self.gt_name()
             )));
         }
         let preds = self.load_predictions(gts.len())?;
@@ -252,7 +294,7 @@ impl EvalArgs {
         let report = evaluate_eigen(&gts, &preds, &opts).map_err(|e| {
             Error::Data(format!(
                 "evaluating {pred_name} against {}: {}",
-                self.gt.display(),
+                self.gt_name(),
                 crate::cli::plain_message(&e)
             ))
         })?;

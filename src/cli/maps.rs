@@ -5,8 +5,9 @@
 //! * `.npy` holding a 1-d object array of 2-d maps (different sizes allowed);
 //! * `.npz`: the named key, else the first of `disp`, `pred_disps`, `depth`, `data`, else the only
 //!   array of the archive — each member in one of the layouts above;
-//! * a directory of per-frame `.npy` files, each one map, named by frame index (`000042.npy`,
-//!   `0000000042.npy`, `frame_42.npy`: the last run of digits of the stem is the frame index).
+//! * a directory of per-frame `.npy` files, each one map, named by frame number (`000042.npy`,
+//!   `0000000042.npy`, `frame_42.npy`, `Image_0042_depth.npy`: the last run of digits of the
+//!   stem is the number; [`crate::data::folder::frame_numbers`] maps numbers to frames).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -143,17 +144,13 @@ pub fn check_values(maps: &[Tensor], path: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The frame index of a per-frame file: the last run of ASCII digits of its stem.
+/// The frame number of a per-frame file: [`crate::data::folder::frame_number`], the last run of
+/// ASCII digits of its stem.
 pub fn frame_index_of(path: &Path) -> Option<usize> {
-    let stem = path.file_stem()?.to_str()?;
-    let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
-    let start = stem[..end]
-        .rfind(|c: char| !c.is_ascii_digit())
-        .map_or(0, |i| i + 1);
-    stem[start..end].parse().ok()
+    crate::data::folder::frame_number(path)
 }
 
-/// Lists the `.npy` files of `dir` by frame index. Errors on a file without an index or two files
+/// Lists the `.npy` files of `dir` by frame number ([`frame_index_of`]). Errors on a file without an index or two files
 /// with the same index.
 pub fn list_frame_files(dir: &Path) -> Result<BTreeMap<usize, PathBuf>> {
     let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;

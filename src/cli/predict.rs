@@ -17,8 +17,12 @@
 //! * **Depth** = `--scale · 1 / scaled_disp`, `scaled_disp = disp_to_depth(σ, min, max)` with the
 //!   checkpoint's depth range (0.1, 100 by default): monocular depth is known up to scale only.
 //! * **Intrinsics** (for the point clouds): `--intrinsics fx,fy,cx,cy` in pixels of the input
-//!   images' native size, or `--calib FILE`, or a folder's `intrinsics.txt`, else KITTI's
-//!   normalised K (spec §6.4) scaled to each image's size.
+//!   images' native size, or `--calib FILE`, or a folder's `intrinsics.txt`, else the camera the
+//!   checkpoint was trained with ([`TrainOptions::intrinsics`]), else KITTI's normalised K (spec
+//!   §6.4), each normalised one scaled to each image's size. Given intrinsics that differ from
+//!   the checkpoint's camera are used, and the difference is reported.
+//! * **Output names**: [`crate::data::folder::output_stem`] with the frame numbers of
+//!   [`crate::data::folder::frame_numbers`], the rule `tcm` finds per-frame files by.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -28,7 +32,7 @@ use nalgebra::{Matrix3, Matrix4};
 
 use crate::cli::write_text;
 use crate::data::calib::CalibFile;
-use crate::data::folder::{list_images, parse_intrinsics};
+use crate::data::folder::{frame_numbers, list_images, output_stem, parse_intrinsics};
 use crate::data::intrinsics::{Intrinsics, KITTI_NORMALISED};
 use crate::data::poses::{read_kitti_poses, read_poses_auto, write_kitti_poses};
 use crate::data::resize::resize_lanczos;
@@ -58,11 +62,20 @@ Examples:
   tcdepth predict --checkpoint runs/tc --folder my_video/ --out pred/ --png16 --fuse 5 \\
       --intrinsics 721.5,721.5,609.6,172.9
 
+  # a folder data set with poses.txt: --fuse uses those poses; --stack for eval --ext-disp
+  tcdepth predict --checkpoint runs/tc --folder my_video/ --out pred/ --fuse 5 --stack pred/disp.npy
+
+  # the lines of a KITTI-raw split as one [N, h, w] stack (pairs with export-gt of that split)
+  tcdepth predict --checkpoint runs/tc --split synth/splits/synth/test_files.txt \
+      --data-path synth --stack preds.npy --out pred/
+
   # the same with known camera-to-world poses (KITTI odometry rows) and metric scale
   tcdepth predict --checkpoint runs/tc --folder seq00/image_2 --out pred/ --no-ply \\
       --fuse 10 --poses poses/00.txt --calib seq00/calib.txt --scale 5.4
 
-Outputs per frame (named by the image's file stem, at the image's native size):
+Outputs per frame (named by the image's file stem, with _f<number> appended when the stem does not
+end in a number of its own, so that `tcdepth tcm --pred` finds frame i by the number of frame i's
+image; at the image's native size):
   <stem>_disp.png     magma colour map of the disparity (Monodepth2 normalisation)
   <stem>_depth.npy    float32 [H, W] depth (up to scale; multiplied by --scale)
   <stem>_depth16.png  with --png16: uint16 round(depth·256), 0 = invalid or beyond --max-depth
@@ -70,7 +83,8 @@ Outputs per frame (named by the image's file stem, at the image's native size):
   <stem>.ply          coloured point cloud in the camera frame (x right, y down, z forward),
                       points beyond --max-depth dropped; off with --no-ply
   fused_<first>_<last>.ply  with --fuse N: N consecutive frames in the first frame's camera
-  poses_pred.txt      with --fuse and no --poses: the pose network's camera-to-world poses
+  --stack FILE        float32 [N, h, w] scaled disparities at the network size (eval --ext-disp)
+  poses_pred.txt      with --fuse, no --poses and no poses.txt in --folder: the pose network's poses
                       (KITTI rows, frame 0 = identity, translation × --scale)
 
 Depth is 1/disp_to_depth(σ, min, max) with the checkpoint's depth range (0.1–100): monocular
@@ -79,7 +93,7 @@ depth is known up to an unknown scale, --scale multiplies depth (and predicted p
 /// `tcdepth predict`: depth, colour maps and point clouds from a trained checkpoint.
 #[derive(Args, Debug, Clone)]
 #[command(after_help = EXAMPLES)]
-#[command(group(ArgGroup::new("input").required(true).args(["image", "triplet", "folder"])))]
+#[command(group(ArgGroup::new("input").required(true).args(["image", "triplet", "folder", "split"])))]
 pub struct PredictArgs {
     /// Training run folder (`tcdepth train --out`, holds checkpoint.safetensors) or a checkpoint file.
     #[arg(long, value_name = "DIR")]
@@ -95,6 +109,20 @@ pub struct PredictArgs {
     /// file name; frame i uses frames i−1 and i+1 (the first and last frame: themselves).
     #[arg(long, value_name = "DIR")]
     pub folder: Option<PathBuf>,
+    /// The samples of a KITTI-raw split file (`folder frame side` lines, under --data-path):
+    /// only the --stack is written, map i = line i (what `eval --ext-disp` pairs with the
+    /// `export-gt` of the same split).
+    #[arg(long, value_name = "FILE", requires_all = ["data_path", "stack"])]
+    pub split: Option<PathBuf>,
+    /// KITTI-raw root of --split.
+    #[arg(long, value_name = "DIR", requires = "split")]
+    pub data_path: Option<PathBuf>,
+    /// Also write every predicted frame's scaled disparity (disp_to_depth with the checkpoint's
+    /// depth range) as one float32 [N, h, w] .npy at the network's input size: map i = frame i
+    /// (of --folder, in file-name order) or line i (of --split), the layout `eval --ext-disp`
+    /// reads.
+    #[arg(long, value_name = "FILE.npy")]
+    pub stack: Option<PathBuf>,
     /// Output folder.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
@@ -109,7 +137,8 @@ pub struct PredictArgs {
     #[arg(long, value_name = "N")]
     pub fuse: Option<usize>,
     /// Camera-to-world poses for --fuse: KITTI odometry text, one row-major 3×4 per line, one line
-    /// per frame in file-name order (else the checkpoint's pose network is used).
+    /// per frame in file-name order [default: the --folder's poses.txt (KITTI or TUM lines) when
+    /// it has one, else the checkpoint's pose network].
     #[arg(long, value_name = "FILE", requires = "fuse")]
     pub poses: Option<PathBuf>,
     /// Also write 16-bit depth PNGs: round(depth · 256), 0 = invalid (KITTI convention).
@@ -121,8 +150,10 @@ pub struct PredictArgs {
     /// Multiply depth (and predicted pose translations) by this, e.g. a known metric scale.
     #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub scale: f64,
-    /// Camera intrinsics `fx,fy,cx,cy` in pixels of the input images' native size
-    /// [default: a folder's intrinsics.txt, else KITTI's normalised K 0.58,1.92,0.5,0.5 × size].
+    /// Camera intrinsics `fx,fy,cx,cy` in pixels of the input images' native size [default: a
+    /// folder's intrinsics.txt, else the camera the checkpoint was trained with, else KITTI's
+    /// normalised K 0.58,1.92,0.5,0.5 × size]. A difference from the checkpoint's camera is
+    /// reported (predict.json `checkpoint_camera`).
     #[arg(
         long,
         value_name = "FX,FY,CX,CY",
@@ -339,11 +370,28 @@ impl FrameWindow {
     }
 }
 
-/// The file stem of `path` (output names), or the frame index.
-fn stem_of(path: &Path, i: usize) -> String {
-    path.file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| format!("{i:06}"))
+/// Writes `maps` (`[h, w]` each, `size` = (h, w)) as one float32 `[N, h, w]` `.npy`.
+///
+/// # Errors
+/// [`Error::Config`] without maps; I/O errors naming the file.
+fn write_stack(path: &Path, maps: &[Tensor], (h, w): (usize, usize)) -> Result<()> {
+    if maps.is_empty() {
+        return Err(Error::Config(format!(
+            "--stack {}: no frames were predicted",
+            path.display()
+        )));
+    }
+    let mut data = Vec::with_capacity(maps.len() * h * w);
+    for m in maps {
+        data.extend_from_slice(m.data());
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    crate::data::npy::write_npy(
+        path,
+        &crate::data::npy::NpyArray::f32(&[maps.len(), h, w], data),
+    )
 }
 
 /// Parses `--intrinsics fx,fy,cx,cy` (pixels).
@@ -639,6 +687,9 @@ impl PredictArgs {
     /// I/O errors.
     pub fn run(&self) -> Result<PredictSummary> {
         self.check()?;
+        if let (Some(split), Some(root)) = (&self.split, &self.data_path) {
+            return self.run_split(split, root);
+        }
         // fail on a missing checkpoint before touching the images
         let recorded = crate::train::checkpoint::read_options(&crate::train::checkpoint::resolve(
             &self.checkpoint,
@@ -678,6 +729,7 @@ impl PredictArgs {
             PlyFormat::BinaryLe
         };
         let write_frame_ply = !self.no_ply;
+        let numbers = frame_numbers(&paths);
         let mut window = FrameWindow::new(paths);
         // Triplet input: views are stored [prev, cur, next]; the window's triplet_of(1, 3) is
         // [1, 0, 2], i.e. exactly (cur, prev, next).
@@ -688,16 +740,20 @@ impl PredictArgs {
         let mut pred_poses: Vec<Matrix4<f64>> = Vec::new();
         let mut prev_input: Option<Tensor> = None;
         let mut k_check = serde_json::Value::Null;
+        let mut stack = Vec::new();
         for (n_done, &i) in targets.iter().enumerate() {
             let sigmoid = window.predict(&pred, i)?;
             let frame = window.frame(i).expect("loaded by predict").clone();
-            let stem = stem_of(window.path(i), i);
+            let stem = output_stem(window.path(i), numbers[i]);
             let (h0, w0) = (frame.native.shape()[1], frame.native.shape()[2]);
             if n_done == 0 {
                 k_check = camera_check(&ksrc, &k_origin, recorded, w0, h0);
                 if let Some(note) = k_check.get("note").and_then(|n| n.as_str()) {
                     bar.suspend(|| eprintln!("note: {note}"));
                 }
+            }
+            if self.stack.is_some() {
+                stack.push(pred.to_depth(&sigmoid).0);
             }
             let native_sigmoid = resize_bilinear(&sigmoid, h0, w0)?;
             let (disp, depth) = pred.to_depth(&native_sigmoid);
@@ -751,6 +807,7 @@ impl PredictArgs {
                     if chunk.len() == n || n_done + 1 == targets.len() {
                         fused.push(self.write_fused(
                             &window,
+                            &numbers,
                             &chunk,
                             given_poses.as_deref().unwrap_or(&pred_poses),
                             format,
@@ -762,6 +819,10 @@ impl PredictArgs {
             bar.inc(1);
         }
         bar.finish_and_clear();
+        if let Some(p) = &self.stack {
+            write_stack(p, &stack, pred.size())?;
+            files.push(p.clone());
+        }
         if self.fuse.is_some() && given_poses.is_none() {
             let p = self.out.join("poses_pred.txt");
             write_kitti_poses(&p, &pred_poses)?;
@@ -793,9 +854,54 @@ impl PredictArgs {
         Ok(summary)
     }
 
+    /// `--split`: the scaled disparities of every line of a KITTI-raw split as the `--stack`.
+    fn run_split(&self, split: &Path, root: &Path) -> Result<PredictSummary> {
+        let stack_path = self.stack.as_ref().ok_or_else(|| {
+            Error::Config("--split writes only the --stack FILE.npy: give --stack".into())
+        })?;
+        let ds = crate::data::KittiRaw::open(root, split)?;
+        let pred = Predictor::open(&self.checkpoint)?;
+        std::fs::create_dir_all(&self.out).map_err(|e| Error::io(&self.out, e))?;
+        let mut stack = Vec::with_capacity(crate::data::Dataset::len(&ds));
+        crate::train::trainer::predict_dataset(
+            &pred.nets,
+            &ds,
+            pred.size(),
+            false,
+            Some("predicting"),
+            |_, _, disp| {
+                stack.push(pred.to_depth(&disp).0);
+                Ok(())
+            },
+        )?;
+        write_stack(stack_path, &stack, pred.size())?;
+        let summary = PredictSummary {
+            frames: stack.len(),
+            files: vec![stack_path.clone()],
+            fused: Vec::new(),
+            model: pred.options.model,
+            size: pred.size(),
+        };
+        write_text(
+            &self.out.join("predict.json"),
+            &serde_json::to_string_pretty(&serde_json::json!({
+                "checkpoint": self.checkpoint,
+                "model": format!("{:?}", summary.model),
+                "input_size": [summary.size.0, summary.size.1],
+                "split": split,
+                "frames": summary.frames,
+                "stack": stack_path,
+                "stack_values": "scaled disparity (disp_to_depth), [N, h, w] float32",
+            }))
+            .map_err(|e| Error::Data(e.to_string()))?,
+        )?;
+        Ok(summary)
+    }
+
     fn write_fused(
         &self,
         window: &FrameWindow,
+        numbers: &[usize],
         chunk: &[(usize, PointCloud)],
         poses: &[Matrix4<f64>],
         format: PlyFormat,
@@ -806,8 +912,8 @@ impl PredictArgs {
         let (first, last) = (chunk[0].0, chunk[chunk.len() - 1].0);
         let path = self.out.join(format!(
             "fused_{}_{}.ply",
-            stem_of(window.path(first), first),
-            stem_of(window.path(last), last)
+            output_stem(window.path(first), numbers[first]),
+            output_stem(window.path(last), numbers[last])
         ));
         write_ply(&path, &cloud, format)?;
         Ok(path)

@@ -15,8 +15,10 @@
 //!
 //! # Predictions
 //!
-//! Per-frame maps of the whole sequence: a directory of `.npy` files named by frame index
-//! (`000042.npy`, …) or one `.npy`/`.npz` stack whose map i is frame i (see [`crate::cli::maps`]).
+//! Per-frame maps of the whole sequence: a directory of `.npy` files named by frame number
+//! (`000042.npy`, `Image_0042_depth.npy`, …: frame i's file ends in the number of frame i's image,
+//! [`crate::data::folder::frame_numbers`], the rule `tcdepth predict` names its outputs by) or one
+//! `.npy`/`.npz` stack whose map i is frame i (see [`crate::cli::maps`]).
 //! `--pred-kind` says whether they are depth (default) or disparity. Files hold one map per frame,
 //! so they are evaluated under the **per-frame** protocol.
 //!
@@ -431,7 +433,9 @@ impl TcmSequence {
 
 /// Where the predicted depths come from.
 enum Predictions<'a> {
-    Files(BTreeMap<usize, PathBuf>, PathBuf),
+    /// Per-frame files by number, their folder, each frame's number and image
+    /// ([`crate::data::folder::frame_numbers`]).
+    Files(BTreeMap<usize, PathBuf>, PathBuf, Vec<usize>, Vec<PathBuf>),
     Stack(Vec<Tensor>),
     /// A checkpoint run on the sequence's frames; yields depth.
     Model(&'a Predictor, FrameWindow),
@@ -454,7 +458,12 @@ impl<'a> Predictions<'a> {
             ));
         };
         if path.is_dir() {
-            return Ok(Predictions::Files(list_frame_files(path)?, path.clone()));
+            return Ok(Predictions::Files(
+                list_frame_files(path)?,
+                path.clone(),
+                crate::data::folder::frame_numbers(&seq.images),
+                seq.images.clone(),
+            ));
         }
         let maps = read_maps(path, None)?;
         if maps.len() != n_frames {
@@ -471,12 +480,19 @@ impl<'a> Predictions<'a> {
     fn depth(&mut self, i: usize, kind: PredKind) -> Result<Tensor> {
         match self {
             Predictions::Stack(m) => Ok(kind.to_depth(&m[i])),
-            Predictions::Files(f, dir) => match f.get(&i) {
+            Predictions::Files(f, dir, numbers, images) => match f.get(&numbers[i]) {
                 Some(p) => Ok(kind.to_depth(&read_single_map(p)?)),
                 None => Err(Error::Data(format!(
-                    "{}: no prediction for frame {i} (expected e.g. {})",
+                    "{}: no prediction for frame {i} ({}, frame number {}; expected a .npy \
+                     whose name ends in that number, e.g. {}, as `tcdepth predict` writes)",
                     dir.display(),
-                    dir.join(format!("{i:06}.npy")).display()
+                    images[i].display(),
+                    numbers[i],
+                    dir.join(format!(
+                        "{}_depth.npy",
+                        crate::data::folder::output_stem(&images[i], numbers[i])
+                    ))
+                    .display()
                 ))),
             },
             Predictions::Model(p, window) => {
@@ -514,6 +530,54 @@ impl<'a> Predictions<'a> {
             snippet.insert(f as i32 - t as i32, pred.clone());
         }
         Ok(snippet)
+    }
+}
+
+/// Reports (on stderr) when the camera a checkpoint was trained with differs from the
+/// sequence's by more than 0.5 %: the ground truth's intrinsics are used for the warps either
+/// way, but a network trained on another camera sees another focal length, which changes its
+/// depth scale.
+fn report_camera(p: &Predictor, seq: &TcmSequence) {
+    let (Some(rec), Some(first)) = (p.options.intrinsics, seq.images.first()) else {
+        return;
+    };
+    let Ok((w, h)) = image::image_dimensions(first) else {
+        return;
+    };
+    let (w, h) = (w as usize, h as usize);
+    let k = &seq.intrinsics;
+    let used = crate::data::Intrinsics {
+        fx: k[(0, 0)],
+        fy: k[(1, 1)],
+        cx: k[(0, 2)],
+        cy: k[(1, 2)],
+    }
+    .normalised(w, h);
+    let pairs = [
+        (used.fx, rec.fx),
+        (used.fy, rec.fy),
+        (used.cx, rec.cx),
+        (used.cy, rec.cy),
+    ];
+    if pairs
+        .iter()
+        .any(|(a, b)| (a - b).abs() > 5e-3 * b.abs().max(1e-3))
+    {
+        let px = crate::data::Intrinsics::from_normalised(&rec, w, h);
+        eprintln!(
+            "note: {} has intrinsics ({:.2}, {:.2}, {:.2}, {:.2}) px at {w}×{h}, the checkpoint \
+             was trained with ({:.2}, {:.2}, {:.2}, {:.2}) px at that size; the sequence's are \
+             used for the ground truth",
+            seq.name,
+            k[(0, 0)],
+            k[(1, 1)],
+            k[(0, 2)],
+            k[(1, 2)],
+            px.fx,
+            px.fy,
+            px.cx,
+            px.cy
+        );
     }
 }
 
@@ -673,6 +737,9 @@ impl TcmArgs {
             TcmModel::Predictor(p) => Some(p),
             TcmModel::ConstantDepth => None,
         };
+        if let Some(p) = predictor {
+            report_camera(p, &seq);
+        }
         let mut preds = match model {
             TcmModel::ConstantDepth => Predictions::Constant,
             _ => Predictions::open(self, &seq, predictor)?,

@@ -97,15 +97,27 @@ impl SynthArgs {
     }
 }
 
-/// `tcdepth export-gt`: LiDAR ground truth of a split as a Monodepth2-style `gt_depths.npz`.
+/// `tcdepth export-gt`: LiDAR ground truth of a split, or the depth maps of a folder data set, as
+/// a Monodepth2-style `gt_depths.npz`.
 #[derive(Args, Debug, Clone)]
+#[command(after_help = "Examples:
+  tcdepth export-gt --data-path synth --split synth/splits/synth/test_files.txt --out gt.npz
+  tcdepth export-gt --folder my_video --out my_video/gt_depths.npz   # depth/ + scale.txt
+
+A folder's map i is frame i (file-name order), as in `predict --folder --stack`; every frame needs
+its depth/<stem>.png. Folder frames are not KITTI-shaped: evaluate them with --no-garg-crop.")]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["split", "folder"])))]
 pub struct ExportGtArgs {
     /// KITTI raw root (`--data_path` of Monodepth2).
-    #[arg(long)]
-    pub data_path: PathBuf,
+    #[arg(long, requires = "split")]
+    pub data_path: Option<PathBuf>,
     /// Split file (`folder frame side` lines), e.g. splits/eigen/test_files.txt.
-    #[arg(long)]
-    pub split: PathBuf,
+    #[arg(long, requires = "data_path")]
+    pub split: Option<PathBuf>,
+    /// A folder data set: its depth/<stem>.png maps (depth = value / scale, depth/scale.txt or
+    /// 256) of every frame.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["z_depth", "fix_sub2ind"])]
+    pub folder: Option<PathBuf>,
     /// Output `.npz`.
     #[arg(long, default_value = "gt_depths.npz")]
     pub out: PathBuf,
@@ -120,6 +132,14 @@ pub struct ExportGtArgs {
 impl ExportGtArgs {
     /// Runs the export; returns the number of maps.
     pub fn run(&self) -> Result<usize> {
+        if let Some(dir) = &self.folder {
+            return crate::data::gt::export_folder_gt(dir, &self.out);
+        }
+        let (Some(root), Some(split)) = (&self.data_path, &self.split) else {
+            return Err(Error::Config(
+                "export-gt: give --data-path DIR --split FILE, or --folder DIR".into(),
+            ));
+        };
         let opts = DepthMapOptions {
             cam: 2,
             vel_depth: !self.z_depth,
@@ -129,6 +149,57 @@ impl ExportGtArgs {
                 DuplicateIndex::Monodepth2
             },
         };
-        crate::data::gt::export_gt(&self.data_path, &self.split, &self.out, &opts)
+        crate::data::gt::export_gt(root, split, &self.out, &opts)
+    }
+}
+
+/// `tcdepth visp-to-folder`: a ViSP Castle-simu folder (rendered frames with true depth and camera
+/// poses) as an own-video folder data set with `depth/` and `poses.txt`.
+#[derive(Args, Debug, Clone)]
+#[command(after_help = "Example:
+  tcdepth visp-to-folder --src /usr/share/visp-images-data/ViSP-images/mbt-depth/Castle-simu --out castle
+
+Writes images/frame_NNNN.pgm, intrinsics.txt (from Config/chateau.xml), poses.txt (camera → world,
+KITTI rows) and depth/frame_NNNN.png with depth/scale.txt (the depth camera re-projected into the
+colour camera).")]
+pub struct VispArgs {
+    /// The Castle-simu folder (Images/, Depth/, CameraPose/, Config/).
+    #[arg(long, value_name = "DIR")]
+    pub src: PathBuf,
+    /// Output folder data set.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// First frame (1-based, as in the file names).
+    #[arg(long, default_value_t = 1)]
+    pub first: usize,
+    /// Last frame [default: the last Images/Image_NNNN.pgm].
+    #[arg(long)]
+    pub last: Option<usize>,
+}
+
+impl VispArgs {
+    /// Runs the conversion; returns the number of frames written.
+    pub fn run(&self) -> Result<usize> {
+        let last = match self.last {
+            Some(l) => l,
+            None => {
+                let dir = self.src.join("Images");
+                let frames = crate::data::folder::list_images(&dir)?;
+                frames
+                    .iter()
+                    .filter_map(|p| crate::data::folder::frame_number(p))
+                    .max()
+                    .ok_or_else(|| {
+                        Error::Data(format!("{}: no Image_NNNN.pgm frames", dir.display()))
+                    })?
+            }
+        };
+        if self.first == 0 || last < self.first {
+            return Err(Error::Config(format!(
+                "--first {} / --last {last}: need 1 ≤ first ≤ last",
+                self.first
+            )));
+        }
+        crate::data::visp::visp_castle_to_folder(&self.src, &self.out, self.first, last)
     }
 }

@@ -150,6 +150,53 @@ fn same_size(frames: &[PathBuf]) -> Result<(usize, usize)> {
     Ok((first.0 as usize, first.1 as usize))
 }
 
+/// The number in a frame or prediction file's name: the last run of ASCII digits of its stem
+/// (`Image_0001.png` → 1, `frame-12.jpg` → 12, `000005.png` → 5, `frame_0003_depth.npy` → 3);
+/// `None` without digits.
+pub fn frame_number(path: &Path) -> Option<usize> {
+    let stem = path.file_stem()?.to_str()?;
+    let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
+    let start = stem[..end]
+        .rfind(|c: char| !c.is_ascii_digit())
+        .map_or(0, |i| i + 1);
+    stem[start..end].parse().ok()
+}
+
+/// The frame numbers of a sequence's image files (frame i = `images[i]`, file-name order): the
+/// one rule by which `predict` names and `tcm` finds per-frame files. When every image has a
+/// number ([`frame_number`]) and no two share one, frame i's number is its image's (a folder
+/// `Image_0001.png … Image_0040.png` gives 1 … 40, so `Image_0001_depth.npy` is frame 0);
+/// otherwise frame i's number is i.
+pub fn frame_numbers(images: &[PathBuf]) -> Vec<usize> {
+    let nums: Option<Vec<usize>> = images.iter().map(|p| frame_number(p)).collect();
+    if let Some(n) = nums {
+        let mut sorted = n.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if sorted.len() == n.len() {
+            return n;
+        }
+    }
+    (0..images.len()).collect()
+}
+
+/// The stem `predict` gives the per-frame outputs of `image` when its frame number is `number`
+/// ([`frame_numbers`]): the image's own stem when that already carries the number, else the stem
+/// with `_f<number>` appended, so that [`frame_number`] of every output is the frame's number.
+pub fn output_stem(image: &Path, number: usize) -> String {
+    let stem = image
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    if frame_number(image) == Some(number) {
+        stem
+    } else if stem.is_empty() {
+        format!("{number:06}")
+    } else {
+        format!("{stem}_f{number:06}")
+    }
+}
+
 impl FolderDataset {
     /// Opens an own-video folder (see the module docs).
     pub fn open(dir: &Path, include_ends: bool) -> Result<FolderDataset> {
@@ -273,6 +320,36 @@ impl Dataset for FolderDataset {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn one_rule_maps_file_names_to_frames() {
+        let num = |s: &str| frame_number(Path::new(s));
+        assert_eq!(num("Image_0001.png"), Some(1));
+        assert_eq!(num("frame-12.jpg"), Some(12));
+        assert_eq!(num("000005.png"), Some(5));
+        assert_eq!(num("d/Image_0001_depth.npy"), Some(1));
+        assert_eq!(num("0000000042.npy"), Some(42));
+        assert_eq!(num("disp.npy"), None);
+        let paths = |v: &[&str]| v.iter().map(PathBuf::from).collect::<Vec<_>>();
+        let phone = paths(&["Image_0001.png", "Image_0002.png", "Image_0003.png"]);
+        assert_eq!(frame_numbers(&phone), [1, 2, 3]);
+        let kitti = paths(&["000000.png", "000001.png", "000002.png"]);
+        assert_eq!(frame_numbers(&kitti), [0, 1, 2]);
+        // Sorted by name, numbered by name: frame-12 before frame-9 keeps its 12.
+        let mixed = paths(&["frame-12.jpg", "frame-9.jpg"]);
+        assert_eq!(frame_numbers(&mixed), [12, 9]);
+        // Repeated or missing numbers: positions.
+        assert_eq!(frame_numbers(&paths(&["a.png", "b1.png"])), [0, 1]);
+        assert_eq!(frame_numbers(&paths(&["x1.png", "y1.png"])), [0, 1]);
+        // predict's output names carry the number tcm looks for.
+        for (img, n) in [("Image_0001.png", 1), ("a.png", 0), ("x1.png", 1), ("y1.png", 1)] {
+            let stem = output_stem(Path::new(img), n);
+            let out = format!("{stem}_depth.npy");
+            assert_eq!(frame_number(Path::new(&out)), Some(n), "{img} → {out}");
+        }
+        assert_eq!(output_stem(Path::new("Image_0001.png"), 1), "Image_0001");
+        assert_eq!(output_stem(Path::new("a.png"), 0), "a_f000000");
+    }
 
     #[test]
     fn intrinsics_formats() {

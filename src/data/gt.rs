@@ -156,6 +156,51 @@ pub fn eigen_gt_depths(root: &Path, split: &Path, opts: &DepthMapOptions) -> Res
 /// Exports `gt_depths.npz` for a split; returns the number of maps written.
 pub fn export_gt(root: &Path, split: &Path, out: &Path, opts: &DepthMapOptions) -> Result<usize> {
     let maps = eigen_gt_depths(root, split, opts)?;
+    write_gt_atomic(out, &maps)
+}
+
+/// The depth maps of every frame of a folder data set (`depth/<stem>.png`, `depth/scale.txt`;
+/// [`crate::data::folder`]), in frame order: map i belongs to frame i, as in `predict --folder
+/// --stack`.
+///
+/// # Errors
+/// [`Error::Data`] naming the folder without `depth/` or the first frame without a depth file;
+/// the PNG reader's errors.
+pub fn folder_gt_depths(dir: &Path) -> Result<Vec<Tensor>> {
+    let f = crate::data::FolderDataset::open(dir, true)?;
+    let Some((files, scale)) = f.depth else {
+        return Err(Error::Data(format!(
+            "{}: no depth/ folder (ground truth: depth/<frame stem>.png, 16-bit, depth = value \
+             / scale, scale in depth/scale.txt or 256)",
+            dir.display()
+        )));
+    };
+    files
+        .iter()
+        .zip(&f.frames)
+        .map(|(d, frame)| match d {
+            Some(p) => crate::data::depth_png::read_depth_png(p, scale),
+            None => Err(Error::Data(format!(
+                "{}: no depth file for frame {} (every frame needs one, so that map i is frame i)",
+                dir.join("depth")
+                    .join(frame.file_stem().unwrap_or_default())
+                    .with_extension("png")
+                    .display(),
+                frame.display()
+            ))),
+        })
+        .collect()
+}
+
+/// Exports `gt_depths.npz` of a folder data set ([`folder_gt_depths`]); returns the number of
+/// maps written.
+pub fn export_folder_gt(dir: &Path, out: &Path) -> Result<usize> {
+    let maps = folder_gt_depths(dir)?;
+    write_gt_atomic(out, &maps)
+}
+
+/// Writes `maps` as `gt_depths.npz` at `out` atomically; returns their number.
+fn write_gt_atomic(out: &Path, maps: &[Tensor]) -> Result<usize> {
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
@@ -164,7 +209,7 @@ pub fn export_gt(root: &Path, split: &Path, out: &Path, opts: &DepthMapOptions) 
     let mut tmp = out.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = std::path::PathBuf::from(tmp);
-    if let Err(e) = write_gt_depths(&tmp, &maps, GtLayout::Auto) {
+    if let Err(e) = write_gt_depths(&tmp, maps, GtLayout::Auto) {
         let _ = std::fs::remove_file(&tmp);
         return Err(e);
     }
