@@ -137,7 +137,10 @@ fn synth_kitti_raw_loads_with_triplets_and_intrinsics() {
         .unwrap();
     let kc = dsc.item(0).unwrap().intrinsics;
     assert!((kc.fx - 0.58).abs() < 1e-9 && (kc.fy - 1.92).abs() < 1e-9);
-    assert!((kc.cx - 0.5).abs() < 1e-9 && (kc.cy - 0.5).abs() < 1e-9, "{kc:?}");
+    assert!(
+        (kc.cx - 0.5).abs() < 1e-9 && (kc.cy - 0.5).abs() < 1e-9,
+        "{kc:?}"
+    );
 }
 
 #[test]
@@ -268,7 +271,11 @@ fn synth_odometry_poses_are_consistent_with_depth() {
     assert_eq!(seq.k.fx, k.fx);
     // The odometry calib.txt holds KITTI's 1-based principal point; the reader makes it 0-based,
     // the rendering camera's.
-    assert!((seq.k.cx - k.cx).abs() < 1e-9 && (seq.k.cy - k.cy).abs() < 1e-9, "{:?}", seq.k);
+    assert!(
+        (seq.k.cx - k.cx).abs() < 1e-9 && (seq.k.cy - k.cy).abs() < 1e-9,
+        "{:?}",
+        seq.k
+    );
     // The odometry copy has the scans too (tcm --dataset kitti-odom reads them).
     let velo = root.join("odometry/sequences/00/velodyne/000003.bin");
     assert_eq!(

@@ -488,7 +488,10 @@ fn a_folder_trains_with_its_own_intrinsics_and_records_them() {
     let got = [k0[0], k0[5], k0[2], k0[6]];
     let want = [expected.fx, expected.fy, expected.cx, expected.cy];
     for (g, w) in got.iter().zip(want) {
-        assert!((*g as f64 - w).abs() < 1e-4, "loss K {got:?}, expected {want:?}");
+        assert!(
+            (*g as f64 - w).abs() < 1e-4,
+            "loss K {got:?}, expected {want:?}"
+        );
     }
     // Scale 3 (12×8): the same normalised K times the smaller size.
     let k3 = batch.k[3].data();
@@ -500,7 +503,10 @@ fn a_folder_trains_with_its_own_intrinsics_and_records_them() {
         .expect("the checkpoint records the camera");
     let px = Intrinsics::from_normalised(&recorded, 96, 64);
     for (g, w) in [px.fx, px.fy, px.cx, px.cy].iter().zip(want) {
-        assert!((g - w).abs() < 1e-9, "recorded {px:?}, expected {expected:?}");
+        assert!(
+            (g - w).abs() < 1e-9,
+            "recorded {px:?}, expected {expected:?}"
+        );
     }
     let json: TrainOptions =
         serde_json::from_str(&std::fs::read_to_string(out.join("options.json")).unwrap()).unwrap();

@@ -342,7 +342,12 @@ mod tests {
         assert_eq!(frame_numbers(&paths(&["a.png", "b1.png"])), [0, 1]);
         assert_eq!(frame_numbers(&paths(&["x1.png", "y1.png"])), [0, 1]);
         // predict's output names carry the number tcm looks for.
-        for (img, n) in [("Image_0001.png", 1), ("a.png", 0), ("x1.png", 1), ("y1.png", 1)] {
+        for (img, n) in [
+            ("Image_0001.png", 1),
+            ("a.png", 0),
+            ("x1.png", 1),
+            ("y1.png", 1),
+        ] {
             let stem = output_stem(Path::new(img), n);
             let out = format!("{stem}_depth.npy");
             assert_eq!(frame_number(Path::new(&out)), Some(n), "{img} → {out}");

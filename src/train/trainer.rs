@@ -1011,7 +1011,12 @@ pub fn prune_epoch_weights(out: &Path, keep: usize) -> Result<()> {
         .filter_map(|e| e.ok())
         .filter(|e| e.path().is_dir())
         .filter_map(|e| {
-            let n = e.file_name().to_str()?.strip_prefix("weights_")?.parse().ok()?;
+            let n = e
+                .file_name()
+                .to_str()?
+                .strip_prefix("weights_")?
+                .parse()
+                .ok()?;
             Some((n, e.path()))
         })
         .collect();
