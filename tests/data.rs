@@ -497,6 +497,22 @@ fn bad_inputs_name_file_line_and_value() {
     }
     std::fs::write(vid.join("images/002.png"), b"garbage").unwrap();
     std::fs::write(vid.join("intrinsics.txt"), "10 10 4 4\n").unwrap();
+    // Opening reads every frame's header (one size): garbage is named there.
+    let e = FolderDataset::open(&vid, false).unwrap_err().to_string();
+    assert!(e.contains("002.png"), "{e}");
+    // A frame of another size: both files and sizes named.
+    let img = Tensor::full(&[3, 8, 16], 0.5);
+    tcdepth::tensor::image_io::save_rgb(&img, &vid.join("images/002.png")).unwrap();
+    let e = FolderDataset::open(&vid, false).unwrap_err().to_string();
+    assert!(
+        e.contains("002.png") && e.contains("16×8") && e.contains("000.png") && e.contains("8×8"),
+        "{e}"
+    );
+    // A valid header over truncated pixel data passes the open and fails in the pipeline.
+    let img = Tensor::full(&[3, 8, 8], 0.5);
+    tcdepth::tensor::image_io::save_rgb(&img, &vid.join("images/002.png")).unwrap();
+    let bytes = std::fs::read(vid.join("images/002.png")).unwrap();
+    std::fs::write(vid.join("images/002.png"), &bytes[..bytes.len() - 16]).unwrap();
     let ds = FolderDataset::open(&vid, false).unwrap();
     let opts = LoaderOptions {
         height: 8,

@@ -47,6 +47,7 @@ fn options(data: &Path, out: &Path, model: ModelKind, steps: u64) -> TrainOption
         validate: false,
         progress: false,
         checkpoint_every: 1000,
+        keep_epochs: 0,
         ..TrainOptions::default()
     }
 }
@@ -314,10 +315,25 @@ fn every_ablation_switch_trains_reloads_and_predicts() {
         assert_eq!(s.steps, 2, "{name}");
         let (nets, back) =
             Networks::from_checkpoint(&o.out).unwrap_or_else(|e| panic!("{name}: {e}"));
+        // The run records its camera (synth: KITTI's normalised K) next to the given options.
+        assert_eq!(
+            back.intrinsics,
+            Some(tcdepth::data::KITTI_NORMALISED),
+            "{name}"
+        );
+        let back = TrainOptions {
+            intrinsics: None,
+            ..back
+        };
         assert_eq!(back, o, "{name}: recorded options");
         let json: TrainOptions =
             serde_json::from_str(&std::fs::read_to_string(o.out.join("options.json")).unwrap())
                 .unwrap();
+        assert_eq!(json.intrinsics, Some(tcdepth::data::KITTI_NORMALISED));
+        let json = TrainOptions {
+            intrinsics: None,
+            ..json
+        };
         assert_eq!(json, o, "{name}: options.json");
         let comps = nets.components();
         let tc = nets.tcdepth.as_ref().expect("TC-Depth");
