@@ -364,7 +364,10 @@ fn tcm_bad_inputs_name_the_file() {
         "--k",
         "3",
     ]);
-    assert!(e.contains("000005.npy") && e.contains("frame 5"), "{e}");
+    assert!(
+        e.contains("000005_depth.npy") && e.contains("frame 5") && e.contains("000005.png"),
+        "{e}"
+    );
     std::fs::write(dir.join("000005.npy"), b"not numpy").unwrap();
     let e = fails(&[
         "tcm",
@@ -485,15 +488,11 @@ fn tcm_folder_and_kitti_odometry_layouts() {
         let a = json_f64(&json, &format!("/reports/{j}/abs"));
         assert!(a < 1e-4, "folder, GT as prediction, report {j}: {a}");
     }
-    // KITTI odometry layout: synth's odometry view plus its LiDAR scans
+    // KITTI odometry layout: synth's odometry view has the LiDAR scans (hard links of the raw
+    // drive's, so they are not copied over here: a copy onto a link of itself empties both).
     let velo = synth.join("odometry/sequences/00/velodyne");
-    std::fs::create_dir_all(&velo).unwrap();
     for f in 0..FRAMES {
-        std::fs::copy(
-            raw.join(format!("velodyne_points/data/{f:010}.bin")),
-            velo.join(format!("{f:06}.bin")),
-        )
-        .unwrap();
+        assert!(velo.join(format!("{f:06}.bin")).is_file(), "scan {f}");
     }
     let json = root.join("tcm_odom.json");
     ok(&[
