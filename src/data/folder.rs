@@ -281,7 +281,7 @@ impl FolderDataset {
             dir: dir.to_path_buf(),
             frames,
             k,
-            size: (w as usize, h as usize),
+            size: (w, h),
             poses,
             depth,
             samples,
