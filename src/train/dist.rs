@@ -22,8 +22,8 @@ use crate::autograd::Grads;
 use crate::autograd::collective::Collective;
 use crate::error::Result;
 use crate::nn::{Kind, ParamId, ParamStore};
-use crate::parity::fnv1a64_bytes;
 use crate::tensor::Tensor;
+use crate::tensor::rng::fnv1a64_bytes;
 
 use super::trainer::Terms;
 
