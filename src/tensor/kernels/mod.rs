@@ -4,10 +4,6 @@
 
 pub mod attention;
 pub mod conv;
-pub mod conv_direct;
-mod conv_ovec;
-mod conv_rows;
-pub mod conv_winograd;
 pub mod elementwise;
 pub mod gemm;
 pub mod grid_sample;

@@ -1,12 +1,12 @@
 //! Direct convolution micro-kernels with **vectors over output positions** that write the NCHW
-//! output in place: the forward of [`super::conv_direct`] for layers with 8 to 31 output
+//! output in place: the forward of [`super::direct`] for layers with 8 to 31 output
 //! channels (the 3-channel 7×7 stem, the full-resolution 16-channel layers) and for pointwise
 //! layers read on their image planes.
 //!
 //! A micro-tile holds [`MR`] = 8 output channels × `NV ≤ 3` vectors of 16 consecutive positions
 //! of one output row in up to 24 zmm accumulators; every (channel, tap) step loads `NV` input
 //! vectors and broadcasts 8 weights. Against the output-channel-vector tiles of
-//! [`super::conv_ovec`] this needs no accumulator buffer and no transposing crop (the tiles
+//! [`super::ovec`] this needs no accumulator buffer and no transposing crop (the tiles
 //! store straight into the output planes, bias included), and a 16-channel layer fills all
 //! eight broadcast rows instead of running the load-bound 1 × 24 tile (stem forward 1.55 →
 //! 1.25 ms with the banded layout fill of the caller).
@@ -26,9 +26,8 @@
 
 use rayon::prelude::*;
 
-use super::conv_direct::{self, Scratch, SyncPtr};
-use super::conv_ovec::Grid;
-use super::simd::Isa;
+use super::shared::{Grid, Scratch, SyncPtr, pair_offsets};
+use crate::tensor::kernels::simd::Isa;
 
 /// Output channels per micro-tile (broadcast rows).
 pub(super) const MR: usize = 8;
@@ -280,11 +279,14 @@ pub(super) unsafe fn forward(
     assert_eq!(
         offs.len(),
         nt,
-        "conv_rows: {} offsets for {nt} taps",
+        "conv::rows: {} offsets for {nt} taps",
         offs.len()
     );
-    assert!(ldy >= op, "conv_rows: plane stride {ldy} < {op}");
-    assert!(bias.is_none_or(|b| b.len() == no), "conv_rows: bias length");
+    assert!(ldy >= op, "conv::rows: plane stride {ldy} < {op}");
+    assert!(
+        bias.is_none_or(|b| b.len() == no),
+        "conv::rows: bias length"
+    );
     if op == 0 || no == 0 {
         return;
     }
@@ -296,12 +298,12 @@ pub(super) unsafe fn forward(
             + grid.len;
         assert!(
             b.len() >= last,
-            "conv_rows: input buffer {} < {last} (cs {cs}, grid {grid:?})",
+            "conv::rows: input buffer {} < {last} (cs {cs}, grid {grid:?})",
             b.len()
         );
     }
     let kcb = p.kc;
-    let boffs = conv_direct::pair_offsets(kcb.min(nc), offs, cs);
+    let boffs = pair_offsets(kcb.min(nc), offs, cs);
     let otiles = no.div_ceil(MR);
     let tiles_per_row = grid.len.div_ceil(TW);
     let items = grid.rows * tiles_per_row;

@@ -8,11 +8,11 @@
 //! of channel `c` reads `buf[c·cs + off(ky,kx) + q]` — one constant offset per tap. So
 //! `Y[o, q] = Σ_{c,t} W[o,c,t] · buf[c·cs + off_t + q]` is a GEMM whose B operand is never copied.
 //!
-//! * Forward, ≥ 32 output channels: the output-channel-vector tiles of [`super::conv_ovec`]
+//! * Forward, ≥ 32 output channels: the output-channel-vector tiles of [`super::ovec`]
 //!   (3 × 16 channels × 8 positions of one output row; ≈ 15 % faster and no work on the grid's
 //!   padding columns).
 //! * Forward, 8 to 31 output channels (the stem, the full-resolution 16-channel layers) and
-//!   pointwise layers: the position-vector tiles of [`super::conv_rows`] (8 channels × 48
+//!   pointwise layers: the position-vector tiles of [`super::rows`] (8 channels × 48
 //!   positions of one output row), which store into the output planes directly. Here the layout
 //!   is filled one band of output rows at a time, inside the task that computes the band, so it
 //!   stays in L2; pointwise layers read their image planes through a small aligned panel.
@@ -23,7 +23,7 @@
 //!   transposed weights and mirrored offsets (a "full" correlation), taps in reverse order so
 //!   the addresses ascend.
 //! * Backward-weight: `dW[o,c,t] = Σ_q G[o,q] · buf[c·cs + off_t + q]`. With ≥ 16 output
-//!   channels, tiles of 3 × 16 output channels × 8 (channel, tap) pairs of `conv_ovec` on a
+//!   channels, tiles of 3 × 16 output channels × 8 (channel, tap) pairs of `ovec` on a
 //!   transposed (position-major) copy of the cotangent; below, a tile of 4 output channels × 6
 //!   pairs accumulated over chunks of `q` and reduced horizontally.
 //!
@@ -33,10 +33,10 @@
 
 use rayon::prelude::*;
 
-use super::conv::{self, Geom};
-use super::conv_ovec::{self, Grid};
-use super::conv_rows;
-use super::simd::Isa;
+use super::geom::{Geom, is_pointwise};
+use super::shared::{Grid, Scratch, SyncPtr, pair_offsets, round_up, untile};
+use super::{ovec, rows};
+use crate::tensor::kernels::simd::Isa;
 
 /// Output channels per micro-tile.
 const MR: usize = 4;
@@ -56,91 +56,6 @@ const NJ: usize = 6;
 const L2_BUDGET: usize = 1 << 20;
 /// Grid positions per backward-weight chunk.
 const QC: usize = 256;
-
-/// A zeroed scratch buffer borrowed from a per-thread pool (large fresh allocations cost a page
-/// fault per 4 KiB on every call; reusing them costs one `memset`).
-pub(super) struct Scratch(Vec<f32>);
-
-thread_local! {
-    static POOL: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
-}
-
-impl Scratch {
-    pub(super) fn zeroed(n: usize) -> Scratch {
-        let mut s = Scratch::stale(n);
-        s.0.fill(0.0);
-        s
-    }
-
-    /// A buffer of length `n` with arbitrary (finite, stale) contents, for outputs that are
-    /// written in full before being read.
-    pub(super) fn stale(n: usize) -> Scratch {
-        let mut v = POOL
-            .with(|p| {
-                let mut p = p.borrow_mut();
-                // The smallest pooled buffer that is large enough, else the largest one.
-                let i = (0..p.len())
-                    .filter(|&i| p[i].capacity() >= n)
-                    .min_by_key(|&i| p[i].capacity())
-                    .or_else(|| (0..p.len()).max_by_key(|&i| p[i].capacity()));
-                i.map(|i| p.swap_remove(i))
-            })
-            .unwrap_or_default();
-        v.resize(n, 0.0);
-        Scratch(v)
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let v = std::mem::take(&mut self.0);
-        POOL.with(|p| {
-            let mut p = p.borrow_mut();
-            if p.len() < 4 {
-                p.push(v);
-            }
-        });
-    }
-}
-
-impl std::ops::Deref for Scratch {
-    type Target = Vec<f32>;
-    fn deref(&self) -> &Vec<f32> {
-        &self.0
-    }
-}
-
-impl std::ops::DerefMut for Scratch {
-    fn deref_mut(&mut self) -> &mut Vec<f32> {
-        &mut self.0
-    }
-}
-
-/// `c·cs + offs[t]` for the (channel, tap) pairs of `channels` channels, channel-major: the
-/// per-step input offsets of a reduction block (one flat loop over its pairs).
-pub(super) fn pair_offsets(channels: usize, offs: &[usize], cs: usize) -> Vec<usize> {
-    (0..channels)
-        .flat_map(|c| offs.iter().map(move |&o| c * cs + o))
-        .collect()
-}
-
-fn round_up(a: usize, b: usize) -> usize {
-    a.div_ceil(b) * b
-}
-
-/// A raw pointer that may be shared between rayon tasks writing disjoint regions.
-#[derive(Clone, Copy)]
-pub(super) struct SyncPtr(pub(super) *mut f32);
-// SAFETY: only used for writes to disjoint regions (each task owns its tiles).
-unsafe impl Send for SyncPtr {}
-unsafe impl Sync for SyncPtr {}
-
-impl SyncPtr {
-    /// The pointer (a method, so closures capture the `Sync` wrapper, not the raw field).
-    pub(super) fn get(&self) -> *mut f32 {
-        self.0
-    }
-}
 
 /// The phased, padded input layout.
 struct Layout {
@@ -572,7 +487,7 @@ fn gemm_grid(
             && y.len() >= otiles * MR * qpad
             && qpad.is_multiple_of(QT)
             && b.len() >= (nc.max(1) - 1) * cs + offs.iter().max().unwrap() + qpad,
-        "conv_direct: buffer sizes"
+        "conv::direct: buffer sizes"
     );
     let boffs = pair_offsets(KC.min(nc), offs, cs);
     let ytr = SyncPtr(y.as_mut_ptr());
@@ -619,7 +534,7 @@ fn gemm_grid(
     }
 }
 
-/// Non-pointwise forwards with `MR ≤ o <` this many outputs use [`conv_rows`]'s tiles, which
+/// Non-pointwise forwards with `MR ≤ o <` this many outputs use [`rows`]'s tiles, which
 /// store into the output planes directly; from 32 on, the output-channel-vector tiles are faster
 /// (32→32 at 96×320 b3 13.2 vs 14.2 ms), below it slower (16→24 7.2 vs 5.3 ms, 32→16 8.3 vs
 /// 6.9, the stem 1.55 vs 1.25).
@@ -627,13 +542,13 @@ const ROWS_BELOW: usize = 32;
 
 /// Forward convolution (any stride), see the module docs.
 pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
-    if conv::is_pointwise(g) {
+    if is_pointwise(g) {
         return forward_pointwise(isa, g, x, wt, bias);
     }
-    if (conv_rows::MR..ROWS_BELOW).contains(&g.o) {
+    if (rows::MR..ROWS_BELOW).contains(&g.o) {
         return forward_rows(isa, g, x, wt, bias);
     }
-    if g.o >= conv_ovec::MIN_OUTPUTS {
+    if g.o >= ovec::MIN_OUTPUTS {
         return forward_ovec(isa, g, x, wt, bias);
     }
     let lay = Layout::new(g, g.c);
@@ -670,11 +585,11 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     out
 }
 
-/// [`forward`] through the position-vector kernels of [`conv_rows`], which store into the output
+/// [`forward`] through the position-vector kernels of [`rows`], which store into the output
 /// planes directly.
 fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let kk = g.kh * g.kw;
-    let p = conv_rows::Packed::new(wt, g.o, g.c, kk, (g.c * kk, kk, 1));
+    let p = rows::Packed::new(wt, g.o, g.c, kk, (g.c * kk, kk, 1));
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
     // Bands of output rows whose input layout stays in L2 (a quarter of it) while their tiles
     // run: each task fills its band and computes it, so the layout never goes out to memory
@@ -706,7 +621,7 @@ fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
         // SAFETY: rows r0..r0+nr of image b's g.o planes (plane stride op) are inside `out`'s
         // capacity and written by this task alone.
         unsafe {
-            conv_rows::forward(
+            rows::forward(
                 isa,
                 &p,
                 &lay.offs,
@@ -731,10 +646,10 @@ fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
     out
 }
 
-/// Forward of a [pointwise](conv::is_pointwise) convolution by the [`conv_rows`] tiles on the
+/// Forward of a [pointwise](is_pointwise) convolution by the [`rows`] tiles on the
 /// image planes in place: each image is one grid row of `h·w` positions.
 fn forward_pointwise(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
-    let p = conv_rows::Packed::new(wt, g.o, g.c, 1, (g.c, 1, 1));
+    let p = rows::Packed::new(wt, g.o, g.c, 1, (g.c, 1, 1));
     let ip = g.h * g.w;
     let grid = Grid {
         start: 0,
@@ -748,7 +663,7 @@ fn forward_pointwise(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f
         // SAFETY: image b's g.o planes of ip elements are inside `out`'s capacity; the call
         // is the only writer.
         unsafe {
-            conv_rows::forward(
+            rows::forward(
                 isa,
                 &p,
                 &[0],
@@ -767,11 +682,11 @@ fn forward_pointwise(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f
     out
 }
 
-/// [`forward`] through the output-channel-vector kernels of [`conv_ovec`].
+/// [`forward`] through the output-channel-vector kernels of [`ovec`].
 fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let lay = Layout::new(g, g.c);
     let kk = g.kh * g.kw;
-    let p = conv_ovec::pack(wt, g.o, g.c, kk, g.c * kk, kk, 1, false);
+    let p = ovec::pack(wt, g.o, g.c, kk, g.c * kk, kk, 1, false);
     let grid = Grid {
         start: 0,
         rows: g.oh,
@@ -786,7 +701,7 @@ fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
     let spare = &mut out.spare_capacity_mut()[..g.n * g.o * op];
     for b in 0..g.n {
         lay.fill(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
-        conv_ovec::gemm_rows(isa, &p, &lay.offs, &buf, lay.cs, grid, &mut y);
+        ovec::gemm_rows(isa, &p, &lay.offs, &buf, lay.cs, grid, &mut y);
         crop_out(
             isa,
             &y,
@@ -801,7 +716,7 @@ fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
     out
 }
 
-/// Writes the accumulators `y` of [`conv_ovec::gemm_rows`] (plus `bias`) into the NCHW output
+/// Writes the accumulators `y` of [`ovec::gemm_rows`] (plus `bias`) into the NCHW output
 /// planes `ob` (`planes × op`, `op = grid.rows·grid.len`), 16 channels (one accumulator vector) per
 /// task, row by row: each row of `y` is read once, while it is in L1 (a channel-at-a-time crop
 /// re-reads every line 16 times).
@@ -875,7 +790,7 @@ unsafe fn crop(
             // SAFETY: src holds len·16 values; planes 16v..16v+nl at dst hold op ≥ r·len + len
             // elements (the caller's contract), and rows r0..r1 of them belong to this task.
             unsafe {
-                conv_ovec::untile(
+                untile(
                     isa,
                     src.as_ptr(),
                     grid.len,
@@ -941,10 +856,10 @@ fn pointwise_grid(g: &Geom) -> Option<Grid> {
 /// place on its image planes: stride 1, no padding, ≥ 16 input and output channels and a plane
 /// that is a multiple of 96 positions. (Their forward and input gradient in place were slower
 /// than faer's GEMM — BENCHMARKS.md, "Convolution"; the direct forward of pointwise layers is
-/// [`conv_rows`]'s, the input gradient goes through the padded layout when `Direct` is asked for
+/// [`rows`]'s, the input gradient goes through the padded layout when `Direct` is asked for
 /// explicitly.)
 pub fn pointwise_in_place(g: &Geom) -> bool {
-    pointwise_grid(g).is_some() && g.o >= conv_ovec::MIN_OUTPUTS && g.c >= conv_ovec::MIN_OUTPUTS
+    pointwise_grid(g).is_some() && g.o >= ovec::MIN_OUTPUTS && g.c >= ovec::MIN_OUTPUTS
 }
 
 /// Weight gradient of a pointwise convolution on its [`pointwise_grid`]: `dw += Σ_b gy_b·x_bᵀ`.
@@ -958,7 +873,7 @@ fn pointwise_backward_weight(
 ) {
     let ip = g.h * g.w;
     let poff: Vec<usize> = (0..g.c).map(|c| c * ip).collect();
-    let mut wg = conv_ovec::WeightGrad::new(g.o, g.c);
+    let mut wg = ovec::WeightGrad::new(g.o, g.c);
     for b in 0..g.n {
         wg.add_image(
             isa,
@@ -981,7 +896,7 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
     assert_eq!(
         g.stride,
         (1, 1),
-        "conv_direct::backward_input: stride 1 only"
+        "conv::direct::backward_input: stride 1 only"
     );
     let wp = g.w + 2 * g.pad.1;
     let kk = g.kh * g.kw;
@@ -1014,9 +929,9 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
             rows.chunks_mut(lg).enumerate().for_each(fill);
         }
     };
-    if g.c >= conv_ovec::MIN_OUTPUTS {
+    if g.c >= ovec::MIN_OUTPUTS {
         // Weights as [c][o][t]: w[o][c][t] at o·(C·kk) + c·kk + t, taps reversed to match `offs`.
-        let p = conv_ovec::pack(wt, g.c, g.o, kk, kk, g.c * kk, 1, true);
+        let p = ovec::pack(wt, g.c, g.o, kk, kk, g.c * kk, 1, true);
         let grid = Grid {
             start: g.pad.1,
             rows: g.h,
@@ -1026,7 +941,7 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
         let mut y = Scratch::stale(grid.y_len(&p));
         for b in 0..g.n {
             fill_rows(&mut gbuf, b);
-            conv_ovec::gemm_rows(isa, &p, &offs, &gbuf, lg, grid, &mut y);
+            ovec::gemm_rows(isa, &p, &offs, &gbuf, lg, grid, &mut y);
             crop_add(isa, &y, grid, ip, &mut dx[b * g.c * ip..][..g.c * ip]);
         }
         return;
@@ -1056,16 +971,16 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
 
 /// Weight gradient (any stride): `dw += Σ_b Σ_q G_b[o,q] · buf_b[c·cs + off_t + q]`.
 pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
-    if let Some(grid) = pointwise_grid(g).filter(|_| g.o >= conv_ovec::MIN_OUTPUTS) {
+    if let Some(grid) = pointwise_grid(g).filter(|_| g.o >= ovec::MIN_OUTPUTS) {
         return pointwise_backward_weight(isa, g, grid, gy, x, dw);
     }
     let lay = Layout::new(g, g.c);
     let kk = g.kh * g.kw;
     let npairs = g.c * kk;
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
-    if g.o >= conv_ovec::MIN_OUTPUTS {
+    if g.o >= ovec::MIN_OUTPUTS {
         let poff = pair_offsets(g.c, &lay.offs, lay.cs);
-        let mut wg = conv_ovec::WeightGrad::new(g.o, npairs);
+        let mut wg = ovec::WeightGrad::new(g.o, npairs);
         let mut buf = Scratch::stale(lay.len);
         for b in 0..g.n {
             lay.fill(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf);

@@ -15,10 +15,10 @@
 //!
 //! # Layout
 //! Transforms run 16 channels at a time, one per vector lane: each image's 16-channel block is
-//! transposed (16 × 16 register transposes, `conv_ovec::retile`) into a zero-padded
+//! transposed (16 × 16 register transposes, `retile`) into a zero-padded
 //! position-major image, the 16 transformed values of a tile are 16 lane-rows of `V[ξ]`
 //! (`tiles × c`, row-major), and the output transform reads lane-rows of `M[ξ]` and transposes
-//! its 2×2 results back into the NCHW planes with the bias (`conv_ovec::untile`). `V` and `M`
+//! its 2×2 results back into the NCHW planes with the bias (`untile`). `V` and `M`
 //! start on 64-byte boundaries so that no lane-row straddles two cache lines.
 //!
 //! Against the direct kernels on this CPU (one thread): 512→512 d4 at 24×80 b3 ≈ 190 → 136–145 ms,
@@ -34,10 +34,9 @@
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
-use super::conv::Geom;
-use super::conv_direct::{Scratch, SyncPtr};
-use super::conv_ovec;
-use super::simd::{Isa, multiversion};
+use super::geom::Geom;
+use super::shared::{Scratch, SyncPtr, retile, untile};
+use crate::tensor::kernels::simd::{Isa, multiversion};
 
 /// True when [`forward`] can compute `g`: a 3×3 kernel, stride 1 (any padding and dilation).
 pub fn supports(g: &Geom) -> bool {
@@ -256,7 +255,7 @@ fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &
     let ncp = 16 * ncb;
     let tpi = tiles.len();
     let tall = g.n * tpi;
-    assert_eq!(v.len(), 16 * tall * ncp, "conv_winograd: transform buffer");
+    assert_eq!(v.len(), 16 * tall * ncp, "conv::winograd: transform buffer");
     let (hb, wb) = (g.h + 2 * g.pad.0 + dh, g.w + 2 * g.pad.1 + dw);
     let vptr = SyncPtr(v.as_mut_ptr());
     let vs = tall * ncp;
@@ -305,13 +304,13 @@ fn retile_planes(
             && planes.len() >= nl * h * w
             && left + w <= ld
             && dst.len() >= (top + h) * ld * 16,
-        "conv_winograd::retile_planes: sizes"
+        "conv::winograd::retile_planes: sizes"
     );
     for y in 0..h {
         // SAFETY: row y of the nl planes is inside `planes` (asserted); the destination row
         // holds w positions of 16 lanes inside `dst`.
         unsafe {
-            conv_ovec::retile(
+            retile(
                 isa,
                 planes[y * w..].as_ptr(),
                 h * w,
@@ -336,7 +335,7 @@ fn plane_gemms<'a>(
     a: impl Fn(usize) -> MatRef<'a, f32> + Sync,
     b: impl Fn(usize) -> MatRef<'a, f32> + Sync,
 ) {
-    assert_eq!(dst.len(), 16 * m * n, "conv_winograd: GEMM planes");
+    assert_eq!(dst.len(), 16 * m * n, "conv::winograd: GEMM planes");
     if m * n == 0 {
         return;
     }
@@ -390,7 +389,7 @@ pub fn supports_input_grad(g: &Geom) -> bool {
 pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
     assert!(
         supports_input_grad(g),
-        "conv_winograd::backward_input: needs 3×3, stride 1, pad ≤ 2·dil, got {g:?}"
+        "conv::winograd::backward_input: needs 3×3, stride 1, pad ≤ 2·dil, got {g:?}"
     );
     let gt = Geom::new(
         [g.n, g.o, g.oh, g.ow],
@@ -402,9 +401,9 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
     .expect("transposed geometry");
     assert!(
         (gt.oh, gt.ow) == (g.h, g.w) && gy.len() == g.n * g.o * g.oh * g.ow,
-        "conv_winograd::backward_input: shapes do not match {g:?}"
+        "conv::winograd::backward_input: shapes do not match {g:?}"
     );
-    assert_eq!(dx.len(), g.n * g.c * g.h * g.w, "conv_winograd: dx length");
+    assert_eq!(dx.len(), g.n * g.c * g.h * g.w, "conv::winograd: dx length");
     // wᵀ[c][o][t] = w[o][c][8 − t].
     let mut wtt = Scratch::stale(wt.len());
     let (nc, no) = (g.c, g.o);
@@ -429,14 +428,14 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
 fn check(g: &Geom, x: usize, wt: usize, bias: Option<usize>) {
     assert!(
         supports(g),
-        "conv_winograd: 3×3 stride 1 only, got {}×{} stride {:?}",
+        "conv::winograd: 3×3 stride 1 only, got {}×{} stride {:?}",
         g.kh,
         g.kw,
         g.stride
     );
     assert!(
         x == g.n * g.c * g.h * g.w && wt == g.o * g.c * 9 && bias.is_none_or(|b| b == g.o),
-        "conv_winograd: slice lengths do not match {g:?}"
+        "conv::winograd: slice lengths do not match {g:?}"
     );
 }
 
@@ -537,7 +536,7 @@ unsafe fn run(
                 // SAFETY: planes 16ob .. 16ob + nl of image n, row oy, are inside out's
                 // capacity and this task's alone; yb holds the row's ow positions.
                 unsafe {
-                    conv_ovec::untile(
+                    untile(
                         isa,
                         yb[oy * g.ow * 16..].as_ptr(),
                         g.ow,
@@ -630,7 +629,7 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
     assert_eq!(
         gy.len(),
         g.n * no * op,
-        "conv_winograd::backward_weight: gy length"
+        "conv::winograd::backward_weight: gy length"
     );
     let Dims {
         tiles,

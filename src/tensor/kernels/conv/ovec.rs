@@ -1,8 +1,8 @@
 //! Direct convolution micro-kernels with **vectors over output channels**: the default for the
-//! forward, the stride-1 input gradient and the weight gradient of [`super::conv_direct`] when
+//! forward, the stride-1 input gradient and the weight gradient of [`super::direct`] when
 //! the product has at least 16 output channels.
 //!
-//! The input uses [`super::conv_direct`]'s padded, phased layout (`buf[c·cs + off_t + q]`, one
+//! The input uses [`super::direct`]'s padded, phased layout (`buf[c·cs + off_t + q]`, one
 //! constant offset per tap). A micro-tile holds `OV` vectors of 16 output channels × `P`
 //! consecutive grid positions of one output row in `OV·P = 24` zmm accumulators; every
 //! (channel, tap) step loads `OV` weight vectors and broadcasts `P` input values. Against the
@@ -33,8 +33,8 @@
 
 use rayon::prelude::*;
 
-use super::conv_direct::{self, Scratch, SyncPtr};
-use super::simd::Isa;
+use super::shared::{Grid, Scratch, SyncPtr, pair_offsets, retile, untile};
+use crate::tensor::kernels::simd::Isa;
 
 /// Products with at least this many output channels use these kernels (below, a 16-channel
 /// vector would be mostly padding).
@@ -166,16 +166,6 @@ pub(super) fn pack(
 
 fn a_len_parallel(n: usize) -> bool {
     n >= 1 << 16 && rayon::current_num_threads() > 1
-}
-
-/// The output grid: row `r < rows`, column `x < len` is position `start + r·stride + x` of the
-/// input layout.
-#[derive(Clone, Copy, Debug)]
-pub(super) struct Grid {
-    pub start: usize,
-    pub rows: usize,
-    pub stride: usize,
-    pub len: usize,
 }
 
 impl Grid {
@@ -321,14 +311,14 @@ pub(super) fn gemm_rows(
     assert_eq!(
         offs.len(),
         nt,
-        "conv_ovec: {} offsets for {nt} taps",
+        "conv::ovec: {} offsets for {nt} taps",
         offs.len()
     );
     let rlp = grid.rlp();
     let ldv = grid.rows * rlp * 16;
     assert!(
         y.len() >= p.nvec * ldv,
-        "conv_ovec: accumulator buffer {} < {}",
+        "conv::ovec: accumulator buffer {} < {}",
         y.len(),
         p.nvec * ldv
     );
@@ -346,11 +336,11 @@ pub(super) fn gemm_rows(
         + rlp;
     assert!(
         b.len() >= last,
-        "conv_ovec: input buffer {} < {last} (cs {cs}, grid {grid:?})",
+        "conv::ovec: input buffer {} < {last} (cs {cs}, grid {grid:?})",
         b.len()
     );
     let kcb = p.kc;
-    let boffs = conv_direct::pair_offsets(kcb.min(nc), offs, cs);
+    let boffs = pair_offsets(kcb.min(nc), offs, cs);
     let ytr = SyncPtr(y.as_mut_ptr());
     let threads = rayon::current_num_threads();
     // Several rows per task reuse each block's weights (loaded into L1 once per task) across
@@ -391,171 +381,6 @@ pub(super) fn gemm_rows(
         (0..tasks).into_par_iter().for_each(run);
     } else {
         (0..tasks).for_each(run);
-    }
-}
-
-/// Copies one row of the accumulator buffer (`len` positions × 16 lanes, position-major, from
-/// `src`) into `nl ≤ 16` channel rows `dst + l·ld`: `dst[l·ld + x] = src[x·16 + l] + bias[l]`,
-/// or `+=` when `add`. AVX-512 transposes 16 × 16 blocks in registers; the scalar path (and the
-/// tail) reads with stride 16. Both give identical results (one addition per element).
-///
-/// # Safety
-/// `src` must be valid for `len·16` reads, `dst + l·ld + x` for writes (and reads when `add`)
-/// for `l < nl`, `x < len`; `isa` must be supported.
-#[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn untile(
-    isa: Isa,
-    src: *const f32,
-    len: usize,
-    nl: usize,
-    dst: *mut f32,
-    ld: usize,
-    bias: &[f32; 16],
-    add: bool,
-) {
-    debug_assert!(nl <= 16);
-    let mut x0 = 0;
-    #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx512 {
-        // SAFETY: as this function's contract; whole 16-position blocks only.
-        unsafe { untile_avx512(src, len / 16, nl, dst, ld, bias, add) };
-        x0 = len / 16 * 16;
-    }
-    let _ = isa;
-    for (l, &bl) in bias.iter().enumerate().take(nl) {
-        for x in x0..len {
-            // SAFETY: x < len, l < nl (the contract).
-            unsafe {
-                let d = dst.add(l * ld + x);
-                let v = *src.add(x * 16 + l) + bl;
-                *d = if add { *d + v } else { v };
-            }
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::needless_range_loop)]
-/// [`untile`] for the first `blocks·16` positions.
-///
-/// # Safety
-/// As [`untile`], and the CPU must support AVX-512F.
-unsafe fn untile_avx512(
-    src: *const f32,
-    blocks: usize,
-    nl: usize,
-    dst: *mut f32,
-    ld: usize,
-    bias: &[f32; 16],
-    add: bool,
-) {
-    use std::arch::x86_64::*;
-    unsafe {
-        let bv: [__m512; 16] = std::array::from_fn(|l| _mm512_set1_ps(bias[l]));
-        for b in 0..blocks {
-            let s = src.add(b * 256);
-            // r[k]: position k, lanes = channels.
-            let r: [__m512; 16] = std::array::from_fn(|k| _mm512_loadu_ps(s.add(16 * k)));
-            let out = transpose16(&r);
-            for l in 0..nl {
-                let d = dst.add(l * ld + b * 16);
-                let v = _mm512_add_ps(out[l], bv[l]);
-                if add {
-                    _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), v));
-                } else {
-                    _mm512_storeu_ps(d, v);
-                }
-            }
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-/// 16 × 16 transpose in registers: `out[l]` lane `k` = `r[k]` lane `l`.
-fn transpose16(r: &[std::arch::x86_64::__m512; 16]) -> [std::arch::x86_64::__m512; 16] {
-    use std::arch::x86_64::*;
-    // Stage 1–2: within 128-bit lanes, u[c][g] holds element 4j + c (lane j) of the rows
-    // 4g..4g+4.
-    let mut u = [[_mm512_setzero_ps(); 4]; 4];
-    for g in 0..4 {
-        let t0 = _mm512_castps_pd(_mm512_unpacklo_ps(r[4 * g], r[4 * g + 1]));
-        let t1 = _mm512_castps_pd(_mm512_unpackhi_ps(r[4 * g], r[4 * g + 1]));
-        let t2 = _mm512_castps_pd(_mm512_unpacklo_ps(r[4 * g + 2], r[4 * g + 3]));
-        let t3 = _mm512_castps_pd(_mm512_unpackhi_ps(r[4 * g + 2], r[4 * g + 3]));
-        u[0][g] = _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2));
-        u[1][g] = _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2));
-        u[2][g] = _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3));
-        u[3][g] = _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3));
-    }
-    // Stage 3–4: gather the four 128-bit pieces of each output row.
-    let mut out = [_mm512_setzero_ps(); 16];
-    for (c, uc) in u.iter().enumerate() {
-        let v0 = _mm512_shuffle_f32x4::<0x88>(uc[0], uc[1]);
-        let v1 = _mm512_shuffle_f32x4::<0xdd>(uc[0], uc[1]);
-        let v2 = _mm512_shuffle_f32x4::<0x88>(uc[2], uc[3]);
-        let v3 = _mm512_shuffle_f32x4::<0xdd>(uc[2], uc[3]);
-        out[c] = _mm512_shuffle_f32x4::<0x88>(v0, v2);
-        out[c + 8] = _mm512_shuffle_f32x4::<0xdd>(v0, v2);
-        out[c + 4] = _mm512_shuffle_f32x4::<0x88>(v1, v3);
-        out[c + 12] = _mm512_shuffle_f32x4::<0xdd>(v1, v3);
-    }
-    out
-}
-
-/// The inverse of [`untile`] without bias: `dst[x·16 + l] = src[l·ld + x]` for `l < nl`,
-/// `x < len`, and zero for the lanes `nl ≤ l < 16`.
-///
-/// # Safety
-/// `src + l·ld + x` must be valid for reads (`l < nl`, `x < len`), `dst` for `len·16` writes;
-/// `isa` must be supported.
-pub(super) unsafe fn retile(
-    isa: Isa,
-    src: *const f32,
-    ld: usize,
-    nl: usize,
-    len: usize,
-    dst: *mut f32,
-) {
-    let mut x0 = 0;
-    #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx512 {
-        // SAFETY: as this function's contract; whole 16-position blocks only.
-        unsafe { retile_avx512(src, ld, nl, len / 16, dst) };
-        x0 = len / 16 * 16;
-    }
-    let _ = isa;
-    for x in x0..len {
-        for l in 0..16 {
-            // SAFETY: x < len; lanes l < nl read row l.
-            unsafe { *dst.add(x * 16 + l) = if l < nl { *src.add(l * ld + x) } else { 0.0 } };
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-/// [`retile`] for the first `blocks·16` positions.
-///
-/// # Safety
-/// As [`retile`], and the CPU must support AVX-512F.
-unsafe fn retile_avx512(src: *const f32, ld: usize, nl: usize, blocks: usize, dst: *mut f32) {
-    use std::arch::x86_64::*;
-    unsafe {
-        for b in 0..blocks {
-            let r: [__m512; 16] = std::array::from_fn(|l| {
-                if l < nl {
-                    _mm512_loadu_ps(src.add(l * ld + b * 16))
-                } else {
-                    _mm512_setzero_ps()
-                }
-            });
-            let out = transpose16(&r);
-            for (k, v) in out.iter().enumerate() {
-                _mm512_storeu_ps(dst.add((b * 16 + k) * 16), *v);
-            }
-        }
     }
 }
 
@@ -723,12 +548,12 @@ impl WeightGrad {
         assert_eq!(
             gy.len(),
             self.no * op,
-            "conv_ovec::add_image: cotangent length"
+            "conv::ovec::add_image: cotangent length"
         );
         assert_eq!(
             poff.len(),
             self.npairs,
-            "conv_ovec::add_image: pair offsets"
+            "conv::ovec::add_image: pair offsets"
         );
         if op == 0 || self.npairs == 0 {
             return;
@@ -736,7 +561,7 @@ impl WeightGrad {
         let need = poff.iter().max().unwrap() + (rows - 1) * xs + len;
         assert!(
             xb.len() >= need,
-            "conv_ovec::add_image: input {} < {need}",
+            "conv::ovec::add_image: input {} < {need}",
             xb.len()
         );
         // Cotangent vector-major: gt[v][r·len + x][16], every element written below (a pooled
@@ -816,7 +641,7 @@ impl WeightGrad {
         assert_eq!(
             dw.len(),
             self.no * self.npairs,
-            "conv_ovec::finish: dw length"
+            "conv::ovec::finish: dw length"
         );
         for v in 0..self.nvec {
             let nl = 16.min(self.no - 16 * v);

@@ -1,0 +1,240 @@
+//! 2-D convolution kernels (NCHW, weight `O×C×kh×kw`, zero padding, stride, dilation, groups 1).
+//!
+//! * [`Geom`] describes one convolution; [`Geom::new`] computes the output size like PyTorch:
+//!   `OH = (H + 2·ph − dh·(kh−1) − 1) / sh + 1`.
+//! * [`forward`], [`backward_input`], [`backward_weight`], [`backward_bias`] are the fast paths;
+//!   the backward kernels **accumulate** into their destination.
+//! * [`reference`] is the naive seven-loop definition (the oracle), generic over the float type.
+//!
+//! Four algorithms ([`Algo`], chosen per shape by [`Algo::choose_forward`],
+//! [`Algo::choose_input_grad`] and [`Algo::choose_weight_grad`]):
+//!
+//! * **Winograd** (forward, input and weight gradient of 3×3 stride-1 layers with ≥ 256 input
+//!   and output channels, any dilation: DRN layers 5–8 and the wide decoder convolutions):
+//!   F(2×2, 3×3) minimal filtering, 16 faer GEMMs on transformed tiles, 2.25× fewer
+//!   multiply–adds — see [`winograd`].
+//! * **Direct** (default on AVX-512 CPUs): register-blocked implicit GEMM with hand-written
+//!   AVX-512 micro-kernels, any stride for forward and weight gradient (strided inputs are split
+//!   into phase planes), stride 1 for the input gradient — see [`direct`] and, for
+//!   layers with ≥ 16 output channels (input channels, for the input gradient), the
+//!   output-channel-vector tiles of `ovec`. It reads
+//!   the padded image in place, where a GEMM library needs packed copies (im2col) or short
+//!   per-tap reductions (shifted views). Forwards with 8–31 output channels, and pointwise
+//!   forwards with ≤ 128 outputs, use its position-vector tiles (`rows`), which store into
+//!   the output planes directly.
+//! * **Shifted** (implicit GEMM, stride 1): the input is zero-padded once into `Xp` (channel planes
+//!   `Hp×Wp`, each followed by some slack). On the padded-width output grid `q = oy·Wp + ox`, tap
+//!   `(ky, kx)` reads `Xp[c, q + ky·dh·Wp + kx·dw]` — a *constant shift* per tap, so the tap's
+//!   contribution is one GEMM `Y (+)= W_tap · Xp_shifted` on strided views, without copying
+//!   patches. Columns `ox ≥ OW` of the grid are garbage and dropped (their cotangent is zero in the
+//!   backward pass). Backward-data is the same GEMMs transposed, accumulating into shifted views of
+//!   a padded gradient; backward-weight is `dW_tap += G · Xp_shiftedᵀ` (long reduction over `q`).
+//!   The default for stride 1 on CPUs without AVX-512.
+//! * **Im2col** (any stride): `col[(c,ky,kx), (oy,ox)]` is copied out, then one faer GEMM per
+//!   image; col2im for the input gradient. Used for strides > 1 and few input channels (the stem),
+//!   where the shifted GEMMs would have a tiny inner dimension. 1×1 stride-1 unpadded
+//!   convolutions take this path for the input gradient and for wide forwards, where it needs no
+//!   copy at all: the image planes are the GEMM operand.
+//!
+//! Without AVX-512, **Shifted** is used for stride 1 with ≥ 16 input channels and **Im2col**
+//! otherwise. All paths are checked against [`reference`] in `tests/kernels_cnn.rs`.
+//! Images are processed in order and each GEMM reduces in a fixed order, so results do not depend
+//! on the thread count (every parallel faer product goes through [`super::gemm::matmul`], which
+//! never lets faer split a reduction among threads).
+
+mod direct;
+mod geom;
+mod im2col;
+mod ovec;
+mod rows;
+mod shared;
+mod shifted;
+mod winograd;
+
+pub use geom::Geom;
+
+use super::simd::{Isa, isa, supported};
+use geom::is_pointwise;
+
+/// Convolution algorithm (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Algo {
+    /// Copy patches, then GEMM.
+    Im2col,
+    /// Implicit GEMM through faer on shifted views of the padded input (stride 1 only).
+    Shifted,
+    /// Register-blocked direct convolution ([`direct`]) at the given instruction set
+    /// (backward-data for strides > 1 falls back to `Im2col`).
+    Direct(Isa),
+    /// Winograd F(2×2, 3×3) ([`winograd`]): forward, input and weight gradient of
+    /// 3×3 stride-1 layers (the default for ≥ 256 input and output channels); other shapes use
+    /// [`Algo::choose`]'s algorithm.
+    Winograd,
+}
+
+impl Algo {
+    /// The algorithm used for `g` by [`forward`] and [`backward_input`]: a plain GEMM for 1×1
+    /// stride-1 unpadded convolutions, else the AVX-512 direct kernels when the CPU has them,
+    /// otherwise faer on shifted views (stride 1, ≥ 16 channels) or im2col.
+    pub fn choose(g: &Geom) -> Algo {
+        if is_pointwise(g) {
+            // A plain GEMM on the image planes: no copies at all. (The output-channel-vector
+            // tiles in place were slower here: 512→64 at 24×80 forward 1.37 vs 1.12 ms, input
+            // gradient 1.38 vs 1.06 ms; 512→512 at 24×80 b3 28.2 vs 22.1 / 30.3 vs 26.5 ms.
+            // Narrow pointwise forwards take the row tiles instead, see `choose_forward`.)
+            Algo::Im2col
+        } else if isa() == Isa::Avx512 {
+            Algo::Direct(Isa::Avx512)
+        } else if g.stride == (1, 1) && g.c >= 16 {
+            Algo::Shifted
+        } else {
+            Algo::Im2col
+        }
+    }
+    /// The algorithm [`forward`] uses: as [`Algo::choose`], except that pointwise layers with at
+    /// most 128 outputs run the position-vector tiles of the direct path on their image planes
+    /// (a 64-float-aligned panel per reduction block): 512→64 at 24×80 1.01 vs 1.17 ms on one
+    /// thread, 0.58 vs 0.65 on two (medians of five runs each). Wider ones stay on faer
+    /// (512→512 b3 22.5 vs 22.8 ms, no clear gain; 1024→512 17.1 vs 15.1 ms).
+    pub fn choose_forward(g: &Geom) -> Algo {
+        if winograd::applicable(g) {
+            return Algo::Winograd;
+        }
+        if is_pointwise(g) && g.o <= 128 && isa() == Isa::Avx512 {
+            return Algo::Direct(Isa::Avx512);
+        }
+        Algo::choose(g)
+    }
+
+    /// The algorithm [`backward_input`] uses: Winograd where [`Algo::choose_forward`] picks it
+    /// and the transposed convolution exists (padding ≤ 2·dilation), else [`Algo::choose`].
+    pub fn choose_input_grad(g: &Geom) -> Algo {
+        if winograd::applicable(g) && winograd::supports_input_grad(g) {
+            return Algo::Winograd;
+        }
+        Algo::choose(g)
+    }
+
+    /// The algorithm [`backward_weight`] uses: Winograd where [`Algo::choose_forward`] picks it
+    /// (3×3 stride 1, ≥ 256 channels), else as [`Algo::choose`], except for pointwise layers
+    /// (below). (Wide stride-1
+    /// layers used to go through faer on shifted views, whose long-reduction GEMMs beat the
+    /// 4-channel dot-product tiles; the output-channel-vector tiles of the direct path now beat
+    /// both: 512→512 d4 237 → 195 ms, 64→64 at 96×320 63 → 48 ms, one thread.)
+    ///
+    /// Narrow pointwise layers (< 128 outputs) that the direct tiles can read in place
+    /// ([`direct::pointwise_in_place`]) use them for the weight gradient: 512→64 at 24×80
+    /// 0.95 vs 1.11–1.20 ms over three runs each. Wider ones stay on faer (1024→512 13–15 vs
+    /// 14.6 ms, 512→512 b3 23–24 vs 21 ms: no clear gain), as do all pointwise input
+    /// gradients.
+    pub fn choose_weight_grad(g: &Geom) -> Algo {
+        if winograd::applicable(g) {
+            return Algo::Winograd;
+        }
+        if is_pointwise(g) && g.o < 128 && isa() == Isa::Avx512 && direct::pointwise_in_place(g) {
+            return Algo::Direct(Isa::Avx512);
+        }
+        Algo::choose(g)
+    }
+
+    fn usable(self, g: &Geom) -> Algo {
+        match self {
+            Algo::Shifted if g.stride != (1, 1) => Algo::Im2col,
+            Algo::Winograd if !winograd::supports(g) => Algo::choose(g),
+            a => a,
+        }
+    }
+}
+
+/// Output `[n, o, oh, ow]` of the convolution of `x` `[n, c, h, w]` with `wt` `[o, c, kh, kw]`
+/// plus the optional per-channel `bias`.
+pub fn forward(g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    forward_with(Algo::choose_forward(g), g, x, wt, bias)
+}
+
+/// [`forward`] with an explicit algorithm (`Shifted` falls back to `Im2col` for strides > 1).
+pub fn forward_with(algo: Algo, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    match algo.usable(g) {
+        Algo::Im2col => im2col::forward(g, x, wt, bias),
+        Algo::Shifted => shifted::forward(g, x, wt, bias),
+        Algo::Direct(i) => direct::forward(supported(i), g, x, wt, bias),
+        Algo::Winograd => winograd::forward(isa(), g, x, wt, bias),
+    }
+}
+
+/// `dx += ∂⟨gy, conv(x)⟩/∂x`: the transposed convolution of `gy` with `wt`.
+pub fn backward_input(g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
+    backward_input_with(Algo::choose_input_grad(g), g, gy, wt, dx)
+}
+
+/// [`backward_input`] with an explicit algorithm.
+pub fn backward_input_with(algo: Algo, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
+    match algo.usable(g) {
+        Algo::Im2col => im2col::backward_input(g, gy, wt, dx),
+        Algo::Shifted => shifted::backward_input(g, gy, wt, dx),
+        Algo::Direct(_) if g.stride != (1, 1) => im2col::backward_input(g, gy, wt, dx),
+        Algo::Direct(i) => direct::backward_input(supported(i), g, gy, wt, dx),
+        Algo::Winograd if winograd::supports_input_grad(g) => {
+            winograd::backward_input(isa(), g, gy, wt, dx)
+        }
+        Algo::Winograd => backward_input_with(Algo::choose(g), g, gy, wt, dx),
+    }
+}
+
+/// `dw += ∂⟨gy, conv(x)⟩/∂w = Σ_b gy_b · im2col(x_b)ᵀ` (images added in order).
+pub fn backward_weight(g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
+    backward_weight_with(Algo::choose_weight_grad(g), g, gy, x, dw)
+}
+
+/// [`backward_weight`] with an explicit algorithm.
+pub fn backward_weight_with(algo: Algo, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
+    match algo.usable(g) {
+        Algo::Im2col => im2col::backward_weight(g, gy, x, dw),
+        Algo::Shifted => shifted::backward_weight(g, gy, x, dw),
+        Algo::Direct(i) => direct::backward_weight(supported(i), g, gy, x, dw),
+        Algo::Winograd if winograd::supports(g) => winograd::backward_weight(isa(), g, gy, x, dw),
+        Algo::Winograd => backward_weight_with(Algo::choose_weight_grad(g), g, gy, x, dw),
+    }
+}
+
+/// `db[o] += Σ_{b,oy,ox} gy[b, o, oy, ox]` (summed in f64 per channel, images in order).
+pub fn backward_bias(g: &Geom, gy: &[f32], db: &mut [f32]) {
+    let p = g.out_plane();
+    for (o, d) in db.iter_mut().enumerate() {
+        let mut s = 0.0f64;
+        for b in 0..g.n {
+            s += super::reduce::sum(&gy[(b * g.o + o) * p..(b * g.o + o + 1) * p]) as f64;
+        }
+        *d += s as f32;
+    }
+}
+
+/// The naive definition: `y[b,o,oy,ox] = bias[o] + Σ_{c,ky,kx} w[o,c,ky,kx] ·
+/// x[b, c, oy·sh + ky·dh − ph, ox·sw + kx·dw − pw]` (zero outside the input).
+pub fn reference<F: num_traits::Float>(g: &Geom, x: &[F], wt: &[F], bias: Option<&[F]>) -> Vec<F> {
+    let mut out = vec![F::zero(); g.n * g.o * g.oh * g.ow];
+    for b in 0..g.n {
+        for o in 0..g.o {
+            for oy in 0..g.oh {
+                for ox in 0..g.ow {
+                    let mut s = bias.map_or(F::zero(), |bb| bb[o]);
+                    for c in 0..g.c {
+                        for ky in 0..g.kh {
+                            for kx in 0..g.kw {
+                                let (iy, ix) = (g.iy(oy, ky), g.ix(ox, kx));
+                                if iy < 0 || ix < 0 || iy >= g.h as isize || ix >= g.w as isize {
+                                    continue;
+                                }
+                                let xi = ((b * g.c + c) * g.h + iy as usize) * g.w + ix as usize;
+                                let wi = ((o * g.c + c) * g.kh + ky) * g.kw + kx;
+                                s = s + wt[wi] * x[xi];
+                            }
+                        }
+                    }
+                    out[((b * g.o + o) * g.oh + oy) * g.ow + ox] = s;
+                }
+            }
+        }
+    }
+    out
+}

@@ -1,0 +1,266 @@
+//! Helpers shared by the direct, output-channel-vector, row-tile and Winograd kernels: pooled
+//! scratch buffers, the pointer wrapper for disjoint parallel writes, the grid a tile sweep
+//! runs over, reduction-block offsets, and the 16-lane transposes between channel planes and
+//! position-major lanes. Nothing here imports another convolution module.
+
+use crate::tensor::kernels::simd::Isa;
+
+/// A zeroed scratch buffer borrowed from a per-thread pool (large fresh allocations cost a page
+/// fault per 4 KiB on every call; reusing them costs one `memset`).
+pub(super) struct Scratch(Vec<f32>);
+
+thread_local! {
+    static POOL: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+impl Scratch {
+    pub(super) fn zeroed(n: usize) -> Scratch {
+        let mut s = Scratch::stale(n);
+        s.0.fill(0.0);
+        s
+    }
+
+    /// A buffer of length `n` with arbitrary (finite, stale) contents, for outputs that are
+    /// written in full before being read.
+    pub(super) fn stale(n: usize) -> Scratch {
+        let mut v = POOL
+            .with(|p| {
+                let mut p = p.borrow_mut();
+                // The smallest pooled buffer that is large enough, else the largest one.
+                let i = (0..p.len())
+                    .filter(|&i| p[i].capacity() >= n)
+                    .min_by_key(|&i| p[i].capacity())
+                    .or_else(|| (0..p.len()).max_by_key(|&i| p[i].capacity()));
+                i.map(|i| p.swap_remove(i))
+            })
+            .unwrap_or_default();
+        v.resize(n, 0.0);
+        Scratch(v)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let v = std::mem::take(&mut self.0);
+        POOL.with(|p| {
+            let mut p = p.borrow_mut();
+            if p.len() < 4 {
+                p.push(v);
+            }
+        });
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = Vec<f32>;
+    fn deref(&self) -> &Vec<f32> {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Scratch {
+    fn deref_mut(&mut self) -> &mut Vec<f32> {
+        &mut self.0
+    }
+}
+
+/// `c·cs + offs[t]` for the (channel, tap) pairs of `channels` channels, channel-major: the
+/// per-step input offsets of a reduction block (one flat loop over its pairs).
+pub(super) fn pair_offsets(channels: usize, offs: &[usize], cs: usize) -> Vec<usize> {
+    (0..channels)
+        .flat_map(|c| offs.iter().map(move |&o| c * cs + o))
+        .collect()
+}
+
+pub(super) fn round_up(a: usize, b: usize) -> usize {
+    a.div_ceil(b) * b
+}
+
+/// A raw pointer that may be shared between rayon tasks writing disjoint regions.
+#[derive(Clone, Copy)]
+pub(super) struct SyncPtr(pub(super) *mut f32);
+// SAFETY: only used for writes to disjoint regions (each task owns its tiles).
+unsafe impl Send for SyncPtr {}
+unsafe impl Sync for SyncPtr {}
+
+impl SyncPtr {
+    /// The pointer (a method, so closures capture the `Sync` wrapper, not the raw field).
+    pub(super) fn get(&self) -> *mut f32 {
+        self.0
+    }
+}
+
+/// The output grid: row `r < rows`, column `x < len` is position `start + r·stride + x` of the
+/// input layout.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Grid {
+    pub start: usize,
+    pub rows: usize,
+    pub stride: usize,
+    pub len: usize,
+}
+
+/// Copies one row of the accumulator buffer (`len` positions × 16 lanes, position-major, from
+/// `src`) into `nl ≤ 16` channel rows `dst + l·ld`: `dst[l·ld + x] = src[x·16 + l] + bias[l]`,
+/// or `+=` when `add`. AVX-512 transposes 16 × 16 blocks in registers; the scalar path (and the
+/// tail) reads with stride 16. Both give identical results (one addition per element).
+///
+/// # Safety
+/// `src` must be valid for `len·16` reads, `dst + l·ld + x` for writes (and reads when `add`)
+/// for `l < nl`, `x < len`; `isa` must be supported.
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn untile(
+    isa: Isa,
+    src: *const f32,
+    len: usize,
+    nl: usize,
+    dst: *mut f32,
+    ld: usize,
+    bias: &[f32; 16],
+    add: bool,
+) {
+    debug_assert!(nl <= 16);
+    let mut x0 = 0;
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: as this function's contract; whole 16-position blocks only.
+        unsafe { untile_avx512(src, len / 16, nl, dst, ld, bias, add) };
+        x0 = len / 16 * 16;
+    }
+    let _ = isa;
+    for (l, &bl) in bias.iter().enumerate().take(nl) {
+        for x in x0..len {
+            // SAFETY: x < len, l < nl (the contract).
+            unsafe {
+                let d = dst.add(l * ld + x);
+                let v = *src.add(x * 16 + l) + bl;
+                *d = if add { *d + v } else { v };
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::needless_range_loop)]
+/// [`untile`] for the first `blocks·16` positions.
+///
+/// # Safety
+/// As [`untile`], and the CPU must support AVX-512F.
+unsafe fn untile_avx512(
+    src: *const f32,
+    blocks: usize,
+    nl: usize,
+    dst: *mut f32,
+    ld: usize,
+    bias: &[f32; 16],
+    add: bool,
+) {
+    use std::arch::x86_64::*;
+    unsafe {
+        let bv: [__m512; 16] = std::array::from_fn(|l| _mm512_set1_ps(bias[l]));
+        for b in 0..blocks {
+            let s = src.add(b * 256);
+            // r[k]: position k, lanes = channels.
+            let r: [__m512; 16] = std::array::from_fn(|k| _mm512_loadu_ps(s.add(16 * k)));
+            let out = transpose16(&r);
+            for l in 0..nl {
+                let d = dst.add(l * ld + b * 16);
+                let v = _mm512_add_ps(out[l], bv[l]);
+                if add {
+                    _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), v));
+                } else {
+                    _mm512_storeu_ps(d, v);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+/// 16 × 16 transpose in registers: `out[l]` lane `k` = `r[k]` lane `l`.
+fn transpose16(r: &[std::arch::x86_64::__m512; 16]) -> [std::arch::x86_64::__m512; 16] {
+    use std::arch::x86_64::*;
+    // Stage 1–2: within 128-bit lanes, u[c][g] holds element 4j + c (lane j) of the rows
+    // 4g..4g+4.
+    let mut u = [[_mm512_setzero_ps(); 4]; 4];
+    for g in 0..4 {
+        let t0 = _mm512_castps_pd(_mm512_unpacklo_ps(r[4 * g], r[4 * g + 1]));
+        let t1 = _mm512_castps_pd(_mm512_unpackhi_ps(r[4 * g], r[4 * g + 1]));
+        let t2 = _mm512_castps_pd(_mm512_unpacklo_ps(r[4 * g + 2], r[4 * g + 3]));
+        let t3 = _mm512_castps_pd(_mm512_unpackhi_ps(r[4 * g + 2], r[4 * g + 3]));
+        u[0][g] = _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2));
+        u[1][g] = _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2));
+        u[2][g] = _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3));
+        u[3][g] = _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3));
+    }
+    // Stage 3–4: gather the four 128-bit pieces of each output row.
+    let mut out = [_mm512_setzero_ps(); 16];
+    for (c, uc) in u.iter().enumerate() {
+        let v0 = _mm512_shuffle_f32x4::<0x88>(uc[0], uc[1]);
+        let v1 = _mm512_shuffle_f32x4::<0xdd>(uc[0], uc[1]);
+        let v2 = _mm512_shuffle_f32x4::<0x88>(uc[2], uc[3]);
+        let v3 = _mm512_shuffle_f32x4::<0xdd>(uc[2], uc[3]);
+        out[c] = _mm512_shuffle_f32x4::<0x88>(v0, v2);
+        out[c + 8] = _mm512_shuffle_f32x4::<0xdd>(v0, v2);
+        out[c + 4] = _mm512_shuffle_f32x4::<0x88>(v1, v3);
+        out[c + 12] = _mm512_shuffle_f32x4::<0xdd>(v1, v3);
+    }
+    out
+}
+
+/// The inverse of [`untile`] without bias: `dst[x·16 + l] = src[l·ld + x]` for `l < nl`,
+/// `x < len`, and zero for the lanes `nl ≤ l < 16`.
+///
+/// # Safety
+/// `src + l·ld + x` must be valid for reads (`l < nl`, `x < len`), `dst` for `len·16` writes;
+/// `isa` must be supported.
+pub(super) unsafe fn retile(
+    isa: Isa,
+    src: *const f32,
+    ld: usize,
+    nl: usize,
+    len: usize,
+    dst: *mut f32,
+) {
+    let mut x0 = 0;
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: as this function's contract; whole 16-position blocks only.
+        unsafe { retile_avx512(src, ld, nl, len / 16, dst) };
+        x0 = len / 16 * 16;
+    }
+    let _ = isa;
+    for x in x0..len {
+        for l in 0..16 {
+            // SAFETY: x < len; lanes l < nl read row l.
+            unsafe { *dst.add(x * 16 + l) = if l < nl { *src.add(l * ld + x) } else { 0.0 } };
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+/// [`retile`] for the first `blocks·16` positions.
+///
+/// # Safety
+/// As [`retile`], and the CPU must support AVX-512F.
+unsafe fn retile_avx512(src: *const f32, ld: usize, nl: usize, blocks: usize, dst: *mut f32) {
+    use std::arch::x86_64::*;
+    unsafe {
+        for b in 0..blocks {
+            let r: [__m512; 16] = std::array::from_fn(|l| {
+                if l < nl {
+                    _mm512_loadu_ps(src.add(l * ld + b * 16))
+                } else {
+                    _mm512_setzero_ps()
+                }
+            });
+            let out = transpose16(&r);
+            for (k, v) in out.iter().enumerate() {
+                _mm512_storeu_ps(dst.add((b * 16 + k) * 16), *v);
+            }
+        }
+    }
+}
