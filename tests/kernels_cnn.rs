@@ -67,6 +67,9 @@ fn conv_backward_reference(g: &Geom, x: &[f64], w: &[f64], gy: &[f64]) -> (Vec<f
     (dx, dw)
 }
 
+/// Forward output, input gradient and weight gradient of one algorithm.
+type Outputs = (Vec<f32>, Vec<f32>, Vec<f32>);
+
 fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
     let g = Geom::new(x, w, (s, s), (p, p), (d, d)).unwrap();
     let xv = rand(x.iter().product(), 1);
@@ -75,6 +78,8 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
     let gy = rand(g.n * g.o * g.oh * g.ow, 4);
     let want = conv::reference(&g, &to64(&xv), &to64(&wv), Some(&to64(&bv)));
     let (wdx, wdw) = conv_backward_reference(&g, &to64(&xv), &to64(&wv), &to64(&gy));
+    // The direct kernels' results at each SIMD level, to compare the levels with each other.
+    let mut direct: Vec<(Isa, Outputs)> = Vec::new();
     for algo in [
         Algo::Im2col,
         Algo::Shifted,
@@ -83,6 +88,13 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
         Algo::Direct(Isa::Avx512),
         Algo::Winograd,
     ] {
+        if let Algo::Direct(isa) = algo
+            && !Isa::available().contains(&isa)
+        {
+            // A lower level would run in its place and be checked twice; say so instead.
+            skip_once(isa);
+            continue;
+        }
         let ctx = format!("{algo:?} x {x:?} w {w:?} s{s} p{p} d{d}");
         let run = || {
             let y = conv::forward_with(algo, &g, &xv, &wv, Some(&bv));
@@ -115,6 +127,29 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
             "{ctx}: dw {}",
             rel_err(&dw1, &wdw1)
         );
+        if let Algo::Direct(isa) = algo {
+            direct.push((isa, (y1, dx1, dw1)));
+        }
+    }
+    // AVX2 and AVX-512 run the same fused multiply–adds in the same order per element (only the
+    // register tiling differs), so they agree bit for bit; the scalar oracle rounds each product
+    // before the addition and is held to the tolerance above.
+    let at = |isa: Isa| direct.iter().find(|(i, _)| *i == isa).map(|(_, r)| r);
+    if let (Some(a2), Some(a5)) = (at(Isa::Avx2), at(Isa::Avx512)) {
+        assert!(
+            a2 == a5,
+            "AVX2 and AVX-512 direct kernels differ: x {x:?} w {w:?} s{s} p{p} d{d}"
+        );
+    }
+}
+
+/// Prints once per level that its direct-kernel checks are skipped on this CPU.
+fn skip_once(isa: Isa) {
+    static SKIPPED: std::sync::Mutex<Vec<Isa>> = std::sync::Mutex::new(Vec::new());
+    let mut s = SKIPPED.lock().unwrap();
+    if !s.contains(&isa) {
+        s.push(isa);
+        eprintln!("skipping the {isa:?} direct-kernel checks: this CPU does not support {isa:?}");
     }
 }
 

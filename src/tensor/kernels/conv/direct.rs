@@ -34,7 +34,7 @@
 use rayon::prelude::*;
 
 use super::geom::{Geom, is_pointwise};
-use super::shared::{Grid, Scratch, SyncPtr, pair_offsets, round_up, untile};
+use super::shared::{Grid, Scratch, SyncPtr, l2_budget, pair_offsets, round_up, untile};
 use super::{ovec, rows};
 use crate::tensor::kernels::simd::Isa;
 
@@ -52,8 +52,6 @@ const OM: usize = 8;
 const QM: usize = 4;
 /// (channel, tap) pairs per backward-weight micro-tile.
 const NJ: usize = 6;
-/// Bytes of input rows one forward task may keep in L2 (half this CPU's 2 MiB per core).
-const L2_BUDGET: usize = 1 << 20;
 /// Grid positions per backward-weight chunk.
 const QC: usize = 256;
 
@@ -213,6 +211,14 @@ fn copy_stride2(isa: Isa, src: &[f32], dst: &mut [f32]) {
         unsafe { copy_stride2_avx512(src.as_ptr(), dst.as_mut_ptr(), full) };
         k0 = 16 * full;
     }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2 {
+        let full = (src.len() / 16).min(n / 8);
+        // SAFETY: AVX2 is supported (isa); vector v reads src[16v .. 16v + 16] and writes
+        // dst[8v .. 8v + 8], both in bounds for v < full.
+        unsafe { copy_stride2_avx2(src.as_ptr(), dst.as_mut_ptr(), full) };
+        k0 = 8 * full;
+    }
     let _ = isa;
     for (d, s) in dst[k0..].iter_mut().zip(src[2 * k0..].iter().step_by(2)) {
         *d = *s;
@@ -231,6 +237,25 @@ unsafe fn copy_stride2_avx512(src: *const f32, dst: *mut f32, vectors: usize) {
             let lo = _mm512_loadu_ps(src.add(32 * v));
             let hi = _mm512_loadu_ps(src.add(32 * v + 16));
             _mm512_storeu_ps(dst.add(16 * v), _mm512_permutex2var_ps(lo, even, hi));
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+/// # Safety
+/// `src` must be valid for `16·vectors` reads, `dst` for `8·vectors` writes; AVX2.
+unsafe fn copy_stride2_avx2(src: *const f32, dst: *mut f32, vectors: usize) {
+    use std::arch::x86_64::*;
+    unsafe {
+        for v in 0..vectors {
+            let lo = _mm256_loadu_ps(src.add(16 * v));
+            let hi = _mm256_loadu_ps(src.add(16 * v + 8));
+            // Even elements per 128-bit half (lo0 lo2 hi0 hi2 | lo4 lo6 hi4 hi6), then the
+            // middle 64-bit pieces swapped.
+            let e = _mm256_shuffle_ps::<0x88>(lo, hi);
+            let p = _mm256_permute4x64_pd::<0xd8>(_mm256_castps_pd(e));
+            _mm256_storeu_ps(dst.add(8 * v), _mm256_castpd_ps(p));
         }
     }
 }
@@ -371,6 +396,49 @@ unsafe fn tile_avx512(t: &Tile) {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
+/// The tile in four passes of `MR` channels × 24 positions (12 ymm accumulators, three input
+/// vectors and a broadcast: 16 registers), each over the whole reduction: the block's weights and
+/// input rows stay in L1 between passes. Every element sees the same fused multiply–adds in the
+/// same order as in [`tile_avx512`], so the two agree bit for bit.
+///
+/// # Safety
+/// As [`tile_scalar`], and the CPU must support AVX2 and FMA.
+unsafe fn tile_avx2(t: &Tile) {
+    use std::arch::x86_64::*;
+    const V: usize = 3;
+    unsafe {
+        for q0 in (0..QT).step_by(8 * V) {
+            let mut acc = [[_mm256_setzero_ps(); V]; MR];
+            if t.accumulate {
+                for i in 0..MR {
+                    for j in 0..V {
+                        acc[i][j] = _mm256_loadu_ps(t.y.add(i * t.ldy + q0 + 8 * j));
+                    }
+                }
+            }
+            for (p, &off) in t.boffs.iter().enumerate() {
+                let bp = t.b.add(off + q0);
+                let ap = t.a.add(p * MR);
+                let xv: [__m256; V] = std::array::from_fn(|j| _mm256_loadu_ps(bp.add(8 * j)));
+                for i in 0..MR {
+                    let w = _mm256_broadcast_ss(&*ap.add(i));
+                    for j in 0..V {
+                        acc[i][j] = _mm256_fmadd_ps(w, xv[j], acc[i][j]);
+                    }
+                }
+            }
+            for i in 0..MR {
+                for j in 0..V {
+                    _mm256_storeu_ps(t.y.add(i * t.ldy + q0 + 8 * j), acc[i][j]);
+                }
+            }
+        }
+    }
+}
+
 /// # Safety
 /// As [`tile_scalar`]; `isa` must be supported (it is lowered by the caller).
 #[inline]
@@ -379,6 +447,10 @@ unsafe fn tile(isa: Isa, t: &Tile) {
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx512 {
             return tile_avx512(t);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx2 {
+            return tile_avx2(t);
         }
         let _ = isa;
         tile_scalar(t)
@@ -446,6 +518,49 @@ unsafe fn dot_avx512(t: &DotTile, accm: &mut [f32; MR * NJ * 16]) {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
+/// The dot tile in four passes (lanes 0–7 or 8–15 of each 16-lane partial sum × three pairs:
+/// 12 ymm accumulators and four cotangent vectors), each over all of `q`. Per lane the same
+/// fused multiply–adds in the same order as [`dot_avx512`].
+///
+/// # Safety
+/// As [`dot_scalar`], and the CPU must support AVX2 and FMA.
+unsafe fn dot_avx2(t: &DotTile, accm: &mut [f32; MR * NJ * 16]) {
+    use std::arch::x86_64::*;
+    const J: usize = 3;
+    unsafe {
+        for half in 0..2 {
+            let h = 8 * half;
+            for j0 in (0..NJ).step_by(J) {
+                let at = |i: usize, j: usize| (i * NJ + j0 + j) * 16 + h;
+                let mut acc = [[_mm256_setzero_ps(); J]; MR];
+                for i in 0..MR {
+                    for j in 0..J {
+                        acc[i][j] = _mm256_loadu_ps(accm.as_ptr().add(at(i, j)));
+                    }
+                }
+                for q0 in (0..t.nq).step_by(16) {
+                    let gv: [__m256; MR] =
+                        std::array::from_fn(|i| _mm256_loadu_ps(t.g.add(i * t.ldg + q0 + h)));
+                    for j in 0..J {
+                        let xv = _mm256_loadu_ps(t.b.add(t.boffs[j0 + j] + q0 + h));
+                        for i in 0..MR {
+                            acc[i][j] = _mm256_fmadd_ps(gv[i], xv, acc[i][j]);
+                        }
+                    }
+                }
+                for i in 0..MR {
+                    for j in 0..J {
+                        _mm256_storeu_ps(accm.as_mut_ptr().add(at(i, j)), acc[i][j]);
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// # Safety
 /// As [`dot_scalar`]; `isa` must be supported.
 #[inline]
@@ -454,6 +569,10 @@ unsafe fn dot(isa: Isa, t: &DotTile, acc: &mut [f32; MR * NJ * 16]) {
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx512 {
             return dot_avx512(t, acc);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx2 {
+            return dot_avx2(t, acc);
         }
         let _ = isa;
         dot_scalar(t, acc)
@@ -497,7 +616,7 @@ fn gemm_grid(
     // the consecutive tasks of the other output-channel blocks reuse them, so wide layers get
     // fewer tiles (rows per tile estimated as ⌈√taps⌉).
     let rows = (nt as f64).sqrt().ceil() as usize;
-    let qm = (L2_BUDGET / (nc * rows * QT * 4)).clamp(1, QM);
+    let qm = (l2_budget(isa) / (nc * rows * QT * 4)).clamp(1, QM);
     let tasks_q = qtiles.div_ceil(qm);
     let run = |task: usize| {
         // Output-channel blocks vary fastest: neighbouring tasks share their input rows.
@@ -600,7 +719,7 @@ fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
     let row_bytes = g.stride.0 * g.stride.1 * wq * g.c * 4;
     let halo = (g.kh - 1) * g.dil.0 / g.stride.0;
     let threads = rayon::current_num_threads();
-    let rows = ((L2_BUDGET / 4 / row_bytes.max(1)).saturating_sub(halo))
+    let rows = ((l2_budget(isa) / 4 / row_bytes.max(1)).saturating_sub(halo))
         .clamp(1, g.oh.div_ceil(3 * threads).max(1));
     let lay = Layout::band(g, g.c, rows);
     let bands = g.oh.div_ceil(rows);

@@ -13,8 +13,9 @@
 //!   and output channels, any dilation: DRN layers 5–8 and the wide decoder convolutions):
 //!   F(2×2, 3×3) minimal filtering, 16 faer GEMMs on transformed tiles, 2.25× fewer
 //!   multiply–adds — see [`winograd`].
-//! * **Direct** (default on AVX-512 CPUs): register-blocked implicit GEMM with hand-written
-//!   AVX-512 micro-kernels, any stride for forward and weight gradient (strided inputs are split
+//! * **Direct** (default on AVX2 and AVX-512 CPUs): register-blocked implicit GEMM with
+//!   hand-written AVX-512 and AVX2 + FMA micro-kernels (the AVX2 ones shaped for 16 ymm
+//!   registers, bit-identical to the AVX-512 ones), any stride for forward and weight gradient (strided inputs are split
 //!   into phase planes), stride 1 for the input gradient — see [`direct`] and, for
 //!   layers with ≥ 16 output channels (input channels, for the input gradient), the
 //!   output-channel-vector tiles of `ovec`. It reads
@@ -29,14 +30,14 @@
 //!   patches. Columns `ox ≥ OW` of the grid are garbage and dropped (their cotangent is zero in the
 //!   backward pass). Backward-data is the same GEMMs transposed, accumulating into shifted views of
 //!   a padded gradient; backward-weight is `dW_tap += G · Xp_shiftedᵀ` (long reduction over `q`).
-//!   The default for stride 1 on CPUs without AVX-512.
+//!   The default for stride 1 on CPUs without AVX2 (and `TCDEPTH_SIMD=scalar`).
 //! * **Im2col** (any stride): `col[(c,ky,kx), (oy,ox)]` is copied out, then one faer GEMM per
 //!   image; col2im for the input gradient. Used for strides > 1 and few input channels (the stem),
 //!   where the shifted GEMMs would have a tiny inner dimension. 1×1 stride-1 unpadded
 //!   convolutions take this path for the input gradient and for wide forwards, where it needs no
 //!   copy at all: the image planes are the GEMM operand.
 //!
-//! Without AVX-512, **Shifted** is used for stride 1 with ≥ 16 input channels and **Im2col**
+//! Without AVX2, **Shifted** is used for stride 1 with ≥ 16 input channels and **Im2col**
 //! otherwise. All paths are checked against [`reference`] in `tests/kernels_cnn.rs`.
 //! Images are processed in order and each GEMM reduces in a fixed order, so results do not depend
 //! on the thread count (every parallel faer product goes through [`super::gemm::matmul`], which
@@ -74,7 +75,7 @@ pub enum Algo {
 
 impl Algo {
     /// The algorithm used for `g` by [`forward`] and [`backward_input`]: a plain GEMM for 1×1
-    /// stride-1 unpadded convolutions, else the AVX-512 direct kernels when the CPU has them,
+    /// stride-1 unpadded convolutions, else the direct kernels when the CPU has AVX2 or AVX-512,
     /// otherwise faer on shifted views (stride 1, ≥ 16 channels) or im2col.
     pub fn choose(g: &Geom) -> Algo {
         if is_pointwise(g) {
@@ -83,8 +84,8 @@ impl Algo {
             // gradient 1.38 vs 1.06 ms; 512→512 at 24×80 b3 28.2 vs 22.1 / 30.3 vs 26.5 ms.
             // Narrow pointwise forwards take the row tiles instead, see `choose_forward`.)
             Algo::Im2col
-        } else if isa() == Isa::Avx512 {
-            Algo::Direct(Isa::Avx512)
+        } else if isa() >= Isa::Avx2 {
+            Algo::Direct(isa())
         } else if g.stride == (1, 1) && g.c >= 16 {
             Algo::Shifted
         } else {
@@ -100,8 +101,8 @@ impl Algo {
         if winograd::applicable(g) {
             return Algo::Winograd;
         }
-        if is_pointwise(g) && g.o <= 128 && isa() == Isa::Avx512 {
-            return Algo::Direct(Isa::Avx512);
+        if is_pointwise(g) && g.o <= 128 && isa() >= Isa::Avx2 {
+            return Algo::Direct(isa());
         }
         Algo::choose(g)
     }
@@ -131,8 +132,8 @@ impl Algo {
         if winograd::applicable(g) {
             return Algo::Winograd;
         }
-        if is_pointwise(g) && g.o < 128 && isa() == Isa::Avx512 && direct::pointwise_in_place(g) {
-            return Algo::Direct(Isa::Avx512);
+        if is_pointwise(g) && g.o < 128 && isa() >= Isa::Avx2 && direct::pointwise_in_place(g) {
+            return Algo::Direct(isa());
         }
         Algo::choose(g)
     }

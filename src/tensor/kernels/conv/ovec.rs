@@ -33,7 +33,7 @@
 
 use rayon::prelude::*;
 
-use super::shared::{Grid, Scratch, SyncPtr, pair_offsets, retile, untile};
+use super::shared::{Grid, Scratch, SyncPtr, l2_budget, pair_offsets, retile, untile};
 use crate::tensor::kernels::simd::Isa;
 
 /// Products with at least this many output channels use these kernels (below, a 16-channel
@@ -270,6 +270,70 @@ unsafe fn tile_avx512<const OV: usize, const P: usize>(t: &Tile) {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
+/// One pass of [`tile_avx2`]: `W` 8-channel vectors from vector `k0` (of the tile's `2·OV`) ×
+/// `Q` positions from `x0`, with `W·Q = 12` accumulators, `W` weight vectors and a broadcast in
+/// the 16 ymm registers.
+///
+/// # Safety
+/// As [`tile_scalar`], and the CPU must support AVX2 and FMA.
+unsafe fn pass_avx2<const OV: usize, const W: usize, const Q: usize>(
+    t: &Tile,
+    k0: usize,
+    x0: usize,
+) {
+    use std::arch::x86_64::*;
+    unsafe {
+        // Vector k of the tile: channels 8k.. of output vector k / 2, lanes 8·(k % 2)...
+        let yat = |k: usize, q: usize| t.y.add((k / 2) * t.ldv + (x0 + q) * 16 + (k % 2) * 8);
+        let mut acc = [[_mm256_setzero_ps(); Q]; W];
+        if t.accumulate {
+            for w in 0..W {
+                for q in 0..Q {
+                    acc[w][q] = _mm256_loadu_ps(yat(k0 + w, q));
+                }
+            }
+        }
+        for (p, &off) in t.boffs.iter().enumerate() {
+            let bp = t.b.add(off + x0);
+            let ap = t.a.add(p * OV * 16 + k0 * 8);
+            let wv: [__m256; W] = std::array::from_fn(|w| _mm256_loadu_ps(ap.add(8 * w)));
+            for q in 0..Q {
+                let x = _mm256_broadcast_ss(&*bp.add(q));
+                for w in 0..W {
+                    acc[w][q] = _mm256_fmadd_ps(wv[w], x, acc[w][q]);
+                }
+            }
+        }
+        for w in 0..W {
+            for q in 0..Q {
+                _mm256_storeu_ps(yat(k0 + w, q), acc[w][q]);
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+/// The tile as passes of `W` channel vectors × `Q` positions ([`pass_avx2`]), each over the
+/// whole reduction block (its weights and input row stay in L1 between passes): 3 × 4 for the
+/// 48-channel blocks, 4 × 3 for 32, 2 × 6 for 16 — four passes each. Every element sees the same
+/// fused multiply–adds in the same order as in [`tile_avx512`], so the two agree bit for bit.
+///
+/// # Safety
+/// As [`tile_scalar`], and the CPU must support AVX2 and FMA.
+unsafe fn tile_avx2<const OV: usize, const P: usize, const W: usize, const Q: usize>(t: &Tile) {
+    unsafe {
+        for k0 in (0..2 * OV).step_by(W) {
+            for x0 in (0..P).step_by(Q) {
+                pass_avx2::<OV, W, Q>(t, k0, x0);
+            }
+        }
+    }
+}
+
 /// # Safety
 /// As [`tile_scalar`]; `isa` must be supported (it is lowered by the caller).
 #[inline]
@@ -281,6 +345,14 @@ unsafe fn tile(isa: Isa, ov: usize, t: &Tile) {
                 3 => tile_avx512::<3, { tile_width(3) }>(t),
                 2 => tile_avx512::<2, { tile_width(2) }>(t),
                 _ => tile_avx512::<1, { tile_width(1) }>(t),
+            };
+        }
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx2 {
+            return match ov {
+                3 => tile_avx2::<3, { tile_width(3) }, 3, 4>(t),
+                2 => tile_avx2::<2, { tile_width(2) }, 4, 3>(t),
+                _ => tile_avx2::<1, { tile_width(1) }, 2, 6>(t),
             };
         }
         let _ = isa;
@@ -478,6 +550,68 @@ unsafe fn wtile_avx512<const OV: usize>(t: &WTile) {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
+/// One pass of [`wtile_avx2`]: `W` 8-channel vectors from vector `k0` × `J` pairs from `j0`
+/// over all rows and positions of the tile.
+///
+/// # Safety
+/// As [`wtile_scalar`], and the CPU must support AVX2 and FMA.
+unsafe fn wpass_avx2<const W: usize, const J: usize>(t: &WTile, k0: usize, j0: usize) {
+    use std::arch::x86_64::*;
+    unsafe {
+        let aat = |k: usize, j: usize| t.acc.add((k / 2) * t.lda + (j0 + j) * 16 + (k % 2) * 8);
+        let gat = |k: usize| (k / 2) * t.ldv + (k % 2) * 8;
+        let mut acc = [[_mm256_setzero_ps(); J]; W];
+        for w in 0..W {
+            for j in 0..J {
+                acc[w][j] = _mm256_loadu_ps(aat(k0 + w, j));
+            }
+        }
+        let poff: [usize; J] = std::array::from_fn(|j| t.poff[j0 + j]);
+        let goff: [usize; W] = std::array::from_fn(|w| gat(k0 + w));
+        for r in 0..t.rows {
+            let g = t.gt.add(r * t.len * 16);
+            let xp = t.xb.add(r * t.xs);
+            for x in 0..t.len {
+                let gv: [__m256; W] =
+                    std::array::from_fn(|w| _mm256_loadu_ps(g.add(goff[w] + x * 16)));
+                for j in 0..J {
+                    let b = _mm256_broadcast_ss(&*xp.add(poff[j] + x));
+                    for w in 0..W {
+                        acc[w][j] = _mm256_fmadd_ps(gv[w], b, acc[w][j]);
+                    }
+                }
+            }
+        }
+        for w in 0..W {
+            for j in 0..J {
+                _mm256_storeu_ps(aat(k0 + w, j), acc[w][j]);
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+/// The weight-gradient tile as passes of `W` channel vectors × `J` pairs ([`wpass_avx2`]): 3 × 4
+/// (12 accumulators) for 48-channel blocks, 2 × 4 for 32 and 16. The cotangent rows a pass
+/// reads stay in L1/L2 for the next. Per element the same fused multiply–adds in the same order
+/// as [`wtile_avx512`].
+///
+/// # Safety
+/// As [`wtile_scalar`], and the CPU must support AVX2 and FMA.
+unsafe fn wtile_avx2<const OV: usize, const W: usize, const J: usize>(t: &WTile) {
+    unsafe {
+        for k0 in (0..2 * OV).step_by(W) {
+            for j0 in (0..PJ).step_by(J) {
+                wpass_avx2::<W, J>(t, k0, j0);
+            }
+        }
+    }
+}
+
 /// # Safety
 /// As [`wtile_scalar`]; `isa` must be supported.
 #[inline]
@@ -489,6 +623,14 @@ unsafe fn wtile(isa: Isa, ov: usize, t: &WTile) {
                 3 => wtile_avx512::<3>(t),
                 2 => wtile_avx512::<2>(t),
                 _ => wtile_avx512::<1>(t),
+            };
+        }
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx2 {
+            return match ov {
+                3 => wtile_avx2::<3, 3, 4>(t),
+                2 => wtile_avx2::<2, 2, 4>(t),
+                _ => wtile_avx2::<1, 2, 4>(t),
             };
         }
         let _ = isa;
@@ -593,7 +735,7 @@ impl WeightGrad {
         pofs.resize(self.npp, poff[0]);
         // Row chunks whose cotangent (all output vectors) fits in about half the L2: each
         // chunk is reused by every pair tile of the task while its input rows stay in L1.
-        let rows_per_chunk = ((1usize << 20) / (self.nvec * len * 64).max(1)).clamp(1, rows);
+        let rows_per_chunk = (l2_budget(isa) / (self.nvec * len * 64).max(1)).clamp(1, rows);
         let ptiles = self.npp / PJ;
         let threads = rayon::current_num_threads();
         let per_task = ptiles.div_ceil(4 * threads).max(1);

@@ -225,11 +225,114 @@ unsafe fn tile_avx512<const NVT: usize, const MASKED: bool>(t: &Tile) {
     }
 }
 
+/// Output channels per AVX2 pass.
+#[cfg(target_arch = "x86_64")]
+const R2: usize = 4;
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
+/// One pass of [`tile_avx2`]: channels `r0 .. r0 + R2` × `V` vectors of 8 positions from `x0`
+/// (at most 12 accumulators, three input vectors and a broadcast in the 16 ymm registers); the
+/// last vector holds `tail` positions when `MASKED`.
+///
+/// # Safety
+/// As [`tile_scalar`], and the CPU must support AVX2 and FMA.
+unsafe fn pass_avx2<const V: usize, const MASKED: bool>(
+    t: &Tile,
+    r0: usize,
+    x0: usize,
+    tail: usize,
+) {
+    use std::arch::x86_64::*;
+    unsafe {
+        let mask = _mm256_cmpgt_epi32(
+            _mm256_set1_epi32(tail as i32),
+            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+        );
+        let last = V - 1;
+        let load = |p: *const f32, j: usize| {
+            if MASKED && j == last {
+                _mm256_maskload_ps(p.add(x0 + 8 * j), mask)
+            } else {
+                _mm256_loadu_ps(p.add(x0 + 8 * j))
+            }
+        };
+        let valid = R2.min(t.rows - r0);
+        let mut acc = [[_mm256_setzero_ps(); V]; R2];
+        for i in 0..valid {
+            for j in 0..V {
+                acc[i][j] = match t.init {
+                    Init::Bias(None) => _mm256_setzero_ps(),
+                    Init::Bias(Some(b)) => _mm256_set1_ps(*b.add(r0 + i)),
+                    Init::Load => load(t.y.add((r0 + i) * t.ldy), j),
+                };
+            }
+        }
+        for (p, &off) in t.boffs.iter().enumerate() {
+            let bp = t.b.add(off);
+            let ap = t.a.add(p * MR + r0);
+            let xv: [__m256; V] = std::array::from_fn(|j| load(bp, j));
+            for i in 0..R2 {
+                let w = _mm256_broadcast_ss(&*ap.add(i));
+                for j in 0..V {
+                    acc[i][j] = _mm256_fmadd_ps(w, xv[j], acc[i][j]);
+                }
+            }
+        }
+        for i in 0..valid {
+            let yp = t.y.add((r0 + i) * t.ldy + x0);
+            for j in 0..V {
+                if MASKED && j == last {
+                    _mm256_maskstore_ps(yp.add(8 * j), mask, acc[i][j]);
+                } else {
+                    _mm256_storeu_ps(yp.add(8 * j), acc[i][j]);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+/// The tile as passes of 4 channels × up to 24 positions ([`pass_avx2`]), each over the whole
+/// reduction block (its input rows and weights stay in L1 between passes); channel passes past
+/// the tile's valid rows are skipped. Every stored element sees the same fused multiply–adds in
+/// the same order as in [`tile_avx512`], so the two agree bit for bit.
+///
+/// # Safety
+/// As [`tile_scalar`] for `nv` vectors, and the CPU must support AVX2 and FMA.
+unsafe fn tile_avx2(t: &Tile, nv: usize) {
+    let n = t.width(nv);
+    let nvec = n.div_ceil(8);
+    let tail = n - 8 * (nvec - 1);
+    unsafe {
+        for r0 in (0..t.rows).step_by(R2) {
+            for v0 in (0..nvec).step_by(3) {
+                let cnt = 3.min(nvec - v0);
+                let masked = v0 + cnt == nvec && tail < 8;
+                match (cnt, masked) {
+                    (3, false) => pass_avx2::<3, false>(t, r0, 8 * v0, tail),
+                    (3, true) => pass_avx2::<3, true>(t, r0, 8 * v0, tail),
+                    (2, false) => pass_avx2::<2, false>(t, r0, 8 * v0, tail),
+                    (2, true) => pass_avx2::<2, true>(t, r0, 8 * v0, tail),
+                    (_, false) => pass_avx2::<1, false>(t, r0, 8 * v0, tail),
+                    (_, true) => pass_avx2::<1, true>(t, r0, 8 * v0, tail),
+                }
+            }
+        }
+    }
+}
+
 /// # Safety
 /// As [`tile_scalar`] for `nv` vectors; `isa` must be supported (it is lowered by the caller).
 #[inline]
 unsafe fn tile(isa: Isa, nv: usize, t: &Tile) {
     unsafe {
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx2 {
+            return tile_avx2(t, nv);
+        }
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx512 {
             let full = t.mask == u16::MAX;

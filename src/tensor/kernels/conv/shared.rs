@@ -5,6 +5,17 @@
 
 use crate::tensor::kernels::simd::Isa;
 
+/// Bytes of working set a task may keep in L2 at instruction set `isa`: half of a typical
+/// core's L2 for CPUs of that class (AVX-512 server cores have 1–2 MiB per core; AVX2 parts
+/// 512 KiB–1 MiB, often 512 KiB, as on Zen 2 and 3). Only the split of the work into tasks
+/// depends on it, never the order of any sum.
+pub(super) fn l2_budget(isa: Isa) -> usize {
+    match isa {
+        Isa::Avx512 => 1 << 20,
+        _ => 1 << 18,
+    }
+}
+
 /// A zeroed scratch buffer borrowed from a per-thread pool (large fresh allocations cost a page
 /// fault per 4 KiB on every call; reusing them costs one `memset`).
 pub(super) struct Scratch(Vec<f32>);
@@ -127,6 +138,12 @@ pub(super) unsafe fn untile(
         unsafe { untile_avx512(src, len / 16, nl, dst, ld, bias, add) };
         x0 = len / 16 * 16;
     }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2 {
+        // SAFETY: as this function's contract; whole 8-position blocks only.
+        unsafe { untile_avx2(src, len / 8, nl, dst, ld, bias, add) };
+        x0 = len / 8 * 8;
+    }
     let _ = isa;
     for (l, &bl) in bias.iter().enumerate().take(nl) {
         for x in x0..len {
@@ -231,6 +248,12 @@ pub(super) unsafe fn retile(
         unsafe { retile_avx512(src, ld, nl, len / 16, dst) };
         x0 = len / 16 * 16;
     }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2 {
+        // SAFETY: as this function's contract; whole 8-position blocks only.
+        unsafe { retile_avx2(src, ld, nl, len / 8, dst) };
+        x0 = len / 8 * 8;
+    }
     let _ = isa;
     for x in x0..len {
         for l in 0..16 {
@@ -260,6 +283,106 @@ unsafe fn retile_avx512(src: *const f32, ld: usize, nl: usize, blocks: usize, ds
             let out = transpose16(&r);
             for (k, v) in out.iter().enumerate() {
                 _mm512_storeu_ps(dst.add((b * 16 + k) * 16), *v);
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+/// 8 × 8 transpose in registers: `out[l]` lane `k` = `r[k]` lane `l`.
+fn transpose8(r: &[std::arch::x86_64::__m256; 8]) -> [std::arch::x86_64::__m256; 8] {
+    use std::arch::x86_64::*;
+    // Pairs of rows interleaved, then pairs of pairs, then the 128-bit halves exchanged.
+    let t: [__m256; 8] = std::array::from_fn(|k| {
+        let (a, b) = (r[2 * (k / 2)], r[2 * (k / 2) + 1]);
+        if k % 2 == 0 {
+            _mm256_unpacklo_ps(a, b)
+        } else {
+            _mm256_unpackhi_ps(a, b)
+        }
+    });
+    // u[4h + c]: element c of each 128-bit lane from rows 4h..4h + 4.
+    let mut u = [_mm256_setzero_ps(); 8];
+    for h in 0..2 {
+        let (lo01, hi01, lo23, hi23) = (t[4 * h], t[4 * h + 1], t[4 * h + 2], t[4 * h + 3]);
+        u[4 * h] = _mm256_shuffle_ps::<0x44>(lo01, lo23);
+        u[4 * h + 1] = _mm256_shuffle_ps::<0xee>(lo01, lo23);
+        u[4 * h + 2] = _mm256_shuffle_ps::<0x44>(hi01, hi23);
+        u[4 * h + 3] = _mm256_shuffle_ps::<0xee>(hi01, hi23);
+    }
+    let mut out = [_mm256_setzero_ps(); 8];
+    for c in 0..4 {
+        out[c] = _mm256_permute2f128_ps::<0x20>(u[c], u[4 + c]);
+        out[c + 4] = _mm256_permute2f128_ps::<0x31>(u[c], u[4 + c]);
+    }
+    out
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+/// [`untile`] for the first `blocks·8` positions: per block and 8-lane half of the 16 lanes,
+/// one 8 × 8 register transpose.
+///
+/// # Safety
+/// As [`untile`], and the CPU must support AVX2.
+unsafe fn untile_avx2(
+    src: *const f32,
+    blocks: usize,
+    nl: usize,
+    dst: *mut f32,
+    ld: usize,
+    bias: &[f32; 16],
+    add: bool,
+) {
+    use std::arch::x86_64::*;
+    unsafe {
+        let bv: [__m256; 16] = std::array::from_fn(|l| _mm256_set1_ps(bias[l]));
+        for b in 0..blocks {
+            for h in 0..nl.div_ceil(8) {
+                let s = src.add(b * 128 + 8 * h);
+                // r[k]: position 8b + k, lanes = channels 8h..8h + 8.
+                let r: [__m256; 8] = std::array::from_fn(|k| _mm256_loadu_ps(s.add(16 * k)));
+                let out = transpose8(&r);
+                for (i, o) in out.iter().enumerate().take(nl - 8 * h) {
+                    let l = 8 * h + i;
+                    let d = dst.add(l * ld + b * 8);
+                    let v = _mm256_add_ps(*o, bv[l]);
+                    if add {
+                        _mm256_storeu_ps(d, _mm256_add_ps(_mm256_loadu_ps(d), v));
+                    } else {
+                        _mm256_storeu_ps(d, v);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+/// [`retile`] for the first `blocks·8` positions.
+///
+/// # Safety
+/// As [`retile`], and the CPU must support AVX2.
+unsafe fn retile_avx2(src: *const f32, ld: usize, nl: usize, blocks: usize, dst: *mut f32) {
+    use std::arch::x86_64::*;
+    unsafe {
+        for b in 0..blocks {
+            for h in 0..2 {
+                let r: [__m256; 8] = std::array::from_fn(|i| {
+                    let l = 8 * h + i;
+                    if l < nl {
+                        _mm256_loadu_ps(src.add(l * ld + b * 8))
+                    } else {
+                        _mm256_setzero_ps()
+                    }
+                });
+                let out = transpose8(&r);
+                for (k, v) in out.iter().enumerate() {
+                    _mm256_storeu_ps(dst.add((b * 8 + k) * 16 + 8 * h), *v);
+                }
             }
         }
     }
