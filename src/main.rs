@@ -145,6 +145,9 @@ fn main() {
                 "SIMD level in use: {:?}",
                 tcdepth::tensor::kernels::simd::isa()
             );
+            if let Some(note) = tcdepth::tensor::kernels::simd::isa_note() {
+                println!("SIMD note: {note}");
+            }
             println!("rayon threads: {}", rayon::current_num_threads());
         }
     }

@@ -4,10 +4,12 @@
 //! compiled three times: for AVX-512F, for AVX2+FMA, and for baseline x86-64 / any other target.
 //! LLVM vectorises each copy to the width its `#[target_feature]` allows. The choice is made once
 //! per call, never per element, and never with `-C target-cpu=native` (which would build binaries
-//! that crash on older CPUs). None of the bodies use fused multiply-add, so all three copies give
-//! bit-identical results; tests assert exactly that.
+//! that crash on older CPUs). None of these bodies use fused multiply-add, so all three copies give
+//! bit-identical results; tests assert exactly that. (The hand-written convolution tiles do use
+//! it: their AVX2 and AVX-512 versions agree bit for bit, the scalar oracle to a tolerance.)
 //!
-//! `TCDEPTH_SIMD=scalar|avx2|avx512` forces a path (a request above what the CPU has falls back).
+//! `TCDEPTH_SIMD=scalar|avx2|avx512` forces a path; a request above what the CPU has (or an
+//! unknown value) runs the best level the CPU has and says so on stderr ([`isa_note`]).
 
 use std::sync::OnceLock;
 
@@ -62,16 +64,82 @@ pub fn supported(isa: Isa) -> Isa {
 }
 
 /// The level kernels use by default: the best the CPU has, unless `TCDEPTH_SIMD` asks for less.
+/// A request the CPU cannot run, or an unknown value, prints a warning to stderr once
+/// ([`isa_note`]) and runs the best level the CPU has.
 pub fn isa() -> Isa {
-    static ISA: OnceLock<Isa> = OnceLock::new();
-    *ISA.get_or_init(|| {
-        let best = *Isa::available().last().unwrap();
-        match std::env::var("TCDEPTH_SIMD").as_deref() {
-            Ok("scalar") => Isa::Scalar,
-            Ok("avx2") if best != Isa::Scalar => Isa::Avx2,
-            _ => best,
+    choice().0
+}
+
+/// Why the level in use differs from what `TCDEPTH_SIMD` asked for, if it does: e.g.
+/// `TCDEPTH_SIMD=avx512 asks for AVX-512F, which this CPU does not have; running Avx2`.
+pub fn isa_note() -> Option<&'static str> {
+    choice().1.as_deref()
+}
+
+fn choice() -> &'static (Isa, Option<String>) {
+    static CHOICE: OnceLock<(Isa, Option<String>)> = OnceLock::new();
+    CHOICE.get_or_init(|| {
+        let var = std::env::var("TCDEPTH_SIMD").ok();
+        let c = resolve(var.as_deref(), *Isa::available().last().unwrap());
+        if let Some(note) = &c.1 {
+            eprintln!("warning: {note}");
         }
+        c
     })
+}
+
+/// The level for a `TCDEPTH_SIMD` value on a CPU whose best level is `best`, and a note when
+/// the request cannot be honoured.
+fn resolve(var: Option<&str>, best: Isa) -> (Isa, Option<String>) {
+    let want = match var {
+        None | Some("") => return (best, None),
+        Some("scalar") => Isa::Scalar,
+        Some("avx2") => Isa::Avx2,
+        Some("avx512") => Isa::Avx512,
+        Some(other) => {
+            return (
+                best,
+                Some(format!(
+                    "TCDEPTH_SIMD={other} is not one of scalar, avx2, avx512; running {best:?}"
+                )),
+            );
+        }
+    };
+    if want <= best {
+        return (want, None);
+    }
+    let what = match want {
+        Isa::Avx512 => "AVX-512F",
+        _ => "AVX2 + FMA",
+    };
+    (
+        best,
+        Some(format!(
+            "TCDEPTH_SIMD={} asks for {what}, which this CPU does not have; running {best:?}",
+            var.unwrap_or_default()
+        )),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_level_above_the_cpu_is_reported_not_silently_lowered() {
+        assert_eq!(resolve(None, Isa::Avx2), (Isa::Avx2, None));
+        assert_eq!(resolve(Some("scalar"), Isa::Avx2), (Isa::Scalar, None));
+        assert_eq!(resolve(Some("avx2"), Isa::Avx512), (Isa::Avx2, None));
+        let (isa, note) = resolve(Some("avx512"), Isa::Avx2);
+        assert_eq!(isa, Isa::Avx2);
+        assert!(
+            note.unwrap()
+                .contains("AVX-512F, which this CPU does not have")
+        );
+        let (isa, note) = resolve(Some("avx3"), Isa::Scalar);
+        assert_eq!(isa, Isa::Scalar);
+        assert!(note.unwrap().contains("TCDEPTH_SIMD=avx3 is not one of"));
+    }
 }
 
 /// Defines `$name(isa, args…)` that runs the `#[inline(always)]` body `$body(args…)` compiled for
