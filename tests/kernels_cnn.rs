@@ -131,14 +131,13 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
             direct.push((isa, (y1, dx1, dw1)));
         }
     }
-    // AVX2 and AVX-512 run the same fused multiply–adds in the same order per element (only the
-    // register tiling differs), so they agree bit for bit; the scalar oracle rounds each product
-    // before the addition and is held to the tolerance above.
-    let at = |isa: Isa| direct.iter().find(|(i, _)| *i == isa).map(|(_, r)| r);
-    if let (Some(a2), Some(a5)) = (at(Isa::Avx2), at(Isa::Avx512)) {
+    // Every level runs the same fused multiply–adds in the same order per element (only the
+    // register tiling differs), so the direct kernels agree bit for bit across levels.
+    for (isa, r) in &direct[1..] {
         assert!(
-            a2 == a5,
-            "AVX2 and AVX-512 direct kernels differ: x {x:?} w {w:?} s{s} p{p} d{d}"
+            *r == direct[0].1,
+            "{isa:?} and {:?} direct kernels differ: x {x:?} w {w:?} s{s} p{p} d{d}",
+            direct[0].0
         );
     }
 }

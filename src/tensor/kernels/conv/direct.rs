@@ -347,7 +347,7 @@ unsafe fn tile_scalar(t: &Tile) {
             for (i, r) in acc.iter_mut().enumerate() {
                 let w = *ap.add(i);
                 for (q, v) in r.iter_mut().enumerate() {
-                    *v += w * *bp.add(q);
+                    *v = w.mul_add(*bp.add(q), *v);
                 }
             }
         }
@@ -475,8 +475,9 @@ unsafe fn dot_scalar(t: &DotTile, acc: &mut [f32; MR * NJ * 16]) {
             for i in 0..MR {
                 for j in 0..NJ {
                     for l in 0..16 {
-                        acc[(i * NJ + j) * 16 + l] +=
-                            *t.g.add(i * t.ldg + q0 + l) * *t.b.add(t.boffs[j] + q0 + l);
+                        let e = &mut acc[(i * NJ + j) * 16 + l];
+                        *e = (*t.g.add(i * t.ldg + q0 + l))
+                            .mul_add(*t.b.add(t.boffs[j] + q0 + l), *e);
                     }
                 }
             }

@@ -30,15 +30,15 @@
 //!   patches. Columns `ox ≥ OW` of the grid are garbage and dropped (their cotangent is zero in the
 //!   backward pass). Backward-data is the same GEMMs transposed, accumulating into shifted views of
 //!   a padded gradient; backward-weight is `dW_tap += G · Xp_shiftedᵀ` (long reduction over `q`).
-//!   The default for stride 1 on CPUs without AVX2 (and `TCDEPTH_SIMD=scalar`).
+//!   Kept as a checked alternative (`forward_with`); no longer a default.
 //! * **Im2col** (any stride): `col[(c,ky,kx), (oy,ox)]` is copied out, then one faer GEMM per
 //!   image; col2im for the input gradient. Used for strides > 1 and few input channels (the stem),
 //!   where the shifted GEMMs would have a tiny inner dimension. 1×1 stride-1 unpadded
 //!   convolutions take this path for the input gradient and for wide forwards, where it needs no
 //!   copy at all: the image planes are the GEMM operand.
 //!
-//! Without AVX2, **Shifted** is used for stride 1 with ≥ 16 input channels and **Im2col**
-//! otherwise. All paths are checked against [`reference`] in `tests/kernels_cnn.rs`.
+//! The direct kernels run at every level, the scalar ones fusing each multiply–add like the
+//! SIMD ones, so a step gives the same bytes at every level (`tests/determinism.rs`). All paths are checked against [`reference`] in `tests/kernels_cnn.rs`.
 //! Images are processed in order and each GEMM reduces in a fixed order, so results do not depend
 //! on the thread count (every parallel faer product goes through [`super::gemm::matmul`], which
 //! never lets faer split a reduction among threads).
@@ -75,8 +75,7 @@ pub enum Algo {
 
 impl Algo {
     /// The algorithm used for `g` by [`forward`] and [`backward_input`]: a plain GEMM for 1×1
-    /// stride-1 unpadded convolutions, else the direct kernels when the CPU has AVX2 or AVX-512,
-    /// otherwise faer on shifted views (stride 1, ≥ 16 channels) or im2col.
+    /// stride-1 unpadded convolutions, else the direct kernels at the level in use ([`isa`]).
     pub fn choose(g: &Geom) -> Algo {
         if is_pointwise(g) {
             // A plain GEMM on the image planes: no copies at all. (The output-channel-vector
@@ -84,12 +83,10 @@ impl Algo {
             // gradient 1.38 vs 1.06 ms; 512→512 at 24×80 b3 28.2 vs 22.1 / 30.3 vs 26.5 ms.
             // Narrow pointwise forwards take the row tiles instead, see `choose_forward`.)
             Algo::Im2col
-        } else if isa() >= Isa::Avx2 {
-            Algo::Direct(isa())
-        } else if g.stride == (1, 1) && g.c >= 16 {
-            Algo::Shifted
         } else {
-            Algo::Im2col
+            // At every level, so that every level gives the same bytes (the scalar tiles fuse
+            // their multiply–adds like the SIMD ones).
+            Algo::Direct(isa())
         }
     }
     /// The algorithm [`forward`] uses: as [`Algo::choose`], except that pointwise layers with at
@@ -101,7 +98,7 @@ impl Algo {
         if winograd::applicable(g) {
             return Algo::Winograd;
         }
-        if is_pointwise(g) && g.o <= 128 && isa() >= Isa::Avx2 {
+        if is_pointwise(g) && g.o <= 128 {
             return Algo::Direct(isa());
         }
         Algo::choose(g)
@@ -132,7 +129,7 @@ impl Algo {
         if winograd::applicable(g) {
             return Algo::Winograd;
         }
-        if is_pointwise(g) && g.o < 128 && isa() >= Isa::Avx2 && direct::pointwise_in_place(g) {
+        if is_pointwise(g) && g.o < 128 && direct::pointwise_in_place(g) {
             return Algo::Direct(isa());
         }
         Algo::choose(g)

@@ -217,7 +217,7 @@ unsafe fn tile_scalar<const OV: usize, const P: usize>(t: &Tile) {
                 let x = *bp.add(j);
                 for (i, r) in acc.iter_mut().enumerate() {
                     for (l, e) in r[j].iter_mut().enumerate() {
-                        *e += *ap.add(i * 16 + l) * x;
+                        *e = (*ap.add(i * 16 + l)).mul_add(x, *e);
                     }
                 }
             }
@@ -495,7 +495,7 @@ unsafe fn wtile_scalar<const OV: usize>(t: &WTile) {
                     let b = *xp.add(t.poff[j]);
                     for (i, a) in acc.iter_mut().enumerate() {
                         for (l, e) in a[j].iter_mut().enumerate() {
-                            *e += *g.add(i * t.ldv + l) * b;
+                            *e = (*g.add(i * t.ldv + l)).mul_add(b, *e);
                         }
                     }
                 }

@@ -158,7 +158,7 @@ unsafe fn tile_scalar<const NVT: usize>(t: &Tile) {
             for (i, r) in acc.iter_mut().enumerate() {
                 let w = *ap.add(i);
                 for (j, v) in r[..n].iter_mut().enumerate() {
-                    *v += w * *bp.add(j);
+                    *v = w.mul_add(*bp.add(j), *v);
                 }
             }
         }
