@@ -121,27 +121,6 @@ fn resolve(var: Option<&str>, best: Isa) -> (Isa, Option<String>) {
     )
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_level_above_the_cpu_is_reported_not_silently_lowered() {
-        assert_eq!(resolve(None, Isa::Avx2), (Isa::Avx2, None));
-        assert_eq!(resolve(Some("scalar"), Isa::Avx2), (Isa::Scalar, None));
-        assert_eq!(resolve(Some("avx2"), Isa::Avx512), (Isa::Avx2, None));
-        let (isa, note) = resolve(Some("avx512"), Isa::Avx2);
-        assert_eq!(isa, Isa::Avx2);
-        assert!(
-            note.unwrap()
-                .contains("AVX-512F, which this CPU does not have")
-        );
-        let (isa, note) = resolve(Some("avx3"), Isa::Scalar);
-        assert_eq!(isa, Isa::Scalar);
-        assert!(note.unwrap().contains("TCDEPTH_SIMD=avx3 is not one of"));
-    }
-}
-
 /// Defines `$name(isa, args…)` that runs the `#[inline(always)]` body `$body(args…)` compiled for
 /// the requested instruction set.
 macro_rules! multiversion {
@@ -201,3 +180,24 @@ macro_rules! multiversion {
     };
 }
 pub(crate) use multiversion;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_level_above_the_cpu_is_reported_not_silently_lowered() {
+        assert_eq!(resolve(None, Isa::Avx2), (Isa::Avx2, None));
+        assert_eq!(resolve(Some("scalar"), Isa::Avx2), (Isa::Scalar, None));
+        assert_eq!(resolve(Some("avx2"), Isa::Avx512), (Isa::Avx2, None));
+        let (isa, note) = resolve(Some("avx512"), Isa::Avx2);
+        assert_eq!(isa, Isa::Avx2);
+        assert!(
+            note.unwrap()
+                .contains("AVX-512F, which this CPU does not have")
+        );
+        let (isa, note) = resolve(Some("avx3"), Isa::Scalar);
+        assert_eq!(isa, Isa::Scalar);
+        assert!(note.unwrap().contains("TCDEPTH_SIMD=avx3 is not one of"));
+    }
+}
