@@ -75,7 +75,7 @@ Examples:
 
 Outputs per frame (named by the image's file stem, with _f<number> appended when the stem does not
 end in a number of its own, so that `tcdepth tcm --pred` finds frame i by the number of frame i's
-image; at the image's native size):
+image; a single --image keeps its stem as it is; at the image's native size):
   <stem>_disp.png     magma colour map of the disparity (Monodepth2 normalisation)
   <stem>_depth.npy    float32 [H, W] depth (up to scale; multiplied by --scale)
   <stem>_depth16.png  with --png16: uint16 round(depth·256), 0 = invalid or beyond --max-depth
@@ -744,7 +744,15 @@ impl PredictArgs {
         for (n_done, &i) in targets.iter().enumerate() {
             let sigmoid = window.predict(&pred, i)?;
             let frame = window.frame(i).expect("loaded by predict").clone();
-            let stem = output_stem(window.path(i), numbers[i]);
+            // One image has no sequence to number: its outputs keep its own stem.
+            let stem = match numbers.len() {
+                1 => window
+                    .path(i)
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "000000".into()),
+                _ => output_stem(window.path(i), numbers[i]),
+            };
             let (h0, w0) = (frame.native.shape()[1], frame.native.shape()[2]);
             if n_done == 0 {
                 k_check = camera_check(&ksrc, &k_origin, recorded, w0, h0);

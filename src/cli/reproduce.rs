@@ -485,6 +485,10 @@ impl ReproduceArgs {
         if let Row::TcDepth(a) = row {
             a.apply(&mut o);
         }
+        if row == Row::Baseline {
+            // Every TC-Depth row's teacher, epoch e for its epoch e: all of its epochs are kept.
+            o.keep_epochs = 0;
+        }
         if self.true_poses {
             o.dataset = DatasetKind::KittiOdom;
             o.data = self.train_root().join("odometry");

@@ -582,6 +582,15 @@ fn load_teacher(store: &mut ParamStore, dir: &Path, epoch: usize) -> Result<()> 
         .max()
         .or_else(|| saved.iter().copied().min());
     if let Some(e) = pick {
+        if e != epoch {
+            // The published procedure pairs student epoch e with teacher epoch e; a teacher run
+            // pruned by --keep-epochs (or shorter than this one) cannot, so say which is used.
+            eprintln!(
+                "note: teacher {} has no weights_{epoch}/, epoch {epoch} uses its weights_{e}/ \
+                 (train the teacher with --keep-epochs 0 to keep every epoch)",
+                dir.display()
+            );
+        }
         let d = dir.join(format!("weights_{e}"));
         weights::load_component(
             store,
