@@ -4,27 +4,15 @@
 //! and line. The checkpoint path is tested in `tests/cli.rs` with its shared tiny checkpoint.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+
+mod common;
+use common::{run, s};
 
 use nalgebra::Matrix4;
 use tcdepth::data::poses::{StampedPose, read_kitti_poses, write_kitti_poses, write_tum_poses};
 
 /// Frames of sequence 00 used (the first 120 of 4541: ~120 m of driving, 116 snippets).
 const FRAMES: usize = 120;
-
-fn run(args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_tcdepth"))
-        .args(args)
-        .output()
-        .expect("run tcdepth");
-    println!(
-        "$ tcdepth {}\n{}{}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("tcdepth_eval_pose_{}_{name}", std::process::id()));
@@ -39,10 +27,6 @@ fn gt() -> Vec<Matrix4<f64>> {
     let mut v = read_kitti_poses(&p).unwrap();
     v.truncate(FRAMES);
     v
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
 }
 
 /// Evaluates `pred` against `gt_file` and returns (ate mean, ate std) from the JSON.

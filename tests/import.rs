@@ -4,7 +4,9 @@
 //! mis-shaped tensors) that must fail naming the file and the tensor.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+
+mod common;
+use common::{fails, ok, s};
 
 use safetensors::SafeTensors;
 use tcdepth::data::pth::{PthDtype, PthValue, read_pth};
@@ -43,41 +45,6 @@ fn write_shape_manifest() {
         text += &format!("{c} {n} {}\n", dims.join(","));
     }
     std::fs::write(fixture().join("shapes.txt"), text).unwrap();
-}
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_tcdepth"))
-}
-
-fn run(args: &[&str]) -> Output {
-    let out = bin().args(args).output().expect("run tcdepth");
-    println!(
-        "$ tcdepth {}\n{}{}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = run(args);
-    assert!(
-        out.status.success(),
-        "tcdepth {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn fails(args: &[&str]) -> String {
-    let out = run(args);
-    assert!(!out.status.success(), "tcdepth {args:?} should have failed");
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
 }
 
 /// A fresh scratch folder for one test.

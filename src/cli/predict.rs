@@ -489,23 +489,8 @@ fn camera_check(
     let Some(rec) = recorded else {
         return serde_json::json!({ "recorded": false });
     };
-    let used = ksrc.at(w, h);
-    let used = Intrinsics {
-        fx: used[(0, 0)],
-        fy: used[(1, 1)],
-        cx: used[(0, 2)],
-        cy: used[(1, 2)],
-    }
-    .normalised(w, h);
-    let pairs = [
-        (used.fx, rec.fx),
-        (used.fy, rec.fy),
-        (used.cx, rec.cx),
-        (used.cy, rec.cy),
-    ];
-    let agree = pairs
-        .iter()
-        .all(|(a, b)| (a - b).abs() <= 5e-3 * b.abs().max(1e-3));
+    let used = Intrinsics::from_matrix(&ksrc.at(w, h)).normalised(w, h);
+    let agree = used.agrees_with(&rec, 5e-3);
     let px = Intrinsics::from_normalised(&rec, w, h);
     let mut v = serde_json::json!({
         "recorded": true,

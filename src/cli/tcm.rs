@@ -564,38 +564,14 @@ fn report_camera(p: &Predictor, seq: &TcmSequence) {
         return;
     };
     let (w, h) = (w as usize, h as usize);
-    let k = &seq.intrinsics;
-    let used = crate::data::Intrinsics {
-        fx: k[(0, 0)],
-        fy: k[(1, 1)],
-        cx: k[(0, 2)],
-        cy: k[(1, 2)],
-    }
-    .normalised(w, h);
-    let pairs = [
-        (used.fx, rec.fx),
-        (used.fy, rec.fy),
-        (used.cx, rec.cx),
-        (used.cy, rec.cy),
-    ];
-    if pairs
-        .iter()
-        .any(|(a, b)| (a - b).abs() > 5e-3 * b.abs().max(1e-3))
-    {
+    let k = crate::data::Intrinsics::from_matrix(&seq.intrinsics);
+    if !k.normalised(w, h).agrees_with(&rec, 5e-3) {
         let px = crate::data::Intrinsics::from_normalised(&rec, w, h);
         eprintln!(
             "note: {} has intrinsics ({:.2}, {:.2}, {:.2}, {:.2}) px at {w}×{h}, the checkpoint \
              was trained with ({:.2}, {:.2}, {:.2}, {:.2}) px at that size; the sequence's are \
              used for the ground truth",
-            seq.name,
-            k[(0, 0)],
-            k[(1, 1)],
-            k[(0, 2)],
-            k[(1, 2)],
-            px.fx,
-            px.fy,
-            px.cx,
-            px.cy
+            seq.name, k.fx, k.fy, k.cx, k.cy, px.fx, px.fy, px.cx, px.cy
         );
     }
 }

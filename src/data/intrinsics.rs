@@ -39,6 +39,30 @@ impl Intrinsics {
         }
     }
 
+    /// The focal lengths and principal point of a pixel camera matrix `K` (3×3 or the top-left of
+    /// a larger matrix, row-major indexing `k[(r, c)]`).
+    pub fn from_matrix(k: &nalgebra::Matrix3<f64>) -> Intrinsics {
+        Intrinsics {
+            fx: k[(0, 0)],
+            fy: k[(1, 1)],
+            cx: k[(0, 2)],
+            cy: k[(1, 2)],
+        }
+    }
+
+    /// Whether every entry agrees with `other`'s within `rel` of `other`'s (at least 1e-3 of
+    /// it): the test for "the same camera" when one K was recorded and another given.
+    pub fn agrees_with(&self, other: &Intrinsics, rel: f64) -> bool {
+        [
+            (self.fx, other.fx),
+            (self.fy, other.fy),
+            (self.cx, other.cx),
+            (self.cy, other.cy),
+        ]
+        .iter()
+        .all(|(a, b)| (a - b).abs() <= rel * b.abs().max(1e-3))
+    }
+
     /// These pixel intrinsics (valid at `width × height`) in normalised form.
     pub fn normalised(&self, width: usize, height: usize) -> Intrinsics {
         Intrinsics {
