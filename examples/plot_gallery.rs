@@ -12,6 +12,7 @@ use std::path::PathBuf;
 
 use tcdepth::data::synth::world::World;
 use tcdepth::data::synth::{SynthOptions, camera_poses, render_view, synth_intrinsics};
+use tcdepth::export::gif::{grid_frames, write_gif};
 use tcdepth::export::plot::{BarPlot, FlickerPlot, ImageGrid, LinePlot, SliceAt};
 use tcdepth::export::{colorize, magma};
 use tcdepth::tensor::Tensor;
@@ -173,6 +174,24 @@ fn main() -> tcdepth::error::Result<()> {
         .model("TC-Depth", &steady)
         .colorbar(magma, 0.0, hi, "disparity (1/m)")
         .save(&out.join("flicker.png"))?;
+
+    let cells: Vec<Vec<_>> = (0..rgb.len())
+        .map(|f| {
+            Ok(vec![
+                rgb[f].clone(),
+                colorize(&gt[f], magma, 0.0, hi)?,
+                colorize(&jitter[f], magma, 0.0, hi)?,
+                colorize(&steady[f], magma, 0.0, hi)?,
+            ])
+        })
+        .collect::<tcdepth::error::Result<_>>()?;
+    let pictures = grid_frames(
+        "The drive, frame by frame (sample data)",
+        &["RGB", "ground truth", "Monodepth2", "TC-Depth"],
+        (magma, 0.0, hi, "disparity (1/m)"),
+        &cells,
+    )?;
+    write_gif(&out.join("drive.gif"), &pictures, 12)?;
     println!("wrote {}", out.display());
     Ok(())
 }

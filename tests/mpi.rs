@@ -2,8 +2,8 @@
 //! (every 2-rank run here passes `--param-check-every 1`: the ranks compare a hash of their
 //! parameters after every step and at the end, and the run fails if they differ), `--sync-bn` at
 //! 2 × batch 1 equals one process at batch 2, `mpirun -np 1` is bit-identical to a run without
-//! MPI, resume needs the same N and is exact, and a killed rank fails the job with the last
-//! checkpoint intact. Tiny sizes (TC-Depth at 64×192, width 0.25) so each run takes seconds.
+//! MPI, resume needs the same N and is exact, a killed rank, a NaN on one rank and Ctrl-C fail
+//! the job with the last checkpoint intact. Tiny sizes (TC-Depth at 64×192, width 0.25) so each run takes seconds.
 #![cfg(feature = "mpi")]
 
 use std::path::{Path, PathBuf};
@@ -74,6 +74,11 @@ fn plain(args: &[String]) -> Command {
 /// The binary as `n` ranks on this machine (as root in CI: `--allow-run-as-root`; more ranks than
 /// cores: `--oversubscribe`).
 fn mpirun(n: usize, args: &[String]) -> Command {
+    mpirun_with_env(n, &[], args)
+}
+
+/// [`mpirun`] with extra `NAME=value` variables for every rank (`-x`).
+fn mpirun_with_env(n: usize, env: &[&str], args: &[String]) -> Command {
     let mut c = Command::new("mpirun");
     c.args(["--allow-run-as-root", "--oversubscribe", "-np"])
         .arg(n.to_string())
@@ -83,9 +88,11 @@ fn mpirun(n: usize, args: &[String]) -> Command {
             "--mca",
             "btl",
             "self,vader,tcp",
-        ])
-        .arg(env!("CARGO_BIN_EXE_tcdepth"))
-        .args(args);
+        ]);
+    for e in env {
+        c.args(["-x", e]);
+    }
+    c.arg(env!("CARGO_BIN_EXE_tcdepth")).args(args);
     c
 }
 
@@ -332,4 +339,115 @@ fn a_killed_rank_fails_the_job_and_keeps_the_last_checkpoint() {
     );
     let (_, l) = load(&out);
     assert!(l.progress.step >= 1, "the last good checkpoint loads");
+}
+
+#[test]
+fn a_nan_on_one_rank_stops_every_rank_at_that_step_and_keeps_the_checkpoint() {
+    let dir = tmp("nan");
+    let data = drive(&dir);
+    let out = dir.join("run");
+    let args = train_args(
+        &data,
+        &out,
+        &[
+            "--batch-size",
+            "1",
+            "--checkpoint-every",
+            "1",
+            "--max-steps",
+            "8",
+        ],
+    );
+    // Rank 1's batch of step 3 (0-based) carries a NaN; steps 0–2 are good.
+    let o = mpirun_with_env(2, &["TCDEPTH_INJECT_NAN=1:3"], &args)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "a job with a NaN succeeded: {err}");
+    // Rank 1 names its non-finite term, rank 0 names rank 1; both stop at the same step.
+    assert!(
+        err.contains("step 4: rank 1 of 2: loss term") && err.contains("NaN"),
+        "rank 1 should name its non-finite term at step 4: {err}"
+    );
+    assert!(
+        err.contains("step 4: rank 1 of 2 failed its forward pass"),
+        "rank 0 should stop at the same step and name rank 1: {err}"
+    );
+    assert!(err.contains("the last good checkpoint"), "{err}");
+    let (_, l) = load(&out);
+    assert_eq!(
+        l.progress.step, 3,
+        "the checkpoint after the last good step"
+    );
+}
+
+#[test]
+fn ctrl_c_on_mpirun_stops_the_job_and_the_run_resumes_from_its_checkpoint() {
+    let dir = tmp("sigint");
+    let data = drive(&dir);
+    let out = dir.join("run");
+    let long = train_args(
+        &data,
+        &out,
+        &[
+            "--batch-size",
+            "1",
+            "--checkpoint-every",
+            "1",
+            "--max-steps",
+            "100000",
+        ],
+    );
+    let mut job = mpirun(2, &long)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let ckpt = out.join("checkpoint.safetensors");
+    let t0 = Instant::now();
+    while !ckpt.is_file() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no checkpoint written"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // What a terminal's Ctrl-C sends to mpirun.
+    let sent = Command::new("kill")
+        .args(["-INT", &job.id().to_string()])
+        .status();
+    assert!(sent.unwrap().success());
+    let t1 = Instant::now();
+    let status = loop {
+        if let Some(s) = job.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t1.elapsed() < Duration::from_secs(60),
+            "the job did not end after Ctrl-C"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(!status.success(), "an interrupted job reported success");
+    let (_, l) = load(&out);
+    let stopped_at = l.progress.step;
+    assert!(stopped_at >= 1, "the last good checkpoint loads");
+    // The same job resumes from it and finishes two more steps.
+    let more = (stopped_at + 2).to_string();
+    let mut resume = train_args(
+        &data,
+        &out,
+        &[
+            "--batch-size",
+            "1",
+            "--checkpoint-every",
+            "1",
+            "--max-steps",
+        ],
+    );
+    resume.push(more);
+    resume.push("--resume".into());
+    ok(mpirun(2, &resume));
+    let (_, l) = load(&out);
+    assert_eq!(l.progress.step, stopped_at + 2);
 }

@@ -9,9 +9,11 @@
 //! | [`write_depth_npy`], [`read_depth_npy`] | float32 `.npy` `[H, W]` |
 //! | [`colorize`] | any map → colour image over a fixed `[min, max]` (so a colour bar can tell the values) |
 //! | [`plot`] | report figures: line plots, bar charts with error bars, image grids with a colour bar, flicker slices |
+//! | [`gif`] | looping animated GIF89a of same-size frames (fixed 256-colour palette, LZW), for flicker views |
 //! | [`ply`] | [`PointCloud`](ply::PointCloud), back-projection from depth + K + image, fusion with 4×4 poses, PLY writer/reader |
 
 pub mod colormap;
+pub mod gif;
 pub mod plot;
 pub mod ply;
 

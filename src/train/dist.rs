@@ -102,3 +102,74 @@ pub fn params_hash(store: &ParamStore) -> u64 {
     }
     h
 }
+
+/// The environment variable of [`NanInjection`].
+pub const INJECT_NAN_ENV: &str = "TCDEPTH_INJECT_NAN";
+
+/// A fault for checking the non-finite guard end to end: `TCDEPTH_INJECT_NAN=<rank>:<step>`
+/// makes that rank's batch of that (0-based) step carry a NaN in its first input pixel, so its
+/// forward pass fails as a diverged run's would, and every rank must stop at that step with the
+/// last good checkpoint kept. Unset in normal use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NanInjection {
+    pub rank: usize,
+    pub step: u64,
+}
+
+impl NanInjection {
+    /// The injection [`INJECT_NAN_ENV`] asks for, if set.
+    ///
+    /// # Errors
+    /// [`crate::Error::Config`] naming the variable and its value when it is not `<rank>:<step>`.
+    pub fn from_env() -> Result<Option<NanInjection>> {
+        match std::env::var(INJECT_NAN_ENV) {
+            Ok(v) => NanInjection::parse(&v).map(Some),
+            Err(_) => Ok(None),
+        }
+    }
+
+    /// Parses `<rank>:<step>`.
+    ///
+    /// # Errors
+    /// As [`NanInjection::from_env`].
+    pub fn parse(v: &str) -> Result<NanInjection> {
+        let bad = || {
+            crate::Error::Config(format!(
+                "{INJECT_NAN_ENV}=`{v}`: expected <rank>:<step>, e.g. 1:3"
+            ))
+        };
+        let (r, s) = v.split_once(':').ok_or_else(bad)?;
+        Ok(NanInjection {
+            rank: r.trim().parse().map_err(|_| bad())?,
+            step: s.trim().parse().map_err(|_| bad())?,
+        })
+    }
+
+    /// Poisons `batch` when this is the rank and step of the injection.
+    pub fn apply(&self, batch: &mut crate::data::Batch, rank: usize, step: u64) {
+        if rank == self.rank && step == self.step {
+            for t in batch.color_aug.iter_mut().chain(batch.color.iter_mut()) {
+                if let Some(v) = t.data_mut().first_mut() {
+                    *v = f32::NAN;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod injection_tests {
+    use super::*;
+
+    #[test]
+    fn the_injection_is_parsed_or_refused_by_name() {
+        assert_eq!(
+            NanInjection::parse("1:3").unwrap(),
+            NanInjection { rank: 1, step: 3 }
+        );
+        for bad in ["", "1", "a:3", "1:-2", "1:3:4"] {
+            let e = NanInjection::parse(bad).unwrap_err().to_string();
+            assert!(e.contains(INJECT_NAN_ENV) && e.contains(bad), "{e}");
+        }
+    }
+}

@@ -728,6 +728,7 @@ pub fn train_with(
         )));
     }
     let lead = sync.rank() == 0;
+    let inject_nan = super::dist::NanInjection::from_env()?;
     // The data first: a bad data set is reported before anything is written, and the camera the
     // loss sees goes into options.json and every checkpoint.
     let TrainVal {
@@ -860,7 +861,10 @@ pub fn train_with(
         let first = progress.batch_in_epoch;
         let stream = EpochLoader::start_from(train_ds.clone(), lopts.clone(), epoch as u64, first)?;
         for (b, batch) in (first..).zip(stream) {
-            let batch = batch?;
+            let mut batch = batch?;
+            if let Some(fault) = &inject_nan {
+                fault.apply(&mut batch, sync.rank(), progress.step);
+            }
             let terms = train_step_synced(
                 &mut nets,
                 &mut adam,

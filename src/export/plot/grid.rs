@@ -63,6 +63,15 @@ impl ColorBar {
             + 6
     }
 
+    /// The least bar height that fits the rotated label.
+    fn min_height(&self) -> i64 {
+        if self.label.is_empty() {
+            0
+        } else {
+            font::text_width(&self.label, BODY) + 8
+        }
+    }
+
     /// Draws the bar with its top-left at (`x`, `y`), `h` pixels tall (maximum at the top).
     fn draw(&self, c: &mut Canvas, x: i64, y: i64, h: i64) {
         let h = h.max(2);
@@ -253,7 +262,12 @@ impl ImageGrid {
         let cb_w = self.colorbar.as_ref().map_or(0, |cb| 20 + cb.width());
         let width =
             (left + grid_w + cb_w + 12).max(font::text_width(&self.title, super::TITLE) + 24);
-        let mut c = Canvas::new(width, top + grid_h + 12);
+        // A single short row would clip the colour bar's rotated label: the bar may be taller.
+        let bar_h = self
+            .colorbar
+            .as_ref()
+            .map_or(grid_h, |cb| grid_h.max(cb.min_height()));
+        let mut c = Canvas::new(width, top + bar_h + 12);
         draw_title(&mut c, &self.title, "");
         for (j, t) in self.columns.iter().enumerate() {
             let x = left + j as i64 * (cw + GAP);
@@ -286,7 +300,7 @@ impl ImageGrid {
             }
         }
         if let Some(cb) = &self.colorbar {
-            cb.draw(&mut c, left + grid_w + 20, top, grid_h);
+            cb.draw(&mut c, left + grid_w + 20, top, bar_h);
         }
         Ok(c.img)
     }
