@@ -65,7 +65,7 @@ fn main() {
     let compute = BATCH as f64 * step;
     println!(
         "t_compute = {BATCH} × {step} s = {compute:.1} s (2-core machine); {big}× faster for the \
-         many-core columns; S = {grad_mb} MB; latency {} µs",
+         many-core columns; S = {grad_mb} MB; latency {:.0} µs",
         latency * 1e6
     );
     println!();
