@@ -4,10 +4,11 @@
 //!
 //! | module | what lives there |
 //! |---|---|
-//! | [`tensor`] | `Tensor` (owned, contiguous f32, NCHW), seeded RNG, image conversion; `kernels/` (SIMD elementwise, reductions, faer GEMM, …) |
+//! | [`tensor`] | `Tensor` (owned, contiguous f32, NCHW), seeded RNG, image conversion, safetensors I/O; `kernels/` (SIMD elementwise, reductions, faer GEMM, …) |
 //! | [`autograd`] | the tape, `Var`, the `Op` trait, backward, `Grads`; `ops/` (one file per op family, `OPS`); `gradcheck` helpers |
-//! | [`nn`] | `ParamStore` with PyTorch `state_dict` names; layers, optimisers, safetensors I/O |
-//! | [`geometry`] | intrinsics, back-projection, projection, axis-angle → SE(3), depth warping |
+//! | [`nn`] | `ParamStore` with PyTorch `state_dict` names; layers, optimisers, parameter files |
+//! | [`camera`] | the one `Intrinsics` (normalised KITTI K, scaling with the reference's f32 rounding, K / K⁻¹ tensors), 4×4 matrix ↔ tensor |
+//! | [`geometry`] | back-projection, projection, axis-angle → SE(3), depth warping |
 //! | [`model`] | DRN-C-26 / DRN-D-54, ResNet18, decoders, spatial/temporal attention, pose, TC-Depth |
 //! | [`loss`] | photometric + SSIM, auto-mask, smoothness, cycle mask, geometric, motion, reference |
 //! | [`metrics`] | Eigen depth metrics, the Temporal Consistency Metric, snippet ATE of poses (plain tensors / matrices in, f64 out) |
@@ -18,6 +19,7 @@
 //! | [`error`] | the `Error` type for everything touching the outside world |
 
 pub mod autograd;
+pub mod camera;
 pub mod cli;
 pub mod data;
 pub mod error;

@@ -15,7 +15,8 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::Matrix4;
-use tcdepth::geometry::{self, Intrinsics, Padding};
+use tcdepth::camera::{Intrinsics, matrix_to_tensor};
+use tcdepth::geometry::{self, Padding};
 use tcdepth::tensor::image_io::load_gray;
 use tcdepth::{Error, Result, Tape, Tensor};
 
@@ -132,8 +133,8 @@ fn true_depth_and_pose_warp_reproduces_the_target() -> Result<()> {
     let depth = tape.leaf(tgt.depth.clone());
     let k = tape.constant(cam.k_tensor(1));
     let inv_k = tape.constant(cam.inv_k_tensor(1));
-    let t_tgt = tape.constant(geometry::matrix_to_tensor(&c_m_d, 1));
-    let t_src = tape.leaf(geometry::matrix_to_tensor(&to_src, 1));
+    let t_tgt = tape.constant(matrix_to_tensor(&c_m_d, 1));
+    let t_src = tape.leaf(matrix_to_tensor(&to_src, 1));
     let pts = geometry::backproject(depth, inv_k);
     let grid_tgt = geometry::project(pts, k, t_tgt, h, w);
     let grid_src = geometry::project(pts, k, t_src, h, w);
@@ -190,7 +191,7 @@ fn depth_warp_matches_the_other_depth_map() -> Result<()> {
     let depth = tape.leaf(src.depth.clone());
     let k = tape.constant(cam.k_tensor(1));
     let inv_k = tape.constant(cam.inv_k_tensor(1));
-    let tv = tape.constant(geometry::matrix_to_tensor(&t, 1));
+    let tv = tape.constant(matrix_to_tensor(&t, 1));
     let warped = geometry::depth_warp(depth, inv_k, tv).to_tensor();
     let grid = geometry::project(geometry::backproject(depth, inv_k), k, tv, h, w);
     // Nearest-neighbour look-up avoids mixing in the zero background at silhouettes.

@@ -7,9 +7,9 @@ use std::sync::{Arc, OnceLock};
 
 use nalgebra::{Matrix4, Vector4};
 use tcdepth::Tensor;
+use tcdepth::camera::{Intrinsics, KITTI_NORMALISED};
 use tcdepth::data::depth_png::{KITTI_DEPTH_SCALE, read_depth_png};
 use tcdepth::data::gt::{eigen_gt_depths, export_gt, read_gt_depths};
-use tcdepth::data::intrinsics::{Intrinsics, KITTI_NORMALISED};
 use tcdepth::data::pipeline::{DataShard, EpochLoader, LoaderOptions};
 use tcdepth::data::poses::{read_kitti_poses, relative_pose};
 use tcdepth::data::split::{Side, read_split};
@@ -129,14 +129,15 @@ fn synth_kitti_raw_loads_with_triplets_and_intrinsics() {
     assert!(it.frames[0].to_str().unwrap().contains("image_02/data"));
     assert_eq!(it.intrinsics, KITTI_NORMALISED);
     assert!(it.depth.is_some(), "velodyne exists");
-    // Calibrated intrinsics of the synthetic rig equal the default normalised K: the calibration's
-    // 1-based principal point (cx + 1) is read back 0-based.
+    // Calibrated intrinsics of the synthetic rig equal the default normalised K (to the f32
+    // rounding of its pixel K, camera::Intrinsics::from_normalised): the calibration's 1-based
+    // principal point (cx + 1) is read back 0-based.
     let dsc = KittiRaw::open(root, &split)
         .unwrap()
         .with_calib_intrinsics()
         .unwrap();
     let kc = dsc.item(0).unwrap().intrinsics;
-    assert!((kc.fx - 0.58).abs() < 1e-9 && (kc.fy - 1.92).abs() < 1e-9);
+    assert!((kc.fx - 0.58).abs() < 1e-7 && (kc.fy - 1.92).abs() < 1e-7);
     assert!(
         (kc.cx - 0.5).abs() < 1e-9 && (kc.cy - 0.5).abs() < 1e-9,
         "{kc:?}"
@@ -268,7 +269,8 @@ fn synth_odometry_poses_are_consistent_with_depth() {
     // Warping the dense depth of frame 8 with the colour-camera poses reproduces frame 9's depth
     // on static pixels.
     let k = synth_intrinsics(W, H);
-    assert_eq!(seq.k.fx, k.fx);
+    // calib.txt holds 13 significant digits.
+    assert!((seq.k.fx - k.fx).abs() < 1e-9, "{} vs {}", seq.k.fx, k.fx);
     // The odometry calib.txt holds KITTI's 1-based principal point; the reader makes it 0-based,
     // the rendering camera's.
     assert!(

@@ -7,10 +7,11 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix4, Vector4};
 use tcdepth::Tape;
+use tcdepth::camera::matrix_to_tensor;
 use tcdepth::data::pipeline::{Sample, make_batch};
 use tcdepth::data::synth::{SynthOptions, generate};
 use tcdepth::data::{DatasetKind, LoaderOptions, open_dataset};
-use tcdepth::geometry::{Padding, matrix_to_tensor, warp};
+use tcdepth::geometry::{Padding, warp};
 use tcdepth::loss::photometric::photometric_error;
 use tcdepth::tensor::Tensor;
 use tcdepth::train::trainer::{Networks, predict_disp};

@@ -12,16 +12,24 @@ const FLOORS: &[(&str, &[&str])] = &[
     ("error", &[]),
     ("progress", &[]),
     ("tensor", &["error"]),
+    // Camera intrinsics and 4×4 matrices as tensors: what both the data sets and the geometry ops
+    // speak, so it sits below both.
+    ("camera", &["tensor", "error"]),
     ("autograd", &["tensor", "error"]),
     ("nn", &["autograd", "tensor", "error"]),
-    ("geometry", &["autograd", "tensor", "error"]),
-    ("model", &["nn", "geometry", "autograd", "tensor", "error"]),
+    ("geometry", &["autograd", "camera", "tensor", "error"]),
+    (
+        "model",
+        &["nn", "geometry", "autograd", "camera", "tensor", "error"],
+    ),
     (
         "loss",
-        &["model", "nn", "geometry", "autograd", "tensor", "error"],
+        &[
+            "model", "nn", "geometry", "autograd", "camera", "tensor", "error",
+        ],
     ),
     // Beside the learning floors: files, data sets and metrics never see autograd or a model.
-    ("data", &["tensor", "error", "progress"]),
+    ("data", &["camera", "tensor", "error", "progress"]),
     ("metrics", &["data", "tensor", "error"]),
     ("export", &["metrics", "data", "tensor", "error"]),
     // Test support for the parity suite.
@@ -29,26 +37,22 @@ const FLOORS: &[(&str, &[&str])] = &[
     (
         "train",
         &[
-            "loss", "model", "nn", "geometry", "autograd", "tensor", "error", "data", "metrics",
-            "export", "progress",
+            "loss", "model", "nn", "geometry", "autograd", "camera", "tensor", "error", "data",
+            "metrics", "export", "progress",
         ],
     ),
     (
         "cli",
         &[
-            "train", "loss", "model", "nn", "geometry", "autograd", "tensor", "error", "data",
-            "metrics", "export", "progress",
+            "train", "loss", "model", "nn", "geometry", "autograd", "camera", "tensor", "error",
+            "data", "metrics", "export", "progress",
         ],
     ),
 ];
 
 /// Imports against the floors that are known and still to be removed, with the reason. The test
 /// fails if one of them disappears (remove it here then) as well as on any other.
-const KNOWN: &[(&str, &str, &str)] = &[(
-    "data",
-    "geometry",
-    "data::Intrinsics converts to geometry::Intrinsics: two types for one concept",
-)];
+const KNOWN: &[(&str, &str, &str)] = &[];
 
 /// The crate root's re-exports (src/lib.rs) and the module each comes from.
 const ROOT_ALIASES: &[(&str, &str)] = &[

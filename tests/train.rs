@@ -318,7 +318,7 @@ fn every_ablation_switch_trains_reloads_and_predicts() {
         // The run records its camera (synth: KITTI's normalised K) next to the given options.
         assert_eq!(
             back.intrinsics,
-            Some(tcdepth::data::KITTI_NORMALISED),
+            Some(tcdepth::camera::KITTI_NORMALISED),
             "{name}"
         );
         let back = TrainOptions {
@@ -329,7 +329,7 @@ fn every_ablation_switch_trains_reloads_and_predicts() {
         let json: TrainOptions =
             serde_json::from_str(&std::fs::read_to_string(o.out.join("options.json")).unwrap())
                 .unwrap();
-        assert_eq!(json.intrinsics, Some(tcdepth::data::KITTI_NORMALISED));
+        assert_eq!(json.intrinsics, Some(tcdepth::camera::KITTI_NORMALISED));
         let json = TrainOptions {
             intrinsics: None,
             ..json
@@ -469,7 +469,7 @@ fn own_video(dir: &Path, n: usize, (w, h): (u32, u32), k: &str) -> PathBuf {
 
 #[test]
 fn a_folder_trains_with_its_own_intrinsics_and_records_them() {
-    use tcdepth::data::intrinsics::Intrinsics;
+    use tcdepth::camera::Intrinsics;
     use tcdepth::data::pipeline::{LoaderOptions, make_batch};
     use tcdepth::data::{Dataset, DatasetKind, FolderDataset};
     let dir = tmp("folder_k");
@@ -517,10 +517,11 @@ fn a_folder_trains_with_its_own_intrinsics_and_records_them() {
         .unwrap()
         .intrinsics
         .expect("the checkpoint records the camera");
+    // Scaled back with the f32 rounding of camera::Intrinsics::from_normalised.
     let px = Intrinsics::from_normalised(&recorded, 96, 64);
     for (g, w) in [px.fx, px.fy, px.cx, px.cy].iter().zip(want) {
         assert!(
-            (g - w).abs() < 1e-9,
+            (g - w).abs() < 1e-4,
             "recorded {px:?}, expected {expected:?}"
         );
     }

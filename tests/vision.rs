@@ -2,7 +2,8 @@
 //! (spec §2.10, §3, Appendix B).
 
 use tcdepth::autograd::ops::grid_sample::{self as gs, Padding};
-use tcdepth::geometry::{self, Intrinsics, PoseRotation};
+use tcdepth::camera::{Intrinsics, KITTI_NORMALISED, matrix_to_tensor};
+use tcdepth::geometry::{self, PoseRotation};
 use tcdepth::tensor::kernels::grid_sample as k;
 use tcdepth::tensor::kernels::simd::Isa;
 use tcdepth::{Tape, Tensor};
@@ -254,40 +255,37 @@ fn pose_transform_inverts_and_rotation_is_orthonormal() {
 
 #[test]
 fn intrinsics_match_the_reference_loader() {
-    let k = Intrinsics::from_normalised(Intrinsics::KITTI_NORMALISED, 640, 192);
+    let k = Intrinsics::from_normalised(&KITTI_NORMALISED, 640, 192);
     assert_eq!(k.fx as f32, 0.58f32 * 640.0);
     assert_eq!(k.cy, 96.0);
     // Appendix B.2: K at the 24×80 latent grid.
-    let lat = Intrinsics::from_normalised(Intrinsics::KITTI_NORMALISED, 80, 24);
+    let lat = Intrinsics::from_normalised(&KITTI_NORMALISED, 80, 24);
     assert!((lat.fx - 46.4).abs() < 1e-4 && (lat.fy - 46.08).abs() < 1e-4);
     assert_eq!((lat.cx, lat.cy), (40.0, 12.0));
-    let p = geometry::intrinsics_pyramid(Intrinsics::KITTI_NORMALISED, 640, 192, 4, 2);
+    let p = Intrinsics::pyramid(&KITTI_NORMALISED, 640, 192, 4);
     assert_eq!(p.len(), 4);
-    assert_eq!(p[3].0.shape(), &[2, 4, 4]);
-    assert!((p[3].0.at(&[1, 0, 0]) - 46.4).abs() < 1e-4);
-    let prod = geometry::tensor_to_matrix(&p[1].0, 0) * geometry::tensor_to_matrix(&p[1].1, 0);
+    let k3 = p[3].k_tensor(2);
+    assert_eq!(k3.shape(), &[2, 4, 4]);
+    assert!((k3.at(&[1, 0, 0]) - 46.4).abs() < 1e-4);
+    let prod = geometry::tensor_to_matrix(&p[1].k_tensor(1), 0)
+        * geometry::tensor_to_matrix(&p[1].inv_k_tensor(1), 0);
     // f32 entries: residue ≈ c·eps_f32 with c ≈ 160
     assert!((prod - nalgebra::Matrix4::identity()).abs().max() < 1e-4);
     let exact = k.matrix() * k.inverse_matrix();
     assert!((exact - nalgebra::Matrix4::identity()).abs().max() < 1e-12);
-    let s = k.at_scale(2);
-    assert!((s.fx - k.fx / 4.0).abs() < 1e-9);
 }
 
 #[test]
 fn zero_pose_warp_is_identity_and_depth_is_kept() {
     // Appendix B.4: T = I ⇒ the warped image is the source itself and D_warp = D.
     let (h, w) = (12, 40);
-    let kk = Intrinsics::from_normalised(Intrinsics::KITTI_NORMALISED, w, h);
+    let kk = Intrinsics::from_normalised(&KITTI_NORMALISED, w, h);
     let tape = Tape::new();
     let img = tape.leaf(Tensor::rand_uniform(&[1, 3, h, w], 0.0, 1.0, 3));
     let depth = tape.leaf(Tensor::rand_uniform(&[1, 1, h, w], 1.0, 10.0, 4));
     let k = tape.constant(kk.k_tensor(1));
     let ik = tape.constant(kk.inv_k_tensor(1));
-    let t = tape.constant(geometry::matrix_to_tensor(
-        &nalgebra::Matrix4::identity(),
-        1,
-    ));
+    let t = tape.constant(matrix_to_tensor(&nalgebra::Matrix4::identity(), 1));
     let out = geometry::warp(img, depth, k, ik, t, Padding::Border, true);
     assert!(out.to_tensor().max_abs_diff(&img.to_tensor()) < 1e-4);
     let dw = geometry::depth_warp(depth, ik, t);

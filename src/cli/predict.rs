@@ -30,10 +30,10 @@ use std::path::{Path, PathBuf};
 use clap::{ArgGroup, Args};
 use nalgebra::{Matrix3, Matrix4};
 
+use crate::camera::{Intrinsics, KITTI_NORMALISED};
 use crate::cli::write_text;
 use crate::data::calib::CalibFile;
 use crate::data::folder::{frame_numbers, list_images, output_stem, parse_intrinsics};
-use crate::data::intrinsics::{Intrinsics, KITTI_NORMALISED};
 use crate::data::poses::{read_kitti_poses, read_poses_auto, write_kitti_poses};
 use crate::data::resize::resize_lanczos;
 use crate::error::{Error, Result};

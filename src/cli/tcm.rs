@@ -564,9 +564,9 @@ fn report_camera(p: &Predictor, seq: &TcmSequence) {
         return;
     };
     let (w, h) = (w as usize, h as usize);
-    let k = crate::data::Intrinsics::from_matrix(&seq.intrinsics);
+    let k = crate::camera::Intrinsics::from_matrix(&seq.intrinsics);
     if !k.normalised(w, h).agrees_with(&rec, 5e-3) {
-        let px = crate::data::Intrinsics::from_normalised(&rec, w, h);
+        let px = crate::camera::Intrinsics::from_normalised(&rec, w, h);
         eprintln!(
             "note: {} has intrinsics ({:.2}, {:.2}, {:.2}, {:.2}) px at {w}×{h}, the checkpoint \
              was trained with ({:.2}, {:.2}, {:.2}, {:.2}) px at that size; the sequence's are \

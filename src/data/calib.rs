@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector3};
 
-use crate::data::intrinsics::Intrinsics;
+use crate::camera::Intrinsics;
 use crate::error::{Error, Result};
 
 /// Largest accepted image side in pixels (KITTI's are 1242×375); a larger size in a calibration

@@ -29,8 +29,8 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use crate::camera::Intrinsics;
 use crate::data::dataset::{Dataset, FrameItem};
-use crate::data::intrinsics::Intrinsics;
 use crate::error::{Error, Result};
 
 /// Frames per official snippet.

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 
 use nalgebra::Matrix4;
 
+use crate::camera::Intrinsics;
 use crate::data::calib::KittiRawCalib;
 use crate::data::depth_png::read_depth_png;
-use crate::data::intrinsics::Intrinsics;
 use crate::data::velodyne::{DepthMapOptions, DuplicateIndex, generate_depth_map, read_velodyne};
 use crate::error::Result;
 use crate::tensor::Tensor;

@@ -18,9 +18,9 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::Matrix4;
 
+use crate::camera::Intrinsics;
 use crate::data::dataset::{Dataset, DepthSource, FrameItem};
 use crate::data::depth_png::KITTI_DEPTH_SCALE;
-use crate::data::intrinsics::Intrinsics;
 use crate::data::poses::read_poses_auto;
 use crate::error::{Error, Result};
 

@@ -13,9 +13,9 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::Matrix4;
 
+use crate::camera::Intrinsics;
 use crate::data::calib::CalibFile;
 use crate::data::dataset::{Dataset, FrameItem};
-use crate::data::intrinsics::Intrinsics;
 use crate::data::poses::read_kitti_poses;
 use crate::data::split::Side;
 use crate::error::{Error, Result};

@@ -11,10 +11,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use crate::camera::{Intrinsics, KITTI_NORMALISED};
 use crate::data::calib::CalibFile;
 use crate::data::dataset::{Dataset, DepthSource, FrameItem};
 use crate::data::gt::date_of;
-use crate::data::intrinsics::{Intrinsics, KITTI_NORMALISED};
 use crate::data::split::{SplitEntry, read_split};
 use crate::error::{Error, Result};
 

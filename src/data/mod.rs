@@ -1,11 +1,11 @@
 //! Data sets: KITTI raw and odometry, users' own video folders, split files, velodyne ground
-//! truth, augmentation, and the built-in synthetic driving world.
+//! truth, augmentation, and the built-in synthetic driving world. Each data set gives its camera
+//! as a normalised [`crate::camera::Intrinsics`].
 //!
 //! | module | what |
 //! |---|---|
 //! | [`calib`] | KITTI calibration files (`key: values`), [`calib::KittiRawCalib`] |
 //! | [`split`] | Monodepth2 split files `folder frame side` |
-//! | [`intrinsics`] | normalised K (§6.4), scaling to any size / scale, K⁻¹ |
 //! | [`velodyne`] | `.bin` scans and `generate_depth_map` (§6.3) |
 //! | [`npy`], [`zip`], [`pickle`] | `.npy` / `.npz` without Python, numpy object arrays |
 //! | [`pth`] | PyTorch `torch.save` state dicts (the official `.pth` checkpoints), no code run |
@@ -31,7 +31,6 @@ pub mod dataset;
 pub mod depth_png;
 pub mod folder;
 pub mod gt;
-pub mod intrinsics;
 pub mod kitti_odom;
 pub mod kitti_raw;
 pub mod npy;
@@ -48,7 +47,6 @@ pub mod zip;
 
 pub use dataset::{Dataset, DatasetKind, DepthSource, FRAME_IDS, FrameItem, Subset, open_dataset};
 pub use folder::FolderDataset;
-pub use intrinsics::{Intrinsics, KITTI_NORMALISED};
 pub use kitti_odom::{KittiOdom, OdomSequence};
 pub use kitti_raw::KittiRaw;
 pub use pipeline::{Batch, EpochLoader, LoaderOptions, Sample};

@@ -10,9 +10,9 @@ use std::thread::JoinHandle;
 use nalgebra::Matrix4;
 use rayon::prelude::*;
 
+use crate::camera::{Intrinsics, matrix_to_tensor};
 use crate::data::augment::ColorJitter;
 use crate::data::dataset::{Dataset, FrameItem};
-use crate::data::intrinsics::{Intrinsics, matrix4_tensor};
 use crate::data::poses::{mirrored, relative_pose};
 use crate::data::resize::pyramid;
 use crate::error::{Error, Result};
@@ -251,12 +251,11 @@ pub fn collate(samples: Vec<Sample>) -> Batch {
                 let parts: Vec<Tensor> = samples
                     .iter()
                     .map(|x| {
-                        let m = if inv {
-                            x.k[s].inverse4()
+                        if inv {
+                            x.k[s].inv_k_tensor(1)
                         } else {
-                            x.k[s].matrix4()
-                        };
-                        matrix4_tensor(&m).into_reshape(&[1, 4, 4])
+                            x.k[s].k_tensor(1)
+                        }
                     })
                     .collect();
                 Tensor::concat(&parts.iter().collect::<Vec<_>>(), 0)
@@ -267,7 +266,7 @@ pub fn collate(samples: Vec<Sample>) -> Batch {
         let mut d = Vec::with_capacity(b * 48);
         for s in &samples {
             for m in s.poses.as_ref().unwrap() {
-                d.extend_from_slice(matrix4_tensor(m).data());
+                d.extend_from_slice(matrix_to_tensor(m, 1).data());
             }
         }
         Some(Tensor::from_vec(&[b, 3, 4, 4], d))

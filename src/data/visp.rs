@@ -10,7 +10,7 @@
 
 use std::path::Path;
 
-use crate::data::intrinsics::Intrinsics;
+use crate::camera::Intrinsics;
 use crate::data::poses::{read_matrix4_text, rigid_inverse, write_kitti_poses};
 use crate::error::{Error, Result};
 

@@ -1,9 +1,8 @@
-//! Camera geometry as tape ops: intrinsics, back-projection, projection, axis-angle → SE(3), depth
+//! Camera geometry as tape ops: back-projection, projection, axis-angle → SE(3), depth
 //! warping (spec §2.10, §2.11, §3), plus the non-differentiable mask helpers ([`masks`]).
 //!
 //! | function | spec | reference code |
 //! |---|---|---|
-//! | [`Intrinsics`] | §6.4, §2.12 | `K` / `inv_K` of `mono_dataset.py` (per scale) |
 //! | [`backproject`] | §3.1 | `BackprojectDepth` |
 //! | [`project`] | §3.2 | `Project3D` (grid normalised for `align_corners=True`, eps 1e−7) |
 //! | [`rot_from_axisangle`], [`transformation_from_parameters`] | §2.10 | same names in `layers.py` |
@@ -14,8 +13,9 @@
 //! | [`disp_to_depth`] | §2.11 | `disp_to_depth` |
 //!
 //! Everything taking a [`Var`] records checked ops, so gradients reach depth, pose parameters,
-//! `T` and intrinsics. Constant camera math uses nalgebra in f64 ([`Intrinsics::matrix`],
-//! [`matrix_to_tensor`], [`rigid_inverse_f64`]).
+//! `T` and intrinsics. The intrinsics themselves and their `K` / `K⁻¹` tensors (`K` / `inv_K` of
+//! `mono_dataset.py`, per scale) are [`crate::camera::Intrinsics`]; constant camera math uses
+//! nalgebra in f64 ([`rigid_inverse_f64`], [`tensor_to_matrix`], [`crate::camera::matrix_to_tensor`]).
 
 pub mod masks;
 
@@ -28,131 +28,8 @@ use crate::autograd::ops::geometry::{
 pub use crate::autograd::ops::grid_sample::Padding;
 use crate::tensor::Tensor;
 
-/// Pinhole intrinsics in pixels.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Intrinsics {
-    /// Focal length along x (pixels).
-    pub fx: f64,
-    /// Focal length along y.
-    pub fy: f64,
-    /// Principal point x.
-    pub cx: f64,
-    /// Principal point y.
-    pub cy: f64,
-}
-
-impl Intrinsics {
-    /// The normalised KITTI intrinsics of Monodepth2 (spec §6.4): fx 0.58, fy 1.92, c 0.5.
-    pub const KITTI_NORMALISED: Intrinsics = Intrinsics {
-        fx: 0.58,
-        fy: 1.92,
-        cx: 0.5,
-        cy: 0.5,
-    };
-
-    /// User-given pixel intrinsics.
-    pub fn new(fx: f64, fy: f64, cx: f64, cy: f64) -> Intrinsics {
-        Intrinsics { fx, fy, cx, cy }
-    }
-
-    /// Pixel intrinsics at `width × height` from normalised ones (row 0 × W, row 1 × H), computed
-    /// in f32 as the reference data loader does (so `0.58·640` gives its 371.19998).
-    pub fn from_normalised(norm: Intrinsics, width: usize, height: usize) -> Intrinsics {
-        let (w, h) = (width as f32, height as f32);
-        Intrinsics {
-            fx: (norm.fx as f32 * w) as f64,
-            fy: (norm.fy as f32 * h) as f64,
-            cx: (norm.cx as f32 * w) as f64,
-            cy: (norm.cy as f32 * h) as f64,
-        }
-    }
-
-    /// The intrinsics of the image downscaled by `2^scale` (monodepth2's per-scale K: the
-    /// normalised K times the scaled size; for pixel K that is a division by `2^scale`).
-    pub fn at_scale(&self, scale: u32) -> Intrinsics {
-        let f = (1u64 << scale) as f64;
-        Intrinsics {
-            fx: self.fx / f,
-            fy: self.fy / f,
-            cx: self.cx / f,
-            cy: self.cy / f,
-        }
-    }
-
-    /// The 4×4 `K` (f64).
-    pub fn matrix(&self) -> Matrix4<f64> {
-        Matrix4::new(
-            self.fx, 0.0, self.cx, 0.0, //
-            0.0, self.fy, self.cy, 0.0, //
-            0.0, 0.0, 1.0, 0.0, //
-            0.0, 0.0, 0.0, 1.0,
-        )
-    }
-
-    /// The 4×4 `K⁻¹` (f64, exact inverse of [`Intrinsics::matrix`]).
-    pub fn inverse_matrix(&self) -> Matrix4<f64> {
-        Matrix4::new(
-            1.0 / self.fx,
-            0.0,
-            -self.cx / self.fx,
-            0.0,
-            0.0,
-            1.0 / self.fy,
-            -self.cy / self.fy,
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-        )
-    }
-
-    /// `K` as a `[batch, 4, 4]` f32 tensor.
-    pub fn k_tensor(&self, batch: usize) -> Tensor {
-        matrix_to_tensor(&self.matrix(), batch)
-    }
-
-    /// `K⁻¹` as a `[batch, 4, 4]` f32 tensor.
-    pub fn inv_k_tensor(&self, batch: usize) -> Tensor {
-        matrix_to_tensor(&self.inverse_matrix(), batch)
-    }
-}
-
-/// `(K, K⁻¹)` tensors `[batch, 4, 4]` for scales `0..num_scales` of a `width × height` input
-/// (scale s is `width/2^s × height/2^s`), from normalised intrinsics as the reference loader.
-pub fn intrinsics_pyramid(
-    norm: Intrinsics,
-    width: usize,
-    height: usize,
-    num_scales: u32,
-    batch: usize,
-) -> Vec<(Tensor, Tensor)> {
-    (0..num_scales)
-        .map(|s| {
-            let k = Intrinsics::from_normalised(norm, width >> s, height >> s);
-            (k.k_tensor(batch), k.inv_k_tensor(batch))
-        })
-        .collect()
-}
-
-/// A 4×4 f64 matrix repeated into a `[batch, 4, 4]` f32 tensor.
-pub fn matrix_to_tensor(m: &Matrix4<f64>, batch: usize) -> Tensor {
-    let mut d = Vec::with_capacity(16 * batch);
-    for _ in 0..batch {
-        for i in 0..4 {
-            for j in 0..4 {
-                d.push(m[(i, j)] as f32);
-            }
-        }
-    }
-    Tensor::from_vec(&[batch, 4, 4], d)
-}
-
-/// Item `b` of a `[B, 4, 4]` tensor as an f64 matrix.
+/// Item `b` of a `[B, 4, 4]` tensor as an f64 matrix (the way back from
+/// [`crate::camera::matrix_to_tensor`]).
 ///
 /// # Panics
 /// If `t` is not `[B, 4, 4]` with `b < B`.

@@ -15,10 +15,12 @@
 //! with their temporal layers only (no reference decoder, no distance matrix); `none` = no blocks
 //! at all, F = X (the depth decoder reads the encoder features directly; no reference decoder).
 
+use nalgebra::Matrix4;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::autograd::Var;
+use crate::camera::{Intrinsics, KITTI_NORMALISED};
 use crate::nn::Conv2dParams;
 use crate::nn::ParamId;
 use crate::nn::layers::{BatchNorm2d, Builder, Conv2d, Ctx, join, scaled};
@@ -31,26 +33,14 @@ pub const SIGMA_3D: f32 = 0.3 * 30.0 / 36.0;
 /// Temporal attention: key/value channels are `C / TEMPORAL_SCALE` (§2.6).
 pub const TEMPORAL_SCALE: usize = 8;
 
-/// Latent intrinsics of a `h × w` grid (§2.12): `[[0.58w, 0, 0.5w], [0, 1.92h, 0.5h], [0, 0, 1]]`,
+/// Latent intrinsics of a `h × w` grid (§2.12): the normalised KITTI K scaled to `w × h`
+/// (`[[0.58w, 0, 0.5w], [0, 1.92h, 0.5h], [0, 0, 1]]`, rounded as the reference's float32 K),
 /// returned as the 4×4 matrix and its inverse (exact for this upper-triangular K, like the
 /// reference's `pinv` up to ~1e-10).
 pub fn latent_intrinsics(h: usize, w: usize) -> ([[f32; 4]; 4], [[f32; 4]; 4]) {
-    let (fx, fy) = (0.58f32 * w as f32, 1.92f32 * h as f32);
-    let (cx, cy) = (0.5f32 * w as f32, 0.5f32 * h as f32);
-    let k = [
-        [fx, 0.0, cx, 0.0],
-        [0.0, fy, cy, 0.0],
-        [0.0, 0.0, 1.0, 0.0],
-        [0.0, 0.0, 0.0, 1.0],
-    ];
-    let (fx, fy, cx, cy) = (fx as f64, fy as f64, cx as f64, cy as f64);
-    let inv = [
-        [(1.0 / fx) as f32, 0.0, (-cx / fx) as f32, 0.0],
-        [0.0, (1.0 / fy) as f32, (-cy / fy) as f32, 0.0],
-        [0.0, 0.0, 1.0, 0.0],
-        [0.0, 0.0, 0.0, 1.0],
-    ];
-    (k, inv)
+    let k = Intrinsics::from_normalised(&KITTI_NORMALISED, w, h);
+    let rows = |m: Matrix4<f64>| std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)] as f32));
+    (rows(k.matrix()), rows(k.inverse_matrix()))
 }
 
 /// Pairwise 3-D distances of the back-projected latent pixels (§2.5.1): `ref_disp` (M, 1, h, w)

@@ -5,7 +5,8 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::data::{DatasetKind, Intrinsics};
+use crate::camera::Intrinsics;
+use crate::data::DatasetKind;
 use crate::error::{Error, Result};
 use crate::geometry::PoseRotation;
 use crate::loss::{GeometricMask, Switch};

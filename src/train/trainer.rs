@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::autograd::{Tape, Var};
-use crate::data::intrinsics::{Intrinsics, matrix4_tensor};
+use crate::camera::{Intrinsics, matrix_to_tensor};
 use crate::data::pipeline::{
     Batch, DataShard, EpochLoader, LoaderOptions, batches_per_epoch, make_batch,
 };
@@ -239,8 +239,8 @@ fn ground_truth_poses<'t>(tape: &'t Tape, batch: &Batch) -> Result<[SourcePose<'
             ))
         })?;
         for f in 0..2 {
-            to_source[f].extend_from_slice(matrix4_tensor(&rel[f]).data());
-            to_target[f].extend_from_slice(matrix4_tensor(&rigid_inverse(&rel[f])).data());
+            to_source[f].extend_from_slice(matrix_to_tensor(&rel[f], 1).data());
+            to_target[f].extend_from_slice(matrix_to_tensor(&rigid_inverse(&rel[f]), 1).data());
         }
     }
     let [a0, a1] = to_source;

@@ -216,3 +216,51 @@ fn disp_to_depth_case(c: &CaseFile) -> Result<Vec<Check>> {
     compare_grads(c, &grads, &[("disp", disp)], &mut checks)?;
     Ok(checks)
 }
+
+/// The reference's K is a float32 numpy array scaled in float32 (spec §4.2, §6.4): the K that
+/// `camera::Intrinsics` builds equals the stored one bit for bit (fx at 640×192 is 371.19998,
+/// one ulp below f32(371.2), which scaling in f64 would give), and K⁻¹ agrees with its `pinv`.
+#[test]
+fn intrinsics_round_as_the_reference_k() {
+    use tcdepth::camera::{Intrinsics, KITTI_NORMALISED};
+    let manifest =
+        tcdepth::parity::Manifest::open(&tcdepth::parity::default_dir()).expect("parity manifest");
+    for (name, w, h) in [
+        ("geometry_192x640", 640, 192),
+        ("geometry_24x80", 80, 24),
+        ("full_loss", 640, 192),
+    ] {
+        let entry = manifest
+            .cases
+            .iter()
+            .find(|c| c["name"] == name)
+            .unwrap_or_else(|| panic!("case {name}"));
+        let case = manifest.case(entry).expect("case file");
+        let k_ref = case.input("K").expect("K");
+        let inv_ref = case.input("inv_K").expect("inv_K");
+        let k = Intrinsics::from_normalised(&KITTI_NORMALISED, w, h);
+        let ours = k.k_tensor(k_ref.shape()[0]);
+        let bits = |t: &tcdepth::Tensor| t.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&ours), bits(&k_ref), "{name}: K");
+        let inv = k.inv_k_tensor(inv_ref.shape()[0]);
+        // The reference's pinv leaves ~1e-10 off the diagonal; the rest is the same rounding.
+        for (i, (a, b)) in inv.data().iter().zip(inv_ref.data()).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-9 + 2.0 * f32::EPSILON * b.abs(),
+                "{name}: inv_K[{i}] {a} vs {b}"
+            );
+        }
+    }
+    let f64_rule = (0.58f64 * 640.0) as f32;
+    let k_ref = manifest
+        .case(
+            manifest
+                .cases
+                .iter()
+                .find(|c| c["name"] == "geometry_192x640")
+                .expect("case"),
+        )
+        .and_then(|c| c.input("K"))
+        .expect("K");
+    assert_ne!(f64_rule.to_bits(), k_ref.data()[0].to_bits());
+}

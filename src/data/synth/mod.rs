@@ -27,9 +27,9 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Rotation3, Vector3};
 use rayon::prelude::*;
 
+use crate::camera::{Intrinsics, KITTI_NORMALISED};
 use crate::data::calib::{write_cam_to_cam, write_velo_to_cam};
 use crate::data::depth_png::{KITTI_DEPTH_SCALE, write_depth_png};
-use crate::data::intrinsics::{Intrinsics, KITTI_NORMALISED};
 use crate::data::poses::write_kitti_poses;
 use crate::data::split::{Side, SplitEntry, write_split};
 use crate::data::velodyne::{VeloPoint, write_velodyne};
