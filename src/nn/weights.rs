@@ -1,7 +1,8 @@
 //! safetensors save/load of a [`ParamStore`].
 //!
 //! * [`save`] writes every entry (parameters and buffers) under its store name, f32 little-endian,
-//!   to `<path>.tmp` and renames it over `path`, so a crash never leaves a half-written file.
+//!   to `<path>.tmp` and renames it over `path`, so a crash never leaves a half-written file
+//!   (the canonical files of [`crate::tensor::safetensors`], which also validates every read).
 //! * [`load`] fills every entry of the store from a file and fails, naming the file and the
 //!   tensor, on a **missing**, **unexpected** or **mis-shaped** tensor or a non-F32 dtype. Nothing
 //!   in the store changes unless the whole file is valid.
@@ -13,59 +14,35 @@
 //! Tensors named `*.num_batches_tracked` in a file are PyTorch bookkeeping that tcdepth does not
 //! keep (momentum is fixed at 0.1); they are accepted and ignored when loading.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::Path;
-
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 use crate::error::{Error, Result};
 use crate::nn::{ParamId, ParamStore};
-use crate::tensor::Tensor;
-
-fn to_bytes(t: &Tensor) -> Vec<u8> {
-    t.data().iter().flat_map(|v| v.to_le_bytes()).collect()
-}
+use crate::tensor::safetensors::{self, SafetensorsFile};
 
 /// Writes the entries `ids` of `store` to `path` (atomically: temp file, then rename), under
 /// their names with `strip` removed from the front.
 fn write(store: &ParamStore, ids: &[ParamId], strip: &str, path: &Path) -> Result<()> {
-    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = ids
+    let list: Vec<(String, &crate::tensor::Tensor)> = ids
         .iter()
         .map(|&id| {
             let name = store.name(id);
             (
                 name.strip_prefix(strip).unwrap_or(name).to_string(),
-                store.get(id).shape().to_vec(),
-                to_bytes(store.get(id)),
+                store.get(id),
             )
         })
         .collect();
-    let views: Vec<(String, TensorView)> = bytes
-        .iter()
-        .map(|(n, s, b)| {
-            TensorView::new(Dtype::F32, s.clone(), b)
-                .map(|v| (n.clone(), v))
-                .map_err(|e| Error::Weights(format!("{}: tensor `{n}`: {e}", path.display())))
-        })
-        .collect::<Result<_>>()?;
-    let meta: HashMap<String, String> = [("format".to_string(), "pt".to_string())].into();
-    let buf = safetensors::tensor::serialize(views, Some(meta))
-        .map_err(|e| Error::Weights(format!("{}: {e}", path.display())))?;
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    std::fs::write(&tmp, &buf).map_err(|e| Error::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    let meta = BTreeMap::from([("format".to_string(), "pt".to_string())]);
+    safetensors::write(path, &list, &meta)
 }
 
 /// Reads `path` and fills the entries `ids` (whose names, after `strip`, must be exactly the
 /// file's tensors, apart from `num_batches_tracked`).
 fn read(store: &mut ParamStore, ids: &[ParamId], strip: &str, path: &Path) -> Result<()> {
     let p = path.display();
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let st = SafeTensors::deserialize(&bytes)
-        .map_err(|e| Error::Weights(format!("{p}: not a valid safetensors file: {e}")))?;
-    let file: BTreeMap<String, TensorView> = st.tensors().into_iter().collect();
+    let file = SafetensorsFile::read(path)?;
     let mut wanted = BTreeMap::new();
     for &id in ids {
         let name = store.name(id);
@@ -75,28 +52,23 @@ fn read(store: &mut ParamStore, ids: &[ParamId], strip: &str, path: &Path) -> Re
     let mut values = Vec::with_capacity(ids.len());
     for (name, &id) in &wanted {
         let expected = store.get(id).shape();
-        let Some(view) = file.get(name) else {
+        let Some(info) = file.info(name) else {
             missing.push(format!("`{name}` {expected:?}"));
             continue;
         };
-        if view.dtype() != Dtype::F32 {
+        if info.dtype != "F32" {
             return Err(Error::Weights(format!(
-                "{p}: tensor `{name}` has dtype {:?}, expected F32",
-                view.dtype()
+                "{p}: tensor `{name}` has dtype {}, expected F32",
+                info.dtype
             )));
         }
-        if view.shape() != expected {
+        if info.shape != expected {
             return Err(Error::Weights(format!(
                 "{p}: tensor `{name}` has shape {:?} but the model expects {expected:?}",
-                view.shape()
+                info.shape
             )));
         }
-        let data: Vec<f32> = view
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        values.push((id, Tensor::from_vec(expected, data)));
+        values.push((id, file.tensor(name)?));
     }
     if !missing.is_empty() {
         return Err(Error::Weights(format!(
@@ -105,19 +77,19 @@ fn read(store: &mut ParamStore, ids: &[ParamId], strip: &str, path: &Path) -> Re
             missing.join(", ")
         )));
     }
-    let unexpected: Vec<&String> = file
-        .keys()
+    let unexpected: Vec<String> = file
+        .names()
         .filter(|n| !wanted.contains_key(*n) && !n.ends_with("num_batches_tracked"))
+        .map(|n| {
+            let shape = file.info(n).map_or_else(Vec::new, |i| i.shape.clone());
+            format!("`{n}` {shape:?}")
+        })
         .collect();
     if !unexpected.is_empty() {
-        let list: Vec<String> = unexpected
-            .iter()
-            .map(|n| format!("`{n}` {:?}", file[*n].shape()))
-            .collect();
         return Err(Error::Weights(format!(
             "{p}: unexpected tensor{} {} (not part of this model)",
-            if list.len() > 1 { "s" } else { "" },
-            list.join(", ")
+            if unexpected.len() > 1 { "s" } else { "" },
+            unexpected.join(", ")
         )));
     }
     for (id, t) in values {

@@ -17,6 +17,7 @@ use serde_json::Value;
 use crate::error::{Error, Result};
 use crate::nn::ParamStore;
 use crate::tensor::rng::mix64;
+use crate::tensor::safetensors::SafetensorsFile;
 use crate::tensor::{Tensor, numel};
 
 pub use crate::tensor::rng::{fnv1a64, fnv1a64_bytes};
@@ -128,37 +129,13 @@ impl Manifest {
             .as_str()
             .ok_or_else(|| Error::Data(format!("case {} has no `file`", entry["name"])))?;
         let path = self.dir.join(file);
-        let tensors = read_f32_tensors(&path)?;
+        let tensors = SafetensorsFile::read(&path)?.tensors()?;
         Ok(CaseFile {
             entry: entry.clone(),
             path,
             tensors,
         })
     }
-}
-
-/// Every tensor of a float32 `.safetensors` file, by name.
-fn read_f32_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let st = safetensors::SafeTensors::deserialize(&bytes)
-        .map_err(|e| Error::Weights(format!("{}: {e}", path.display())))?;
-    let mut tensors = BTreeMap::new();
-    for (name, view) in st.tensors() {
-        if view.dtype() != safetensors::Dtype::F32 {
-            return Err(Error::Weights(format!(
-                "{}: tensor {name} is {:?}, expected F32",
-                path.display(),
-                view.dtype()
-            )));
-        }
-        let data: Vec<f32> = view
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        tensors.insert(name.to_string(), Tensor::from_vec(view.shape(), data));
-    }
-    Ok(tensors)
 }
 
 /// Corrected reference gradients for shipped cases whose own are wrong
@@ -325,7 +302,7 @@ impl CaseFile {
             )));
         }
         let file = corrections.dir.join(c["file"].as_str().unwrap_or_default());
-        let fixed = read_f32_tensors(&file)?;
+        let fixed = SafetensorsFile::read(&file)?.tensors()?;
         let grads: BTreeMap<String, String> = self.entry["grads"]
             .as_object()
             .map(|o| {

@@ -13,6 +13,7 @@ pub mod alloc;
 pub mod image_io;
 pub mod kernels;
 pub mod rng;
+pub mod safetensors;
 
 pub use rng::Rng;
 
