@@ -8,8 +8,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 use tcdepth::tensor::kernels::CHUNK;
-use tcdepth::tensor::kernels::elementwise::{Unary, unary_with};
-use tcdepth::tensor::kernels::simd::isa;
+use tcdepth::tensor::kernels::elementwise::{Unary, unary_into};
 
 fn best_of(reps: usize, mut f: impl FnMut()) -> f64 {
     (0..reps)
@@ -34,16 +33,13 @@ fn main() {
     for n in [2048usize, 8192, 16384, 32768, 65536, 131072, 524288] {
         let x: Vec<f32> = (0..n).map(|i| (i % 97) as f32 * 0.01 - 0.5).collect();
         let mut y = vec![0.0f32; n];
-        let level = isa();
-        // A 1-thread pool keeps `unary_with` on the calling thread at every size.
-        let serial = best_of(200, || {
-            one.install(|| unary_with(level, Unary::Sigmoid, &x, &mut y))
-        });
+        // A 1-thread pool keeps `unary_into` on one thread at every size.
+        let serial = best_of(200, || one.install(|| unary_into(Unary::Sigmoid, &x, &mut y)));
         let par = best_of(200, || {
             pool.install(|| {
                 y.par_chunks_mut(CHUNK / 4)
                     .zip(x.par_chunks(CHUNK / 4))
-                    .for_each(|(y, x)| unary_with(level, Unary::Sigmoid, x, y))
+                    .for_each(|(y, x)| unary_into(Unary::Sigmoid, x, y))
             })
         });
         println!("{n:>9} {:>12.1} {:>12.1}", serial * 1e6, par * 1e6);

@@ -5,7 +5,7 @@
 use tcdepth::tensor::Rng;
 use tcdepth::tensor::kernels::elementwise::{self as ek, Binary, Unary};
 use tcdepth::tensor::kernels::reduce;
-use tcdepth::tensor::kernels::simd::Isa;
+use tcdepth::tensor::kernels::simd::{Isa, with_isa};
 
 const SIZES: [usize; 13] = [1, 7, 8, 9, 15, 16, 17, 127, 128, 129, 1000, 40_000, 70_001];
 
@@ -43,16 +43,14 @@ fn unary_paths_agree_with_scalar() {
                     _ => (-90.0, 90.0),
                 };
                 let x = data(n, n as u64, lo, hi);
-                let mut want = vec![0.0; n];
-                let mut got = vec![0.0; n];
-                ek::unary_with(Isa::Scalar, op, &x, &mut want);
-                ek::unary_with(isa, op, &x, &mut got);
+                let want = with_isa(Isa::Scalar, || ek::unary(op, &x));
+                let got = with_isa(isa, || ek::unary(op, &x));
                 assert!(same_bits(&want, &got), "{op:?} at {isa:?}, n = {n}");
                 let g = data(n, 7 + n as u64, -1.0, 1.0);
                 let mut dw = data(n, 9, -1.0, 1.0);
                 let mut dg = dw.clone();
-                ek::unary_backward_with(Isa::Scalar, op, &x, &want, &g, &mut dw);
-                ek::unary_backward_with(isa, op, &x, &want, &g, &mut dg);
+                with_isa(Isa::Scalar, || ek::unary_backward(op, &x, &want, &g, &mut dw));
+                with_isa(isa, || ek::unary_backward(op, &x, &want, &g, &mut dg));
                 assert!(same_bits(&dw, &dg), "{op:?} backward at {isa:?}, n = {n}");
             }
         }
@@ -73,26 +71,22 @@ fn binary_affine_accumulate_and_sum_agree_with_scalar() {
                 Binary::Min,
                 Binary::Max,
             ] {
-                let mut want = vec![0.0; n];
-                let mut got = vec![0.0; n];
-                ek::binary_with(Isa::Scalar, op, &a, &b, &mut want);
-                ek::binary_with(isa, op, &a, &b, &mut got);
+                let want = with_isa(Isa::Scalar, || ek::binary(op, &a, &b));
+                let got = with_isa(isa, || ek::binary(op, &a, &b));
                 assert!(same_bits(&want, &got), "{op:?} at {isa:?}, n = {n}");
             }
-            let mut want = vec![0.0; n];
-            let mut got = vec![0.0; n];
-            ek::affine_with(Isa::Scalar, &a, &mut want, 1.7, -0.3);
-            ek::affine_with(isa, &a, &mut got, 1.7, -0.3);
+            let want = with_isa(Isa::Scalar, || ek::affine(&a, 1.7, -0.3));
+            let got = with_isa(isa, || ek::affine(&a, 1.7, -0.3));
             assert!(same_bits(&want, &got), "affine at {isa:?}, n = {n}");
             for y in [&b[..], &[][..]] {
                 let mut want = a.clone();
                 let mut got = a.clone();
-                ek::mul_acc_with(Isa::Scalar, &mut want, 0.5, &b, y);
-                ek::mul_acc_with(isa, &mut got, 0.5, &b, y);
+                with_isa(Isa::Scalar, || ek::mul_acc(&mut want, 0.5, &b, y));
+                with_isa(isa, || ek::mul_acc(&mut got, 0.5, &b, y));
                 assert!(same_bits(&want, &got), "mul_acc at {isa:?}, n = {n}");
             }
-            let s0 = reduce::sum_with(Isa::Scalar, &a);
-            let s1 = reduce::sum_with(isa, &a);
+            let s0 = with_isa(Isa::Scalar, || reduce::sum(&a));
+            let s1 = with_isa(isa, || reduce::sum(&a));
             assert_eq!(s0.to_bits(), s1.to_bits(), "sum at {isa:?}, n = {n}");
             let exact: f64 = a.iter().map(|&v| v as f64).sum();
             assert!(

@@ -5,7 +5,7 @@
 use tcdepth::Tensor;
 use tcdepth::autograd::ops::{pool as pool_ops, resize as resize_ops};
 use tcdepth::tensor::kernels::conv::{self, Algo, Geom};
-use tcdepth::tensor::kernels::simd::Isa;
+use tcdepth::tensor::kernels::simd::{Isa, isa, with_isa};
 use tcdepth::tensor::kernels::{norm, pool, resize};
 
 fn with_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
@@ -80,29 +80,30 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
     let (wdx, wdw) = conv_backward_reference(&g, &to64(&xv), &to64(&wv), &to64(&gy));
     // The direct kernels' results at each SIMD level, to compare the levels with each other.
     let mut direct: Vec<(Isa, Outputs)> = Vec::new();
-    for algo in [
-        Algo::Im2col,
-        Algo::Shifted,
-        Algo::Direct(Isa::Scalar),
-        Algo::Direct(Isa::Avx2),
-        Algo::Direct(Isa::Avx512),
-        Algo::Winograd,
+    for (algo, level) in [
+        (Algo::Im2col, isa()),
+        (Algo::Shifted, isa()),
+        (Algo::Direct, Isa::Scalar),
+        (Algo::Direct, Isa::Avx2),
+        (Algo::Direct, Isa::Avx512),
+        (Algo::Winograd, isa()),
     ] {
-        if let Algo::Direct(isa) = algo
-            && !Isa::available().contains(&isa)
-        {
+        if !Isa::available().contains(&level) {
             // A lower level would run in its place and be checked twice; say so instead.
-            skip_once(isa);
+            skip_once(level);
             continue;
         }
-        let ctx = format!("{algo:?} x {x:?} w {w:?} s{s} p{p} d{d}");
+        let ctx = format!("{algo:?} at {level:?} x {x:?} w {w:?} s{s} p{p} d{d}");
+        // The override inside the pool's `install`, whose closure runs on one of its workers.
         let run = || {
-            let y = conv::forward_with(algo, &g, &xv, &wv, Some(&bv));
-            let mut dx = vec![0.5f32; xv.len()];
-            let mut dw = vec![0.25f32; wv.len()];
-            conv::backward_input_with(algo, &g, &gy, &wv, &mut dx);
-            conv::backward_weight_with(algo, &g, &gy, &xv, &mut dw);
-            (y, dx, dw)
+            with_isa(level, || {
+                let y = conv::forward_with(algo, &g, &xv, &wv, Some(&bv));
+                let mut dx = vec![0.5f32; xv.len()];
+                let mut dw = vec![0.25f32; wv.len()];
+                conv::backward_input_with(algo, &g, &gy, &wv, &mut dx);
+                conv::backward_weight_with(algo, &g, &gy, &xv, &mut dw);
+                (y, dx, dw)
+            })
         };
         let (y1, dx1, dw1) = with_threads(1, run);
         let (y2, dx2, dw2) = with_threads(2, run);
@@ -127,8 +128,8 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
             "{ctx}: dw {}",
             rel_err(&dw1, &wdw1)
         );
-        if let Algo::Direct(isa) = algo {
-            direct.push((isa, (y1, dx1, dw1)));
+        if algo == Algo::Direct {
+            direct.push((level, (y1, dx1, dw1)));
         }
     }
     // Every level runs the same fused multiply–adds in the same order per element (only the
@@ -213,28 +214,32 @@ fn norm_kernels_are_identical_across_isas() {
         let x = rand(n, 5);
         let gv = rand(n, 6);
         let isas = Isa::available();
-        let base = (
-            norm::sq_dev_with(Isa::Scalar, &x, 0.1),
-            norm::dot_dev_with(Isa::Scalar, &gv, &x, 0.1),
-        );
+        let base = with_isa(Isa::Scalar, || {
+            (norm::sq_dev(&x, 0.1), norm::dot_dev(&gv, &x, 0.1))
+        });
         let want: f64 = x.iter().map(|&v| ((v - 0.1) as f64).powi(2)).sum();
         assert!((base.0 - want).abs() < 1e-4 * want.max(1.0), "sq_dev n={n}");
         for &isa in &isas {
-            assert_eq!(norm::sq_dev_with(isa, &x, 0.1), base.0, "{isa:?} n={n}");
             assert_eq!(
-                norm::dot_dev_with(isa, &gv, &x, 0.1),
+                with_isa(isa, || norm::sq_dev(&x, 0.1)),
+                base.0,
+                "{isa:?} n={n}"
+            );
+            assert_eq!(
+                with_isa(isa, || norm::dot_dev(&gv, &x, 0.1)),
                 base.1,
                 "{isa:?} n={n}"
             );
             let mut y1 = vec![0.0; n];
             let mut y0 = vec![0.0; n];
-            norm::norm_with(Isa::Scalar, &x, &mut y0, 0.2, 1.5, -0.5);
-            norm::norm_with(isa, &x, &mut y1, 0.2, 1.5, -0.5);
+            with_isa(Isa::Scalar, || norm::norm(&x, &mut y0, 0.2, 1.5, -0.5));
+            with_isa(isa, || norm::norm(&x, &mut y1, 0.2, 1.5, -0.5));
             assert_eq!(y0, y1, "norm {isa:?} n={n}");
             let mut d0 = gv.clone();
             let mut d1 = gv.clone();
-            norm::norm_back_with(Isa::Scalar, &mut d0, &gv, &x, [0.2, 1.5, 0.1, 0.3]);
-            norm::norm_back_with(isa, &mut d1, &gv, &x, [0.2, 1.5, 0.1, 0.3]);
+            let c = [0.2, 1.5, 0.1, 0.3];
+            with_isa(Isa::Scalar, || norm::norm_back(&mut d0, &gv, &x, c));
+            with_isa(isa, || norm::norm_back(&mut d1, &gv, &x, c));
             assert_eq!(d0, d1, "norm_back {isa:?} n={n}");
         }
     }

@@ -2,7 +2,7 @@
 //! in gradient, on every SIMD path and thread count.
 
 use tcdepth::autograd::ops::ssim::ssim_composite;
-use tcdepth::tensor::kernels::simd::Isa;
+use tcdepth::tensor::kernels::simd::{Isa, with_isa};
 use tcdepth::tensor::kernels::ssim as k;
 use tcdepth::{Tape, Tensor};
 
@@ -84,39 +84,42 @@ fn isa_paths_and_thread_counts_agree_bitwise() {
     let shape = [1, 3, 40, 133];
     let (x, y, g) = inputs(&shape, 99);
     let (h, w) = (shape[2], shape[3]);
-    let base = k::forward_with(Isa::Scalar, x.data(), y.data(), h, w);
     let mut gb = (vec![0.0f32; x.numel()], vec![0.0f32; x.numel()]);
-    k::backward_with(
-        Isa::Scalar,
-        x.data(),
-        y.data(),
-        g.data(),
-        h,
-        w,
-        Some(&mut gb.0),
-        Some(&mut gb.1),
-    );
+    let base = with_isa(Isa::Scalar, || {
+        k::backward(
+            x.data(),
+            y.data(),
+            g.data(),
+            h,
+            w,
+            Some(&mut gb.0),
+            Some(&mut gb.1),
+        );
+        k::forward(x.data(), y.data(), h, w)
+    });
     for isa in Isa::available() {
         for threads in [1, 2] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
                 .unwrap();
+            // The override inside `install`: its closure runs on a worker of the pool.
             let (f, gx, gy) = pool.install(|| {
-                let f = k::forward_with(isa, x.data(), y.data(), h, w);
-                let mut gx = vec![0.0f32; x.numel()];
-                let mut gy = vec![0.0f32; x.numel()];
-                k::backward_with(
-                    isa,
-                    x.data(),
-                    y.data(),
-                    g.data(),
-                    h,
-                    w,
-                    Some(&mut gx),
-                    Some(&mut gy),
-                );
-                (f, gx, gy)
+                with_isa(isa, || {
+                    let f = k::forward(x.data(), y.data(), h, w);
+                    let mut gx = vec![0.0f32; x.numel()];
+                    let mut gy = vec![0.0f32; x.numel()];
+                    k::backward(
+                        x.data(),
+                        y.data(),
+                        g.data(),
+                        h,
+                        w,
+                        Some(&mut gx),
+                        Some(&mut gy),
+                    );
+                    (f, gx, gy)
+                })
             });
             assert_eq!(f, base, "{isa:?} / {threads} threads forward");
             assert_eq!(gx, gb.0, "{isa:?} / {threads} threads dx");

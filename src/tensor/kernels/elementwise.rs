@@ -7,7 +7,7 @@
 
 use rayon::prelude::*;
 
-use super::simd::{Isa, isa, multiversion};
+use super::simd::{isa, multiversion};
 use super::{CHUNK, PAR_MIN_ELEMS};
 
 /// Unary elementwise functions with a vectorised kernel.
@@ -182,12 +182,13 @@ fn unary_backward_body(op: Unary, x: &[f32], y: &[f32], g: &[f32], dx: &mut [f32
 multiversion!(fn unary_isa(op: Unary, x: &[f32], y: &mut [f32]) => unary_body);
 multiversion!(fn unary_backward_isa(op: Unary, x: &[f32], y: &[f32], g: &[f32], dx: &mut [f32]) => unary_backward_body);
 
-/// `y = f(x)` at instruction set `isa`.
+/// `y = f(x)` into a caller's buffer, at the level in use ([`isa`]).
 ///
 /// # Panics
 /// If the slices differ in length.
-pub fn unary_with(isa: Isa, op: Unary, x: &[f32], y: &mut [f32]) {
+pub fn unary_into(op: Unary, x: &[f32], y: &mut [f32]) {
     assert_eq!(x.len(), y.len(), "unary {op:?}: length mismatch");
+    let isa = isa();
     if x.len() < PAR_MIN_ELEMS {
         unary_isa(isa, op, x, y);
     } else {
@@ -197,18 +198,19 @@ pub fn unary_with(isa: Isa, op: Unary, x: &[f32], y: &mut [f32]) {
     }
 }
 
-/// `y = f(x)` at the default instruction set.
+/// `y = f(x)` at the level in use ([`isa`]).
 pub fn unary(op: Unary, x: &[f32]) -> Vec<f32> {
     let mut y = vec![0.0; x.len()];
-    unary_with(isa(), op, x, &mut y);
+    unary_into(op, x, &mut y);
     y
 }
 
-/// `dx += g · f'(x)` (with `y = f(x)`) at instruction set `isa`.
+/// `dx += g · f'(x)` (with `y = f(x)`) at the level in use ([`isa`]).
 ///
 /// # Panics
 /// If the slices differ in length.
-pub fn unary_backward_with(isa: Isa, op: Unary, x: &[f32], y: &[f32], g: &[f32], dx: &mut [f32]) {
+pub fn unary_backward(op: Unary, x: &[f32], y: &[f32], g: &[f32], dx: &mut [f32]) {
+    let isa = isa();
     let n = dx.len();
     assert!(
         x.len() == n && y.len() == n && g.len() == n,
@@ -222,11 +224,6 @@ pub fn unary_backward_with(isa: Isa, op: Unary, x: &[f32], y: &[f32], g: &[f32],
             .zip(y.par_chunks(CHUNK).zip(g.par_chunks(CHUNK)))
             .for_each(|((dx, x), (y, g))| unary_backward_isa(isa, op, x, y, g, dx));
     }
-}
-
-/// `dx += g · f'(x)` at the default instruction set.
-pub fn unary_backward(op: Unary, x: &[f32], y: &[f32], g: &[f32], dx: &mut [f32]) {
-    unary_backward_with(isa(), op, x, y, g, dx);
 }
 
 /// Same-shape binary operations.
@@ -291,28 +288,21 @@ fn binary_body(op: Binary, a: &[f32], b: &[f32], y: &mut [f32]) {
 
 multiversion!(fn binary_isa(op: Binary, a: &[f32], b: &[f32], y: &mut [f32]) => binary_body);
 
-/// `y = a ∘ b` (same lengths) at instruction set `isa`.
+/// `a ∘ b` (same lengths) at the level in use ([`isa`]).
 ///
 /// # Panics
 /// If the slices differ in length.
-pub fn binary_with(isa: Isa, op: Binary, a: &[f32], b: &[f32], y: &mut [f32]) {
-    assert!(
-        a.len() == y.len() && b.len() == y.len(),
-        "binary {op:?}: length mismatch"
-    );
+pub fn binary(op: Binary, a: &[f32], b: &[f32]) -> Vec<f32> {
+    assert!(a.len() == b.len(), "binary {op:?}: length mismatch");
+    let isa = isa();
+    let mut y = vec![0.0; a.len()];
     if y.len() < PAR_MIN_ELEMS {
-        binary_isa(isa, op, a, b, y);
+        binary_isa(isa, op, a, b, &mut y);
     } else {
         y.par_chunks_mut(CHUNK)
             .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK)))
             .for_each(|(y, (a, b))| binary_isa(isa, op, a, b, y));
     }
-}
-
-/// `a ∘ b` at the default instruction set.
-pub fn binary(op: Binary, a: &[f32], b: &[f32]) -> Vec<f32> {
-    let mut y = vec![0.0; a.len()];
-    binary_with(isa(), op, a, b, &mut y);
     y
 }
 
@@ -331,15 +321,17 @@ fn axpby_body(dst: &mut [f32], alpha: f32, x: &[f32], y: &[f32]) {
 }
 multiversion!(fn axpby_isa(dst: &mut [f32], alpha: f32, x: &[f32], y: &[f32]) => axpby_body);
 
-/// `dst += alpha · x · y`, or `dst += alpha · x` when `y` is empty, at instruction set `isa`.
+/// `dst += alpha · x · y`, or `dst += alpha · x` when `y` is empty, at the level in use
+/// ([`isa`]).
 ///
 /// # Panics
 /// If the lengths differ.
-pub fn mul_acc_with(isa: Isa, dst: &mut [f32], alpha: f32, x: &[f32], y: &[f32]) {
+pub fn mul_acc(dst: &mut [f32], alpha: f32, x: &[f32], y: &[f32]) {
     assert!(
         x.len() == dst.len() && (y.is_empty() || y.len() == dst.len()),
         "mul_acc: length mismatch"
     );
+    let isa = isa();
     if dst.len() < PAR_MIN_ELEMS {
         axpby_isa(isa, dst, alpha, x, y);
     } else if y.is_empty() {
@@ -351,11 +343,6 @@ pub fn mul_acc_with(isa: Isa, dst: &mut [f32], alpha: f32, x: &[f32], y: &[f32])
             .zip(x.par_chunks(CHUNK).zip(y.par_chunks(CHUNK)))
             .for_each(|(d, (x, y))| axpby_isa(isa, d, alpha, x, y));
     }
-}
-
-/// `dst += alpha · x · y` (or `alpha · x` for empty `y`) at the default instruction set.
-pub fn mul_acc(dst: &mut [f32], alpha: f32, x: &[f32], y: &[f32]) {
-    mul_acc_with(isa(), dst, alpha, x, y);
 }
 
 /// `dst += src`.
@@ -371,25 +358,17 @@ fn affine_body(x: &[f32], y: &mut [f32], a: f32, b: f32) {
 }
 multiversion!(fn affine_isa(x: &[f32], y: &mut [f32], a: f32, b: f32) => affine_body);
 
-/// `y = a · x + b` at instruction set `isa` (unfused: one rounding after the multiply).
-///
-/// # Panics
-/// If the lengths differ.
-pub fn affine_with(isa: Isa, x: &[f32], y: &mut [f32], a: f32, b: f32) {
-    assert_eq!(x.len(), y.len(), "affine: length mismatch");
+/// `a · x + b` at the level in use ([`isa`]; unfused: one rounding after the multiply).
+pub fn affine(x: &[f32], a: f32, b: f32) -> Vec<f32> {
+    let isa = isa();
+    let mut y = vec![0.0; x.len()];
     if y.len() < PAR_MIN_ELEMS {
-        affine_isa(isa, x, y, a, b);
+        affine_isa(isa, x, &mut y, a, b);
     } else {
         y.par_chunks_mut(CHUNK)
             .zip(x.par_chunks(CHUNK))
             .for_each(|(y, x)| affine_isa(isa, x, y, a, b));
     }
-}
-
-/// `a · x + b` at the default instruction set.
-pub fn affine(x: &[f32], a: f32, b: f32) -> Vec<f32> {
-    let mut y = vec![0.0; x.len()];
-    affine_with(isa(), x, &mut y, a, b);
     y
 }
 

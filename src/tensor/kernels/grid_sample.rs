@@ -738,17 +738,6 @@ fn check(d: &Dims, input: usize, grid: usize) {
 /// The optional image- and grid-gradient slices of one batch item.
 type GradSlots<'a> = (Option<&'a mut [f32]>, Option<&'a mut [f32]>);
 
-struct SendPtr(*mut f32);
-// SAFETY: used only to write disjoint ranges from different rayon tasks.
-unsafe impl Sync for SendPtr {}
-unsafe impl Send for SendPtr {}
-impl SendPtr {
-    // A method (not the field) so closures capture the whole `Sync` wrapper.
-    fn get(&self) -> *mut f32 {
-        self.0
-    }
-}
-
 /// Forward at instruction set `isa`: `out` is `[n, c, ho, wo]`.
 ///
 /// # Panics
@@ -774,7 +763,7 @@ pub fn forward_with(
     // Every element is written exactly once below: no zero fill.
     let mut out: Vec<f32> = Vec::with_capacity(total);
     let blocks_per_img = hw.div_ceil(BLOCK);
-    let ptr = SendPtr(out.as_mut_ptr());
+    let ptr = super::conv::SyncPtr(out.as_mut_ptr());
     let run = |t: &mut Taps, job: usize| {
         let (b, blk) = (job / blocks_per_img, job % blocks_per_img);
         let p0 = blk * BLOCK;

@@ -5,7 +5,7 @@
 //! fixed order: results do not depend on the ISA or the thread count.
 
 use super::CHUNK;
-use super::simd::{Isa, isa, multiversion};
+use super::simd::{isa, multiversion};
 
 #[inline(always)]
 fn sq_dev_body(x: &[f32], m: f32, out: &mut [f32]) {
@@ -78,8 +78,9 @@ fn norm_back_body(dst: &mut [f32], g: &[f32], x: &[f32], c: [f32; 4]) {
 }
 multiversion!(fn norm_back_isa(dst: &mut [f32], g: &[f32], x: &[f32], c: [f32; 4]) => norm_back_body);
 
-/// `Σ (x − m)²` over a plane at instruction set `isa`.
-pub fn sq_dev_with(isa: Isa, x: &[f32], m: f32) -> f64 {
+/// `Σ (x − m)²` over a plane at the level in use ([`isa`]).
+pub fn sq_dev(x: &[f32], m: f32) -> f64 {
+    let isa = isa();
     x.chunks(CHUNK)
         .map(|c| {
             let mut o = [0.0f32];
@@ -89,8 +90,9 @@ pub fn sq_dev_with(isa: Isa, x: &[f32], m: f32) -> f64 {
         .sum()
 }
 
-/// `(Σ g·(x − m), Σ g)` over a plane at instruction set `isa`.
-pub fn dot_dev_with(isa: Isa, g: &[f32], x: &[f32], m: f32) -> (f64, f64) {
+/// `(Σ g·(x − m), Σ g)` over a plane at the level in use ([`isa`]).
+pub fn dot_dev(g: &[f32], x: &[f32], m: f32) -> (f64, f64) {
+    let isa = isa();
     assert_eq!(g.len(), x.len(), "dot_dev: length mismatch");
     g.chunks(CHUNK)
         .zip(x.chunks(CHUNK))
@@ -101,34 +103,17 @@ pub fn dot_dev_with(isa: Isa, g: &[f32], x: &[f32], m: f32) -> (f64, f64) {
         })
 }
 
-/// `y = (x − m)·a + b` at instruction set `isa`.
-pub fn norm_with(isa: Isa, x: &[f32], y: &mut [f32], m: f32, a: f32, b: f32) {
+/// `y = (x − m)·a + b` at the level in use ([`isa`]).
+pub fn norm(x: &[f32], y: &mut [f32], m: f32, a: f32, b: f32) {
     assert_eq!(x.len(), y.len(), "norm: length mismatch");
-    norm_isa(isa, x, y, m, a, b);
+    norm_isa(isa(), x, y, m, a, b);
 }
 
-/// `dst += a·((g − s) − (x − m)·k)` at instruction set `isa`, with `c = [m, a, s, k]`.
-pub fn norm_back_with(isa: Isa, dst: &mut [f32], g: &[f32], x: &[f32], c: [f32; 4]) {
+/// `dst += a·((g − s) − (x − m)·k)` at the level in use ([`isa`]), with `c = [m, a, s, k]`.
+pub fn norm_back(dst: &mut [f32], g: &[f32], x: &[f32], c: [f32; 4]) {
     assert!(
         g.len() == dst.len() && x.len() == dst.len(),
         "norm_back: length mismatch"
     );
-    norm_back_isa(isa, dst, g, x, c);
-}
-
-/// [`sq_dev_with`] at the default instruction set.
-pub fn sq_dev(x: &[f32], m: f32) -> f64 {
-    sq_dev_with(isa(), x, m)
-}
-/// [`dot_dev_with`] at the default instruction set.
-pub fn dot_dev(g: &[f32], x: &[f32], m: f32) -> (f64, f64) {
-    dot_dev_with(isa(), g, x, m)
-}
-/// [`norm_with`] at the default instruction set.
-pub fn norm(x: &[f32], y: &mut [f32], m: f32, a: f32, b: f32) {
-    norm_with(isa(), x, y, m, a, b)
-}
-/// [`norm_back_with`] at the default instruction set.
-pub fn norm_back(dst: &mut [f32], g: &[f32], x: &[f32], c: [f32; 4]) {
-    norm_back_with(isa(), dst, g, x, c)
+    norm_back_isa(isa(), dst, g, x, c);
 }

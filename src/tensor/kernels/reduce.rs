@@ -7,7 +7,7 @@
 use rayon::prelude::*;
 
 use super::CHUNK;
-use super::simd::{Isa, isa, multiversion};
+use super::simd::{isa, multiversion};
 
 #[inline(always)]
 fn block_sum_body(x: &[f32], out: &mut [f32]) {
@@ -33,8 +33,10 @@ fn block_sum_body(x: &[f32], out: &mut [f32]) {
 }
 multiversion!(fn block_sum_isa(x: &[f32], out: &mut [f32]) => block_sum_body);
 
-/// Sum of all elements at instruction set `isa`; identical bits for every ISA and thread count.
-pub fn sum_with(isa: Isa, x: &[f32]) -> f32 {
+/// Sum of all elements at the level in use ([`isa`]); identical bits for every level and thread
+/// count.
+pub fn sum(x: &[f32]) -> f32 {
+    let isa = isa();
     let block = |c: &[f32]| {
         let mut o = [0.0f32];
         block_sum_isa(isa, c, &mut o);
@@ -46,11 +48,6 @@ pub fn sum_with(isa: Isa, x: &[f32]) -> f32 {
         x.chunks(CHUNK).map(block).collect()
     };
     parts.iter().sum::<f64>() as f32
-}
-
-/// Sum of all elements at the default instruction set.
-pub fn sum(x: &[f32]) -> f32 {
-    sum_with(isa(), x)
 }
 
 /// Sums along the middle axis of `(outer, n, inner)`: output `(outer, inner)`.

@@ -8,9 +8,24 @@
 //! bit-identical results; tests assert exactly that. (The hand-written convolution tiles do use
 //! it: their AVX2 and AVX-512 versions agree bit for bit, the scalar oracle to a tolerance.)
 //!
-//! `TCDEPTH_SIMD=scalar|avx2|avx512` forces a path; a request above what the CPU has (or an
-//! unknown value) runs the best level the CPU has and says so on stderr ([`isa_note`]).
+//! `TCDEPTH_SIMD=scalar|avx2|avx512` forces a path for the whole process; a request above what
+//! the CPU has (or an unknown value) runs the best level the CPU has and says so on stderr
+//! ([`isa_note`]).
+//!
+//! # Choosing a level in tests: [`with_isa`]
+//! [`with_isa`]`(Isa::Scalar, || kernel(…))` runs a closure with the level [`isa`] returns
+//! overridden **on the calling thread only** (a thread-local, so tests running in parallel never
+//! see each other's choice). It reaches the rayon tasks of a kernel because every kernel reads
+//! [`isa`] once, at its entry on the calling thread, and hands the resolved level to its tasks
+//! as a value; no task reads the thread-local. Two consequences:
+//!
+//! * Put the override *inside* `ThreadPool::install`: `install` runs its closure on a worker of
+//!   that pool, which does not see the installing thread's override.
+//! * A kernel started from inside another call's rayon task (e.g. a per-channel reduction inside
+//!   a parallel tape op) resolves its level on that worker thread. The whole engine at one level
+//!   is `TCDEPTH_SIMD`, in its own process (`tests/determinism.rs`).
 
+use std::cell::Cell;
 use std::sync::OnceLock;
 
 /// An instruction-set level a kernel can be run at.
@@ -63,11 +78,42 @@ pub fn supported(isa: Isa) -> Isa {
     isa.min(*BEST.get_or_init(|| *Isa::available().last().unwrap()))
 }
 
-/// The level kernels use by default: the best the CPU has, unless `TCDEPTH_SIMD` asks for less.
-/// A request the CPU cannot run, or an unknown value, prints a warning to stderr once
-/// ([`isa_note`]) and runs the best level the CPU has.
+/// The level kernels use: the innermost [`with_isa`] on this thread if there is one, else the
+/// best the CPU has, unless `TCDEPTH_SIMD` asks for less. A request the CPU cannot run, or an
+/// unknown value, prints a warning to stderr once ([`isa_note`]) and runs the best level the CPU
+/// has.
 pub fn isa() -> Isa {
-    choice().0
+    OVERRIDE.with(Cell::get).unwrap_or_else(|| choice().0)
+}
+
+thread_local! {
+    /// The level set by [`with_isa`] on this thread, if any.
+    static OVERRIDE: Cell<Option<Isa>> = const { Cell::new(None) };
+}
+
+/// Runs `f` with [`isa`] returning `level` (lowered to what the CPU supports, [`supported`]) on
+/// this thread, and restores the previous choice afterwards, also when `f` panics. Nests: the
+/// innermost call wins. Kernels called by `f` on this thread run at that level, their rayon tasks
+/// included (see the module docs for why, and for the one place it does not reach).
+///
+/// ```
+/// use tcdepth::tensor::kernels::{reduce, simd::{Isa, isa, with_isa}};
+/// let x = vec![0.5f32; 100_000];
+/// let scalar = with_isa(Isa::Scalar, || reduce::sum(&x));
+/// assert_eq!(scalar.to_bits(), reduce::sum(&x).to_bits());
+/// assert_eq!(with_isa(Isa::Scalar, isa), Isa::Scalar);
+/// ```
+pub fn with_isa<T>(level: Isa, f: impl FnOnce() -> T) -> T {
+    /// Puts the previous override back when dropped (so a panic in `f` cannot leak the level
+    /// into whatever this thread runs next, such as the next test).
+    struct Restore(Option<Isa>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            OVERRIDE.with(|o| o.set(self.0));
+        }
+    }
+    let _restore = Restore(OVERRIDE.with(|o| o.replace(Some(supported(level)))));
+    f()
 }
 
 /// Why the level in use differs from what `TCDEPTH_SIMD` asked for, if it does: e.g.
@@ -184,6 +230,45 @@ pub(crate) use multiversion;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rayon::prelude::*;
+
+    #[test]
+    fn with_isa_is_scoped_nested_per_thread_and_restored_after_a_panic() {
+        let outer = isa();
+        assert_eq!(with_isa(Isa::Scalar, isa), Isa::Scalar);
+        assert_eq!(isa(), outer, "restored after the closure");
+        let best = *Isa::available().last().unwrap();
+        with_isa(Isa::Scalar, || {
+            assert_eq!(with_isa(Isa::Avx512, isa), supported(Isa::Avx512).min(best));
+            assert_eq!(isa(), Isa::Scalar, "the outer override is back");
+            // Another thread keeps its own choice.
+            let other = std::thread::spawn(isa).join().unwrap();
+            assert_eq!(other, choice().0);
+        });
+        let caught = std::panic::catch_unwind(|| with_isa(Isa::Scalar, || panic!("inside")));
+        assert!(caught.is_err());
+        assert_eq!(isa(), outer, "restored after a panic");
+    }
+
+    #[test]
+    fn with_isa_reaches_the_tasks_through_the_level_a_kernel_resolves_at_entry() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        // The pattern every kernel follows: resolve once, hand the value to the tasks.
+        let seen: Vec<Isa> = pool.install(|| {
+            with_isa(Isa::Scalar, || {
+                let level = isa();
+                (0..64).into_par_iter().map(|_| level).collect()
+            })
+        });
+        assert!(seen.iter().all(|&l| l == Isa::Scalar));
+        // What it does not do: reach a worker that reads the thread-local itself, and the
+        // installing thread's override does not reach the closure `install` runs.
+        let inside = with_isa(Isa::Scalar, || pool.install(isa));
+        assert_eq!(inside, choice().0);
+    }
 
     #[test]
     fn a_level_above_the_cpu_is_reported_not_silently_lowered() {

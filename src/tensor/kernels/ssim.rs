@@ -243,13 +243,14 @@ fn check(x: &[f32], y: &[f32], h: usize, w: usize) {
     );
 }
 
-/// Forward at instruction set `isa`: the SSIM term per pixel, same layout as `x`.
+/// Forward at the level in use ([`isa`]): the SSIM term per pixel, same layout as `x`.
 ///
 /// # Panics
 /// If the slices are not whole `h × w` planes of equal length, or `h < 2` / `w < 2`.
 #[track_caller]
-pub fn forward_with(isa: Isa, x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f32> {
+pub fn forward(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f32> {
     check(x, y, h, w);
+    let isa = isa();
     let planes = x.len() / (h * w);
     let (hp, wp) = (h + 2, w + 2);
     let mut xp = vec![0.0f32; planes * hp * wp];
@@ -284,12 +285,6 @@ pub fn forward_with(isa: Isa, x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f
         out.chunks_mut(w).enumerate().for_each(row);
     }
     out
-}
-
-/// Forward at the default instruction set.
-#[track_caller]
-pub fn forward(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f32> {
-    forward_with(isa(), x, y, h, w)
 }
 
 /// Padded rows `q0..q1` of one plane's backward: accumulates into the rows of `dx`, `dy` (where
@@ -412,14 +407,12 @@ fn backward_plane(
     }
 }
 
-/// Backward at instruction set `isa`: `dx += ∂/∂x ⟨g, ssim(x, y)⟩`, likewise `dy`.
+/// Backward at the level in use ([`isa`]): `dx += ∂/∂x ⟨g, ssim(x, y)⟩`, likewise `dy`.
 ///
 /// # Panics
 /// If the slices are not whole `h × w` planes of equal length.
-#[allow(clippy::too_many_arguments)]
 #[track_caller]
-pub fn backward_with(
-    isa: Isa,
+pub fn backward(
     x: &[f32],
     y: &[f32],
     g: &[f32],
@@ -430,6 +423,7 @@ pub fn backward_with(
 ) {
     check(x, y, h, w);
     assert_eq!(g.len(), x.len(), "ssim backward: gradient length");
+    let isa = isa();
     let hw = h * w;
     let planes = x.len() / hw;
     let dxs: Vec<Option<&mut [f32]>> = match dx {
@@ -463,17 +457,3 @@ pub fn backward_with(
     }
 }
 
-/// Backward at the default instruction set.
-#[allow(clippy::too_many_arguments)]
-#[track_caller]
-pub fn backward(
-    x: &[f32],
-    y: &[f32],
-    g: &[f32],
-    h: usize,
-    w: usize,
-    dx: Option<&mut [f32]>,
-    dy: Option<&mut [f32]>,
-) {
-    backward_with(isa(), x, y, g, h, w, dx, dy);
-}

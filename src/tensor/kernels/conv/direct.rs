@@ -34,7 +34,10 @@
 use rayon::prelude::*;
 
 use super::geom::{Geom, is_pointwise};
-use super::shared::{Grid, Scratch, SyncPtr, l2_budget, pair_offsets, round_up, untile};
+use super::shared::{
+    Accum, Grid, Input, Rows, Scratch, SyncPtr, Threads, Weights, l2_budget, pair_offsets, round_up,
+    untile,
+};
 use super::{ovec, rows};
 use crate::tensor::kernels::simd::Isa;
 
@@ -111,15 +114,32 @@ impl Layout {
         }
     }
 
+    /// `buf`, filled by [`Layout::fill`], as the input operand of a tile sweep.
+    fn input<'a>(&'a self, buf: &'a [f32]) -> Input<'a> {
+        Input {
+            buf,
+            cs: self.cs,
+            offs: &self.offs,
+        }
+    }
+
     /// Writes image `x` (`[c, h, w]`) and its zero padding into `buf`, overwriting every element
     /// (`buf` may hold stale values: a separate `memset` would double the memory traffic).
     fn fill(&self, isa: Isa, g: &Geom, x: &[f32], buf: &mut [f32]) {
-        self.fill_rows(isa, g, x, buf, 0, true)
+        self.fill_rows(isa, g, x, buf, 0, Threads::Any)
     }
 
     /// [`Layout::fill`] of the phase rows `i0 .. i0 + hq` (a band layout; rows past the padded
-    /// image are zero), in parallel tasks when `par`.
-    fn fill_rows(&self, isa: Isa, g: &Geom, x: &[f32], buf: &mut [f32], i0: usize, par: bool) {
+    /// image are zero), in parallel tasks for [`Threads::Any`].
+    fn fill_rows(
+        &self,
+        isa: Isa,
+        g: &Geom,
+        x: &[f32],
+        buf: &mut [f32],
+        i0: usize,
+        threads: Threads,
+    ) {
         let (sh, sw) = g.stride;
         let plane = self.hq * self.wq;
         // One task per (channel, phase row a): the sw phase planes (a, 0..sw) of a channel are
@@ -178,7 +198,7 @@ impl Layout {
         let (chans, tail) = buf.split_at_mut(g.c * self.cs);
         tail.fill(0.0);
         let piece = sw * plane;
-        if par && chans.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
+        if threads == Threads::Any && chans.len() >= 1 << 16 && rayon::current_num_threads() > 1 {
             chans.par_chunks_mut(piece).enumerate().for_each(f);
         } else {
             chans.chunks_mut(piece).enumerate().for_each(f);
@@ -260,27 +280,24 @@ unsafe fn copy_stride2_avx2(src: *const f32, dst: *mut f32, vectors: usize) {
     }
 }
 
-/// Packs weights `w[o][c][t]` (o < `no`, c < `nc`, t < `nt`; element at
-/// `w[o·so + c·sc + t·st]`) as `[c-block][o-tile][c][t][MR]` with channel blocks of [`KC`]
+/// Weights packed by [`pack_a`] for an `no × nc × nt` product.
+struct Packed {
+    a: Vec<f32>,
+    no: usize,
+    nc: usize,
+}
+
+/// Packs the weights `w` as `[c-block][o-tile][c][t][MR]` with channel blocks of [`KC`]
 /// (the last one shorter) and zero rows for `o ≥ no`: the micro-tile of (o-tile `ot`, block
 /// starting at `c0` of `kc` channels) starts at [`a_offset`]`(ot, c0, kc)`. Block-major, so a
 /// sweep over all output channels for one channel block (the input-stationary loop of
 /// [`gemm_grid`]) reads one contiguous stretch.
-#[allow(clippy::too_many_arguments)]
-fn pack_a(
-    w: &[f32],
-    no: usize,
-    nc: usize,
-    nt: usize,
-    so: usize,
-    sc: usize,
-    st: usize,
-    rev_taps: bool,
-) -> Vec<f32> {
+fn pack_a(w: Weights) -> Packed {
+    let (no, nc, nt) = (w.no, w.nc, w.nt);
     let otiles = no.div_ceil(MR);
     let mut a = vec![0.0f32; otiles * nc * nt * MR];
     if a.is_empty() {
-        return a;
+        return Packed { a, no, nc };
     }
     // One channel block per chunk; within it one output row at a time, so the forward layout
     // (`st = 1`, `sc = nt`) reads `w` in runs of `kc·nt`.
@@ -289,12 +306,10 @@ fn pack_a(
         let kc = KC.min(nc - c0);
         for o in 0..no {
             let (ot, i) = (o / MR, o % MR);
-            let wo = &w[o * so..];
             let tile = &mut dst[ot * kc * nt * MR..][..kc * nt * MR];
             for c in 0..kc {
                 for t in 0..nt {
-                    let ts = if rev_taps { nt - 1 - t } else { t };
-                    tile[(c * nt + t) * MR + i] = wo[(c0 + c) * sc + ts * st];
+                    tile[(c * nt + t) * MR + i] = w.at(o, c0 + c, t);
                 }
             }
         }
@@ -305,7 +320,7 @@ fn pack_a(
     } else {
         a.chunks_mut(block).enumerate().for_each(pack);
     }
-    a
+    Packed { a, no, nc }
 }
 
 /// Start of the packed micro-tile of o-tile `ot` and the channel block at `c0` (`kc` channels)
@@ -326,7 +341,7 @@ struct Tile<'a> {
     boffs: &'a [usize],
     y: *mut f32,
     ldy: usize,
-    accumulate: bool,
+    accum: Accum,
 }
 
 /// # Safety
@@ -334,7 +349,7 @@ struct Tile<'a> {
 unsafe fn tile_scalar(t: &Tile) {
     let mut acc = [[0.0f32; QT]; MR];
     unsafe {
-        if t.accumulate {
+        if t.accum == Accum::Add {
             for (i, r) in acc.iter_mut().enumerate() {
                 for (q, v) in r.iter_mut().enumerate() {
                     *v = *t.y.add(i * t.ldy + q);
@@ -367,7 +382,7 @@ unsafe fn tile_avx512(t: &Tile) {
     use std::arch::x86_64::*;
     let mut acc = [[_mm512_setzero_ps(); NR]; MR];
     unsafe {
-        if t.accumulate {
+        if t.accum == Accum::Add {
             for (i, r) in acc.iter_mut().enumerate() {
                 for (j, v) in r.iter_mut().enumerate() {
                     *v = _mm512_loadu_ps(t.y.add(i * t.ldy + 16 * j));
@@ -412,7 +427,7 @@ unsafe fn tile_avx2(t: &Tile) {
     unsafe {
         for q0 in (0..QT).step_by(8 * V) {
             let mut acc = [[_mm256_setzero_ps(); V]; MR];
-            if t.accumulate {
+            if t.accum == Accum::Add {
                 for i in 0..MR {
                     for j in 0..V {
                         acc[i][j] = _mm256_loadu_ps(t.y.add(i * t.ldy + q0 + 8 * j));
@@ -582,20 +597,12 @@ unsafe fn dot(isa: Isa, t: &DotTile, acc: &mut [f32; MR * NJ * 16]) {
 
 // ------------------------------------------------------------------------------- drivers
 
-/// `y[o][q] = Σ_{c,t} a · b` over the whole grid: `y` is `round_up(no, MR) × qpad`, `a` packed
-/// by [`pack_a`] for `nc` channels, `b` holds `nc` channels of stride `cs` with tap `offs`.
-#[allow(clippy::too_many_arguments)]
-fn gemm_grid(
-    isa: Isa,
-    a: &[f32],
-    no: usize,
-    nc: usize,
-    offs: &[usize],
-    b: &[f32],
-    cs: usize,
-    qpad: usize,
-    y: &mut [f32],
-) {
+/// `y[o][q] = Σ_{c,t} a · b` over the whole grid: `y` is `round_up(no, MR) × qpad`, `a`
+/// packed by [`pack_a`], `input` holds its `nc` channels.
+fn gemm_grid(isa: Isa, a: &Packed, input: Input, qpad: usize, y: &mut [f32]) {
+    let (no, nc) = (a.no, a.nc);
+    let Input { buf: b, cs, offs } = input;
+    let a = &a.a[..];
     if nc == 0 {
         y.fill(0.0);
         return;
@@ -606,7 +613,7 @@ fn gemm_grid(
         a.len() >= otiles * nc * nt * MR
             && y.len() >= otiles * MR * qpad
             && qpad.is_multiple_of(QT)
-            && b.len() >= (nc.max(1) - 1) * cs + offs.iter().max().unwrap() + qpad,
+            && b.len() >= input.reach(nc, qpad),
         "conv::direct: buffer sizes"
     );
     let boffs = pair_offsets(KC.min(nc), offs, cs);
@@ -636,7 +643,7 @@ fn gemm_grid(
                         // (asserted above) and owned by this task alone.
                         y: unsafe { ytr.get().add(ot * MR * qpad + q0) },
                         ldy: qpad,
-                        accumulate: c0 > 0,
+                        accum: Accum::after_first(c0),
                     };
                     // SAFETY: a tile reads a[.. + kc·nt·MR], b up to c0·cs + (kc−1)·cs +
                     // max(offs) + q0 + QT ≤ b.len(), and writes its own y region.
@@ -673,7 +680,7 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     }
     let lay = Layout::new(g, g.c);
     let kk = g.kh * g.kw;
-    let a = pack_a(wt, g.o, g.c, kk, g.c * kk, kk, 1, false);
+    let a = pack_a(Weights::forward(wt, g.o, g.c, kk));
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
     // Every element is written by the crop below, so the output is not zero-filled first.
     let mut out: Vec<f32> = Vec::with_capacity(g.n * g.o * op);
@@ -683,7 +690,7 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     let spare = &mut out.spare_capacity_mut()[..g.n * g.o * op];
     for b in 0..g.n {
         lay.fill(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
-        gemm_grid(isa, &a, g.o, g.c, &lay.offs, &buf, lay.cs, lay.qpad, &mut y);
+        gemm_grid(isa, &a, lay.input(&buf), lay.qpad, &mut y);
         let ob = &mut spare[b * g.o * op..][..g.o * op];
         let crop = |(o, dst): (usize, &mut [std::mem::MaybeUninit<f32>])| {
             let bv = bias.map_or(0.0, |bb| bb[o]);
@@ -709,7 +716,7 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
 /// planes directly.
 fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let kk = g.kh * g.kw;
-    let p = rows::Packed::new(wt, g.o, g.c, kk, (g.c * kk, kk, 1));
+    let p = rows::Packed::new(Weights::forward(wt, g.o, g.c, kk));
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
     // Bands of output rows whose input layout stays in L2 (a quarter of it) while their tiles
     // run: each task fills its band and computes it, so the layout never goes out to memory
@@ -731,7 +738,7 @@ fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
         let r0 = band * rows;
         let nr = rows.min(g.oh - r0);
         let mut buf = Scratch::stale(lay.len);
-        lay.fill_rows(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf, r0, false);
+        lay.fill_rows(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf, r0, Threads::One);
         let grid = Grid {
             start: 0,
             rows: nr,
@@ -741,18 +748,12 @@ fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
         // SAFETY: rows r0..r0+nr of image b's g.o planes (plane stride op) are inside `out`'s
         // capacity and written by this task alone.
         unsafe {
-            rows::forward(
-                isa,
-                &p,
-                &lay.offs,
-                &buf,
-                lay.cs,
-                grid,
-                bias,
-                SyncPtr(optr.get().add(b * g.o * op + r0 * g.ow)),
-                op,
-                false,
-            )
+            let planes = Rows {
+                ptr: optr.add(b * g.o * op + r0 * g.ow),
+                ld: op,
+                n: g.o,
+            };
+            rows::forward(isa, &p, lay.input(&buf), grid, bias, planes, Threads::One)
         };
     };
     let tasks = g.n * bands;
@@ -769,7 +770,7 @@ fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
 /// Forward of a [pointwise](is_pointwise) convolution by the [`rows`] tiles on the
 /// image planes in place: each image is one grid row of `h·w` positions.
 fn forward_pointwise(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
-    let p = rows::Packed::new(wt, g.o, g.c, 1, (g.c, 1, 1));
+    let p = rows::Packed::new(Weights::forward(wt, g.o, g.c, 1));
     let ip = g.h * g.w;
     let grid = Grid {
         start: 0,
@@ -783,18 +784,17 @@ fn forward_pointwise(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f
         // SAFETY: image b's g.o planes of ip elements are inside `out`'s capacity; the call
         // is the only writer.
         unsafe {
-            rows::forward(
-                isa,
-                &p,
-                &[0],
-                &x[b * g.c * ip..][..g.c * ip],
-                ip,
-                grid,
-                bias,
-                SyncPtr(optr.get().add(b * g.o * ip)),
-                ip,
-                true,
-            )
+            let input = Input {
+                buf: &x[b * g.c * ip..][..g.c * ip],
+                cs: ip,
+                offs: &[0],
+            };
+            let planes = Rows {
+                ptr: optr.add(b * g.o * ip),
+                ld: ip,
+                n: g.o,
+            };
+            rows::forward(isa, &p, input, grid, bias, planes, Threads::Any)
         };
     }
     // SAFETY: every plane of every image was written.
@@ -806,7 +806,7 @@ fn forward_pointwise(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f
 fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let lay = Layout::new(g, g.c);
     let kk = g.kh * g.kw;
-    let p = ovec::pack(wt, g.o, g.c, kk, g.c * kk, kk, 1, false);
+    let p = ovec::pack(Weights::forward(wt, g.o, g.c, kk));
     let grid = Grid {
         start: 0,
         rows: g.oh,
@@ -821,7 +821,7 @@ fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
     let spare = &mut out.spare_capacity_mut()[..g.n * g.o * op];
     for b in 0..g.n {
         lay.fill(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
-        ovec::gemm_rows(isa, &p, &lay.offs, &buf, lay.cs, grid, &mut y);
+        ovec::gemm_rows(isa, &p, lay.input(&buf), grid, &mut y);
         crop_out(
             isa,
             &y,
@@ -848,57 +848,42 @@ fn crop_out(
     bias: Option<&[f32]>,
     ob: &mut [std::mem::MaybeUninit<f32>],
 ) {
-    let planes = ob.len() / op.max(1);
-    // SAFETY: `add` is false, so the uninitialised planes are written, never read.
-    unsafe {
-        crop(
-            isa,
-            y,
-            grid,
-            op,
-            planes,
-            SyncPtr(ob.as_mut_ptr().cast()),
-            bias,
-            false,
-        )
+    let planes = Rows {
+        ptr: SyncPtr(ob.as_mut_ptr().cast()),
+        ld: op,
+        n: ob.len() / op.max(1),
     };
+    // SAFETY: `Accum::Replace`, so the uninitialised planes are written, never read.
+    unsafe { crop(isa, y, grid, planes, bias, Accum::Replace) };
 }
 
 /// Adds the accumulators `y` into the planes `db` (`planes × ip`, `ip = grid.rows·grid.len`), as
 /// [`crop_out`].
 fn crop_add(isa: Isa, y: &[f32], grid: Grid, ip: usize, db: &mut [f32]) {
-    let planes = db.len() / ip.max(1);
-    // SAFETY: db holds `planes` initialised planes of ip elements.
-    unsafe {
-        crop(
-            isa,
-            y,
-            grid,
-            ip,
-            planes,
-            SyncPtr(db.as_mut_ptr()),
-            None,
-            true,
-        )
+    let planes = Rows {
+        ptr: SyncPtr(db.as_mut_ptr()),
+        ld: ip,
+        n: db.len() / ip.max(1),
     };
+    // SAFETY: db holds `planes.n` initialised planes of ip elements.
+    unsafe { crop(isa, y, grid, planes, None, Accum::Add) };
 }
 
-/// [`crop_out`] (`add` false) and [`crop_add`] (`add` true) on `planes` planes of `op` elements
-/// at `dst`.
+/// [`crop_out`] ([`Accum::Replace`]) and [`crop_add`] ([`Accum::Add`]) on the `dst.n` planes
+/// of `dst.ld` elements at `dst.ptr`.
 ///
 /// # Safety
-/// `dst` must be valid for `planes·op` writes (and reads when `add`), `op = grid.rows·grid.len`.
-#[allow(clippy::too_many_arguments)]
+/// `dst` must be valid for `dst.n·dst.ld` writes (and reads for [`Accum::Add`]), with
+/// `dst.ld = grid.rows·grid.len`.
 unsafe fn crop(
     isa: Isa,
     y: &[f32],
     grid: Grid,
-    op: usize,
-    planes: usize,
-    dst: SyncPtr,
+    dst: Rows,
     bias: Option<&[f32]>,
-    add: bool,
+    accum: Accum,
 ) {
+    let (planes, op) = (dst.n, dst.ld);
     crop_tasks(grid, planes, |v, r0, r1| {
         let nl = 16.min(planes - 16 * v);
         let mut bv = [0.0f32; 16];
@@ -910,16 +895,12 @@ unsafe fn crop(
             // SAFETY: src holds len·16 values; planes 16v..16v+nl at dst hold op ≥ r·len + len
             // elements (the caller's contract), and rows r0..r1 of them belong to this task.
             unsafe {
-                untile(
-                    isa,
-                    src.as_ptr(),
-                    grid.len,
-                    nl,
-                    dst.get().add(16 * v * op + r * grid.len),
-                    op,
-                    &bv,
-                    add,
-                )
+                let rows = Rows {
+                    ptr: dst.ptr.add(16 * v * op + r * grid.len),
+                    ld: op,
+                    n: nl,
+                };
+                untile(isa, src.as_ptr(), grid.len, rows, &bv, accum)
             };
         }
     });
@@ -998,10 +979,8 @@ fn pointwise_backward_weight(
         wg.add_image(
             isa,
             &gy[b * g.o * ip..][..g.o * ip],
-            grid.rows,
-            grid.len,
+            grid,
             &x[b * g.c * ip..][..g.c * ip],
-            grid.len,
             &poff,
         );
     }
@@ -1051,7 +1030,7 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
     };
     if g.c >= ovec::MIN_OUTPUTS {
         // Weights as [c][o][t]: w[o][c][t] at o·(C·kk) + c·kk + t, taps reversed to match `offs`.
-        let p = ovec::pack(wt, g.c, g.o, kk, kk, g.c * kk, 1, true);
+        let p = ovec::pack(Weights::transposed(wt, g.o, g.c, kk));
         let grid = Grid {
             start: g.pad.1,
             rows: g.h,
@@ -1061,17 +1040,27 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
         let mut y = Scratch::stale(grid.y_len(&p));
         for b in 0..g.n {
             fill_rows(&mut gbuf, b);
-            ovec::gemm_rows(isa, &p, &offs, &gbuf, lg, grid, &mut y);
+            let input = Input {
+                buf: &gbuf,
+                cs: lg,
+                offs: &offs,
+            };
+            ovec::gemm_rows(isa, &p, input, grid, &mut y);
             crop_add(isa, &y, grid, ip, &mut dx[b * g.c * ip..][..g.c * ip]);
         }
         return;
     }
     // Weights as [c][o][t]: w[o][c][t] at o·(C·kk) + c·kk + t, taps reversed to match `offs`.
-    let a = pack_a(wt, g.c, g.o, kk, kk, g.c * kk, 1, true);
+    let a = pack_a(Weights::transposed(wt, g.o, g.c, kk));
     let mut y = Scratch::stale(round_up(g.c, MR) * jpad);
     for b in 0..g.n {
         fill_rows(&mut gbuf, b);
-        gemm_grid(isa, &a, g.c, g.o, &offs, &gbuf, lg, jpad, &mut y);
+        let input = Input {
+            buf: &gbuf,
+            cs: lg,
+            offs: &offs,
+        };
+        gemm_grid(isa, &a, input, jpad, &mut y);
         let db = &mut dx[b * g.c * ip..][..g.c * ip];
         let crop = |(c, dst): (usize, &mut [f32])| {
             for iy in 0..g.h {
@@ -1104,15 +1093,13 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
         let mut buf = Scratch::stale(lay.len);
         for b in 0..g.n {
             lay.fill(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
-            wg.add_image(
-                isa,
-                &gy[b * g.o * op..][..g.o * op],
-                g.oh,
-                g.ow,
-                &buf,
-                lay.wq,
-                &poff,
-            );
+            let grid = Grid {
+                start: 0,
+                rows: g.oh,
+                stride: lay.wq,
+                len: g.ow,
+            };
+            wg.add_image(isa, &gy[b * g.o * op..][..g.o * op], grid, &buf, &poff);
         }
         wg.finish(isa, dw);
         return;

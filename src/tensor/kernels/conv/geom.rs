@@ -32,7 +32,6 @@ pub struct Geom {
 impl Geom {
     /// The geometry for input `[n, c, h, w]` and weight `[o, c, kh, kw]`, or `None` when the
     /// (dilated) kernel does not fit in the padded input or a stride/dilation is zero.
-    #[allow(clippy::too_many_arguments)]
     pub fn new(
         x: [usize; 4],
         wt: [usize; 4],

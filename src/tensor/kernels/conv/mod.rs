@@ -30,7 +30,7 @@
 //!   patches. Columns `ox ≥ OW` of the grid are garbage and dropped (their cotangent is zero in the
 //!   backward pass). Backward-data is the same GEMMs transposed, accumulating into shifted views of
 //!   a padded gradient; backward-weight is `dW_tap += G · Xp_shiftedᵀ` (long reduction over `q`).
-//!   Kept as a checked alternative (`forward_with`); no longer a default.
+//!   Kept as a checked alternative ([`forward_with`]); no longer a default.
 //! * **Im2col** (any stride): `col[(c,ky,kx), (oy,ox)]` is copied out, then one faer GEMM per
 //!   image; col2im for the input gradient. Used for strides > 1 and few input channels (the stem),
 //!   where the shifted GEMMs would have a tiny inner dimension. 1×1 stride-1 unpadded
@@ -38,7 +38,27 @@
 //!   copy at all: the image planes are the GEMM operand.
 //!
 //! The direct kernels run at every level, the scalar ones fusing each multiply–add like the
-//! SIMD ones, so a step gives the same bytes at every level (`tests/determinism.rs`). All paths are checked against [`reference`] in `tests/kernels_cnn.rs`.
+//! SIMD ones, so a step gives the same bytes at every level (`tests/determinism.rs`). All paths
+//! are checked against [`reference`] in `tests/kernels_cnn.rs`, each at every level the CPU has
+//! through [`simd::with_isa`](super::simd::with_isa). Every entry point reads the level once
+//! ([`isa`]) and passes it down as a value, so the rayon tasks of a call all run at it.
+//!
+//! The `*_with(algo, …)` entry points stay beside the defaults: they pick an *algorithm*, not an
+//! instruction set, so that tests and benchmarks can compare every algorithm on one shape.
+//!
+//! # Three micro-kernel families
+//! [`direct`], `ovec` and `rows` each have their own `Tile` and `tile_scalar` / `tile_avx2` /
+//! `tile_avx512`, because what a tile holds in registers differs and so do its operands: `direct`
+//! broadcasts 4 weights against 6 input vectors over grid positions (padding columns included,
+//! into a grid-shaped buffer); `ovec` loads weight vectors over 16 output channels and broadcasts
+//! inputs (into a vector-major buffer that a transposing crop turns into NCHW); `rows` broadcasts
+//! 8 weights against masked input vectors of one output row and stores into the NCHW planes
+//! directly, starting from the bias. A common `Tile` would need the union of their fields and a
+//! branch on the family in every kernel. What they share lives in `shared`: the (channel, tap)
+//! offsets of a reduction block (`pair_offsets`), the output grid, `Accum`,
+//! the pointer wrapper, the transposes between channel planes and 16-lane rows and the scratch
+//! pool; and all three keep the same contract, one flat reduction over (channel, tap) pairs with
+//! fused multiply–adds in the same order at every level.
 //! Images are processed in order and each GEMM reduces in a fixed order, so results do not depend
 //! on the thread count (every parallel faer product goes through [`super::gemm::matmul`], which
 //! never lets faer split a reduction among threads).
@@ -54,8 +74,9 @@ mod winograd;
 
 pub use geom::Geom;
 
-use super::simd::{Isa, isa, supported};
+use super::simd::isa;
 use geom::is_pointwise;
+pub(crate) use shared::SyncPtr;
 
 /// Convolution algorithm (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -64,9 +85,9 @@ pub enum Algo {
     Im2col,
     /// Implicit GEMM through faer on shifted views of the padded input (stride 1 only).
     Shifted,
-    /// Register-blocked direct convolution ([`direct`]) at the given instruction set
+    /// Register-blocked direct convolution ([`direct`]) at the level in use ([`isa`])
     /// (backward-data for strides > 1 falls back to `Im2col`).
-    Direct(Isa),
+    Direct,
     /// Winograd F(2×2, 3×3) ([`winograd`]): forward, input and weight gradient of
     /// 3×3 stride-1 layers (the default for ≥ 256 input and output channels); other shapes use
     /// [`Algo::choose`]'s algorithm.
@@ -75,7 +96,7 @@ pub enum Algo {
 
 impl Algo {
     /// The algorithm used for `g` by [`forward`] and [`backward_input`]: a plain GEMM for 1×1
-    /// stride-1 unpadded convolutions, else the direct kernels at the level in use ([`isa`]).
+    /// stride-1 unpadded convolutions, else the direct kernels.
     pub fn choose(g: &Geom) -> Algo {
         if is_pointwise(g) {
             // A plain GEMM on the image planes: no copies at all. (The output-channel-vector
@@ -86,7 +107,7 @@ impl Algo {
         } else {
             // At every level, so that every level gives the same bytes (the scalar tiles fuse
             // their multiply–adds like the SIMD ones).
-            Algo::Direct(isa())
+            Algo::Direct
         }
     }
     /// The algorithm [`forward`] uses: as [`Algo::choose`], except that pointwise layers with at
@@ -99,7 +120,7 @@ impl Algo {
             return Algo::Winograd;
         }
         if is_pointwise(g) && g.o <= 128 {
-            return Algo::Direct(isa());
+            return Algo::Direct;
         }
         Algo::choose(g)
     }
@@ -130,7 +151,7 @@ impl Algo {
             return Algo::Winograd;
         }
         if is_pointwise(g) && g.o < 128 && direct::pointwise_in_place(g) {
-            return Algo::Direct(isa());
+            return Algo::Direct;
         }
         Algo::choose(g)
     }
@@ -152,11 +173,12 @@ pub fn forward(g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32
 
 /// [`forward`] with an explicit algorithm (`Shifted` falls back to `Im2col` for strides > 1).
 pub fn forward_with(algo: Algo, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    let isa = isa();
     match algo.usable(g) {
         Algo::Im2col => im2col::forward(g, x, wt, bias),
         Algo::Shifted => shifted::forward(g, x, wt, bias),
-        Algo::Direct(i) => direct::forward(supported(i), g, x, wt, bias),
-        Algo::Winograd => winograd::forward(isa(), g, x, wt, bias),
+        Algo::Direct => direct::forward(isa, g, x, wt, bias),
+        Algo::Winograd => winograd::forward(isa, g, x, wt, bias),
     }
 }
 
@@ -167,13 +189,14 @@ pub fn backward_input(g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
 
 /// [`backward_input`] with an explicit algorithm.
 pub fn backward_input_with(algo: Algo, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
+    let isa = isa();
     match algo.usable(g) {
         Algo::Im2col => im2col::backward_input(g, gy, wt, dx),
         Algo::Shifted => shifted::backward_input(g, gy, wt, dx),
-        Algo::Direct(_) if g.stride != (1, 1) => im2col::backward_input(g, gy, wt, dx),
-        Algo::Direct(i) => direct::backward_input(supported(i), g, gy, wt, dx),
+        Algo::Direct if g.stride != (1, 1) => im2col::backward_input(g, gy, wt, dx),
+        Algo::Direct => direct::backward_input(isa, g, gy, wt, dx),
         Algo::Winograd if winograd::supports_input_grad(g) => {
-            winograd::backward_input(isa(), g, gy, wt, dx)
+            winograd::backward_input(isa, g, gy, wt, dx)
         }
         Algo::Winograd => backward_input_with(Algo::choose(g), g, gy, wt, dx),
     }
@@ -186,11 +209,12 @@ pub fn backward_weight(g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
 
 /// [`backward_weight`] with an explicit algorithm.
 pub fn backward_weight_with(algo: Algo, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
+    let isa = isa();
     match algo.usable(g) {
         Algo::Im2col => im2col::backward_weight(g, gy, x, dw),
         Algo::Shifted => shifted::backward_weight(g, gy, x, dw),
-        Algo::Direct(i) => direct::backward_weight(supported(i), g, gy, x, dw),
-        Algo::Winograd if winograd::supports(g) => winograd::backward_weight(isa(), g, gy, x, dw),
+        Algo::Direct => direct::backward_weight(isa, g, gy, x, dw),
+        Algo::Winograd if winograd::supports(g) => winograd::backward_weight(isa, g, gy, x, dw),
         Algo::Winograd => backward_weight_with(Algo::choose_weight_grad(g), g, gy, x, dw),
     }
 }

@@ -33,7 +33,9 @@
 
 use rayon::prelude::*;
 
-use super::shared::{Grid, Scratch, SyncPtr, l2_budget, pair_offsets, retile, untile};
+use super::shared::{
+    Accum, Grid, Input, Rows, Scratch, SyncPtr, Weights, l2_budget, pair_offsets, retile, untile,
+};
 use crate::tensor::kernels::simd::Isa;
 
 /// Products with at least this many output channels use these kernels (below, a 16-channel
@@ -100,19 +102,10 @@ fn blocks_of(nvec: usize) -> Vec<(usize, usize)> {
     blocks
 }
 
-/// Packs `w[o][c][t]` (element at `w[o·so + c·sc + t·st]`, or at tap `nt − 1 − t` when
-/// `rev_taps`) for the micro-kernels, zero for the output channels `no ≤ o < 16·⌈no/16⌉`.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn pack(
-    w: &[f32],
-    no: usize,
-    nc: usize,
-    nt: usize,
-    so: usize,
-    sc: usize,
-    st: usize,
-    rev_taps: bool,
-) -> Packed {
+/// Packs the weights `w` for the micro-kernels, zero for the output channels
+/// `no ≤ o < 16·⌈no/16⌉`.
+pub(super) fn pack(w: Weights) -> Packed {
+    let (no, nc, nt) = (w.no, w.nc, w.nt);
     let nvec = no.div_ceil(16);
     let blocks = blocks_of(nvec);
     let mut p = Packed {
@@ -145,10 +138,9 @@ pub(super) fn pack(
             for c in 0..kc {
                 for i in 0..nv {
                     for lane in 0..16.min(no.saturating_sub((v0 + i) * 16)) {
-                        let wo = &w[((v0 + i) * 16 + lane) * so + (c0 + c) * sc..];
+                        let o = (v0 + i) * 16 + lane;
                         for t in 0..nt {
-                            let ts = if rev_taps { nt - 1 - t } else { t };
-                            d[((c * nt + t) * nv + i) * 16 + lane] = wo[ts * st];
+                            d[((c * nt + t) * nv + i) * 16 + lane] = w.at(o, c0 + c, t);
                         }
                     }
                 }
@@ -193,7 +185,7 @@ struct Tile<'a> {
     boffs: &'a [usize],
     y: *mut f32,
     ldv: usize,
-    accumulate: bool,
+    accum: Accum,
 }
 
 /// # Safety
@@ -201,7 +193,7 @@ struct Tile<'a> {
 unsafe fn tile_scalar<const OV: usize, const P: usize>(t: &Tile) {
     let mut acc = [[[0.0f32; 16]; P]; OV];
     unsafe {
-        if t.accumulate {
+        if t.accum == Accum::Add {
             for (i, r) in acc.iter_mut().enumerate() {
                 for (j, v) in r.iter_mut().enumerate() {
                     for (l, e) in v.iter_mut().enumerate() {
@@ -241,7 +233,7 @@ unsafe fn tile_avx512<const OV: usize, const P: usize>(t: &Tile) {
     use std::arch::x86_64::*;
     unsafe {
         let mut acc = [[_mm512_setzero_ps(); P]; OV];
-        if t.accumulate {
+        if t.accum == Accum::Add {
             for i in 0..OV {
                 for j in 0..P {
                     acc[i][j] = _mm512_loadu_ps(t.y.add(i * t.ldv + j * 16));
@@ -289,7 +281,7 @@ unsafe fn pass_avx2<const OV: usize, const W: usize, const Q: usize>(
         // Vector k of the tile: channels 8k.. of output vector k / 2, lanes 8·(k % 2)...
         let yat = |k: usize, q: usize| t.y.add((k / 2) * t.ldv + (x0 + q) * 16 + (k % 2) * 8);
         let mut acc = [[_mm256_setzero_ps(); Q]; W];
-        if t.accumulate {
+        if t.accum == Accum::Add {
             for w in 0..W {
                 for q in 0..Q {
                     acc[w][q] = _mm256_loadu_ps(yat(k0 + w, q));
@@ -366,20 +358,13 @@ unsafe fn tile(isa: Isa, ov: usize, t: &Tile) {
 
 /// `y[o, r, x] = Σ_{c,t} W[o,c,t] · b[c·cs + offs[t] + start + r·stride + x]` for every output
 /// channel, row and column of `grid` (and the garbage columns up to `grid.rlp()`), into the
-/// vector-major accumulator buffer `y` (every element written).
+/// vector-major accumulator buffer `y` (every element written); `b`, `cs`, `offs` from `input`.
 ///
 /// # Panics
-/// If `b` or `y` is too short for `p`, `offs`, `cs` and `grid`.
-pub(super) fn gemm_rows(
-    isa: Isa,
-    p: &Packed,
-    offs: &[usize],
-    b: &[f32],
-    cs: usize,
-    grid: Grid,
-    y: &mut [f32],
-) {
+/// If `input` or `y` is too short for `p` and `grid`.
+pub(super) fn gemm_rows(isa: Isa, p: &Packed, input: Input, grid: Grid, y: &mut [f32]) {
     let (nc, nt) = (p.nc, p.nt);
+    let Input { buf: b, cs, offs } = input;
     assert_eq!(
         offs.len(),
         nt,
@@ -401,11 +386,7 @@ pub(super) fn gemm_rows(
         y[..p.nvec * ldv].fill(0.0);
         return;
     }
-    let last = (nc - 1) * cs
-        + offs.iter().max().unwrap()
-        + grid.start
-        + (grid.rows - 1) * grid.stride
-        + rlp;
+    let last = input.reach(nc, grid.start + (grid.rows - 1) * grid.stride + rlp);
     assert!(
         b.len() >= last,
         "conv::ovec: input buffer {} < {last} (cs {cs}, grid {grid:?})",
@@ -438,7 +419,7 @@ pub(super) fn gemm_rows(
                             // are inside y (asserted) and belong to this task's rows.
                             y: unsafe { ytr.get().add((v0 * grid.rows + r) * rlp * 16 + x0 * 16) },
                             ldv,
-                            accumulate: c0 > 0,
+                            accum: Accum::after_first(c0),
                         };
                         // SAFETY: reads a[offset .. + kc·nt·nv·16] (inside the packed block), b
                         // up to (nc−1)·cs + max(offs) + qrow + x0 + pw ≤ `last` ≤ b.len().
@@ -669,23 +650,15 @@ impl WeightGrad {
         }
     }
 
-    /// Adds one image: `dW[o, p] += Σ_{r,x} G[o, r, x] · xb[poff[p] + r·xs + x]` with the
-    /// cotangent `gy` as `[no][rows][len]` and `poff[p] = c·cs + off_t` into the input layout
-    /// `xb` (rows of stride `xs`).
+    /// Adds one image: `dW[o, p] += Σ_{r,x} G[o, r, x] · xb[poff[p] + start + r·stride + x]`
+    /// over the rows `r` and columns `x` of `grid`, with the cotangent `gy` as
+    /// `[no][rows][len]` and `poff[p] = c·cs + off_t` into the input layout `xb`.
     ///
     /// # Panics
     /// If the buffers are too short for the described reads.
-    #[allow(clippy::too_many_arguments)]
-    pub fn add_image(
-        &mut self,
-        isa: Isa,
-        gy: &[f32],
-        rows: usize,
-        len: usize,
-        xb: &[f32],
-        xs: usize,
-        poff: &[usize],
-    ) {
+    pub fn add_image(&mut self, isa: Isa, gy: &[f32], grid: Grid, xb: &[f32], poff: &[usize]) {
+        let (rows, len, xs) = (grid.rows, grid.len, grid.stride);
+        let xb = &xb[grid.start.min(xb.len())..];
         let op = rows * len;
         assert_eq!(
             gy.len(),
@@ -790,16 +763,13 @@ impl WeightGrad {
             // SAFETY: acc holds npp·16 ≥ npairs·16 values for vector v; dw rows 16v..16v+nl
             // hold npairs each.
             unsafe {
-                untile(
-                    isa,
-                    self.acc[v * self.npp * 16..].as_ptr(),
-                    self.npairs,
-                    nl,
-                    dw[16 * v * self.npairs..].as_mut_ptr(),
-                    self.npairs,
-                    &[0.0; 16],
-                    true,
-                )
+                let rows = Rows {
+                    ptr: SyncPtr(dw[16 * v * self.npairs..].as_mut_ptr()),
+                    ld: self.npairs,
+                    n: nl,
+                };
+                let src = self.acc[v * self.npp * 16..].as_ptr();
+                untile(isa, src, self.npairs, rows, &[0.0; 16], Accum::Add)
             };
         }
     }

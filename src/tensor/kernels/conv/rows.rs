@@ -26,7 +26,7 @@
 
 use rayon::prelude::*;
 
-use super::shared::{Grid, Scratch, SyncPtr, pair_offsets};
+use super::shared::{Grid, Input, Rows, Scratch, Threads, Weights, pair_offsets};
 use crate::tensor::kernels::simd::Isa;
 
 /// Output channels per micro-tile (broadcast rows).
@@ -62,14 +62,9 @@ pub(super) struct Packed {
 }
 
 impl Packed {
-    /// Packs `w[o][c][t]` (element at `w[o·so + c·sc + t·st]`).
-    pub(super) fn new(
-        w: &[f32],
-        no: usize,
-        nc: usize,
-        nt: usize,
-        (so, sc, st): (usize, usize, usize),
-    ) -> Packed {
+    /// Packs the weights `w`.
+    pub(super) fn new(w: Weights) -> Packed {
+        let (no, nc, nt) = (w.no, w.nc, w.nt);
         let otiles = no.div_ceil(MR);
         let kcb = kc_for(nt);
         let mut p = Packed {
@@ -87,7 +82,7 @@ impl Packed {
                 let d = &mut p.a[at..][..kc * nt * MR];
                 for c in 0..kc {
                     for t in 0..nt {
-                        d[(c * nt + t) * MR + i] = w[o * so + (c0 + c) * sc + t * st];
+                        d[(c * nt + t) * MR + i] = w.at(o, c0 + c, t);
                     }
                 }
             }
@@ -355,29 +350,31 @@ unsafe fn tile(isa: Isa, nv: usize, t: &Tile) {
 }
 
 /// `out[o·ldy + r·len + x] = bias[o] + Σ_{c,t} W[o,c,t] · b[c·cs + offs[t] + start + r·stride + x]`
-/// for every output channel `o < p.no`, row `r` and column `x < len` of `grid`: every such
-/// element is written. Runs in parallel tasks of tiles when `par`.
+/// for every output channel `o < p.no`, row `r` and column `x < len` of `grid`, with `b`, `cs`,
+/// `offs` from `input` and the planes `out.ptr + o·ldy` (`ldy = out.ld`): every such element
+/// is written, in parallel tasks of tiles for [`Threads::Any`].
 ///
 /// # Safety
 /// `out` must be valid for writes at every such index, not accessed by anyone else during the
 /// call.
 ///
 /// # Panics
-/// If `b` is too short for `p`, `offs`, `cs` and `grid`, or the planes overlap (`ldy < rows·len`).
-#[allow(clippy::too_many_arguments)]
+/// If `input` is too short for `p` and `grid`, the planes overlap (`ldy < rows·len`), or `out`
+/// holds other than `p.no` planes.
 pub(super) unsafe fn forward(
     isa: Isa,
     p: &Packed,
-    offs: &[usize],
-    b: &[f32],
-    cs: usize,
+    input: Input,
     grid: Grid,
     bias: Option<&[f32]>,
-    out: SyncPtr,
-    ldy: usize,
-    par: bool,
+    out: Rows,
+    threads: Threads,
 ) {
     let (no, nc, nt) = (p.no, p.nc, p.nt);
+    let Input { buf: b, cs, offs } = input;
+    let ldy = out.ld;
+    assert_eq!(out.n, no, "conv::rows: {} planes for {no} outputs", out.n);
+    let out = out.ptr;
     let op = grid.rows * grid.len;
     assert_eq!(
         offs.len(),
@@ -394,11 +391,7 @@ pub(super) unsafe fn forward(
         return;
     }
     if nc > 0 {
-        let last = (nc - 1) * cs
-            + offs.iter().max().unwrap()
-            + grid.start
-            + (grid.rows - 1) * grid.stride
-            + grid.len;
+        let last = input.reach(nc, grid.start + (grid.rows - 1) * grid.stride + grid.len);
         assert!(
             b.len() >= last,
             "conv::rows: input buffer {} < {last} (cs {cs}, grid {grid:?})",
@@ -410,8 +403,8 @@ pub(super) unsafe fn forward(
     let otiles = no.div_ceil(MR);
     let tiles_per_row = grid.len.div_ceil(TW);
     let items = grid.rows * tiles_per_row;
-    let threads = rayon::current_num_threads();
-    let per = items.div_ceil(4 * threads).max(1);
+    let nthreads = rayon::current_num_threads();
+    let per = items.div_ceil(4 * nthreads).max(1);
     let tasks = items.div_ceil(per);
     let pack_panel = nt == 1;
     let poffs: Vec<usize> = (0..kcb).map(|c| c * TW).collect();
@@ -478,7 +471,7 @@ pub(super) unsafe fn forward(
         }
     };
     let work = otiles * MR * op * nc * nt;
-    if par && tasks > 1 && work >= 1 << 18 && threads > 1 {
+    if threads == Threads::Any && tasks > 1 && work >= 1 << 18 && nthreads > 1 {
         (0..tasks).into_par_iter().for_each(run);
     } else {
         (0..tasks).for_each(run);

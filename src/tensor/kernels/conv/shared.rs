@@ -1,7 +1,9 @@
 //! Helpers shared by the direct, output-channel-vector, row-tile and Winograd kernels: pooled
-//! scratch buffers, the pointer wrapper for disjoint parallel writes, the grid a tile sweep
-//! runs over, reduction-block offsets, and the 16-lane transposes between channel planes and
-//! position-major lanes. Nothing here imports another convolution module.
+//! scratch buffers, the pointer wrapper for disjoint parallel writes ([`SyncPtr`], also used by
+//! the other kernel families), [`Accum`], the grid a tile sweep runs over, the operands and
+//! destinations of the tiles ([`Weights`], [`Input`], [`Rows`]), reduction-block offsets, and
+//! the 16-lane transposes between channel planes and position-major lanes. Nothing here imports
+//! another convolution module.
 
 use crate::tensor::kernels::simd::Isa;
 
@@ -87,17 +89,157 @@ pub(super) fn round_up(a: usize, b: usize) -> usize {
     a.div_ceil(b) * b
 }
 
-/// A raw pointer that may be shared between rayon tasks writing disjoint regions.
+/// Whether a kernel overwrites its destination or adds to it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Accum {
+    /// `dst = v` (the destination may be uninitialised: it is never read).
+    Replace,
+    /// `dst += v` (the destination must be initialised).
+    Add,
+}
+
+impl Accum {
+    /// `Replace` for step 0 of a reduction split into steps, `Add` for the later ones.
+    #[inline]
+    pub fn after_first(step: usize) -> Accum {
+        if step == 0 {
+            Accum::Replace
+        } else {
+            Accum::Add
+        }
+    }
+}
+
+/// Where a kernel may run its work.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Threads {
+    /// On rayon's threads (the result does not depend on how many).
+    Any,
+    /// On the calling thread only (inside a parallel loop of the caller's).
+    One,
+}
+
+/// A raw pointer into one output buffer that rayon tasks share, each writing its own region.
+///
+/// Wrapping and copying the pointer is safe; every access through [`SyncPtr::get`] is `unsafe`
+/// and carries the contract below.
+///
+/// # Safety
+/// While tasks run, a region written through the pointer by one task must not be read or
+/// written by any other task (the kernels split their outputs into disjoint tiles, rows or
+/// planes per task), and the buffer must outlive the tasks and stay unmoved (no reallocation of
+/// the `Vec` it came from).
 #[derive(Clone, Copy)]
-pub(super) struct SyncPtr(pub(super) *mut f32);
-// SAFETY: only used for writes to disjoint regions (each task owns its tiles).
+pub(crate) struct SyncPtr(pub(crate) *mut f32);
+// SAFETY: the type's contract: tasks write disjoint regions of a buffer that outlives them, so
+// sending or sharing the address cannot create a data race by itself.
 unsafe impl Send for SyncPtr {}
+// SAFETY: as for `Send`.
 unsafe impl Sync for SyncPtr {}
 
 impl SyncPtr {
     /// The pointer (a method, so closures capture the `Sync` wrapper, not the raw field).
-    pub(super) fn get(&self) -> *mut f32 {
+    pub(crate) fn get(&self) -> *mut f32 {
         self.0
+    }
+
+    /// The pointer `n` elements further on.
+    ///
+    /// # Safety
+    /// As [`pointer::add`]: the result must stay inside (or one past) the same buffer.
+    pub(super) unsafe fn add(self, n: usize) -> SyncPtr {
+        // SAFETY: the caller's contract.
+        SyncPtr(unsafe { self.0.add(n) })
+    }
+}
+
+/// `n` rows of a destination, row `l` at `ptr + l·ld`: channel planes of an NCHW output, or
+/// rows of a weight gradient.
+#[derive(Clone, Copy)]
+pub(super) struct Rows {
+    pub ptr: SyncPtr,
+    pub ld: usize,
+    pub n: usize,
+}
+
+/// Weights `w[o][c][t]` of an `no × nc × nt` product, element `(o, c, t)` at
+/// `w[o·so + c·sc + t·st]`, read with the taps in [`Taps`] order: the operand every packer of a
+/// micro-kernel family reads (the forward's `[o][c][t]` layout, or its transpose for the input
+/// gradient).
+#[derive(Clone, Copy)]
+pub(super) struct Weights<'a> {
+    pub w: &'a [f32],
+    pub no: usize,
+    pub nc: usize,
+    pub nt: usize,
+    /// Strides `(so, sc, st)`.
+    pub strides: (usize, usize, usize),
+    pub taps: Taps,
+}
+
+/// The order taps are packed in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Taps {
+    /// Tap `t` as stored.
+    Forward,
+    /// Tap `nt − 1 − t` (the input gradient's mirrored kernel).
+    Reversed,
+}
+
+impl Weights<'_> {
+    /// The forward layout of a convolution weight `[no][nc][kh·kw]`.
+    pub fn forward(w: &[f32], no: usize, nc: usize, nt: usize) -> Weights<'_> {
+        Weights {
+            w,
+            no,
+            nc,
+            nt,
+            strides: (nc * nt, nt, 1),
+            taps: Taps::Forward,
+        }
+    }
+
+    /// The input gradient's operand: `w[o][c][t]` read as `[c][o][nt − 1 − t]` (`c` outputs,
+    /// `o` reduction channels, taps mirrored).
+    pub fn transposed(w: &[f32], no: usize, nc: usize, nt: usize) -> Weights<'_> {
+        Weights {
+            w,
+            no: nc,
+            nc: no,
+            nt,
+            strides: (nt, nc * nt, 1),
+            taps: Taps::Reversed,
+        }
+    }
+
+    /// Element `(o, c, t)` in packing order.
+    #[inline]
+    pub fn at(&self, o: usize, c: usize, t: usize) -> f32 {
+        let t = match self.taps {
+            Taps::Forward => t,
+            Taps::Reversed => self.nt - 1 - t,
+        };
+        let (so, sc, st) = self.strides;
+        self.w[o * so + c * sc + t * st]
+    }
+}
+
+/// The input operand of a tile sweep: `buf[c·cs + offs[t] + q]` is channel `c`, tap `t` at
+/// grid position `q` (the padded, phased layout of [`super::direct`], a zero-extended
+/// cotangent, or image planes read in place).
+#[derive(Clone, Copy)]
+pub(super) struct Input<'a> {
+    pub buf: &'a [f32],
+    /// Channel stride.
+    pub cs: usize,
+    /// Tap offsets within a channel.
+    pub offs: &'a [usize],
+}
+
+impl Input<'_> {
+    /// Elements of `buf` read by `nc` channels at grid positions below `q_end`.
+    pub fn reach(&self, nc: usize, q_end: usize) -> usize {
+        (nc.max(1) - 1) * self.cs + self.offs.iter().max().copied().unwrap_or(0) + q_end
     }
 }
 
@@ -112,46 +254,47 @@ pub(super) struct Grid {
 }
 
 /// Copies one row of the accumulator buffer (`len` positions × 16 lanes, position-major, from
-/// `src`) into `nl ≤ 16` channel rows `dst + l·ld`: `dst[l·ld + x] = src[x·16 + l] + bias[l]`,
-/// or `+=` when `add`. AVX-512 transposes 16 × 16 blocks in registers; the scalar path (and the
-/// tail) reads with stride 16. Both give identical results (one addition per element).
+/// `src`) into the `dst.n ≤ 16` channel rows of `dst`: `dst[l·ld + x] = src[x·16 + l] + bias[l]`,
+/// or `+=` for [`Accum::Add`]. AVX-512 transposes 16 × 16 blocks in registers; the scalar path
+/// (and the tail) reads with stride 16. Both give identical results (one addition per element).
 ///
 /// # Safety
-/// `src` must be valid for `len·16` reads, `dst + l·ld + x` for writes (and reads when `add`)
-/// for `l < nl`, `x < len`; `isa` must be supported.
-#[allow(clippy::too_many_arguments)]
+/// `src` must be valid for `len·16` reads, `dst.ptr + l·dst.ld + x` for writes (and reads for
+/// [`Accum::Add`]) for `l < dst.n`, `x < len`; `isa` must be supported.
 pub(super) unsafe fn untile(
     isa: Isa,
     src: *const f32,
     len: usize,
-    nl: usize,
-    dst: *mut f32,
-    ld: usize,
+    dst: Rows,
     bias: &[f32; 16],
-    add: bool,
+    accum: Accum,
 ) {
-    debug_assert!(nl <= 16);
+    debug_assert!(dst.n <= 16);
     let mut x0 = 0;
     #[cfg(target_arch = "x86_64")]
     if isa == Isa::Avx512 {
         // SAFETY: as this function's contract; whole 16-position blocks only.
-        unsafe { untile_avx512(src, len / 16, nl, dst, ld, bias, add) };
+        unsafe { untile_avx512(src, len / 16, dst, bias, accum) };
         x0 = len / 16 * 16;
     }
     #[cfg(target_arch = "x86_64")]
     if isa == Isa::Avx2 {
         // SAFETY: as this function's contract; whole 8-position blocks only.
-        unsafe { untile_avx2(src, len / 8, nl, dst, ld, bias, add) };
+        unsafe { untile_avx2(src, len / 8, dst, bias, accum) };
         x0 = len / 8 * 8;
     }
     let _ = isa;
-    for (l, &bl) in bias.iter().enumerate().take(nl) {
+    let (ptr, ld) = (dst.ptr.get(), dst.ld);
+    for (l, &bl) in bias.iter().enumerate().take(dst.n) {
         for x in x0..len {
-            // SAFETY: x < len, l < nl (the contract).
+            // SAFETY: x < len, l < dst.n (the contract).
             unsafe {
-                let d = dst.add(l * ld + x);
+                let d = ptr.add(l * ld + x);
                 let v = *src.add(x * 16 + l) + bl;
-                *d = if add { *d + v } else { v };
+                *d = match accum {
+                    Accum::Add => *d + v,
+                    Accum::Replace => v,
+                };
             }
         }
     }
@@ -164,16 +307,9 @@ pub(super) unsafe fn untile(
 ///
 /// # Safety
 /// As [`untile`], and the CPU must support AVX-512F.
-unsafe fn untile_avx512(
-    src: *const f32,
-    blocks: usize,
-    nl: usize,
-    dst: *mut f32,
-    ld: usize,
-    bias: &[f32; 16],
-    add: bool,
-) {
+unsafe fn untile_avx512(src: *const f32, blocks: usize, dst: Rows, bias: &[f32; 16], accum: Accum) {
     use std::arch::x86_64::*;
+    let (nl, ld, dst) = (dst.n, dst.ld, dst.ptr.get());
     unsafe {
         let bv: [__m512; 16] = std::array::from_fn(|l| _mm512_set1_ps(bias[l]));
         for b in 0..blocks {
@@ -184,7 +320,7 @@ unsafe fn untile_avx512(
             for l in 0..nl {
                 let d = dst.add(l * ld + b * 16);
                 let v = _mm512_add_ps(out[l], bv[l]);
-                if add {
+                if accum == Accum::Add {
                     _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), v));
                 } else {
                     _mm512_storeu_ps(d, v);
@@ -321,22 +457,14 @@ fn transpose8(r: &[std::arch::x86_64::__m256; 8]) -> [std::arch::x86_64::__m256;
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
 /// [`untile`] for the first `blocks·8` positions: per block and 8-lane half of the 16 lanes,
 /// one 8 × 8 register transpose.
 ///
 /// # Safety
 /// As [`untile`], and the CPU must support AVX2.
-unsafe fn untile_avx2(
-    src: *const f32,
-    blocks: usize,
-    nl: usize,
-    dst: *mut f32,
-    ld: usize,
-    bias: &[f32; 16],
-    add: bool,
-) {
+unsafe fn untile_avx2(src: *const f32, blocks: usize, dst: Rows, bias: &[f32; 16], accum: Accum) {
     use std::arch::x86_64::*;
+    let (nl, ld, dst) = (dst.n, dst.ld, dst.ptr.get());
     unsafe {
         let bv: [__m256; 16] = std::array::from_fn(|l| _mm256_set1_ps(bias[l]));
         for b in 0..blocks {
@@ -349,7 +477,7 @@ unsafe fn untile_avx2(
                     let l = 8 * h + i;
                     let d = dst.add(l * ld + b * 8);
                     let v = _mm256_add_ps(*o, bv[l]);
-                    if add {
+                    if accum == Accum::Add {
                         _mm256_storeu_ps(d, _mm256_add_ps(_mm256_loadu_ps(d), v));
                     } else {
                         _mm256_storeu_ps(d, v);

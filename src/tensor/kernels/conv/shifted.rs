@@ -1,10 +1,11 @@
 //! The **Shifted** algorithm: implicit GEMM through faer on shifted views of the zero-padded
 //! input (stride 1 only; see the [module docs](super)).
 
-use faer::{Accum, MatMut, MatRef, Par};
+use faer::{MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use super::geom::Geom;
+use super::shared::{Accum, Threads};
 use crate::tensor::kernels::gemm::matmul;
 
 /// A strided read-only matrix view into a slice.
@@ -57,7 +58,7 @@ fn gemm_view(
     rs: usize,
     a: View,
     b: View,
-    accumulate: bool,
+    accum: Accum,
     threads: Threads,
 ) {
     let (m, n) = (a.rows, b.cols);
@@ -71,24 +72,14 @@ fn gemm_view(
     // SAFETY: the m×n view with row stride rs ≥ n has distinct elements, all inside `dst`
     // (checked above), and `dst` is borrowed mutably for the call.
     let c = unsafe { MatMut::from_raw_parts_mut(dst.as_mut_ptr().add(off), m, n, rs as isize, 1) };
-    let beta = if accumulate {
-        Accum::Add
-    } else {
-        Accum::Replace
+    let beta = match accum {
+        Accum::Add => faer::Accum::Add,
+        Accum::Replace => faer::Accum::Replace,
     };
     match threads {
         Threads::Any => matmul(c, beta, a.mat(), b.mat(), 1.0),
         Threads::One => faer::linalg::matmul::matmul(c, beta, a.mat(), b.mat(), 1.0, Par::Seq),
     }
-}
-
-/// Where [`gemm_view`] may run.
-#[derive(Clone, Copy)]
-enum Threads {
-    /// On rayon's threads (the result does not depend on how many).
-    Any,
-    /// On the calling thread only.
-    One,
 }
 
 /// Layout of the padded input of the shifted algorithm.
@@ -159,7 +150,7 @@ pub(super) fn forward(g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> 
                     rs: pd.cs,
                     cs: 1,
                 };
-                gemm_view(&mut ybig, 0, pd.q, a, bm, tap > 0, Threads::Any);
+                gemm_view(&mut ybig, 0, pd.q, a, bm, Accum::after_first(tap), Threads::Any);
             }
         }
         let ob = &mut out[b * g.o * p..(b + 1) * g.o * p];
@@ -229,7 +220,7 @@ pub(super) fn backward_input(g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
                     pd.cs,
                     a,
                     bm,
-                    true,
+                    Accum::Add,
                     Threads::Any,
                 );
             }
@@ -289,7 +280,7 @@ pub(super) fn backward_weight(g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
                 rs: pd.cs,
                 cs: 1,
             };
-            gemm_view(dst, 0, g.c, a, xs.t(), b > 0, Threads::One);
+            gemm_view(dst, 0, g.c, a, xs.t(), Accum::after_first(b), Threads::One);
         };
         let per_tap = (g.o * g.c).max(1);
         if kk > 1 && rayon::current_num_threads() > 1 {

@@ -31,11 +31,11 @@
 //! `tests/kernels_cnn.rs` holds it to the same 1e-5 relative bound against the f64 reference,
 //! and the network parity tests to their PyTorch noise floors.
 
-use faer::{Accum, MatMut, MatRef, Par};
+use faer::{MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use super::geom::Geom;
-use super::shared::{Scratch, SyncPtr, retile, untile};
+use super::shared::{Accum, Rows, Scratch, SyncPtr, retile, untile};
 use crate::tensor::kernels::simd::{Isa, multiversion};
 
 /// True when [`forward`] can compute `g`: a 3×3 kernel, stride 1 (any padding and dilation).
@@ -128,6 +128,21 @@ multiversion!(unsafe fn weight_transform_isa(w: &[f32], nc: usize, u: SyncPtr, l
 
 type Lanes = [f32; 16];
 
+/// Where the 16 transformed values of each tile live: value `ξ` of tile `k` is the 16-lane row
+/// at `ξ·plane + k·tile` (the 16 GEMM operand planes `V[ξ]`, `Ĝ[ξ]`, `M[ξ]`, row-major).
+#[derive(Clone, Copy)]
+struct TileStrides {
+    plane: usize,
+    tile: usize,
+}
+
+impl TileStrides {
+    #[inline(always)]
+    fn at(self, xi: usize, k: usize) -> usize {
+        xi * self.plane + k * self.tile
+    }
+}
+
 /// `(d0 − d2, d1 + d2, d2 − d1, d1 − d3)` lane-wise.
 #[inline(always)]
 fn bt(d: [&Lanes; 4]) -> [Lanes; 4] {
@@ -144,12 +159,11 @@ fn bt(d: [&Lanes; 4]) -> [Lanes; 4] {
 
 /// The input transform of the tiles `tiles` (origins `(row, col)` in the padded, channel-blocked
 /// image `xb`: position `(r, c)` holds 16 channel lanes at `xb[(r·wb + c)·16..]`), tile `k`'s
-/// value `ξ` into `v[ξ·vs + k·ldv ..][..16]`.
+/// value `ξ` into `v[vs.at(ξ, k)..][..16]`.
 ///
 /// # Safety
 /// Those elements of `v` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 #[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
 unsafe fn input_body(
     xb: &[f32],
@@ -157,8 +171,7 @@ unsafe fn input_body(
     dil: (usize, usize),
     tiles: &[(usize, usize)],
     v: SyncPtr,
-    vs: usize,
-    ldv: usize,
+    vs: TileStrides,
 ) {
     let (dh, dw) = dil;
     for (k, &(r0, c0)) in tiles.iter().enumerate() {
@@ -176,7 +189,7 @@ unsafe fn input_body(
                 unsafe {
                     std::ptr::copy_nonoverlapping(
                         ti.as_ptr(),
-                        v.get().add((i * 4 + j) * vs + k * ldv),
+                        v.get().add(vs.at(i * 4 + j, k)),
                         16,
                     )
                 };
@@ -184,17 +197,15 @@ unsafe fn input_body(
         }
     }
 }
-multiversion!(#[allow(clippy::too_many_arguments)] unsafe fn input_isa(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: usize, ldv: usize) => input_body);
+multiversion!(unsafe fn input_isa(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => input_body);
 
 /// The output transform `Aᵀ·m·A` of the tiles `tiles` (origins in output coordinates): tile
-/// `k`'s 16 values are `m[ξ·ms + k·ldm ..][..16]` (16 output-channel lanes); its 2×2 outputs go
+/// `k`'s 16 values are `m[ms.at(ξ, k)..][..16]` (16 output-channel lanes); its 2×2 outputs go
 /// to `y[(oy·ow + ox)·16..]` when inside the `oh × ow` output.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn output_body(
     m: &[f32],
-    ms: usize,
-    ldm: usize,
+    ms: TileStrides,
     tiles: &[(usize, usize)],
     dil: (usize, usize),
     (oh, ow): (usize, usize),
@@ -202,7 +213,7 @@ fn output_body(
 ) {
     let (dh, dw) = dil;
     for (k, &(r0, c0)) in tiles.iter().enumerate() {
-        let at = |xi: usize| -> &Lanes { m[xi * ms + k * ldm..][..16].try_into().unwrap() };
+        let at = |xi: usize| -> &Lanes { m[ms.at(xi, k)..][..16].try_into().unwrap() };
         // (s0, s1) = (m0 + m1 + m2, m1 − m2 − m3) along each row, then along the columns.
         let mut s = [[[0.0f32; 16]; 2]; 4];
         for (i, si) in s.iter_mut().enumerate() {
@@ -232,7 +243,7 @@ fn output_body(
         }
     }
 }
-multiversion!(#[allow(clippy::too_many_arguments)] fn output_isa(m: &[f32], ms: usize, ldm: usize, tiles: &[(usize, usize)], dil: (usize, usize), oh_ow: (usize, usize), y: &mut [f32]) => output_body);
+multiversion!(fn output_isa(m: &[f32], ms: TileStrides, tiles: &[(usize, usize)], dil: (usize, usize), oh_ow: (usize, usize), y: &mut [f32]) => output_body);
 
 /// Runs `f(0..n)`, in parallel when there are several threads.
 fn each(n: usize, f: &(dyn Fn(usize) + Sync)) {
@@ -258,7 +269,10 @@ fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &
     assert_eq!(v.len(), 16 * tall * ncp, "conv::winograd: transform buffer");
     let (hb, wb) = (g.h + 2 * g.pad.0 + dh, g.w + 2 * g.pad.1 + dw);
     let vptr = SyncPtr(v.as_mut_ptr());
-    let vs = tall * ncp;
+    let vs = TileStrides {
+        plane: tall * ncp,
+        tile: ncp,
+    };
     let f = |k: usize| {
         let (n, cb) = (k / ncb, k % ncb);
         let nl = 16.min(nc - 16 * cb);
@@ -277,8 +291,8 @@ fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &
         // SAFETY: the task writes rows n·tpi .. (n+1)·tpi, lanes 16cb.. of every plane (inside
         // v, as asserted above), which are its alone.
         unsafe {
-            let at = SyncPtr(vptr.get().add(n * tpi * ncp + 16 * cb));
-            input_isa(isa, &xb, wb, g.dil, tiles, at, vs, ncp)
+            let at = vptr.add(n * tpi * ncp + 16 * cb);
+            input_isa(isa, &xb, wb, g.dil, tiles, at, vs)
         };
     };
     each(g.n * ncb, &f);
@@ -341,7 +355,7 @@ fn plane_gemms<'a>(
     }
     let f = |(xi, d): (usize, &mut [f32])| {
         let c = MatMut::from_row_major_slice_mut(d, m, n);
-        faer::linalg::matmul::matmul(c, Accum::Replace, a(xi), b(xi), 1.0, Par::Seq);
+        faer::linalg::matmul::matmul(c, faer::Accum::Replace, a(xi), b(xi), 1.0, Par::Seq);
     };
     if rayon::current_num_threads() > 1 {
         dst.par_chunks_mut(m * n).enumerate().for_each(f);
@@ -366,9 +380,9 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     let len = g.n * g.o * g.oh * g.ow;
     let mut out: Vec<f32> = Vec::with_capacity(len);
     // SAFETY: `out` has capacity for all g.n·g.o·oh·ow outputs, which `run` writes (not reads,
-    // as `add` is false) — every output position is covered by a tile.
+    // with `Accum::Replace`) — every output position is covered by a tile.
     unsafe {
-        run(isa, g, x, wt, bias, SyncPtr(out.as_mut_ptr()), false);
+        run(isa, g, x, wt, bias, SyncPtr(out.as_mut_ptr()), Accum::Replace);
         out.set_len(len);
     }
     out
@@ -422,7 +436,7 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
     }
     check(&gt, gy.len(), wtt.len(), None);
     // SAFETY: dx holds the gt.n·gt.o·oh·ow = n·c·h·w initialised elements `run` adds to.
-    unsafe { run(isa, &gt, gy, &wtt, None, SyncPtr(dx.as_mut_ptr()), true) };
+    unsafe { run(isa, &gt, gy, &wtt, None, SyncPtr(dx.as_mut_ptr()), Accum::Add) };
 }
 
 fn check(g: &Geom, x: usize, wt: usize, bias: Option<usize>) {
@@ -439,10 +453,11 @@ fn check(g: &Geom, x: usize, wt: usize, bias: Option<usize>) {
     );
 }
 
-/// Writes (or, when `add`, adds) the convolution of `x` into the NCHW output at `out`.
+/// Writes ([`Accum::Replace`]) or adds ([`Accum::Add`]) the convolution of `x` into the NCHW
+/// output at `optr`.
 ///
 /// # Safety
-/// `out` must be valid for `g.n·g.o·oh·ow` writes (and reads when `add`, initialised), accessed
+/// `optr` must be valid for `g.n·g.o·oh·ow` writes (and reads for `Add`, initialised), accessed
 /// by no one else during the call; the slices must match `g` ([`check`]).
 unsafe fn run(
     isa: Isa,
@@ -451,7 +466,7 @@ unsafe fn run(
     wt: &[f32],
     bias: Option<&[f32]>,
     optr: SyncPtr,
-    add: bool,
+    accum: Accum,
 ) {
     let (nc, no) = (g.c, g.o);
     let op = g.oh * g.ow;
@@ -479,14 +494,14 @@ unsafe fn run(
                 // SAFETY: the task writes rows o0..o0+rows of every plane of u (16·nop·ncp),
                 // which are its alone.
                 unsafe {
-                    let at = SyncPtr(uptr.get().add(o0 * ncp));
+                    let at = uptr.add(o0 * ncp);
                     weight_transform_isa(isa, &wt[o0 * nc * 9..][..rows * nc * 9], nc, at, ld)
                 };
             } else {
                 for r in 0..rows {
                     // SAFETY: as above, one row at a time (the padded row length differs).
                     unsafe {
-                        let at = SyncPtr(uptr.get().add((o0 + r) * ncp));
+                        let at = uptr.add((o0 + r) * ncp);
                         weight_transform_isa(isa, &wt[(o0 + r) * nc * 9..][..nc * 9], nc, at, ld)
                     };
                 }
@@ -512,7 +527,10 @@ unsafe fn run(
     // Output transform, one task per (image, 16-channel output block): the block's outputs are
     // assembled position-major, then transposed into the NCHW planes with the bias.
     {
-        let ms = tall * nop;
+        let ms = TileStrides {
+            plane: tall * nop,
+            tile: nop,
+        };
         let m: &[f32] = m;
         let f = |k: usize| {
             let (n, ob) = (k / nob, k % nob);
@@ -526,7 +544,6 @@ unsafe fn run(
                 isa,
                 &m[n * tpi * nop + 16 * ob..],
                 ms,
-                nop,
                 &tiles,
                 g.dil,
                 (g.oh, g.ow),
@@ -536,16 +553,12 @@ unsafe fn run(
                 // SAFETY: planes 16ob .. 16ob + nl of image n, row oy, are inside out's
                 // capacity and this task's alone; yb holds the row's ow positions.
                 unsafe {
-                    untile(
-                        isa,
-                        yb[oy * g.ow * 16..].as_ptr(),
-                        g.ow,
-                        nl,
-                        optr.get().add((n * no + 16 * ob) * op + oy * g.ow),
-                        op,
-                        &bv,
-                        add,
-                    )
+                    let rows = Rows {
+                        ptr: optr.add((n * no + 16 * ob) * op + oy * g.ow),
+                        ld: op,
+                        n: nl,
+                    };
+                    untile(isa, yb[oy * g.ow * 16..].as_ptr(), g.ow, rows, &bv, accum)
                 };
             }
         };
@@ -570,12 +583,11 @@ fn at(g: [&Lanes; 2]) -> [Lanes; 4] {
 
 /// The cotangent transform `A·gy·Aᵀ` of the tiles `tiles` (origins in output coordinates) of a
 /// position-major 16-lane cotangent block `yb` (`oh × ow` positions; outside positions count as
-/// zero): tile `k`'s value `ξ` into `v[ξ·vs + k·ldv ..][..16]`.
+/// zero): tile `k`'s value `ξ` into `v[vs.at(ξ, k)..][..16]`.
 ///
 /// # Safety
 /// Those elements of `v` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 #[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
 unsafe fn grad_body(
     yb: &[f32],
@@ -583,8 +595,7 @@ unsafe fn grad_body(
     dil: (usize, usize),
     tiles: &[(usize, usize)],
     v: SyncPtr,
-    vs: usize,
-    ldv: usize,
+    vs: TileStrides,
 ) {
     let (dh, dw) = dil;
     let zero = [0.0f32; 16];
@@ -605,7 +616,7 @@ unsafe fn grad_body(
                 unsafe {
                     std::ptr::copy_nonoverlapping(
                         ti.as_ptr(),
-                        v.get().add((i * 4 + j) * vs + k * ldv),
+                        v.get().add(vs.at(i * 4 + j, k)),
                         16,
                     )
                 };
@@ -613,7 +624,7 @@ unsafe fn grad_body(
         }
     }
 }
-multiversion!(#[allow(clippy::too_many_arguments)] unsafe fn grad_isa(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: usize, ldv: usize) => grad_body);
+multiversion!(unsafe fn grad_isa(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => grad_body);
 
 /// Weight gradient `dw += Σ_n gy ⋆ x` of a [`supports`]ed convolution: with `Y = Aᵀ[(G·g·Gᵀ) ⊙
 /// V]A` per tile, `∂⟨gy, Y⟩/∂g = Gᵀ[(A·gy·Aᵀ) ⊙ V]G`, so `dU[ξ] = Σ_tiles Ĝ[ξ]ᵀ·V[ξ]` (16 GEMMs
@@ -648,7 +659,10 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
     let gt = aligned(&mut gbuf, 16 * tall * nop);
     {
         let gptr = SyncPtr(gt.as_mut_ptr());
-        let vs = tall * nop;
+        let vs = TileStrides {
+            plane: tall * nop,
+            tile: nop,
+        };
         let f = |k: usize| {
             let (n, ob) = (k / nob, k % nob);
             let nl = 16.min(no - 16 * ob);
@@ -658,8 +672,8 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
             // SAFETY: the task writes rows n·tpi .. (n+1)·tpi, lanes 16ob.. of every plane (inside
             // gt), which are its alone.
             unsafe {
-                let at = SyncPtr(gptr.get().add(n * tpi * nop + 16 * ob));
-                grad_isa(isa, &yb, (g.oh, g.ow), g.dil, &tiles, at, vs, nop)
+                let at = gptr.add(n * tpi * nop + 16 * ob);
+                grad_isa(isa, &yb, (g.oh, g.ow), g.dil, &tiles, at, vs)
             };
         };
         each(g.n * nob, &f);
