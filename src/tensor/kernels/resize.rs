@@ -32,7 +32,6 @@ pub fn bilinear_taps(n_in: usize, n_out: usize, align_corners: bool) -> Vec<(usi
 }
 
 /// Planes for `planes` of `ih×iw` resized to `oh×ow`.
-#[allow(clippy::too_many_arguments)]
 pub fn bilinear(
     x: &[f32],
     planes: usize,

@@ -295,19 +295,14 @@ pub fn forward(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f32> {
 /// two halo rows. Each gradient element receives its contributions in padded-row order (e.g.
 /// row 1: reflected row 0, then row 2), whatever the bands, so the result does not depend on
 /// the split.
-#[allow(clippy::too_many_arguments)]
 fn backward_band(
     isa: Isa,
-    xp: &[f32],
-    yp: &[f32],
-    g: &[f32],
-    h: usize,
-    w: usize,
+    plane: &PaddedPlane,
     (q0, q1): (usize, usize),
     first_row: usize,
-    mut dx: Option<&mut [f32]>,
-    mut dy: Option<&mut [f32]>,
+    (mut dx, mut dy): GradSlots<'_>,
 ) {
+    let PaddedPlane { xp, yp, g, h, w } = *plane;
     let wp = w + 2;
     let wg = w + 4;
     // Ring slot r % 3 holds map row r: 5 maps × (w + 4), borders stay zero.
@@ -360,18 +355,25 @@ fn backward_band(
     }
 }
 
-/// Backward of one plane: accumulates into `dx`, `dy` where given, in two bands of padded rows
-/// (run in parallel when `parallel`; the result is the same either way, see [`backward_band`]).
-#[allow(clippy::too_many_arguments)]
-fn backward_plane(
-    isa: Isa,
-    x: &[f32],
-    y: &[f32],
-    g: &[f32],
+/// One plane's inputs for [`backward_band`]: `x` and `y` reflection-padded by one (`xp`, `yp`,
+/// `(h + 2) × (w + 2)`), and the cotangent `g` (`h × w`).
+#[derive(Clone, Copy)]
+struct PaddedPlane<'a> {
+    xp: &'a [f32],
+    yp: &'a [f32],
+    g: &'a [f32],
     h: usize,
     w: usize,
-    dx: Option<&mut [f32]>,
-    dy: Option<&mut [f32]>,
+}
+
+/// Backward of one `h × w` plane: accumulates into `dx`, `dy` where given, in two bands of
+/// padded rows (run in parallel when `parallel`; the result is the same either way, see
+/// [`backward_band`]).
+fn backward_plane(
+    isa: Isa,
+    (x, y, g): (&[f32], &[f32], &[f32]),
+    (h, w): (usize, usize),
+    (dx, dy): GradSlots<'_>,
     parallel: bool,
 ) {
     let (hp, wp) = (h + 2, w + 2);
@@ -382,8 +384,15 @@ fn backward_plane(
     // Band split at padded row k: band 0 folds onto rows 0..k−1 (incl. the reflected row 1),
     // band 1 onto rows k−1..h (incl. the reflected row h−2); needs 3 ≤ k ≤ h − 1.
     let k = hp / 2;
+    let plane = PaddedPlane {
+        xp: &xp,
+        yp: &yp,
+        g,
+        h,
+        w,
+    };
     if h < 8 {
-        backward_band(isa, &xp, &yp, g, h, w, (0, hp), 0, dx, dy);
+        backward_band(isa, &plane, (0, hp), 0, (dx, dy));
         return;
     }
     fn split(d: Option<&mut [f32]>, at: usize) -> GradSlots<'_> {
@@ -396,9 +405,9 @@ fn backward_plane(
         }
     }
     let ((dx0, dx1), (dy0, dy1)) = (split(dx, (k - 1) * w), split(dy, (k - 1) * w));
-    let (xp, yp) = (&xp[..], &yp[..]);
-    let band0 = || backward_band(isa, xp, yp, g, h, w, (0, k), 0, dx0, dy0);
-    let band1 = || backward_band(isa, xp, yp, g, h, w, (k, hp), k - 1, dx1, dy1);
+    let plane = &plane;
+    let band0 = || backward_band(isa, plane, (0, k), 0, (dx0, dy0));
+    let band1 = || backward_band(isa, plane, (k, hp), k - 1, (dx1, dy1));
     if parallel {
         rayon::join(band0, band1);
     } else {
@@ -438,17 +447,8 @@ pub fn backward(
     let parallel = x.len() >= super::PAR_MIN_ELEMS;
     let run = |(pl, (a, b)): (usize, GradSlots<'_>)| {
         let r = pl * hw..(pl + 1) * hw;
-        backward_plane(
-            isa,
-            &x[r.clone()],
-            &y[r.clone()],
-            &g[r],
-            h,
-            w,
-            a,
-            b,
-            parallel,
-        );
+        let maps = (&x[r.clone()], &y[r.clone()], &g[r]);
+        backward_plane(isa, maps, (h, w), (a, b), parallel);
     };
     if parallel {
         jobs.into_par_iter().for_each(run);
