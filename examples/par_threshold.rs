@@ -34,7 +34,9 @@ fn main() {
         let x: Vec<f32> = (0..n).map(|i| (i % 97) as f32 * 0.01 - 0.5).collect();
         let mut y = vec![0.0f32; n];
         // A 1-thread pool keeps `unary_into` on one thread at every size.
-        let serial = best_of(200, || one.install(|| unary_into(Unary::Sigmoid, &x, &mut y)));
+        let serial = best_of(200, || {
+            one.install(|| unary_into(Unary::Sigmoid, &x, &mut y))
+        });
         let par = best_of(200, || {
             pool.install(|| {
                 y.par_chunks_mut(CHUNK / 4)

@@ -49,7 +49,9 @@ fn unary_paths_agree_with_scalar() {
                 let g = data(n, 7 + n as u64, -1.0, 1.0);
                 let mut dw = data(n, 9, -1.0, 1.0);
                 let mut dg = dw.clone();
-                with_isa(Isa::Scalar, || ek::unary_backward(op, &x, &want, &g, &mut dw));
+                with_isa(Isa::Scalar, || {
+                    ek::unary_backward(op, &x, &want, &g, &mut dw)
+                });
                 with_isa(isa, || ek::unary_backward(op, &x, &want, &g, &mut dg));
                 assert!(same_bits(&dw, &dg), "{op:?} backward at {isa:?}, n = {n}");
             }

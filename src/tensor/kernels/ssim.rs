@@ -456,4 +456,3 @@ pub fn backward(
         jobs.into_iter().for_each(run);
     }
 }
-

@@ -35,8 +35,8 @@ use rayon::prelude::*;
 
 use super::geom::{Geom, is_pointwise};
 use super::shared::{
-    Accum, Grid, Input, Rows, Scratch, SyncPtr, Threads, Weights, l2_budget, pair_offsets, round_up,
-    untile,
+    Accum, Grid, Input, Rows, Scratch, SyncPtr, Threads, Weights, l2_budget, pair_offsets,
+    round_up, untile,
 };
 use super::{ovec, rows};
 use crate::tensor::kernels::simd::Isa;
@@ -738,7 +738,14 @@ fn forward_rows(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>)
         let r0 = band * rows;
         let nr = rows.min(g.oh - r0);
         let mut buf = Scratch::stale(lay.len);
-        lay.fill_rows(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf, r0, Threads::One);
+        lay.fill_rows(
+            isa,
+            g,
+            &x[b * g.c * ip..][..g.c * ip],
+            &mut buf,
+            r0,
+            Threads::One,
+        );
         let grid = Grid {
             start: 0,
             rows: nr,
@@ -875,14 +882,7 @@ fn crop_add(isa: Isa, y: &[f32], grid: Grid, ip: usize, db: &mut [f32]) {
 /// # Safety
 /// `dst` must be valid for `dst.n·dst.ld` writes (and reads for [`Accum::Add`]), with
 /// `dst.ld = grid.rows·grid.len`.
-unsafe fn crop(
-    isa: Isa,
-    y: &[f32],
-    grid: Grid,
-    dst: Rows,
-    bias: Option<&[f32]>,
-    accum: Accum,
-) {
+unsafe fn crop(isa: Isa, y: &[f32], grid: Grid, dst: Rows, bias: Option<&[f32]>, accum: Accum) {
     let (planes, op) = (dst.n, dst.ld);
     crop_tasks(grid, planes, |v, r0, r1| {
         let nl = 16.min(planes - 16 * v);

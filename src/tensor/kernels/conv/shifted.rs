@@ -150,7 +150,15 @@ pub(super) fn forward(g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> 
                     rs: pd.cs,
                     cs: 1,
                 };
-                gemm_view(&mut ybig, 0, pd.q, a, bm, Accum::after_first(tap), Threads::Any);
+                gemm_view(
+                    &mut ybig,
+                    0,
+                    pd.q,
+                    a,
+                    bm,
+                    Accum::after_first(tap),
+                    Threads::Any,
+                );
             }
         }
         let ob = &mut out[b * g.o * p..(b + 1) * g.o * p];

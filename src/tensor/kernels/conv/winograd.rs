@@ -187,11 +187,7 @@ unsafe fn input_body(
             for (i, ti) in t.iter().enumerate() {
                 // SAFETY: the contract.
                 unsafe {
-                    std::ptr::copy_nonoverlapping(
-                        ti.as_ptr(),
-                        v.get().add(vs.at(i * 4 + j, k)),
-                        16,
-                    )
+                    std::ptr::copy_nonoverlapping(ti.as_ptr(), v.get().add(vs.at(i * 4 + j, k)), 16)
                 };
             }
         }
@@ -382,7 +378,15 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     // SAFETY: `out` has capacity for all g.n·g.o·oh·ow outputs, which `run` writes (not reads,
     // with `Accum::Replace`) — every output position is covered by a tile.
     unsafe {
-        run(isa, g, x, wt, bias, SyncPtr(out.as_mut_ptr()), Accum::Replace);
+        run(
+            isa,
+            g,
+            x,
+            wt,
+            bias,
+            SyncPtr(out.as_mut_ptr()),
+            Accum::Replace,
+        );
         out.set_len(len);
     }
     out
@@ -436,7 +440,17 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
     }
     check(&gt, gy.len(), wtt.len(), None);
     // SAFETY: dx holds the gt.n·gt.o·oh·ow = n·c·h·w initialised elements `run` adds to.
-    unsafe { run(isa, &gt, gy, &wtt, None, SyncPtr(dx.as_mut_ptr()), Accum::Add) };
+    unsafe {
+        run(
+            isa,
+            &gt,
+            gy,
+            &wtt,
+            None,
+            SyncPtr(dx.as_mut_ptr()),
+            Accum::Add,
+        )
+    };
 }
 
 fn check(g: &Geom, x: usize, wt: usize, bias: Option<usize>) {
@@ -614,11 +628,7 @@ unsafe fn grad_body(
             for (i, ti) in t.iter().enumerate() {
                 // SAFETY: the contract.
                 unsafe {
-                    std::ptr::copy_nonoverlapping(
-                        ti.as_ptr(),
-                        v.get().add(vs.at(i * 4 + j, k)),
-                        16,
-                    )
+                    std::ptr::copy_nonoverlapping(ti.as_ptr(), v.get().add(vs.at(i * 4 + j, k)), 16)
                 };
             }
         }
