@@ -243,13 +243,14 @@ fn check(x: &[f32], y: &[f32], h: usize, w: usize) {
     );
 }
 
-/// Forward at instruction set `isa`: the SSIM term per pixel, same layout as `x`.
+/// Forward at the level in use ([`isa`]): the SSIM term per pixel, same layout as `x`.
 ///
 /// # Panics
 /// If the slices are not whole `h × w` planes of equal length, or `h < 2` / `w < 2`.
 #[track_caller]
-pub fn forward_with(isa: Isa, x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f32> {
+pub fn forward(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f32> {
     check(x, y, h, w);
+    let isa = isa();
     let planes = x.len() / (h * w);
     let (hp, wp) = (h + 2, w + 2);
     let mut xp = vec![0.0f32; planes * hp * wp];
@@ -286,12 +287,6 @@ pub fn forward_with(isa: Isa, x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f
     out
 }
 
-/// Forward at the default instruction set.
-#[track_caller]
-pub fn forward(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f32> {
-    forward_with(isa(), x, y, h, w)
-}
-
 /// Padded rows `q0..q1` of one plane's backward: accumulates into the rows of `dx`, `dy` (where
 /// given) that these padded rows fold onto — `d_rows` is rows `first_row..` of the plane.
 ///
@@ -300,19 +295,14 @@ pub fn forward(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f32> {
 /// two halo rows. Each gradient element receives its contributions in padded-row order (e.g.
 /// row 1: reflected row 0, then row 2), whatever the bands, so the result does not depend on
 /// the split.
-#[allow(clippy::too_many_arguments)]
 fn backward_band(
     isa: Isa,
-    xp: &[f32],
-    yp: &[f32],
-    g: &[f32],
-    h: usize,
-    w: usize,
+    plane: &PaddedPlane,
     (q0, q1): (usize, usize),
     first_row: usize,
-    mut dx: Option<&mut [f32]>,
-    mut dy: Option<&mut [f32]>,
+    (mut dx, mut dy): GradSlots<'_>,
 ) {
+    let PaddedPlane { xp, yp, g, h, w } = *plane;
     let wp = w + 2;
     let wg = w + 4;
     // Ring slot r % 3 holds map row r: 5 maps × (w + 4), borders stay zero.
@@ -365,18 +355,25 @@ fn backward_band(
     }
 }
 
-/// Backward of one plane: accumulates into `dx`, `dy` where given, in two bands of padded rows
-/// (run in parallel when `parallel`; the result is the same either way, see [`backward_band`]).
-#[allow(clippy::too_many_arguments)]
-fn backward_plane(
-    isa: Isa,
-    x: &[f32],
-    y: &[f32],
-    g: &[f32],
+/// One plane's inputs for [`backward_band`]: `x` and `y` reflection-padded by one (`xp`, `yp`,
+/// `(h + 2) × (w + 2)`), and the cotangent `g` (`h × w`).
+#[derive(Clone, Copy)]
+struct PaddedPlane<'a> {
+    xp: &'a [f32],
+    yp: &'a [f32],
+    g: &'a [f32],
     h: usize,
     w: usize,
-    dx: Option<&mut [f32]>,
-    dy: Option<&mut [f32]>,
+}
+
+/// Backward of one `h × w` plane: accumulates into `dx`, `dy` where given, in two bands of
+/// padded rows (run in parallel when `parallel`; the result is the same either way, see
+/// [`backward_band`]).
+fn backward_plane(
+    isa: Isa,
+    (x, y, g): (&[f32], &[f32], &[f32]),
+    (h, w): (usize, usize),
+    (dx, dy): GradSlots<'_>,
     parallel: bool,
 ) {
     let (hp, wp) = (h + 2, w + 2);
@@ -387,8 +384,15 @@ fn backward_plane(
     // Band split at padded row k: band 0 folds onto rows 0..k−1 (incl. the reflected row 1),
     // band 1 onto rows k−1..h (incl. the reflected row h−2); needs 3 ≤ k ≤ h − 1.
     let k = hp / 2;
+    let plane = PaddedPlane {
+        xp: &xp,
+        yp: &yp,
+        g,
+        h,
+        w,
+    };
     if h < 8 {
-        backward_band(isa, &xp, &yp, g, h, w, (0, hp), 0, dx, dy);
+        backward_band(isa, &plane, (0, hp), 0, (dx, dy));
         return;
     }
     fn split(d: Option<&mut [f32]>, at: usize) -> GradSlots<'_> {
@@ -401,9 +405,9 @@ fn backward_plane(
         }
     }
     let ((dx0, dx1), (dy0, dy1)) = (split(dx, (k - 1) * w), split(dy, (k - 1) * w));
-    let (xp, yp) = (&xp[..], &yp[..]);
-    let band0 = || backward_band(isa, xp, yp, g, h, w, (0, k), 0, dx0, dy0);
-    let band1 = || backward_band(isa, xp, yp, g, h, w, (k, hp), k - 1, dx1, dy1);
+    let plane = &plane;
+    let band0 = || backward_band(isa, plane, (0, k), 0, (dx0, dy0));
+    let band1 = || backward_band(isa, plane, (k, hp), k - 1, (dx1, dy1));
     if parallel {
         rayon::join(band0, band1);
     } else {
@@ -412,14 +416,12 @@ fn backward_plane(
     }
 }
 
-/// Backward at instruction set `isa`: `dx += ∂/∂x ⟨g, ssim(x, y)⟩`, likewise `dy`.
+/// Backward at the level in use ([`isa`]): `dx += ∂/∂x ⟨g, ssim(x, y)⟩`, likewise `dy`.
 ///
 /// # Panics
 /// If the slices are not whole `h × w` planes of equal length.
-#[allow(clippy::too_many_arguments)]
 #[track_caller]
-pub fn backward_with(
-    isa: Isa,
+pub fn backward(
     x: &[f32],
     y: &[f32],
     g: &[f32],
@@ -430,6 +432,7 @@ pub fn backward_with(
 ) {
     check(x, y, h, w);
     assert_eq!(g.len(), x.len(), "ssim backward: gradient length");
+    let isa = isa();
     let hw = h * w;
     let planes = x.len() / hw;
     let dxs: Vec<Option<&mut [f32]>> = match dx {
@@ -444,36 +447,12 @@ pub fn backward_with(
     let parallel = x.len() >= super::PAR_MIN_ELEMS;
     let run = |(pl, (a, b)): (usize, GradSlots<'_>)| {
         let r = pl * hw..(pl + 1) * hw;
-        backward_plane(
-            isa,
-            &x[r.clone()],
-            &y[r.clone()],
-            &g[r],
-            h,
-            w,
-            a,
-            b,
-            parallel,
-        );
+        let maps = (&x[r.clone()], &y[r.clone()], &g[r]);
+        backward_plane(isa, maps, (h, w), (a, b), parallel);
     };
     if parallel {
         jobs.into_par_iter().for_each(run);
     } else {
         jobs.into_iter().for_each(run);
     }
-}
-
-/// Backward at the default instruction set.
-#[allow(clippy::too_many_arguments)]
-#[track_caller]
-pub fn backward(
-    x: &[f32],
-    y: &[f32],
-    g: &[f32],
-    h: usize,
-    w: usize,
-    dx: Option<&mut [f32]>,
-    dy: Option<&mut [f32]>,
-) {
-    backward_with(isa(), x, y, g, h, w, dx, dy);
 }
