@@ -11,7 +11,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use tcdepth::Tensor;
 use tcdepth::autograd::{Tape, Var};
-use tcdepth::model::{ModelConfig, PoseNet, TcDepth, Teacher};
+use tcdepth::model::{ModelConfig, PoseNet, TcDepth, Teacher, Training};
 use tcdepth::nn::{BnMode, Ctx, ParamStore};
 
 fn infer(c: &mut Criterion) {
@@ -40,7 +40,7 @@ fn fwd_bwd(c: &mut Criterion) {
     let cfg = ModelConfig::default();
     let model = TcDepth::new(&mut store, &cfg);
     let pose = PoseNet::new(&mut store, &cfg);
-    let teacher = Teacher::new(&mut store, &cfg);
+    let teacher = Teacher::new(&mut store, &cfg, Training::Frozen);
     let (h, w) = (96, 320);
     let images = Tensor::rand_uniform(&[1, 3, 3, h, w], 0.0, 1.0, 2);
     let mut g = c.benchmark_group("networks_fwd_bwd");

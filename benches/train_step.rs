@@ -17,7 +17,8 @@ use tcdepth::data::KittiRaw;
 use tcdepth::data::pipeline::{LoaderOptions, make_batch};
 use tcdepth::data::synth::{SynthOptions, generate};
 use tcdepth::nn::optim::{Adam, AdamConfig};
-use tcdepth::train::trainer::{Networks, train_step};
+use tcdepth::infer::Networks;
+use tcdepth::train::trainer::train_step;
 use tcdepth::train::{ModelKind, TrainOptions};
 
 fn step(c: &mut Criterion) {
@@ -65,7 +66,7 @@ fn step(c: &mut Criterion) {
         };
         let order: Vec<usize> = (0..batch).collect();
         let b = make_batch(&ds, &order, 0, &lopts, 0).expect("batch");
-        let mut nets = Networks::build(&opts);
+        let mut nets = Networks::build(&opts.network_spec());
         let mut adam = Adam::new(AdamConfig {
             lr: opts.learning_rate,
             ..AdamConfig::default()

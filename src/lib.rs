@@ -11,9 +11,10 @@
 //! | [`model`] | DRN-C-26 / DRN-D-54, ResNet18, decoders, spatial/temporal attention, pose, TC-Depth |
 //! | [`loss`] | photometric + SSIM, auto-mask, smoothness, cycle mask, geometric, motion, reference |
 //! | [`metrics`] | Eigen depth metrics, the Temporal Consistency Metric, snippet ATE of poses (plain tensors / matrices in, f64 out) |
-//! | [`data`] | KITTI raw / odometry, Cityscapes sequences, own-video folders, split files, velodyne, synthetic world |
-//! | [`train`] | options, trainer, checkpoints, logging, test-time refinement |
-//! | [`cli`] | `tcdepth eval` / `eval-pose` / `tcm` / `predict` / `refine` / `demo`: arguments, prediction-file readers, the checkpoint `Predictor`, run functions |
+//! | [`data`] | KITTI raw / odometry, Cityscapes sequences, own-video folders, split files, velodyne, prediction files, synthetic world |
+//! | [`infer`] | `Networks` (one variant per model kind), prediction without recording, the trained-model `Predictor`, triplets and frame windows, disparity → depth |
+//! | [`train`] | options, trainer, checkpoints (and the networks rebuilt from one), logging, validation, test-time refinement |
+//! | [`cli`] | `tcdepth eval` / `eval-pose` / `tcm` / `predict` / `refine` / `demo` / `reproduce`: arguments, run functions, output files |
 //! | [`export`] | magma disparity PNGs, 16-bit depth PNG, `.npy`, coloured `.ply` point clouds and their fusion, report plots |
 //! | [`error`] | the `Error` type for everything touching the outside world |
 
@@ -23,6 +24,7 @@ pub mod data;
 pub mod error;
 pub mod export;
 pub mod geometry;
+pub mod infer;
 pub mod loss;
 pub mod metrics;
 pub mod model;

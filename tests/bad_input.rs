@@ -1192,7 +1192,7 @@ proptest! {
         let _ = tcdepth::data::poses::parse_tum_poses(&tum, p);
         let _ = tcdepth::data::poses::read_poses_auto(&tmp_file("poses.txt", tum.as_bytes()));
         let _ = tcdepth::data::folder::parse_intrinsics(&k, p);
-        let _ = tcdepth::cli::predict::read_calib_intrinsics(&tmp_file("calib.txt", k.as_bytes()));
+        let _ = tcdepth::data::calib::read_calib_intrinsics(&tmp_file("calib.txt", k.as_bytes()));
         let _ = tcdepth::cli::predict::parse_intrinsics_arg(&k);
     }
 }

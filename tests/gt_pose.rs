@@ -13,7 +13,8 @@ use tcdepth::data::{DatasetKind, LoaderOptions, open_dataset};
 use tcdepth::geometry::{Padding, matrix_to_tensor, warp};
 use tcdepth::loss::photometric::photometric_error;
 use tcdepth::tensor::Tensor;
-use tcdepth::train::trainer::{Networks, predict_disp};
+use tcdepth::infer::{Networks, predict_disp};
+use tcdepth::train::open_networks;
 use tcdepth::train::{ModelKind, PoseSource, TrainOptions, checkpoint, train};
 
 const SPEED: f64 = 0.8;
@@ -225,14 +226,14 @@ fn two_steps_on_an_odometry_folder_with_ground_truth_poses_then_predict() {
     assert_eq!(json["pose_source"], "ground-truth");
 
     // The pose network is frozen: its tensors are those of a fresh build; the depth network moved.
-    let (nets, back) = Networks::from_checkpoint(&out).expect("reload");
+    let (nets, back) = open_networks(&out).expect("reload");
     assert_eq!(back.pose_source, PoseSource::GroundTruth);
     assert_eq!(back.dataset, DatasetKind::KittiOdom);
-    let fresh = Networks::build(&opts);
+    let fresh = Networks::build(&opts.network_spec());
     let (mut pose_same, mut depth_moved) = (0, 0);
-    for id in nets.store.ids() {
-        let name = nets.store.name(id);
-        let same = nets.store.get(id) == fresh.store.get(fresh.store.find(name).unwrap());
+    for id in nets.store().ids() {
+        let name = nets.store().name(id);
+        let same = nets.store().get(id) == fresh.store().get(fresh.store().find(name).unwrap());
         if name.starts_with("pose") {
             assert!(same, "frozen pose tensor {name} changed");
             pose_same += 1;

@@ -11,7 +11,7 @@ use common::{fails, ok, s};
 use safetensors::SafeTensors;
 use tcdepth::data::pth::{PthDtype, PthValue, read_pth};
 use tcdepth::train::TrainOptions;
-use tcdepth::train::trainer::Networks;
+use tcdepth::infer::Networks;
 
 /// The width multiplier and input size the fixture was made for.
 const WIDTH: f64 = 1.0 / 64.0;
@@ -31,12 +31,12 @@ fn write_shape_manifest() {
         teacher: Some("teacher".into()),
         ..TrainOptions::default()
     };
-    let nets = Networks::build(&opts);
+    let nets = Networks::build(&opts.network_spec());
     let mut text = String::new();
-    for id in nets.store.ids() {
-        let (c, n) = nets.store.name(id).split_once('/').unwrap();
+    for id in nets.store().ids() {
+        let (c, n) = nets.store().name(id).split_once('/').unwrap();
         let dims: Vec<String> = nets
-            .store
+            .store()
             .get(id)
             .shape()
             .iter()

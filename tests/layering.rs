@@ -26,18 +26,27 @@ const FLOORS: &[(&str, &[&str])] = &[
     ("export", &["metrics", "data", "tensor", "error"]),
     // Test support for the parity suite.
     ("parity", &["nn", "autograd", "tensor", "error"]),
+    // Inference: the networks of a run and their predictions; never the training options, the
+    // checkpoint format or the losses.
+    (
+        "infer",
+        &[
+            "model", "nn", "geometry", "autograd", "tensor", "error", "data", "metrics",
+            "progress",
+        ],
+    ),
     (
         "train",
         &[
-            "loss", "model", "nn", "geometry", "autograd", "tensor", "error", "data", "metrics",
-            "export", "progress",
+            "infer", "loss", "model", "nn", "geometry", "autograd", "tensor", "error", "data",
+            "metrics", "export", "progress",
         ],
     ),
     (
         "cli",
         &[
-            "train", "loss", "model", "nn", "geometry", "autograd", "tensor", "error", "data",
-            "metrics", "export", "progress",
+            "train", "infer", "loss", "model", "nn", "geometry", "autograd", "tensor", "error",
+            "data", "metrics", "export", "progress",
         ],
     ),
 ];

@@ -13,7 +13,8 @@ use std::time::{Duration, Instant};
 use tcdepth::Tensor;
 use tcdepth::data::synth::{SynthOptions, generate};
 use tcdepth::train::checkpoint::{self, Loaded};
-use tcdepth::train::trainer::Networks;
+use tcdepth::infer::Networks;
+use tcdepth::train::open_networks;
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("tcdepth_mpi_{name}_{}", std::process::id()));
@@ -101,8 +102,8 @@ fn ok(mut c: Command) -> Output {
 }
 
 fn load(out: &Path) -> (Networks, Loaded) {
-    let (mut nets, _) = Networks::from_checkpoint(out).expect("checkpoint");
-    let l = checkpoint::load(&out.join("checkpoint.safetensors"), &mut nets.store).unwrap();
+    let (mut nets, _) = open_networks(out).expect("checkpoint");
+    let l = checkpoint::load(&out.join("checkpoint.safetensors"), nets.store_mut()).unwrap();
     (nets, l)
 }
 
@@ -176,9 +177,9 @@ fn assert_same_state(a: &Path, b: &Path) {
     let ((na, la), (nb, lb)) = (load(a), load(b));
     assert_eq!(la.progress, lb.progress);
     assert_eq!(la.adam.step, lb.adam.step);
-    for id in na.store.ids() {
-        let (x, y) = (na.store.get(id), nb.store.get(id));
-        assert!(x == y, "{} differs", na.store.name(id));
+    for id in na.store().ids() {
+        let (x, y) = (na.store().get(id), nb.store().get(id));
+        assert!(x == y, "{} differs", na.store().name(id));
     }
     for ((n, m1, v1), (_, m2, v2)) in la.adam.moments.iter().zip(&lb.adam.moments) {
         assert!(m1 == m2 && v1 == v2, "Adam moments of {n} differ");
@@ -246,9 +247,9 @@ fn resume_with_the_same_ranks_is_exact_and_other_ranks_are_refused() {
     let ((a, la), (bn, lb)) = (load(&full), load(&part));
     assert_eq!(la.progress, lb.progress);
     assert_eq!(lb.adam.step, 4);
-    for id in a.store.ids() {
-        let (x, y): (&Tensor, &Tensor) = (a.store.get(id), bn.store.get(id));
-        assert!(x == y, "{} differs after resume", a.store.name(id));
+    for id in a.store().ids() {
+        let (x, y): (&Tensor, &Tensor) = (a.store().get(id), bn.store().get(id));
+        assert!(x == y, "{} differs after resume", a.store().name(id));
     }
 }
 

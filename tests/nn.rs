@@ -3,7 +3,7 @@
 use tcdepth::autograd::Tape;
 use tcdepth::model::decoders::RefDepthDecoder;
 use tcdepth::model::{
-    DrnArch, DrnEncoder, ModelConfig, PoseNet, TcDepth, Teacher, check_student_size,
+    DrnArch, DrnEncoder, ModelConfig, PoseNet, TcDepth, Teacher, Training, check_student_size,
 };
 use tcdepth::nn::weights::{load, load_component, save, save_component};
 use tcdepth::nn::{BnMode, Builder, Ctx, ParamStore};
@@ -86,7 +86,7 @@ fn reference_names_are_registered() {
     );
 
     let mut t = ParamStore::new();
-    let _ = Teacher::new(&mut t, &ModelConfig::default());
+    let _ = Teacher::new(&mut t, &ModelConfig::default(), Training::Frozen);
     assert_eq!(
         t.get(t.find("teacher_depth/decoder.0.conv.conv.weight").unwrap())
             .shape(),

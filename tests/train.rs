@@ -7,8 +7,9 @@ use tcdepth::Tape;
 use tcdepth::data::synth::{SynthOptions, generate};
 use tcdepth::nn::{BnMode, Ctx};
 use tcdepth::train::checkpoint;
-use tcdepth::train::trainer::{Networks, forward_loss};
-use tcdepth::train::{ModelKind, TrainOptions, train};
+use tcdepth::infer::Networks;
+use tcdepth::train::trainer::forward_loss;
+use tcdepth::train::{ModelKind, TrainOptions, open_networks, train};
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("tcdepth_train_{name}_{}", std::process::id()));
@@ -93,19 +94,19 @@ fn resume_is_bit_identical_and_checkpoints_are_atomic() {
     train(&options(&data, &part, ModelKind::TcDepth, 3), false).unwrap();
     train(&options(&data, &part, ModelKind::TcDepth, 6), true).unwrap();
     let load = |out: &Path| {
-        let mut nets = Networks::build(&options(&data, out, ModelKind::TcDepth, 6));
-        let l = checkpoint::load(&out.join("checkpoint.safetensors"), &mut nets.store).unwrap();
+        let mut nets = Networks::build(&options(&data, out, ModelKind::TcDepth, 6).network_spec());
+        let l = checkpoint::load(&out.join("checkpoint.safetensors"), nets.store_mut()).unwrap();
         (nets, l)
     };
     let (a, la) = load(&full);
     let (b, lb) = load(&part);
     assert_eq!(la.progress, lb.progress);
     assert_eq!(la.adam.step, 6);
-    for id in a.store.ids() {
+    for id in a.store().ids() {
         assert!(
-            a.store.get(id) == b.store.get(id),
+            a.store().get(id) == b.store().get(id),
             "tensor {} differs between the uninterrupted and the resumed run",
-            a.store.name(id)
+            a.store().name(id)
         );
     }
     for ((n1, m1, v1), (n2, m2, v2)) in la.adam.moments.iter().zip(&lb.adam.moments) {
@@ -120,18 +121,18 @@ fn resume_is_bit_identical_and_checkpoints_are_atomic() {
     let before = std::fs::read(&ckpt).unwrap();
     std::fs::create_dir_all(full.join("checkpoint.safetensors.tmp")).unwrap();
     let mut nets = a;
-    let e = checkpoint::save(&ckpt, &nets.store, &la.adam, &la.progress, &la.options);
+    let e = checkpoint::save(&ckpt, nets.store(), &la.adam, &la.progress, &la.options);
     assert!(e.is_err(), "saving over a blocked temp path must fail");
     assert_eq!(
         std::fs::read(&ckpt).unwrap(),
         before,
         "the previous checkpoint was damaged"
     );
-    checkpoint::load(&ckpt, &mut nets.store).expect("previous checkpoint still loads");
+    checkpoint::load(&ckpt, nets.store_mut()).expect("previous checkpoint still loads");
     // A truncated file is refused with the path in the message.
     let bad = dir.join("bad.safetensors");
     std::fs::write(&bad, &before[..before.len() / 2]).unwrap();
-    let msg = checkpoint::load(&bad, &mut nets.store)
+    let msg = checkpoint::load(&bad, nets.store_mut())
         .err()
         .expect("truncated checkpoint")
         .to_string();
@@ -143,12 +144,12 @@ fn a_non_finite_loss_is_named() {
     let dir = tmp("nan");
     let data = drive(&dir, 8);
     let opts = options(&data, &dir.join("out"), ModelKind::TcDepth, 1);
-    let mut nets = Networks::build(&opts);
+    let mut nets = Networks::build(&opts.network_spec());
     let id = nets
-        .store
+        .store()
         .find("depth/decoder.0.conv.conv.weight")
         .expect("decoder weight");
-    nets.store.get_mut(id).data_mut()[0] = f32::NAN;
+    nets.store_mut().get_mut(id).data_mut()[0] = f32::NAN;
     let ds =
         tcdepth::data::KittiRaw::open(&data, &data.join("splits/synth/train_files.txt")).unwrap();
     let lopts = tcdepth::data::LoaderOptions {
@@ -161,7 +162,7 @@ fn a_non_finite_loss_is_named() {
     let order: Vec<usize> = (0..tcdepth::data::Dataset::len(&ds)).collect();
     let batch = tcdepth::data::pipeline::make_batch(&ds, &order, 0, &lopts, 0).unwrap();
     let tape = Tape::new();
-    let ctx = Ctx::new(&tape, &nets.store, BnMode::Train);
+    let ctx = Ctx::new(&tape, nets.store(), BnMode::Train);
     let mut rng = tcdepth::tensor::Rng::new(1);
     let e = match forward_loss(&nets, &tape, &ctx, None, &batch, &opts, false, &mut rng) {
         Ok(_) => panic!("a NaN weight must give a non-finite loss error"),
@@ -186,11 +187,11 @@ fn init_pose_and_pose_init_scale_set_the_starting_pose_network() {
     train(&o, false).expect("baseline");
     // One step later the output layer has moved off zero, but its rotation rows have not: the
     // axis-angle has no gradient at exactly zero rotation (TrainOptions::pose_init_scale).
-    let mut nets = Networks::build(&o);
-    checkpoint::load(&md2.join("checkpoint.safetensors"), &mut nets.store).unwrap();
+    let mut nets = Networks::build(&o.network_spec());
+    checkpoint::load(&md2.join("checkpoint.safetensors"), nets.store_mut()).unwrap();
     let w = nets
-        .store
-        .get(nets.store.find("pose/net.3.weight").unwrap());
+        .store()
+        .get(nets.store().find("pose/net.3.weight").unwrap());
     let per_row = w.numel() / 12;
     let row_abs = |r: usize| -> f32 {
         w.data()[r * per_row..(r + 1) * per_row]
@@ -213,13 +214,13 @@ fn init_pose_and_pose_init_scale_set_the_starting_pose_network() {
         ..options(&data, &tc, ModelKind::TcDepth, 0)
     };
     train(&t, false).expect("tcdepth");
-    let mut tc_nets = Networks::build(&t);
-    checkpoint::load(&tc.join("checkpoint.safetensors"), &mut tc_nets.store).unwrap();
-    for id in tc_nets.store.ids() {
-        let name = tc_nets.store.name(id).to_string();
+    let mut tc_nets = Networks::build(&t.network_spec());
+    checkpoint::load(&tc.join("checkpoint.safetensors"), tc_nets.store_mut()).unwrap();
+    for id in tc_nets.store().ids() {
+        let name = tc_nets.store().name(id).to_string();
         if name.starts_with("pose") {
-            let theirs = nets.store.get(nets.store.find(&name).unwrap());
-            assert_eq!(tc_nets.store.get(id).data(), theirs.data(), "{name}");
+            let theirs = nets.store().get(nets.store().find(&name).unwrap());
+            assert_eq!(tc_nets.store().get(id).data(), theirs.data(), "{name}");
         }
     }
     // A missing folder is an error naming it.
@@ -236,13 +237,13 @@ fn init_pose_and_pose_init_scale_set_the_starting_pose_network() {
 }
 
 /// Every ablation switch of spec §8.3 trains two steps, is recorded in `options.json` and the
-/// checkpoint, and `Networks::from_checkpoint` rebuilds the graph it was trained with and predicts.
+/// checkpoint, and `open_networks` rebuilds the graph it was trained with and predicts.
 #[test]
 fn every_ablation_switch_trains_reloads_and_predicts() {
     use tcdepth::geometry::PoseRotation;
     use tcdepth::loss::{GeometricMask, Switch};
     use tcdepth::model::{Attention, DrnArch};
-    use tcdepth::train::trainer::predict_disp_triplets;
+    use tcdepth::infer::predict_disp_triplets;
     let dir = tmp("ablation");
     let data = drive(&dir, 8);
     let teacher = dir.join("teacher");
@@ -314,7 +315,7 @@ fn every_ablation_switch_trains_reloads_and_predicts() {
         let s = train(&o, false).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(s.steps, 2, "{name}");
         let (nets, back) =
-            Networks::from_checkpoint(&o.out).unwrap_or_else(|e| panic!("{name}: {e}"));
+            open_networks(&o.out).unwrap_or_else(|e| panic!("{name}: {e}"));
         // The run records its camera (synth: KITTI's normalised K) next to the given options.
         assert_eq!(
             back.intrinsics,
@@ -336,7 +337,9 @@ fn every_ablation_switch_trains_reloads_and_predicts() {
         };
         assert_eq!(json, o, "{name}: options.json");
         let comps = nets.components();
-        let tc = nets.tcdepth.as_ref().expect("TC-Depth");
+        let Networks::TcDepth { depth: tc, .. } = &nets else {
+            panic!("{name}: not a TC-Depth network")
+        };
         assert_eq!(
             comps.iter().any(|c| c == "ref_depth"),
             o.attention.spatial(),
@@ -419,10 +422,10 @@ fn smooth_rotation_gives_the_zero_start_a_rotation_gradient() {
         ..options(&data, &out, ModelKind::Monodepth2, 1)
     };
     train(&o, false).expect("baseline");
-    let (nets, _) = Networks::from_checkpoint(&out).unwrap();
+    let (nets, _) = open_networks(&out).unwrap();
     let w = nets
-        .store
-        .get(nets.store.find("pose/net.3.weight").unwrap());
+        .store()
+        .get(nets.store().find("pose/net.3.weight").unwrap());
     let per_row = w.numel() / 12;
     let row_abs = |r: usize| -> f32 {
         w.data()[r * per_row..(r + 1) * per_row]

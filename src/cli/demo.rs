@@ -12,7 +12,6 @@ use std::path::PathBuf;
 use clap::Args;
 use nalgebra::Matrix3;
 
-use crate::cli::predict::{FrameWindow, Predictor};
 use crate::cli::reproduce::{Budget, Plan, ReproduceArgs, Results, copy};
 use crate::data::depth_png::{KITTI_DEPTH_SCALE, read_depth_png};
 use crate::data::pipeline::{LoaderOptions, make_batch};
@@ -25,7 +24,8 @@ use crate::export::plot::{FlickerPlot, ImageGrid, SliceAt};
 use crate::export::ply::{PlyFormat, backproject, write_ply};
 use crate::export::write_disparity_png;
 use crate::geometry::PoseRotation;
-use crate::train::trainer::{predict_disp, view};
+use crate::infer::{FrameWindow, Predictor, predict_disp, view};
+use crate::train::open_predictor;
 
 /// Run the whole method on a synthetic drive and write a report.
 #[derive(Args, Debug, Clone)]
@@ -283,8 +283,8 @@ impl DemoArgs {
     fn pictures(&self, exp: &ReproduceArgs) -> Result<String> {
         let test = exp.test_root();
         let all = KittiRaw::open(&test, &test.join("splits/synth/all_files.txt"))?;
-        let tc = Predictor::open(&exp.tcdepth_run(self.seed))?;
-        let md2 = Predictor::open(&exp.baseline_run(self.seed))?;
+        let tc = open_predictor(&exp.tcdepth_run(self.seed))?;
+        let md2 = open_predictor(&exp.baseline_run(self.seed))?;
         for (tag, run) in [
             ("monodepth2", exp.baseline_run(self.seed)),
             ("tcdepth", exp.tcdepth_run(self.seed)),

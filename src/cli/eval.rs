@@ -5,15 +5,15 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 
-use crate::cli::maps::read_maps;
-use crate::cli::predict::Predictor;
+use crate::data::maps::read_maps;
 use crate::cli::{PredKind, write_text};
 use crate::data::gt::read_gt_depths;
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
 use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen, post_process_disparity};
 use crate::tensor::Tensor;
-use crate::train::trainer::{predict_dataset, predict_disp_triplets};
+use crate::infer::PostProcess;
+use crate::train::open_predictor;
 
 const EXAMPLES: &str = "\
 Examples:
@@ -229,30 +229,17 @@ impl EvalArgs {
                 self.gt_name()
             )));
         }
-        let pred = Predictor::open(checkpoint)?;
-        let mut out = Vec::with_capacity(n_gt);
-        predict_dataset(
-            &pred.nets,
+        let post = if self.post_process {
+            PostProcess::FlipAverage
+        } else {
+            PostProcess::Off
+        };
+        open_predictor(checkpoint)?.dataset_disparities(
             ds,
-            pred.size(),
-            false,
+            post,
+            &split.display().to_string(),
             Some("eval"),
-            |i, batch, disp| {
-                let d = if self.post_process {
-                    let flipped =
-                        predict_disp_triplets(&pred.nets, &batch.color[0].flip_last_axis())?;
-                    let s = flipped.shape().to_vec();
-                    let r = pred.to_depth(&flipped.into_reshape(&[s[2], s[3]])).0;
-                    post_process_disparity(&pred.to_depth(&disp).0, &r.flip_last_axis())
-                        .map_err(|e| Error::Data(format!("{}: sample {i}: {e}", split.display())))?
-                } else {
-                    pred.to_depth(&disp).0
-                };
-                out.push(d);
-                Ok(())
-            },
-        )?;
-        Ok(out)
+        )
     }
 
     /// Runs the evaluation, writes the JSON if asked; returns the report (the binary prints

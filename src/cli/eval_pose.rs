@@ -26,8 +26,7 @@ use clap::Args;
 use nalgebra::{Matrix4, Vector3};
 use serde::Serialize;
 
-use crate::cli::predict::Predictor;
-use crate::cli::tcm::{TcmDataset, odom_poses, odom_root};
+use crate::data::tcm_sequence::{TcmDataset, odom_poses, odom_root};
 use crate::cli::write_text;
 use crate::data::folder::FolderDataset;
 use crate::data::kitti_odom::OdomSequence;
@@ -39,7 +38,7 @@ use crate::metrics::ate::{
     AteReport, MONODEPTH2_SNIPPET, SnippetChain, chain_trajectory, evaluate_ate, local_poses,
     trajectory_scale,
 };
-use crate::train::trainer::predict_pose;
+use crate::train::open_predictor;
 
 const EXAMPLES: &str = "\
 Examples:
@@ -275,7 +274,7 @@ impl EvalPoseArgs {
 
     /// `T_{i→i+1}` from the pose network for every consecutive pair of `images`.
     fn network_poses(&self, ck: &Path, images: &[PathBuf]) -> Result<Vec<Matrix4<f64>>> {
-        let p = Predictor::open(ck)?;
+        let p = open_predictor(ck)?;
         let pb = crate::progress::bar(
             "pose network",
             images.len().saturating_sub(1) as u64,
@@ -294,12 +293,7 @@ impl EvalPoseArgs {
                     &prev.native.shape()[1..]
                 )));
             }
-            out.push(predict_pose(
-                &p.nets,
-                &prev.input,
-                &next.input,
-                p.options.pose_rotation,
-            )?);
+            out.push(p.relative_pose(&prev.input, &next.input)?);
             prev = next;
             pb.inc(1);
         }

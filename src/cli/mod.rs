@@ -1,5 +1,6 @@
 //! The evaluation commands of the `tcdepth` binary: clap arguments and `run` functions (the binary
-//! only wires them, STYLE.md). The commands are documented in README.md.
+//! only wires them, STYLE.md). Prediction is [`crate::infer`]'s, prediction files are read by
+//! [`crate::data::maps`]; the commands are documented in README.md.
 //!
 //! | item | command |
 //! |---|---|
@@ -7,16 +8,14 @@
 //! | [`eval_pose::EvalPoseArgs`] | `tcdepth eval-pose`: absolute trajectory error over 5-frame snippets (Monodepth2's odometry protocol) of a checkpoint's pose network or external poses, JSON and a top-view trajectory plot |
 //! | [`tcm::TcmArgs`] | `tcdepth tcm`: the Temporal Consistency Metric (k = 3, 5, 7) of per-frame predictions or a checkpoint on a synthetic drive, a KITTI odometry sequence or a folder data set |
 //! | [`import::ImportArgs`] | `tcdepth import`: the official TC-Depth / Monodepth2 `.pth` files as a checkpoint folder |
-//! | [`predict::PredictArgs`] | `tcdepth predict`: depth PNG / `.npy` / 16-bit PNG / point clouds from a checkpoint for an image, a triplet or a video folder; [`predict::Predictor`] is shared with `eval` and `tcm` |
+//! | [`predict::PredictArgs`] | `tcdepth predict`: depth PNG / `.npy` / 16-bit PNG / point clouds from a checkpoint for an image, a triplet or a video folder |
 //! | [`refine::RefineArgs`] | `tcdepth refine`: test-time refinement of a checkpoint on each sample, then its prediction (`disp.npy` for `eval --ext-disp` / `tcm --pred`) |
 //! | [`reproduce::ReproduceArgs`] | `tcdepth reproduce`: Monodepth2 against TC-Depth over seeds on held-out synthetic drives, the paper's tables as Markdown, `results.json` and plots |
-//! | [`maps`] | reading prediction files: `.npy` / `.npz` stacks, object arrays, directories of per-frame `.npy` |
 
 pub mod demo;
 pub mod eval;
 pub mod eval_pose;
 pub mod import;
-pub mod maps;
 pub mod predict;
 pub mod refine;
 pub mod reproduce;

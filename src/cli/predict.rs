@@ -2,8 +2,9 @@
 //! whole video folder — colour-mapped disparity PNGs, raw depth `.npy`, optional 16-bit depth
 //! PNGs, coloured point clouds per frame and fused over consecutive frames.
 //!
-//! Also home of [`Predictor`] (a checkpoint's networks plus the preprocessing of the evaluation
-//! loader), which `tcdepth eval --checkpoint` and `tcdepth tcm --checkpoint` share.
+//! The prediction itself is [`crate::infer`]'s ([`crate::infer::Predictor`], the
+//! [`crate::infer::FrameWindow`] of a folder's triplets, the camera check); this module parses
+//! the arguments, picks the inputs and writes the files.
 //!
 //! # Conventions
 //!
@@ -18,32 +19,29 @@
 //!   checkpoint's depth range (0.1, 100 by default): monocular depth is known up to scale only.
 //! * **Intrinsics** (for the point clouds): `--intrinsics fx,fy,cx,cy` in pixels of the input
 //!   images' native size, or `--calib FILE`, or a folder's `intrinsics.txt`, else the camera the
-//!   checkpoint was trained with ([`TrainOptions::intrinsics`]), else KITTI's normalised K (spec
+//!   checkpoint was trained with ([`crate::train::TrainOptions::intrinsics`]), else KITTI's normalised K (spec
 //!   §6.4), each normalised one scaled to each image's size. Given intrinsics that differ from
 //!   the checkpoint's camera are used, and the difference is reported.
 //! * **Output names**: [`crate::data::folder::output_stem`] with the frame numbers of
 //!   [`crate::data::folder::frame_numbers`], the rule `tcm` finds per-frame files by.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use clap::{ArgGroup, Args};
-use nalgebra::{Matrix3, Matrix4};
+use nalgebra::Matrix4;
 
 use crate::cli::write_text;
-use crate::data::calib::CalibFile;
+use crate::data::calib::read_calib_intrinsics;
 use crate::data::folder::{frame_numbers, list_images, output_stem, parse_intrinsics};
 use crate::data::intrinsics::{Intrinsics, KITTI_NORMALISED};
 use crate::data::poses::{read_kitti_poses, read_poses_auto, write_kitti_poses};
-use crate::data::resize::resize_lanczos;
 use crate::error::{Error, Result};
 use crate::export::ply::{PlyFormat, PointCloud, backproject, fuse, write_ply};
 use crate::export::{write_depth_npy, write_depth_png16, write_disparity_png};
+use crate::infer::{CameraSource, FrameWindow, ModelKind, PostProcess, camera_check};
 use crate::metrics::resize::resize_bilinear;
 use crate::tensor::Tensor;
-use crate::tensor::image_io::load_rgb;
-use crate::train::trainer::{Networks, predict_disp_triplets, predict_disp_views, predict_pose};
-use crate::train::{ModelKind, TrainOptions};
+use crate::train::open_predictor;
 
 /// KITTI's 16-bit depth PNG convention: `value = round(depth · 256)`, 0 = invalid.
 pub const PNG16_SCALE: f64 = 256.0;
@@ -185,191 +183,6 @@ pub struct PredictSummary {
     pub size: (usize, usize),
 }
 
-/// One image: native resolution (for colours and output size) and resized network input.
-#[derive(Clone, Debug)]
-pub struct Frame {
-    /// `[3, H, W]` in [0, 1] at the file's size.
-    pub native: Tensor,
-    /// `[3, h, w]` at the training size.
-    pub input: Tensor,
-}
-
-/// A trained checkpoint ready for inference.
-pub struct Predictor {
-    /// The networks with the checkpoint's weights.
-    pub nets: Networks,
-    /// The options the checkpoint was trained with (model kind, size, depth range, …).
-    pub options: TrainOptions,
-}
-
-impl Predictor {
-    /// Loads `path` (a `tcdepth train --out` folder or a checkpoint file); see
-    /// [`Networks::from_checkpoint`].
-    ///
-    /// # Errors
-    /// As [`Networks::from_checkpoint`].
-    pub fn open(path: &Path) -> Result<Predictor> {
-        let (nets, options) = Networks::from_checkpoint(path)?;
-        Ok(Predictor { nets, options })
-    }
-
-    /// The network input size (H, W).
-    pub fn size(&self) -> (usize, usize) {
-        (self.options.height, self.options.width)
-    }
-
-    /// Reads an image and resizes it to the training size (the loader's Lanczos resize).
-    ///
-    /// # Errors
-    /// [`Error::Image`] / [`Error::Io`] naming the file.
-    pub fn load_frame(&self, path: &Path) -> Result<Frame> {
-        let native = load_rgb(path)?;
-        let (h, w) = self.size();
-        let input = resize_lanczos(&native, h, w);
-        Ok(Frame { native, input })
-    }
-
-    /// The scale-0 sigmoid disparity `[h, w]` of view 0 of `views` (`[0, −1, +1]`, each
-    /// `[3, h, w]` at the training size).
-    ///
-    /// # Errors
-    /// As the networks' forward.
-    pub fn disparity(&self, views: [&Tensor; 3]) -> Result<Tensor> {
-        let (h, w) = self.size();
-        let x = Tensor::concat(&views, 0).into_reshape(&[1, 3, 3, h, w]);
-        Ok(predict_disp_triplets(&self.nets, &x)?.into_reshape(&[h, w]))
-    }
-
-    /// The scale-0 sigmoid disparities `[h, w]` of all three views of one pass on `views`
-    /// (`[0, −1, +1]`); see [`predict_disp_views`].
-    ///
-    /// # Errors
-    /// As the networks' forward.
-    pub fn disparities(&self, views: [&Tensor; 3]) -> Result<[Tensor; 3]> {
-        let (h, w) = self.size();
-        let x = Tensor::concat(&views, 0).into_reshape(&[1, 3, 3, h, w]);
-        Ok(predict_disp_views(&self.nets, &x)?.map(|d| d.into_reshape(&[h, w])))
-    }
-
-    /// `(scaled disparity, depth)` of a sigmoid disparity with the checkpoint's depth range.
-    pub fn to_depth(&self, sigmoid: &Tensor) -> (Tensor, Tensor) {
-        crate::metrics::disp_to_depth(sigmoid, self.options.min_depth, self.options.max_depth)
-    }
-}
-
-/// The view indices `[i, i−1, i+1]` of frame `i` among `n`, a missing neighbour replaced by `i`.
-pub fn triplet_of(i: usize, n: usize) -> [usize; 3] {
-    [
-        i,
-        i.checked_sub(1).unwrap_or(i),
-        if i + 1 < n { i + 1 } else { i },
-    ]
-}
-
-/// Decoded frames of a sequence, kept while they are needed by nearby triplets.
-pub struct FrameWindow {
-    paths: Vec<PathBuf>,
-    cache: BTreeMap<usize, Frame>,
-    /// Native (H, W) and file of the first frame loaded: every frame of a sequence must match it
-    /// (the intrinsics, the fused cloud and the triplets assume one camera).
-    first: Option<((usize, usize), PathBuf)>,
-}
-
-impl FrameWindow {
-    /// A window over the image files `paths` (frame i = `paths[i]`).
-    pub fn new(paths: Vec<PathBuf>) -> FrameWindow {
-        FrameWindow {
-            paths,
-            cache: BTreeMap::new(),
-            first: None,
-        }
-    }
-
-    /// Number of frames.
-    pub fn len(&self) -> usize {
-        self.paths.len()
-    }
-
-    /// True without frames.
-    pub fn is_empty(&self) -> bool {
-        self.paths.is_empty()
-    }
-
-    /// The file of frame `i`.
-    pub fn path(&self, i: usize) -> &Path {
-        &self.paths[i]
-    }
-
-    /// Loads the frames `idx` (if not cached) and forgets those before `keep_from`.
-    fn load(&mut self, p: &Predictor, idx: &[usize], keep_from: usize) -> Result<()> {
-        self.cache.retain(|&k, _| k >= keep_from);
-        for &j in idx {
-            if !self.cache.contains_key(&j) {
-                let f = p.load_frame(&self.paths[j])?;
-                let size = (f.native.shape()[1], f.native.shape()[2]);
-                match &self.first {
-                    None => self.first = Some((size, self.paths[j].clone())),
-                    Some((s0, p0)) if *s0 != size => {
-                        return Err(Error::Data(format!(
-                            "{} is {}×{} but {} is {}×{}: all frames of a sequence must have one \
-                             size (one camera)",
-                            self.paths[j].display(),
-                            size.1,
-                            size.0,
-                            p0.display(),
-                            s0.1,
-                            s0.0
-                        )));
-                    }
-                    Some(_) => {}
-                }
-                self.cache.insert(j, f);
-            }
-        }
-        Ok(())
-    }
-
-    /// Frame `i` (loaded by an earlier [`FrameWindow::predict`]).
-    pub fn frame(&self, i: usize) -> Option<&Frame> {
-        self.cache.get(&i)
-    }
-
-    /// The sigmoid disparity `[h, w]` of frame `i` from its triplet ([`triplet_of`]).
-    ///
-    /// # Errors
-    /// Image errors naming the file; the networks' errors.
-    pub fn predict(&mut self, p: &Predictor, i: usize) -> Result<Tensor> {
-        let idx = triplet_of(i, self.len());
-        let lo = idx.iter().copied().min().unwrap_or(0);
-        self.load(p, &idx, lo)?;
-        let v = idx.map(|j| &self.cache[&j].input);
-        p.disparity(v)
-    }
-
-    /// The sigmoid disparities `[h, w]` of the three views of one pass on the frames
-    /// `idx = [centre, before, after]` ([`Predictor::disparities`]); frames before `keep_from`
-    /// are forgotten.
-    ///
-    /// # Errors
-    /// [`Error::Config`] for a frame index outside the sequence; image and network errors.
-    pub fn predict_views(
-        &mut self,
-        p: &Predictor,
-        idx: [usize; 3],
-        keep_from: usize,
-    ) -> Result<[Tensor; 3]> {
-        if let Some(&j) = idx.iter().find(|&&j| j >= self.len()) {
-            return Err(Error::Config(format!(
-                "frame {j} is outside the sequence of {} frames",
-                self.len()
-            )));
-        }
-        self.load(p, &idx, keep_from)?;
-        let v = idx.map(|j| &self.cache[&j].input);
-        p.disparities(v)
-    }
-}
-
 /// Writes `maps` (`[h, w]` each, `size` = (h, w)) as one float32 `[N, h, w]` `.npy`.
 ///
 /// # Errors
@@ -422,97 +235,6 @@ pub fn parse_intrinsics_arg(s: &str) -> Result<Intrinsics> {
         cx: v[2],
         cy: v[3],
     })
-}
-
-/// Reads `--calib`: a KITTI raw `calib_cam_to_cam.txt` (`P_rect_02`), an odometry `calib.txt`
-/// (`P2`), or `fx fy cx cy` / a 3×3 K (pixels).
-///
-/// # Errors
-/// I/O and parse errors naming the file.
-pub fn read_calib_intrinsics(path: &Path) -> Result<Intrinsics> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    if let Ok(c) = CalibFile::parse(&text, path) {
-        for key in ["P_rect_02", "P2"] {
-            if c.entry(key).is_some() {
-                let p = c.mat3x4(key)?;
-                return Ok(crate::data::calib::intrinsics_from_projection(&p));
-            }
-        }
-        if !c.entries.is_empty() {
-            return Err(Error::Data(format!(
-                "{}: a `key: values` calibration file without P_rect_02 or P2",
-                path.display()
-            )));
-        }
-    }
-    parse_intrinsics(&text, path)
-}
-
-/// Where the pixel intrinsics of a frame come from.
-#[derive(Clone, Copy, Debug)]
-enum KSource {
-    /// In pixels of the native image.
-    Pixels(Intrinsics),
-    /// Normalised, scaled to each image's size.
-    Normalised(Intrinsics),
-}
-
-impl KSource {
-    fn describe(&self) -> serde_json::Value {
-        let (kind, k) = match self {
-            KSource::Pixels(k) => ("pixels of the native image", k),
-            KSource::Normalised(k) => ("normalised (× image width / height)", k),
-        };
-        serde_json::json!({ "kind": kind, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy })
-    }
-
-    fn at(&self, w: usize, h: usize) -> Matrix3<f64> {
-        let k = match self {
-            KSource::Pixels(k) => *k,
-            KSource::Normalised(n) => Intrinsics::from_normalised(n, w, h),
-        };
-        Matrix3::new(k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0)
-    }
-}
-
-/// Compares the intrinsics in use with the camera the checkpoint was trained with (`recorded`,
-/// normalised) at the frame size `w × h`: the JSON record of `predict.json`, with a `note` when
-/// they differ by more than 0.5 % (a network trained on another camera sees a different focal
-/// length, which changes its depth scale).
-fn camera_check(
-    ksrc: &KSource,
-    origin: &str,
-    recorded: Option<Intrinsics>,
-    w: usize,
-    h: usize,
-) -> serde_json::Value {
-    let Some(rec) = recorded else {
-        return serde_json::json!({ "recorded": false });
-    };
-    let used = Intrinsics::from_matrix(&ksrc.at(w, h)).normalised(w, h);
-    let agree = used.agrees_with(&rec, 5e-3);
-    let px = Intrinsics::from_normalised(&rec, w, h);
-    let mut v = serde_json::json!({
-        "recorded": true,
-        "normalised": { "fx": rec.fx, "fy": rec.fy, "cx": rec.cx, "cy": rec.cy },
-        "agree": agree,
-    });
-    if !agree {
-        v["note"] = serde_json::Value::String(format!(
-            "the intrinsics from {origin} ({:.2}, {:.2}, {:.2}, {:.2} px at {w}×{h}) differ from \
-             the camera the checkpoint was trained with ({:.2}, {:.2}, {:.2}, {:.2} px at this \
-             size); the given ones are used",
-            used.fx * w as f64,
-            used.fy * h as f64,
-            used.cx * w as f64,
-            used.cy * h as f64,
-            px.fx,
-            px.fy,
-            px.cx,
-            px.cy
-        ));
-    }
-    v
 }
 
 impl PredictArgs {
@@ -630,16 +352,16 @@ impl PredictArgs {
     /// The intrinsics of the point clouds and where they come from: `--intrinsics`, `--calib`, a
     /// folder's `intrinsics.txt`, the camera the checkpoint was trained with (`recorded`), else
     /// KITTI's normalised K.
-    fn intrinsics(&self, recorded: Option<Intrinsics>) -> Result<(KSource, String)> {
+    fn intrinsics(&self, recorded: Option<Intrinsics>) -> Result<(CameraSource, String)> {
         if let Some(s) = &self.intrinsics {
             return Ok((
-                KSource::Pixels(parse_intrinsics_arg(s)?),
+                CameraSource::Pixels(parse_intrinsics_arg(s)?),
                 "--intrinsics".into(),
             ));
         }
         if let Some(c) = &self.calib {
             return Ok((
-                KSource::Pixels(read_calib_intrinsics(c)?),
+                CameraSource::Pixels(read_calib_intrinsics(c)?),
                 format!("--calib {}", c.display()),
             ));
         }
@@ -648,18 +370,18 @@ impl PredictArgs {
             if f.is_file() {
                 let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
                 return Ok((
-                    KSource::Pixels(parse_intrinsics(&text, &f)?),
+                    CameraSource::Pixels(parse_intrinsics(&text, &f)?),
                     f.display().to_string(),
                 ));
             }
         }
         Ok(match recorded {
             Some(k) => (
-                KSource::Normalised(k),
+                CameraSource::Normalised(k),
                 "the checkpoint (the camera it was trained with)".into(),
             ),
             None => (
-                KSource::Normalised(KITTI_NORMALISED),
+                CameraSource::Normalised(KITTI_NORMALISED),
                 "KITTI's normalised default (the checkpoint records no camera)".into(),
             ),
         })
@@ -706,7 +428,7 @@ impl PredictArgs {
         }
         let given_poses = given_poses.map(|(v, _)| v);
         self.check_out_outside_input()?;
-        let pred = Predictor::open(&self.checkpoint)?;
+        let pred = open_predictor(&self.checkpoint)?;
         std::fs::create_dir_all(&self.out).map_err(|e| Error::io(&self.out, e))?;
         let format = if self.ascii_ply {
             PlyFormat::Ascii
@@ -774,12 +496,7 @@ impl PredictArgs {
                         // camera-to-world pose of frame i: P_i = P_{i−1} · T_{i−1→i}⁻¹
                         let p = match (&prev_input, pred_poses.last()) {
                             (Some(a), Some(last)) => {
-                                let mut t = predict_pose(
-                                    &pred.nets,
-                                    a,
-                                    &frame.input,
-                                    pred.options.pose_rotation,
-                                )?;
+                                let mut t = pred.relative_pose(a, &frame.input)?;
                                 for r in 0..3 {
                                     t[(r, 3)] *= self.scale;
                                 }
@@ -825,7 +542,7 @@ impl PredictArgs {
             frames: targets.len(),
             files,
             fused,
-            model: pred.options.model,
+            model: pred.nets.kind(),
             size: pred.size(),
         };
         write_text(
@@ -853,26 +570,20 @@ impl PredictArgs {
             Error::Config("--split writes only the --stack FILE.npy: give --stack".into())
         })?;
         let ds = crate::data::KittiRaw::open(root, split)?;
-        let pred = Predictor::open(&self.checkpoint)?;
+        let pred = open_predictor(&self.checkpoint)?;
         std::fs::create_dir_all(&self.out).map_err(|e| Error::io(&self.out, e))?;
-        let mut stack = Vec::with_capacity(crate::data::Dataset::len(&ds));
-        crate::train::trainer::predict_dataset(
-            &pred.nets,
+        let stack = pred.dataset_disparities(
             &ds,
-            pred.size(),
-            false,
+            PostProcess::Off,
+            &split.display().to_string(),
             Some("predicting"),
-            |_, _, disp| {
-                stack.push(pred.to_depth(&disp).0);
-                Ok(())
-            },
         )?;
         write_stack(stack_path, &stack, pred.size())?;
         let summary = PredictSummary {
             frames: stack.len(),
             files: vec![stack_path.clone()],
             fused: Vec::new(),
-            model: pred.options.model,
+            model: pred.nets.kind(),
             size: pred.size(),
         };
         write_text(
@@ -918,40 +629,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn triplets_replace_missing_neighbours_by_the_frame() {
-        assert_eq!(triplet_of(0, 1), [0, 0, 0]);
-        assert_eq!(triplet_of(0, 5), [0, 0, 1]);
-        assert_eq!(triplet_of(2, 5), [2, 1, 3]);
-        assert_eq!(triplet_of(4, 5), [4, 3, 4]);
-        // explicit triplet input is stored [prev, cur, next]: frame 1's views are (cur, prev, next)
-        assert_eq!(triplet_of(1, 3), [1, 0, 2]);
-    }
-
-    #[test]
-    fn intrinsics_argument_and_calib_files() {
+    fn intrinsics_argument() {
         let k = parse_intrinsics_arg("721.5, 721.5,609.6,172.9").unwrap();
         assert_eq!((k.fx, k.cy), (721.5, 172.9));
         for bad in ["1,2,3", "1,2,x,4", "0,1,2,3", "1,2,3,4,5", ""] {
             let e = parse_intrinsics_arg(bad).unwrap_err().to_string();
             assert!(e.contains(&format!("--intrinsics {bad:?}")), "{e}");
         }
-        let dir = std::env::temp_dir().join(format!("tcdepth_predict_unit_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let odo = dir.join("calib.txt");
-        std::fs::write(
-            &odo,
-            "P0: 700 0 600 0 0 700 180 0 0 0 1 0\nP2: 718 0 607 45 0 718 185 0 0 0 1 0\n",
-        )
-        .unwrap();
-        let k = read_calib_intrinsics(&odo).unwrap();
-        // KITTI's matrices hold the 1-based principal point (calib::intrinsics_from_projection)
-        assert_eq!((k.fx, k.fy, k.cx, k.cy), (718.0, 718.0, 606.0, 184.0));
-        let plain = dir.join("intrinsics.txt");
-        std::fs::write(&plain, "500 510 320 240\n").unwrap();
-        assert_eq!(read_calib_intrinsics(&plain).unwrap().fy, 510.0);
-        let other = dir.join("other.txt");
-        std::fs::write(&other, "foo: 1 2 3\n").unwrap();
-        let e = read_calib_intrinsics(&other).unwrap_err().to_string();
-        assert!(e.contains("other.txt") && e.contains("P_rect_02"), "{e}");
     }
 }

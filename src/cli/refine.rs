@@ -24,7 +24,7 @@ use crate::data::pipeline::{LoaderOptions, make_batch};
 use crate::data::{Dataset, DatasetKind, FolderDataset, KittiOdom, KittiRaw, Side};
 use crate::error::{Error, Result};
 use crate::train::refine::{RefineOptions, RefineRecord, Refiner};
-use crate::train::trainer::Networks;
+use crate::train::open_networks;
 
 const EXAMPLES: &str = "\
 Examples:
@@ -125,7 +125,7 @@ impl RefineArgs {
             )));
         }
         let ds = self.open_dataset()?;
-        let (nets, train) = Networks::from_checkpoint(&self.checkpoint)?;
+        let (nets, train) = open_networks(&self.checkpoint)?;
         let (h, w) = (train.height, train.width);
         let opts = RefineOptions {
             steps: self.steps,

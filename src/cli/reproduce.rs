@@ -32,7 +32,6 @@ use clap::{Args, ValueEnum};
 use serde::{Deserialize, Serialize};
 
 use crate::cli::PredKind;
-use crate::cli::predict::Predictor;
 use crate::cli::tcm::{CropMode, TargetDepth, TcmArgs, TcmDataset, TcmModel, TcmProtocol};
 use crate::cli::write_text;
 use crate::data::DatasetKind;
@@ -47,8 +46,8 @@ use crate::metrics::{EigenOptions, evaluate_eigen};
 use crate::model::Attention;
 use crate::tensor::Tensor;
 use crate::train::options::PoseSource;
-use crate::train::trainer::predict_dataset;
-use crate::train::{ModelKind, TrainOptions, train};
+use crate::infer::{ModelKind, Predictor, predict_dataset};
+use crate::train::{TrainOptions, open_networks, train};
 
 const EXAMPLES: &str = "\
 Examples:
@@ -824,10 +823,11 @@ impl ReproduceArgs {
                         self.evaluate(&plan, None)?
                     } else {
                         let secs = self.train_row(&plan, row, seed)?;
-                        let p = Predictor::open(&self.run_dir(row, seed))?;
+                        let (nets, options) = open_networks(&self.run_dir(row, seed))?;
+                        let p = Predictor::new(nets, options.inference());
                         let mut r = self.evaluate(&plan, Some(&p))?;
                         r.train_seconds = secs;
-                        r.steps = p.options.max_steps.unwrap_or(0);
+                        r.steps = options.max_steps.unwrap_or(0);
                         r
                     };
                     r.seed = seed;

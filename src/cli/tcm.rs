@@ -18,7 +18,7 @@
 //! Per-frame maps of the whole sequence: a directory of `.npy` files named by frame number
 //! (`000042.npy`, `Image_0042_depth.npy`, …: frame i's file ends in the number of frame i's image,
 //! [`crate::data::folder::frame_numbers`], the rule `tcdepth predict` names its outputs by) or one
-//! `.npy`/`.npz` stack whose map i is frame i (see [`crate::cli::maps`]).
+//! `.npy`/`.npz` stack whose map i is frame i (see [`crate::data::maps`]).
 //! `--pred-kind` says whether they are depth (default) or disparity. Files hold one map per frame,
 //! so they are evaluated under the **per-frame** protocol.
 //!
@@ -49,17 +49,11 @@ use std::path::{Path, PathBuf};
 use clap::{Args, ValueEnum};
 use nalgebra::{Matrix3, Matrix4};
 
-use crate::cli::maps::{list_frame_files, read_maps, read_single_map};
-use crate::cli::predict::{FrameWindow, Predictor};
+use crate::data::maps::{list_frame_files, read_maps, read_single_map};
 use crate::cli::{PredKind, write_text};
-use crate::data::calib::{CalibFile, KittiRawCalib};
-use crate::data::depth_png::{KITTI_DEPTH_SCALE, read_depth_png};
-use crate::data::folder::FolderDataset;
-use crate::data::kitti_odom::OdomSequence;
-use crate::data::split::Side;
-use crate::data::synth::{SYNTH_DATE, drive_folder};
-use crate::data::velodyne::{DepthMapOptions, DuplicateIndex, generate_depth_map, read_velodyne};
+pub use crate::data::tcm_sequence::{TargetDepth, TcmDataset, TcmSequence};
 use crate::error::{Error, Result};
+use crate::infer::{FrameWindow, Predictor, joint_snippet};
 use crate::metrics::{
     Densify, SnippetDepths, TcmFrame, TcmOptions, TcmPairError, TcmReport, generate_tcm_gt,
     tcm_frame_ids, tcm_snippet,
@@ -84,26 +78,6 @@ Examples:
 
 Ground truth: the target's sparse LiDAR (or given) depth, dense source depths, poses, and the
 rigid flow of the target's GT depth (see the tcdepth::cli::tcm docs for every data set).";
-
-/// Where the sequence comes from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
-pub enum TcmDataset {
-    /// A `tcdepth synth` root (drive = --sequence + 1).
-    Synth,
-    /// A KITTI odometry root (`sequences/`, `poses/`; or its `dataset/` folder).
-    KittiOdom,
-    /// A folder data set with `poses.txt` (and `depth/` for TCM).
-    Folder,
-}
-
-/// The target frame's GT depth.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
-pub enum TargetDepth {
-    /// Sparse LiDAR projection (the reference's choice).
-    Lidar,
-    /// The dense depth map (synth's rendered depth; folder data sets always use their depth).
-    Dense,
-}
 
 /// Garg/Eigen crop of the observation mask.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
@@ -209,245 +183,6 @@ pub enum TcmModel<'a> {
     /// The constant-depth reference: every frame predicts the same depth everywhere (after the
     /// per-snippet median scaling, the target's median GT depth).
     ConstantDepth,
-}
-
-/// How one frame's depth is obtained.
-#[derive(Clone, Debug)]
-enum DepthFiles {
-    Velodyne {
-        calib: Box<KittiRawCalib>,
-        files: Vec<PathBuf>,
-    },
-    Png {
-        files: Vec<Option<PathBuf>>,
-        scale: f64,
-    },
-}
-
-impl DepthFiles {
-    fn load(&self, i: usize) -> Result<Tensor> {
-        match self {
-            DepthFiles::Velodyne { calib, files } => {
-                let f = &files[i];
-                if !f.is_file() {
-                    return Err(Error::Data(format!(
-                        "{}: LiDAR scan of frame {i} missing",
-                        f.display()
-                    )));
-                }
-                let opts = DepthMapOptions {
-                    cam: 2,
-                    vel_depth: false,
-                    duplicates: DuplicateIndex::Monodepth2,
-                };
-                Ok(generate_depth_map(calib, &read_velodyne(f)?, &opts))
-            }
-            DepthFiles::Png { files, scale } => match &files[i] {
-                Some(p) => read_depth_png(p, *scale),
-                None => Err(Error::Data(format!("no depth map for frame {i}"))),
-            },
-        }
-    }
-}
-
-/// A sequence with what the GT generator needs.
-#[derive(Clone, Debug)]
-pub struct TcmSequence {
-    /// Human-readable name.
-    pub name: String,
-    /// Number of frames.
-    pub n_frames: usize,
-    /// Image file of each frame (the model's input with `--checkpoint`).
-    pub images: Vec<PathBuf>,
-    /// Pixel intrinsics of the GT depth maps.
-    pub intrinsics: Matrix3<f64>,
-    /// Camera-to-world pose of the evaluated camera per frame.
-    pub cam_to_world: Vec<Matrix4<f64>>,
-    target: DepthFiles,
-    source: DepthFiles,
-    /// Crop used with `--garg-crop auto`.
-    pub default_crop: bool,
-    /// Default hole-filling radius for sources.
-    pub default_densify: usize,
-}
-
-fn k_matrix(fx: f64, fy: f64, cx: f64, cy: f64) -> Matrix3<f64> {
-    Matrix3::new(fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0)
-}
-
-pub(crate) fn odom_root(root: &Path) -> Result<PathBuf> {
-    if root.join("sequences").is_dir() {
-        Ok(root.to_path_buf())
-    } else if root.join("dataset/sequences").is_dir() {
-        Ok(root.join("dataset"))
-    } else {
-        Err(Error::Data(format!(
-            "{}: no `sequences/` folder (KITTI odometry layout)",
-            root.display()
-        )))
-    }
-}
-
-pub(crate) fn odom_poses(seq: &OdomSequence, root: &Path) -> Result<Vec<Matrix4<f64>>> {
-    (0..seq.images.len())
-        .map(|i| {
-            seq.colour_camera_pose(i).ok_or_else(|| {
-                Error::Data(format!(
-                    "{}: no poses for sequence {} (poses/{}.txt)",
-                    root.display(),
-                    seq.name,
-                    seq.name
-                ))
-            })
-        })
-        .collect()
-}
-
-/// The LiDAR calibration of a synth root, whose `S_rect_02` sizes the projected ground truth: it
-/// must be the size of the drive's images, or every GT map would be of another size than the
-/// predictions (a drive re-rendered at another size over an old root, say).
-fn synth_lidar_calib(calib_dir: &Path, seq: &OdomSequence) -> Result<KittiRawCalib> {
-    let calib = KittiRawCalib::read(calib_dir)?;
-    if calib.size_02 != seq.size {
-        return Err(Error::Data(format!(
-            "{}: S_rect_02 says {}×{} but the images of {} are {}×{}",
-            calib_dir.join("calib_cam_to_cam.txt").display(),
-            calib.size_02.0,
-            calib.size_02.1,
-            seq.image_dir.display(),
-            seq.size.0,
-            seq.size.1
-        )));
-    }
-    Ok(calib)
-}
-
-impl TcmSequence {
-    /// Opens the sequence the arguments describe.
-    pub fn open(args: &TcmArgs) -> Result<TcmSequence> {
-        let root = &args.data_path;
-        if !root.is_dir() {
-            return Err(Error::Data(format!(
-                "{}: no such directory",
-                root.display()
-            )));
-        }
-        match args.dataset {
-            TcmDataset::Synth => {
-                let d: usize = args.sequence.parse().map_err(|_| {
-                    Error::Config(format!(
-                        "--sequence {:?}: synth sequences are numbers (00 = drive 1)",
-                        args.sequence
-                    ))
-                })?;
-                let odo = root.join("odometry");
-                let seq = OdomSequence::open(&odo, &args.sequence, Side::Left)?;
-                let n = seq.images.len();
-                let drive = root.join(drive_folder(d + 1));
-                let dense = DepthFiles::Png {
-                    files: (0..n)
-                        .map(|i| {
-                            Some(drive.join(format!("proj_depth/groundtruth/image_02/{i:010}.png")))
-                        })
-                        .collect(),
-                    scale: KITTI_DEPTH_SCALE,
-                };
-                let target = match args.target_depth {
-                    TargetDepth::Dense => dense.clone(),
-                    TargetDepth::Lidar => DepthFiles::Velodyne {
-                        calib: Box::new(synth_lidar_calib(&root.join(SYNTH_DATE), &seq)?),
-                        files: (0..n)
-                            .map(|i| drive.join(format!("velodyne_points/data/{i:010}.bin")))
-                            .collect(),
-                    },
-                };
-                let k = seq.k;
-                Ok(TcmSequence {
-                    name: format!("synth drive {} ({})", d + 1, root.display()),
-                    n_frames: n,
-                    images: seq.images.clone(),
-                    // 0-based: the odometry reader converts KITTI's 1-based principal point
-                    intrinsics: k_matrix(k.fx, k.fy, k.cx, k.cy),
-                    cam_to_world: odom_poses(&seq, &odo)?,
-                    target,
-                    source: dense,
-                    default_crop: true,
-                    default_densify: 0,
-                })
-            }
-            TcmDataset::KittiOdom => {
-                if args.target_depth == TargetDepth::Dense {
-                    return Err(Error::Config(
-                        "--target-depth dense: kitti-odom has LiDAR only".into(),
-                    ));
-                }
-                let root = odom_root(root)?;
-                let seq = OdomSequence::open(&root, &args.sequence, Side::Left)?;
-                let n = seq.images.len();
-                let seq_dir = root.join("sequences").join(&args.sequence);
-                let cf = CalibFile::read(&seq_dir.join("calib.txt"))?;
-                let tr = cf.mat3x4("Tr")?;
-                let mut velo_to_cam = Matrix4::identity();
-                velo_to_cam.fixed_view_mut::<3, 4>(0, 0).copy_from(&tr);
-                let calib = KittiRawCalib {
-                    p_rect: [
-                        cf.mat3x4("P0")?,
-                        cf.mat3x4("P1")?,
-                        cf.mat3x4("P2")?,
-                        cf.mat3x4("P3")?,
-                    ],
-                    r_rect_00: Matrix3::identity(),
-                    size_02: seq.size,
-                    velo_to_cam,
-                };
-                let lidar = DepthFiles::Velodyne {
-                    calib: Box::new(calib),
-                    files: (0..n)
-                        .map(|i| seq_dir.join(format!("velodyne/{i:06}.bin")))
-                        .collect(),
-                };
-                let k = seq.k;
-                Ok(TcmSequence {
-                    name: format!("KITTI odometry {} ({})", args.sequence, root.display()),
-                    n_frames: n,
-                    images: seq.images.clone(),
-                    intrinsics: k_matrix(k.fx, k.fy, k.cx, k.cy),
-                    cam_to_world: odom_poses(&seq, &root)?,
-                    target: lidar.clone(),
-                    source: lidar,
-                    default_crop: true,
-                    default_densify: 8,
-                })
-            }
-            TcmDataset::Folder => {
-                let f = FolderDataset::open(root, true)?;
-                let poses = f.poses.clone().ok_or_else(|| {
-                    Error::Data(format!(
-                        "{}: no poses.txt (TCM needs camera poses)",
-                        root.display()
-                    ))
-                })?;
-                let (files, scale) = f.depth.clone().ok_or_else(|| {
-                    Error::Data(format!(
-                        "{}: no depth/ folder (TCM needs ground-truth depth)",
-                        root.display()
-                    ))
-                })?;
-                let png = DepthFiles::Png { files, scale };
-                Ok(TcmSequence {
-                    name: format!("folder {}", root.display()),
-                    n_frames: f.frames.len(),
-                    images: f.frames.clone(),
-                    intrinsics: k_matrix(f.k.fx, f.k.fy, f.k.cx, f.k.cy),
-                    cam_to_world: poses,
-                    target: png.clone(),
-                    source: png,
-                    default_crop: false,
-                    default_densify: 0,
-                })
-            }
-        }
-    }
 }
 
 /// Where the predicted depths come from.
@@ -576,26 +311,6 @@ fn report_camera(p: &Predictor, seq: &TcmSequence) {
     }
 }
 
-/// The joint-protocol depths of the snippet around `t`: `pass([t, t−d, t+d])` returns the depths
-/// of the three views of one pass; view 0 of the d = 1 pass is the target, views 1 and 2 of the
-/// d pass are frames t − d and t + d ([`TcmProtocol::Joint`]).
-fn joint_snippet(
-    t: usize,
-    half: usize,
-    mut pass: impl FnMut([usize; 3]) -> Result<[Tensor; 3]>,
-) -> Result<SnippetDepths> {
-    let mut snippet = SnippetDepths::new();
-    for d in 1..=half {
-        let [c, before, after] = pass([t, t - d, t + d])?;
-        if d == 1 {
-            snippet.insert(0, c);
-        }
-        snippet.insert(-(d as i32), before);
-        snippet.insert(d as i32, after);
-    }
-    Ok(snippet)
-}
-
 /// What `tcdepth tcm` computed.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct TcmRun {
@@ -701,7 +416,7 @@ impl TcmArgs {
                 self.track_threshold
             )));
         }
-        let seq = TcmSequence::open(self)?;
+        let seq = TcmSequence::open(self.dataset, &self.data_path, &self.sequence, self.target_depth)?;
         let opts = TcmOptions {
             max_depth: self.max_depth,
             track_threshold: self.track_threshold,
@@ -724,7 +439,7 @@ impl TcmArgs {
         let predictor = match model {
             TcmModel::FromArgs => match &self.checkpoint {
                 Some(c) => {
-                    owned = Predictor::open(c)?;
+                    owned = crate::train::open_predictor(c)?;
                     Some(&owned)
                 }
                 None => None,
@@ -755,7 +470,7 @@ impl TcmArgs {
                 ))
             };
             let target = TcmFrame {
-                depth: seq.target.load(t).map_err(|e| frame_err(t, e))?,
+                depth: seq.target_depth(t).map_err(|e| frame_err(t, e))?,
                 cam_to_world: seq.cam_to_world[t],
             };
             let mut sources = Vec::new();
@@ -767,7 +482,7 @@ impl TcmArgs {
                 let depth = match src_cache.entry(f) {
                     Entry::Occupied(o) => o.into_mut(),
                     Entry::Vacant(v) => {
-                        let d = seq.source.load(f).map_err(|e| frame_err(f, e))?;
+                        let d = seq.source_depth(f).map_err(|e| frame_err(f, e))?;
                         v.insert(match densify {
                             Densify::Idw { max_radius } => {
                                 crate::metrics::densify_depth(&d, max_radius)?
@@ -840,34 +555,6 @@ impl TcmArgs {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The joint protocol maps pass views to snippet offsets: with a "model" whose views are the
-    /// frames' own maps (ground truth as the prediction), the joint snippet is exactly the
-    /// per-frame one, so both protocols give ground truth a TCM of 0; a swap of views 1 and 2 or
-    /// a wrong dilation would put another frame's map at an offset.
-    #[test]
-    fn joint_snippet_views_land_on_their_offsets() {
-        let map = |j: usize| Tensor::full(&[2, 2], j as f32);
-        for (t, half) in [(1usize, 1usize), (5, 2), (9, 3)] {
-            let mut passes = Vec::new();
-            let snip = joint_snippet(t, half, |idx| {
-                passes.push(idx);
-                Ok(idx.map(map))
-            })
-            .unwrap();
-            assert_eq!(passes.len(), half);
-            assert_eq!(passes[0], [t, t - 1, t + 1]);
-            assert_eq!(snip.len(), 2 * half + 1);
-            for (&o, m) in &snip {
-                let f = (t as i32 + o) as f32;
-                assert!(
-                    m.data().iter().all(|&v| v == f),
-                    "offset {o}: {:?}",
-                    m.data()
-                );
-            }
-        }
-    }
 
     #[test]
     fn protocol_defaults_and_refusal() {

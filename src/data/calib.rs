@@ -291,6 +291,31 @@ pub fn intrinsics_from_projection(p: &Matrix3x4<f64>) -> Intrinsics {
     }
 }
 
+/// Reads a camera's pixel intrinsics from a file: a KITTI raw `calib_cam_to_cam.txt`
+/// (`P_rect_02`), an odometry `calib.txt` (`P2`), or `fx fy cx cy` / a 3×3 K (a folder data set's
+/// `intrinsics.txt`, [`crate::data::folder::parse_intrinsics`]).
+///
+/// # Errors
+/// I/O and parse errors naming the file.
+pub fn read_calib_intrinsics(path: &Path) -> Result<Intrinsics> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    if let Ok(c) = CalibFile::parse(&text, path) {
+        for key in ["P_rect_02", "P2"] {
+            if c.entry(key).is_some() {
+                let p = c.mat3x4(key)?;
+                return Ok(intrinsics_from_projection(&p));
+            }
+        }
+        if !c.entries.is_empty() {
+            return Err(Error::Data(format!(
+                "{}: a `key: values` calibration file without P_rect_02 or P2",
+                path.display()
+            )));
+        }
+    }
+    crate::data::folder::parse_intrinsics(&text, path)
+}
+
 /// Formats numbers the way KITTI's files do (`%e`, space separated).
 pub fn format_values(v: &[f64]) -> String {
     let mut s = String::new();
@@ -505,5 +530,27 @@ mod tests {
         assert!(e.contains("v.txt:2") && e.contains("\"x\""), "{e}");
         let e = c.floats("P_rect_02", 12).unwrap_err().to_string();
         assert!(e.contains("P_rect_02"), "{e}");
+    }
+
+    #[test]
+    fn intrinsics_from_calib_files() {
+        let dir = std::env::temp_dir().join(format!("tcdepth_calib_unit_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let odo = dir.join("calib.txt");
+        std::fs::write(
+            &odo,
+            "P0: 700 0 600 0 0 700 180 0 0 0 1 0\nP2: 718 0 607 45 0 718 185 0 0 0 1 0\n",
+        )
+        .unwrap();
+        let k = read_calib_intrinsics(&odo).unwrap();
+        // KITTI's matrices hold the 1-based principal point (intrinsics_from_projection)
+        assert_eq!((k.fx, k.fy, k.cx, k.cy), (718.0, 718.0, 606.0, 184.0));
+        let plain = dir.join("intrinsics.txt");
+        std::fs::write(&plain, "500 510 320 240\n").unwrap();
+        assert_eq!(read_calib_intrinsics(&plain).unwrap().fy, 510.0);
+        let other = dir.join("other.txt");
+        std::fs::write(&other, "foo: 1 2 3\n").unwrap();
+        let e = read_calib_intrinsics(&other).unwrap_err().to_string();
+        assert!(e.contains("other.txt") && e.contains("P_rect_02"), "{e}");
     }
 }

@@ -3,7 +3,7 @@
 //!
 //! | module | what |
 //! |---|---|
-//! | [`calib`] | KITTI calibration files (`key: values`), [`calib::KittiRawCalib`] |
+//! | [`calib`] | KITTI calibration files (`key: values`), [`calib::KittiRawCalib`], intrinsics from a calibration file |
 //! | [`split`] | Monodepth2 split files `folder frame side` |
 //! | [`intrinsics`] | normalised K (§6.4), scaling to any size / scale, K⁻¹ |
 //! | [`velodyne`] | `.bin` scans and `generate_depth_map` (§6.3) |
@@ -11,6 +11,7 @@
 //! | [`pth`] | PyTorch `torch.save` state dicts (the official `.pth` checkpoints), no code run |
 //! | [`gt`] | `gt_depths.npz` read/write and the Eigen GT export |
 //! | [`depth_png`] | 16-bit depth PNG (`depth · scale`, 0 = invalid) |
+//! | [`maps`] | prediction files: `.npy` / `.npz` stacks, object arrays, folders of per-frame `.npy` |
 //! | [`poses`] | KITTI 3×4 / TUM / 4×4 trajectories, relative poses |
 //! | [`dataset`] | the [`Dataset`] trait and [`FrameItem`] every data set kind produces |
 //! | [`kitti_raw`] | KITTI raw (Monodepth2 layout) |
@@ -21,6 +22,7 @@
 //! | [`resize`], [`augment`] | Lanczos-3 pyramid, nearest depth resize, flip, colour jitter |
 //! | [`pipeline`] | [`pipeline::Sample`], [`pipeline::Batch`], the prefetching [`pipeline::EpochLoader`] |
 //! | [`synth`] | `tcdepth synth`: the procedural driving world and its KITTI-format writer |
+//! | [`tcm_sequence`] | the sequences of `tcdepth tcm`: images, camera, poses, target and source ground-truth depth |
 //! | [`cli`] | clap arguments of `synth` and `export-gt` |
 
 pub mod augment;
@@ -34,6 +36,7 @@ pub mod gt;
 pub mod intrinsics;
 pub mod kitti_odom;
 pub mod kitti_raw;
+pub mod maps;
 pub mod npy;
 pub mod pickle;
 pub mod pipeline;
@@ -42,6 +45,7 @@ pub mod pth;
 pub mod resize;
 pub mod split;
 pub mod synth;
+pub mod tcm_sequence;
 pub mod velodyne;
 pub mod visp;
 pub mod zip;

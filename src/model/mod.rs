@@ -264,8 +264,18 @@ impl TcDepth {
     }
 }
 
-/// The Monodepth2 teacher: ResNet18 encoder + depth decoder (components `teacher_encoder`,
-/// `teacher_depth`). Frozen in TC-Depth; its BatchNorms run in train mode there (§2.3 [QUIRK]).
+/// Whether a network's parameters are updated by the optimiser.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Training {
+    /// Trained: the optimiser requires a gradient for every parameter.
+    Trainable,
+    /// Never updated (`trainable = false`): the optimiser skips the parameters.
+    Frozen,
+}
+
+/// The Monodepth2 network: ResNet18 encoder + depth decoder (components `teacher_encoder`,
+/// `teacher_depth`). The student of a baseline run; frozen as TC-Depth's teacher, where its
+/// BatchNorms run in train mode (§2.3 [QUIRK]).
 #[derive(Clone, Debug)]
 pub struct Teacher {
     /// `teacher_encoder/encoder.*`.
@@ -275,8 +285,13 @@ pub struct Teacher {
 }
 
 impl Teacher {
-    /// Registers the teacher (its parameters are not trainable).
-    pub fn new(store: &mut crate::nn::ParamStore, config: &ModelConfig) -> Self {
+    /// Registers the network; `training` says whether its parameters are trained (the
+    /// baseline) or frozen (TC-Depth's teacher).
+    pub fn new(
+        store: &mut crate::nn::ParamStore,
+        config: &ModelConfig,
+        training: Training,
+    ) -> Self {
         let first = store.len();
         let mut b = Builder::new(store, config.seed);
         let encoder = ResnetEncoder::new(&mut b, "teacher_encoder/encoder", 1, config.width);
@@ -286,10 +301,12 @@ impl Teacher {
             encoder.num_ch_enc(),
             config.width,
         );
-        let ids: Vec<_> = store.ids().skip(first).collect();
-        for id in ids {
-            if store.kind(id) == crate::nn::Kind::Param {
-                store.set_trainable(id, false);
+        if training == Training::Frozen {
+            let ids: Vec<_> = store.ids().skip(first).collect();
+            for id in ids {
+                if store.kind(id) == crate::nn::Kind::Param {
+                    store.set_trainable(id, false);
+                }
             }
         }
         Teacher { encoder, decoder }

@@ -24,13 +24,15 @@ use std::path::{Path, PathBuf};
 
 use crate::data::pth::{PthTensor, read_pth};
 use crate::error::{Error, Result};
+use crate::infer::Networks;
 use crate::model::DrnArch;
+use crate::nn::ParamStore;
 use crate::nn::optim::AdamState;
 use crate::tensor::Tensor;
 
 use super::checkpoint::{self, Progress};
 use super::options::{ModelKind, TrainOptions};
-use super::trainer::{Networks, save_epoch_weights};
+use super::trainer::save_epoch_weights;
 
 /// What to import.
 #[derive(Clone, Debug)]
@@ -195,10 +197,10 @@ pub fn import(source: &Source, teacher: Option<&Path>, out: &Path) -> Result<Imp
             enc.path.display()
         ))
     })?;
-    let mut nets = Networks::build(&options);
+    let mut nets = Networks::build(&options.network_spec());
     let mut summary = Vec::new();
     for f in &files {
-        fill_component(&mut nets, f, width_multiplier)?;
+        fill_component(nets.store_mut(), f, width_multiplier)?;
         summary.push((f.path.clone(), f.tensors.len()));
     }
     for c in nets.components() {
@@ -212,7 +214,7 @@ pub fn import(source: &Source, teacher: Option<&Path>, out: &Path) -> Result<Imp
     let ckpt = out.join(checkpoint::CHECKPOINT_FILE);
     checkpoint::save(
         &ckpt,
-        &nets.store,
+        nets.store(),
         &AdamState {
             step: 0,
             moments: Vec::new(),
@@ -239,13 +241,12 @@ pub fn import(source: &Source, teacher: Option<&Path>, out: &Path) -> Result<Imp
 }
 
 /// Checks the kept tensors of `f` against the store entries of its component, then sets them.
-fn fill_component(nets: &mut Networks, f: &Kept, width: f64) -> Result<()> {
+fn fill_component(store: &mut ParamStore, f: &Kept, width: f64) -> Result<()> {
     let p = f.path.display();
     let prefix = format!("{}/", f.component);
-    let ids: Vec<_> = nets
-        .store
+    let ids: Vec<_> = store
         .ids()
-        .filter(|&id| nets.store.name(id).starts_with(&prefix))
+        .filter(|&id| store.name(id).starts_with(&prefix))
         .collect();
     let hint = if width == 1.0 {
         String::new()
@@ -255,8 +256,8 @@ fn fill_component(nets: &mut Networks, f: &Kept, width: f64) -> Result<()> {
     let mut values = Vec::with_capacity(ids.len());
     let mut missing = Vec::new();
     for &id in &ids {
-        let name = &nets.store.name(id)[prefix.len()..];
-        let expected = nets.store.get(id).shape();
+        let name = &store.name(id)[prefix.len()..];
+        let expected = store.get(id).shape();
         match f.tensors.iter().find(|(n, _)| n == name) {
             None => missing.push(format!("`{name}` {expected:?}")),
             Some((_, t)) if t.shape != expected => {
@@ -278,7 +279,7 @@ fn fill_component(nets: &mut Networks, f: &Kept, width: f64) -> Result<()> {
     let unexpected: Vec<String> = f
         .tensors
         .iter()
-        .filter(|(n, _)| nets.store.find(&format!("{prefix}{n}")).is_none())
+        .filter(|(n, _)| store.find(&format!("{prefix}{n}")).is_none())
         .map(|(n, t)| format!("`{n}` {:?}", t.shape))
         .collect();
     if !unexpected.is_empty() {
@@ -290,7 +291,7 @@ fn fill_component(nets: &mut Networks, f: &Kept, width: f64) -> Result<()> {
         )));
     }
     for (id, t) in values {
-        *nets.store.get_mut(id) = t;
+        *store.get_mut(id) = t;
     }
     Ok(())
 }

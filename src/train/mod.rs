@@ -12,9 +12,11 @@ pub mod import;
 pub mod log;
 #[cfg(feature = "mpi")]
 pub mod mpi;
+pub mod networks;
 pub mod options;
 pub mod refine;
 pub mod trainer;
 
 pub use options::{ModelKind, PoseSource, TrainOptions};
-pub use trainer::{Networks, TrainSummary, predict_disp, train};
+pub use networks::{open_networks, open_predictor};
+pub use trainer::{TrainSummary, train};

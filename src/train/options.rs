@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::data::{DatasetKind, Intrinsics};
 use crate::error::{Error, Result};
 use crate::geometry::PoseRotation;
+pub use crate::infer::ModelKind;
 use crate::loss::{GeometricMask, Switch};
 use crate::model::{Attention, DrnArch, TcDepthVariant};
 
@@ -18,18 +19,6 @@ pub const MAX_EPOCHS: usize = 1_000_000;
 /// Upper bound of the input height and width: checked before networks are built, so that a
 /// corrupt checkpoint claiming a 32768×32768 input fails at once instead of allocating tens of GB.
 pub const MAX_INPUT_SIDE: usize = 2048;
-
-/// Which network is trained.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ModelKind {
-    /// TC-Depth: DRN-C-26 + reference decoder + spatial-temporal attention + depth decoder, with
-    /// the pose network and (when given) the Monodepth2 teacher for the motion mask.
-    TcDepth,
-    /// The Monodepth2 baseline (ResNet18 + Monodepth2 decoder + pose network), which is also the
-    /// teacher of TC-Depth (spec §4.4).
-    Monodepth2,
-}
 
 /// Where the relative camera motion of the warps comes from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]

@@ -20,13 +20,14 @@ use std::time::Instant;
 use crate::autograd::Tape;
 use crate::data::pipeline::Batch;
 use crate::error::Result;
+use crate::infer::{Networks, predict_disp};
 use crate::nn::layers::Ctx;
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{BnMode, ParamStore};
 use crate::tensor::{Rng, Tensor};
 
 use super::TrainOptions;
-use super::trainer::{Networks, Terms, forward_loss, predict_disp};
+use super::trainer::{Terms, forward_loss};
 
 /// How a sample is refined.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -71,7 +72,7 @@ pub struct Refiner {
 impl Refiner {
     /// Wraps networks loaded from a checkpoint and the options they were trained with.
     pub fn new(nets: Networks, train: TrainOptions, opts: RefineOptions) -> Refiner {
-        let original = nets.store.clone();
+        let original = nets.store().clone();
         Refiner {
             nets,
             original,
@@ -92,7 +93,7 @@ impl Refiner {
     /// [`crate::Error::Numeric`] naming a non-finite loss term or gradient; the networks' errors.
     pub fn refine_and_predict(&mut self, batch: &Batch) -> Result<(Tensor, RefineRecord)> {
         let started = Instant::now();
-        self.nets.store = self.original.clone();
+        *self.nets.store_mut() = self.original.clone();
         let mut adam = Adam::new(AdamConfig {
             lr: self.opts.lr,
             ..AdamConfig::default()
@@ -120,7 +121,7 @@ impl Refiner {
     fn step(&mut self, adam: &mut Adam, batch: &Batch, step: u64) -> Result<Terms> {
         let mut rng = Rng::new(self.opts.seed ^ 0x7e57_7e57).fork(step);
         let tape = Tape::new();
-        let ctx = Ctx::new(&tape, &self.nets.store, BnMode::Eval);
+        let ctx = Ctx::new(&tape, self.nets.store(), BnMode::Eval);
         let (loss, terms) = forward_loss(
             &self.nets,
             &tape,
@@ -134,7 +135,7 @@ impl Refiner {
         let grads = tape.backward(loss);
         // evaluation-mode BatchNorm records no running-statistics updates
         drop(ctx.into_updates());
-        adam.step(&mut self.nets.store, &grads)?;
+        adam.step(self.nets.store_mut(), &grads)?;
         Ok(terms)
     }
 }

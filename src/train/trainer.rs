@@ -18,7 +18,8 @@ use crate::loss::{
     BatchShard, BatchStatistics, LossInputs, LossOptions, SourcePose, TieNoise, full_loss_sharded,
 };
 use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen};
-use crate::model::{ModelConfig, PoseNet, TcDepth, Teacher};
+use crate::infer::{Networks, predict_dataset, view};
+use crate::model::PoseNet;
 use crate::nn::layers::Ctx;
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{BnMode, ParamStore, weights};
@@ -28,171 +29,7 @@ use super::baseline::monodepth2_loss;
 use super::checkpoint::{self, Progress};
 use super::dist::{GradientSync, SingleProcess};
 use super::log::{LossLog, plot_losses};
-use super::options::{ModelKind, PoseSource, TrainOptions};
-
-/// The networks of a run and the store holding their tensors.
-pub struct Networks {
-    /// Every parameter and buffer.
-    pub store: ParamStore,
-    /// The TC-Depth depth network (TC-Depth runs).
-    pub tcdepth: Option<TcDepth>,
-    /// The Monodepth2 depth network: the student of a baseline run, or the frozen teacher of a
-    /// TC-Depth run with `--teacher`.
-    pub monodepth2: Option<Teacher>,
-    /// The pose network.
-    pub pose: PoseNet,
-}
-
-impl Networks {
-    /// Builds the networks `opts` asks for, with seeded initial weights.
-    pub fn build(opts: &TrainOptions) -> Networks {
-        let cfg = ModelConfig {
-            width: opts.width_multiplier,
-            seed: opts.seed,
-        };
-        let mut store = ParamStore::new();
-        let (tcdepth, monodepth2) = match opts.model {
-            ModelKind::TcDepth => {
-                let tc = TcDepth::with_variant(&mut store, &cfg, opts.tcdepth_variant());
-                let teacher = opts.uses_teacher().then(|| Teacher::new(&mut store, &cfg));
-                (Some(tc), teacher)
-            }
-            ModelKind::Monodepth2 => {
-                let first = store.len();
-                let md2 = Teacher::new(&mut store, &cfg);
-                // The baseline trains what TC-Depth later freezes.
-                let ids: Vec<_> = store.ids().skip(first).collect();
-                for id in ids {
-                    if store.kind(id) == crate::nn::Kind::Param {
-                        store.set_trainable(id, true);
-                    }
-                }
-                (None, Some(md2))
-            }
-        };
-        let first = store.len();
-        let pose = PoseNet::new(&mut store, &cfg);
-        if opts.pose_source == PoseSource::GroundTruth {
-            // Never run with ground-truth poses: frozen, so the optimiser does not report its
-            // parameters as missing a gradient.
-            let ids: Vec<_> = store.ids().skip(first).collect();
-            for id in ids {
-                store.set_trainable(id, false);
-            }
-        }
-        Networks {
-            store,
-            tcdepth,
-            monodepth2,
-            pose,
-        }
-    }
-
-    /// Loads a trained model: `path` is a `tcdepth train --out` folder or a checkpoint file.
-    /// The networks are built from the options recorded in the checkpoint's metadata (model kind,
-    /// input size, width multiplier, teacher, the ablation switches), then every tensor is loaded.
-    /// When an `options.json` sits next to the checkpoint it must agree on those fields.
-    ///
-    /// # Errors
-    /// [`Error::Data`] / [`Error::Weights`] / [`Error::Config`] naming the file and the
-    /// missing, mis-shaped or inconsistent value.
-    pub fn from_checkpoint(path: &Path) -> Result<(Networks, TrainOptions)> {
-        let file = checkpoint::resolve(path)?;
-        let opts = checkpoint::read_options(&file)?;
-        let json = file.with_file_name(checkpoint::OPTIONS_FILE);
-        if json.is_file() {
-            let text = std::fs::read_to_string(&json).map_err(|e| Error::io(&json, e))?;
-            let side: TrainOptions = serde_json::from_str(&text)
-                .map_err(|e| Error::Config(format!("{}: {e}", json.display())))?;
-            let fields = [
-                (
-                    "model",
-                    format!("{:?}", opts.model),
-                    format!("{:?}", side.model),
-                ),
-                ("height", opts.height.to_string(), side.height.to_string()),
-                ("width", opts.width.to_string(), side.width.to_string()),
-                (
-                    "width_multiplier",
-                    opts.width_multiplier.to_string(),
-                    side.width_multiplier.to_string(),
-                ),
-                (
-                    "teacher",
-                    opts.teacher.is_some().to_string(),
-                    side.teacher.is_some().to_string(),
-                ),
-                (
-                    "attention",
-                    format!("{:?}", opts.attention),
-                    format!("{:?}", side.attention),
-                ),
-                (
-                    "encoder",
-                    format!("{:?}", opts.encoder),
-                    format!("{:?}", side.encoder),
-                ),
-                (
-                    "motion_loss",
-                    format!("{:?}", opts.motion_loss),
-                    format!("{:?}", side.motion_loss),
-                ),
-                (
-                    "pose_rotation",
-                    format!("{:?}", opts.pose_rotation),
-                    format!("{:?}", side.pose_rotation),
-                ),
-                (
-                    "min_depth",
-                    opts.min_depth.to_string(),
-                    side.min_depth.to_string(),
-                ),
-                (
-                    "max_depth",
-                    opts.max_depth.to_string(),
-                    side.max_depth.to_string(),
-                ),
-            ];
-            if let Some((k, a, b)) = fields.iter().find(|(_, a, b)| a != b) {
-                return Err(Error::Config(format!(
-                    "{} says {k} = {b} but the checkpoint {} was saved with {k} = {a}; \
-                     the folder mixes two runs (remove the stale file or retrain)",
-                    json.display(),
-                    file.display()
-                )));
-            }
-        }
-        opts.validate()
-            .map_err(|e| Error::Config(format!("{}: recorded options: {e}", file.display())))?;
-        let mut nets = Networks::build(&opts);
-        checkpoint::load(&file, &mut nets.store)?;
-        Ok((nets, opts))
-    }
-
-    /// The components (name prefixes before `/`) in store order.
-    pub fn components(&self) -> Vec<String> {
-        let mut out: Vec<String> = Vec::new();
-        for id in self.store.ids() {
-            let c = self
-                .store
-                .name(id)
-                .split('/')
-                .next()
-                .unwrap_or("")
-                .to_string();
-            if !out.contains(&c) {
-                out.push(c);
-            }
-        }
-        out
-    }
-}
-
-/// View `v` of a `[B, 3, C, h, w]` stack as `[B, C, h, w]`.
-pub fn view(t: &Tensor, v: usize) -> Tensor {
-    let s = t.shape();
-    t.slice(1, v, v + 1).into_reshape(&[s[0], s[2], s[3], s[4]])
-}
+use super::options::{PoseSource, TrainOptions};
 
 /// T_{0→f} and T_{f→0} for f = −1 (index 0) and f = +1 (index 1) from the pose network (§2.10),
 /// rotations formed as `rotation` says.
@@ -302,7 +139,7 @@ pub fn forward_loss_sharded<'t>(
     let pyramid: Vec<Tensor> = (0..4).map(|s| view(&batch.color[s], 0)).collect();
     let pose = match opts.pose_source {
         PoseSource::Network => poses(
-            &nets.pose,
+            nets.pose(),
             tape,
             ctx,
             &batch.color_aug[0],
@@ -310,14 +147,12 @@ pub fn forward_loss_sharded<'t>(
         ),
         PoseSource::GroundTruth => ground_truth_poses(tape, batch)?,
     };
-    match opts.model {
-        ModelKind::TcDepth => {
-            let tc = nets
-                .tcdepth
-                .as_ref()
-                .expect("TC-Depth run has the TC-Depth network");
+    match nets {
+        Networks::TcDepth {
+            depth: tc, teacher, ..
+        } => {
             let out = tc.forward(ctx, tape.constant(batch.color_aug[0].clone()))?;
-            let teacher_disp = match (motion, nets.monodepth2.as_ref(), teacher_ctx) {
+            let teacher_disp = match (motion, teacher.as_ref(), teacher_ctx) {
                 (true, Some(t), Some(tc_ctx)) => {
                     let img = tape.constant(view(&batch.color_aug[0], 0));
                     Some(t.forward(tc_ctx, img)?[0].to_tensor())
@@ -354,11 +189,7 @@ pub fn forward_loss_sharded<'t>(
             lo.check_finite()?;
             Ok((lo.total, lo.terms()))
         }
-        ModelKind::Monodepth2 => {
-            let net = nets
-                .monodepth2
-                .as_ref()
-                .expect("baseline run has the Monodepth2 network");
+        Networks::Monodepth2 { depth: net, .. } => {
             let disp = net.forward(ctx, tape.constant(view(&batch.color_aug[0], 0)))?;
             let lo = monodepth2_loss(
                 [&color0[0], &color0[1], &color0[2]],
@@ -392,140 +223,6 @@ fn tie_noise<'a>(rng: &'a mut Rng, shard: Option<&BatchShard>) -> TieNoise<'a> {
         },
         None => TieNoise::Seeded(rng),
     }
-}
-
-/// The scale-0 disparity of the centre frame for each sample of `batch`, without recording
-/// (BatchNorm in eval mode): `[B, 1, H, W]` sigmoid disparities.
-///
-/// # Errors
-/// As the networks' forward.
-pub fn predict_disp(nets: &Networks, batch: &Batch) -> Result<Tensor> {
-    predict_disp_triplets(nets, &batch.color[0])
-}
-
-/// As [`predict_disp`] on image triplets `[B, 3 (views 0, −1, +1), 3, H, W]` in [0, 1] at the
-/// training size. The Monodepth2 baseline uses view 0 only.
-///
-/// # Errors
-/// As the networks' forward ([`Error::Config`] for a bad shape or size).
-pub fn predict_disp_triplets(nets: &Networks, color: &Tensor) -> Result<Tensor> {
-    let tape = Tape::no_grad();
-    let ctx = Ctx::new(&tape, &nets.store, BnMode::Eval);
-    if color.shape().len() != 5 {
-        return Err(Error::Config(format!(
-            "depth network input has shape {:?}, expected (B, 3 views, 3 channels, H, W)",
-            color.shape()
-        )));
-    }
-    if let Some(tc) = nets.tcdepth.as_ref() {
-        let out = tc.forward(&ctx, tape.constant(color.clone()))?;
-        Ok(out.depth.disp[0][0].to_tensor())
-    } else {
-        let net = nets.monodepth2.as_ref().expect("a depth network");
-        let d = net.forward(&ctx, tape.constant(view(color, 0)))?;
-        Ok(d[0].to_tensor())
-    }
-}
-
-/// The scale-0 sigmoid disparities of **all three views** of one forward pass on image triplets
-/// `[B, 3 (views 0, −1, +1), 3, H, W]`: `[view 0, view −1, view +1]`, each `[B, 1, H, W]`.
-/// TC-Depth's views come from one joint pass (the spatial-temporal attention sees all three;
-/// the paper's k = 3 TCM protocol, spec §7.2); the single-image Monodepth2 baseline predicts each
-/// view on its own, so its views equal per-frame predictions.
-///
-/// # Errors
-/// As [`predict_disp_triplets`].
-pub fn predict_disp_views(nets: &Networks, color: &Tensor) -> Result<[Tensor; 3]> {
-    let tape = Tape::no_grad();
-    let ctx = Ctx::new(&tape, &nets.store, BnMode::Eval);
-    if color.shape().len() != 5 {
-        return Err(Error::Config(format!(
-            "depth network input has shape {:?}, expected (B, 3 views, 3 channels, H, W)",
-            color.shape()
-        )));
-    }
-    if let Some(tc) = nets.tcdepth.as_ref() {
-        let out = tc.forward(&ctx, tape.constant(color.clone()))?;
-        Ok([0, 1, 2].map(|v| out.depth.disp[v][0].to_tensor()))
-    } else {
-        let net = nets.monodepth2.as_ref().expect("a depth network");
-        let mut views = Vec::with_capacity(3);
-        for v in 0..3 {
-            let d = net.forward(&ctx, tape.constant(view(color, v)))?;
-            views.push(d[0].to_tensor());
-        }
-        let [a, b, c]: [Tensor; 3] = views.try_into().expect("three views");
-        Ok([a, b, c])
-    }
-}
-
-/// The pose network's `T_{a→b}` (maps points in camera `a`'s frame to camera `b`'s frame) for two
-/// frames `a`, `b` (`[3, H, W]` in [0, 1] at the training size) in temporal order `a` before `b`
-/// — the non-inverted case of §2.10, without recording (BatchNorm in eval mode). `rotation` is
-/// the run's [`TrainOptions::pose_rotation`].
-///
-/// # Errors
-/// [`Error::Config`] if the frames' shapes differ or are not `[3, H, W]`.
-pub fn predict_pose(
-    nets: &Networks,
-    a: &Tensor,
-    b: &Tensor,
-    rotation: PoseRotation,
-) -> Result<nalgebra::Matrix4<f64>> {
-    if a.shape() != b.shape() || a.shape().len() != 3 || a.shape()[0] != 3 {
-        return Err(Error::Config(format!(
-            "pose network: frames of shapes {:?} and {:?}, expected two equal [3, H, W]",
-            a.shape(),
-            b.shape()
-        )));
-    }
-    let (h, w) = (a.shape()[1], a.shape()[2]);
-    let tape = Tape::no_grad();
-    let ctx = Ctx::new(&tape, &nets.store, BnMode::Eval);
-    let pair = Tensor::concat(&[a, b], 0).into_reshape(&[1, 6, h, w]);
-    let out = nets.pose.forward(&ctx, tape.constant(pair));
-    let aa = out.axisangle.slice(1, 0, 1).reshape(&[1, 1, 3]);
-    let tr = out.translation.slice(1, 0, 1).reshape(&[1, 1, 3]);
-    let t = transformation_from_parameters(aa, tr, false, rotation).to_tensor();
-    Ok(crate::geometry::tensor_to_matrix(&t, 0))
-}
-
-/// Runs the depth network on every sample of `ds` with the evaluation loader (no augmentation,
-/// batch 1; ground truth loaded into `batch.depth_gt` when `load_depth`) at `height × width` and
-/// calls `each(index, batch, disp)` with the scale-0 sigmoid disparity `[H, W]` of the sample's
-/// centre frame. With `progress`, shows a progress bar with that message.
-///
-/// # Errors
-/// Data errors naming the frame file, the networks' errors, and those of `each`.
-pub fn predict_dataset(
-    nets: &Networks,
-    ds: &dyn Dataset,
-    (height, width): (usize, usize),
-    load_depth: bool,
-    progress: Option<&str>,
-    mut each: impl FnMut(usize, &Batch, Tensor) -> Result<()>,
-) -> Result<()> {
-    let lopts = LoaderOptions {
-        height,
-        width,
-        load_depth,
-        ..LoaderOptions::eval()
-    };
-    let order: Vec<usize> = (0..ds.len()).collect();
-    let bar = progress.map(|m| crate::progress::bar(m, ds.len() as u64, 0, true));
-    for i in 0..ds.len() {
-        let batch = make_batch(ds, &order, i, &lopts, 0)?;
-        let d = predict_disp(nets, &batch)?;
-        let s = d.shape().to_vec();
-        each(i, &batch, d.into_reshape(&[s[2], s[3]]))?;
-        if let Some(b) = &bar {
-            b.inc(1);
-        }
-    }
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
-    Ok(())
 }
 
 /// What a finished (or stopped) run reports.
@@ -739,7 +436,7 @@ pub fn train_with(
         ..opts.clone()
     };
     let opts = &recorded;
-    let mut nets = Networks::build(opts);
+    let mut nets = Networks::build(&opts.network_spec());
     let ckpt = checkpoint_path(&opts.out);
     let acfg = AdamConfig {
         lr: opts.learning_rate,
@@ -753,9 +450,9 @@ pub fn train_with(
         // The recorded options first: a network built for other switches would fail to load
         // with a message about a missing tensor instead of naming the switch.
         check_resume_options(&checkpoint::read_options(&ckpt)?, opts, &ckpt)?;
-        let loaded = checkpoint::load(&ckpt, &mut nets.store)?;
+        let loaded = checkpoint::load(&ckpt, nets.store_mut())?;
         (
-            Adam::from_state(acfg, &loaded.adam, &nets.store)?,
+            Adam::from_state(acfg, &loaded.adam, nets.store())?,
             loaded.progress,
         )
     } else {
@@ -767,11 +464,11 @@ pub fn train_with(
                 // The pose decoder always registers these; a rename must not turn the option
                 // into a silent no-op.
                 let id = nets
-                    .store
+                    .store()
                     .find(n)
                     .unwrap_or_else(|| panic!("pose_init_scale: no parameter `{n}`"));
                 let f = opts.pose_init_scale as f32;
-                for v in nets.store.get_mut(id).data_mut() {
+                for v in nets.store_mut().get_mut(id).data_mut() {
                     *v *= f;
                 }
             }
@@ -779,7 +476,7 @@ pub fn train_with(
         if let Some(dir) = opts.init_pose.as_ref() {
             for c in ["pose_encoder", "pose"] {
                 weights::load_component(
-                    &mut nets.store,
+                    nets.store_mut(),
                     &format!("{c}/"),
                     dir.join(format!("{c}.safetensors")),
                 )?;
@@ -855,7 +552,7 @@ pub fn train_with(
         adam.set_lr(opts.lr_at(epoch));
         let motion = opts.motion_masking(epoch);
         if let (Some(dir), true) = (opts.teacher.as_ref(), opts.uses_teacher()) {
-            load_teacher(&mut nets.store, dir, epoch)?;
+            load_teacher(nets.store_mut(), dir, epoch)?;
         }
         let first = progress.batch_in_epoch;
         let stream = EpochLoader::start_from(train_ds.clone(), lopts.clone(), epoch as u64, first)?;
@@ -892,14 +589,14 @@ pub fn train_with(
                 );
             }
             if sync.ranks() > 1 && progress.step % opts.param_check_every == 0 {
-                sync.check_identical(&nets.store, progress.step)
+                sync.check_identical(nets.store(), progress.step)
                     .map_err(|e| step_error(e, progress.step - 1, &ckpt))?;
             }
             if lead && progress.step % opts.checkpoint_every == 0 {
                 checkpoint::save(
                     &ckpt,
-                    &nets.store,
-                    &adam.state(&nets.store),
+                    nets.store(),
+                    &adam.state(nets.store()),
                     &progress,
                     opts,
                 )?;
@@ -921,8 +618,8 @@ pub fn train_with(
         }
         checkpoint::save(
             &ckpt,
-            &nets.store,
-            &adam.state(&nets.store),
+            nets.store(),
+            &adam.state(nets.store()),
             &progress,
             opts,
         )?;
@@ -940,7 +637,7 @@ pub fn train_with(
     }
     if sync.ranks() > 1 {
         // The final weights are the job's result: they must be every rank's.
-        sync.check_identical(&nets.store, progress.step)
+        sync.check_identical(nets.store(), progress.step)
             .map_err(|e| step_error(e, progress.step.saturating_sub(1), &ckpt))?;
     }
     if lead {
@@ -967,8 +664,8 @@ pub fn train_with(
         }
         checkpoint::save(
             &ckpt,
-            &nets.store,
-            &adam.state(&nets.store),
+            nets.store(),
+            &adam.state(nets.store()),
             &progress,
             opts,
         )?;
@@ -1034,10 +731,10 @@ pub fn train_step_synced(
     });
     let bn_sync = collective.clone().filter(|_| opts.sync_bn);
     let tape = Tape::new();
-    let ctx = Ctx::new(&tape, &nets.store, BnMode::Train).with_bn_sync(bn_sync.clone());
+    let ctx = Ctx::new(&tape, nets.store(), BnMode::Train).with_bn_sync(bn_sync.clone());
     // The frozen teacher's BatchNorms run on batch statistics (§2.3 [QUIRK]); its running
     // statistics are never used and are reloaded every epoch, so their updates are dropped.
-    let tctx = Ctx::new(&tape, &nets.store, BnMode::Train).with_bn_sync(bn_sync);
+    let tctx = Ctx::new(&tape, nets.store(), BnMode::Train).with_bn_sync(bn_sync);
     let forward = forward_loss_sharded(
         nets,
         &tape,
@@ -1058,8 +755,8 @@ pub fn train_step_synced(
     sync.finish(&mut grads)?;
     let updates = ctx.into_updates();
     drop(tctx);
-    adam.step(&mut nets.store, &grads)?;
-    updates.apply(&mut nets.store);
+    adam.step(nets.store_mut(), &grads)?;
+    updates.apply(nets.store_mut());
     Ok(terms)
 }
 
@@ -1161,7 +858,7 @@ pub fn save_epoch_weights(nets: &Networks, out: &Path, epoch: usize) -> Result<(
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     for c in nets.components() {
         weights::save_component(
-            &nets.store,
+            nets.store(),
             &format!("{c}/"),
             dir.join(format!("{c}.safetensors")),
         )?;
