@@ -16,8 +16,8 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use tcdepth::data::KittiRaw;
 use tcdepth::data::pipeline::{LoaderOptions, make_batch};
 use tcdepth::data::synth::{SynthOptions, generate};
-use tcdepth::nn::optim::{Adam, AdamConfig};
 use tcdepth::infer::Networks;
+use tcdepth::nn::optim::{Adam, AdamConfig};
 use tcdepth::train::trainer::train_step;
 use tcdepth::train::{ModelKind, TrainOptions};
 

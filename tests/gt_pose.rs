@@ -11,9 +11,9 @@ use tcdepth::data::pipeline::{Sample, make_batch};
 use tcdepth::data::synth::{SynthOptions, generate};
 use tcdepth::data::{DatasetKind, LoaderOptions, open_dataset};
 use tcdepth::geometry::{Padding, matrix_to_tensor, warp};
+use tcdepth::infer::{Networks, predict_disp};
 use tcdepth::loss::photometric::photometric_error;
 use tcdepth::tensor::Tensor;
-use tcdepth::infer::{Networks, predict_disp};
 use tcdepth::train::open_networks;
 use tcdepth::train::{ModelKind, PoseSource, TrainOptions, checkpoint, train};
 

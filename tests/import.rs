@@ -10,8 +10,8 @@ use common::{fails, ok, s};
 
 use safetensors::SafeTensors;
 use tcdepth::data::pth::{PthDtype, PthValue, read_pth};
-use tcdepth::train::TrainOptions;
 use tcdepth::infer::Networks;
+use tcdepth::train::TrainOptions;
 
 /// The width multiplier and input size the fixture was made for.
 const WIDTH: f64 = 1.0 / 64.0;

@@ -31,8 +31,7 @@ const FLOORS: &[(&str, &[&str])] = &[
     (
         "infer",
         &[
-            "model", "nn", "geometry", "autograd", "tensor", "error", "data", "metrics",
-            "progress",
+            "model", "nn", "geometry", "autograd", "tensor", "error", "data", "metrics", "progress",
         ],
     ),
     (

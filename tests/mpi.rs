@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 
 use tcdepth::Tensor;
 use tcdepth::data::synth::{SynthOptions, generate};
-use tcdepth::train::checkpoint::{self, Loaded};
 use tcdepth::infer::Networks;
+use tcdepth::train::checkpoint::{self, Loaded};
 use tcdepth::train::open_networks;
 
 fn tmp(name: &str) -> PathBuf {

@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 
 use tcdepth::Tape;
 use tcdepth::data::synth::{SynthOptions, generate};
+use tcdepth::infer::Networks;
 use tcdepth::nn::{BnMode, Ctx};
 use tcdepth::train::checkpoint;
-use tcdepth::infer::Networks;
 use tcdepth::train::trainer::forward_loss;
 use tcdepth::train::{ModelKind, TrainOptions, open_networks, train};
 
@@ -241,9 +241,9 @@ fn init_pose_and_pose_init_scale_set_the_starting_pose_network() {
 #[test]
 fn every_ablation_switch_trains_reloads_and_predicts() {
     use tcdepth::geometry::PoseRotation;
+    use tcdepth::infer::predict_disp_triplets;
     use tcdepth::loss::{GeometricMask, Switch};
     use tcdepth::model::{Attention, DrnArch};
-    use tcdepth::infer::predict_disp_triplets;
     let dir = tmp("ablation");
     let data = drive(&dir, 8);
     let teacher = dir.join("teacher");
@@ -314,8 +314,7 @@ fn every_ablation_switch_trains_reloads_and_predicts() {
     for (name, o) in variants {
         let s = train(&o, false).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(s.steps, 2, "{name}");
-        let (nets, back) =
-            open_networks(&o.out).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let (nets, back) = open_networks(&o.out).unwrap_or_else(|e| panic!("{name}: {e}"));
         // The run records its camera (synth: KITTI's normalised K) next to the given options.
         assert_eq!(
             back.intrinsics,

@@ -5,14 +5,14 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 
-use crate::data::maps::read_maps;
 use crate::cli::{PredKind, write_text};
 use crate::data::gt::read_gt_depths;
+use crate::data::maps::read_maps;
 use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
+use crate::infer::PostProcess;
 use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen, post_process_disparity};
 use crate::tensor::Tensor;
-use crate::infer::PostProcess;
 use crate::train::open_predictor;
 
 const EXAMPLES: &str = "\

@@ -26,12 +26,12 @@ use clap::Args;
 use nalgebra::{Matrix4, Vector3};
 use serde::Serialize;
 
-use crate::data::tcm_sequence::{TcmDataset, odom_poses, odom_root};
 use crate::cli::write_text;
 use crate::data::folder::FolderDataset;
 use crate::data::kitti_odom::OdomSequence;
 use crate::data::poses::{read_poses_auto, write_kitti_poses};
 use crate::data::split::Side;
+use crate::data::tcm_sequence::{TcmDataset, odom_poses, odom_root};
 use crate::error::{Error, Result};
 use crate::export::plot::LinePlot;
 use crate::metrics::ate::{

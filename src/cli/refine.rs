@@ -23,8 +23,8 @@ use crate::data::npy::{NpyArray, write_npy};
 use crate::data::pipeline::{LoaderOptions, make_batch};
 use crate::data::{Dataset, DatasetKind, FolderDataset, KittiOdom, KittiRaw, Side};
 use crate::error::{Error, Result};
-use crate::train::refine::{RefineOptions, RefineRecord, Refiner};
 use crate::train::open_networks;
+use crate::train::refine::{RefineOptions, RefineRecord, Refiner};
 
 const EXAMPLES: &str = "\
 Examples:

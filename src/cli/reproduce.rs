@@ -41,12 +41,12 @@ use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
 use crate::export::plot::{BarPlot, LinePlot};
 use crate::geometry::PoseRotation;
+use crate::infer::{ModelKind, Predictor, predict_dataset};
 use crate::loss::{GeometricMask, Switch};
 use crate::metrics::{EigenOptions, evaluate_eigen};
 use crate::model::Attention;
 use crate::tensor::Tensor;
 use crate::train::options::PoseSource;
-use crate::infer::{ModelKind, Predictor, predict_dataset};
 use crate::train::{TrainOptions, open_networks, train};
 
 const EXAMPLES: &str = "\

@@ -44,13 +44,12 @@
 
 use std::collections::BTreeMap;
 use std::collections::btree_map::Entry;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
-use nalgebra::{Matrix3, Matrix4};
 
-use crate::data::maps::{list_frame_files, read_maps, read_single_map};
 use crate::cli::{PredKind, write_text};
+use crate::data::maps::{list_frame_files, read_maps, read_single_map};
 pub use crate::data::tcm_sequence::{TargetDepth, TcmDataset, TcmSequence};
 use crate::error::{Error, Result};
 use crate::infer::{FrameWindow, Predictor, joint_snippet};
@@ -288,26 +287,21 @@ impl<'a> Predictions<'a> {
 }
 
 /// Reports (on stderr) when the camera a checkpoint was trained with differs from the
-/// sequence's by more than 0.5 %: the ground truth's intrinsics are used for the warps either
-/// way, but a network trained on another camera sees another focal length, which changes its
-/// depth scale.
+/// sequence's ([`crate::infer::sequence_camera_note`]).
 fn report_camera(p: &Predictor, seq: &TcmSequence) {
-    let (Some(rec), Some(first)) = (p.options.intrinsics, seq.images.first()) else {
+    let (Some(_), Some(first)) = (p.options.intrinsics, seq.images.first()) else {
         return;
     };
     let Ok((w, h)) = image::image_dimensions(first) else {
         return;
     };
-    let (w, h) = (w as usize, h as usize);
-    let k = crate::data::Intrinsics::from_matrix(&seq.intrinsics);
-    if !k.normalised(w, h).agrees_with(&rec, 5e-3) {
-        let px = crate::data::Intrinsics::from_normalised(&rec, w, h);
-        eprintln!(
-            "note: {} has intrinsics ({:.2}, {:.2}, {:.2}, {:.2}) px at {w}×{h}, the checkpoint \
-             was trained with ({:.2}, {:.2}, {:.2}, {:.2}) px at that size; the sequence's are \
-             used for the ground truth",
-            seq.name, k.fx, k.fy, k.cx, k.cy, px.fx, px.fy, px.cx, px.cy
-        );
+    if let Some(note) = crate::infer::sequence_camera_note(
+        &seq.name,
+        &seq.intrinsics,
+        p.options.intrinsics,
+        (w as usize, h as usize),
+    ) {
+        eprintln!("note: {note}");
     }
 }
 
@@ -416,7 +410,12 @@ impl TcmArgs {
                 self.track_threshold
             )));
         }
-        let seq = TcmSequence::open(self.dataset, &self.data_path, &self.sequence, self.target_depth)?;
+        let seq = TcmSequence::open(
+            self.dataset,
+            &self.data_path,
+            &self.sequence,
+            self.target_depth,
+        )?;
         let opts = TcmOptions {
             max_depth: self.max_depth,
             track_threshold: self.track_threshold,

@@ -1,5 +1,6 @@
 //! The camera of a prediction: where its pixel intrinsics come from ([`CameraSource`]) and how
-//! they compare with the camera the model was trained with ([`camera_check`]).
+//! they compare with the camera the model was trained with ([`camera_check`] for a prediction,
+//! [`sequence_camera_note`] for an evaluated sequence).
 
 use nalgebra::Matrix3;
 
@@ -72,4 +73,29 @@ pub fn camera_check(
         ));
     }
     v
+}
+
+/// The note for a sequence `name` whose pixel intrinsics `k` at its image size `w × h` differ
+/// from the camera the model was trained with (`recorded`, normalised) by more than 0.5 %; `None`
+/// when they agree or nothing was recorded. The sequence's intrinsics are used for the ground
+/// truth either way, but a network trained on another camera sees another focal length, which
+/// changes its depth scale.
+pub fn sequence_camera_note(
+    name: &str,
+    k: &Matrix3<f64>,
+    recorded: Option<Intrinsics>,
+    (w, h): (usize, usize),
+) -> Option<String> {
+    let rec = recorded?;
+    let k = Intrinsics::from_matrix(k);
+    if k.normalised(w, h).agrees_with(&rec, 5e-3) {
+        return None;
+    }
+    let px = Intrinsics::from_normalised(&rec, w, h);
+    Some(format!(
+        "{name} has intrinsics ({:.2}, {:.2}, {:.2}, {:.2}) px at {w}×{h}, the checkpoint \
+         was trained with ({:.2}, {:.2}, {:.2}, {:.2}) px at that size; the sequence's are \
+         used for the ground truth",
+        k.fx, k.fy, k.cx, k.cy, px.fx, px.fy, px.cx, px.cy
+    ))
 }

@@ -15,13 +15,13 @@
 //! |---|---|
 //! | [`networks`] | [`ModelKind`], [`NetworkSpec`], [`Networks`], [`predict_disp`], [`predict_disp_triplets`], [`predict_disp_views`], [`predict_pose`], [`predict_dataset`] |
 //! | [`predictor`] | [`InferenceOptions`], [`Predictor`] (disparities of views and data sets, relative poses, depth), [`PostProcess`], [`Frame`], [`FrameWindow`], [`triplet_of`], [`joint_snippet`] |
-//! | [`camera`] | [`CameraSource`] (pixel or normalised intrinsics), [`camera_check`] against the trained camera |
+//! | [`camera`] | [`CameraSource`] (pixel or normalised intrinsics), [`camera_check`] and [`sequence_camera_note`] against the trained camera |
 
 pub mod camera;
 pub mod networks;
 pub mod predictor;
 
-pub use camera::{CameraSource, camera_check};
+pub use camera::{CameraSource, camera_check, sequence_camera_note};
 pub use networks::{
     ModelKind, NetworkSpec, Networks, predict_dataset, predict_disp, predict_disp_triplets,
     predict_disp_views, predict_pose, view,

@@ -334,10 +334,7 @@ mod tests {
         assert_eq!(trainable(&tc, "pose").0, 0);
         let (on, all) = trainable(&tc, "encoder/");
         assert!(all > 0 && on == all, "{on} of {all}");
-        assert_eq!(
-            tc.components().first().map(String::as_str),
-            Some("encoder")
-        );
+        assert_eq!(tc.components().first().map(String::as_str), Some("encoder"));
         assert!(tc.components().contains(&"teacher_depth".to_string()));
     }
 }

@@ -6,8 +6,8 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use crate::data::{Dataset, Intrinsics};
 use crate::data::resize::resize_lanczos;
+use crate::data::{Dataset, Intrinsics};
 use crate::error::{Error, Result};
 use crate::geometry::PoseRotation;
 use crate::metrics::SnippetDepths;
@@ -134,24 +134,31 @@ impl Predictor {
         progress: Option<&str>,
     ) -> Result<Vec<Tensor>> {
         let mut out = Vec::with_capacity(ds.len());
-        predict_dataset(&self.nets, ds, self.size(), false, progress, |i, batch, disp| {
-            let d = match post {
-                PostProcess::FlipAverage => {
-                    let flipped =
-                        predict_disp_triplets(&self.nets, &batch.color[0].flip_last_axis())?;
-                    let s = flipped.shape().to_vec();
-                    let r = self.to_depth(&flipped.into_reshape(&[s[2], s[3]])).0;
-                    crate::metrics::post_process_disparity(
-                        &self.to_depth(&disp).0,
-                        &r.flip_last_axis(),
-                    )
-                    .map_err(|e| Error::Data(format!("{what}: sample {i}: {e}")))?
-                }
-                PostProcess::Off => self.to_depth(&disp).0,
-            };
-            out.push(d);
-            Ok(())
-        })?;
+        predict_dataset(
+            &self.nets,
+            ds,
+            self.size(),
+            false,
+            progress,
+            |i, batch, disp| {
+                let d = match post {
+                    PostProcess::FlipAverage => {
+                        let flipped =
+                            predict_disp_triplets(&self.nets, &batch.color[0].flip_last_axis())?;
+                        let s = flipped.shape().to_vec();
+                        let r = self.to_depth(&flipped.into_reshape(&[s[2], s[3]])).0;
+                        crate::metrics::post_process_disparity(
+                            &self.to_depth(&disp).0,
+                            &r.flip_last_axis(),
+                        )
+                        .map_err(|e| Error::Data(format!("{what}: sample {i}: {e}")))?
+                    }
+                    PostProcess::Off => self.to_depth(&disp).0,
+                };
+                out.push(d);
+                Ok(())
+            },
+        )?;
         Ok(out)
     }
 }

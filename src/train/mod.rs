@@ -17,6 +17,6 @@ pub mod options;
 pub mod refine;
 pub mod trainer;
 
-pub use options::{ModelKind, PoseSource, TrainOptions};
 pub use networks::{open_networks, open_predictor};
+pub use options::{ModelKind, PoseSource, TrainOptions};
 pub use trainer::{TrainSummary, train};

@@ -169,6 +169,9 @@ mod tests {
         assert!(!no_motion.network_spec().teacher);
         let inf = base.inference();
         assert_eq!((inf.height, inf.width), (base.height, base.width));
-        assert_eq!((inf.min_depth, inf.max_depth), (base.min_depth, base.max_depth));
+        assert_eq!(
+            (inf.min_depth, inf.max_depth),
+            (base.min_depth, base.max_depth)
+        );
     }
 }

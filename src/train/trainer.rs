@@ -7,18 +7,16 @@ use std::time::Instant;
 
 use crate::autograd::{Tape, Var};
 use crate::data::intrinsics::{Intrinsics, matrix4_tensor};
-use crate::data::pipeline::{
-    Batch, DataShard, EpochLoader, LoaderOptions, batches_per_epoch, make_batch,
-};
+use crate::data::pipeline::{Batch, DataShard, EpochLoader, LoaderOptions, batches_per_epoch};
 use crate::data::poses::rigid_inverse;
 use crate::data::{Dataset, DatasetKind, Subset, open_dataset};
 use crate::error::{Error, Result};
 use crate::geometry::{PoseRotation, transformation_from_parameters};
+use crate::infer::{Networks, predict_dataset, view};
 use crate::loss::{
     BatchShard, BatchStatistics, LossInputs, LossOptions, SourcePose, TieNoise, full_loss_sharded,
 };
 use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen};
-use crate::infer::{Networks, predict_dataset, view};
 use crate::model::PoseNet;
 use crate::nn::layers::Ctx;
 use crate::nn::optim::{Adam, AdamConfig};
