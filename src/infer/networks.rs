@@ -48,8 +48,9 @@ pub enum Networks {
     TcDepth {
         /// Every parameter and buffer.
         store: ParamStore,
-        /// The TC-Depth depth network.
-        depth: TcDepth,
+        /// The TC-Depth depth network (boxed: it is several times the size of the other
+        /// variant's).
+        depth: Box<TcDepth>,
         /// The frozen Monodepth2 teacher of the motion mask, when the run has one.
         teacher: Option<Teacher>,
         /// The pose network.
@@ -85,7 +86,7 @@ impl Networks {
         };
         match spec.model {
             ModelKind::TcDepth => {
-                let depth = TcDepth::with_variant(&mut store, cfg, spec.variant);
+                let depth = Box::new(TcDepth::with_variant(&mut store, cfg, spec.variant));
                 let teacher = spec
                     .teacher
                     .then(|| Teacher::new(&mut store, cfg, Training::Frozen));
