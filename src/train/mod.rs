@@ -1,5 +1,7 @@
 //! Training: options ([`TrainOptions`], every field documented, reference defaults), the trainer
-//! ([`train`]: TC-Depth or the Monodepth2 baseline/teacher), checkpoints (atomic, exact resume),
+//! ([`train`]: TC-Depth or the Monodepth2 baseline/teacher), checkpoints (atomic, exact resume)
+//! and the networks rebuilt from one ([`networks`]: the options as a
+//! [`crate::infer::NetworkSpec`], [`open_networks`], [`open_predictor`]),
 //! logging (CSV + PNG plot + progress bar), per-epoch validation, test-time refinement
 //! ([`refine`]), and data parallelism over ranks ([`dist`]: the gradient hook; `mpi`: its MPI
 //! implementation, feature `mpi`).
