@@ -4,13 +4,14 @@
 //!
 //! | module | what |
 //! |---|---|
-//! | [`calib`] | KITTI calibration files (`key: values`), [`calib::KittiRawCalib`] |
+//! | [`calib`] | KITTI calibration files (`key: values`), [`calib::KittiRawCalib`], intrinsics from a calibration file |
 //! | [`split`] | Monodepth2 split files `folder frame side` |
 //! | [`velodyne`] | `.bin` scans and `generate_depth_map` (§6.3) |
 //! | [`npy`], [`zip`], [`pickle`] | `.npy` / `.npz` without Python, numpy object arrays |
 //! | [`pth`] | PyTorch `torch.save` state dicts (the official `.pth` checkpoints), no code run |
 //! | [`gt`] | `gt_depths.npz` read/write and the Eigen GT export |
 //! | [`depth_png`] | 16-bit depth PNG (`depth · scale`, 0 = invalid) |
+//! | [`maps`] | prediction files: `.npy` / `.npz` stacks, object arrays, folders of per-frame `.npy` |
 //! | [`poses`] | KITTI 3×4 / TUM / 4×4 trajectories, relative poses |
 //! | [`dataset`] | the [`Dataset`] trait and [`FrameItem`] every data set kind produces |
 //! | [`kitti_raw`] | KITTI raw (Monodepth2 layout) |
@@ -21,6 +22,7 @@
 //! | [`resize`], [`augment`] | Lanczos-3 pyramid, nearest depth resize, flip, colour jitter |
 //! | [`pipeline`] | [`pipeline::Sample`], [`pipeline::Batch`], the prefetching [`pipeline::EpochLoader`] |
 //! | [`synth`] | `tcdepth synth`: the procedural driving world and its KITTI-format writer |
+//! | [`tcm_sequence`] | the sequences of `tcdepth tcm`: images, camera, poses, target and source ground-truth depth |
 //! | [`cli`] | clap arguments of `synth` and `export-gt` |
 
 pub mod augment;
@@ -33,6 +35,7 @@ pub mod folder;
 pub mod gt;
 pub mod kitti_odom;
 pub mod kitti_raw;
+pub mod maps;
 pub mod npy;
 pub mod pickle;
 pub mod pipeline;
@@ -41,6 +44,7 @@ pub mod pth;
 pub mod resize;
 pub mod split;
 pub mod synth;
+pub mod tcm_sequence;
 pub mod velodyne;
 pub mod visp;
 pub mod zip;

@@ -1,5 +1,7 @@
 //! Training: options ([`TrainOptions`], every field documented, reference defaults), the trainer
-//! ([`train`]: TC-Depth or the Monodepth2 baseline/teacher), checkpoints (atomic, exact resume),
+//! ([`train`]: TC-Depth or the Monodepth2 baseline/teacher), checkpoints (atomic, exact resume)
+//! and the networks rebuilt from one ([`networks`]: the options as a
+//! [`crate::infer::NetworkSpec`], [`open_networks`], [`open_predictor`]),
 //! logging (CSV + PNG plot + progress bar), per-epoch validation, test-time refinement
 //! ([`refine`]), and data parallelism over ranks ([`dist`]: the gradient hook; `mpi`: its MPI
 //! implementation, feature `mpi`).
@@ -12,9 +14,11 @@ pub mod import;
 pub mod log;
 #[cfg(feature = "mpi")]
 pub mod mpi;
+pub mod networks;
 pub mod options;
 pub mod refine;
 pub mod trainer;
 
+pub use networks::{open_networks, open_predictor};
 pub use options::{ModelKind, PoseSource, TrainOptions};
-pub use trainer::{Networks, TrainSummary, predict_disp, train};
+pub use trainer::{TrainSummary, train};
