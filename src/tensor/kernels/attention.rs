@@ -204,14 +204,17 @@ fn softmax_stats_body(s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f3
 }
 multiversion!(fn softmax_stats_mv(s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f32]) => softmax_stats_body);
 
-/// [`softmax_stats_body`] at `isa`; on AVX-512 the exp-and-sum pass is the hand-written
-/// [`avx512::exp_sub_sum`] (bit-identical, about a quarter fewer instructions).
+/// [`softmax_stats_body`] at `isa`; on AVX-512 and AVX2 the exp-and-sum pass is hand-written
+/// ([`avx512::softmax_stats`], [`avx2::softmax_stats`]: bit-identical, fewer instructions than
+/// what LLVM makes of the portable loops).
 fn softmax_stats(isa: Isa, s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    if super::simd::supported(isa) == Isa::Avx512 {
+    match super::simd::supported(isa) {
         // SAFETY: `supported` confirmed the CPU has AVX-512F.
-        unsafe { avx512::softmax_stats(s, cols, lse, inv) };
-        return;
+        Isa::Avx512 => return unsafe { avx512::softmax_stats(s, cols, lse, inv) },
+        // SAFETY: `supported` confirmed the CPU has AVX2 and FMA.
+        Isa::Avx2 => return unsafe { avx2::softmax_stats(s, cols, lse, inv) },
+        Isa::Scalar => {}
     }
     softmax_stats_mv(isa, s, cols, lse, inv)
 }
@@ -238,13 +241,15 @@ fn exp_sub_rows_body(s: &mut [f32], cols: usize, lse: &[f32]) {
 }
 multiversion!(fn exp_sub_rows_mv(s: &mut [f32], cols: usize, lse: &[f32]) => exp_sub_rows_body);
 
-/// [`exp_sub_rows_body`] at `isa` (hand-written on AVX-512, bit-identical).
+/// [`exp_sub_rows_body`] at `isa` (hand-written on AVX-512 and AVX2, bit-identical).
 fn exp_sub_rows(isa: Isa, s: &mut [f32], cols: usize, lse: &[f32]) {
     #[cfg(target_arch = "x86_64")]
-    if super::simd::supported(isa) == Isa::Avx512 {
+    match super::simd::supported(isa) {
         // SAFETY: `supported` confirmed the CPU has AVX-512F.
-        unsafe { avx512::exp_sub_rows(s, cols, lse) };
-        return;
+        Isa::Avx512 => return unsafe { avx512::exp_sub_rows(s, cols, lse) },
+        // SAFETY: `supported` confirmed the CPU has AVX2 and FMA.
+        Isa::Avx2 => return unsafe { avx2::exp_sub_rows(s, cols, lse) },
+        Isa::Scalar => {}
     }
     exp_sub_rows_mv(isa, s, cols, lse)
 }
@@ -300,7 +305,7 @@ mod avx512 {
     /// `row ← exp(row − sub)`; returns the sum in [`super::lane_sum`]'s order when `SUM`.
     #[inline]
     #[target_feature(enable = "avx512f")]
-    fn exp_sub<const SUM: bool>(row: &mut [f32], sub: f32) -> f32 {
+    pub(super) fn exp_sub<const SUM: bool>(row: &mut [f32], sub: f32) -> f32 {
         let m = _mm512_set1_ps(sub);
         let mut acc = _mm512_setzero_ps();
         // Two vectors per iteration (independent exps in flight), then at most one more; the
@@ -377,63 +382,149 @@ mod avx512 {
             exp_sub::<false>(row, m);
         }
     }
+}
 
-    #[cfg(test)]
-    mod tests {
-        use crate::tensor::kernels::elementwise::exp_f32;
+/// AVX2 + FMA versions of the softmax row loops, bit-identical to the portable ones.
+///
+/// The exponential is [`exp_f32`](super::elementwise::exp_f32) operation for operation (the
+/// `1.5·2^23` rounding, the exponent read from the float bits, `e·2^h·2^(n−h)`; no FMA), eight
+/// lanes at a time. One 16-float chunk is two ymm vectors (two independent exps in flight), and
+/// [`lane_sum`]'s 16 lanes are two ymm accumulators, so the sum adds in its order.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
 
-        #[test]
-        fn avx512_exp_rows_equal_exp_f32_bit_for_bit() {
-            if !std::arch::is_x86_feature_detected!("avx512f") {
-                return;
-            }
-            // Every regime: normal, subnormal and zero results, both clamps, overflow, ±inf,
-            // NaN, ties of the rounding, plus a dense sweep; lengths around the lane width.
-            let mut xs = vec![
-                0.0,
-                -0.0,
-                1.0,
-                -1.0,
-                88.722_84,
-                88.73,
-                100.0,
-                -87.0,
-                -87.4,
-                -100.0,
-                -103.9,
-                -103.95,
-                -103.97,
-                -104.0,
-                -200.0,
-                f32::INFINITY,
-                f32::NEG_INFINITY,
-                f32::NAN,
-                0.5 * std::f32::consts::LN_2,
-                -1.5 * std::f32::consts::LN_2,
-            ];
-            let mut x = -110.0f32;
-            while x < 95.0 {
-                xs.push(x);
-                x += 0.013_7;
-            }
-            for len in [1, 7, 15, 16, 17, 31, 33, xs.len()] {
-                for sub in [0.0f32, 1.5, -3.25] {
-                    let src = &xs[..len];
-                    let mut row = src.to_vec();
-                    // SAFETY: AVX-512F was detected above.
-                    let sum = unsafe { super::exp_sub::<true>(&mut row, sub) };
-                    let want: Vec<f32> = src.iter().map(|&v| exp_f32(v - sub)).collect();
-                    for (i, (&a, &b)) in row.iter().zip(&want).enumerate() {
-                        assert!(
-                            a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
-                            "x = {} − {sub}: {a:e} vs exp_f32 {b:e}",
-                            src[i]
-                        );
-                    }
-                    let ws = super::super::lane_sum(&want);
-                    assert!(sum.to_bits() == ws.to_bits() || (sum.is_nan() && ws.is_nan()));
+    use super::LANES;
+
+    /// 8 lanes of `exp_f32(x)`.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn exp8(x: __m256) -> __m256 {
+        const MAGIC: f32 = 12_582_912.0;
+        // (`max(c, x)`/`min(c, x)` return `x` when it is NaN, like `f32::clamp`.)
+        let xc = _mm256_min_ps(
+            _mm256_set1_ps(88.722_84),
+            _mm256_max_ps(_mm256_set1_ps(-103.9), x),
+        );
+        let t = _mm256_add_ps(
+            _mm256_mul_ps(xc, _mm256_set1_ps(std::f32::consts::LOG2_E)),
+            _mm256_set1_ps(MAGIC),
+        );
+        let n = _mm256_sub_ps(t, _mm256_set1_ps(MAGIC));
+        let r = _mm256_sub_ps(
+            _mm256_sub_ps(xc, _mm256_mul_ps(n, _mm256_set1_ps(0.693_359_4))),
+            _mm256_mul_ps(n, _mm256_set1_ps(-2.121_944_4e-4)),
+        );
+        let r2 = _mm256_mul_ps(r, r);
+        let mut p = _mm256_set1_ps(1.987_569_1e-4);
+        for c in [
+            1.398_199_9e-3,
+            8.333_452e-3,
+            4.166_579_6e-2,
+            1.666_666_5e-1,
+            0.5,
+        ] {
+            p = _mm256_add_ps(_mm256_mul_ps(p, r), _mm256_set1_ps(c));
+        }
+        let e = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(p, r2), r), _mm256_set1_ps(1.0));
+        let ni = _mm256_sub_epi32(
+            _mm256_castps_si256(t),
+            _mm256_set1_epi32(MAGIC.to_bits() as i32),
+        );
+        let h = _mm256_srai_epi32::<1>(ni);
+        let bias = _mm256_set1_epi32(127);
+        let s1 = _mm256_slli_epi32::<23>(_mm256_add_epi32(h, bias));
+        let s2 = _mm256_slli_epi32::<23>(_mm256_add_epi32(_mm256_sub_epi32(ni, h), bias));
+        let y = _mm256_mul_ps(
+            _mm256_mul_ps(e, _mm256_castsi256_ps(s1)),
+            _mm256_castsi256_ps(s2),
+        );
+        let hi = _mm256_cmp_ps::<_CMP_GT_OQ>(x, _mm256_set1_ps(88.722_84));
+        let lo = _mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_set1_ps(-103.97));
+        let y = _mm256_blendv_ps(y, _mm256_set1_ps(f32::INFINITY), hi);
+        _mm256_blendv_ps(y, _mm256_setzero_ps(), lo)
+    }
+
+    /// `row ← exp(row − sub)`; returns the sum in [`super::lane_sum`]'s order when `SUM`.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn exp_sub<const SUM: bool>(row: &mut [f32], sub: f32) -> f32 {
+        let m = _mm256_set1_ps(sub);
+        // Lanes 0–7 and 8–15 of `lane_sum`'s accumulator.
+        let (mut acc0, mut acc1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        let mut chunks = row.chunks_exact_mut(LANES);
+        for c in &mut chunks {
+            // SAFETY: `c` holds exactly 16 floats; unaligned loads/stores.
+            unsafe {
+                let y0 = exp8(_mm256_sub_ps(_mm256_loadu_ps(c.as_ptr()), m));
+                let y1 = exp8(_mm256_sub_ps(_mm256_loadu_ps(c.as_ptr().add(8)), m));
+                _mm256_storeu_ps(c.as_mut_ptr(), y0);
+                _mm256_storeu_ps(c.as_mut_ptr().add(8), y1);
+                if SUM {
+                    acc0 = _mm256_add_ps(acc0, y0);
+                    acc1 = _mm256_add_ps(acc1, y1);
                 }
             }
+        }
+        let rem = chunks.into_remainder();
+        if !rem.is_empty() {
+            // Through a 16-float buffer (AVX2 has no masked float load that leaves the
+            // accumulator's lanes alone); the lanes past the row are computed and dropped.
+            let mut buf = [0.0f32; LANES];
+            buf[..rem.len()].copy_from_slice(rem);
+            // SAFETY: `buf` holds 16 floats.
+            unsafe {
+                let y0 = exp8(_mm256_sub_ps(_mm256_loadu_ps(buf.as_ptr()), m));
+                let y1 = exp8(_mm256_sub_ps(_mm256_loadu_ps(buf.as_ptr().add(8)), m));
+                _mm256_storeu_ps(buf.as_mut_ptr(), y0);
+                _mm256_storeu_ps(buf.as_mut_ptr().add(8), y1);
+                if SUM {
+                    // Only the remainder's lanes are added, as `lane_sum` does.
+                    let len = _mm256_set1_epi32(rem.len() as i32);
+                    let k0 = _mm256_cmpgt_epi32(len, _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
+                    let k1 =
+                        _mm256_cmpgt_epi32(len, _mm256_setr_epi32(8, 9, 10, 11, 12, 13, 14, 15));
+                    acc0 = _mm256_blendv_ps(acc0, _mm256_add_ps(acc0, y0), _mm256_castsi256_ps(k0));
+                    acc1 = _mm256_blendv_ps(acc1, _mm256_add_ps(acc1, y1), _mm256_castsi256_ps(k1));
+                }
+            }
+            rem.copy_from_slice(&buf[..rem.len()]);
+        }
+        if !SUM {
+            return 0.0;
+        }
+        let mut a = [0.0f32; LANES];
+        // SAFETY: `a` holds 16 floats.
+        unsafe {
+            _mm256_storeu_ps(a.as_mut_ptr(), acc0);
+            _mm256_storeu_ps(a.as_mut_ptr().add(8), acc1);
+        }
+        let mut w = LANES / 2;
+        while w > 0 {
+            for l in 0..w {
+                a[l] += a[l + w];
+            }
+            w /= 2;
+        }
+        a[0]
+    }
+
+    /// [`super::softmax_stats_body`].
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn softmax_stats(s: &mut [f32], cols: usize, lse: &mut [f32], inv: &mut [f32]) {
+        for (r, row) in s.chunks_exact_mut(cols).enumerate() {
+            let m = super::row_max(row);
+            let l = exp_sub::<true>(row, m);
+            lse[r] = m + l.ln();
+            inv[r] = 1.0 / l;
+        }
+    }
+
+    /// [`super::exp_sub_rows_body`].
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn exp_sub_rows(s: &mut [f32], cols: usize, lse: &[f32]) {
+        for (row, &m) in s.chunks_exact_mut(cols).zip(lse) {
+            exp_sub::<false>(row, m);
         }
     }
 }
@@ -1148,6 +1239,106 @@ mod tests {
         assert_eq!(balanced_block(129, 128), 65);
         assert_eq!(balanced_block(7, 128), 7);
         assert_eq!(balanced_block(0, 128), 1);
+    }
+
+    /// Checks a hand-written `row ← exp(row − sub)` (returning the sum) against [`exp_f32`]
+    /// and [`lane_sum`] bit for bit: every regime (normal, subnormal and zero results, both
+    /// clamps, overflow, ±inf, NaN, ties of the rounding) plus a dense sweep, at lengths
+    /// around the lane widths.
+    #[cfg(target_arch = "x86_64")]
+    fn check_exp_sub(exp_sub: impl Fn(&mut [f32], f32) -> f32) {
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            88.722_84,
+            88.73,
+            100.0,
+            -87.0,
+            -87.4,
+            -100.0,
+            -103.9,
+            -103.95,
+            -103.97,
+            -104.0,
+            -200.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            0.5 * std::f32::consts::LN_2,
+            -1.5 * std::f32::consts::LN_2,
+        ];
+        let mut x = -110.0f32;
+        while x < 95.0 {
+            xs.push(x);
+            x += 0.013_7;
+        }
+        for len in [1, 7, 8, 9, 15, 16, 17, 31, 32, 33, 47, xs.len()] {
+            for sub in [0.0f32, 1.5, -3.25] {
+                let src = &xs[..len];
+                let mut row = src.to_vec();
+                let sum = exp_sub(&mut row, sub);
+                let want: Vec<f32> = src.iter().map(|&v| exp_f32(v - sub)).collect();
+                for (i, (&a, &b)) in row.iter().zip(&want).enumerate() {
+                    assert!(
+                        a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                        "x = {} − {sub}: {a:e} vs exp_f32 {b:e}",
+                        src[i]
+                    );
+                }
+                let ws = lane_sum(&want);
+                assert!(
+                    sum.to_bits() == ws.to_bits() || (sum.is_nan() && ws.is_nan()),
+                    "len {len}, sub {sub}: sum {sum:e} vs lane_sum {ws:e}"
+                );
+                // Finite rows (the softmax's case: the max is subtracted) must sum exactly too.
+                let finite: Vec<f32> = src.iter().copied().filter(|v| v.is_finite()).collect();
+                let mut row = finite.clone();
+                let sum = exp_sub(&mut row, sub);
+                let ws = lane_sum(&finite.iter().map(|&v| exp_f32(v - sub)).collect::<Vec<_>>());
+                assert_eq!(
+                    sum.to_bits(),
+                    ws.to_bits(),
+                    "finite row of {}",
+                    finite.len()
+                );
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_exp_rows_equal_exp_f32_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        // SAFETY: AVX-512F was detected above.
+        check_exp_sub(|row, sub| unsafe { avx512::exp_sub::<true>(row, sub) });
+        check_exp_sub(|row, sub| {
+            let copy = row.to_vec();
+            // SAFETY: as above.
+            unsafe { avx512::exp_sub::<false>(row, sub) };
+            lane_sum(&copy.iter().map(|&v| exp_f32(v - sub)).collect::<Vec<_>>())
+        });
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_exp_rows_equal_exp_f32_bit_for_bit() {
+        if !(std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            return;
+        }
+        // SAFETY: AVX2 and FMA were detected above.
+        check_exp_sub(|row, sub| unsafe { avx2::exp_sub::<true>(row, sub) });
+        check_exp_sub(|row, sub| {
+            let copy = row.to_vec();
+            // SAFETY: as above.
+            unsafe { avx2::exp_sub::<false>(row, sub) };
+            lane_sum(&copy.iter().map(|&v| exp_f32(v - sub)).collect::<Vec<_>>())
+        });
     }
 
     #[test]

@@ -364,13 +364,17 @@ fn gather_body(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK], pair: bool) {
 }
 multiversion!(fn gather_isa(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK], pair: bool) => gather_body);
 
-/// [`gather_isa`], with the hand-written pair loads on AVX-512.
+/// [`gather_isa`], with the hand-written pair loads on AVX-512 and AVX2.
 fn gather(isa: Isa, plane: &[f32], t: &Taps, out: &mut [f32; BLOCK], pair: bool) {
     #[cfg(target_arch = "x86_64")]
-    if pair && super::simd::supported(isa) == Isa::Avx512 {
-        // SAFETY: `supported` confirmed AVX-512F.
-        unsafe { avx512::gather(plane, t, out) };
-        return;
+    if pair {
+        match super::simd::supported(isa) {
+            // SAFETY: `supported` confirmed AVX-512F.
+            Isa::Avx512 => return unsafe { avx512::gather(plane, t, out) },
+            // SAFETY: `supported` confirmed AVX2 and FMA.
+            Isa::Avx2 => return unsafe { avx2::gather(plane, t, out) },
+            Isa::Scalar => {}
+        }
     }
     gather_isa(isa, plane, t, out, pair)
 }
@@ -505,6 +509,142 @@ mod avx512 {
                 }
                 _mm512_storeu_ps(gxp, ax);
                 _mm512_storeu_ps(gyp, ay);
+            }
+        }
+    }
+}
+
+/// Hand-written AVX2 versions of the pair-load loops: 8 pixels per step, two 4-lane 8-byte
+/// gathers per pair row, de-interleaved with one in-lane `vshufps` (the gather indices are
+/// ordered so that no cross-lane shuffle is needed). Same operations in the same order as
+/// [`taps4`] + [`gather_loop`] / [`grid_grad_loop`], so bit-identical to them.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use super::{BLOCK, Taps};
+
+    /// Swap and validity masks of pixels `p..p + 8` (all-ones lanes where set).
+    #[derive(Clone, Copy)]
+    struct Masks {
+        swap: __m256,
+        ok: [__m256; 4],
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn masks8(t: &Taps, p: usize) -> Masks {
+        debug_assert!(p + 8 <= BLOCK);
+        // SAFETY: `p + 8 ≤ BLOCK` for the 8-float loads below.
+        unsafe {
+            let nz = |a: &[f32; BLOCK]| {
+                _mm256_cmp_ps::<_CMP_NEQ_UQ>(
+                    _mm256_loadu_ps(a.as_ptr().add(p)),
+                    _mm256_setzero_ps(),
+                )
+            };
+            Masks {
+                swap: nz(&t.swap),
+                ok: [nz(&t.ok[0]), nz(&t.ok[1]), nz(&t.ok[2]), nz(&t.ok[3])],
+            }
+        }
+    }
+
+    /// nw, ne, sw, se of pixels `p..p + 8` (0 outside the image).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn taps8(plane: &[f32], t: &Taps, p: usize, m: Masks) -> [__m256; 4] {
+        debug_assert!(p + 8 <= BLOCK);
+        // SAFETY: `p + 8 ≤ BLOCK` (callers step by 8 over a BLOCK multiple of 16); the pair
+        // offsets are clamped so both values of every pair lie inside the plane (`taps_loop`).
+        let pairs = |r: usize| unsafe {
+            let idx = _mm256_loadu_si256(t.pair[r].as_ptr().add(p) as *const __m256i);
+            // Pixels 0, 1, 4, 5 in the first gather and 2, 3, 6, 7 in the second: each
+            // 128-bit half of the results then holds the pairs that `vshufps` puts in order.
+            let idx = _mm256_permute4x64_epi64::<0b11_01_10_00>(idx);
+            let base = plane.as_ptr() as *const i64;
+            let lo = _mm256_i32gather_epi64::<4>(base, _mm256_castsi256_si128(idx));
+            let hi = _mm256_i32gather_epi64::<4>(base, _mm256_extracti128_si256::<1>(idx));
+            let (lo, hi) = (_mm256_castsi256_ps(lo), _mm256_castsi256_ps(hi));
+            (
+                _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi),
+                _mm256_shuffle_ps::<0b11_01_11_01>(lo, hi),
+            )
+        };
+        let ((a, b), (c, e)) = (pairs(0), pairs(1));
+        let swap = m.swap;
+        let v = [
+            _mm256_blendv_ps(a, b, swap),
+            _mm256_blendv_ps(b, a, swap),
+            _mm256_blendv_ps(c, e, swap),
+            _mm256_blendv_ps(e, c, swap),
+        ];
+        [
+            _mm256_and_ps(m.ok[0], v[0]),
+            _mm256_and_ps(m.ok[1], v[1]),
+            _mm256_and_ps(m.ok[2], v[2]),
+            _mm256_and_ps(m.ok[3], v[3]),
+        ]
+    }
+
+    /// [`super::gather_loop::<true>`].
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn gather(plane: &[f32], t: &Taps, out: &mut [f32; BLOCK]) {
+        for p in (0..BLOCK).step_by(8) {
+            let [v0, v1, v2, v3] = taps8(plane, t, p, masks8(t, p));
+            // SAFETY: `p + 8 ≤ BLOCK`.
+            unsafe {
+                let w = |k: usize| _mm256_loadu_ps(t.w[k].as_ptr().add(p));
+                let o = _mm256_add_ps(
+                    _mm256_add_ps(
+                        _mm256_add_ps(_mm256_mul_ps(v0, w(0)), _mm256_mul_ps(v1, w(1))),
+                        _mm256_mul_ps(v2, w(2)),
+                    ),
+                    _mm256_mul_ps(v3, w(3)),
+                );
+                _mm256_storeu_ps(out.as_mut_ptr().add(p), o);
+            }
+        }
+    }
+
+    /// [`super::grid_grad_loop::<true>`] for the channels `planes` (channel `c`'s gout is
+    /// `gout[c]`), in channel order: the masks, distances and the running `gx`, `gy` stay in
+    /// registers across channels (the same additions in the same order as one call per
+    /// channel).
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn grid_grad(
+        planes: &[&[f32]],
+        t: &Taps,
+        gout: &[[f32; BLOCK]; 4],
+        gx: &mut [f32; BLOCK],
+        gy: &mut [f32; BLOCK],
+    ) {
+        assert!(planes.len() <= gout.len());
+        for p in (0..BLOCK).step_by(8) {
+            let m = masks8(t, p);
+            // SAFETY: `p + 8 ≤ BLOCK`.
+            unsafe {
+                let ld = |a: &[f32; BLOCK]| _mm256_loadu_ps(a.as_ptr().add(p));
+                let (n, s, w, e) = (ld(&t.d[0]), ld(&t.d[1]), ld(&t.d[2]), ld(&t.d[3]));
+                let gxp = gx.as_mut_ptr().add(p);
+                let gyp = gy.as_mut_ptr().add(p);
+                let (mut ax, mut ay) = (_mm256_loadu_ps(gxp), _mm256_loadu_ps(gyp));
+                for (plane, g) in planes.iter().zip(gout) {
+                    let [nw, ne, sw, se] = taps8(plane, t, p, m);
+                    let g = ld(g);
+                    let dx = _mm256_add_ps(
+                        _mm256_mul_ps(_mm256_sub_ps(ne, nw), s),
+                        _mm256_mul_ps(_mm256_sub_ps(se, sw), n),
+                    );
+                    let dy = _mm256_add_ps(
+                        _mm256_mul_ps(_mm256_sub_ps(sw, nw), e),
+                        _mm256_mul_ps(_mm256_sub_ps(se, ne), w),
+                    );
+                    ax = _mm256_add_ps(ax, _mm256_mul_ps(dx, g));
+                    ay = _mm256_add_ps(ay, _mm256_mul_ps(dy, g));
+                }
+                _mm256_storeu_ps(gxp, ax);
+                _mm256_storeu_ps(gyp, ay);
             }
         }
     }
@@ -872,8 +1012,8 @@ impl Scratch {
 
 /// One pixel range of one image's backward.
 struct RangeJob<'a> {
-    /// Use the hand-written AVX-512 pair loads (the CPU has AVX-512F and it was asked for).
-    avx512: bool,
+    /// The level of the hand-written pair loads (already lowered to what the CPU has).
+    simd: Isa,
     d: &'a Dims,
     geo: &'a Geo,
     input_b: &'a [f32],
@@ -947,19 +1087,23 @@ fn backward_range_body(
             }
             if ggrid.is_some() {
                 let plane = |c: usize| &job.input_b[(c0 + c) * plane_in..(c0 + c + 1) * plane_in];
-                #[cfg(target_arch = "x86_64")]
-                if job.avx512 && d.wi >= 2 {
-                    let planes: [&[f32]; 4] = std::array::from_fn(|c| plane(c.min(cg - 1)));
-                    // SAFETY: `avx512` is set only when the CPU has AVX-512F.
-                    unsafe { avx512::grid_grad(&planes[..cg], &t, &gch, &mut gx, &mut gy) };
-                } else {
-                    for (c, ch) in gch.iter().enumerate().take(cg) {
-                        grid_grad_body(plane(c), &t, ch, &mut gx, &mut gy, d.wi >= 2);
+                let planes: [&[f32]; 4] = std::array::from_fn(|c| plane(c.min(cg - 1)));
+                match job.simd {
+                    // SAFETY: `simd` is lowered to what the CPU has (`supported`).
+                    #[cfg(target_arch = "x86_64")]
+                    Isa::Avx512 if d.wi >= 2 => unsafe {
+                        avx512::grid_grad(&planes[..cg], &t, &gch, &mut gx, &mut gy)
+                    },
+                    // SAFETY: as above.
+                    #[cfg(target_arch = "x86_64")]
+                    Isa::Avx2 if d.wi >= 2 => unsafe {
+                        avx2::grid_grad(&planes[..cg], &t, &gch, &mut gx, &mut gy)
+                    },
+                    _ => {
+                        for (plane, ch) in planes.iter().zip(gch.iter()).take(cg) {
+                            grid_grad_body(plane, &t, ch, &mut gx, &mut gy, d.wi >= 2);
+                        }
                     }
-                }
-                #[cfg(not(target_arch = "x86_64"))]
-                for (c, ch) in gch.iter().enumerate().take(cg) {
-                    grid_grad_body(plane(c), &t, ch, &mut gx, &mut gy, d.wi >= 2);
                 }
             }
             if let Some(acc) = acc.as_deref_mut() {
@@ -1063,7 +1207,7 @@ pub fn backward_with(
         let want_gi = gi.is_some();
         let range = |p0: usize, p1: usize, gg: Option<&mut [f32]>| {
             let job = RangeJob {
-                avx512: cfg!(target_arch = "x86_64") && super::simd::supported(isa) == Isa::Avx512,
+                simd: super::simd::supported(isa),
                 d,
                 geo: &geo,
                 input_b,
