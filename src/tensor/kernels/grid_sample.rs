@@ -514,10 +514,12 @@ mod avx512 {
     }
 }
 
-/// Hand-written AVX2 versions of the pair-load loops: 8 pixels per step, two 4-lane 8-byte
-/// gathers per pair row, de-interleaved with one in-lane `vshufps` (the gather indices are
-/// ordered so that no cross-lane shuffle is needed). Same operations in the same order as
+/// Hand-written AVX2 versions of the pair-load loops: 8 pixels per step, eight 8-byte loads per
+/// pair row inserted into two vectors, de-interleaved with in-lane `vshufps` (the pixels are
+/// placed so that no cross-lane shuffle is needed). Same operations in the same order as
 /// [`taps4`] + [`gather_loop`] / [`grid_grad_loop`], so bit-identical to them.
+/// Plain loads rather than `vpgatherdq`, which was slower than the loads (and, for the forward,
+/// than the portable loop) on Zen 3 (BENCHMARKS.md, Vision ops).
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
@@ -558,14 +560,13 @@ mod avx2 {
         // SAFETY: `p + 8 ≤ BLOCK` (callers step by 8 over a BLOCK multiple of 16); the pair
         // offsets are clamped so both values of every pair lie inside the plane (`taps_loop`).
         let pairs = |r: usize| unsafe {
-            let idx = _mm256_loadu_si256(t.pair[r].as_ptr().add(p) as *const __m256i);
-            // Pixels 0, 1, 4, 5 in the first gather and 2, 3, 6, 7 in the second: each
-            // 128-bit half of the results then holds the pairs that `vshufps` puts in order.
-            let idx = _mm256_permute4x64_epi64::<0b11_01_10_00>(idx);
-            let base = plane.as_ptr() as *const i64;
-            let lo = _mm256_i32gather_epi64::<4>(base, _mm256_castsi256_si128(idx));
-            let hi = _mm256_i32gather_epi64::<4>(base, _mm256_extracti128_si256::<1>(idx));
-            let (lo, hi) = (_mm256_castsi256_ps(lo), _mm256_castsi256_ps(hi));
+            let off = t.pair[r].as_ptr().add(p);
+            let base = plane.as_ptr();
+            let ld = |k: usize| (base.offset(*off.add(k) as isize) as *const i64).read_unaligned();
+            // Pixels 0, 1, 4, 5 in the first vector and 2, 3, 6, 7 in the second: each 128-bit
+            // half then holds the pairs that `vshufps` puts in order.
+            let lo = _mm256_castsi256_ps(_mm256_setr_epi64x(ld(0), ld(1), ld(4), ld(5)));
+            let hi = _mm256_castsi256_ps(_mm256_setr_epi64x(ld(2), ld(3), ld(6), ld(7)));
             (
                 _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi),
                 _mm256_shuffle_ps::<0b11_01_11_01>(lo, hi),
