@@ -466,26 +466,38 @@ mod avx2 {
                 }
             }
         }
-        let rem = chunks.into_remainder();
-        if !rem.is_empty() {
-            // Through a 16-float buffer (AVX2 has no masked float load that leaves the
-            // accumulator's lanes alone); the lanes past the row are computed and dropped.
-            let mut buf = [0.0f32; LANES];
-            buf[..rem.len()].copy_from_slice(rem);
-            // SAFETY: `buf` holds 16 floats.
+        // The remainder's element `l` goes to lane `l` (as in `lane_sum`): a full 8-float
+        // piece to lanes 0–7, the tail after it to the next lanes.
+        let mut rem = chunks.into_remainder();
+        let mut tail_acc = &mut acc0;
+        if rem.len() >= 8 {
+            let (c, rest) = rem.split_at_mut(8);
+            // SAFETY: `c` holds exactly 8 floats; unaligned loads/stores.
             unsafe {
-                let y0 = exp8(_mm256_sub_ps(_mm256_loadu_ps(buf.as_ptr()), m));
-                let y1 = exp8(_mm256_sub_ps(_mm256_loadu_ps(buf.as_ptr().add(8)), m));
-                _mm256_storeu_ps(buf.as_mut_ptr(), y0);
-                _mm256_storeu_ps(buf.as_mut_ptr().add(8), y1);
+                let y = exp8(_mm256_sub_ps(_mm256_loadu_ps(c.as_ptr()), m));
+                _mm256_storeu_ps(c.as_mut_ptr(), y);
+                if SUM {
+                    acc0 = _mm256_add_ps(acc0, y);
+                }
+            }
+            rem = rest;
+            tail_acc = &mut acc1;
+        }
+        if !rem.is_empty() {
+            // Through an 8-float buffer (AVX2 has no masked float load that leaves the
+            // accumulator's lanes alone); the lanes past the row are computed and dropped.
+            let mut buf = [0.0f32; 8];
+            buf[..rem.len()].copy_from_slice(rem);
+            // SAFETY: `buf` holds 8 floats.
+            unsafe {
+                let y = exp8(_mm256_sub_ps(_mm256_loadu_ps(buf.as_ptr()), m));
+                _mm256_storeu_ps(buf.as_mut_ptr(), y);
                 if SUM {
                     // Only the remainder's lanes are added, as `lane_sum` does.
                     let len = _mm256_set1_epi32(rem.len() as i32);
-                    let k0 = _mm256_cmpgt_epi32(len, _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
-                    let k1 =
-                        _mm256_cmpgt_epi32(len, _mm256_setr_epi32(8, 9, 10, 11, 12, 13, 14, 15));
-                    acc0 = _mm256_blendv_ps(acc0, _mm256_add_ps(acc0, y0), _mm256_castsi256_ps(k0));
-                    acc1 = _mm256_blendv_ps(acc1, _mm256_add_ps(acc1, y1), _mm256_castsi256_ps(k1));
+                    let k = _mm256_cmpgt_epi32(len, _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
+                    let a = *tail_acc;
+                    *tail_acc = _mm256_blendv_ps(a, _mm256_add_ps(a, y), _mm256_castsi256_ps(k));
                 }
             }
             rem.copy_from_slice(&buf[..rem.len()]);
