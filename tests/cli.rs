@@ -1132,9 +1132,15 @@ fn demo_runs_end_to_end_at_a_toy_size() {
         "loss_monodepth2.png",
         "loss_tcdepth.png",
         "results.json",
+        "depth_grid.png",
+        "flicker.png",
+        "drive.gif",
     ] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
+    let gif = std::fs::read(out.join("drive.gif")).unwrap();
+    assert!(gif.starts_with(b"GIF89a") && gif.ends_with(&[0x3B]));
+    assert!(report.contains("![the drive, frame by frame](drive.gif)"));
     let t0 = std::time::Instant::now();
     let again = args.run().expect("demo again");
     assert_eq!(again.results.models, summary.results.models);

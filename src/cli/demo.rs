@@ -20,6 +20,7 @@ use crate::data::{Dataset, KittiRaw};
 use crate::error::{Error, Result};
 use crate::export::colorize;
 use crate::export::colormap::magma;
+use crate::export::gif::{grid_frames, write_gif};
 use crate::export::plot::{FlickerPlot, ImageGrid, SliceAt};
 use crate::export::ply::{PlyFormat, backproject, write_ply};
 use crate::export::write_disparity_png;
@@ -210,8 +211,9 @@ impl DemoArgs {
         })
     }
 
-    /// `depth_grid.png` (RGB | ground truth | Monodepth2 | TC-Depth for three frames) and
-    /// `flicker.png` (the x–t slice of the centre column over the held-out drive).
+    /// `depth_grid.png` (RGB | ground truth | Monodepth2 | TC-Depth for three frames),
+    /// `flicker.png` (the x–t slice of the centre column over the held-out drive) and `drive.gif`
+    /// (every frame of that drive, the four columns side by side).
     fn grid_and_flicker(&self, exp: &ReproduceArgs, tc: &Predictor, md2: &Predictor) -> Result<()> {
         let test = exp.test_root();
         let drive = test.join(drive_folder(1));
@@ -238,10 +240,8 @@ impl DemoArgs {
                 let s = gm / dm;
                 models.push(depth.map(|d| if d > 0.0 { 1.0 / (s * d) } else { 0.0 }));
             }
-            if picks.contains(&i) {
-                let f = window.frame(i).expect("loaded by predict");
-                rgb.push(f.input.to_rgb_image());
-            }
+            let f = window.frame(i).expect("loaded by predict");
+            rgb.push(f.input.to_rgb_image());
             pred_tc.push(models.pop().expect("two models"));
             pred_md2.push(models.pop().expect("two models"));
             gt.push(g.map(|d| if d > 0.0 { 1.0 / d } else { 0.0 }));
@@ -256,11 +256,11 @@ impl DemoArgs {
             .title("Held-out drive: disparity after per-frame median scaling")
             .column_titles(&["RGB", "ground truth", "Monodepth2", "TC-Depth"])
             .colorbar(magma, 0.0, hi, "disparity (1/m)");
-        for (j, &f) in picks.iter().enumerate() {
+        for &f in &picks {
             grid = grid.labeled_row(
                 &format!("frame {f}"),
                 &[
-                    rgb[j].clone(),
+                    rgb[f].clone(),
                     colorize(&gt[f], magma, 0.0, hi)?,
                     colorize(&pred_md2[f], magma, 0.0, hi)?,
                     colorize(&pred_tc[f], magma, 0.0, hi)?,
@@ -272,12 +272,30 @@ impl DemoArgs {
             "Flicker over time: the centre column of every frame",
             SliceAt::Column(self.width / 2),
         )
-        .context(&rgb[1])
+        .context(&rgb[picks[1]])
         .model("ground truth", &gt)
         .model("Monodepth2", &pred_md2)
         .model("TC-Depth", &pred_tc)
         .colorbar(magma, 0.0, hi, "disparity (1/m)")
-        .save(&self.out.join("flicker.png"))
+        .save(&self.out.join("flicker.png"))?;
+        let cells = (0..n)
+            .map(|f| {
+                Ok(vec![
+                    rgb[f].clone(),
+                    colorize(&gt[f], magma, 0.0, hi)?,
+                    colorize(&pred_md2[f], magma, 0.0, hi)?,
+                    colorize(&pred_tc[f], magma, 0.0, hi)?,
+                ])
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let pictures = grid_frames(
+            "Held-out drive, frame by frame: disparity after per-frame median scaling",
+            &["RGB", "ground truth", "Monodepth2", "TC-Depth"],
+            (magma, 0.0, hi, "disparity (1/m)"),
+            &cells,
+        )?;
+        // 8 frames per second: slow enough to follow one object, fast enough to see flicker.
+        write_gif(&self.out.join("drive.gif"), &pictures, 12)
     }
 
     fn pictures(&self, exp: &ReproduceArgs) -> Result<String> {
@@ -333,7 +351,7 @@ impl DemoArgs {
         write_ply(&self.out.join("tcdepth.ply"), &cloud, PlyFormat::BinaryLe)?;
         self.grid_and_flicker(exp, &tc, &md2)?;
         Ok(format!(
-            "## Pictures (held-out drive)\n\n![depth of three frames](depth_grid.png)\n\nDisparity (1/m) after per-frame median scaling to the ground truth, one colour bar for all. Flicker over time: one image column (marked in the frame) of every frame's disparity, time left to right — a temporally consistent model draws smooth streaks:\n\n![flicker](flicker.png)\n\n### Frame {}\n\n| input | TC-Depth disparity | Monodepth2 disparity |\n|---|---|---|\n| ![](frame.png) | ![](disp_tcdepth.png) | ![](disp_monodepth2.png) |\n\nLoss curves: `loss_monodepth2.png`, `loss_tcdepth.png`. `tcdepth.ply`: TC-Depth's depth of that frame as a coloured point cloud (unscaled: monocular depth is known up to scale).\n",
+            "## Pictures (held-out drive)\n\n![depth of three frames](depth_grid.png)\n\nDisparity (1/m) after per-frame median scaling to the ground truth, one colour bar for all. Flicker over time: one image column (marked in the frame) of every frame's disparity, time left to right — a temporally consistent model draws smooth streaks:\n\n![flicker](flicker.png)\n\nThe whole held-out drive as an animation (RGB, ground truth, Monodepth2, TC-Depth side by side; flicker shows as depth that changes where the scene does not):\n\n![the drive, frame by frame](drive.gif)\n\n### Frame {}\n\n| input | TC-Depth disparity | Monodepth2 disparity |\n|---|---|---|\n| ![](frame.png) | ![](disp_tcdepth.png) | ![](disp_monodepth2.png) |\n\nLoss curves: `loss_monodepth2.png`, `loss_tcdepth.png`. `tcdepth.ply`: TC-Depth's depth of that frame as a coloured point cloud (unscaled: monocular depth is known up to scale).\n",
             i + 1
         ))
     }
