@@ -10,7 +10,7 @@
 
 use tcdepth::autograd::ops::attention as att;
 use tcdepth::tensor::kernels::attention as ka;
-use tcdepth::tensor::kernels::simd::Isa;
+use tcdepth::tensor::kernels::simd::{Isa, with_isa};
 use tcdepth::{Tape, Tensor};
 
 fn assert_close(what: &str, got: &Tensor, want: &Tensor, rtol: f32) {
@@ -251,26 +251,29 @@ fn attention_kernels(isa: Isa, threads: usize) -> Vec<Vec<f32>> {
         .build()
         .unwrap();
     pool.install(|| {
-        let (out, lse) = ka::attention_forward_with(isa, q.data(), k.data(), v.data(), dims, 0.2);
+        let (out, lse) = with_isa(isa, || {
+            ka::attention_forward(q.data(), k.data(), v.data(), dims, 0.2)
+        });
         let mut dq = vec![0.5f32; q.numel()];
         let mut dk = vec![0.0f32; k.numel()];
         let mut dv = vec![-0.25f32; v.numel()];
-        ka::attention_backward_with(
-            isa,
-            q.data(),
-            k.data(),
-            v.data(),
-            &out,
-            &lse,
-            g.data(),
-            dims,
-            0.2,
-            ka::AttnGrads {
-                dq: Some(&mut dq),
-                dk: Some(&mut dk),
-                dv: Some(&mut dv),
-            },
-        );
+        with_isa(isa, || {
+            ka::attention_backward(
+                q.data(),
+                k.data(),
+                v.data(),
+                &out,
+                &lse,
+                g.data(),
+                dims,
+                0.2,
+                ka::AttnGrads {
+                    dq: Some(&mut dq),
+                    dk: Some(&mut dk),
+                    dv: Some(&mut dv),
+                },
+            )
+        });
         vec![out, lse, dq, dk, dv]
     })
 }
@@ -368,7 +371,7 @@ fn pairwise_distance_matches_reference_and_is_exactly_symmetric() {
         }
     }
     for isa in Isa::available() {
-        let di = ka::pairwise_distance_with(isa, p.data(), b, 4, n);
+        let di = with_isa(isa, || ka::pairwise_distance(p.data(), b, 4, n));
         assert!(di == d.data(), "{isa:?} distances differ");
     }
 }
@@ -419,20 +422,13 @@ fn spatial_kernels_agree_exactly_across_isas_and_threads() {
             .build()
             .unwrap();
         pool.install(|| {
-            let (z, cs) =
-                ka::spatial_aggregate_forward_with(isa, v.data(), dist.data(), b, c, n, 0.25);
+            let (z, cs) = with_isa(isa, || {
+                ka::spatial_aggregate_forward(v.data(), dist.data(), b, c, n, 0.25)
+            });
             let mut dv = vec![0.125f32; v.numel()];
-            ka::spatial_aggregate_backward_with(
-                isa,
-                dist.data(),
-                &cs,
-                g.data(),
-                &mut dv,
-                b,
-                c,
-                n,
-                0.25,
-            );
+            with_isa(isa, || {
+                ka::spatial_aggregate_backward(dist.data(), &cs, g.data(), &mut dv, b, c, n, 0.25)
+            });
             vec![z, cs, dv]
         })
     };

@@ -5,7 +5,7 @@ use tcdepth::autograd::ops::grid_sample::{self as gs, Padding};
 use tcdepth::camera::{Intrinsics, KITTI_NORMALISED, matrix_to_tensor};
 use tcdepth::geometry::{self, PoseRotation};
 use tcdepth::tensor::kernels::grid_sample as k;
-use tcdepth::tensor::kernels::simd::Isa;
+use tcdepth::tensor::kernels::simd::{Isa, with_isa};
 use tcdepth::{Tape, Tensor};
 
 fn dims(n: usize, c: usize, hi: usize, wi: usize, ho: usize, wo: usize) -> k::Dims {
@@ -43,7 +43,7 @@ fn grid_sample_matches_reference_on_every_isa_and_thread_count() {
                 padding,
                 ac,
             );
-            let base = k::forward_with(Isa::Scalar, &d, &img, &gr, padding, ac);
+            let base = with_isa(Isa::Scalar, || k::forward(&d, &img, &gr, padding, ac));
             let err = base
                 .iter()
                 .zip(&want)
@@ -55,17 +55,18 @@ fn grid_sample_matches_reference_on_every_isa_and_thread_count() {
             );
             let mut gi0 = vec![0.0f32; img.len()];
             let mut gg0 = vec![0.0f32; gr.len()];
-            k::backward_with(
-                Isa::Scalar,
-                &d,
-                &img,
-                &gr,
-                &gout,
-                padding,
-                ac,
-                Some(&mut gi0),
-                Some(&mut gg0),
-            );
+            with_isa(Isa::Scalar, || {
+                k::backward(
+                    &d,
+                    &img,
+                    &gr,
+                    &gout,
+                    padding,
+                    ac,
+                    Some(&mut gi0),
+                    Some(&mut gg0),
+                )
+            });
             for isa in Isa::available() {
                 for threads in [1, 2] {
                     let pool = rayon::ThreadPoolBuilder::new()
@@ -73,36 +74,29 @@ fn grid_sample_matches_reference_on_every_isa_and_thread_count() {
                         .build()
                         .unwrap();
                     pool.install(|| {
-                        let f = k::forward_with(isa, &d, &img, &gr, padding, ac);
+                        let f = with_isa(isa, || k::forward(&d, &img, &gr, padding, ac));
                         assert_eq!(f, base, "{isa:?}/{threads}: forward differs from scalar");
                         let mut gi = vec![0.0f32; img.len()];
                         let mut gg = vec![0.0f32; gr.len()];
-                        k::backward_with(
-                            isa,
-                            &d,
-                            &img,
-                            &gr,
-                            &gout,
-                            padding,
-                            ac,
-                            Some(&mut gi),
-                            Some(&mut gg),
-                        );
+                        with_isa(isa, || {
+                            k::backward(
+                                &d,
+                                &img,
+                                &gr,
+                                &gout,
+                                padding,
+                                ac,
+                                Some(&mut gi),
+                                Some(&mut gg),
+                            )
+                        });
                         assert_eq!(gi, gi0, "{isa:?}/{threads}: image gradient differs");
                         assert_eq!(gg, gg0, "{isa:?}/{threads}: grid gradient differs");
                         // only one of the two gradients
                         let mut gg1 = vec![0.0f32; gr.len()];
-                        k::backward_with(
-                            isa,
-                            &d,
-                            &img,
-                            &gr,
-                            &gout,
-                            padding,
-                            ac,
-                            None,
-                            Some(&mut gg1),
-                        );
+                        with_isa(isa, || {
+                            k::backward(&d, &img, &gr, &gout, padding, ac, None, Some(&mut gg1))
+                        });
                         assert_eq!(gg1, gg0);
                     });
                 }
@@ -338,7 +332,7 @@ fn image_gradient_is_the_adjoint_at_awkward_sizes() {
         let gout = Tensor::rand_normal(&[n * c * ho * wo], 0.0, 1.0, 13).into_vec();
         for padding in [Padding::Zeros, Padding::Border] {
             for ac in [false, true] {
-                let fu = k::forward_with(Isa::Scalar, &d, &u, &gr, padding, ac);
+                let fu = with_isa(Isa::Scalar, || k::forward(&d, &u, &gr, padding, ac));
                 let rhs: f64 = gout
                     .iter()
                     .zip(&fu)
@@ -349,17 +343,18 @@ fn image_gradient_is_the_adjoint_at_awkward_sizes() {
                     // Accumulates: start from a non-zero gradient.
                     let mut gi = vec![0.25f32; img.len()];
                     let mut gg = vec![0.0f32; gr.len()];
-                    k::backward_with(
-                        isa,
-                        &d,
-                        &img,
-                        &gr,
-                        &gout,
-                        padding,
-                        ac,
-                        Some(&mut gi),
-                        Some(&mut gg),
-                    );
+                    with_isa(isa, || {
+                        k::backward(
+                            &d,
+                            &img,
+                            &gr,
+                            &gout,
+                            padding,
+                            ac,
+                            Some(&mut gi),
+                            Some(&mut gg),
+                        )
+                    });
                     let lhs: f64 = gi
                         .iter()
                         .zip(&u)

@@ -675,7 +675,7 @@ pub fn attention_forward(
 /// # Panics
 /// As [`attention_forward`].
 #[track_caller]
-pub fn attention_forward_with(
+fn attention_forward_with(
     isa: Isa,
     q: &[f32],
     k: &[f32],
@@ -782,7 +782,7 @@ pub fn attention_backward(
 /// As [`attention_backward`].
 #[allow(clippy::too_many_arguments)]
 #[track_caller]
-pub fn attention_backward_with(
+fn attention_backward_with(
     isa: Isa,
     q: &[f32],
     k: &[f32],
@@ -1001,7 +1001,7 @@ pub fn spatial_aggregate_forward(
 /// # Panics
 /// As [`spatial_aggregate_forward`].
 #[track_caller]
-pub fn spatial_aggregate_forward_with(
+fn spatial_aggregate_forward_with(
     isa: Isa,
     v: &[f32],
     dist: &[f32],
@@ -1100,7 +1100,7 @@ pub fn spatial_aggregate_backward(
 /// As [`spatial_aggregate_backward`].
 #[allow(clippy::too_many_arguments)]
 #[track_caller]
-pub fn spatial_aggregate_backward_with(
+fn spatial_aggregate_backward_with(
     isa: Isa,
     dist: &[f32],
     colsum: &[f32],
@@ -1207,7 +1207,7 @@ pub fn pairwise_distance(points: &[f32], batch: usize, dims: usize, n: usize) ->
 /// # Panics
 /// As [`pairwise_distance`].
 #[track_caller]
-pub fn pairwise_distance_with(
+fn pairwise_distance_with(
     isa: Isa,
     points: &[f32],
     batch: usize,

@@ -884,7 +884,7 @@ type GradSlots<'a> = (Option<&'a mut [f32]>, Option<&'a mut [f32]>);
 /// # Panics
 /// If a slice length does not match `d`.
 #[track_caller]
-pub fn forward_with(
+fn forward_with(
     isa: Isa,
     d: &Dims,
     input: &[f32],
@@ -1162,7 +1162,7 @@ fn backward_range(
 /// If a slice length does not match `d`.
 #[allow(clippy::too_many_arguments)]
 #[track_caller]
-pub fn backward_with(
+fn backward_with(
     isa: Isa,
     d: &Dims,
     input: &[f32],
