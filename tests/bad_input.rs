@@ -730,7 +730,7 @@ fn resume_refuses_changed_options_and_keeps_the_log_exact() {
     a.push("--force-resume");
     refused(
         &a,
-        &["checkpoint.safetensors", "trained as model Monodepth2"],
+        &["checkpoint.safetensors", "trained with --model Monodepth2"],
     );
     // A stale temp file is removed, and log.csv holds each step once after the resume.
     std::fs::write(run.join("checkpoint.safetensors.tmp"), b"half a checkpoint").unwrap();

@@ -324,6 +324,34 @@ fn photometric_case(g: &mut Gen) -> Case {
     )
 }
 
+fn identity_masked_case(g: &mut Gen) -> Case {
+    let (b, h, w) = (g.size(1, 2), g.size(1, 4), g.inner());
+    let n = b * h * w;
+    let s = [b, 1, h, w];
+    let rep = g.uniform(n, 0.05, 0.5);
+    let id = g.uniform(n, 0.05, 0.5);
+    let am: Vec<f64> = (0..n).map(|_| g.rng().below(2) as f64).collect();
+    Case::new(
+        "where",
+        format!("identity_masked_mean {s:?}"),
+        vec![
+            Input::var(&s, rep),
+            Input::constant(&s, id),
+            Input::constant(&s, am),
+        ],
+        Box::new(|v| {
+            let (id, m) = (v[1].to_tensor(), v[2].to_tensor());
+            loss::identity_masked_mean(v[0], &id, &m)
+        }),
+        Box::new(move |x| {
+            let s: f64 = (0..n)
+                .map(|i| if x[2][i] != 0.0 { x[0][i] } else { x[1][i] })
+                .sum();
+            vec![s / n as f64]
+        }),
+    )
+}
+
 fn reference_case(g: &mut Gen) -> Case {
     let (b, h, w) = (g.size(1, 2), g.size(2, 3), g.size(2, 5));
     let (oh, ow) = (h * 2 + g.size(0, 2), w * 3);
@@ -423,4 +451,9 @@ fn motion_consistency() {
 #[test]
 fn photometric_masked_min() {
     run(photometric_case);
+}
+
+#[test]
+fn photometric_identity_masked() {
+    run(identity_masked_case);
 }

@@ -163,7 +163,9 @@ fn a_non_finite_loss_is_named() {
     let tape = Tape::new();
     let ctx = Ctx::new(&tape, &nets.store, BnMode::Train);
     let mut rng = tcdepth::tensor::Rng::new(1);
-    let e = match forward_loss(&nets, &tape, &ctx, None, &batch, &opts, false, &mut rng) {
+    let e = match forward_loss(
+        &nets, &tape, &ctx, None, &batch, &opts, false, &mut rng, None,
+    ) {
         Ok(_) => panic!("a NaN weight must give a non-finite loss error"),
         Err(e) => e.to_string(),
     };

@@ -1,5 +1,5 @@
 //! Camera geometry as tape ops: intrinsics, back-projection, projection, axis-angle → SE(3), depth
-//! warping (spec §2.10, §2.11, §3), plus the non-differentiable mask helpers ([`masks`]).
+//! warping (spec §2.10, §2.11, §3).
 //!
 //! | function | spec | reference code |
 //! |---|---|---|
@@ -16,8 +16,6 @@
 //! Everything taking a [`Var`] records checked ops, so gradients reach depth, pose parameters,
 //! `T` and intrinsics. Constant camera math uses nalgebra in f64 ([`Intrinsics::matrix`],
 //! [`matrix_to_tensor`], [`rigid_inverse_f64`]).
-
-pub mod masks;
 
 use nalgebra::Matrix4;
 

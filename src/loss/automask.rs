@@ -5,6 +5,8 @@ use crate::autograd::Var;
 use crate::tensor::kernels::reduce as rk;
 use crate::tensor::{Rng, Tensor};
 
+use super::photometric::photometric_error;
+
 /// Standard deviation of the identity reprojection's tie-breaking noise (`torch.randn · 1e-5`).
 pub const IDENTITY_NOISE_STD: f32 = 1e-5;
 
@@ -51,6 +53,26 @@ pub fn min_over_sources_tensor(errors: &[&Tensor]) -> Tensor {
         }
     }
     out
+}
+
+/// E_id before its tie noise: the per-pixel minimum over the sources of `E_pe(I_f, I_0)`, with
+/// `color` the frames [0, −1, +1] as tape constants (B,3,H,W). It depends on the images only, so
+/// the objectives compute it once for all scales; no gradient.
+///
+/// # Panics
+/// If `color` has fewer than two frames or their shapes differ.
+#[track_caller]
+pub fn identity_reprojection(color: &[Var<'_>]) -> Tensor {
+    assert!(
+        color.len() >= 2,
+        "identity_reprojection: {} frames, need the target and at least one source",
+        color.len()
+    );
+    let identity: Vec<Tensor> = color[1..]
+        .iter()
+        .map(|&c| photometric_error(c, color[0]).to_tensor())
+        .collect();
+    min_over_sources_tensor(&identity.iter().collect::<Vec<_>>())
 }
 
 /// How the identity reprojection's ties are broken.
@@ -128,6 +150,44 @@ pub fn auto_mask(reprojection: &Tensor, identity: &Tensor) -> Tensor {
     Tensor::from_vec(reprojection.shape(), data)
 }
 
+/// Logical and of two 0/1 masks, 1.0 where both are nonzero (`a & b`; e.g. M_auto · M_m).
+///
+/// # Panics
+/// If the shapes differ.
+#[track_caller]
+pub fn mask_and(a: &Tensor, b: &Tensor) -> Tensor {
+    assert_eq!(
+        a.shape(),
+        b.shape(),
+        "mask_and: shapes {:?} and {:?} differ",
+        a.shape(),
+        b.shape()
+    );
+    let d = a
+        .data()
+        .iter()
+        .zip(b.data())
+        .map(|(&x, &y)| if x != 0.0 && y != 0.0 { 1.0 } else { 0.0 })
+        .collect();
+    Tensor::from_vec(a.shape(), d)
+}
+
+/// Monodepth2's photometric term (§5.5 [CODE≠MONODEPTH2]): the mean over **all** pixels of
+/// `min(E_id, E_rep)` as the auto-mask decided it — `reprojection` where `mask` is nonzero, the
+/// constant `identity` elsewhere (no gradient there). TC-Depth takes the [`masked_mean`] instead.
+///
+/// # Panics
+/// If the three shapes differ.
+#[track_caller]
+pub fn identity_masked_mean<'t>(
+    reprojection: Var<'t>,
+    identity: &Tensor,
+    mask: &Tensor,
+) -> Var<'t> {
+    let id = reprojection.tape().constant(identity.clone());
+    Var::where_(mask, reprojection, id).mean()
+}
+
 /// `Σ(x · mask) / (Σ mask + 1e-7)` over all elements (§5.5's masked mean; the mask is constant).
 ///
 /// # Panics
@@ -197,6 +257,15 @@ mod tests {
         assert_eq!(g.get(b).unwrap().data(), &[0.0, 1.0, 0.0]);
         let t = min_over_sources_tensor(&[&a.to_tensor(), &b.to_tensor()]);
         assert_eq!(t.data(), &[1.0, 1.0, 3.0]);
+    }
+
+    #[test]
+    fn mask_and_is_the_product_of_zero_one_masks() {
+        let a = Tensor::from_vec(&[4], vec![1.0, 1.0, 0.0, 0.0]);
+        let b = Tensor::from_vec(&[4], vec![1.0, 0.0, 1.0, 0.0]);
+        assert_eq!(mask_and(&a, &b).data(), &[1.0, 0.0, 0.0, 0.0]);
+        let prod: Vec<f32> = a.data().iter().zip(b.data()).map(|(x, y)| x * y).collect();
+        assert_eq!(mask_and(&a, &b).data(), prod.as_slice());
     }
 
     #[test]

@@ -3,9 +3,6 @@
 
 use crate::tensor::Tensor;
 
-/// The fraction of pixels the reference discards (`compute_cycle_masks(…, ratio=0.3)`).
-pub const CYCLE_RATIO: f32 = 0.3;
-
 /// A cycle mask and how it was decided.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CycleMask {
@@ -20,9 +17,9 @@ pub struct CycleMask {
 
 /// `torch.quantile(values, q)` with linear interpolation, exactly as PyTorch evaluates it in f32:
 /// rank r = q·(n − 1) in f32, below = sorted[⌊r⌋], above = sorted[⌈r⌉], result =
-/// `below.lerp(above, r − ⌊r⌋)` with PyTorch's two-sided lerp formula. NaN if any value is NaN or
-/// `values` is empty. O(n) (selection, not a full sort); equal to
-/// [`geometry::masks::quantile`](crate::geometry::masks::quantile), which sorts.
+/// `below.lerp(above, r − ⌊r⌋)` with PyTorch's two-sided lerp formula ([`lerp`]). NaN if any
+/// value is NaN or `values` is empty. O(n): a selection, not a full sort (the tests compare it
+/// with sorting).
 ///
 /// # Panics
 /// If `q` is outside [0, 1].
@@ -46,7 +43,18 @@ pub fn quantile_linear(values: &[f32], q: f32) -> f32 {
     } else {
         right.iter().copied().fold(f32::INFINITY, f32::min)
     };
-    crate::geometry::masks::lerp(below, above, rank - lo as f32)
+    lerp(below, above, rank - lo as f32)
+}
+
+/// `torch.lerp(start, end, weight)` for scalars, in PyTorch's two-sided form (the two branches
+/// round differently; the quantile must match PyTorch's bits).
+#[inline]
+pub fn lerp(start: f32, end: f32, weight: f32) -> f32 {
+    if weight.abs() < 0.5 {
+        start + weight * (end - start)
+    } else {
+        end - (end - start) * (1.0 - weight)
+    }
 }
 
 /// `Trainer.compute_cycle_masks(cycle_weight, ratio)`: m = 1 − E_cyc (f32), q = quantile of m at
@@ -87,9 +95,10 @@ pub(crate) fn mask_at_threshold(cycle_weight: &Tensor, q: f32) -> CycleMask {
 mod tests {
     use super::*;
 
+    /// The quantile by a full sort, written out independently of [`lerp`].
     fn quantile_by_sort(v: &[f32], q: f32) -> f32 {
         let mut s = v.to_vec();
-        s.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        s.sort_by(|a, b| a.total_cmp(b));
         let r = q * (s.len() - 1) as f32;
         let (lo, hi) = (r.floor() as usize, r.ceil() as usize);
         let w = r - lo as f32;
@@ -120,13 +129,15 @@ mod tests {
         let v: Vec<f32> = (0..4099)
             .map(|i| ((i * 2654435761u64 as usize) % 10007) as f32 / 10007.0)
             .collect();
-        let t = Tensor::from_vec(&[v.len()], v.clone());
         for q in [0.0, 0.3, 0.5, 0.9, 1.0] {
-            assert_eq!(
-                quantile_linear(&v, q),
-                crate::geometry::masks::quantile(&t, q)
-            );
+            assert_eq!(quantile_linear(&v, q), quantile_by_sort(&v, q));
         }
+        // torch.quantile([3, 1, 4, 1.5, 9], q): sorted 1, 1.5, 3, 4, 9.
+        let x = [3.0, 1.0, 4.0, 1.5, 9.0];
+        assert!((quantile_linear(&x, 0.3) - 1.8).abs() < 1e-6);
+        assert_eq!(quantile_linear(&x, 0.0), 1.0);
+        assert_eq!(quantile_linear(&x, 1.0), 9.0);
+        assert_eq!(quantile_linear(&x, 0.5), 3.0);
     }
 
     #[test]

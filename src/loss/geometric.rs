@@ -21,9 +21,6 @@ pub enum GeometricMask {
     Min,
 }
 
-/// The reference weight λ_geo (`geo_consistency`).
-pub const GEO_WEIGHT: f32 = 0.1;
-
 /// `compute_geometric_loss`: `1 − min(D_warp, D_interp) / max(D_warp, D_interp)` per pixel,
 /// (B,1,H,W) each. Built like the reference (`cat` + `min`/`max` along the channel axis), so at a
 /// tie both the min and the max send their gradient to the first argument, `depth_warped`.

@@ -17,10 +17,12 @@
 //! | [`reference`] | §5.10 reference-decoder loss (disparity space, full resolution) |
 //! | [`shard`] | the terms on one rank's shard of a data-parallel global batch |
 //! | [`total`] | §5.1–5.11 the multi-scale total with every term and mask ([`full_loss`]) |
+//! | [`monodepth2`] | §4.4 the Monodepth2 baseline's (and teacher's) objective ([`monodepth2_loss`]) |
 
 pub mod automask;
 pub mod cycle;
 pub mod geometric;
+pub mod monodepth2;
 pub mod motion;
 pub mod photometric;
 pub mod reference;
@@ -43,10 +45,14 @@ pub enum Switch {
 }
 
 pub use automask::{
-    TieNoise, add_tie_noise, auto_mask, masked_mean, min_over_sources, min_over_sources_tensor,
+    TieNoise, add_tie_noise, auto_mask, identity_masked_mean, identity_reprojection, mask_and,
+    masked_mean, min_over_sources, min_over_sources_tensor,
 };
 pub use cycle::{CycleMask, cycle_mask, quantile_linear};
 pub use geometric::{GeometricMask, geometric_error, geometric_loss, geometric_loss_min};
+pub use monodepth2::{
+    Monodepth2Inputs, Monodepth2Loss, Monodepth2Options, Monodepth2Scale, monodepth2_loss,
+};
 pub use motion::{motion_consistency_loss, motion_mask};
 pub use photometric::photometric_error;
 pub use reference::reference_loss;
@@ -54,5 +60,5 @@ pub use shard::{BatchShard, BatchStatistics};
 pub use smoothness::{edge_aware_smoothness, normalise_disp, smooth_loss};
 pub use total::{
     LossInputs, LossOptions, LossOutput, NUM_FRAMES, NUM_SCALES, ScaleLoss, SourceOutputs,
-    SourcePose, full_loss, full_loss_sharded,
+    SourcePose, full_loss, full_loss_sharded, upsampled_depth,
 };

@@ -21,7 +21,7 @@ use crate::tensor::Tensor;
 
 use super::Switch;
 use super::automask::{
-    TieNoise, add_tie_noise, auto_mask, min_over_sources, min_over_sources_tensor,
+    TieNoise, add_tie_noise, auto_mask, identity_reprojection, mask_and, min_over_sources,
 };
 use super::cycle::CycleMask;
 use super::geometric::{GeometricMask, geometric_error, geometric_loss, geometric_loss_min};
@@ -192,11 +192,33 @@ impl LossOutput<'_> {
     /// # Errors
     /// [`Error::Numeric`] naming the first term that is NaN or infinite.
     pub fn check_finite(&self) -> Result<()> {
-        match self.terms().into_iter().find(|(_, v)| !v.is_finite()) {
-            Some((name, v)) => Err(Error::Numeric(format!("loss term `{name}` is {v}"))),
-            None => Ok(()),
-        }
+        check_terms_finite(&self.terms())
     }
+}
+
+/// [`Error::Numeric`] naming the first of `terms` that is NaN or infinite.
+pub(crate) fn check_terms_finite(terms: &[(String, f32)]) -> Result<()> {
+    match terms.iter().find(|(_, v)| !v.is_finite()) {
+        Some((name, v)) => Err(Error::Numeric(format!("loss term `{name}` is {v}"))),
+        None => Ok(()),
+    }
+}
+
+/// D^s (§5.1): a disparity upsampled to the input's `h`×`w` (bilinear, align_corners = False;
+/// unchanged when already there), then turned into depth by `disp_to_depth`.
+pub fn upsampled_depth<'t>(
+    disp: Var<'t>,
+    h: usize,
+    w: usize,
+    min_depth: f64,
+    max_depth: f64,
+) -> Var<'t> {
+    let up = if disp.shape()[2..] == [h, w] {
+        disp
+    } else {
+        disp.resize_bilinear(h, w, false)
+    };
+    disp_to_depth(up, min_depth, max_depth).1
 }
 
 #[track_caller]
@@ -253,12 +275,7 @@ pub fn full_loss_sharded<'t>(
             .teacher_disp
             .expect("full_loss: motion_masking needs teacher_disp");
         let v = tape.constant(td.clone());
-        let v = if td.shape()[2..] == [h, w] {
-            v
-        } else {
-            v.resize_bilinear(h, w, false)
-        };
-        let d = disp_to_depth(v, opt.min_depth, opt.max_depth).1.to_tensor();
+        let d = upsampled_depth(v, h, w, opt.min_depth, opt.max_depth).to_tensor();
         check_shape("teacher depth", d.shape(), &[b, 1, h, w]);
         Some(d)
     } else {
@@ -274,20 +291,8 @@ pub fn full_loss_sharded<'t>(
         .collect();
     let target = color[0];
 
-    // The identity reprojection depends on the images only: once for all scales.
-    let identity: Vec<Tensor> = (1..NUM_FRAMES)
-        .map(|f| photometric_error(color[f], target).to_tensor())
-        .collect();
-    let identity_min = min_over_sources_tensor(&identity.iter().collect::<Vec<_>>());
-
-    let to_depth = |d: Var<'t>| -> Var<'t> {
-        let up = if d.shape()[2..] == [h, w] {
-            d
-        } else {
-            d.resize_bilinear(h, w, false)
-        };
-        disp_to_depth(up, opt.min_depth, opt.max_depth).1
-    };
+    let identity_min = identity_reprojection(&color);
+    let to_depth = |d: Var<'t>| upsampled_depth(d, h, w, opt.min_depth, opt.max_depth);
 
     let mut scales = Vec::with_capacity(NUM_SCALES);
     let mut total: Option<Var<'t>> = None;
@@ -339,14 +344,7 @@ pub fn full_loss_sharded<'t>(
                 let mm = motion_mask(&depth0.value(), td);
                 let c = motion_consistency_loss(depth0, td, &mm);
                 loss = loss + c;
-                let masked = Tensor::from_vec(
-                    am.shape(),
-                    am.data()
-                        .iter()
-                        .zip(mm.data())
-                        .map(|(a, m)| a * m)
-                        .collect(),
-                );
+                let masked = mask_and(&am, &mm);
                 (Some(c), Some(mm), masked)
             }
             None => (None, None, am.clone()),

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use clap::{Args, ValueEnum};
+use clap::Args;
 
 use super::options::{ModelKind, PoseSource, TrainOptions};
 use super::trainer::{TrainSummary, checkpoint_path, train};
@@ -12,15 +12,8 @@ use crate::geometry::PoseRotation;
 use crate::loss::{GeometricMask, Switch};
 use crate::model::{Attention, DrnArch};
 
-/// Network to train.
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum ModelArg {
-    /// TC-Depth (DRN-C-26 + attention), optionally with a Monodepth2 teacher (`--teacher`).
-    Tcdepth,
-    /// The Monodepth2 baseline, which is also TC-Depth's teacher.
-    Monodepth2,
-}
-
+// Every default is `TrainOptions::default()`'s, so the two cannot disagree; the tests check that
+// each argument reaches its option and that every option is an argument or listed as set elsewhere.
 /// Train TC-Depth or the Monodepth2 baseline on a KITTI-raw, KITTI-odometry or own-video data set.
 #[derive(Args, Debug)]
 #[command(after_help = "Examples:
@@ -60,20 +53,20 @@ Outputs in --out: checkpoint.safetensors (full state, written atomically), weigh
 step) and loss.png.")]
 pub struct TrainArgs {
     /// Network to train.
-    #[arg(long, value_enum, default_value = "tcdepth")]
-    pub model: ModelArg,
+    #[arg(long, value_enum, default_value_t = TrainOptions::default().model)]
+    pub model: ModelKind,
     /// Data set root: a KITTI-raw root (e.g. the output of `tcdepth synth`), a KITTI odometry root
     /// (e.g. `<synth>/odometry`), an own-video folder or a Cityscapes root, as --dataset says.
     #[arg(long)]
     pub data: PathBuf,
     /// Layout of --data (`synth` = kitti-raw: a `tcdepth synth` root is a KITTI-raw tree with
     /// its split files in splits/synth/, the default --split-dir).
-    #[arg(long, value_enum, default_value = "kitti-raw")]
+    #[arg(long, value_enum, default_value_t = TrainOptions::default().dataset)]
     pub dataset: DatasetKind,
     /// Where the warps' camera motion comes from: the pose network, or the data set's poses
     /// (T_{0→f} = P_f⁻¹·P_0; the pose network is then frozen; needs kitti-odom or a folder with
     /// poses.txt).
-    #[arg(long, value_enum, default_value = "network")]
+    #[arg(long, value_enum, default_value_t = TrainOptions::default().pose_source)]
     pub pose_source: PoseSource,
     /// Folder with train_files.txt / val_files.txt, --dataset kitti-raw only [default: <data>/splits/synth].
     #[arg(long)]
@@ -82,28 +75,28 @@ pub struct TrainArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Input height (multiple of 32).
-    #[arg(long, default_value_t = 192)]
+    #[arg(long, default_value_t = TrainOptions::default().height)]
     pub height: usize,
     /// Input width (multiple of 32).
-    #[arg(long, default_value_t = 640)]
+    #[arg(long, default_value_t = TrainOptions::default().width)]
     pub width: usize,
     /// Triplets per batch.
-    #[arg(long, default_value_t = 6)]
+    #[arg(long, default_value_t = TrainOptions::default().batch_size)]
     pub batch_size: usize,
     /// Epochs.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = TrainOptions::default().epochs)]
     pub epochs: usize,
     /// Stop after this many steps in total.
     #[arg(long)]
     pub max_steps: Option<u64>,
     /// Adam learning rate.
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = TrainOptions::default().learning_rate)]
     pub learning_rate: f64,
     /// Channel multiplier (1.0 = the published networks; 0.25 trains on a CPU).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = TrainOptions::default().width_multiplier)]
     pub width_multiplier: f64,
     /// Seed of weights, data order, augmentation and noise.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = TrainOptions::default().seed)]
     pub seed: u64,
     /// Baseline run folder whose weights_<e>/ provide the teacher (enables the motion mask).
     #[arg(long)]
@@ -112,7 +105,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub no_augment: bool,
     /// Full checkpoint every this many steps (and at every epoch end).
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = TrainOptions::default().checkpoint_every)]
     pub checkpoint_every: u64,
     /// Skip per-epoch validation.
     #[arg(long)]
@@ -125,10 +118,10 @@ pub struct TrainArgs {
     #[arg(long, requires = "resume")]
     pub force_resume: bool,
     /// Depth of disparity 1 (`disp_to_depth`'s min_depth; Monodepth2's --min_depth).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = TrainOptions::default().min_depth)]
     pub min_depth: f64,
     /// Depth of disparity 0 (`disp_to_depth`'s max_depth; Monodepth2's --max_depth).
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = TrainOptions::default().max_depth)]
     pub max_depth: f64,
     /// Initial pose network: a folder with pose_encoder.safetensors and pose.safetensors (e.g. a
     /// baseline run's weights_<e>/), instead of random weights.
@@ -137,40 +130,45 @@ pub struct TrainArgs {
     /// Factor on the pose decoder's initial output layer (1 = the reference's initialisation;
     /// e.g. 0.01 starts from near-zero motion, which helps short runs from scratch; 0 starts at
     /// exactly the identity, which can only learn to turn with --pose-rotation smooth).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = TrainOptions::default().pose_init_scale)]
     pub pose_init_scale: f64,
     /// Epochs after which the learning rate is multiplied by 0.25 (MultiStepLR milestones),
     /// comma-separated; an empty list (`--lr-milestones ''`) or `none` keeps it constant.
-    #[arg(long, value_name = "E1,E2,..", default_value = "15,20", value_parser = parse_milestones)]
+    #[arg(
+        long,
+        value_name = "E1,E2,..",
+        default_value_t = Milestones(TrainOptions::default().lr_milestones),
+        value_parser = parse_milestones
+    )]
     pub lr_milestones: Milestones,
     /// Write the per-epoch weights weights_<e>/ every this many epochs (the last epoch always).
-    #[arg(long, default_value_t = 1, value_name = "N")]
+    #[arg(long, default_value_t = TrainOptions::default().save_every, value_name = "N")]
     pub save_every: usize,
     /// Keep only the newest N weights_<e>/ folders (0 = keep all; checkpoint.safetensors is
     /// separate and always kept). A baseline used as --teacher for every epoch needs 0.
-    #[arg(long, default_value_t = 3, value_name = "N")]
+    #[arg(long, default_value_t = TrainOptions::default().keep_epochs, value_name = "N")]
     pub keep_epochs: usize,
     /// Axis-angle → rotation: `reference` (the released code; no gradient at zero rotation, so
     /// with --pose-init-scale 0 the network never turns) or `smooth` (series near zero; learns to
     /// turn from the identity start).
-    #[arg(long, value_enum, default_value = "reference")]
+    #[arg(long, value_enum, default_value_t = TrainOptions::default().pose_rotation)]
     pub pose_rotation: PoseRotation,
     /// TC-Depth attention: `none` (decoder reads the encoder features; no reference decoder),
     /// `spatial`, `temporal` (no reference decoder) or `spatial-temporal` (the paper's).
-    #[arg(long, value_enum, default_value = "spatial-temporal")]
+    #[arg(long, value_enum, default_value_t = TrainOptions::default().attention)]
     pub attention: Attention,
     /// TC-Depth encoder.
-    #[arg(long, value_enum, default_value = "drn-c-26")]
+    #[arg(long, value_enum, default_value_t = TrainOptions::default().encoder)]
     pub encoder: DrnArch,
     /// TC-Depth geometric consistency loss L_geo.
-    #[arg(long, value_enum, default_value = "on")]
+    #[arg(long, value_enum, default_value_t = TrainOptions::default().geometric_loss)]
     pub geometric_loss: Switch,
     /// Mask of L_geo: `cycle` (the released code: cycle mask, mean over sources) or `min` (the
     /// paper text's M_min: per-pixel minimum over sources, no cycle mask).
-    #[arg(long, value_enum, default_value = "cycle")]
+    #[arg(long, value_enum, default_value_t = TrainOptions::default().geometric_mask)]
     pub geometric_mask: GeometricMask,
     /// TC-Depth motion mask + motion-consistency loss L_m (needs --teacher; `off` ignores it).
-    #[arg(long, value_enum, default_value = "on")]
+    #[arg(long, value_enum, default_value_t = TrainOptions::default().motion_loss)]
     pub motion_loss: Switch,
     /// Under mpirun: BatchNorm statistics (forward and backward sums) and the cycle-mask
     /// percentile over the global batch of every rank instead of each rank's own (then N ranks
@@ -178,7 +176,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub sync_bn: bool,
     /// Under mpirun: check every this many steps that all ranks hold the same parameters.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = TrainOptions::default().param_check_every)]
     pub param_check_every: u64,
     /// Under mpirun: size of a gradient all-reduce bucket in MiB (each bucket starts as soon as
     /// the backward pass has filled it).
@@ -190,6 +188,17 @@ pub struct TrainArgs {
 /// empty; this one value can).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Milestones(pub Vec<usize>);
+
+impl std::fmt::Display for Milestones {
+    /// The `--lr-milestones` spelling: comma-separated, `none` for an empty list.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.0.is_empty() {
+            return f.write_str("none");
+        }
+        let list: Vec<String> = self.0.iter().map(usize::to_string).collect();
+        f.write_str(&list.join(","))
+    }
+}
 
 /// Parses `--lr-milestones`: comma-separated epochs, or `''` / `none` for no milestone.
 fn parse_milestones(s: &str) -> std::result::Result<Milestones, String> {
@@ -211,10 +220,7 @@ impl TrainArgs {
     /// The options these arguments describe.
     pub fn options(&self) -> TrainOptions {
         TrainOptions {
-            model: match self.model {
-                ModelArg::Tcdepth => ModelKind::TcDepth,
-                ModelArg::Monodepth2 => ModelKind::Monodepth2,
-            },
+            model: self.model,
             data: self.data.clone(),
             split_dir: self.split_dir.clone(),
             out: self.out.clone(),
@@ -268,7 +274,7 @@ impl TrainArgs {
         let opts = self.options();
         if self.resume && !self.force_resume {
             opts.validate()?;
-            crate::train::checkpoint::check_resume(&checkpoint_path(&opts.out), &opts)?;
+            crate::train::resume::check_resume(&checkpoint_path(&opts.out), &opts)?;
         }
         train(&opts, self.resume)
     }
@@ -288,8 +294,10 @@ impl TrainArgs {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::{BTreeMap, BTreeSet};
+
     use super::*;
-    use clap::Parser;
+    use clap::{CommandFactory, Parser};
 
     #[derive(Parser)]
     struct Cmd {
@@ -345,5 +353,124 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(e.contains("gps") && e.contains("ground-truth"), "{e}");
+    }
+
+    /// Options that are no `train` argument, and why.
+    const NOT_ARGUMENTS: &[(&str, &str)] = &[
+        ("lr_gamma", "the reference's MultiStepLR factor"),
+        ("disparity_smoothness", "the reference's smoothness weight"),
+        ("geo_weight", "the reference's λ_geo"),
+        (
+            "motion_masking_begin",
+            "the reference's motion-masking epochs",
+        ),
+        (
+            "motion_masking_end",
+            "the reference's motion-masking epochs",
+        ),
+        ("prefetch", "a loader setting for library callers"),
+        (
+            "progress",
+            "for library callers; the command line always shows it",
+        ),
+        ("ranks", "set from the MPI job"),
+        ("intrinsics", "recorded by the trainer from the data set"),
+    ];
+    /// Arguments that are no option: how to run, not what to train.
+    const NOT_OPTIONS: &[&str] = &["resume", "force_resume", "bucket_mb"];
+    /// Arguments that set an option to its negation.
+    const NEGATED: &[(&str, &str)] = &[("no_augment", "augment"), ("no_validate", "validate")];
+
+    fn json_map(o: &TrainOptions) -> BTreeMap<String, serde_json::Value> {
+        match serde_json::to_value(o).unwrap() {
+            serde_json::Value::Object(m) => m.into_iter().collect(),
+            v => panic!("options are not a JSON object: {v}"),
+        }
+    }
+
+    #[test]
+    fn no_arguments_give_the_default_options() {
+        let want = TrainOptions {
+            data: "d".into(),
+            out: "o".into(),
+            ..TrainOptions::default()
+        };
+        assert_eq!(options(&[]).unwrap(), want);
+    }
+
+    #[test]
+    fn every_option_is_an_argument_or_listed() {
+        let args: BTreeSet<String> = Cmd::command()
+            .get_arguments()
+            .map(|a| a.get_id().to_string())
+            .filter(|id| id != "help" && !NOT_OPTIONS.contains(&id.as_str()))
+            .map(|id| match NEGATED.iter().find(|(a, _)| *a == id) {
+                Some((_, o)) => o.to_string(),
+                None => id,
+            })
+            .collect();
+        let from_options: BTreeSet<String> = json_map(&TrainOptions::default())
+            .into_keys()
+            .filter(|k| NOT_ARGUMENTS.iter().all(|(n, _)| n != k))
+            .collect();
+        assert_eq!(
+            args, from_options,
+            "train arguments and TrainOptions fields"
+        );
+    }
+
+    #[test]
+    fn every_argument_reaches_its_option() {
+        let cases: &[(&[&str], &str)] = &[
+            (&["--model", "monodepth2"], "model"),
+            (&["--dataset", "folder"], "dataset"),
+            (&["--pose-source", "ground-truth"], "pose_source"),
+            (&["--split-dir", "s"], "split_dir"),
+            (&["--height", "96"], "height"),
+            (&["--width", "320"], "width"),
+            (&["--batch-size", "2"], "batch_size"),
+            (&["--epochs", "3"], "epochs"),
+            (&["--max-steps", "7"], "max_steps"),
+            (&["--learning-rate", "0.001"], "learning_rate"),
+            (&["--width-multiplier", "0.5"], "width_multiplier"),
+            (&["--seed", "9"], "seed"),
+            (&["--teacher", "t"], "teacher"),
+            (&["--no-augment"], "augment"),
+            (&["--checkpoint-every", "9"], "checkpoint_every"),
+            (&["--no-validate"], "validate"),
+            (&["--min-depth", "0.5"], "min_depth"),
+            (&["--max-depth", "50"], "max_depth"),
+            (&["--init-pose", "p"], "init_pose"),
+            (&["--pose-init-scale", "0.5"], "pose_init_scale"),
+            (&["--lr-milestones", "3"], "lr_milestones"),
+            (&["--save-every", "2"], "save_every"),
+            (&["--keep-epochs", "0"], "keep_epochs"),
+            (&["--pose-rotation", "smooth"], "pose_rotation"),
+            (&["--attention", "none"], "attention"),
+            (&["--encoder", "drn-d-54"], "encoder"),
+            (&["--geometric-loss", "off"], "geometric_loss"),
+            (&["--geometric-mask", "min"], "geometric_mask"),
+            (&["--motion-loss", "off"], "motion_loss"),
+            (&["--sync-bn"], "sync_bn"),
+            (&["--param-check-every", "7"], "param_check_every"),
+        ];
+        let base = json_map(&options(&[]).unwrap());
+        for (argv, key) in cases {
+            let o = json_map(&options(argv).unwrap());
+            let changed: Vec<&String> = o.keys().filter(|k| o[*k] != base[*k]).collect();
+            assert_eq!(changed, [key], "{argv:?}");
+        }
+        // Every argument but the required paths has a case.
+        let covered: BTreeSet<&str> = cases.iter().map(|(a, _)| a[0]).collect();
+        let cmd = Cmd::command();
+        let longs: BTreeSet<String> = cmd
+            .get_arguments()
+            .filter(|a| !NOT_OPTIONS.contains(&a.get_id().as_str()))
+            .filter_map(|a| a.get_long())
+            .filter(|l| !["data", "out", "help"].contains(l))
+            .map(|l| format!("--{l}"))
+            .collect();
+        let covered: BTreeSet<String> = covered.into_iter().map(String::from).collect();
+        assert_eq!(covered, longs);
     }
 }

@@ -1,10 +1,10 @@
 //! Training: options ([`TrainOptions`], every field documented, reference defaults), the trainer
-//! ([`train`]: TC-Depth or the Monodepth2 baseline/teacher), checkpoints (atomic, exact resume),
-//! logging (CSV + PNG plot + progress bar), per-epoch validation, test-time refinement
-//! ([`refine`]), and data parallelism over ranks ([`dist`]: the gradient hook; `mpi`: its MPI
-//! implementation, feature `mpi`).
+//! ([`train`]: TC-Depth or the Monodepth2 baseline/teacher; their objectives are in
+//! [`crate::loss`]), checkpoints (atomic, exact resume), which options a resume may change
+//! ([`resume`]), logging (CSV + PNG plot + progress bar), per-epoch validation, test-time
+//! refinement ([`refine`]), and data parallelism over ranks ([`dist`]: the gradient hook; `mpi`:
+//! its MPI implementation, feature `mpi`).
 
-pub mod baseline;
 pub mod checkpoint;
 pub mod cli;
 pub mod dist;
@@ -14,6 +14,7 @@ pub mod log;
 pub mod mpi;
 pub mod options;
 pub mod refine;
+pub mod resume;
 pub mod trainer;
 
 pub use options::{ModelKind, PoseSource, TrainOptions};

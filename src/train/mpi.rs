@@ -405,7 +405,7 @@ pub fn train_job(
     let result = (|| {
         if resume.check {
             opts.validate()?;
-            super::checkpoint::check_resume(&super::trainer::checkpoint_path(&opts.out), &opts)?;
+            super::resume::check_resume(&super::trainer::checkpoint_path(&opts.out), &opts)?;
         }
         if opts.ranks == 1 {
             return super::train(&opts, resume.resume);

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::data::{DatasetKind, Intrinsics};
 use crate::error::{Error, Result};
 use crate::geometry::PoseRotation;
-use crate::loss::{GeometricMask, Switch};
+use crate::loss::{GeometricMask, LossOptions, Switch};
 use crate::model::{Attention, DrnArch, TcDepthVariant};
 
 /// Upper bound of `--epochs`: far beyond any real run, low enough that epochs × batches cannot
@@ -19,12 +19,13 @@ pub const MAX_EPOCHS: usize = 1_000_000;
 /// corrupt checkpoint claiming a 32768×32768 input fails at once instead of allocating tens of GB.
 pub const MAX_INPUT_SIDE: usize = 2048;
 
-/// Which network is trained.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// Which network is trained (`train --model`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum ModelKind {
     /// TC-Depth: DRN-C-26 + reference decoder + spatial-temporal attention + depth decoder, with
     /// the pose network and (when given) the Monodepth2 teacher for the motion mask.
+    #[value(name = "tcdepth")]
     TcDepth,
     /// The Monodepth2 baseline (ResNet18 + Monodepth2 decoder + pose network), which is also the
     /// teacher of TC-Depth (spec §4.4).
@@ -189,6 +190,9 @@ pub struct TrainOptions {
 
 impl Default for TrainOptions {
     fn default() -> Self {
+        // The objective's reference weights and depth range are the loss floor's, which cannot
+        // see these options: taken from there so that each value is written once.
+        let loss = LossOptions::default();
         TrainOptions {
             model: ModelKind::TcDepth,
             data: PathBuf::from("data/synth"),
@@ -204,10 +208,10 @@ impl Default for TrainOptions {
             lr_gamma: 0.25,
             width_multiplier: 1.0,
             seed: 0,
-            min_depth: 0.1,
-            max_depth: 100.0,
-            disparity_smoothness: 1e-3,
-            geo_weight: 0.1,
+            min_depth: loss.min_depth,
+            max_depth: loss.max_depth,
+            disparity_smoothness: loss.smoothness_weight,
+            geo_weight: loss.geo_weight,
             motion_masking_begin: 0,
             motion_masking_end: 19,
             teacher: None,
@@ -221,8 +225,8 @@ impl Default for TrainOptions {
             pose_rotation: PoseRotation::Reference,
             attention: Attention::SpatialTemporal,
             encoder: DrnArch::C26,
-            geometric_loss: Switch::On,
-            geometric_mask: GeometricMask::Cycle,
+            geometric_loss: loss.geometric_loss,
+            geometric_mask: loss.geometric_mask,
             motion_loss: Switch::On,
             dataset: DatasetKind::KittiRaw,
             pose_source: PoseSource::Network,

@@ -130,6 +130,7 @@ impl Refiner {
             &self.train,
             false,
             &mut rng,
+            None,
         )?;
         let grads = tape.backward(loss);
         // evaluation-mode BatchNorm records no running-statistics updates

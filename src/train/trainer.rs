@@ -15,7 +15,8 @@ use crate::data::{Dataset, DatasetKind, Subset, open_dataset};
 use crate::error::{Error, Result};
 use crate::geometry::{PoseRotation, transformation_from_parameters};
 use crate::loss::{
-    BatchShard, BatchStatistics, LossInputs, LossOptions, SourcePose, TieNoise, full_loss_sharded,
+    BatchShard, BatchStatistics, LossInputs, LossOptions, Monodepth2Inputs, Monodepth2Options,
+    SourcePose, TieNoise, full_loss_sharded, monodepth2_loss,
 };
 use crate::metrics::{EigenOptions, EigenReport, evaluate_eigen};
 use crate::model::{ModelConfig, PoseNet, TcDepth, Teacher};
@@ -24,7 +25,6 @@ use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{BnMode, ParamStore, weights};
 use crate::tensor::{Rng, Tensor};
 
-use super::baseline::monodepth2_loss;
 use super::checkpoint::{self, Progress};
 use super::dist::{GradientSync, SingleProcess};
 use super::log::{LossLog, plot_losses};
@@ -104,63 +104,7 @@ impl Networks {
             let text = std::fs::read_to_string(&json).map_err(|e| Error::io(&json, e))?;
             let side: TrainOptions = serde_json::from_str(&text)
                 .map_err(|e| Error::Config(format!("{}: {e}", json.display())))?;
-            let fields = [
-                (
-                    "model",
-                    format!("{:?}", opts.model),
-                    format!("{:?}", side.model),
-                ),
-                ("height", opts.height.to_string(), side.height.to_string()),
-                ("width", opts.width.to_string(), side.width.to_string()),
-                (
-                    "width_multiplier",
-                    opts.width_multiplier.to_string(),
-                    side.width_multiplier.to_string(),
-                ),
-                (
-                    "teacher",
-                    opts.teacher.is_some().to_string(),
-                    side.teacher.is_some().to_string(),
-                ),
-                (
-                    "attention",
-                    format!("{:?}", opts.attention),
-                    format!("{:?}", side.attention),
-                ),
-                (
-                    "encoder",
-                    format!("{:?}", opts.encoder),
-                    format!("{:?}", side.encoder),
-                ),
-                (
-                    "motion_loss",
-                    format!("{:?}", opts.motion_loss),
-                    format!("{:?}", side.motion_loss),
-                ),
-                (
-                    "pose_rotation",
-                    format!("{:?}", opts.pose_rotation),
-                    format!("{:?}", side.pose_rotation),
-                ),
-                (
-                    "min_depth",
-                    opts.min_depth.to_string(),
-                    side.min_depth.to_string(),
-                ),
-                (
-                    "max_depth",
-                    opts.max_depth.to_string(),
-                    side.max_depth.to_string(),
-                ),
-            ];
-            if let Some((k, a, b)) = fields.iter().find(|(_, a, b)| a != b) {
-                return Err(Error::Config(format!(
-                    "{} says {k} = {b} but the checkpoint {} was saved with {k} = {a}; \
-                     the folder mixes two runs (remove the stale file or retrain)",
-                    json.display(),
-                    file.display()
-                )));
-            }
+            crate::train::resume::check_options_file(&opts, &side, &json, &file)?;
         }
         opts.validate()
             .map_err(|e| Error::Config(format!("{}: recorded options: {e}", file.display())))?;
@@ -264,30 +208,17 @@ pub type Terms = Vec<(String, f32)>;
 /// Runs the networks and the objective on one batch and returns the loss and its terms. The
 /// caller differentiates `loss`.
 ///
+/// `shard` is this rank's part of a data-parallel global batch (the objective's batch-wide
+/// quantities reduced over its ranks, [`crate::loss::shard`]); `None` is one process with the
+/// whole batch. `None` is kept apart from a shard of one rank because their bytes differ: the
+/// one-process masked mean adds its ε to the mask count in f32, a shard in f64 after the sum over
+/// ranks, so a single process keeps exactly the arithmetic of
+/// [`full_loss`](crate::loss::full_loss) and of the parity vectors.
+///
 /// # Errors
 /// [`Error::Numeric`] naming the first non-finite term; [`Error::Config`] for bad input sizes.
 #[allow(clippy::too_many_arguments)]
 pub fn forward_loss<'t>(
-    nets: &Networks,
-    tape: &'t Tape,
-    ctx: &Ctx<'t, '_>,
-    teacher_ctx: Option<&Ctx<'t, '_>>,
-    batch: &Batch,
-    opts: &TrainOptions,
-    motion: bool,
-    rng: &mut Rng,
-) -> Result<(Var<'t>, Terms)> {
-    forward_loss_sharded(nets, tape, ctx, teacher_ctx, batch, opts, motion, rng, None)
-}
-
-/// [`forward_loss`] on this rank's shard of a data-parallel global batch (the objective's
-/// batch-wide quantities reduced over `shard`'s ranks, [`crate::loss::shard`]); `None` is
-/// [`forward_loss`].
-///
-/// # Errors
-/// As [`forward_loss`].
-#[allow(clippy::too_many_arguments)]
-pub fn forward_loss_sharded<'t>(
     nets: &Networks,
     tape: &'t Tape,
     ctx: &Ctx<'t, '_>,
@@ -348,6 +279,8 @@ pub fn forward_loss_sharded<'t>(
                 motion_masking: teacher_disp.is_some(),
                 geometric_loss: opts.geometric_loss,
                 geometric_mask: opts.geometric_mask,
+                // Not training options: the reference's cycle ratio and its source-depth
+                // interpolation flag.
                 ..LossOptions::default()
             };
             let lo = full_loss_sharded(&inputs, &lopts, tie_noise(rng, shard), shard);
@@ -360,23 +293,22 @@ pub fn forward_loss_sharded<'t>(
                 .as_ref()
                 .expect("baseline run has the Monodepth2 network");
             let disp = net.forward(ctx, tape.constant(view(&batch.color_aug[0], 0)))?;
-            let lo = monodepth2_loss(
-                [&color0[0], &color0[1], &color0[2]],
-                [&pyramid[0], &pyramid[1], &pyramid[2], &pyramid[3]],
+            let inputs = Monodepth2Inputs {
+                color: [&color0[0], &color0[1], &color0[2]],
+                target_pyramid: [&pyramid[0], &pyramid[1], &pyramid[2], &pyramid[3]],
+                k: &batch.k[0],
+                inv_k: &batch.inv_k[0],
                 disp,
-                [pose[0].target_to_source, pose[1].target_to_source],
-                &batch.k[0],
-                &batch.inv_k[0],
-                opts.min_depth,
-                opts.max_depth,
-                opts.disparity_smoothness,
-                tie_noise(rng, shard),
-            );
-            let terms = lo.terms();
-            if let Some((name, v)) = terms.iter().find(|(_, v)| !v.is_finite()) {
-                return Err(Error::Numeric(format!("loss term `{name}` is {v}")));
-            }
-            Ok((lo.total, terms))
+                poses: pose,
+            };
+            let lopts = Monodepth2Options {
+                min_depth: opts.min_depth,
+                max_depth: opts.max_depth,
+                smoothness_weight: opts.disparity_smoothness,
+            };
+            let lo = monodepth2_loss(&inputs, &lopts, tie_noise(rng, shard));
+            lo.check_finite()?;
+            Ok((lo.total, lo.terms()))
         }
     }
 }
@@ -749,10 +681,9 @@ pub fn train_with(
         checkpoint::remove_stale_tmp(&ckpt)?;
     }
     let (mut adam, mut progress) = if resume {
-        checkpoint::check_model_kind(&ckpt, opts)?;
         // The recorded options first: a network built for other switches would fail to load
         // with a message about a missing tensor instead of naming the switch.
-        check_resume_options(&checkpoint::read_options(&ckpt)?, opts, &ckpt)?;
+        super::resume::check_refused(&checkpoint::read_options(&ckpt)?, opts, &ckpt)?;
         let loaded = checkpoint::load(&ckpt, &mut nets.store)?;
         (
             Adam::from_state(acfg, &loaded.adam, &nets.store)?,
@@ -1038,7 +969,7 @@ pub fn train_step_synced(
     // The frozen teacher's BatchNorms run on batch statistics (§2.3 [QUIRK]); its running
     // statistics are never used and are reloaded every epoch, so their updates are dropped.
     let tctx = Ctx::new(&tape, &nets.store, BnMode::Train).with_bn_sync(bn_sync);
-    let forward = forward_loss_sharded(
+    let forward = forward_loss(
         nets,
         &tape,
         &ctx,
@@ -1061,78 +992,6 @@ pub fn train_step_synced(
     adam.step(&mut nets.store, &grads)?;
     updates.apply(&mut nets.store);
     Ok(terms)
-}
-
-/// A resumed run must have the options that shaped its checkpoint: the model, the width and
-/// every switch that changes the graph or the objective.
-fn check_resume_options(was: &TrainOptions, opts: &TrainOptions, ckpt: &Path) -> Result<()> {
-    if was.model != opts.model || was.width_multiplier != opts.width_multiplier {
-        return Err(Error::Config(format!(
-            "{}: checkpoint was made for model {:?} at width {}, not {:?} at {}",
-            ckpt.display(),
-            was.model,
-            was.width_multiplier,
-            opts.model,
-            opts.width_multiplier
-        )));
-    }
-    let now = opts;
-    let switches = [
-        (
-            "--attention",
-            format!("{:?}", was.attention),
-            format!("{:?}", now.attention),
-        ),
-        (
-            "--encoder",
-            format!("{:?}", was.encoder),
-            format!("{:?}", now.encoder),
-        ),
-        (
-            "--pose-rotation",
-            format!("{:?}", was.pose_rotation),
-            format!("{:?}", now.pose_rotation),
-        ),
-        (
-            "--geometric-loss",
-            format!("{:?}", was.geometric_loss),
-            format!("{:?}", now.geometric_loss),
-        ),
-        (
-            "--geometric-mask",
-            format!("{:?}", was.geometric_mask),
-            format!("{:?}", now.geometric_mask),
-        ),
-        (
-            "--motion-loss",
-            format!("{:?}", was.motion_loss),
-            format!("{:?}", now.motion_loss),
-        ),
-        (
-            "--pose-source",
-            was.pose_source.name().to_string(),
-            now.pose_source.name().to_string(),
-        ),
-        // A different number of ranks is a different global batch (and data order per step).
-        (
-            "ranks (mpirun -np)",
-            was.ranks.to_string(),
-            now.ranks.to_string(),
-        ),
-        (
-            "--sync-bn",
-            was.sync_bn.to_string(),
-            now.sync_bn.to_string(),
-        ),
-    ];
-    if let Some((flag, a, b)) = switches.iter().find(|(_, a, b)| a != b) {
-        return Err(Error::Config(format!(
-            "{}: checkpoint was trained with {flag} {a}, the resumed run asks for {b}; \
-                 resume with the same switches",
-            ckpt.display()
-        )));
-    }
-    Ok(())
 }
 
 fn step_error(e: Error, step: u64, ckpt: &Path) -> Error {
