@@ -6,7 +6,7 @@
 //! |---|---|---|
 //! | [`check_refused`] | the trainer, on every resume (`--force-resume` included) | [`OnResume::Refused`] |
 //! | [`check_resume`] | `tcdepth train --resume` without `--force-resume` (one process or MPI) | [`OnResume::Refused`], then [`OnResume::Forced`] |
-//! | [`check_options_file`] | `Networks::from_checkpoint` | [`ResumeField::rebuilds`] |
+//! | [`check_options_file`] | `Networks::from_checkpoint` | [`OptionsFile::MustAgree`] |
 //!
 //! A test fails when a field of [`TrainOptions`] has no row, so a new option cannot skip the
 //! decision.
@@ -31,6 +31,16 @@ pub enum OnResume {
     Refused,
 }
 
+/// Whether a checkpoint and the `options.json` beside it must agree on an option.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OptionsFile {
+    /// `Networks::from_checkpoint` builds the networks or converts their output with it: a
+    /// disagreement means the folder mixes two runs.
+    MustAgree,
+    /// Loading does not read it.
+    MayDiffer,
+}
+
 /// One option of [`TrainOptions`] and how a resume treats it.
 pub struct ResumeField {
     /// The field's name (its key in `options.json`).
@@ -39,9 +49,8 @@ pub struct ResumeField {
     pub option: &'static str,
     /// Whether it may change on `--resume`.
     pub on_resume: OnResume,
-    /// `Networks::from_checkpoint` builds the networks or converts their output with it, so a
-    /// checkpoint and the `options.json` beside it must agree on it.
-    pub rebuilds: bool,
+    /// Whether the checkpoint and its `options.json` must agree on it.
+    pub options_file: OptionsFile,
     /// The value as messages show it (and as the checks compare it).
     pub value: fn(&TrainOptions) -> String,
 }
@@ -50,174 +59,199 @@ const fn row(
     key: &'static str,
     option: &'static str,
     on_resume: OnResume,
-    rebuilds: bool,
+    options_file: OptionsFile,
     value: fn(&TrainOptions) -> String,
 ) -> ResumeField {
     ResumeField {
         key,
         option,
         on_resume,
-        rebuilds,
+        options_file,
         value,
     }
 }
 
 use OnResume::{Allowed, Forced, Refused};
+use OptionsFile::{MayDiffer, MustAgree};
 
 /// Every field of [`TrainOptions`], in its declaration order.
 pub const RESUME_FIELDS: &[ResumeField] = &[
-    row("model", "--model", Refused, true, |o| {
+    row("model", "--model", Refused, MustAgree, |o| {
         format!("{:?}", o.model)
     }),
-    row("data", "--data", Forced, false, |o| {
+    row("data", "--data", Forced, MayDiffer, |o| {
         o.data.display().to_string()
     }),
     // Compared as resolved: the default is below --data.
-    row("split_dir", "--split-dir", Forced, false, |o| {
+    row("split_dir", "--split-dir", Forced, MayDiffer, |o| {
         o.split_dir().display().to_string()
     }),
-    row("out", "--out", Allowed, false, |o| {
+    row("out", "--out", Allowed, MayDiffer, |o| {
         o.out.display().to_string()
     }),
-    row("height", "--height", Forced, true, |o| o.height.to_string()),
-    row("width", "--width", Forced, true, |o| o.width.to_string()),
-    row("batch_size", "--batch-size", Forced, false, |o| {
+    row("height", "--height", Forced, MustAgree, |o| {
+        o.height.to_string()
+    }),
+    row("width", "--width", Forced, MustAgree, |o| {
+        o.width.to_string()
+    }),
+    row("batch_size", "--batch-size", Forced, MayDiffer, |o| {
         o.batch_size.to_string()
     }),
-    row("epochs", "--epochs", Allowed, false, |o| {
+    row("epochs", "--epochs", Allowed, MayDiffer, |o| {
         o.epochs.to_string()
     }),
-    row("max_steps", "--max-steps", Allowed, false, |o| {
+    row("max_steps", "--max-steps", Allowed, MayDiffer, |o| {
         format!("{:?}", o.max_steps)
     }),
-    row("learning_rate", "--learning-rate", Forced, false, |o| {
+    row("learning_rate", "--learning-rate", Forced, MayDiffer, |o| {
         o.learning_rate.to_string()
     }),
-    row("lr_milestones", "--lr-milestones", Forced, false, |o| {
+    row("lr_milestones", "--lr-milestones", Forced, MayDiffer, |o| {
         format!("{:?}", o.lr_milestones)
     }),
-    row("lr_gamma", "lr_gamma (options)", Forced, false, |o| {
+    row("lr_gamma", "lr_gamma (options)", Forced, MayDiffer, |o| {
         o.lr_gamma.to_string()
     }),
     row(
         "width_multiplier",
         "--width-multiplier",
         Refused,
-        true,
+        MustAgree,
         |o| o.width_multiplier.to_string(),
     ),
-    row("seed", "--seed", Forced, false, |o| o.seed.to_string()),
-    row("min_depth", "--min-depth", Forced, true, |o| {
+    row("seed", "--seed", Forced, MayDiffer, |o| o.seed.to_string()),
+    row("min_depth", "--min-depth", Forced, MustAgree, |o| {
         o.min_depth.to_string()
     }),
-    row("max_depth", "--max-depth", Forced, true, |o| {
+    row("max_depth", "--max-depth", Forced, MustAgree, |o| {
         o.max_depth.to_string()
     }),
     row(
         "disparity_smoothness",
         "disparity_smoothness (options)",
         Forced,
-        false,
+        MayDiffer,
         |o| o.disparity_smoothness.to_string(),
     ),
-    row("geo_weight", "geo_weight (options)", Forced, false, |o| {
-        o.geo_weight.to_string()
-    }),
+    row(
+        "geo_weight",
+        "geo_weight (options)",
+        Forced,
+        MayDiffer,
+        |o| o.geo_weight.to_string(),
+    ),
     row(
         "motion_masking_begin",
         "motion_masking_begin (options)",
         Forced,
-        false,
+        MayDiffer,
         |o| o.motion_masking_begin.to_string(),
     ),
     row(
         "motion_masking_end",
         "motion_masking_end (options)",
         Forced,
-        false,
+        MayDiffer,
         |o| o.motion_masking_end.to_string(),
     ),
     // A teacher adds networks; the bit-exactness check names its folder.
-    row("teacher", "--teacher", Forced, true, |o| {
+    row("teacher", "--teacher", Forced, MustAgree, |o| {
         format!("{:?}", o.teacher)
     }),
     // Read when a run starts only.
-    row("init_pose", "--init-pose", Allowed, false, |o| {
+    row("init_pose", "--init-pose", Allowed, MayDiffer, |o| {
         format!("{:?}", o.init_pose)
     }),
     row(
         "pose_init_scale",
         "--pose-init-scale",
         Allowed,
-        false,
+        MayDiffer,
         |o| o.pose_init_scale.to_string(),
     ),
-    row("augment", "--no-augment", Forced, false, |o| {
+    row("augment", "--no-augment", Forced, MayDiffer, |o| {
         (!o.augment).to_string()
     }),
-    row("prefetch", "prefetch (options)", Allowed, false, |o| {
+    row("prefetch", "prefetch (options)", Allowed, MayDiffer, |o| {
         o.prefetch.to_string()
     }),
     row(
         "checkpoint_every",
         "--checkpoint-every",
         Allowed,
-        false,
+        MayDiffer,
         |o| o.checkpoint_every.to_string(),
     ),
-    row("validate", "--no-validate", Allowed, false, |o| {
+    row("validate", "--no-validate", Allowed, MayDiffer, |o| {
         (!o.validate).to_string()
     }),
-    row("progress", "progress (options)", Allowed, false, |o| {
+    row("progress", "progress (options)", Allowed, MayDiffer, |o| {
         o.progress.to_string()
     }),
-    row("pose_rotation", "--pose-rotation", Refused, true, |o| {
-        format!("{:?}", o.pose_rotation)
-    }),
-    row("attention", "--attention", Refused, true, |o| {
+    row(
+        "pose_rotation",
+        "--pose-rotation",
+        Refused,
+        MustAgree,
+        |o| format!("{:?}", o.pose_rotation),
+    ),
+    row("attention", "--attention", Refused, MustAgree, |o| {
         format!("{:?}", o.attention)
     }),
-    row("encoder", "--encoder", Refused, true, |o| {
+    row("encoder", "--encoder", Refused, MustAgree, |o| {
         format!("{:?}", o.encoder)
     }),
-    row("geometric_loss", "--geometric-loss", Refused, false, |o| {
-        format!("{:?}", o.geometric_loss)
-    }),
-    row("geometric_mask", "--geometric-mask", Refused, false, |o| {
-        format!("{:?}", o.geometric_mask)
-    }),
+    row(
+        "geometric_loss",
+        "--geometric-loss",
+        Refused,
+        MayDiffer,
+        |o| format!("{:?}", o.geometric_loss),
+    ),
+    row(
+        "geometric_mask",
+        "--geometric-mask",
+        Refused,
+        MayDiffer,
+        |o| format!("{:?}", o.geometric_mask),
+    ),
     // Without the motion loss the teacher is neither built nor loaded.
-    row("motion_loss", "--motion-loss", Refused, true, |o| {
+    row("motion_loss", "--motion-loss", Refused, MustAgree, |o| {
         format!("{:?}", o.motion_loss)
     }),
-    row("dataset", "--dataset", Forced, false, |o| {
+    row("dataset", "--dataset", Forced, MayDiffer, |o| {
         o.dataset.name().to_string()
     }),
-    row("pose_source", "--pose-source", Refused, false, |o| {
+    row("pose_source", "--pose-source", Refused, MayDiffer, |o| {
         o.pose_source.name().to_string()
     }),
     // Another number of ranks is another global batch (and data order per step).
-    row("ranks", "ranks (mpirun -np)", Refused, false, |o| {
+    row("ranks", "ranks (mpirun -np)", Refused, MayDiffer, |o| {
         o.ranks.to_string()
     }),
-    row("sync_bn", "--sync-bn", Refused, false, |o| {
+    row("sync_bn", "--sync-bn", Refused, MayDiffer, |o| {
         o.sync_bn.to_string()
     }),
     row(
         "param_check_every",
         "--param-check-every",
         Allowed,
-        false,
+        MayDiffer,
         |o| o.param_check_every.to_string(),
     ),
     // Recorded by the trainer from the data set, never given.
-    row("intrinsics", "intrinsics (recorded)", Allowed, false, |o| {
-        format!("{:?}", o.intrinsics)
-    }),
-    row("save_every", "--save-every", Allowed, false, |o| {
+    row(
+        "intrinsics",
+        "intrinsics (recorded)",
+        Allowed,
+        MayDiffer,
+        |o| format!("{:?}", o.intrinsics),
+    ),
+    row("save_every", "--save-every", Allowed, MayDiffer, |o| {
         o.save_every.to_string()
     }),
-    row("keep_epochs", "--keep-epochs", Allowed, false, |o| {
+    row("keep_epochs", "--keep-epochs", Allowed, MayDiffer, |o| {
         o.keep_epochs.to_string()
     }),
 ];
@@ -280,7 +314,7 @@ pub fn check_resume(checkpoint: &Path, opts: &TrainOptions) -> Result<()> {
 }
 
 /// Fails if `side`, the options of the `options.json` at `json`, disagree with `recorded`, those
-/// of the checkpoint `file`, on a [`ResumeField::rebuilds`] field, naming the first one.
+/// of the checkpoint `file`, on an [`OptionsFile::MustAgree`] field, naming the first one.
 ///
 /// # Errors
 /// [`Error::Config`] naming both files, the field and both values.
@@ -290,7 +324,7 @@ pub fn check_options_file(
     json: &Path,
     file: &Path,
 ) -> Result<()> {
-    match differences(recorded, side, |f| f.rebuilds).first() {
+    match differences(recorded, side, |f| f.options_file == MustAgree).first() {
         Some((f, a, b)) => Err(Error::Config(format!(
             "{} says {k} = {b} but the checkpoint {} was saved with {k} = {a}; the folder mixes \
              two runs (remove the stale file or retrain)",
