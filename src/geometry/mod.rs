@@ -1,5 +1,5 @@
-//! Camera geometry as tape ops: back-projection, projection, axis-angle → SE(3), depth
-//! warping (spec §2.10, §2.11, §3), plus the non-differentiable mask helpers ([`masks`]).
+//! Camera geometry as tape ops: intrinsics, back-projection, projection, axis-angle → SE(3), depth
+//! warping (spec §2.10, §2.11, §3).
 //!
 //! | function | spec | reference code |
 //! |---|---|---|
@@ -16,8 +16,6 @@
 //! `T` and intrinsics. The intrinsics themselves and their `K` / `K⁻¹` tensors (`K` / `inv_K` of
 //! `mono_dataset.py`, per scale) are [`crate::camera::Intrinsics`]; constant camera math uses
 //! nalgebra in f64 ([`rigid_inverse_f64`], [`tensor_to_matrix`], [`crate::camera::matrix_to_tensor`]).
-
-pub mod masks;
 
 use nalgebra::Matrix4;
 

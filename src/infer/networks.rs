@@ -14,12 +14,13 @@ use crate::nn::layers::Ctx;
 use crate::nn::{BnMode, ParamStore};
 use crate::tensor::Tensor;
 
-/// Which depth network a run has.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// Which depth network a run has (`train --model`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum ModelKind {
     /// TC-Depth: DRN-C-26 + reference decoder + spatial-temporal attention + depth decoder, with
     /// the pose network and (when given) the Monodepth2 teacher for the motion mask.
+    #[value(name = "tcdepth")]
     TcDepth,
     /// The Monodepth2 baseline (ResNet18 + Monodepth2 decoder + pose network), which is also the
     /// teacher of TC-Depth (spec §4.4).

@@ -63,63 +63,7 @@ pub fn open_networks(path: &Path) -> Result<(Networks, TrainOptions)> {
         let text = std::fs::read_to_string(&json).map_err(|e| Error::io(&json, e))?;
         let side: TrainOptions = serde_json::from_str(&text)
             .map_err(|e| Error::Config(format!("{}: {e}", json.display())))?;
-        let fields = [
-            (
-                "model",
-                format!("{:?}", opts.model),
-                format!("{:?}", side.model),
-            ),
-            ("height", opts.height.to_string(), side.height.to_string()),
-            ("width", opts.width.to_string(), side.width.to_string()),
-            (
-                "width_multiplier",
-                opts.width_multiplier.to_string(),
-                side.width_multiplier.to_string(),
-            ),
-            (
-                "teacher",
-                opts.teacher.is_some().to_string(),
-                side.teacher.is_some().to_string(),
-            ),
-            (
-                "attention",
-                format!("{:?}", opts.attention),
-                format!("{:?}", side.attention),
-            ),
-            (
-                "encoder",
-                format!("{:?}", opts.encoder),
-                format!("{:?}", side.encoder),
-            ),
-            (
-                "motion_loss",
-                format!("{:?}", opts.motion_loss),
-                format!("{:?}", side.motion_loss),
-            ),
-            (
-                "pose_rotation",
-                format!("{:?}", opts.pose_rotation),
-                format!("{:?}", side.pose_rotation),
-            ),
-            (
-                "min_depth",
-                opts.min_depth.to_string(),
-                side.min_depth.to_string(),
-            ),
-            (
-                "max_depth",
-                opts.max_depth.to_string(),
-                side.max_depth.to_string(),
-            ),
-        ];
-        if let Some((k, a, b)) = fields.iter().find(|(_, a, b)| a != b) {
-            return Err(Error::Config(format!(
-                "{} says {k} = {b} but the checkpoint {} was saved with {k} = {a}; \
-                 the folder mixes two runs (remove the stale file or retrain)",
-                json.display(),
-                file.display()
-            )));
-        }
+        crate::train::resume::check_options_file(&opts, &side, &json, &file)?;
     }
     opts.validate()
         .map_err(|e| Error::Config(format!("{}: recorded options: {e}", file.display())))?;

@@ -10,7 +10,7 @@ use crate::data::DatasetKind;
 use crate::error::{Error, Result};
 use crate::geometry::PoseRotation;
 pub use crate::infer::ModelKind;
-use crate::loss::{GeometricMask, Switch};
+use crate::loss::{GeometricMask, LossOptions, Switch};
 use crate::model::{Attention, DrnArch, TcDepthVariant};
 
 /// Upper bound of `--epochs`: far beyond any real run, low enough that epochs × batches cannot
@@ -179,6 +179,9 @@ pub struct TrainOptions {
 
 impl Default for TrainOptions {
     fn default() -> Self {
+        // The objective's reference weights and depth range are the loss floor's, which cannot
+        // see these options: taken from there so that each value is written once.
+        let loss = LossOptions::default();
         TrainOptions {
             model: ModelKind::TcDepth,
             data: PathBuf::from("data/synth"),
@@ -194,10 +197,10 @@ impl Default for TrainOptions {
             lr_gamma: 0.25,
             width_multiplier: 1.0,
             seed: 0,
-            min_depth: 0.1,
-            max_depth: 100.0,
-            disparity_smoothness: 1e-3,
-            geo_weight: 0.1,
+            min_depth: loss.min_depth,
+            max_depth: loss.max_depth,
+            disparity_smoothness: loss.smoothness_weight,
+            geo_weight: loss.geo_weight,
             motion_masking_begin: 0,
             motion_masking_end: 19,
             teacher: None,
@@ -211,8 +214,8 @@ impl Default for TrainOptions {
             pose_rotation: PoseRotation::Reference,
             attention: Attention::SpatialTemporal,
             encoder: DrnArch::C26,
-            geometric_loss: Switch::On,
-            geometric_mask: GeometricMask::Cycle,
+            geometric_loss: loss.geometric_loss,
+            geometric_mask: loss.geometric_mask,
             motion_loss: Switch::On,
             dataset: DatasetKind::KittiRaw,
             pose_source: PoseSource::Network,
