@@ -162,6 +162,18 @@ impl Intrinsics {
     }
 }
 
+/// Inverse of a rigid transform `[R t; 0 1]` as `[Rᵀ −Rᵀt; 0 1]` (f64): exact for a rotation,
+/// where a general inverse would add rounding. The one f64 rigid inverse of the crate; the
+/// tape has its own (`geometry::rigid_inverse`) for poses that carry gradients.
+pub fn rigid_inverse(m: &Matrix4<f64>) -> Matrix4<f64> {
+    let r = m.fixed_view::<3, 3>(0, 0).transpose();
+    let t = -(r * m.fixed_view::<3, 1>(0, 3));
+    let mut out = Matrix4::identity();
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+    out
+}
+
 /// A 4×4 f64 matrix (an intrinsic K or a pose) repeated into a `[batch, 4, 4]` f32 tensor, each
 /// entry rounded to f32 once.
 pub fn matrix_to_tensor(m: &Matrix4<f64>, batch: usize) -> Tensor {

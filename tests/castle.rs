@@ -124,10 +124,10 @@ fn true_depth_and_pose_warp_reproduces_the_target() -> Result<()> {
     assert_eq!(tgt.image.shape(), &[1, 1, h, w]);
     let cam = Intrinsics::new(700.0, 700.0, 320.0, 240.0);
     let d_m_c = translation(-0.05, 0.0, 0.0);
-    let c_m_d = geometry::rigid_inverse_f64(&d_m_c);
+    let c_m_d = tcdepth::camera::rigid_inverse(&d_m_c);
     // Points of the target depth camera → target / source colour cameras.
     let d_m_o_tgt = d_m_c * tgt.c_m_o;
-    let to_src = src.c_m_o * geometry::rigid_inverse_f64(&d_m_o_tgt);
+    let to_src = src.c_m_o * tcdepth::camera::rigid_inverse(&d_m_o_tgt);
 
     let tape = Tape::new();
     let depth = tape.leaf(tgt.depth.clone());
@@ -186,7 +186,7 @@ fn depth_warp_matches_the_other_depth_map() -> Result<()> {
     let (h, w) = (s[2], s[3]);
     let cam = Intrinsics::new(700.0, 700.0, 320.0, 240.0);
     let d_m_c = translation(-0.05, 0.0, 0.0);
-    let t = (d_m_c * tgt.c_m_o) * geometry::rigid_inverse_f64(&(d_m_c * src.c_m_o));
+    let t = (d_m_c * tgt.c_m_o) * tcdepth::camera::rigid_inverse(&(d_m_c * src.c_m_o));
     let tape = Tape::no_grad();
     let depth = tape.leaf(src.depth.clone());
     let k = tape.constant(cam.k_tensor(1));

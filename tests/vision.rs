@@ -227,7 +227,7 @@ fn pose_transform_inverts_and_rotation_is_orthonormal() {
         let c = geometry::tensor_to_matrix(&inv.to_tensor(), b);
         assert!((a - c).abs().max() < 1e-6);
         let f = geometry::tensor_to_matrix(&fwd.to_tensor(), b);
-        let f64inv = geometry::rigid_inverse_f64(&f);
+        let f64inv = tcdepth::camera::rigid_inverse(&f);
         assert!((f64inv - c).abs().max() < 1e-6);
         let r = f.fixed_view::<3, 3>(0, 0).into_owned();
         assert!(

@@ -244,15 +244,8 @@ pub fn mirrored(t: &Matrix4<f64>) -> Matrix4<f64> {
     f * t * f
 }
 
-/// Inverse of a rigid transform `[R t; 0 1]` as `[Rᵀ −Rᵀt; 0 1]`.
-pub fn rigid_inverse(m: &Matrix4<f64>) -> Matrix4<f64> {
-    let r = m.fixed_view::<3, 3>(0, 0).transpose();
-    let t = -(r * m.fixed_view::<3, 1>(0, 3));
-    let mut o = Matrix4::identity();
-    o.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    o.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
-    o
-}
+/// Inverse of a rigid transform (one definition, in [`crate::camera`]).
+pub use crate::camera::rigid_inverse;
 
 #[cfg(test)]
 mod tests {

@@ -15,7 +15,7 @@
 //! Everything taking a [`Var`] records checked ops, so gradients reach depth, pose parameters,
 //! `T` and intrinsics. The intrinsics themselves and their `K` / `K⁻¹` tensors (`K` / `inv_K` of
 //! `mono_dataset.py`, per scale) are [`crate::camera::Intrinsics`]; constant camera math uses
-//! nalgebra in f64 ([`rigid_inverse_f64`], [`tensor_to_matrix`], [`crate::camera::matrix_to_tensor`]).
+//! nalgebra in f64 ([`crate::camera::rigid_inverse`], [`tensor_to_matrix`], [`crate::camera::matrix_to_tensor`]).
 
 use nalgebra::Matrix4;
 
@@ -39,16 +39,6 @@ pub fn tensor_to_matrix(t: &Tensor, b: usize) -> Matrix4<f64> {
         "tensor_to_matrix: {s:?} is not [B, 4, 4] with item {b}"
     );
     Matrix4::from_fn(|i, j| t.data()[b * 16 + i * 4 + j] as f64)
-}
-
-/// Inverse of a rigid transform `[R t; 0 1]` as `[Rᵀ −Rᵀt; 0 1]` (f64).
-pub fn rigid_inverse_f64(m: &Matrix4<f64>) -> Matrix4<f64> {
-    let r = m.fixed_view::<3, 3>(0, 0).transpose();
-    let t = -(r * m.fixed_view::<3, 1>(0, 3));
-    let mut out = Matrix4::identity();
-    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
-    out
 }
 
 /// `BackprojectDepth` (spec §3.1): depth `[B,1,H,W]`, `K⁻¹` `[B,4,4]` → camera points

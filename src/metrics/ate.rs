@@ -25,6 +25,7 @@
 use nalgebra::{Matrix4, Vector3};
 use serde::Serialize;
 
+use crate::data::poses::rigid_inverse;
 use crate::error::{Error, Result};
 
 /// The snippet length of Monodepth2's evaluation.
@@ -107,15 +108,6 @@ pub fn snippet_positions(local: &[Matrix4<f64>], chain: SnippetChain) -> Vec<Vec
         out.push(Vector3::new(c[(0, 3)], c[(1, 3)], c[(2, 3)]));
     }
     out
-}
-
-fn rigid_inverse(m: &Matrix4<f64>) -> Matrix4<f64> {
-    let r = m.fixed_view::<3, 3>(0, 0).transpose();
-    let t = -(r * m.fixed_view::<3, 1>(0, 3));
-    let mut o = Matrix4::identity();
-    o.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    o.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
-    o
 }
 
 /// Monodepth2's `compute_ate` on one snippet: align the first positions, least-squares scale,
