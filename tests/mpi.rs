@@ -284,14 +284,12 @@ fn rank_pid(mpirun_pid: u32, rank: usize) -> Option<u32> {
     None
 }
 
-#[test]
-fn a_killed_rank_fails_the_job_and_keeps_the_last_checkpoint() {
-    let dir = tmp("kill");
-    let data = drive(&dir);
-    let out = dir.join("run");
+/// Starts a long 2-rank run into `out` (a checkpoint after every step) and returns once its
+/// first checkpoint exists.
+fn start_long_run(data: &Path, out: &Path) -> std::process::Child {
     let args = train_args(
-        &data,
-        &out,
+        data,
+        out,
         &[
             "--batch-size",
             "1",
@@ -301,7 +299,7 @@ fn a_killed_rank_fails_the_job_and_keeps_the_last_checkpoint() {
             "100000",
         ],
     );
-    let mut job = mpirun(2, &args)
+    let job = mpirun(2, &args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -315,11 +313,11 @@ fn a_killed_rank_fails_the_job_and_keeps_the_last_checkpoint() {
         );
         std::thread::sleep(Duration::from_millis(100));
     }
-    let victim = rank_pid(job.id(), 1).expect("rank 1's process");
-    let killed = Command::new("kill")
-        .args(["-9", &victim.to_string()])
-        .status();
-    assert!(killed.unwrap().success());
+    job
+}
+
+/// Waits (at most a minute) for `job` to end after `what`; its status and stderr.
+fn wait_for_end(mut job: std::process::Child, what: &str) -> (std::process::ExitStatus, String) {
     let t1 = Instant::now();
     let status = loop {
         if let Some(s) = job.try_wait().unwrap() {
@@ -327,12 +325,27 @@ fn a_killed_rank_fails_the_job_and_keeps_the_last_checkpoint() {
         }
         assert!(
             t1.elapsed() < Duration::from_secs(60),
-            "the job did not end after a rank died"
+            "the job did not end after {what}"
         );
         std::thread::sleep(Duration::from_millis(100));
     };
     let mut err = String::new();
     std::io::Read::read_to_string(job.stderr.as_mut().unwrap(), &mut err).unwrap();
+    (status, err)
+}
+
+#[test]
+fn a_killed_rank_fails_the_job_and_keeps_the_last_checkpoint() {
+    let dir = tmp("kill");
+    let data = drive(&dir);
+    let out = dir.join("run");
+    let job = start_long_run(&data, &out);
+    let victim = rank_pid(job.id(), 1).expect("rank 1's process");
+    let killed = Command::new("kill")
+        .args(["-9", &victim.to_string()])
+        .status();
+    assert!(killed.unwrap().success());
+    let (status, err) = wait_for_end(job, "a rank died");
     assert!(!status.success(), "a job with a dead rank succeeded");
     assert!(
         err.contains("rank 1") && (err.contains("signal 9") || err.contains("Killed")),
@@ -387,48 +400,13 @@ fn ctrl_c_on_mpirun_stops_the_job_and_the_run_resumes_from_its_checkpoint() {
     let dir = tmp("sigint");
     let data = drive(&dir);
     let out = dir.join("run");
-    let long = train_args(
-        &data,
-        &out,
-        &[
-            "--batch-size",
-            "1",
-            "--checkpoint-every",
-            "1",
-            "--max-steps",
-            "100000",
-        ],
-    );
-    let mut job = mpirun(2, &long)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let ckpt = out.join("checkpoint.safetensors");
-    let t0 = Instant::now();
-    while !ckpt.is_file() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(120),
-            "no checkpoint written"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let job = start_long_run(&data, &out);
     // What a terminal's Ctrl-C sends to mpirun.
     let sent = Command::new("kill")
         .args(["-INT", &job.id().to_string()])
         .status();
     assert!(sent.unwrap().success());
-    let t1 = Instant::now();
-    let status = loop {
-        if let Some(s) = job.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            t1.elapsed() < Duration::from_secs(60),
-            "the job did not end after Ctrl-C"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let (status, _) = wait_for_end(job, "Ctrl-C");
     assert!(!status.success(), "an interrupted job reported success");
     let (_, l) = load(&out);
     let stopped_at = l.progress.step;
