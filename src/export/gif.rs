@@ -146,6 +146,9 @@ pub fn lzw_encode(indices: &[u8]) -> Vec<u8> {
     // child[code * 256 + byte] = the code of (string of `code`) + byte, 0 for none (0 is never a
     // child: children start at FIRST_FREE).
     let mut child = vec![0u16; 4096 * 256];
+    // The slots filled since the last clear code: a new table clears only these (at most 4095 of
+    // the 1 M slots).
+    let mut filled: Vec<usize> = Vec::with_capacity(TABLE_LIMIT as usize);
     let mut w = BitWriter {
         out: Vec::with_capacity(indices.len() / 2 + 16),
         acc: 0,
@@ -168,13 +171,16 @@ pub fn lzw_encode(indices: &[u8]) -> Vec<u8> {
         w.put(prefix, width);
         if next < TABLE_LIMIT {
             child[slot] = next;
+            filled.push(slot);
             if next == 1 << width {
                 width += 1;
             }
             next += 1;
         } else {
             w.put(CLEAR, width);
-            child.iter_mut().for_each(|c| *c = 0);
+            for slot in filled.drain(..) {
+                child[slot] = 0;
+            }
             width = MIN_CODE_SIZE + 1;
             next = FIRST_FREE;
         }
