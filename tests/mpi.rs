@@ -284,21 +284,25 @@ fn rank_pid(mpirun_pid: u32, rank: usize) -> Option<u32> {
     None
 }
 
+/// [`train_args`] at batch 1 with a checkpoint after every step, for `max_steps` steps.
+fn every_step_args(data: &Path, out: &Path, max_steps: u64, extra: &[&str]) -> Vec<String> {
+    let steps = max_steps.to_string();
+    let mut a = vec![
+        "--batch-size",
+        "1",
+        "--checkpoint-every",
+        "1",
+        "--max-steps",
+    ];
+    a.push(&steps);
+    a.extend_from_slice(extra);
+    train_args(data, out, &a)
+}
+
 /// Starts a long 2-rank run into `out` (a checkpoint after every step) and returns once its
 /// first checkpoint exists.
 fn start_long_run(data: &Path, out: &Path) -> std::process::Child {
-    let args = train_args(
-        data,
-        out,
-        &[
-            "--batch-size",
-            "1",
-            "--checkpoint-every",
-            "1",
-            "--max-steps",
-            "100000",
-        ],
-    );
+    let args = every_step_args(data, out, 100_000, &[]);
     let job = mpirun(2, &args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -360,18 +364,7 @@ fn a_nan_on_one_rank_stops_every_rank_at_that_step_and_keeps_the_checkpoint() {
     let dir = tmp("nan");
     let data = drive(&dir);
     let out = dir.join("run");
-    let args = train_args(
-        &data,
-        &out,
-        &[
-            "--batch-size",
-            "1",
-            "--checkpoint-every",
-            "1",
-            "--max-steps",
-            "8",
-        ],
-    );
+    let args = every_step_args(&data, &out, 8, &[]);
     // Rank 1's batch of step 3 (0-based) carries a NaN; steps 0–2 are good.
     let o = mpirun_with_env(2, &["TCDEPTH_INJECT_NAN=1:3"], &args)
         .output()
@@ -412,20 +405,7 @@ fn ctrl_c_on_mpirun_stops_the_job_and_the_run_resumes_from_its_checkpoint() {
     let stopped_at = l.progress.step;
     assert!(stopped_at >= 1, "the last good checkpoint loads");
     // The same job resumes from it and finishes two more steps.
-    let more = (stopped_at + 2).to_string();
-    let mut resume = train_args(
-        &data,
-        &out,
-        &[
-            "--batch-size",
-            "1",
-            "--checkpoint-every",
-            "1",
-            "--max-steps",
-        ],
-    );
-    resume.push(more);
-    resume.push("--resume".into());
+    let resume = every_step_args(&data, &out, stopped_at + 2, &["--resume"]);
     ok(mpirun(2, &resume));
     let (_, l) = load(&out);
     assert_eq!(l.progress.step, stopped_at + 2);
