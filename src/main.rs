@@ -1,6 +1,7 @@
 //! The `tcdepth` command line: wiring only; the logic lives in the library.
 
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use tcdepth::metrics::tcm::sig4;
 
 /// tcdepth — temporally consistent self-supervised monocular depth (TC-Depth), in pure Rust.
 #[derive(Parser)]
@@ -61,12 +62,12 @@ fn main() {
                 for m in &r.models {
                     let g = |k: &str| m.summary.get(k).map(|v| v.mean).unwrap_or(f64::NAN);
                     println!(
-                        "{:<48} abs_rel {:.4}  TCM k=3 {:.4}  k=5 {:.4}  k=7 {:.4}",
+                        "{:<48} abs_rel {}  TCM k=3 {}  k=5 {}  k=7 {}",
                         m.name,
-                        g("abs_rel"),
-                        g("tcm3"),
-                        g("tcm5"),
-                        g("tcm7")
+                        sig4(g("abs_rel")),
+                        sig4(g("tcm3")),
+                        sig4(g("tcm5")),
+                        sig4(g("tcm7"))
                     );
                 }
                 println!("report: {}", args.out.join("report.md").display());
@@ -77,8 +78,11 @@ fn main() {
             Ok(s) => {
                 for r in &s.rows {
                     println!(
-                        "{:<22} abs_rel {:.4}  δ<1.25 {:.4}  TCM(3) {:.4}",
-                        r.name, r.abs_rel, r.a1, r.tcm3
+                        "{:<22} abs_rel {}  δ<1.25 {}  TCM(3) {}",
+                        r.name,
+                        sig4(r.abs_rel),
+                        sig4(r.a1),
+                        sig4(r.tcm3)
                     );
                 }
                 println!("report: {}", s.report.display());

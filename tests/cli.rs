@@ -960,6 +960,10 @@ fn reproduce_runs_resumes_and_refuses() {
         seeds: 2,
         first_seed: 0,
         data: None,
+        test_data: None,
+        height: None,
+        width: None,
+        track_threshold: None,
         resume: false,
         steps: None,
         baseline_steps: None,
@@ -980,6 +984,7 @@ fn reproduce_runs_resumes_and_refuses() {
             baseline_min_depth: 0.01,
             pose_init_scale: 0.0,
             pose_rotation: tcdepth::geometry::PoseRotation::Smooth,
+            track_threshold: 0.3,
         }),
     };
     let res = args.run().expect("reproduce");
@@ -1074,6 +1079,153 @@ fn reproduce_runs_resumes_and_refuses() {
         "resume retrained: {:?}",
         t0.elapsed()
     );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// A folder data set (images/, depth/, poses.txt, intrinsics.txt) of frames `frames` of the
+/// shared synthetic drive: its left images, dense depth maps (KITTI 16-bit PNGs, scale 256, the
+/// folder default), odometry poses and the P2 camera.
+fn synth_as_folder(out: &Path, frames: std::ops::Range<usize>) {
+    let synth = drive().join("synth");
+    let drive_dir = synth.join("2011_09_26/2011_09_26_drive_0001_sync");
+    let odom = synth.join("odometry");
+    for d in ["images", "depth"] {
+        std::fs::create_dir_all(out.join(d)).unwrap();
+    }
+    let poses = std::fs::read_to_string(odom.join("poses/00.txt")).unwrap();
+    let poses: Vec<&str> = poses.lines().collect();
+    let mut kept = String::new();
+    for i in frames {
+        let name = format!("{i:010}.png");
+        std::fs::copy(
+            drive_dir.join("image_02/data").join(&name),
+            out.join("images").join(&name),
+        )
+        .unwrap();
+        std::fs::copy(
+            drive_dir
+                .join("proj_depth/groundtruth/image_02")
+                .join(&name),
+            out.join("depth").join(&name),
+        )
+        .unwrap();
+        kept.push_str(poses[i]);
+        kept.push('\n');
+    }
+    std::fs::write(out.join("poses.txt"), kept).unwrap();
+    let calib = std::fs::read_to_string(odom.join("sequences/00/calib.txt")).unwrap();
+    let p2: Vec<f64> = calib
+        .lines()
+        .find_map(|l| l.strip_prefix("P2:"))
+        .unwrap()
+        .split_whitespace()
+        .map(|t| t.parse().unwrap())
+        .collect();
+    std::fs::write(
+        out.join("intrinsics.txt"),
+        format!("{} {} {} {}\n", p2[0], p2[5], p2[2], p2[6]),
+    )
+    .unwrap();
+}
+
+/// `tcdepth reproduce --data --test-data` on folder data sets (frames 0–7 of the shared drive to
+/// train, 5–13 to evaluate): the plan takes the folders' frame counts, every run trains on the
+/// folder with its camera, and the TCM agrees with `tcm --checkpoint` on the test folder at the
+/// same track threshold and on the same targets (all k); a test folder without poses is refused naming the option.
+#[test]
+fn reproduce_on_folder_data_sets() {
+    let out = std::env::temp_dir().join(format!("tcdepth_cli_repfolder_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let (train, test) = (out.join("train"), out.join("test"));
+    synth_as_folder(&train, 0..8);
+    synth_as_folder(&test, 5..FRAMES);
+    let rep = out.join("rep");
+    let args = |rep: &Path, test: &Path| {
+        vec![
+            "reproduce".to_string(),
+            "--out".into(),
+            rep.display().to_string(),
+            "--data".into(),
+            train.display().to_string(),
+            "--test-data".into(),
+            test.display().to_string(),
+            "--budget".into(),
+            "15m".into(),
+            "--seeds".into(),
+            "1".into(),
+            "--baseline-steps".into(),
+            "2".into(),
+            "--steps".into(),
+            "1".into(),
+            "--no-control".into(),
+            "--track-threshold".into(),
+            "0.5".into(),
+        ]
+    };
+    let a = args(&rep, &test);
+    let stdout = ok(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(stdout.contains("TC-Depth"), "{stdout}");
+    let res: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rep.join("results.json")).unwrap()).unwrap();
+    let plan = &res["plan"];
+    assert_eq!(
+        (plan["height"].as_u64(), plan["width"].as_u64()),
+        (Some(64), Some(192)),
+        "the aspect of 160×48 at the budget's pixel count"
+    );
+    assert_eq!(
+        (plan["train_frames"].as_u64(), plan["test_frames"].as_u64()),
+        (Some(8), Some(FRAMES as u64 - 5))
+    );
+    assert_eq!(plan["track_threshold"].as_f64(), Some(0.5));
+    assert!(
+        res["evaluation"]
+            .as_str()
+            .unwrap()
+            .contains("0.5 m track threshold")
+    );
+    assert!(!rep.join("data").exists(), "nothing rendered");
+    let tc = &res["models"][2];
+    assert_eq!(tc["kind"], "tcdepth");
+    assert_eq!(tc["switches"]["dataset"], "folder");
+    for m in res["models"].as_array().unwrap() {
+        for k in ["abs_rel", "tcm3", "tcm5", "tcm7"] {
+            let v = m["summary"][k]["mean"].as_f64().unwrap();
+            assert!(v.is_finite() && v > 0.0, "{} {k}: {v}", m["name"]);
+        }
+    }
+    let json = out.join("tcm.json");
+    ok(&[
+        "tcm",
+        "--dataset",
+        "folder",
+        "--data-path",
+        s(&test),
+        "--checkpoint",
+        s(&rep.join("runs/tcdepth_seed0")),
+        "--k",
+        "3,5,7",
+        "--track-threshold",
+        "0.5",
+        "--json",
+        s(&json),
+    ]);
+    let direct = json_f64(&json, "/reports/0/abs");
+    let r = tc["runs"][0]["tcm"]["3"].as_f64().unwrap();
+    assert!(
+        (direct - r).abs() <= 1e-12 * direct.abs().max(1e-9),
+        "tcm {direct} vs reproduce {r}"
+    );
+    let report = std::fs::read_to_string(rep.join("report.md")).unwrap();
+    assert!(report.contains("evaluated on the folder"), "{report}");
+    // A test folder without true poses cannot score the TCM: refused before any training.
+    let no_poses = out.join("test_no_poses");
+    synth_as_folder(&no_poses, 5..FRAMES);
+    std::fs::remove_file(no_poses.join("poses.txt")).unwrap();
+    let a = args(&out.join("rep2"), &no_poses);
+    let e = fails(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(e.contains("--test-data") && e.contains("poses.txt"), "{e}");
+    assert!(!out.join("rep2/runs").exists(), "refused before training");
     let _ = std::fs::remove_dir_all(&out);
 }
 

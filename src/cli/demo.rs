@@ -125,6 +125,10 @@ impl DemoArgs {
             seeds: 1,
             first_seed: self.seed,
             data: None,
+            test_data: None,
+            height: None,
+            width: None,
+            track_threshold: None,
             resume: true,
             steps: None,
             baseline_steps: None,
@@ -145,6 +149,7 @@ impl DemoArgs {
                 baseline_min_depth: self.baseline_min_depth,
                 pose_init_scale: self.pose_init_scale,
                 pose_rotation: self.pose_rotation,
+                track_threshold: 0.3,
             }),
         }
     }

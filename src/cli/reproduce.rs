@@ -37,12 +37,13 @@ use crate::cli::write_text;
 use crate::data::DatasetKind;
 use crate::data::pipeline::{Batch, LoaderOptions, make_batch};
 use crate::data::synth::{SynthOptions, drive_folder, generate};
-use crate::data::{Dataset, KittiRaw};
+use crate::data::{Dataset, FolderDataset, KittiRaw};
 use crate::error::{Error, Result};
 use crate::export::plot::{BarPlot, LinePlot};
 use crate::geometry::PoseRotation;
 use crate::infer::{ModelKind, Predictor, predict_dataset};
 use crate::loss::{GeometricMask, Switch};
+use crate::metrics::tcm::sig4;
 use crate::metrics::{EigenOptions, evaluate_eigen};
 use crate::model::Attention;
 use crate::tensor::Tensor;
@@ -103,6 +104,13 @@ pub struct Plan {
     pub pose_init_scale: f64,
     /// Axis-angle → rotation of every run: `smooth` has a rotation gradient at the zero start.
     pub pose_rotation: PoseRotation,
+    /// The TCM's ground-truth track threshold in metres (the paper's 0.3 for driving scenes).
+    #[serde(default = "paper_track_threshold")]
+    pub track_threshold: f64,
+}
+
+fn paper_track_threshold() -> f64 {
+    0.3
 }
 
 impl Budget {
@@ -129,6 +137,7 @@ impl Budget {
             baseline_min_depth: 0.01,
             pose_init_scale: 0.0,
             pose_rotation: PoseRotation::Smooth,
+            track_threshold: paper_track_threshold(),
         }
     }
 }
@@ -150,9 +159,27 @@ pub struct ReproduceArgs {
     #[arg(long, default_value_t = 0)]
     pub first_seed: u64,
     /// Train on this `tcdepth synth` root (its train split) instead of rendering drives; the
-    /// held-out test drive is still rendered at the plan's size.
+    /// held-out test drive is still rendered at the plan's size. With --test-data: a folder data
+    /// set (the training frames).
     #[arg(long, value_name = "DIR")]
     pub data: Option<PathBuf>,
+    /// Evaluate on this folder data set instead of a rendered drive (`images/`,
+    /// `intrinsics.txt`, `poses.txt` and `depth/`: see the README's own-video section); --data is
+    /// then a folder data set too, e.g. two frame ranges of one video (`tcdepth visp-to-folder
+    /// --first/--last`).
+    #[arg(long, value_name = "DIR", requires = "data")]
+    pub test_data: Option<PathBuf>,
+    /// Training and evaluation height, a multiple of 32 [default: the budget's 64; with
+    /// --test-data: the frames' aspect at the budget's pixel count, e.g. 96×128 for 4:3].
+    #[arg(long)]
+    pub height: Option<usize>,
+    /// Training and evaluation width, a multiple of 32 [default: the budget's 192, or as --height].
+    #[arg(long)]
+    pub width: Option<usize>,
+    /// The TCM's ground-truth track threshold in metres [default: 0.3, the paper's, for driving
+    /// scenes; a scene a metre deep wants a few centimetres].
+    #[arg(long, value_name = "METRES")]
+    pub track_threshold: Option<f64>,
     /// Continue a stopped run in --out (finished runs are kept).
     #[arg(long)]
     pub resume: bool,
@@ -401,7 +428,54 @@ impl ReproduceArgs {
         if let Some(s) = self.baseline_steps {
             p.baseline_steps = s;
         }
+        if let Some(h) = self.height {
+            p.height = h;
+        }
+        if let Some(w) = self.width {
+            p.width = w;
+        }
+        if let Some(t) = self.track_threshold {
+            p.track_threshold = t;
+        }
         p
+    }
+
+    /// The plan of this run: [`ReproduceArgs::plan`], and with --test-data the folders' frame
+    /// counts and, unless given, a size of the frames' aspect.
+    fn effective_plan(&self) -> Result<Plan> {
+        let mut p = self.plan();
+        if let (Some(train), Some(test)) = (&self.data, &self.test_data) {
+            let tr = FolderDataset::open(train, false)
+                .map_err(|e| Error::Data(format!("--data: {e}")))?;
+            let te = FolderDataset::open(test, false)
+                .map_err(|e| Error::Data(format!("--test-data: {e}")))?;
+            if te.poses.is_none() || te.depth.is_none() {
+                return Err(Error::Data(format!(
+                    "--test-data {}: the evaluation needs poses.txt and depth/ (true poses and depth)",
+                    test.display()
+                )));
+            }
+            p.train_drives = 1;
+            p.train_frames = tr.frames.len();
+            p.test_frames = te.frames.len();
+            if self.height.is_none() && self.width.is_none() {
+                (p.height, p.width) = size_of_aspect(p.height * p.width, te.size);
+            }
+        }
+        for (name, v) in [("--height", p.height), ("--width", p.width)] {
+            if v == 0 || v % 32 != 0 {
+                return Err(Error::Config(format!(
+                    "{name} {v}: must be a positive multiple of 32"
+                )));
+            }
+        }
+        if !(p.track_threshold > 0.0 && p.track_threshold.is_finite()) {
+            return Err(Error::Config(format!(
+                "--track-threshold {}: must be a positive number of metres",
+                p.track_threshold
+            )));
+        }
+        Ok(p)
     }
 
     fn rows(&self) -> Vec<Row> {
@@ -488,9 +562,14 @@ impl ReproduceArgs {
             // Every TC-Depth row's teacher, epoch e for its epoch e: all of its epochs are kept.
             o.keep_epochs = 0;
         }
+        if self.test_data.is_some() {
+            o.dataset = DatasetKind::Folder;
+        }
         if self.true_poses {
-            o.dataset = DatasetKind::KittiOdom;
-            o.data = self.train_root().join("odometry");
+            if self.test_data.is_none() {
+                o.dataset = DatasetKind::KittiOdom;
+                o.data = self.train_root().join("odometry");
+            }
             o.pose_source = PoseSource::GroundTruth;
         }
         o
@@ -498,6 +577,9 @@ impl ReproduceArgs {
 
     /// Renders the data sets that are not there yet.
     fn render(&self, plan: &Plan) -> Result<()> {
+        if self.test_data.is_some() {
+            return Ok(());
+        }
         if self.data.is_none() {
             let root = self.train_root();
             if !root.join("splits/synth/train_files.txt").is_file() {
@@ -593,7 +675,25 @@ impl ReproduceArgs {
     /// Eigen + TCM of one model on the held-out drive.
     fn evaluate(&self, plan: &Plan, model: Option<&Predictor>) -> Result<SeedResult> {
         let test = self.out.join(TEST_DIR);
-        let all = KittiRaw::open(&test, &test.join("splits/synth/all_files.txt"))?;
+        let (all, garg_crop, tcm_dataset, tcm_root): (Box<dyn Dataset>, _, _, _) =
+            match &self.test_data {
+                Some(dir) => (
+                    Box::new(FolderDataset::open(dir, false)?),
+                    false,
+                    TcmDataset::Folder,
+                    dir.clone(),
+                ),
+                None => (
+                    Box::new(KittiRaw::open(
+                        &test,
+                        &test.join("splits/synth/all_files.txt"),
+                    )?),
+                    true,
+                    TcmDataset::Synth,
+                    test.clone(),
+                ),
+            };
+        let all = all.as_ref();
         let (mut gts, mut preds) = (Vec::new(), Vec::new());
         let gt_of = |i: usize, batch: &Batch| {
             batch
@@ -608,7 +708,7 @@ impl ReproduceArgs {
             Some((nets, lo, hi)) => {
                 predict_dataset(
                     nets,
-                    &all,
+                    all,
                     (plan.height, plan.width),
                     true,
                     None,
@@ -630,16 +730,23 @@ impl ReproduceArgs {
                 };
                 let order: Vec<usize> = (0..all.len()).collect();
                 for i in 0..all.len() {
-                    let batch = make_batch(&all, &order, i, &lopts, 0)?;
+                    let batch = make_batch(all, &order, i, &lopts, 0)?;
                     gts.push(gt_of(i, &batch)?);
                     preds.push(Tensor::full(&[plan.height, plan.width], 1.0));
                 }
             }
         }
-        let eigen = evaluate_eigen(&gts, &preds, &EigenOptions::default())?;
+        let eigen = evaluate_eigen(
+            &gts,
+            &preds,
+            &EigenOptions {
+                garg_crop,
+                ..EigenOptions::default()
+            },
+        )?;
         let tcm_args = |k: Vec<usize>, protocol| TcmArgs {
-            dataset: TcmDataset::Synth,
-            data_path: test.clone(),
+            dataset: tcm_dataset,
+            data_path: tcm_root.clone(),
             sequence: "00".into(),
             pred: None,
             checkpoint: None,
@@ -652,7 +759,7 @@ impl ReproduceArgs {
             garg_crop: CropMode::Off,
             max_depth: 50.0,
             protocol: Some(protocol),
-            track_threshold: 0.3,
+            track_threshold: plan.track_threshold,
             json: None,
         };
         let which = || match model {
@@ -700,7 +807,7 @@ impl ReproduceArgs {
         if self.seeds == 0 {
             return Err(Error::Config("--seeds must be at least 1".into()));
         }
-        let plan = self.plan();
+        let plan = self.effective_plan()?;
         if plan.steps == 0 || plan.baseline_steps == 0 {
             return Err(Error::Config(
                 "--steps and --baseline-steps must be at least 1".into(),
@@ -726,6 +833,7 @@ impl ReproduceArgs {
             }
         }
         if let Some(d) = &self.data
+            && self.test_data.is_none()
             && !d.join("splits/synth/train_files.txt").is_file()
         {
             return Err(Error::Data(format!(
@@ -747,7 +855,7 @@ impl ReproduceArgs {
             budget: self.budget,
             plan: plan.clone(),
             protocol: TcmProtocol::Joint.describe().into(),
-            evaluation: EVALUATION.into(),
+            evaluation: self.evaluation(&plan),
             complete: false,
             models: rows
                 .iter()
@@ -922,22 +1030,58 @@ impl ReproduceArgs {
         line.save(&self.out.join("tcm_along_drive.png"))
     }
 
+    /// What was trained on and evaluated on, for the report's first line.
+    fn data_sentence(&self, p: &Plan) -> String {
+        match (&self.data, &self.test_data) {
+            (Some(train), Some(test)) => format!(
+                "training frames from the folder `{}` ({} frames), evaluated on the folder `{}` ({} frames)",
+                train.display(),
+                p.train_frames,
+                test.display(),
+                p.test_frames
+            ),
+            _ => format!(
+                "{} training drive(s) × {} frames and a held-out drive of {} frames (other worlds)",
+                p.train_drives, p.train_frames, p.test_frames
+            ),
+        }
+    }
+
+    /// How the metrics were computed (`results.json`'s `evaluation`, the report's note).
+    fn evaluation(&self, p: &Plan) -> String {
+        let (gt, crop, target) = if self.test_data.is_some() {
+            (
+                "the depth/ maps of every interior frame of the test folder, no crop",
+                "the test folder",
+                "the folder's ground-truth depth and poses",
+            )
+        } else {
+            (
+                "the simulated LiDAR of every interior frame of the held-out drive, Garg crop",
+                "the held-out drive",
+                "dense rendered ground-truth depth, true poses",
+            )
+        };
+        format!(
+            "abs_rel and δ<1.25: Eigen metrics with per-image median scaling against {gt} (cap 80 m). TCM: mean absolute track error in metres over k-frame snippets of {crop} ({target}, no crop, {} m track threshold, per-snippet median scaling); rel = the same error divided by the target's ground-truth depth. The constant-depth row predicts one depth everywhere",
+            p.track_threshold
+        )
+    }
+
     /// `report.md`: the tables in the paper's shape and the verdict.
     fn write_report(&self, res: &Results, elapsed: f64) -> Result<()> {
         let p = &res.plan;
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "# tcdepth reproduce — Monodepth2 vs TC-Depth\n\n{}Budget `{}`: {} training drive(s) × {} frames and a held-out drive of {} frames (other worlds), {}×{}, width ×{}, batch {}, lr {}; the baseline trains {} steps (min_depth {}, pose output layer ×{}), TC-Depth {} steps from it. Seeds: {}. Elapsed: {}.\n",
+            "# tcdepth reproduce — Monodepth2 vs TC-Depth\n\n{}Budget `{}`: {}, {}×{}, width ×{}, batch {}, lr {}; the baseline trains {} steps (min_depth {}, pose output layer ×{}), TC-Depth {} steps from it. Seeds: {}. Elapsed: {}.\n",
             if res.complete {
                 ""
             } else {
                 "**Partial report: the experiment has not finished.**\n\n"
             },
             budget_name(res.budget),
-            p.train_drives,
-            p.train_frames,
-            p.test_frames,
+            self.data_sentence(p),
             p.width,
             p.height,
             p.width_multiplier,
@@ -958,7 +1102,7 @@ impl ReproduceArgs {
             let c = |k: &str| {
                 m.summary
                     .get(k)
-                    .map(|v| format!("{:.4} ± {:.4}", v.mean, v.sd))
+                    .map(|v| format!("{} ± {}", sig4(v.mean), sig4(v.sd)))
                     .unwrap_or_else(|| "–".into())
             };
             let _ = writeln!(
@@ -991,8 +1135,6 @@ impl ReproduceArgs {
     }
 }
 
-const EVALUATION: &str = "abs_rel and δ<1.25: Eigen metrics with per-image median scaling against the simulated LiDAR of every interior frame of the held-out drive (cap 80 m). TCM: mean absolute track error in metres over k-frame snippets of the held-out drive (dense rendered ground-truth depth, true poses, no crop, 0.3 m track threshold, per-snippet median scaling); rel = the same error divided by the target's ground-truth depth. The constant-depth row predicts one depth everywhere";
-
 /// TC-Depth against the baseline rows, in words.
 fn verdict(res: &Results) -> Option<String> {
     let get = |kind: &str, control: bool| {
@@ -1014,7 +1156,7 @@ fn verdict(res: &Results) -> Option<String> {
         let ratio = t3 / b3;
         let _ = writeln!(
             out,
-            "- against {}: TCM (k = 3) ratio {:.3} ({}), abs_rel {:.4} vs {:.4} ({}).",
+            "- against {}: TCM (k = 3) ratio {:.3} ({}), abs_rel {} vs {} ({}).",
             base.name,
             ratio,
             if ratio <= 0.7 {
@@ -1024,8 +1166,8 @@ fn verdict(res: &Results) -> Option<String> {
             } else {
                 "TC-Depth is NOT more consistent here"
             },
-            ta,
-            ba,
+            sig4(ta),
+            sig4(ba),
             if ta <= ba {
                 "equal or better accuracy"
             } else {
@@ -1038,8 +1180,8 @@ fn verdict(res: &Results) -> Option<String> {
     {
         let _ = writeln!(
             out,
-            "- constant depth scores TCM (k = 3) {:.4}: a model above it flickers more than a flat wall.",
-            v.mean
+            "- constant depth scores TCM (k = 3) {}: a model above it flickers more than a flat wall.",
+            sig4(v.mean)
         );
         if let Some(ca) = c.summary.get("abs_rel")
             && tc
@@ -1049,8 +1191,8 @@ fn verdict(res: &Results) -> Option<String> {
         {
             let _ = writeln!(
                 out,
-                "- the trained models are hardly more accurate than constant depth (abs_rel {:.4}): at this budget the TCM mostly measures depth error, not flicker, and cannot show TC-Depth's consistency gain (README, \"Reproducing the consistency claim\").",
-                ca.mean
+                "- the trained models are hardly more accurate than constant depth (abs_rel {}): at this budget the TCM mostly measures depth error, not flicker, and cannot show TC-Depth's consistency gain (README, \"Reproducing the consistency claim\").",
+                sig4(ca.mean)
             );
         }
     }
@@ -1135,6 +1277,15 @@ pub(crate) fn copy(from: &Path, to: &Path) -> Result<()> {
         .map_err(|e| Error::io(from, e))
 }
 
+/// The size (height, width), multiples of 32, with about `pixels` pixels and the aspect of
+/// `(width, height)`.
+fn size_of_aspect(pixels: usize, (w, h): (usize, usize)) -> (usize, usize) {
+    let aspect = w as f64 / h as f64;
+    let exact_h = (pixels as f64 / aspect).sqrt();
+    let round32 = |x: f64| ((x / 32.0).round() as usize).max(1) * 32;
+    (round32(exact_h), round32(exact_h * aspect))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1170,6 +1321,46 @@ mod tests {
         assert_eq!(b.model, ModelKind::Monodepth2);
         assert_eq!(b.max_steps, Some(plan.baseline_steps + plan.steps));
         assert_eq!(args.rows().len(), 4 + 6);
+    }
+
+    #[test]
+    fn folder_runs_train_on_the_folder() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            r: ReproduceArgs,
+        }
+        let args = Cli::try_parse_from([
+            "x",
+            "--data",
+            "castle_train",
+            "--test-data",
+            "castle_test",
+            "--true-poses",
+            "--track-threshold",
+            "0.05",
+        ])
+        .unwrap()
+        .r;
+        let plan = args.plan();
+        assert_eq!(plan.track_threshold, 0.05);
+        let o = args.train_options(&plan, Row::TcDepth(Ablation::Full), 0);
+        assert_eq!(o.dataset, DatasetKind::Folder);
+        assert_eq!(o.data, PathBuf::from("castle_train"));
+        assert_eq!(o.pose_source, PoseSource::GroundTruth);
+        assert!(
+            Cli::try_parse_from(["x", "--test-data", "t"]).is_err(),
+            "--test-data needs --data"
+        );
+    }
+
+    #[test]
+    fn sizes_keep_the_aspect_in_multiples_of_32() {
+        assert_eq!(size_of_aspect(64 * 192, (640, 480)), (96, 128));
+        assert_eq!(size_of_aspect(64 * 192, (1242, 375)), (64, 192));
+        assert_eq!(size_of_aspect(64 * 192, (1920, 1080)), (96, 160));
+        assert_eq!(size_of_aspect(16, (10, 1000)), (32, 32), "never below 32");
     }
 
     #[test]
