@@ -4,7 +4,9 @@
 //! # What it does
 //!
 //! 1. Renders the training drives and, from another seed (other worlds), the held-out test drive
-//!    (`tcdepth synth`), or takes the training drives from `--data`.
+//!    (`tcdepth synth`), or takes the training drives from `--data`; with `--test-data`, trains on
+//!    the folder data set `--data` and evaluates on the folder data set `--test-data` (its
+//!    `depth/` and `poses.txt`), e.g. two frame ranges of one video.
 //! 2. For every seed: trains the Monodepth2 baseline for `baseline_steps`; trains TC-Depth for
 //!    `steps` with that baseline as its teacher and its pose network as the starting pose network
 //!    (the stand-in for the reference's ImageNet-pretrained encoders and its separately trained
@@ -56,6 +58,10 @@ Examples:
   tcdepth reproduce --budget 15m --seeds 1   # a quick look (noisier numbers)
   tcdepth reproduce --budget 4h --out big    # longer runs
   tcdepth reproduce --resume                 # continue a stopped run in the same --out
+  # real frames: train on frames 1-28 of the ViSP castle, evaluate on 29-40 (its true depth and poses)
+  tcdepth visp-to-folder --src Castle-simu --out castle_train --last 28
+  tcdepth visp-to-folder --src Castle-simu --out castle_test --first 29
+  tcdepth reproduce --data castle_train --test-data castle_test --track-threshold 0.05 --out castle
 
 The report folder holds report.md (tables in the paper's shape), results.json (every number,
 per seed and mean ± sd) and the plots. A stopped run keeps the report of what finished.";
