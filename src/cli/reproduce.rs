@@ -1011,7 +1011,7 @@ impl ReproduceArgs {
                 Some((m.label.as_str(), v.mean, sd(v, m)))
             })
             .collect();
-        let mut acc = BarPlot::new("abs_rel on the held-out drive (mean ± sd)")
+        let mut acc = BarPlot::new(&format!("abs_rel on {} (mean ± sd)", self.held_out()))
             .y_label("abs_rel, lower is better");
         if !bars.is_empty() {
             acc = acc.group("Eigen abs_rel", &bars);
@@ -1024,9 +1024,12 @@ impl ReproduceArgs {
         if !bars.is_empty() {
             acc.save(&self.out.join("abs_rel.png"))?;
         }
-        let mut line = LinePlot::new("TCM (k = 3, joint) along the held-out drive, first seed")
-            .x_label("target frame")
-            .y_label("TCM (m)");
+        let mut line = LinePlot::new(&format!(
+            "TCM (k = 3, joint) along {}, first seed",
+            self.held_out()
+        ))
+        .x_label("target frame")
+        .y_label("TCM (m)");
         let half = 3;
         for m in &done {
             let ys = &m.runs[0].tcm3_per_snippet;
@@ -1034,6 +1037,15 @@ impl ReproduceArgs {
             line = line.series(&m.label, &xs, ys);
         }
         line.save(&self.out.join("tcm_along_drive.png"))
+    }
+
+    /// What the models are evaluated on, for titles.
+    fn held_out(&self) -> &'static str {
+        if self.test_data.is_some() {
+            "the test folder"
+        } else {
+            "the held-out drive"
+        }
     }
 
     /// What was trained on and evaluated on, for the report's first line.
