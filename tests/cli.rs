@@ -964,6 +964,7 @@ fn reproduce_runs_resumes_and_refuses() {
         height: None,
         width: None,
         track_threshold: None,
+        min_depth: None,
         resume: false,
         steps: None,
         baseline_steps: None,
@@ -985,6 +986,7 @@ fn reproduce_runs_resumes_and_refuses() {
             pose_init_scale: 0.0,
             pose_rotation: tcdepth::geometry::PoseRotation::Smooth,
             track_threshold: 0.3,
+            min_depth: 0.1,
         }),
     };
     let res = args.run().expect("reproduce");

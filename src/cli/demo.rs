@@ -129,6 +129,7 @@ impl DemoArgs {
             height: None,
             width: None,
             track_threshold: None,
+            min_depth: None,
             resume: true,
             steps: None,
             baseline_steps: None,
@@ -150,6 +151,7 @@ impl DemoArgs {
                 pose_init_scale: self.pose_init_scale,
                 pose_rotation: self.pose_rotation,
                 track_threshold: 0.3,
+                min_depth: 0.1,
             }),
         }
     }

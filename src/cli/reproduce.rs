@@ -106,6 +106,10 @@ pub struct Plan {
     pub steps: u64,
     /// `disp_to_depth` min_depth of the baseline (see `tcdepth demo --help`).
     pub baseline_min_depth: f64,
+    /// `disp_to_depth` min_depth of the TC-Depth rows (the reference's 0.1: its reference
+    /// decoder's disparity bins end at 1/0.1).
+    #[serde(default = "reference_min_depth")]
+    pub min_depth: f64,
     /// Factor on the baseline pose decoder's initial output layer.
     pub pose_init_scale: f64,
     /// Axis-angle → rotation of every run: `smooth` has a rotation gradient at the zero start.
@@ -117,6 +121,10 @@ pub struct Plan {
 
 fn paper_track_threshold() -> f64 {
     0.3
+}
+
+fn reference_min_depth() -> f64 {
+    TrainOptions::default().min_depth
 }
 
 impl Budget {
@@ -141,6 +149,7 @@ impl Budget {
             baseline_steps,
             steps,
             baseline_min_depth: 0.01,
+            min_depth: reference_min_depth(),
             pose_init_scale: 0.0,
             pose_rotation: PoseRotation::Smooth,
             track_threshold: paper_track_threshold(),
@@ -182,6 +191,12 @@ pub struct ReproduceArgs {
     /// Training and evaluation width, a multiple of 32 [default: the budget's 192, or as --height].
     #[arg(long)]
     pub width: Option<usize>,
+    /// `disp_to_depth` min_depth of every run, baseline and TC-Depth [default: 0.01 for the
+    /// baseline, whose fresh pose network moves by millimetres, and the reference's 0.1 for
+    /// TC-Depth]. With --true-poses the depth is metric and must start near the scene's scale
+    /// (a fresh network starts at 2·min_depth): e.g. 1 for driving.
+    #[arg(long, value_name = "METRES")]
+    pub min_depth: Option<f64>,
     /// The TCM's ground-truth track threshold in metres [default: 0.3, the paper's, for driving
     /// scenes; a scene a metre deep wants a few centimetres].
     #[arg(long, value_name = "METRES")]
@@ -443,6 +458,10 @@ impl ReproduceArgs {
         if let Some(t) = self.track_threshold {
             p.track_threshold = t;
         }
+        if let Some(m) = self.min_depth {
+            p.baseline_min_depth = m;
+            p.min_depth = m;
+        }
         p
     }
 
@@ -474,6 +493,12 @@ impl ReproduceArgs {
                     "{name} {v}: must be a positive multiple of 32"
                 )));
             }
+        }
+        if !(p.min_depth > 0.0 && p.min_depth < 100.0 && p.baseline_min_depth > 0.0) {
+            return Err(Error::Config(format!(
+                "--min-depth {}: must be in (0, 100) m (the depth range ends at 100 m)",
+                p.min_depth.min(p.baseline_min_depth)
+            )));
         }
         if !(p.track_threshold > 0.0 && p.track_threshold.is_finite()) {
             return Err(Error::Config(format!(
@@ -533,11 +558,7 @@ impl ReproduceArgs {
                 plan.baseline_steps + plan.steps,
                 plan.baseline_min_depth,
             ),
-            _ => (
-                ModelKind::TcDepth,
-                plan.steps,
-                TrainOptions::default().min_depth,
-            ),
+            _ => (ModelKind::TcDepth, plan.steps, plan.min_depth),
         };
         let mut o = TrainOptions {
             model,
@@ -1092,7 +1113,7 @@ impl ReproduceArgs {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "# tcdepth reproduce — Monodepth2 vs TC-Depth\n\n{}Budget `{}`: {}, {}×{}, width ×{}, batch {}, lr {}; the baseline trains {} steps (min_depth {}, pose output layer ×{}), TC-Depth {} steps from it. Seeds: {}. Elapsed: {}.\n",
+            "# tcdepth reproduce — Monodepth2 vs TC-Depth\n\n{}Budget `{}`: {}, {}×{}, width ×{}, batch {}, lr {}; the baseline trains {} steps (min_depth {}, pose output layer ×{}), TC-Depth {} steps from it (min_depth {}).{} Seeds: {}. Elapsed: {}.\n",
             if res.complete {
                 ""
             } else {
@@ -1109,6 +1130,12 @@ impl ReproduceArgs {
             p.baseline_min_depth,
             p.pose_init_scale,
             p.steps,
+            p.min_depth,
+            if self.true_poses {
+                " Every run warps with the true camera poses (no pose network)."
+            } else {
+                ""
+            },
             self.seeds,
             minutes(elapsed)
         );
@@ -1358,15 +1385,20 @@ mod tests {
             "--true-poses",
             "--track-threshold",
             "0.05",
+            "--min-depth",
+            "0.2",
         ])
         .unwrap()
         .r;
         let plan = args.plan();
         assert_eq!(plan.track_threshold, 0.05);
+        let b = args.train_options(&plan, Row::Baseline, 0);
+        assert_eq!(b.min_depth, 0.2, "--min-depth reaches the baseline");
         let o = args.train_options(&plan, Row::TcDepth(Ablation::Full), 0);
         assert_eq!(o.dataset, DatasetKind::Folder);
         assert_eq!(o.data, PathBuf::from("castle_train"));
         assert_eq!(o.pose_source, PoseSource::GroundTruth);
+        assert_eq!(o.min_depth, 0.2, "and TC-Depth");
         assert!(
             Cli::try_parse_from(["x", "--test-data", "t"]).is_err(),
             "--test-data needs --data"
