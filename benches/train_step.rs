@@ -18,8 +18,14 @@ use tcdepth::data::pipeline::{LoaderOptions, make_batch};
 use tcdepth::data::synth::{SynthOptions, generate};
 use tcdepth::infer::Networks;
 use tcdepth::nn::optim::{Adam, AdamConfig};
+use tcdepth::tensor::alloc::{self, CountingAlloc};
 use tcdepth::train::trainer::train_step;
 use tcdepth::train::{ModelKind, TrainOptions};
+
+#[global_allocator]
+static ALLOC: CountingAlloc = CountingAlloc;
+
+const MIB: f64 = (1u64 << 20) as f64;
 
 fn step(c: &mut Criterion) {
     tcdepth::tensor::alloc::tune_allocator();
@@ -72,6 +78,23 @@ fn step(c: &mut Criterion) {
             ..AdamConfig::default()
         });
         let mut k = 0u64;
+        // The first step also allocates Adam's moments; the second is every later one.
+        for _ in 0..2 {
+            k += 1;
+            alloc::reset_peak_live_bytes();
+            let before = alloc::live_bytes();
+            train_step(&mut nets, &mut adam, &b, &opts, true, k).expect("step");
+            eprintln!(
+                "{name}: step {k}: peak live {:.0} MiB ({:.0} MiB live before it), peak RSS so far {}",
+                alloc::peak_live_bytes() as f64 / MIB,
+                before as f64 / MIB,
+                alloc::peak_rss_bytes()
+                    .map_or("unknown".into(), |b| format!("{:.0} MiB", b as f64 / MIB)),
+            );
+        }
+        if std::env::var_os("TCDEPTH_BENCH_MEMORY").is_some() {
+            continue;
+        }
         g.bench_function(name, |bench| {
             bench.iter(|| {
                 k += 1;

@@ -46,6 +46,18 @@ pub trait Op {
         grad_out: &Tensor,
         grad_in: &mut [Option<&mut Tensor>],
     );
+
+    /// Whether [`Op::backward`] reads the output's values (not only its shape). An op that says
+    /// `false` lets [`Tape::release_unneeded`] free its output; the default is the safe `true`.
+    fn backward_reads_output(&self) -> bool {
+        true
+    }
+
+    /// Whether [`Op::backward`] reads the values of input `j` (not only its shape); as
+    /// [`Op::backward_reads_output`].
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        true
+    }
 }
 
 struct Node {
@@ -53,6 +65,8 @@ struct Node {
     op: Option<Box<dyn Op>>,
     inputs: Vec<usize>,
     requires_grad: bool,
+    /// The value's data was freed ([`Tape::release_unneeded`]); only its shape is left.
+    released: bool,
 }
 
 /// See [`Tape::set_input_hook`]: called with an op's name and its first input before the op runs.
@@ -142,6 +156,7 @@ impl Tape {
             op,
             inputs,
             requires_grad,
+            released: false,
         });
         Var {
             tape: self,
@@ -188,6 +203,13 @@ impl Tape {
                 op.name(),
                 v.id
             );
+            assert!(
+                !self.nodes.borrow()[v.id].released,
+                "{}: input Var#{} {:?} was released by Tape::release_unneeded (keep it to use it later)",
+                op.name(),
+                v.id,
+                self.nodes.borrow()[v.id].value.shape()
+            );
         }
         if let Some(first) = inputs.first()
             && let Some(hook) = self.input_hook.borrow_mut().as_mut()
@@ -233,7 +255,7 @@ impl Tape {
     /// If `seed`'s shape differs from `output`'s or `output` is on another tape.
     #[track_caller]
     pub fn backward_with(&self, output: Var<'_>, seed: Tensor) -> Grads {
-        self.backward_observed(output, seed, &mut |_, _| {})
+        self.backward_observed(output, seed, &mut |_, _| {}, false)
     }
 
     /// [`Tape::backward`] that calls `ready(id, gradient)` for each parameter as soon as its
@@ -254,7 +276,82 @@ impl Tape {
             "backward: loss has shape {:?}, expected a scalar",
             loss.shape()
         );
-        self.backward_observed(loss, Tensor::ones(&loss.shape()), ready)
+        self.backward_observed(loss, Tensor::ones(&loss.shape()), ready, false)
+    }
+
+    /// [`Tape::backward_hooked`] as the tape's last use: each value (and each op's saved state)
+    /// is freed as soon as the reverse loop has passed its node, when nothing can read it any
+    /// more, so the gradients being built replace the forward values instead of adding to them.
+    /// The gradients are the same bytes; afterwards every value on the tape is released (see
+    /// [`Tape::release_unneeded`]).
+    ///
+    /// # Panics
+    /// As [`Tape::backward`].
+    #[track_caller]
+    pub fn backward_releasing(
+        &self,
+        loss: Var<'_>,
+        ready: &mut dyn FnMut(ParamId, &Tensor),
+    ) -> Grads {
+        let n = loss.shape().iter().product::<usize>();
+        assert_eq!(
+            n,
+            1,
+            "backward: loss has shape {:?}, expected a scalar",
+            loss.shape()
+        );
+        self.backward_observed(loss, Tensor::ones(&loss.shape()), ready, true)
+    }
+
+    /// Frees the data of every value recorded so far that neither backward nor the caller will
+    /// read, and returns how many bytes that was.
+    ///
+    /// A value is kept when it is in `keep`, is a leaf that receives a gradient, or is read by
+    /// the backward of the op that made it or of an op recorded so far that consumes it
+    /// ([`Op::backward_reads_output`], [`Op::backward_reads_input`]). By calling this the caller
+    /// promises that of the values recorded so far it uses only those in `keep` again: a
+    /// released value keeps its shape ([`Var::shape`]), but reading it ([`Var::value`]) or
+    /// passing it to an op panics. A released non-trainable parameter leaf is forgotten, so a
+    /// later [`Tape::param`] records it afresh. Gradients are unchanged: what backward reads
+    /// stays. The point is the peak memory of a training step: a model's forward keeps about a
+    /// third of its intermediate values alive only as inputs of ops whose backward needs just
+    /// their shapes (BENCHMARKS.md, "Memory").
+    ///
+    /// # Panics
+    /// If a `keep` value belongs to another tape.
+    #[track_caller]
+    pub fn release_unneeded(&self, keep: &[Var<'_>]) -> usize {
+        let mut nodes = self.nodes.borrow_mut();
+        let mut need = vec![false; nodes.len()];
+        for v in keep {
+            assert!(
+                std::ptr::eq(v.tape, self),
+                "release_unneeded: kept Var#{} belongs to another tape",
+                v.id
+            );
+            need[v.id] = true;
+        }
+        for (i, node) in nodes.iter().enumerate() {
+            match &node.op {
+                None => need[i] |= node.requires_grad,
+                Some(op) => {
+                    need[i] |= op.backward_reads_output();
+                    for (j, &k) in node.inputs.iter().enumerate() {
+                        need[k] |= op.backward_reads_input(j);
+                    }
+                }
+            }
+        }
+        let mut freed = 0usize;
+        for (node, _) in nodes.iter_mut().zip(&need).filter(|(_, n)| !**n) {
+            if !node.released {
+                freed = freed.saturating_add(node.value.numel() * std::mem::size_of::<f32>());
+                node.value = Tensor::hollow(node.value.shape());
+                node.released = true;
+            }
+        }
+        self.params.borrow_mut().retain(|_, n| !nodes[*n].released);
+        freed
     }
 
     #[track_caller]
@@ -263,6 +360,7 @@ impl Tape {
         output: Var<'_>,
         seed: Tensor,
         ready: &mut dyn FnMut(ParamId, &Tensor),
+        release: bool,
     ) -> Grads {
         let param_of: BTreeMap<usize, usize> =
             self.params.borrow().iter().map(|(&p, &n)| (n, p)).collect();
@@ -270,7 +368,8 @@ impl Tape {
             std::ptr::eq(output.tape, self),
             "backward: output belongs to another tape"
         );
-        let nodes = self.nodes.borrow();
+        let mut nodes = self.nodes.borrow_mut();
+        let has_op: Vec<bool> = nodes.iter().map(|n| n.op.is_some()).collect();
         assert_eq!(
             nodes[output.id].value.shape(),
             seed.shape(),
@@ -283,53 +382,64 @@ impl Tape {
             grads[output.id] = Some(seed);
         }
         for i in (0..=output.id).rev() {
-            let node = &nodes[i];
-            let Some(op) = node.op.as_ref() else {
-                if let (Some(&p), Some(g)) = (param_of.get(&i), grads[i].as_ref()) {
-                    ready(ParamId::from_index(p), g);
+            'node: {
+                let node = &nodes[i];
+                let Some(op) = node.op.as_ref() else {
+                    if let (Some(&p), Some(g)) = (param_of.get(&i), grads[i].as_ref()) {
+                        ready(ParamId::from_index(p), g);
+                    }
+                    break 'node;
+                };
+                let Some(g) = grads[i].take() else {
+                    break 'node;
+                };
+                // One engine-owned buffer per input slot: the first slot of an input takes that input's
+                // running gradient; a repeated input (x·x) gets a fresh zero buffer added afterwards.
+                let mut bufs: Vec<Option<Tensor>> = Vec::with_capacity(node.inputs.len());
+                let mut first = vec![false; node.inputs.len()];
+                for (j, &k) in node.inputs.iter().enumerate() {
+                    if !nodes[k].requires_grad {
+                        bufs.push(None);
+                    } else if node.inputs[..j].contains(&k) {
+                        bufs.push(Some(Tensor::zeros(nodes[k].value.shape())));
+                    } else {
+                        first[j] = true;
+                        bufs.push(Some(
+                            grads[k]
+                                .take()
+                                .unwrap_or_else(|| Tensor::zeros(nodes[k].value.shape())),
+                        ));
+                    }
                 }
-                continue;
-            };
-            let Some(g) = grads[i].take() else { continue };
-            // One engine-owned buffer per input slot: the first slot of an input takes that input's
-            // running gradient; a repeated input (x·x) gets a fresh zero buffer added afterwards.
-            let mut bufs: Vec<Option<Tensor>> = Vec::with_capacity(node.inputs.len());
-            let mut first = vec![false; node.inputs.len()];
-            for (j, &k) in node.inputs.iter().enumerate() {
-                if !nodes[k].requires_grad {
-                    bufs.push(None);
-                } else if node.inputs[..j].contains(&k) {
-                    bufs.push(Some(Tensor::zeros(nodes[k].value.shape())));
-                } else {
-                    first[j] = true;
-                    bufs.push(Some(
-                        grads[k]
-                            .take()
-                            .unwrap_or_else(|| Tensor::zeros(nodes[k].value.shape())),
-                    ));
+                {
+                    let ins: Vec<&Tensor> = node.inputs.iter().map(|&k| &nodes[k].value).collect();
+                    let mut slots: Vec<Option<&mut Tensor>> =
+                        bufs.iter_mut().map(|b| b.as_mut()).collect();
+                    let timer = profile::start();
+                    op.backward(&ins, &node.value, &g, &mut slots);
+                    timer.finish(op.name(), profile::Pass::Backward, &ins);
+                }
+                for (j, b) in bufs.into_iter().enumerate() {
+                    let Some(b) = b else { continue };
+                    let k = node.inputs[j];
+                    if first[j] {
+                        grads[k] = Some(b);
+                    } else {
+                        grads[k].as_mut().expect("first slot filled").add_assign(&b);
+                    }
                 }
             }
-            {
-                let ins: Vec<&Tensor> = node.inputs.iter().map(|&k| &nodes[k].value).collect();
-                let mut slots: Vec<Option<&mut Tensor>> =
-                    bufs.iter_mut().map(|b| b.as_mut()).collect();
-                let timer = profile::start();
-                op.backward(&ins, &node.value, &g, &mut slots);
-                timer.finish(op.name(), profile::Pass::Backward, &ins);
-            }
-            for (j, b) in bufs.into_iter().enumerate() {
-                let Some(b) = b else { continue };
-                let k = node.inputs[j];
-                if first[j] {
-                    grads[k] = Some(b);
-                } else {
-                    grads[k].as_mut().expect("first slot filled").add_assign(&b);
-                }
+            if release {
+                // Nodes before `i` never read node `i`, and its own backward has run.
+                let n = &mut nodes[i];
+                n.value = Tensor::hollow(n.value.shape());
+                n.released = true;
+                n.op = None;
             }
         }
         // Keep only leaf gradients (intermediate ones were consumed above).
         for (i, g) in grads.iter_mut().enumerate() {
-            if nodes[i].op.is_some() {
+            if has_op[i] {
                 *g = None;
             }
         }
@@ -361,8 +471,21 @@ impl<'t> Var<'t> {
     }
 
     /// Borrows the value. Drop the borrow before recording another op on this tape.
+    ///
+    /// # Panics
+    /// If the value was released ([`Tape::release_unneeded`], [`Tape::backward_releasing`]).
+    #[track_caller]
     pub fn value(&self) -> Ref<'t, Tensor> {
-        Ref::map(self.tape.nodes.borrow(), |n| &n[self.id].value)
+        let nodes = self.tape.nodes.borrow();
+        let n = &nodes[self.id];
+        assert!(
+            !n.released,
+            "Var#{} {:?}: the value was released by Tape::release_unneeded or \
+             Tape::backward_releasing (keep it to read it later)",
+            self.id,
+            n.value.shape()
+        );
+        Ref::map(nodes, |n| &n[self.id].value)
     }
 
     /// A copy of the value.
@@ -372,7 +495,7 @@ impl<'t> Var<'t> {
 
     /// The shape.
     pub fn shape(&self) -> Vec<usize> {
-        self.value().shape().to_vec()
+        self.tape.nodes.borrow()[self.id].value.shape().to_vec()
     }
 
     /// The single value of a one-element tensor.

@@ -17,7 +17,9 @@
 //! the heap as well: that convolution's 2-thread forward+backward 252 → 87 ms, the 192×640
 //! training step 10.97 → 10.12 s (2 threads) and 16.5 → 15.0 s (1 thread).
 
+use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Once;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Buffers up to this size come from the heap and are reused (glibc's maximum mmap threshold on
 /// 64-bit targets).
@@ -39,6 +41,97 @@ pub fn tune_allocator() {
             libc::mallopt(libc::M_MMAP_MAX, 0);
         }
     });
+}
+
+/// The system allocator, counting the bytes it has handed out and not yet taken back.
+///
+/// A binary that installs it (`#[global_allocator] static A: CountingAlloc = CountingAlloc;`, as
+/// `benches/train_step.rs` does) can read [`live_bytes`] and [`peak_live_bytes`]: the peak of
+/// what the program itself holds, against which the process's peak RSS shows the allocator's
+/// fragmentation and retained free memory. Only the counting is added (two relaxed atomic
+/// operations per call); where memory comes from is unchanged, so [`tune_allocator`] still
+/// applies. Without it installed both counters stay 0.
+pub struct CountingAlloc;
+
+static LIVE: AtomicUsize = AtomicUsize::new(0);
+static PEAK: AtomicUsize = AtomicUsize::new(0);
+
+impl CountingAlloc {
+    fn grew(n: usize) {
+        let now = LIVE.fetch_add(n, Ordering::Relaxed) + n;
+        PEAK.fetch_max(now, Ordering::Relaxed);
+    }
+
+    fn shrank(n: usize) {
+        LIVE.fetch_sub(n, Ordering::Relaxed);
+    }
+}
+
+// SAFETY: every call is forwarded unchanged to `System`; the counters do not touch memory.
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        // SAFETY: the caller's contract is `System`'s.
+        let p = unsafe { System.alloc(layout) };
+        if !p.is_null() {
+            Self::grew(layout.size());
+        }
+        p
+    }
+
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        // SAFETY: as `alloc`.
+        let p = unsafe { System.alloc_zeroed(layout) };
+        if !p.is_null() {
+            Self::grew(layout.size());
+        }
+        p
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: as `alloc`.
+        unsafe { System.dealloc(ptr, layout) };
+        Self::shrank(layout.size());
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        // SAFETY: as `alloc`.
+        let p = unsafe { System.realloc(ptr, layout, new_size) };
+        if !p.is_null() {
+            Self::shrank(layout.size());
+            Self::grew(new_size);
+        }
+        p
+    }
+}
+
+/// Bytes allocated through [`CountingAlloc`] and not yet freed (0 when it is not installed).
+pub fn live_bytes() -> usize {
+    LIVE.load(Ordering::Relaxed)
+}
+
+/// The largest [`live_bytes`] since the start or the last [`reset_peak_live_bytes`].
+pub fn peak_live_bytes() -> usize {
+    PEAK.load(Ordering::Relaxed)
+}
+
+/// Starts a new peak from the current [`live_bytes`] (to measure one step, say).
+pub fn reset_peak_live_bytes() {
+    PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
+}
+
+/// This process's peak resident set size in bytes (`VmHWM` of `/proc/self/status`); `None` where
+/// that file does not exist or has no such line.
+pub fn peak_rss_bytes() -> Option<usize> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: usize = s
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))?
+        .trim()
+        .strip_suffix("kB")?
+        .trim()
+        .parse()
+        .ok()?;
+    kb.checked_mul(1024)
 }
 
 #[cfg(test)]

@@ -131,6 +131,16 @@ impl Tensor {
         }
     }
 
+    /// A shape without data: what the tape leaves of a value it has released
+    /// ([`Tape::release_unneeded`](crate::autograd::Tape::release_unneeded)), for the backward of
+    /// an op that reads only that value's shape. Its data is empty.
+    pub(crate) fn hollow(shape: &[usize]) -> Self {
+        Tensor {
+            shape: shape.to_vec(),
+            data: Vec::new(),
+        }
+    }
+
     /// A tensor filled with `v`.
     pub fn full(shape: &[usize], v: f32) -> Self {
         Tensor {

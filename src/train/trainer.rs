@@ -97,7 +97,9 @@ fn ground_truth_poses<'t>(tape: &'t Tape, batch: &Batch) -> Result<[SourcePose<'
 pub type Terms = Vec<(String, f32)>;
 
 /// Runs the networks and the objective on one batch and returns the loss and its terms. The
-/// caller differentiates `loss`.
+/// caller differentiates `loss`. Between the networks and the objective the networks' values
+/// that backward does not read are released ([`Tape::release_unneeded`]), values recorded on
+/// `tape` before the call included: the peak memory of a step.
 ///
 /// `shard` is this rank's part of a data-parallel global batch (the objective's batch-wide
 /// quantities reduced over its ranks, [`crate::loss::shard`]); `None` is one process with the
@@ -132,15 +134,28 @@ pub fn forward_loss<'t>(
         ),
         PoseSource::GroundTruth => ground_truth_poses(tape, batch)?,
     };
+    let pose_vars: Vec<Var<'t>> = pose
+        .iter()
+        .flat_map(|p| [p.target_to_source, p.source_to_target])
+        .collect();
+    tape.release_unneeded(&pose_vars);
     match nets {
         Networks::TcDepth {
             depth: tc, teacher, ..
         } => {
             let out = tc.forward(ctx, tape.constant(batch.color_aug[0].clone()))?;
+            // Of the networks' values the losses read only the disparities and poses; the rest
+            // stays only where backward reads it (BENCHMARKS.md, "Memory").
+            let mut keep: Vec<Var<'t>> = out.depth.disp.iter().flatten().copied().collect();
+            keep.extend(out.ref_disp);
+            keep.extend_from_slice(&pose_vars);
+            tape.release_unneeded(&keep);
             let teacher_disp = match (motion, teacher.as_ref(), teacher_ctx) {
                 (true, Some(t), Some(tc_ctx)) => {
                     let img = tape.constant(view(&batch.color_aug[0], 0));
-                    Some(t.forward(tc_ctx, img)?[0].to_tensor())
+                    let d = t.forward(tc_ctx, img)?[0].to_tensor();
+                    tape.release_unneeded(&keep);
+                    Some(d)
                 }
                 _ => None,
             };
@@ -178,6 +193,9 @@ pub fn forward_loss<'t>(
         }
         Networks::Monodepth2 { depth: net, .. } => {
             let disp = net.forward(ctx, tape.constant(view(&batch.color_aug[0], 0)))?;
+            let mut keep = disp.to_vec();
+            keep.extend_from_slice(&pose_vars);
+            tape.release_unneeded(&keep);
             let inputs = Monodepth2Inputs {
                 color: [&color0[0], &color0[1], &color0[2]],
                 target_pyramid: [&pyramid[0], &pyramid[1], &pyramid[2], &pyramid[3]],
@@ -740,7 +758,8 @@ pub fn train_step_synced(
         Err(e) => return sync.agree(Err(e)),
     };
     let terms = sync.agree(Ok(local))?;
-    let mut grads = tape.backward_hooked(loss, &mut |id, g| sync.gradient_ready(id, g));
+    tape.release_unneeded(&[loss]);
+    let mut grads = tape.backward_releasing(loss, &mut |id, g| sync.gradient_ready(id, g));
     sync.finish(&mut grads)?;
     let updates = ctx.into_updates();
     drop(tctx);

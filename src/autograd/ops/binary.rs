@@ -159,6 +159,12 @@ impl Op for BinaryOp {
             }
         }
     }
+    fn backward_reads_output(&self) -> bool {
+        !matches!(self.0, Binary::Add | Binary::Sub)
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        !matches!(self.0, Binary::Add | Binary::Sub)
+    }
 }
 
 /// Reference for [`BinaryOp`] on one pair of (already broadcast) elements.

@@ -112,6 +112,9 @@ impl Op for Conv2d {
             k::backward_bias(&g, gy.data(), d.data_mut());
         }
     }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
 }
 
 /// Reference convolution on flat row-major data (see the module table), generic over the float

@@ -49,8 +49,18 @@ impl Op for UnaryOp {
     }
     fn backward(&self, x: &[&Tensor], y: &Tensor, g: &Tensor, dx: &mut [Option<&mut Tensor>]) {
         if let Some(dx) = dx[0].as_deref_mut() {
-            k::unary_backward(self.0, x[0].data(), y.data(), g.data(), dx.data_mut());
+            // ReLU's derivative [x > 0] equals [y > 0] (also for NaN), so it reads the output,
+            // as PyTorch's in-place ReLU does, and the tape may free the input.
+            let xd = if self.0 == Unary::Relu {
+                y.data()
+            } else {
+                x[0].data()
+            };
+            k::unary_backward(self.0, xd, y.data(), g.data(), dx.data_mut());
         }
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        self.0 != Unary::Relu
     }
 }
 
@@ -95,6 +105,12 @@ impl Op for Affine {
         if let Some(dx) = dx[0].as_deref_mut() {
             k::mul_acc(dx.data_mut(), self.a, g.data(), &[]);
         }
+    }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
     }
 }
 

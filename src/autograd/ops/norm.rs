@@ -274,6 +274,9 @@ impl Op for BatchNorm {
             }
         }
     }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
 }
 
 /// Reference batch norm on flat NCHW data `[n, c, p]` (p = H·W), generic over the float type.

@@ -144,6 +144,12 @@ impl Op for Pad2d {
                 .for_each(fold);
         }
     }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
+    }
 }
 
 /// `nn.AvgPool2d(3, stride=1)` without padding.
@@ -226,6 +232,12 @@ impl Op for AvgPool3x3 {
                 .zip(g.data().chunks(ho * wo))
                 .for_each(fold);
         }
+    }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
     }
 }
 

@@ -59,6 +59,12 @@ impl Op for MaxPool2d {
             k::max_pool_backward(&g, gy.data(), &self.arg, d.data_mut());
         }
     }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
+    }
 }
 
 /// Reference max-pool on flat NCHW data of shape `s`, generic over the float type.

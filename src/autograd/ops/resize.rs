@@ -70,6 +70,12 @@ impl Op for ResizeBilinear {
             );
         }
     }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
+    }
 }
 
 /// Reference bilinear resize of `planes` planes of `h×w`, generic over the float type (source
@@ -131,6 +137,12 @@ impl Op for UpsampleNearest2x {
             let (_, h, w) = nchw(x[0].shape(), "upsample_nearest2x");
             k::nearest2x_backward(gy.data(), (h, w), d.data_mut());
         }
+    }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
     }
 }
 

@@ -26,6 +26,12 @@ impl Op for Reshape {
             ek::add_assign(dx.data_mut(), g.data());
         }
     }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
+    }
 }
 
 /// `permute(perm)`: output axis i is input axis `perm[i]`.
@@ -47,6 +53,12 @@ impl Op for Permute {
             }
             ek::add_assign(dx.data_mut(), g.permute(&inv).data());
         }
+    }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
     }
 }
 
@@ -70,6 +82,12 @@ impl Op for Concat {
             }
             start += len;
         }
+    }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
     }
 }
 
@@ -106,6 +124,12 @@ impl Op for Slice {
             }
         }
     }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
+    }
 }
 
 /// `index_select(axis, indices)`; indices may repeat (their gradients add).
@@ -139,6 +163,12 @@ impl Op for IndexSelect {
             }
         }
     }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
+    }
 }
 
 /// Broadcast (materialised) to `shape` (`expand`).
@@ -156,5 +186,11 @@ impl Op for BroadcastTo {
         if let Some(dx) = dx[0].as_deref_mut() {
             g.sum_to_shape_into(dx);
         }
+    }
+    fn backward_reads_output(&self) -> bool {
+        false
+    }
+    fn backward_reads_input(&self, _j: usize) -> bool {
+        false
     }
 }
