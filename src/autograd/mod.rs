@@ -321,6 +321,17 @@ impl Tape {
     /// If a `keep` value belongs to another tape.
     #[track_caller]
     pub fn release_unneeded(&self, keep: &[Var<'_>]) -> usize {
+        self.release_unneeded_since(0, keep)
+    }
+
+    /// [`Tape::release_unneeded`] for the values recorded from node `first` on (`first` =
+    /// [`Tape::len`] at the start of a module's forward): a module frees its own intermediate
+    /// values, `keep` being what it returns, without touching its caller's.
+    ///
+    /// # Panics
+    /// As [`Tape::release_unneeded`].
+    #[track_caller]
+    pub fn release_unneeded_since(&self, first: usize, keep: &[Var<'_>]) -> usize {
         let mut nodes = self.nodes.borrow_mut();
         let mut need = vec![false; nodes.len()];
         for v in keep {
@@ -343,7 +354,12 @@ impl Tape {
             }
         }
         let mut freed = 0usize;
-        for (node, _) in nodes.iter_mut().zip(&need).filter(|(_, n)| !**n) {
+        let from = first.min(nodes.len());
+        for (node, _) in nodes[from..]
+            .iter_mut()
+            .zip(&need[from..])
+            .filter(|(_, n)| !**n)
+        {
             if !node.released {
                 freed = freed.saturating_add(node.value.numel() * std::mem::size_of::<f32>());
                 node.value = Tensor::hollow(node.value.shape());

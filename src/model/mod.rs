@@ -216,8 +216,13 @@ impl TcDepth {
         }
         check_student_size(s[3], s[4])?;
         let (b, h, w) = (s[0], s[3], s[4]);
+        let first = c.tape.len();
         let x = images.reshape(&[3 * b, 3, h, w]);
         let features = self.encoder.forward(c, x);
+        // Each stage's values stay only where backward reads them: the peak memory of a
+        // training step is the end of this forward (BENCHMARKS.md, "Memory").
+        let feats = [features.s1, features.s2, features.s3, features.x];
+        c.tape.release_unneeded_since(first, &feats);
         let ref_disp = self
             .ref_depth
             .as_ref()
@@ -242,6 +247,10 @@ impl TcDepth {
             (None, None) => None,
         };
         let spa_temp = self.spa_temp.forward(c, features.x, distance.as_ref());
+        let mut keep = feats.to_vec();
+        keep.extend(ref_disp);
+        keep.push(spa_temp.fused);
+        c.tape.release_unneeded_since(first, &keep);
         let d = self
             .depth
             .forward(c, features.s1, features.s2, features.s3, spa_temp.fused);
