@@ -634,6 +634,93 @@ mod tests {
         assert_eq!(g.param(a), plain.param(a));
     }
 
+    /// conv → batch norm → ReLU → reshape → concat → pad → add, the kinds of op whose values a
+    /// network's forward releases.
+    fn small_net<'t>(tape: &'t Tape, store: &ParamStore, ids: [ParamId; 3], x: &Tensor) -> Var<'t> {
+        let x = tape.constant(x.clone());
+        let (w, g, b) = (
+            tape.param(store, ids[0]),
+            tape.param(store, ids[1]),
+            tape.param(store, ids[2]),
+        );
+        let y = x.conv2d(
+            w,
+            None,
+            crate::autograd::ops::conv::Conv2dParams::new(1, 1, 1),
+        );
+        let (y, _) = y.batch_norm_synced(
+            g,
+            b,
+            &Tensor::zeros(&[4]),
+            &Tensor::ones(&[4]),
+            ops::norm::BnMode::Train,
+            1e-5,
+            None,
+        );
+        let r = y.relu();
+        let t = r.reshape(&[1, 4, 6, 5]);
+        let c = Var::concat(&[t, t.affine(2.0, 1.0)], 1).reflection_pad2d(1);
+        (c.slice(1, 0, 4) + c.slice(1, 4, 8)).sigmoid().sum()
+    }
+
+    #[test]
+    fn released_values_leave_the_gradients_unchanged_and_cannot_be_read() {
+        let mut store = ParamStore::new();
+        let ids = [
+            store.add("w", Tensor::rand_uniform(&[4, 2, 3, 3], -0.5, 0.5, 1), true),
+            store.add("g", Tensor::rand_uniform(&[4], 0.5, 1.5, 2), true),
+            store.add("b", Tensor::rand_uniform(&[4], -0.5, 0.5, 3), true),
+        ];
+        let x = Tensor::rand_uniform(&[1, 2, 5, 6], -1.0, 1.0, 4);
+        let plain = Tape::new();
+        let loss = small_net(&plain, &store, ids, &x);
+        let want = plain.backward(loss);
+
+        let tape = Tape::new();
+        let before = tape.constant(Tensor::ones(&[3]));
+        let first = tape.len();
+        let loss = small_net(&tape, &store, ids, &x);
+        let freed = tape.release_unneeded_since(first, &[loss]);
+        // The batch norm output (ReLU reads its output), the reshape, the concat's second input
+        // and the concat, the add and the pad are read by no backward.
+        assert!(freed > 0, "nothing released");
+        assert_eq!(
+            before.value().data(),
+            &[1.0; 3],
+            "a value before `first` was released"
+        );
+        let mut seen = 0;
+        let got = tape.backward_releasing(loss, &mut |_, _| seen += 1);
+        assert_eq!(seen, 3);
+        for id in ids {
+            assert_eq!(
+                got.param(id).unwrap(),
+                want.param(id).unwrap(),
+                "{}",
+                store.name(id)
+            );
+        }
+        let read = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| loss.item()));
+        let msg = read.unwrap_err();
+        let msg = msg.downcast_ref::<String>().unwrap();
+        assert!(msg.contains("released"), "{msg}");
+        assert_eq!(loss.shape(), Vec::<usize>::new());
+    }
+
+    #[test]
+    fn releasing_keeps_what_is_kept_and_a_released_input_cannot_be_used() {
+        let tape = Tape::new();
+        let a = tape.constant(Tensor::from_vec(&[2], vec![1.0, 2.0]));
+        let b = a.reshape(&[2, 1]);
+        let c = b.reshape(&[1, 2]);
+        assert_eq!(tape.release_unneeded(&[c]), 16);
+        assert_eq!(c.value().data(), &[1.0, 2.0]);
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| b.exp()));
+        let msg = r.unwrap_err();
+        let msg = msg.downcast_ref::<String>().unwrap();
+        assert!(msg.contains("released") && msg.contains("exp"), "{msg}");
+    }
+
     #[test]
     fn no_grad_gives_identical_values() {
         let x = Tensor::rand_uniform(&[3, 5], -1.0, 1.0, 3);

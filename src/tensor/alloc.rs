@@ -136,6 +136,32 @@ pub fn peak_rss_bytes() -> Option<usize> {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    #[test]
+    fn counting_allocator_counts_live_and_peak_bytes() {
+        // Not installed in this test binary, so only this test moves the counters.
+        let a = CountingAlloc;
+        let base = live_bytes();
+        reset_peak_live_bytes();
+        let l1 = Layout::from_size_align(1000, 8).unwrap();
+        let l2 = Layout::from_size_align(24, 8).unwrap();
+        // SAFETY: non-zero layouts; each pointer is freed once with its current layout.
+        unsafe {
+            let p = a.alloc(l1);
+            let q = a.alloc_zeroed(l2);
+            assert_eq!(live_bytes(), base + 1024);
+            let p = a.realloc(p, l1, 3000);
+            assert_eq!(live_bytes(), base + 3024);
+            a.dealloc(p, Layout::from_size_align(3000, 8).unwrap());
+            a.dealloc(q, l2);
+        }
+        assert_eq!(live_bytes(), base);
+        assert_eq!(peak_live_bytes(), base + 3024);
+        reset_peak_live_bytes();
+        assert_eq!(peak_live_bytes(), base);
+    }
+
     #[test]
     fn tuning_twice_is_harmless_and_allocation_still_works() {
         super::tune_allocator();
