@@ -9,6 +9,8 @@
 //!
 //! Run: `cargo bench --bench train_step` (criterion, 10 samples each; the 192×640 case takes
 //! several minutes). `TCDEPTH_BENCH_ONLY=96x320` runs the cases whose name contains it.
+//! Before timing, two steps print their peak live bytes (a counting global allocator) and the
+//! peak RSS so far; `TCDEPTH_BENCH_MEMORY=1` stops there (BENCHMARKS.md "Memory").
 //! `TCDEPTH_PROFILE=1` adds one more step per case and prints where its time went, per op and
 //! shape ([`tcdepth::autograd::profile`]).
 
