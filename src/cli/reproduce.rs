@@ -72,8 +72,8 @@ pub enum Budget {
     /// About 15 minutes for 3 seeds on 2 cores.
     #[value(name = "15m")]
     Quarter,
-    /// Planned for about an hour for 3 seeds on 2 idle AVX2 cores (the default; one seed took
-    /// 29 minutes on a shared 2-core machine, BENCHMARKS.md).
+    /// About an hour for 3 seeds on 2 cores (the default; 44 minutes on a shared 2-core AVX2
+    /// machine, BENCHMARKS.md).
     #[value(name = "1h")]
     Hour,
     /// About four hours for 3 seeds on 2 cores.
