@@ -1252,6 +1252,8 @@ fn demo_runs_end_to_end_at_a_toy_size() {
         pose_init_scale: 0.0,
         pose_rotation: tcdepth::geometry::PoseRotation::Smooth,
         seed: 1,
+        true_poses: false,
+        min_depth: None,
     };
     let summary = args.run().expect("demo");
     assert_eq!(summary.rows.len(), 4);

@@ -91,6 +91,15 @@ pub struct DemoArgs {
     /// Seed of the world, the weights and the data order.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Warp with the drive's true camera poses instead of a pose network (`tcdepth reproduce
+    /// --true-poses`); give `--min-depth` with it, e.g. 1 (README, "The demo").
+    #[arg(long)]
+    pub true_poses: bool,
+    /// `disp_to_depth`'s min_depth of every run, baseline and TC-Depth (overrides
+    /// `--baseline-min-depth`): with `--true-poses` the depth is metric, and a fresh network starts
+    /// at 2·min_depth.
+    #[arg(long, value_name = "METRES")]
+    pub min_depth: Option<f64>,
 }
 
 /// One evaluated model.
@@ -129,13 +138,13 @@ impl DemoArgs {
             height: None,
             width: None,
             track_threshold: None,
-            min_depth: None,
+            min_depth: self.min_depth,
             resume: true,
             steps: None,
             baseline_steps: None,
             no_control: false,
             ablation: false,
-            true_poses: false,
+            true_poses: self.true_poses,
             custom_plan: Some(Plan {
                 height: self.height,
                 width: self.width,
@@ -361,5 +370,30 @@ impl DemoArgs {
             "## Pictures (held-out drive)\n\n![depth of three frames](depth_grid.png)\n\nDisparity (1/m) after per-frame median scaling to the ground truth, one colour bar for all. Flicker over time: one image column (marked in the frame) of every frame's disparity, time left to right — a temporally consistent model draws smooth streaks:\n\n![flicker](flicker.png)\n\nThe whole held-out drive as an animation (RGB, ground truth, Monodepth2, TC-Depth side by side; flicker shows as depth that changes where the scene does not):\n\n![the drive, frame by frame](drive.gif)\n\n### Frame {}\n\n| input | TC-Depth disparity | Monodepth2 disparity |\n|---|---|---|\n| ![](frame.png) | ![](disp_tcdepth.png) | ![](disp_monodepth2.png) |\n\nLoss curves: `loss_monodepth2.png`, `loss_tcdepth.png`. `tcdepth.ply`: TC-Depth's depth of that frame as a coloured point cloud (unscaled: monocular depth is known up to scale).\n",
             i + 1
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn true_poses_and_min_depth_reach_every_run() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            d: DemoArgs,
+        }
+        let d = Cli::try_parse_from(["x", "--true-poses", "--min-depth", "1"])
+            .unwrap()
+            .d;
+        let exp = d.experiment();
+        assert!(exp.true_poses);
+        let plan = exp.plan();
+        assert_eq!((plan.baseline_min_depth, plan.min_depth), (1.0, 1.0));
+        let plain = Cli::try_parse_from(["x"]).unwrap().d.experiment();
+        assert!(!plain.true_poses);
+        assert_eq!(plain.plan().baseline_min_depth, 0.01);
     }
 }
