@@ -283,7 +283,16 @@ fn load_teacher(store: &mut ParamStore, dir: &Path, epoch: usize) -> Result<()> 
         .max()
         .or_else(|| saved.iter().copied().min());
     if let Some(e) = pick {
-        if e != epoch {
+        if saved.len() == 1 {
+            // One snapshot is a fixed teacher (`tcdepth reproduce` gives TC-Depth the finished
+            // baseline): said once, not every epoch.
+            if epoch == 0 && e != 0 {
+                eprintln!(
+                    "note: teacher {} has one snapshot, weights_{e}/: every epoch uses it",
+                    dir.display()
+                );
+            }
+        } else if e != epoch {
             // The published procedure pairs student epoch e with teacher epoch e; a teacher run
             // pruned by --keep-epochs (or shorter than this one) cannot, so say which is used.
             eprintln!(
