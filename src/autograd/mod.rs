@@ -238,15 +238,7 @@ impl Tape {
     /// If `loss` is not a one-element tensor on this tape.
     #[track_caller]
     pub fn backward(&self, loss: Var<'_>) -> Grads {
-        let n = loss.shape().iter().product::<usize>();
-        assert_eq!(
-            n,
-            1,
-            "backward: loss has shape {:?}, expected a scalar",
-            loss.shape()
-        );
-        let seed = Tensor::ones(&loss.shape());
-        self.backward_with(loss, seed)
+        self.backward_with(loss, scalar_seed(loss))
     }
 
     /// Gradients of `<output, seed>` (a vector–Jacobian product with cotangent `seed`).
@@ -269,14 +261,7 @@ impl Tape {
     /// As [`Tape::backward`].
     #[track_caller]
     pub fn backward_hooked(&self, loss: Var<'_>, ready: &mut dyn FnMut(ParamId, &Tensor)) -> Grads {
-        let n = loss.shape().iter().product::<usize>();
-        assert_eq!(
-            n,
-            1,
-            "backward: loss has shape {:?}, expected a scalar",
-            loss.shape()
-        );
-        self.backward_observed(loss, Tensor::ones(&loss.shape()), ready, false)
+        self.backward_observed(loss, scalar_seed(loss), ready, false)
     }
 
     /// [`Tape::backward_hooked`] as the tape's last use: each value (and each op's saved state)
@@ -293,14 +278,7 @@ impl Tape {
         loss: Var<'_>,
         ready: &mut dyn FnMut(ParamId, &Tensor),
     ) -> Grads {
-        let n = loss.shape().iter().product::<usize>();
-        assert_eq!(
-            n,
-            1,
-            "backward: loss has shape {:?}, expected a scalar",
-            loss.shape()
-        );
-        self.backward_observed(loss, Tensor::ones(&loss.shape()), ready, true)
+        self.backward_observed(loss, scalar_seed(loss), ready, true)
     }
 
     /// Frees the data of every value recorded so far that neither backward nor the caller will
@@ -473,6 +451,21 @@ impl Tape {
             .filter_map(|n| n.op.as_ref().map(|o| o.name()))
             .collect()
     }
+}
+
+/// The seed 1 of a scalar loss's backward.
+///
+/// # Panics
+/// If `loss` has more than one element.
+#[track_caller]
+fn scalar_seed(loss: Var<'_>) -> Tensor {
+    let shape = loss.shape();
+    assert_eq!(
+        shape.iter().product::<usize>(),
+        1,
+        "backward: loss has shape {shape:?}, expected a scalar"
+    );
+    Tensor::ones(&shape)
 }
 
 impl<'t> Var<'t> {
