@@ -1236,7 +1236,8 @@ fn verdict(res: &Results) -> Option<String> {
         {
             let _ = writeln!(
                 out,
-                "- the trained models are hardly more accurate than constant depth (abs_rel {}): at this budget the TCM mostly measures depth error, not flicker, and cannot show TC-Depth's consistency gain (README, \"Reproducing the consistency claim\").",
+                "- TC-Depth is not clearly more accurate than constant depth (abs_rel {} against {}): where the depth's structure is this poor, the TCM measures depth error as much as flicker (README, \"Reproducing the consistency claim\").",
+                sig4(tc.summary.get("abs_rel").map_or(f64::NAN, |t| t.mean)),
                 sig4(ca.mean)
             );
         }
