@@ -1008,17 +1008,28 @@ impl ReproduceArgs {
         let done: Vec<&ModelResults> = res.models.iter().filter(|m| !m.runs.is_empty()).collect();
         let n = done.iter().map(|m| m.runs.len()).max().unwrap_or(0);
         let sd = |v: &MeanSd, m: &ModelResults| if m.runs.len() > 1 { v.sd } else { f64::NAN };
+        // Indoor scenes' errors are millimetres: plotted in mm so that labels stay short.
+        let max_tcm = done
+            .iter()
+            .flat_map(|m| ["tcm3", "tcm5", "tcm7"].map(|k| m.summary.get(k).map(|v| v.mean)))
+            .flatten()
+            .fold(0.0f64, f64::max);
+        let (unit, per_m) = if max_tcm < 0.1 {
+            ("mm", 1000.0)
+        } else {
+            ("m", 1.0)
+        };
         let mut tcm = BarPlot::new(&format!(
             "TCM, joint protocol (mean ± sd over {n} seed{})",
             if n == 1 { "" } else { "s" }
         ))
-        .y_label("TCM (m), lower is more consistent");
+        .y_label(&format!("TCM ({unit}), lower is more consistent"));
         for k in ["3", "5", "7"] {
             let bars: Vec<(&str, f64, f64)> = done
                 .iter()
                 .filter_map(|m| {
                     let v = m.summary.get(&format!("tcm{k}"))?;
-                    Some((m.label.as_str(), v.mean, sd(v, m)))
+                    Some((m.label.as_str(), v.mean * per_m, sd(v, m) * per_m))
                 })
                 .collect();
             tcm = tcm.group(&format!("k = {k}"), &bars);
@@ -1045,17 +1056,18 @@ impl ReproduceArgs {
         if !bars.is_empty() {
             acc.save(&self.out.join("abs_rel.png"))?;
         }
-        let mut line = LinePlot::new(&format!(
-            "TCM (k = 3, joint) along {}, first seed",
-            self.held_out()
-        ))
-        .x_label("target frame")
-        .y_label("TCM (m)");
+        let mut line = LinePlot::new(&format!("k = 3 TCM along {}, first seed", self.held_out()))
+            .x_label("target frame")
+            .y_label(&format!("TCM ({unit}), joint protocol"));
         let half = 3;
         for m in &done {
-            let ys = &m.runs[0].tcm3_per_snippet;
+            let ys: Vec<f64> = m.runs[0]
+                .tcm3_per_snippet
+                .iter()
+                .map(|y| y * per_m)
+                .collect();
             let xs: Vec<f64> = (0..ys.len()).map(|i| (i + half) as f64).collect();
-            line = line.series(&m.label, &xs, ys);
+            line = line.series(&m.label, &xs, &ys);
         }
         line.save(&self.out.join("tcm_along_drive.png"))
     }
