@@ -1253,6 +1253,18 @@ fn verdict(res: &Results) -> Option<String> {
                 sig4(ca.mean)
             );
         }
+        if let (Some(ca), Some(base)) = (c.summary.get("abs_rel"), get("monodepth2", false))
+            && base
+                .summary
+                .get("abs_rel")
+                .is_some_and(|b| b.mean > ca.mean)
+            && base.switches["pose_source"] == "network"
+        {
+            let _ = writeln!(
+                out,
+                "- Monodepth2 is less accurate than constant depth: the networks have not learned the scene's depth. On the synthetic drives the diagnosed cause is the pose network trained from scratch, which learns a sideways drift instead of the forward motion (`tcdepth eval-pose` on a training drive shows it); `--true-poses --min-depth 1` trains with the drives' true poses instead (README, \"Reproducing the consistency claim\")."
+            );
+        }
     }
     Some(out)
 }
@@ -1424,6 +1436,66 @@ mod tests {
         assert_eq!(size_of_aspect(64 * 192, (1242, 375)), (64, 192));
         assert_eq!(size_of_aspect(64 * 192, (1920, 1080)), (96, 160));
         assert_eq!(size_of_aspect(16, (10, 1000)), (32, 32), "never below 32");
+    }
+
+    #[test]
+    fn the_verdict_names_the_pose_network_when_the_baseline_is_worse_than_a_flat_wall() {
+        let row = |kind: &str, name: &str, abs_rel: f64, tcm3: f64, pose: &str| {
+            let mut summary = BTreeMap::new();
+            summary.insert(
+                "abs_rel".into(),
+                MeanSd {
+                    mean: abs_rel,
+                    sd: 0.0,
+                },
+            );
+            summary.insert(
+                "tcm3".into(),
+                MeanSd {
+                    mean: tcm3,
+                    sd: 0.0,
+                },
+            );
+            ModelResults {
+                name: name.into(),
+                label: name.into(),
+                kind: kind.into(),
+                switches: serde_json::json!({ "pose_source": pose }),
+                seeds: vec![0],
+                runs: vec![SeedResult {
+                    seed: 0,
+                    steps: 1,
+                    train_seconds: 0.0,
+                    abs_rel,
+                    a1: 0.0,
+                    tcm: BTreeMap::new(),
+                    tcm_rel: BTreeMap::new(),
+                    tcm3_per_frame: tcm3,
+                    tcm3_per_snippet: Vec::new(),
+                }],
+                summary,
+            }
+        };
+        let results = |base_abs_rel: f64, pose: &str| Results {
+            version: String::new(),
+            budget: Budget::Hour,
+            plan: Budget::Hour.plan(),
+            protocol: String::new(),
+            evaluation: String::new(),
+            complete: true,
+            models: vec![
+                row("reference", "constant depth", 0.46, 1.08, "network"),
+                row("monodepth2", "Monodepth2", base_abs_rel, 1.0, pose),
+                row("tcdepth", "TC-Depth", 0.5, 0.9, pose),
+            ],
+        };
+        let v = verdict(&results(0.6, "network")).unwrap();
+        assert!(v.contains("ratio 0.900"), "{v}");
+        assert!(v.contains("sideways drift"), "{v}");
+        for quiet in [results(0.3, "network"), results(0.6, "ground-truth")] {
+            let v = verdict(&quiet).unwrap();
+            assert!(!v.contains("sideways drift"), "{v}");
+        }
     }
 
     #[test]
