@@ -31,9 +31,10 @@ use crate::train::open_predictor;
 /// Run the whole method on a synthetic drive and write a report.
 #[derive(Args, Debug, Clone)]
 #[command(after_help = "Examples:
-  tcdepth demo                              # defaults: about 12 minutes on 2 cores
+  tcdepth demo                              # defaults: about 12 minutes on 2 idle cores
   tcdepth demo --out /tmp/demo --baseline-steps 200 --steps 60   # a quick look (worse numbers)
   tcdepth demo --pose-init-scale 1 --baseline-min-depth 0.1      # the reference's initialisation
+  tcdepth demo --true-poses --min-depth 1   # the drive's true poses: depth is learned (README)
   tcdepth reproduce                          # the same experiment over 3 seeds (about an hour)
 
 The report folder (printed at the end) holds report.md, results.json, loss curves, depth maps and a

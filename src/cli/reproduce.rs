@@ -58,6 +58,7 @@ Examples:
   tcdepth reproduce --budget 15m --seeds 1   # a quick look (noisier numbers)
   tcdepth reproduce --budget 4h --out big    # longer runs
   tcdepth reproduce --resume                 # continue a stopped run in the same --out
+  tcdepth reproduce --true-poses --min-depth 1   # true poses, metric depth: where depth is learned
   # real frames: train on frames 1-28 of the ViSP castle, evaluate on 29-40 (its true depth and poses)
   tcdepth visp-to-folder --src Castle-simu --out castle_train --last 28
   tcdepth visp-to-folder --src Castle-simu --out castle_test --first 29
@@ -218,9 +219,10 @@ pub struct ReproduceArgs {
     /// without the motion-consistency loss — six more TC-Depth runs per seed.
     #[arg(long)]
     pub ablation: bool,
-    /// Train every run with the drives' true camera poses instead of the pose network (the
-    /// drives' KITTI-odometry copy, `--pose-source ground-truth`): tells whether the predicted
-    /// poses are what holds the networks back.
+    /// Train every run with the true camera poses instead of the pose network (a drive's
+    /// KITTI-odometry copy, or a folder's poses.txt; `--pose-source ground-truth`): tells whether
+    /// the predicted poses are what holds the networks back. The depth is then metric: give
+    /// --min-depth at the scene's scale with it (1 for the synthetic drives, README).
     #[arg(long)]
     pub true_poses: bool,
     /// A whole plan instead of the budget's (library use, e.g. toy sizes in tests).
