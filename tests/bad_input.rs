@@ -5,6 +5,8 @@
 //! One tiny synthetic drive (64×32, 6 frames) and one tiny Monodepth2 checkpoint (64×64, 1 step)
 //! are shared; every case writes its broken copy into a folder of its own.
 
+mod scratch;
+
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -29,9 +31,7 @@ const DRIVE: &str = "2011_09_26/2011_09_26_drive_0001_sync";
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let root = std::env::temp_dir().join(format!("tcdepth_bad_input_{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&root);
-        std::fs::create_dir_all(&root).unwrap();
+        let root = scratch::per_process("bad_input");
         let synth = root.join("synth");
         ok(&[
             "synth",
@@ -1019,8 +1019,8 @@ fn predict_inputs_are_checked() {
 // ------------------------------------------------------------------ parsers never panic
 
 fn tmp_file(name: &str, bytes: &[u8]) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tcdepth_bad_input_prop_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    let dir = DIR.get_or_init(|| scratch::per_process("bad_input_prop"));
     let p = dir.join(format!("{:?}_{name}", std::thread::current().id()).replace(['(', ')'], ""));
     std::fs::write(&p, bytes).unwrap();
     p

@@ -3,6 +3,9 @@
 //! triplets, camera-JSON intrinsics of the cropped frame, the hood crop in the loader, the 30-frame
 //! blocks, clear errors, and one training step through the binary.
 
+mod scratch;
+use scratch::Scratch;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -17,11 +20,8 @@ fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/cityscapes")
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tcdepth_cityscapes_{}_{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> Scratch {
+    Scratch::new(&format!("cityscapes_{name}"))
 }
 
 const FX: f64 = 2262.52 / 2048.0 * 96.0;

@@ -4,6 +4,9 @@
 //! naming the file or value. One synthetic drive (160×48, 14 frames) and two tiny checkpoints
 //! (2 steps, width ×0.0625) are shared by all tests.
 
+mod scratch;
+use scratch::Scratch;
+
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -21,9 +24,7 @@ const FRAMES: usize = 14;
 fn drive() -> &'static PathBuf {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
-        let root = std::env::temp_dir().join(format!("tcdepth_cli_test_{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&root);
-        std::fs::create_dir_all(&root).unwrap();
+        let root = scratch::per_process("cli_test");
         let synth = root.join("synth");
         ok(&[
             "synth",
@@ -952,8 +953,8 @@ fn tcm_protocols_joint_and_per_frame() {
 #[test]
 fn reproduce_runs_resumes_and_refuses() {
     use tcdepth::cli::reproduce::{Budget, Plan, ReproduceArgs};
-    let out = std::env::temp_dir().join(format!("tcdepth_cli_reproduce_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let scratch = Scratch::new("cli_reproduce");
+    let out = scratch.join("out");
     let mut args = ReproduceArgs {
         out: out.clone(),
         budget: Budget::Quarter,
@@ -1081,7 +1082,6 @@ fn reproduce_runs_resumes_and_refuses() {
         "resume retrained: {:?}",
         t0.elapsed()
     );
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// A folder data set (images/, depth/, poses.txt, intrinsics.txt) of frames `frames` of the
@@ -1136,8 +1136,7 @@ fn synth_as_folder(out: &Path, frames: std::ops::Range<usize>) {
 /// same track threshold and on the same targets (all k); a test folder without poses is refused naming the option.
 #[test]
 fn reproduce_on_folder_data_sets() {
-    let out = std::env::temp_dir().join(format!("tcdepth_cli_repfolder_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let out = Scratch::new("cli_repfolder");
     let (train, test) = (out.join("train"), out.join("test"));
     synth_as_folder(&train, 0..8);
     synth_as_folder(&test, 5..FRAMES);
@@ -1228,7 +1227,6 @@ fn reproduce_on_folder_data_sets() {
     let e = fails(&a.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(e.contains("--test-data") && e.contains("poses.txt"), "{e}");
     assert!(!out.join("rep2/runs").exists(), "refused before training");
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// `tcdepth demo` end to end at a toy size: every stage runs, the report compares the baseline,
@@ -1236,8 +1234,8 @@ fn reproduce_on_folder_data_sets() {
 /// finite numbers; pictures and point cloud exist; a second run reuses the finished runs.
 #[test]
 fn demo_runs_end_to_end_at_a_toy_size() {
-    let out = std::env::temp_dir().join(format!("tcdepth_cli_demo_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let scratch = Scratch::new("cli_demo");
+    let out = scratch.join("out");
     let args = tcdepth::cli::demo::DemoArgs {
         out: out.clone(),
         steps: 2,
@@ -1305,7 +1303,6 @@ fn demo_runs_end_to_end_at_a_toy_size() {
         "rerun retrained: {:?}",
         t0.elapsed()
     );
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]

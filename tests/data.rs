@@ -2,6 +2,9 @@
 //! depth, format round trips, bad inputs, and the real fixtures in tests/data/ (ViSP Castle as a
 //! folder data set, KITTI odometry sequence 00 poses).
 
+mod scratch;
+use scratch::Scratch;
+
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
@@ -21,11 +24,8 @@ const W: usize = 160;
 const H: usize = 48;
 const FRAMES: usize = 24;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tcdepth_data_it_{}_{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> Scratch {
+    Scratch::new(&format!("data_{name}"))
 }
 
 fn fixtures() -> PathBuf {
@@ -36,7 +36,7 @@ fn fixtures() -> PathBuf {
 fn synth() -> &'static Path {
     static ROOT: OnceLock<PathBuf> = OnceLock::new();
     ROOT.get_or_init(|| {
-        let out = tmp("synth");
+        let out = scratch::per_process("data_synth");
         let opts = SynthOptions {
             out: out.clone(),
             width: W,
@@ -224,7 +224,7 @@ fn synth_is_deterministic_per_seed() {
     let mk = |name: &str, seed| {
         let out = tmp(name);
         generate(&SynthOptions {
-            out: out.clone(),
+            out: out.to_path_buf(),
             width: 32,
             height: 16,
             frames: 3,
@@ -628,7 +628,7 @@ fn open_dataset_dispatches_on_kind() {
 fn jpeg_drives_load_and_moving_masks_mark_cars() {
     let out = tmp("jpeg");
     generate(&SynthOptions {
-        out: out.clone(),
+        out: out.to_path_buf(),
         width: 64,
         height: 24,
         frames: 4,

@@ -2,17 +2,17 @@
 //! at every SIMD level the CPU has (`TCDEPTH_SIMD=scalar|avx2|avx512`). Each configuration runs
 //! the built binary in its own process, so no test changes another's thread pool or ISA choice.
 
-use std::path::{Path, PathBuf};
+mod scratch;
+use scratch::Scratch;
+
+use std::path::Path;
 use std::process::Command;
 
 use safetensors::SafeTensors;
 use tcdepth::tensor::kernels::simd::Isa;
 
-fn tmp() -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tcdepth_determinism_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp() -> Scratch {
+    Scratch::new("determinism")
 }
 
 fn tcdepth(args: &[&str], env: &[(&str, &str)]) {
@@ -143,5 +143,4 @@ fn two_training_steps_are_bit_identical_across_threads_and_simd_levels() {
             }
         }
     }
-    let _ = std::fs::remove_dir_all(&root);
 }

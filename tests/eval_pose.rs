@@ -3,7 +3,10 @@
 //! rows, perturbed poses score worse the larger the perturbation, bad rows fail naming the file
 //! and line. The checkpoint path is tested in `tests/cli.rs` with its shared tiny checkpoint.
 
-use std::path::{Path, PathBuf};
+mod scratch;
+use scratch::Scratch;
+
+use std::path::Path;
 
 mod common;
 use common::{run, s};
@@ -14,11 +17,8 @@ use tcdepth::data::poses::{StampedPose, read_kitti_poses, write_kitti_poses, wri
 /// Frames of sequence 00 used (the first 120 of 4541: ~120 m of driving, 116 snippets).
 const FRAMES: usize = 120;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tcdepth_eval_pose_{}_{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> Scratch {
+    Scratch::new(&format!("eval_pose_{name}"))
 }
 
 fn gt() -> Vec<Matrix4<f64>> {

@@ -3,6 +3,9 @@
 //! flipped samples) against the drive's known motion and against the photometric error, and a
 //! two-step run that reloads and predicts.
 
+mod scratch;
+use scratch::Scratch;
+
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix4, Vector4};
@@ -22,11 +25,8 @@ const SPEED: f64 = 0.8;
 const W: usize = 192;
 const H: usize = 64;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tcdepth_gtpose_{name}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> Scratch {
+    Scratch::new(&format!("gtpose_{name}"))
 }
 
 /// A straight-ish synthetic drive rendered at the training size (so the ground-truth depth PNGs

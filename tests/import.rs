@@ -3,6 +3,9 @@
 //! and mixed-dtype storages, and the bad inputs (truncated file, foreign global, missing and
 //! mis-shaped tensors) that must fail naming the file and the tensor.
 
+mod scratch;
+use scratch::Scratch;
+
 use std::path::{Path, PathBuf};
 
 mod common;
@@ -48,11 +51,8 @@ fn write_shape_manifest() {
 }
 
 /// A fresh scratch folder for one test.
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tcdepth_import_{name}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn scratch(name: &str) -> Scratch {
+    Scratch::new(&format!("import_{name}"))
 }
 
 /// A copy of a fixture folder that a test may change.
@@ -216,7 +216,6 @@ fn import_matches_the_python_converter_and_predicts() {
         "--no-ply",
     ]);
     assert!(dir.join("pred_md2/frame_depth.npy").is_file());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -300,7 +299,6 @@ fn bad_pth_files_fail_naming_the_file_and_the_tensor() {
         s(&dir.join("md2_out")),
     ]);
     assert!(e.contains(s(&f)) && e.contains("truncated"), "{e}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Truncations and byte flips of both layouts are errors or values, never panics.

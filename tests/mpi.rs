@@ -6,6 +6,9 @@
 //! the job with the last checkpoint intact. Tiny sizes (TC-Depth at 64×192, width 0.25) so each run takes seconds.
 #![cfg(feature = "mpi")]
 
+mod scratch;
+use scratch::Scratch;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -16,11 +19,8 @@ use tcdepth::infer::Networks;
 use tcdepth::train::checkpoint::{self, Loaded};
 use tcdepth::train::open_networks;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tcdepth_mpi_{name}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> Scratch {
+    Scratch::new(&format!("mpi_{name}"))
 }
 
 fn drive(dir: &Path) -> PathBuf {

@@ -1,5 +1,7 @@
 //! Layers, parameter naming, safetensors I/O and model shapes (spec Appendix A, Appendix B).
 
+mod scratch;
+
 use tcdepth::autograd::Tape;
 use tcdepth::model::decoders::RefDepthDecoder;
 use tcdepth::model::{
@@ -10,9 +12,8 @@ use tcdepth::nn::{BnMode, Builder, Ctx, ParamStore};
 use tcdepth::{Error, Tensor};
 
 fn tmp(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("tcdepth-nn-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+    static DIR: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| scratch::per_process("nn")).join(name)
 }
 
 fn small() -> ModelConfig {

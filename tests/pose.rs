@@ -6,6 +6,9 @@
 //! source frames warped into the target (§5.2–5.3) — so what it learns is the rotation's gradient
 //! path, not a depth network's quality. The check is on the drive it trained on.
 
+mod scratch;
+use scratch::Scratch;
+
 use nalgebra::Matrix4;
 use tcdepth::autograd::Tape;
 use tcdepth::data::Dataset;
@@ -43,8 +46,8 @@ fn yaw_of(m: &Matrix4<f64>) -> f64 {
 }
 
 fn drive() -> Drive {
-    let root = std::env::temp_dir().join(format!("tcdepth_pose_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
+    let scratch = Scratch::new("pose");
+    let root = scratch.join("synth");
     generate(&SynthOptions {
         out: root.clone(),
         width: W,
@@ -120,7 +123,6 @@ fn drive() -> Drive {
     let depth = Tensor::concat(&depth.iter().collect::<Vec<_>>(), 0);
     let k = Tensor::concat(&batches.iter().map(|b| &b.k[0]).collect::<Vec<_>>(), 0);
     let inv_k = Tensor::concat(&batches.iter().map(|b| &b.inv_k[0]).collect::<Vec<_>>(), 0);
-    let _ = std::fs::remove_dir_all(&root);
     Drive {
         color,
         depth,

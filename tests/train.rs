@@ -1,6 +1,9 @@
 //! Training: the loss goes down on a tiny synthetic drive, resume is bit-exact, checkpoints are
 //! atomic, and a non-finite loss is named and stops the step.
 
+mod scratch;
+use scratch::Scratch;
+
 use std::path::{Path, PathBuf};
 
 use tcdepth::Tape;
@@ -11,11 +14,8 @@ use tcdepth::train::checkpoint;
 use tcdepth::train::trainer::forward_loss;
 use tcdepth::train::{ModelKind, TrainOptions, open_networks, train};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tcdepth_train_{name}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> Scratch {
+    Scratch::new(&format!("train_{name}"))
 }
 
 fn drive(dir: &Path, frames: usize) -> PathBuf {

@@ -534,8 +534,8 @@ mod tests {
 
     #[test]
     fn intrinsics_from_calib_files() {
-        let dir = std::env::temp_dir().join(format!("tcdepth_calib_unit_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path();
         let odo = dir.join("calib.txt");
         std::fs::write(
             &odo,

@@ -67,9 +67,8 @@ mod tests {
 
     #[test]
     fn roundtrip_quantises_to_one_over_scale() {
-        let dir =
-            std::env::temp_dir().join(format!("tcdepth_depth_png_unit_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path();
         let p = dir.join("d.png");
         let t = Tensor::from_vec(&[2, 3], vec![0.0, 1.0, 12.3456, 80.0, -1.0, 300.0]);
         write_depth_png(&p, &t, 256.0).unwrap();

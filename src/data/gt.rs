@@ -228,8 +228,8 @@ mod tests {
 
     #[test]
     fn both_layouts_roundtrip() {
-        let dir = std::env::temp_dir().join(format!("tcdepth_gt_unit_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path();
         let a = Tensor::from_vec(&[2, 3], vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
         let b = Tensor::from_vec(&[1, 2], vec![7.0, 8.0]);
         let p = dir.join("obj.npz");

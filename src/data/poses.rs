@@ -253,8 +253,8 @@ mod tests {
 
     #[test]
     fn kitti_and_tum_roundtrip() {
-        let dir = std::env::temp_dir().join(format!("tcdepth_poses_unit_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path();
         let r = nalgebra::Rotation3::from_euler_angles(0.1, -0.2, 0.3);
         let mut m = Matrix4::identity();
         m.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());

@@ -230,8 +230,8 @@ mod tests {
 
     #[test]
     fn bin_roundtrip_and_bad_length() {
-        let dir = std::env::temp_dir().join(format!("tcdepth_velo_unit_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path();
         let p = dir.join("a.bin");
         let pts = vec![[1.0, 2.0, 3.0, 0.5], [-1.0, 0.0, 1e-3, 0.0]];
         write_velodyne(&p, &pts).unwrap();

@@ -123,19 +123,14 @@ pub fn read_depth_npy(path: &Path) -> Result<Tensor> {
 mod tests {
     use super::*;
 
-    fn tmp(name: &str) -> std::path::PathBuf {
-        let d = std::env::temp_dir().join(format!("tcdepth_export_unit_{}", std::process::id()));
-        std::fs::create_dir_all(&d).unwrap();
-        d.join(name)
-    }
-
     #[test]
     fn disparity_png_uses_magma_ends() {
         let disp = Tensor::from_vec(&[2, 3], vec![0.0, 0.1, 0.2, 0.3, 0.4, 10.0]);
         let img = disparity_to_rgb(&disp).unwrap();
         assert_eq!(img.get_pixel(0, 0).0, magma(0.0));
         assert_eq!(img.get_pixel(2, 1).0, magma(1.0)); // above the 95th percentile → clamped
-        let p = tmp("d.png");
+        let scratch = tempfile::tempdir().unwrap();
+        let p = scratch.path().join("d.png");
         write_disparity_png(&p, &disp).unwrap();
         let back = image::open(&p).unwrap().to_rgb8();
         assert_eq!(back, img);
@@ -145,10 +140,11 @@ mod tests {
     #[test]
     fn depth_npy_and_png_round_trip() {
         let d = Tensor::from_vec(&[1, 2, 3], vec![0.0, 1.5, 2.25, 80.0, 3.0, 7.0]);
-        let p = tmp("d.npy");
+        let scratch = tempfile::tempdir().unwrap();
+        let p = scratch.path().join("d.npy");
         write_depth_npy(&p, &d).unwrap();
         assert_eq!(read_depth_npy(&p).unwrap(), d.reshape(&[2, 3]));
-        let q = tmp("d16.png");
+        let q = scratch.path().join("d16.png");
         write_depth_png16(&q, &d, 256.0).unwrap();
         let r = crate::data::depth_png::read_depth_png(&q, 256.0).unwrap();
         assert_eq!(r, d.reshape(&[2, 3]));

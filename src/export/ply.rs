@@ -302,8 +302,8 @@ mod tests {
                 (16.0f32 / 23.0 * 255.0).round() as u8
             ]
         );
-        let dir = std::env::temp_dir().join(format!("tcdepth_ply_unit_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path();
         for f in [PlyFormat::Ascii, PlyFormat::BinaryLe] {
             let p = dir.join(format!("{f:?}.ply"));
             write_ply(&p, &c, f).unwrap();

@@ -139,9 +139,8 @@ mod tests {
 
     #[test]
     fn corrupt_file_names_the_path() {
-        let dir =
-            std::env::temp_dir().join(format!("tcdepth_image_io_test_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path();
         let p = dir.join("broken.png");
         std::fs::write(&p, b"not a png").unwrap();
         let e = load_rgb(&p).unwrap_err().to_string();

@@ -676,7 +676,8 @@ mod tests {
 
     #[test]
     fn the_header_is_read_alone_and_truncation_is_caught() {
-        let dir = std::env::temp_dir().join(format!("tcdepth_st_{}", std::process::id()));
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path();
         let path = dir.join("sub/x.safetensors");
         let (t, u, meta) = sample();
         write(&path, &[("t".into(), &t), ("u".into(), &u)], &meta).unwrap();
@@ -693,6 +694,5 @@ mod tests {
         std::fs::write(&path, &bytes[..20]).unwrap();
         let e = SafetensorsFile::read(&path).unwrap_err().to_string();
         assert!(e.contains("does not fit the file (20 bytes)"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }
