@@ -200,7 +200,8 @@ fn lidar_gt_agrees_with_rendered_dense_depth() {
 fn export_gt_writes_monodepth2_npz_that_reads_back() {
     let root = synth();
     let split = root.join("splits/synth/test_files.txt");
-    let out = tmp("gt").join("gt_depths.npz");
+    let dir = tmp("gt");
+    let out = dir.join("gt_depths.npz");
     let n = export_gt(root, &split, &out, &DepthMapOptions::eigen_gt()).unwrap();
     let back = read_gt_depths(&out).unwrap();
     assert_eq!(back.len(), n);

@@ -373,6 +373,31 @@ impl Ablation {
     }
 }
 
+/// What `reproduce` evaluates on: the held-out drive it renders (its root), or the folder data
+/// set of --test-data.
+enum TestSet<'a> {
+    Rendered(PathBuf),
+    Folder(&'a Path),
+}
+
+impl TestSet<'_> {
+    /// The Eigen ground truth, the set's name and the TCM targets, for the report.
+    fn description(&self) -> (&'static str, &'static str, &'static str) {
+        match self {
+            TestSet::Folder(_) => (
+                "the depth/ maps of every interior frame of the test folder, no crop",
+                "the test folder",
+                "the folder's ground-truth depth and poses",
+            ),
+            TestSet::Rendered(_) => (
+                "the simulated LiDAR of every interior frame of the held-out drive, Garg crop",
+                "the held-out drive",
+                "dense rendered ground-truth depth, true poses",
+            ),
+        }
+    }
+}
+
 /// Rows evaluated on the held-out drive.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Row {
@@ -523,6 +548,14 @@ impl ReproduceArgs {
         r
     }
 
+    /// What the models are evaluated on.
+    fn test_set(&self) -> TestSet<'_> {
+        match &self.test_data {
+            Some(dir) => TestSet::Folder(dir),
+            None => TestSet::Rendered(self.out.join(TEST_DIR)),
+        }
+    }
+
     fn train_root(&self) -> PathBuf {
         self.data
             .clone()
@@ -591,11 +624,12 @@ impl ReproduceArgs {
             // Every TC-Depth row's teacher, epoch e for its epoch e: all of its epochs are kept.
             o.keep_epochs = 0;
         }
-        if self.test_data.is_some() {
+        let rendered = matches!(self.test_set(), TestSet::Rendered(_));
+        if !rendered {
             o.dataset = DatasetKind::Folder;
         }
         if self.true_poses {
-            if self.test_data.is_none() {
+            if rendered {
                 o.dataset = DatasetKind::KittiOdom;
                 o.data = self.train_root().join("odometry");
             }
@@ -606,7 +640,7 @@ impl ReproduceArgs {
 
     /// Renders the data sets that are not there yet.
     fn render(&self, plan: &Plan) -> Result<()> {
-        if self.test_data.is_some() {
+        if let TestSet::Folder(_) = self.test_set() {
             return Ok(());
         }
         if self.data.is_none() {
@@ -703,23 +737,22 @@ impl ReproduceArgs {
 
     /// Eigen + TCM of one model on the held-out drive.
     fn evaluate(&self, plan: &Plan, model: Option<&Predictor>) -> Result<SeedResult> {
-        let test = self.out.join(TEST_DIR);
         let (all, garg_crop, tcm_dataset, tcm_root): (Box<dyn Dataset>, _, _, _) =
-            match &self.test_data {
-                Some(dir) => (
+            match self.test_set() {
+                TestSet::Folder(dir) => (
                     Box::new(FolderDataset::open(dir, false)?),
                     false,
                     TcmDataset::Folder,
-                    dir.clone(),
+                    dir.to_path_buf(),
                 ),
-                None => (
+                TestSet::Rendered(test) => (
                     Box::new(KittiRaw::open(
                         &test,
                         &test.join("splits/synth/all_files.txt"),
                     )?),
                     true,
                     TcmDataset::Synth,
-                    test.clone(),
+                    test,
                 ),
             };
         let all = all.as_ref();
@@ -862,7 +895,7 @@ impl ReproduceArgs {
             }
         }
         if let Some(d) = &self.data
-            && self.test_data.is_none()
+            && matches!(self.test_set(), TestSet::Rendered(_))
             && !d.join("splits/synth/train_files.txt").is_file()
         {
             return Err(Error::Data(format!(
@@ -1076,11 +1109,7 @@ impl ReproduceArgs {
 
     /// What the models are evaluated on, for titles.
     fn held_out(&self) -> &'static str {
-        if self.test_data.is_some() {
-            "the test folder"
-        } else {
-            "the held-out drive"
-        }
+        self.test_set().description().1
     }
 
     /// What was trained on and evaluated on, for the report's first line.
@@ -1102,19 +1131,7 @@ impl ReproduceArgs {
 
     /// How the metrics were computed (`results.json`'s `evaluation`, the report's note).
     fn evaluation(&self, p: &Plan) -> String {
-        let (gt, crop, target) = if self.test_data.is_some() {
-            (
-                "the depth/ maps of every interior frame of the test folder, no crop",
-                "the test folder",
-                "the folder's ground-truth depth and poses",
-            )
-        } else {
-            (
-                "the simulated LiDAR of every interior frame of the held-out drive, Garg crop",
-                "the held-out drive",
-                "dense rendered ground-truth depth, true poses",
-            )
-        };
+        let (gt, crop, target) = self.test_set().description();
         format!(
             "abs_rel and δ<1.25: Eigen metrics with per-image median scaling against {gt} (cap 80 m). TCM: mean absolute track error in metres over k-frame snippets of {crop} ({target}, no crop, {} m track threshold, per-snippet median scaling); rel = the same error divided by the target's ground-truth depth. The constant-depth row predicts one depth everywhere",
             p.track_threshold

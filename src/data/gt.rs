@@ -16,7 +16,8 @@ use rayon::prelude::*;
 
 use crate::data::calib::{CalibFile, KittiRawCalib};
 use crate::data::kitti_raw::raw_image_path;
-use crate::data::npy::{NpyArray, NpyData, read_npz, write_npz};
+use crate::data::maps::maps_from_array;
+use crate::data::npy::{NpyArray, read_npz, write_npz};
 use crate::data::split::read_split;
 use crate::data::velodyne::{DepthMapOptions, generate_depth_map, read_velodyne};
 use crate::error::{Error, Result};
@@ -63,41 +64,14 @@ pub fn write_gt_depths(path: &Path, depths: &[Tensor], layout: GtLayout) -> Resu
     write_npz(path, &[("data", &arr)], true)
 }
 
-/// Reads the maps of a `gt_depths.npz` (either layout) as `[H, W]` tensors.
+/// Reads the maps of a `gt_depths.npz` (either layout, and the other map layouts
+/// [`maps_from_array`] accepts) as `[H, W]` tensors.
 pub fn read_gt_depths(path: &Path) -> Result<Vec<Tensor>> {
     let arrays = read_npz(path)?;
     let Some((_, a)) = arrays.into_iter().find(|(n, _)| n == "data") else {
         return Err(Error::Data(format!("{}: no array `data`", path.display())));
     };
-    let bad = |why: String| Error::Data(format!("{}: `data` {why}", path.display()));
-    match (&a.data, a.shape.len()) {
-        (NpyData::Object(items), _) => items
-            .iter()
-            .enumerate()
-            .map(|(i, it)| {
-                let v = it
-                    .to_f32()
-                    .ok_or_else(|| bad(format!("item {i} is not numeric")))?;
-                match it.shape.as_slice() {
-                    [h, w] => Ok(Tensor::from_vec(&[*h, *w], v)),
-                    [1, h, w] => Ok(Tensor::from_vec(&[*h, *w], v)),
-                    s => Err(bad(format!("item {i} has shape {s:?}, expected [H, W]"))),
-                }
-            })
-            .collect(),
-        (_, 3) => {
-            let (n, h, w) = (a.shape[0], a.shape[1], a.shape[2]);
-            let v = a.to_f32().expect("numeric");
-            Ok((0..n)
-                .map(|i| Tensor::from_vec(&[h, w], v[i * h * w..(i + 1) * h * w].to_vec()))
-                .collect())
-        }
-        (_, 2) => Ok(vec![Tensor::from_vec(
-            &[a.shape[0], a.shape[1]],
-            a.to_f32().expect("numeric"),
-        )]),
-        _ => Err(bad(format!("has shape {:?}", a.shape))),
-    }
+    maps_from_array(&a, &format!("{}: `data`", path.display()))
 }
 
 /// Computes the LiDAR ground truth of every line of a KITTI-raw split (like Monodepth2's
@@ -244,5 +218,23 @@ mod tests {
         write_gt_depths(&p, &[a.clone(), a.clone()], GtLayout::Object).unwrap();
         assert_eq!(read_npz(&p).unwrap()[0].1.descr(), "|O");
         assert_eq!(read_gt_depths(&p).unwrap(), vec![a.clone(), a]);
+    }
+
+    #[test]
+    fn other_map_layouts_read_and_bad_shapes_name_the_file() {
+        let scratch = tempfile::tempdir().unwrap();
+        let p = scratch.path().join("gt.npz");
+        let item = NpyArray::f32(&[1, 2, 3], vec![1.0; 6]);
+        write_npz(&p, &[("data", &NpyArray::object(vec![item]))], true).unwrap();
+        assert_eq!(
+            read_gt_depths(&p).unwrap(),
+            vec![Tensor::full(&[2, 3], 1.0)]
+        );
+        write_npz(&p, &[("data", &NpyArray::f32(&[6], vec![1.0; 6]))], true).unwrap();
+        let e = read_gt_depths(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("gt.npz") && e.contains("`data`") && e.contains("[6]"),
+            "{e}"
+        );
     }
 }
