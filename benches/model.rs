@@ -2,6 +2,9 @@
 //!
 //! * `tcdepth_infer/192x640`, `tcdepth_infer/96x320`: TC-Depth inference (§1 steps 2–6, eval
 //!   BatchNorm, no-grad tape) on one image triplet (B = 1).
+//! * `tcdepth_infer_per_frame/192x640`: what one more frame of a sequence costs when the frames'
+//!   codes are kept (`infer::FrameWindow`): the encoder on the new image, then the triplet's
+//!   attention and decoders from three codes (`TcDepth::encode`, `TcDepth::forward_encoded`).
 //! * `networks_fwd_bwd/96x320`: one training-style forward + backward of every network without
 //!   losses (B = 1): TC-Depth (train BatchNorm), the pose net on both pairs, the frozen teacher
 //!   (no-grad, train BatchNorm); the backward seeds the sum of all disparity means and poses.
@@ -11,7 +14,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use tcdepth::Tensor;
 use tcdepth::autograd::{Tape, Var};
-use tcdepth::model::{ModelConfig, PoseNet, TcDepth, Teacher, Training};
+use tcdepth::model::{DrnFeatures, ModelConfig, PoseNet, TcDepth, TcDepthCode, Teacher, Training};
 use tcdepth::nn::{BnMode, Ctx, ParamStore};
 
 fn infer(c: &mut Criterion) {
@@ -31,6 +34,42 @@ fn infer(c: &mut Criterion) {
             })
         });
     }
+    g.finish();
+    let mut g = c.benchmark_group("tcdepth_infer_per_frame");
+    g.sample_size(10);
+    let (h, w) = (192, 640);
+    let frames = Tensor::rand_uniform(&[3, 3, h, w], 0.0, 1.0, 1);
+    let codes = {
+        let tape = Tape::no_grad();
+        let ctx = Ctx::new(&tape, &store, BnMode::Eval);
+        let code = model.encode(&ctx, tape.constant(frames.clone())).unwrap();
+        let f = code.features;
+        let r = code.ref_disp.map(|r| r.to_tensor());
+        ([f.s1, f.s2, f.s3, f.x].map(|v| v.to_tensor()), r)
+    };
+    let newest = frames.slice(0, 2, 3);
+    g.bench_function(format!("{h}x{w}"), |b| {
+        b.iter(|| {
+            let tape = Tape::no_grad();
+            let ctx = Ctx::new(&tape, &store, BnMode::Eval);
+            // The new frame's code is computed (and, in a sequence, kept); the triplet's other
+            // two come from the window.
+            let fresh = model.encode(&ctx, tape.constant(newest.clone())).unwrap();
+            std::hint::black_box(fresh.features.x.to_tensor());
+            let c = |t: &Tensor| tape.constant(t.clone());
+            let code = TcDepthCode {
+                features: DrnFeatures {
+                    s1: c(&codes.0[0]),
+                    s2: c(&codes.0[1]),
+                    s3: c(&codes.0[2]),
+                    x: c(&codes.0[3]),
+                },
+                ref_disp: codes.1.as_ref().map(c),
+            };
+            let o = model.forward_encoded(&ctx, code, None).unwrap();
+            o.depth.disp[0][0].to_tensor()
+        })
+    });
     g.finish();
 }
 

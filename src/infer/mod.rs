@@ -13,7 +13,7 @@
 //!
 //! | item | what |
 //! |---|---|
-//! | [`networks`] | [`ModelKind`], [`NetworkSpec`], [`Networks`], [`predict_disp`], [`predict_disp_triplets`], [`predict_disp_views`], [`predict_pose`], [`predict_dataset`] |
+//! | [`networks`] | [`ModelKind`], [`NetworkSpec`], [`Networks`], [`predict_disp`], [`predict_disp_triplets`], [`predict_disp_views`], [`EncodedFrame`], [`encode_frame`], [`predict_disp_views_encoded`], [`predict_pose`], [`predict_dataset`] |
 //! | [`predictor`] | [`InferenceOptions`], [`Predictor`] (disparities of views and data sets, relative poses, depth), [`PostProcess`], [`Frame`], [`FrameWindow`], [`triplet_of`], [`joint_snippet`] |
 //! | [`camera`] | [`CameraSource`] (pixel or normalised intrinsics), [`camera_check`] and [`sequence_camera_note`] against the trained camera |
 
@@ -23,8 +23,8 @@ pub mod predictor;
 
 pub use camera::{CameraSource, camera_check, sequence_camera_note};
 pub use networks::{
-    ModelKind, NetworkSpec, Networks, predict_dataset, predict_disp, predict_disp_triplets,
-    predict_disp_views, predict_pose, view,
+    EncodedFrame, ModelKind, NetworkSpec, Networks, encode_frame, predict_dataset, predict_disp,
+    predict_disp_triplets, predict_disp_views, predict_disp_views_encoded, predict_pose, view,
 };
 pub use predictor::{
     Frame, FrameWindow, InferenceOptions, PostProcess, Predictor, joint_snippet, triplet_of,

@@ -9,7 +9,9 @@ use crate::data::Dataset;
 use crate::data::pipeline::{Batch, LoaderOptions, make_batch};
 use crate::error::{Error, Result};
 use crate::geometry::{PoseRotation, transformation_from_parameters};
-use crate::model::{ModelConfig, PoseNet, TcDepth, TcDepthVariant, Teacher, Training};
+use crate::model::{
+    DrnFeatures, ModelConfig, PoseNet, TcDepth, TcDepthCode, TcDepthVariant, Teacher, Training,
+};
 use crate::nn::layers::Ctx;
 use crate::nn::{BnMode, ParamStore};
 use crate::tensor::Tensor;
@@ -220,6 +222,82 @@ pub fn predict_disp_views(nets: &Networks, color: &Tensor) -> Result<[Tensor; 3]
             Ok([one(0)?, one(1)?, one(2)?])
         }
     }
+}
+
+/// TC-Depth's code of one frame ([`TcDepth::encode`]): what the forward computes from that
+/// image alone, kept so that a sequence encodes each frame once instead of once per triplet.
+#[derive(Clone, Debug)]
+pub struct EncodedFrame {
+    /// The DRN features `[s1, s2, s3, x]`, each `(1, C, h, w)`.
+    features: [Tensor; 4],
+    /// The reference disparity `(1, 1, H/8, W/8)`; `None` without spatial attention.
+    ref_disp: Option<Tensor>,
+}
+
+/// The [`EncodedFrame`] of `image` (`[3, H, W]` in [0, 1] at the training size), without
+/// recording (BatchNorm in eval mode); `None` for the Monodepth2 baseline, which has no
+/// per-frame stage to share.
+///
+/// # Errors
+/// As [`TcDepth::encode`] ([`Error::Config`] for a bad shape or size).
+pub fn encode_frame(nets: &Networks, image: &Tensor) -> Result<Option<EncodedFrame>> {
+    let Networks::TcDepth { depth, .. } = nets else {
+        return Ok(None);
+    };
+    let s = image.shape();
+    if s.len() != 3 {
+        return Err(Error::Config(format!(
+            "frame has shape {s:?}, expected [3, H, W]"
+        )));
+    }
+    let tape = Tape::no_grad();
+    let ctx = Ctx::new(&tape, nets.store(), BnMode::Eval);
+    let x = tape.constant(image.reshape(&[1, s[0], s[1], s[2]]));
+    let code = depth.encode(&ctx, x)?;
+    let f = code.features;
+    Ok(Some(EncodedFrame {
+        features: [f.s1, f.s2, f.s3, f.x].map(|v| v.to_tensor()),
+        ref_disp: code.ref_disp.map(|r| r.to_tensor()),
+    }))
+}
+
+/// [`predict_disp_views`] of the triplet whose frames have the codes `views`
+/// (`[view 0, view −1, view +1]`, from [`encode_frame`] of the same networks): the same bytes,
+/// without running the encoder again.
+///
+/// # Errors
+/// [`Error::Config`] for the Monodepth2 baseline (it has no codes) or codes of other sizes.
+pub fn predict_disp_views_encoded(
+    nets: &Networks,
+    views: [&EncodedFrame; 3],
+) -> Result<[Tensor; 3]> {
+    let Networks::TcDepth { depth, .. } = nets else {
+        return Err(Error::Config(
+            "encoded frames are TC-Depth's; the Monodepth2 baseline predicts from images".into(),
+        ));
+    };
+    let shapes = |v: &EncodedFrame| v.features.each_ref().map(|t| t.shape().to_vec());
+    if views.iter().any(|v| shapes(v) != shapes(views[0])) {
+        return Err(Error::Config(
+            "the three frames of a triplet were encoded at different sizes".into(),
+        ));
+    }
+    let tape = Tape::no_grad();
+    let ctx = Ctx::new(&tape, nets.store(), BnMode::Eval);
+    let cat = |ts: [&Tensor; 3]| tape.constant(Tensor::concat(&ts, 0));
+    let feat = |k: usize| cat(views.map(|v| &v.features[k]));
+    let features = DrnFeatures {
+        s1: feat(0),
+        s2: feat(1),
+        s3: feat(2),
+        x: feat(3),
+    };
+    let ref_disp = match views.map(|v| v.ref_disp.as_ref()) {
+        [Some(a), Some(b), Some(c)] => Some(cat([a, b, c])),
+        _ => None,
+    };
+    let out = depth.forward_encoded(&ctx, TcDepthCode { features, ref_disp }, None)?;
+    Ok([0, 1, 2].map(|v| out.depth.disp[v][0].to_tensor()))
 }
 
 /// The pose network's `T_{a→b}` (maps points in camera `a`'s frame to camera `b`'s frame) for two

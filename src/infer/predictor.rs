@@ -16,7 +16,8 @@ use crate::tensor::Tensor;
 use crate::tensor::image_io::load_rgb;
 
 use super::networks::{
-    Networks, predict_dataset, predict_disp_triplets, predict_disp_views, predict_pose,
+    EncodedFrame, ModelKind, Networks, encode_frame, predict_dataset, predict_disp_triplets,
+    predict_disp_views, predict_disp_views_encoded, predict_pose,
 };
 
 /// What inference needs to know of the run that trained the networks.
@@ -173,10 +174,14 @@ pub fn triplet_of(i: usize, n: usize) -> [usize; 3] {
     ]
 }
 
-/// Decoded frames of a sequence, kept while they are needed by nearby triplets.
+/// Decoded frames of a sequence, kept while they are needed by nearby triplets, and for TC-Depth
+/// their codes ([`encode_frame`]): each frame is encoded once, not once per triplet it is in
+/// (three times for the per-frame protocol, up to nine for the joint k = 7 one).
 pub struct FrameWindow {
     paths: Vec<PathBuf>,
     cache: BTreeMap<usize, Frame>,
+    codes: BTreeMap<usize, EncodedFrame>,
+    encoded: usize,
     /// Native (H, W) and file of the first frame loaded: every frame of a sequence must match it
     /// (the intrinsics, the fused cloud and the triplets assume one camera).
     first: Option<((usize, usize), PathBuf)>,
@@ -188,6 +193,8 @@ impl FrameWindow {
         FrameWindow {
             paths,
             cache: BTreeMap::new(),
+            codes: BTreeMap::new(),
+            encoded: 0,
             first: None,
         }
     }
@@ -202,6 +209,12 @@ impl FrameWindow {
         self.paths.is_empty()
     }
 
+    /// How many frames TC-Depth's encoder has run on: once per frame when the triplets are
+    /// visited in order.
+    pub fn encoded(&self) -> usize {
+        self.encoded
+    }
+
     /// The file of frame `i`.
     pub fn path(&self, i: usize) -> &Path {
         &self.paths[i]
@@ -210,6 +223,7 @@ impl FrameWindow {
     /// Loads the frames `idx` (if not cached) and forgets those before `keep_from`.
     fn load(&mut self, p: &Predictor, idx: &[usize], keep_from: usize) -> Result<()> {
         self.cache.retain(|&k, _| k >= keep_from);
+        self.codes.retain(|&k, _| k >= keep_from);
         for &j in idx {
             if !self.cache.contains_key(&j) {
                 let f = p.load_frame(&self.paths[j])?;
@@ -249,6 +263,10 @@ impl FrameWindow {
         let idx = triplet_of(i, self.len());
         let lo = idx.iter().copied().min().unwrap_or(0);
         self.load(p, &idx, lo)?;
+        if p.nets.kind() == ModelKind::TcDepth {
+            let [d, _, _] = self.joint_pass(p, idx)?;
+            return Ok(d);
+        }
         let v = idx.map(|j| &self.cache[&j].input);
         p.disparity(v)
     }
@@ -272,8 +290,27 @@ impl FrameWindow {
             )));
         }
         self.load(p, &idx, keep_from)?;
+        if p.nets.kind() == ModelKind::TcDepth {
+            return self.joint_pass(p, idx);
+        }
         let v = idx.map(|j| &self.cache[&j].input);
         p.disparities(v)
+    }
+
+    /// TC-Depth's [`Predictor::disparities`] of the loaded frames `idx` from their codes,
+    /// encoding the frames that have none yet.
+    fn joint_pass(&mut self, p: &Predictor, idx: [usize; 3]) -> Result<[Tensor; 3]> {
+        for j in idx {
+            if !self.codes.contains_key(&j) {
+                let code = encode_frame(&p.nets, &self.cache[&j].input)?
+                    .ok_or_else(|| Error::Config("only TC-Depth encodes frames".into()))?;
+                self.codes.insert(j, code);
+                self.encoded += 1;
+            }
+        }
+        let (h, w) = p.size();
+        let d = predict_disp_views_encoded(&p.nets, idx.map(|j| &self.codes[&j]))?;
+        Ok(d.map(|d| d.into_reshape(&[h, w])))
     }
 }
 
@@ -340,5 +377,74 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A sequence's frames are encoded once and their codes reused by every triplet: the
+    /// window's per-frame and joint-pass disparities are the bytes of whole forwards on the
+    /// triplets. Width 0.5 puts the DRN's last layers (256 channels) on the Winograd path, so
+    /// the check covers every convolution algorithm of the encoder on batches of 1 and 3.
+    #[test]
+    fn encoded_frames_give_the_bytes_of_whole_forwards() {
+        use crate::infer::networks::NetworkSpec;
+        use crate::model::{ModelConfig, TcDepthVariant, Training};
+        let (h, w) = (32, 96);
+        let nets = Networks::build(&NetworkSpec {
+            model: ModelKind::TcDepth,
+            config: ModelConfig {
+                width: 0.5,
+                seed: 11,
+            },
+            variant: TcDepthVariant::default(),
+            teacher: false,
+            pose: Training::Frozen,
+        });
+        let p = Predictor::new(
+            nets,
+            InferenceOptions {
+                height: h,
+                width: w,
+                min_depth: 0.1,
+                max_depth: 100.0,
+                pose_rotation: PoseRotation::Reference,
+                intrinsics: None,
+            },
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let mut rng = crate::tensor::Rng::new(5);
+        let paths: Vec<PathBuf> = (0..5)
+            .map(|i| {
+                let path = dir.path().join(format!("{i}.png"));
+                let img = Tensor::from_vec(
+                    &[3, h, w],
+                    (0..3 * h * w)
+                        .map(|_| rng.uniform(0.0, 1.0) as f32)
+                        .collect(),
+                );
+                crate::tensor::image_io::save_rgb(&img, &path).unwrap();
+                path
+            })
+            .collect();
+        let mut window = FrameWindow::new(paths.clone());
+        let frames: Vec<Frame> = paths.iter().map(|f| p.load_frame(f).unwrap()).collect();
+        for i in 0..paths.len() {
+            let whole = p
+                .disparity(triplet_of(i, paths.len()).map(|j| &frames[j].input))
+                .unwrap();
+            assert_eq!(window.predict(&p, i).unwrap(), whole, "frame {i}");
+        }
+        assert_eq!(window.encoded(), paths.len(), "each frame encoded once");
+        assert!(
+            window.codes.len() <= 3,
+            "codes kept: {}",
+            window.codes.len()
+        );
+        let idx = [3, 1, 4];
+        let whole = p.disparities(idx.map(|j| &frames[j].input)).unwrap();
+        assert_eq!(window.predict_views(&p, idx, 1).unwrap(), whole);
+        assert_eq!(
+            window.encoded(),
+            paths.len() + 1,
+            "frame 1 was forgotten, 3 and 4 kept"
+        );
     }
 }

@@ -82,6 +82,15 @@ pub struct TcDepthOutputs<'t> {
     pub depth: DepthOutputs<'t>,
 }
 
+/// The per-image part of the TC-Depth forward ([`TcDepth::encode`]).
+#[derive(Clone, Copy, Debug)]
+pub struct TcDepthCode<'t> {
+    /// Encoder features of the images.
+    pub features: DrnFeatures<'t>,
+    /// Reference disparity (n, 1, H/8, W/8) from `X.detach()`; `None` without spatial attention.
+    pub ref_disp: Option<Var<'t>>,
+}
+
 /// Checks the input size rule of §2.12 for the student (H and W multiples of 8, at least 16).
 ///
 /// # Errors
@@ -214,20 +223,64 @@ impl TcDepth {
                 "TC-Depth input has shape {s:?}, expected (B, 3 views, 3 channels, H, W)"
             )));
         }
-        check_student_size(s[3], s[4])?;
         let (b, h, w) = (s[0], s[3], s[4]);
+        let code = self.encode(c, images.reshape(&[3 * b, 3, h, w]))?;
+        self.forward_encoded(c, code, distance)
+    }
+
+    /// §1 steps 2–3, the part of the forward that sees one image at a time: the DRN features
+    /// and the reference disparity of each of `images` (n, 3, H, W). Neither depends on the
+    /// other views, so a sequence can encode each frame once and use the codes in each of the
+    /// three triplets it belongs to ([`TcDepth::forward_encoded`]).
+    ///
+    /// # Errors
+    /// [`Error::Config`] if the shape is not (n, 3, H, W) with H, W multiples of 8.
+    pub fn encode<'t>(&self, c: &Ctx<'t, '_>, images: Var<'t>) -> Result<TcDepthCode<'t>> {
+        let s = images.shape();
+        if s.len() != 4 || s[1] != 3 {
+            return Err(Error::Config(format!(
+                "TC-Depth encoder input has shape {s:?}, expected (n, 3 channels, H, W)"
+            )));
+        }
+        check_student_size(s[2], s[3])?;
         let first = c.tape.len();
-        let x = images.reshape(&[3 * b, 3, h, w]);
-        let features = self.encoder.forward(c, x);
+        let features = self.encoder.forward(c, images);
         // Each stage's values stay only where backward reads them: the peak memory of a
-        // training step is the end of this forward (BENCHMARKS.md, "Memory").
-        let feats = [features.s1, features.s2, features.s3, features.x];
-        c.tape.release_unneeded_since(first, &feats);
+        // training step is the end of the forward (BENCHMARKS.md, "Memory").
+        let mut keep = vec![features.s1, features.s2, features.s3, features.x];
+        c.tape.release_unneeded_since(first, &keep);
         let ref_disp = self
             .ref_depth
             .as_ref()
             .map(|r| r.forward(c, features.x.detach()));
-        let n = (h / 8) * (w / 8);
+        keep.extend(ref_disp);
+        c.tape.release_unneeded_since(first, &keep);
+        Ok(TcDepthCode { features, ref_disp })
+    }
+
+    /// §1 steps 4–6 on the codes of B·3 images ([`TcDepth::encode`], sample-major views
+    /// [0, −1, +1]); `distance` as in [`TcDepth::forward_with_distance`]. The result is the
+    /// same, bit for bit, as the forward on the images.
+    ///
+    /// # Errors
+    /// [`Error::Config`] if the number of images is not a multiple of 3, or as
+    /// [`TcDepth::forward_with_distance`] for `distance`.
+    pub fn forward_encoded<'t>(
+        &self,
+        c: &Ctx<'t, '_>,
+        code: TcDepthCode<'t>,
+        distance: Option<Tensor>,
+    ) -> Result<TcDepthOutputs<'t>> {
+        let TcDepthCode { features, ref_disp } = code;
+        let s = features.x.shape();
+        if !s[0].is_multiple_of(3) || s[0] == 0 {
+            return Err(Error::Config(format!(
+                "TC-Depth decodes triplets: {} encoded images are not a positive multiple of 3",
+                s[0]
+            )));
+        }
+        let (b, n) = (s[0] / 3, s[2] * s[3]);
+        let first = c.tape.len();
         let distance = match (distance, ref_disp) {
             (Some(_), None) => {
                 return Err(Error::Config(format!(
@@ -246,6 +299,7 @@ impl TcDepth {
             (None, Some(r)) => Some(pairwise_distance(&r.value())),
             (None, None) => None,
         };
+        let feats = [features.s1, features.s2, features.s3, features.x];
         let spa_temp = self.spa_temp.forward(c, features.x, distance.as_ref());
         let mut keep = feats.to_vec();
         keep.extend(ref_disp);
