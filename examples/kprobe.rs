@@ -2,8 +2,10 @@
 //! tiles with vectors over positions and weights broadcast (`conv_direct`'s 4 × 96 and
 //! `conv_rows`'s 8 × 48)
 //! against tiles with vectors over output channels (`conv_ovec`: OV vectors × P positions,
-//! inputs broadcast), on 16 channels × 9 taps of data that stays in L1. Wall time of a tight
-//! loop, so run it on an idle core.
+//! inputs broadcast), on 16 channels × 9 taps of data that stays in L1. AVX-512 tiles where the
+//! CPU has AVX-512F (wall time of a tight loop, so run it on an idle core); AVX2 + FMA tiles of
+//! `W` 8-channel vectors × `Q` positions (the `conv_ovec` AVX2 bodies) where it has AVX2, timed
+//! as on-CPU time of the thread.
 //!
 //! `cargo run --release --example kprobe`
 #![allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
@@ -14,11 +16,160 @@ fn main() {
 
 #[cfg(target_arch = "x86_64")]
 fn main() {
-    if !std::arch::is_x86_feature_detected!("avx512f") {
-        println!("kprobe: this CPU has no AVX-512F");
-        return;
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        probe::run();
+    } else {
+        println!("kprobe: this CPU has no AVX-512F (AVX-512 tiles skipped)");
     }
-    probe::run();
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        probe_avx2::run();
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod probe_avx2 {
+    use std::arch::x86_64::*;
+
+    const STEPS: usize = 144; // 16 channels x 9 taps
+
+    fn cpu_ns() -> u64 {
+        std::fs::read_to_string("/proc/thread-self/schedstat")
+            .ok()
+            .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse().ok()))
+            .unwrap_or(0)
+    }
+
+    /// `W` weight vectors held in registers, one broadcast per position.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn hold_w<const W: usize, const Q: usize>(
+        a: *const f32,
+        b: *const f32,
+        offs: &[usize; STEPS],
+        y: *mut f32,
+    ) {
+        unsafe {
+            let mut acc = [[_mm256_setzero_ps(); Q]; W];
+            for w in 0..W {
+                for q in 0..Q {
+                    acc[w][q] = _mm256_loadu_ps(y.add((w * Q + q) * 8));
+                }
+            }
+            for (p, &off) in offs.iter().enumerate() {
+                let bp = b.add(off);
+                let ap = a.add(p * 8 * W);
+                let wv: [__m256; W] = std::array::from_fn(|w| _mm256_loadu_ps(ap.add(8 * w)));
+                for q in 0..Q {
+                    let x = _mm256_broadcast_ss(&*bp.add(q));
+                    for w in 0..W {
+                        acc[w][q] = _mm256_fmadd_ps(wv[w], x, acc[w][q]);
+                    }
+                }
+            }
+            for w in 0..W {
+                for q in 0..Q {
+                    _mm256_storeu_ps(y.add((w * Q + q) * 8), acc[w][q]);
+                }
+            }
+        }
+    }
+
+    /// `Q` broadcasts held in registers, one weight vector loaded at a time.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn hold_x<const W: usize, const Q: usize>(
+        a: *const f32,
+        b: *const f32,
+        offs: &[usize; STEPS],
+        y: *mut f32,
+    ) {
+        unsafe {
+            let mut acc = [[_mm256_setzero_ps(); Q]; W];
+            for w in 0..W {
+                for q in 0..Q {
+                    acc[w][q] = _mm256_loadu_ps(y.add((w * Q + q) * 8));
+                }
+            }
+            for (p, &off) in offs.iter().enumerate() {
+                let bp = b.add(off);
+                let ap = a.add(p * 8 * W);
+                let xv: [__m256; Q] = std::array::from_fn(|q| _mm256_broadcast_ss(&*bp.add(q)));
+                for w in 0..W {
+                    let wv = _mm256_loadu_ps(ap.add(8 * w));
+                    for q in 0..Q {
+                        acc[w][q] = _mm256_fmadd_ps(wv, xv[q], acc[w][q]);
+                    }
+                }
+            }
+            for w in 0..W {
+                for q in 0..Q {
+                    _mm256_storeu_ps(y.add((w * Q + q) * 8), acc[w][q]);
+                }
+            }
+        }
+    }
+
+    #[repr(align(64))]
+    struct A([f32; 65536]);
+
+    pub fn run() {
+        let mut a = Box::new(A([0.01; 65536]));
+        let b = Box::new(A([0.02; 65536]));
+        let mut y = Box::new(A([0.0; 65536]));
+        for (i, v) in a.0.iter_mut().enumerate() {
+            *v = (i % 7) as f32 * 1e-3;
+        }
+        let mut offs = [0usize; STEPS];
+        for c in 0..16 {
+            for t in 0..9 {
+                offs[c * 9 + t] = c * 330 + (t / 3) * 104 + (t % 3);
+            }
+        }
+        let reps = 200_000;
+        let run = |name: &str, flops_per: f64, f: &dyn Fn()| {
+            for _ in 0..1000 {
+                f();
+            }
+            let c = cpu_ns();
+            for _ in 0..reps {
+                f();
+            }
+            let s = (cpu_ns() - c) as f64 / 1e9;
+            println!(
+                "AVX2 {name}: {:.1} GFLOP/s (on-CPU)",
+                flops_per * reps as f64 / s / 1e9
+            );
+        };
+        let (ap, bp, yp) = (a.0.as_ptr(), b.0.as_ptr(), y.0.as_mut_ptr());
+        let f = |w: usize, q: usize| 2.0 * 8.0 * (w * q) as f64 * STEPS as f64;
+        let o = &offs;
+        run("weights held 2x6", f(2, 6), &|| unsafe {
+            hold_w::<2, 6>(ap, bp.add(3), o, yp)
+        });
+        run("weights held 3x4", f(3, 4), &|| unsafe {
+            hold_w::<3, 4>(ap, bp.add(3), o, yp)
+        });
+        run("weights held 4x3", f(4, 3), &|| unsafe {
+            hold_w::<4, 3>(ap, bp.add(3), o, yp)
+        });
+        run("weights held 2x7", f(2, 7), &|| unsafe {
+            hold_w::<2, 7>(ap, bp.add(3), o, yp)
+        });
+        run("weights held 1x12", f(1, 12), &|| unsafe {
+            hold_w::<1, 12>(ap, bp.add(3), o, yp)
+        });
+        run("inputs held 4x3", f(4, 3), &|| unsafe {
+            hold_x::<4, 3>(ap, bp.add(3), o, yp)
+        });
+        run("inputs held 6x2", f(6, 2), &|| unsafe {
+            hold_x::<6, 2>(ap, bp.add(3), o, yp)
+        });
+        run("inputs held 3x4", f(3, 4), &|| unsafe {
+            hold_x::<3, 4>(ap, bp.add(3), o, yp)
+        });
+        run("inputs held 2x6", f(2, 6), &|| unsafe {
+            hold_x::<2, 6>(ap, bp.add(3), o, yp)
+        });
+        let _ = &mut y;
+    }
 }
 
 #[cfg(target_arch = "x86_64")]

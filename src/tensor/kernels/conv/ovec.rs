@@ -58,9 +58,17 @@ const ACC: usize = 24;
 /// Row lengths are rounded up to a multiple of this (every block's tile width divides it).
 const ROW_ROUND: usize = 24;
 
-/// Tile width (positions) of a block of `ov` vectors.
-const fn tile_width(ov: usize) -> usize {
-    ACC / ov
+/// Accumulators per AVX2 micro-tile (ymm registers: 16 in all, the rest hold operands).
+const AVX2_ACC: usize = 12;
+
+/// Tile width (positions) of a block of `ov` vectors at `isa`: `OV·P = 24` zmm accumulators
+/// for AVX-512 and the scalar oracle, `2·OV·P = 12` ymm ones for AVX2 (2, 3 or 6 positions;
+/// every width divides [`ROW_ROUND`]).
+const fn tile_width(isa: Isa, ov: usize) -> usize {
+    match isa {
+        Isa::Avx2 => AVX2_ACC / (2 * ov),
+        _ => ACC / ov,
+    }
 }
 
 /// Packed weights of an `no × nc × nt` product (see [`pack`]).
@@ -264,44 +272,42 @@ unsafe fn tile_avx512<const OV: usize, const P: usize>(t: &Tile) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
-/// One pass of [`tile_avx2`]: `W` 8-channel vectors from vector `k0` (of the tile's `2·OV`) ×
-/// `Q` positions from `x0`, with `W·Q = 12` accumulators, `W` weight vectors and a broadcast in
-/// the 16 ymm registers.
+#[allow(clippy::needless_range_loop)] // acc[k][q] with both indices reads clearer in a micro-kernel
+/// The AVX2 tile of a block of 2 or 3 vectors: its `K = 2·OV` 8-channel vectors × `Q`
+/// positions (`K·Q = 12` accumulators), the `Q` broadcast inputs of a step held in registers and
+/// the weight vectors loaded one at a time (12 + `Q` + 1 ymm registers; holding the `K` weight
+/// vectors instead spills: 40 against 90–96 GFLOP/s in L1, `examples/kprobe`). Every element
+/// sees the same fused multiply–adds in the same order as in [`tile_scalar`].
 ///
 /// # Safety
 /// As [`tile_scalar`], and the CPU must support AVX2 and FMA.
-unsafe fn pass_avx2<const OV: usize, const W: usize, const Q: usize>(
-    t: &Tile,
-    k0: usize,
-    x0: usize,
-) {
+unsafe fn tile_avx2_inputs<const OV: usize, const K: usize, const Q: usize>(t: &Tile) {
     use std::arch::x86_64::*;
     unsafe {
         // Vector k of the tile: channels 8k.. of output vector k / 2, lanes 8·(k % 2)...
-        let yat = |k: usize, q: usize| t.y.add((k / 2) * t.ldv + (x0 + q) * 16 + (k % 2) * 8);
-        let mut acc = [[_mm256_setzero_ps(); Q]; W];
+        let yat = |k: usize, q: usize| t.y.add((k / 2) * t.ldv + q * 16 + (k % 2) * 8);
+        let mut acc = [[_mm256_setzero_ps(); Q]; K];
         if t.accum == Accum::Add {
-            for w in 0..W {
+            for k in 0..K {
                 for q in 0..Q {
-                    acc[w][q] = _mm256_loadu_ps(yat(k0 + w, q));
+                    acc[k][q] = _mm256_loadu_ps(yat(k, q));
                 }
             }
         }
         for (p, &off) in t.boffs.iter().enumerate() {
-            let bp = t.b.add(off + x0);
-            let ap = t.a.add(p * OV * 16 + k0 * 8);
-            let wv: [__m256; W] = std::array::from_fn(|w| _mm256_loadu_ps(ap.add(8 * w)));
-            for q in 0..Q {
-                let x = _mm256_broadcast_ss(&*bp.add(q));
-                for w in 0..W {
-                    acc[w][q] = _mm256_fmadd_ps(wv[w], x, acc[w][q]);
+            let bp = t.b.add(off);
+            let ap = t.a.add(p * OV * 16);
+            let x: [__m256; Q] = std::array::from_fn(|q| _mm256_broadcast_ss(&*bp.add(q)));
+            for k in 0..K {
+                let wv = _mm256_loadu_ps(ap.add(8 * k));
+                for q in 0..Q {
+                    acc[k][q] = _mm256_fmadd_ps(wv, x[q], acc[k][q]);
                 }
             }
         }
-        for w in 0..W {
+        for k in 0..K {
             for q in 0..Q {
-                _mm256_storeu_ps(yat(k0 + w, q), acc[w][q]);
+                _mm256_storeu_ps(yat(k, q), acc[k][q]);
             }
         }
     }
@@ -309,18 +315,38 @@ unsafe fn pass_avx2<const OV: usize, const W: usize, const Q: usize>(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-/// The tile as passes of `W` channel vectors × `Q` positions ([`pass_avx2`]), each over the
-/// whole reduction block (its weights and input row stay in L1 between passes): 3 × 4 for the
-/// 48-channel blocks, 4 × 3 for 32, 2 × 6 for 16 — four passes each. Every element sees the same
-/// fused multiply–adds in the same order as in [`tile_avx512`], so the two agree bit for bit.
+#[allow(clippy::needless_range_loop)] // acc[k][q] with both indices reads clearer in a micro-kernel
+/// The AVX2 tile of a one-vector block: its 2 weight vectors held in registers against `Q` = 6
+/// broadcasts (84 GFLOP/s in L1; holding the broadcasts instead, 39). Same order as
+/// [`tile_scalar`].
 ///
 /// # Safety
 /// As [`tile_scalar`], and the CPU must support AVX2 and FMA.
-unsafe fn tile_avx2<const OV: usize, const P: usize, const W: usize, const Q: usize>(t: &Tile) {
+unsafe fn tile_avx2_weights<const Q: usize>(t: &Tile) {
+    use std::arch::x86_64::*;
     unsafe {
-        for k0 in (0..2 * OV).step_by(W) {
-            for x0 in (0..P).step_by(Q) {
-                pass_avx2::<OV, W, Q>(t, k0, x0);
+        let mut acc = [[_mm256_setzero_ps(); Q]; 2];
+        if t.accum == Accum::Add {
+            for k in 0..2 {
+                for q in 0..Q {
+                    acc[k][q] = _mm256_loadu_ps(t.y.add(q * 16 + k * 8));
+                }
+            }
+        }
+        for (p, &off) in t.boffs.iter().enumerate() {
+            let bp = t.b.add(off);
+            let ap = t.a.add(p * 16);
+            let wv = [_mm256_loadu_ps(ap), _mm256_loadu_ps(ap.add(8))];
+            for q in 0..Q {
+                let x = _mm256_broadcast_ss(&*bp.add(q));
+                for k in 0..2 {
+                    acc[k][q] = _mm256_fmadd_ps(wv[k], x, acc[k][q]);
+                }
+            }
+        }
+        for k in 0..2 {
+            for q in 0..Q {
+                _mm256_storeu_ps(t.y.add(q * 16 + k * 8), acc[k][q]);
             }
         }
     }
@@ -334,24 +360,24 @@ unsafe fn tile(isa: Isa, ov: usize, t: &Tile) {
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx512 {
             return match ov {
-                3 => tile_avx512::<3, { tile_width(3) }>(t),
-                2 => tile_avx512::<2, { tile_width(2) }>(t),
-                _ => tile_avx512::<1, { tile_width(1) }>(t),
+                3 => tile_avx512::<3, { ACC / 3 }>(t),
+                2 => tile_avx512::<2, { ACC / 2 }>(t),
+                _ => tile_avx512::<1, { ACC }>(t),
             };
         }
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx2 {
             return match ov {
-                3 => tile_avx2::<3, { tile_width(3) }, 3, 4>(t),
-                2 => tile_avx2::<2, { tile_width(2) }, 4, 3>(t),
-                _ => tile_avx2::<1, { tile_width(1) }, 2, 6>(t),
+                3 => tile_avx2_inputs::<3, 6, { AVX2_ACC / 6 }>(t),
+                2 => tile_avx2_inputs::<2, 4, { AVX2_ACC / 4 }>(t),
+                _ => tile_avx2_weights::<{ AVX2_ACC / 2 }>(t),
             };
         }
         let _ = isa;
         match ov {
-            3 => tile_scalar::<3, { tile_width(3) }>(t),
-            2 => tile_scalar::<2, { tile_width(2) }>(t),
-            _ => tile_scalar::<1, { tile_width(1) }>(t),
+            3 => tile_scalar::<3, { ACC / 3 }>(t),
+            2 => tile_scalar::<2, { ACC / 2 }>(t),
+            _ => tile_scalar::<1, { ACC }>(t),
         }
     }
 }
@@ -404,7 +430,7 @@ pub(super) fn gemm_rows(isa: Isa, p: &Packed, input: Input, grid: Grid, y: &mut 
     let run = |task: usize| {
         let (r0, r1) = (task * rpt, ((task + 1) * rpt).min(grid.rows));
         for &(v0, nv) in &p.blocks {
-            let pw = tile_width(nv);
+            let pw = tile_width(isa, nv);
             for c0 in (0..nc).step_by(kcb) {
                 let kc = kcb.min(nc - c0);
                 let a = p.a[p.offset(v0, nv, c0)..].as_ptr();
