@@ -813,7 +813,7 @@ fn forward_pointwise(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f
 fn forward_ovec(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let lay = Layout::new(g, g.c);
     let kk = g.kh * g.kw;
-    let p = ovec::pack(Weights::forward(wt, g.o, g.c, kk));
+    let p = ovec::pack(isa, Weights::forward(wt, g.o, g.c, kk));
     let grid = Grid {
         start: 0,
         rows: g.oh,
@@ -974,17 +974,16 @@ fn pointwise_backward_weight(
 ) {
     let ip = g.h * g.w;
     let poff: Vec<usize> = (0..g.c).map(|c| c * ip).collect();
-    let mut wg = ovec::WeightGrad::new(g.o, g.c);
+    let mut wg = ovec::WeightGrad::new(isa, g.o, g.c);
     for b in 0..g.n {
         wg.add_image(
-            isa,
             &gy[b * g.o * ip..][..g.o * ip],
             grid,
             &x[b * g.c * ip..][..g.c * ip],
             &poff,
         );
     }
-    wg.finish(isa, dw);
+    wg.finish(dw);
 }
 
 /// Input gradient for stride 1: `dx += convᵀ(gy)`.
@@ -1030,7 +1029,7 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
     };
     if g.c >= ovec::MIN_OUTPUTS {
         // Weights as [c][o][t]: w[o][c][t] at o·(C·kk) + c·kk + t, taps reversed to match `offs`.
-        let p = ovec::pack(Weights::transposed(wt, g.o, g.c, kk));
+        let p = ovec::pack(isa, Weights::transposed(wt, g.o, g.c, kk));
         let grid = Grid {
             start: g.pad.1,
             rows: g.h,
@@ -1089,7 +1088,7 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
     let (ip, op) = (g.h * g.w, g.oh * g.ow);
     if g.o >= ovec::MIN_OUTPUTS {
         let poff = pair_offsets(g.c, &lay.offs, lay.cs);
-        let mut wg = ovec::WeightGrad::new(g.o, npairs);
+        let mut wg = ovec::WeightGrad::new(isa, g.o, npairs);
         let mut buf = Scratch::stale(lay.len);
         for b in 0..g.n {
             lay.fill(isa, g, &x[b * g.c * ip..][..g.c * ip], &mut buf);
@@ -1099,9 +1098,9 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
                 stride: lay.wq,
                 len: g.ow,
             };
-            wg.add_image(isa, &gy[b * g.o * op..][..g.o * op], grid, &buf, &poff);
+            wg.add_image(&gy[b * g.o * op..][..g.o * op], grid, &buf, &poff);
         }
-        wg.finish(isa, dw);
+        wg.finish(dw);
         return;
     }
     let jtiles = npairs.div_ceil(NJ);

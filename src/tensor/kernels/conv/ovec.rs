@@ -94,14 +94,17 @@ impl Packed {
 }
 
 /// Output-channel blocks (first vector, vectors) covering `nvec` vectors: threes, with a
-/// remainder of 4 as 2 + 2 (measured faster than 3 + 1 on 64 channels).
-fn blocks_of(nvec: usize) -> Vec<(usize, usize)> {
+/// remainder of 4 as 2 + 2 (measured faster than 3 + 1 on 64 channels); at AVX2, twos and a
+/// last one (a 3-vector block's 6 × 2 tile loads 6 weight vectors per step, and its 27 KiB of
+/// packed weights per reduction block crowd the 32 KiB L1: 128→128 at 48×160 forward 97 against
+/// 66 ms with twos).
+fn blocks_of(isa: Isa, nvec: usize) -> Vec<(usize, usize)> {
     let mut blocks = Vec::new();
     let mut v = 0;
     while v < nvec {
-        let nv = match nvec - v {
-            1 => 1,
-            2 | 4 => 2,
+        let nv = match (isa, nvec - v) {
+            (_, 1) => 1,
+            (Isa::Avx2, _) | (_, 2 | 4) => 2,
             _ => 3,
         };
         blocks.push((v, nv));
@@ -110,12 +113,12 @@ fn blocks_of(nvec: usize) -> Vec<(usize, usize)> {
     blocks
 }
 
-/// Packs the weights `w` for the micro-kernels, zero for the output channels
+/// Packs the weights `w` for the micro-kernels at `isa`, zero for the output channels
 /// `no ≤ o < 16·⌈no/16⌉`.
-pub(super) fn pack(w: Weights) -> Packed {
+pub(super) fn pack(isa: Isa, w: Weights) -> Packed {
     let (no, nc, nt) = (w.no, w.nc, w.nt);
     let nvec = no.div_ceil(16);
-    let blocks = blocks_of(nvec);
+    let blocks = blocks_of(isa, nvec);
     let mut p = Packed {
         a: Vec::new(),
         nvec,
@@ -465,11 +468,23 @@ pub(super) fn gemm_rows(isa: Isa, p: &Packed, input: Input, grid: Grid, y: &mut 
 
 // ------------------------------------------------------------------------------- weight gradient
 
-/// (channel, tap) pairs per weight-gradient micro-tile.
+/// (channel, tap) pairs per weight-gradient micro-tile (AVX-512 and the scalar oracle).
 const PJ: usize = 8;
+/// (channel, tap) pairs per AVX2 weight-gradient micro-tile: 2 ymm of cotangent × 6 pairs, 12
+/// accumulators (see [`wtile_avx2`]).
+const PJ_AVX2: usize = 6;
+
+/// Pairs per weight-gradient micro-tile at `isa`.
+fn pairs_per_tile(isa: Isa) -> usize {
+    match isa {
+        Isa::Avx2 => PJ_AVX2,
+        _ => PJ,
+    }
+}
 
 /// Weight-gradient micro-tile: `acc[i·lda + j·16 + lane] += Σ_{r,x} gt[i·ldv + (r·len + x)·16 +
-/// lane] · xb[poff[j] + r·xs + x]` over `rows` rows of `len` positions.
+/// lane] · xb[poff[j] + r·xs + x]` over `rows` rows of `len` positions, for the first
+/// [`pairs_per_tile`] pairs `j` of `poff`.
 struct WTile {
     gt: *const f32,
     ldv: usize,
@@ -559,61 +574,46 @@ unsafe fn wtile_avx512<const OV: usize>(t: &WTile) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
-/// One pass of [`wtile_avx2`]: `W` 8-channel vectors from vector `k0` × `J` pairs from `j0`
-/// over all rows and positions of the tile.
+#[allow(clippy::needless_range_loop)] // acc[k][j] with both indices reads clearer in a micro-kernel
+/// The AVX2 weight-gradient tile of a one-vector block: the 2 cotangent ymm of a position held
+/// in registers against [`PJ_AVX2`] broadcast inputs, 12 accumulators. The cotangent streams
+/// from L2 (a chunk of rows shared by all pair tiles), so few cotangent loads per multiply–add
+/// matter more here than in the forward: 2 per 12 (blocks of 2 or 3 vectors at 12
+/// accumulators would need 4 or 6). Per element the same fused multiply–adds in the same order
+/// as [`wtile_scalar`].
 ///
 /// # Safety
 /// As [`wtile_scalar`], and the CPU must support AVX2 and FMA.
-unsafe fn wpass_avx2<const W: usize, const J: usize>(t: &WTile, k0: usize, j0: usize) {
+unsafe fn wtile_avx2(t: &WTile) {
     use std::arch::x86_64::*;
+    const J: usize = PJ_AVX2;
     unsafe {
-        let aat = |k: usize, j: usize| t.acc.add((k / 2) * t.lda + (j0 + j) * 16 + (k % 2) * 8);
-        let gat = |k: usize| (k / 2) * t.ldv + (k % 2) * 8;
-        let mut acc = [[_mm256_setzero_ps(); J]; W];
-        for w in 0..W {
+        let mut acc = [[_mm256_setzero_ps(); J]; 2];
+        for k in 0..2 {
             for j in 0..J {
-                acc[w][j] = _mm256_loadu_ps(aat(k0 + w, j));
+                acc[k][j] = _mm256_loadu_ps(t.acc.add(j * 16 + k * 8));
             }
         }
-        let poff: [usize; J] = std::array::from_fn(|j| t.poff[j0 + j]);
-        let goff: [usize; W] = std::array::from_fn(|w| gat(k0 + w));
+        let poff: [usize; J] = std::array::from_fn(|j| t.poff[j]);
         for r in 0..t.rows {
             let g = t.gt.add(r * t.len * 16);
             let xp = t.xb.add(r * t.xs);
             for x in 0..t.len {
-                let gv: [__m256; W] =
-                    std::array::from_fn(|w| _mm256_loadu_ps(g.add(goff[w] + x * 16)));
+                let gv = [
+                    _mm256_loadu_ps(g.add(x * 16)),
+                    _mm256_loadu_ps(g.add(x * 16 + 8)),
+                ];
                 for j in 0..J {
                     let b = _mm256_broadcast_ss(&*xp.add(poff[j] + x));
-                    for w in 0..W {
-                        acc[w][j] = _mm256_fmadd_ps(gv[w], b, acc[w][j]);
+                    for k in 0..2 {
+                        acc[k][j] = _mm256_fmadd_ps(gv[k], b, acc[k][j]);
                     }
                 }
             }
         }
-        for w in 0..W {
+        for k in 0..2 {
             for j in 0..J {
-                _mm256_storeu_ps(aat(k0 + w, j), acc[w][j]);
-            }
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-/// The weight-gradient tile as passes of `W` channel vectors × `J` pairs ([`wpass_avx2`]): 3 × 4
-/// (12 accumulators) for 48-channel blocks, 2 × 4 for 32 and 16. The cotangent rows a pass
-/// reads stay in L1/L2 for the next. Per element the same fused multiply–adds in the same order
-/// as [`wtile_avx512`].
-///
-/// # Safety
-/// As [`wtile_scalar`], and the CPU must support AVX2 and FMA.
-unsafe fn wtile_avx2<const OV: usize, const W: usize, const J: usize>(t: &WTile) {
-    unsafe {
-        for k0 in (0..2 * OV).step_by(W) {
-            for j0 in (0..PJ).step_by(J) {
-                wpass_avx2::<W, J>(t, k0, j0);
+                _mm256_storeu_ps(t.acc.add(j * 16 + k * 8), acc[k][j]);
             }
         }
     }
@@ -634,11 +634,9 @@ unsafe fn wtile(isa: Isa, ov: usize, t: &WTile) {
         }
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx2 {
-            return match ov {
-                3 => wtile_avx2::<3, 3, 4>(t),
-                2 => wtile_avx2::<2, 2, 4>(t),
-                _ => wtile_avx2::<1, 2, 4>(t),
-            };
+            // Blocks of one vector at AVX2 (`WeightGrad::new`).
+            debug_assert_eq!(ov, 1);
+            return wtile_avx2(t);
         }
         let _ = isa;
         match ov {
@@ -652,8 +650,12 @@ unsafe fn wtile(isa: Isa, ov: usize, t: &WTile) {
 /// Weight-gradient accumulator over images: `dW[o, p]` for output channel `o` and (channel,
 /// tap) pair `p`, vector-major like the forward's `y`.
 pub(super) struct WeightGrad {
+    /// The level every call runs at (its tile shape decides the blocks and pair tiles).
+    isa: Isa,
     no: usize,
     npairs: usize,
+    /// Pairs per tile ([`pairs_per_tile`]).
+    pj: usize,
     /// Pairs rounded up to whole tiles.
     npp: usize,
     nvec: usize,
@@ -662,16 +664,25 @@ pub(super) struct WeightGrad {
 }
 
 impl WeightGrad {
-    /// A zero accumulator for `no` output channels and `npairs` (channel, tap) pairs.
-    pub fn new(no: usize, npairs: usize) -> WeightGrad {
+    /// A zero accumulator for `no` output channels and `npairs` (channel, tap) pairs, for
+    /// tiles at `isa`.
+    pub fn new(isa: Isa, no: usize, npairs: usize) -> WeightGrad {
         let nvec = no.div_ceil(16);
-        let npp = npairs.div_ceil(PJ) * PJ;
+        let pj = pairs_per_tile(isa);
+        let npp = npairs.div_ceil(pj) * pj;
+        let blocks = if isa == Isa::Avx2 {
+            (0..nvec).map(|v| (v, 1)).collect()
+        } else {
+            blocks_of(isa, nvec)
+        };
         WeightGrad {
+            isa,
             no,
             npairs,
+            pj,
             npp,
             nvec,
-            blocks: blocks_of(nvec),
+            blocks,
             acc: Scratch::zeroed(nvec * npp * 16),
         }
     }
@@ -682,7 +693,8 @@ impl WeightGrad {
     ///
     /// # Panics
     /// If the buffers are too short for the described reads.
-    pub fn add_image(&mut self, isa: Isa, gy: &[f32], grid: Grid, xb: &[f32], poff: &[usize]) {
+    pub fn add_image(&mut self, gy: &[f32], grid: Grid, xb: &[f32], poff: &[usize]) {
+        let (isa, pj) = (self.isa, self.pj);
         let (rows, len, xs) = (grid.rows, grid.len, grid.stride);
         let xb = &xb[grid.start.min(xb.len())..];
         let op = rows * len;
@@ -735,7 +747,7 @@ impl WeightGrad {
         // Row chunks whose cotangent (all output vectors) fits in about half the L2: each
         // chunk is reused by every pair tile of the task while its input rows stay in L1.
         let rows_per_chunk = (l2_budget(isa) / (self.nvec * len * 64).max(1)).clamp(1, rows);
-        let ptiles = self.npp / PJ;
+        let ptiles = self.npp / pj;
         let threads = rayon::current_num_threads();
         let per_task = ptiles.div_ceil(4 * threads).max(1);
         let tasks = ptiles.div_ceil(per_task);
@@ -747,7 +759,7 @@ impl WeightGrad {
                 let nr = rows_per_chunk.min(rows - r0);
                 for pt in p0..p1 {
                     let mut po = [0usize; PJ];
-                    po.copy_from_slice(&pofs[pt * PJ..][..PJ]);
+                    po[..pj].copy_from_slice(&pofs[pt * pj..][..pj]);
                     for &(v0, nv) in blocks {
                         let t = WTile {
                             gt: gt[v0 * ldv + r0 * len * 16..].as_ptr(),
@@ -757,9 +769,9 @@ impl WeightGrad {
                             poff: po,
                             rows: nr,
                             len,
-                            // SAFETY: vectors v0..v0+nv, pairs pt·PJ..+PJ of acc: inside acc
+                            // SAFETY: vectors v0..v0+nv, pairs pt·pj..+pj of acc: inside acc
                             // and owned by this task (its pair tiles).
-                            acc: unsafe { accp.get().add((v0 * npp + pt * PJ) * 16) },
+                            acc: unsafe { accp.get().add((v0 * npp + pt * pj) * 16) },
                             lda: npp * 16,
                         };
                         // SAFETY: gt reads stay below nvec·ldv; xb reads below
@@ -778,7 +790,8 @@ impl WeightGrad {
     }
 
     /// Adds the accumulated gradient into `dw` (`[no][npairs]`).
-    pub fn finish(&self, isa: Isa, dw: &mut [f32]) {
+    pub fn finish(&self, dw: &mut [f32]) {
+        let isa = self.isa;
         assert_eq!(
             dw.len(),
             self.no * self.npairs,
