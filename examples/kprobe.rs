@@ -107,6 +107,41 @@ mod probe_avx2 {
         }
     }
 
+    /// Position vectors (`conv_rows`): `V` input vectors of 8 positions held, `R` weights
+    /// broadcast one at a time (`R·V` accumulators).
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn pvec<const R: usize, const V: usize>(
+        a: *const f32,
+        b: *const f32,
+        offs: &[usize; STEPS],
+        y: *mut f32,
+    ) {
+        unsafe {
+            let mut acc = [[_mm256_setzero_ps(); V]; R];
+            for i in 0..R {
+                for j in 0..V {
+                    acc[i][j] = _mm256_loadu_ps(y.add(i * 64 + 8 * j));
+                }
+            }
+            for (p, &off) in offs.iter().enumerate() {
+                let bp = b.add(off);
+                let ap = a.add(p * 8);
+                let xv: [__m256; V] = std::array::from_fn(|j| _mm256_loadu_ps(bp.add(8 * j)));
+                for i in 0..R {
+                    let w = _mm256_broadcast_ss(&*ap.add(i));
+                    for j in 0..V {
+                        acc[i][j] = _mm256_fmadd_ps(w, xv[j], acc[i][j]);
+                    }
+                }
+            }
+            for i in 0..R {
+                for j in 0..V {
+                    _mm256_storeu_ps(y.add(i * 64 + 8 * j), acc[i][j]);
+                }
+            }
+        }
+    }
+
     #[repr(align(64))]
     struct A([f32; 65536]);
 
@@ -167,6 +202,24 @@ mod probe_avx2 {
         });
         run("inputs held 2x6", f(2, 6), &|| unsafe {
             hold_x::<2, 6>(ap, bp.add(3), o, yp)
+        });
+        run("position vectors 4x3 (conv_rows)", f(4, 3), &|| unsafe {
+            pvec::<4, 3>(ap, bp.add(3), o, yp)
+        });
+        run("position vectors 6x2", f(6, 2), &|| unsafe {
+            pvec::<6, 2>(ap, bp.add(3), o, yp)
+        });
+        run("position vectors 3x4", f(3, 4), &|| unsafe {
+            pvec::<3, 4>(ap, bp.add(3), o, yp)
+        });
+        run("position vectors 2x6", f(2, 6), &|| unsafe {
+            pvec::<2, 6>(ap, bp.add(3), o, yp)
+        });
+        run("position vectors 8x1", f(8, 1), &|| unsafe {
+            pvec::<8, 1>(ap, bp.add(3), o, yp)
+        });
+        run("position vectors 4x2", f(4, 2), &|| unsafe {
+            pvec::<4, 2>(ap, bp.add(3), o, yp)
         });
         let _ = &mut y;
     }

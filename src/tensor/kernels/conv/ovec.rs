@@ -11,8 +11,16 @@
 //! 2 × 12 and 1 × 24 cover the remaining 32 or 16 channels at ≈ 179 / 168), and its tiles follow
 //! the output rows, so the padding columns of the grid are never computed.
 //!
+//! AVX2 has 16 ymm registers of 8 lanes, so its tiles have their own shape rather than the
+//! AVX-512 tile cut into passes: 12 ymm accumulators over the 2·`OV` 8-channel halves of the
+//! block's vectors × 6, 3 or 2 positions ([`tile_width`]), with the broadcasts held and the
+//! weights streamed (or, for one vector, the weights held), and blocks of two vectors. In L1
+//! (`examples/kprobe`, AMD EPYC) these run at 84–98 GFLOP/s of a ≈ 102 peak, where the previous
+//! 12-accumulator passes over the AVX-512 tile spilled registers and ran at ≈ 40. The weight
+//! gradient's AVX2 tile is one vector × 6 pairs ([`PJ_AVX2`]).
+//!
 //! Output channels come in blocks of 3, 2 or 1 vectors ([`blocks_of`]: threes, then 2 + 2 or
-//! a last 2 or 1). The
+//! a last 2 or 1; twos at AVX2). The
 //! accumulator buffer `y` is vector-major, `y[((v·rows + r)·rlp + x)·16 + lane]` for output
 //! channel `16·v + lane`, row `r` and column `x < rlp` (the row length rounded up to whole tiles
 //! of every block); callers transpose it into NCHW while cropping.
@@ -428,7 +436,14 @@ pub(super) fn gemm_rows(isa: Isa, p: &Packed, input: Input, grid: Grid, y: &mut 
     // Several rows per task reuse each block's weights (loaded into L1 once per task) across
     // more tiles: 512→512 d4 186–193 ms with 4–8 rows against 192–204 with 2 and 212 with 1;
     // at least three tasks per thread are kept for balance. The sums do not depend on it.
-    let rpt = (grid.rows / (3 * threads)).clamp(1, 8);
+    let mut rpt = (grid.rows / (3 * threads)).clamp(1, 8);
+    if isa == Isa::Avx2 {
+        // AVX2 blocks are two vectors, so a task sweeps its input rows (all channels) once per
+        // 32 output channels: keep them within the L2 budget of the smaller AVX2 L2s (64→64 at
+        // 96×320 95 against 106 ms with 8 rows, 128→128 at 48×160 89 against 110 ms).
+        let row_bytes = nc * grid.stride * 4;
+        rpt = rpt.min((l2_budget(isa) / row_bytes.max(1)).clamp(1, 8));
+    }
     let tasks = grid.rows.div_ceil(rpt);
     let run = |task: usize| {
         let (r0, r1) = (task * rpt, ((task + 1) * rpt).min(grid.rows));

@@ -223,13 +223,17 @@ unsafe fn tile_avx512<const NVT: usize, const MASKED: bool>(t: &Tile) {
 /// Output channels per AVX2 pass.
 #[cfg(target_arch = "x86_64")]
 const R2: usize = 4;
+/// 8-position vectors per AVX2 pass.
+#[cfg(target_arch = "x86_64")]
+const V2: usize = 2;
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
-/// One pass of [`tile_avx2`]: channels `r0 .. r0 + R2` × `V` vectors of 8 positions from `x0`
-/// (at most 12 accumulators, three input vectors and a broadcast in the 16 ymm registers); the
-/// last vector holds `tail` positions when `MASKED`.
+/// One pass of [`tile_avx2`]: channels `r0 .. r0 + R2` × `V ≤ 2` vectors of 8 positions from
+/// `x0` (8 accumulators, the input vectors held and the weights broadcast one at a time); the
+/// last vector holds `tail` positions when `MASKED`. Four channels × three vectors (12
+/// accumulators) spill with LLVM's allocation: 43 against 95 GFLOP/s in L1 (`examples/kprobe`).
 ///
 /// # Safety
 /// As [`tile_scalar`], and the CPU must support AVX2 and FMA.
@@ -290,7 +294,7 @@ unsafe fn pass_avx2<const V: usize, const MASKED: bool>(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-/// The tile as passes of 4 channels × up to 24 positions ([`pass_avx2`]), each over the whole
+/// The tile as passes of 4 channels × up to 16 positions ([`pass_avx2`]), each over the whole
 /// reduction block (its input rows and weights stay in L1 between passes); channel passes past
 /// the tile's valid rows are skipped. Every stored element sees the same fused multiply–adds in
 /// the same order as in [`tile_avx512`], so the two agree bit for bit.
@@ -303,12 +307,10 @@ unsafe fn tile_avx2(t: &Tile, nv: usize) {
     let tail = n - 8 * (nvec - 1);
     unsafe {
         for r0 in (0..t.rows).step_by(R2) {
-            for v0 in (0..nvec).step_by(3) {
-                let cnt = 3.min(nvec - v0);
+            for v0 in (0..nvec).step_by(V2) {
+                let cnt = V2.min(nvec - v0);
                 let masked = v0 + cnt == nvec && tail < 8;
                 match (cnt, masked) {
-                    (3, false) => pass_avx2::<3, false>(t, r0, 8 * v0, tail),
-                    (3, true) => pass_avx2::<3, true>(t, r0, 8 * v0, tail),
                     (2, false) => pass_avx2::<2, false>(t, r0, 8 * v0, tail),
                     (2, true) => pass_avx2::<2, true>(t, r0, 8 * v0, tail),
                     (_, false) => pass_avx2::<1, false>(t, r0, 8 * v0, tail),
