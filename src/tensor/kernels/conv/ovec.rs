@@ -105,7 +105,7 @@ impl Packed {
 /// remainder of 4 as 2 + 2 (measured faster than 3 + 1 on 64 channels); at AVX2, twos and a
 /// last one (a 3-vector block's 6 × 2 tile loads 6 weight vectors per step, and its 27 KiB of
 /// packed weights per reduction block crowd the 32 KiB L1: 128→128 at 48×160 forward 97 against
-/// 66 ms with twos).
+/// 90 ms with twos).
 fn blocks_of(isa: Isa, nvec: usize) -> Vec<(usize, usize)> {
     let mut blocks = Vec::new();
     let mut v = 0;
@@ -440,7 +440,7 @@ pub(super) fn gemm_rows(isa: Isa, p: &Packed, input: Input, grid: Grid, y: &mut 
     if isa == Isa::Avx2 {
         // AVX2 blocks are two vectors, so a task sweeps its input rows (all channels) once per
         // 32 output channels: keep them within the L2 budget of the smaller AVX2 L2s (64→64 at
-        // 96×320 95 against 106 ms with 8 rows, 128→128 at 48×160 89 against 110 ms).
+        // 96×320 95 ms with 2–4 rows against 106 with 8, 128→128 at 48×160 89 against 110).
         let row_bytes = nc * grid.stride * 4;
         rpt = rpt.min((l2_budget(isa) / row_bytes.max(1)).clamp(1, 8));
     }
