@@ -414,16 +414,17 @@ unsafe fn tile_avx512(t: &Tile) {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
-/// The tile in four passes of `MR` channels × 24 positions (12 ymm accumulators, three input
-/// vectors and a broadcast: 16 registers), each over the whole reduction: the block's weights and
-/// input rows stay in L1 between passes. Every element sees the same fused multiply–adds in the
+/// The tile in six passes of `MR` channels × 16 positions (8 ymm accumulators, two input vectors
+/// and a broadcast), each over the whole reduction: the block's weights and input rows stay in L1
+/// between passes. (Passes of 24 positions, 12 accumulators, use all 16 registers and spill: 43
+/// against 95 GFLOP/s in L1, `examples/kprobe`.) Every element sees the same fused multiply–adds in the
 /// same order as in [`tile_avx512`], so the two agree bit for bit.
 ///
 /// # Safety
 /// As [`tile_scalar`], and the CPU must support AVX2 and FMA.
 unsafe fn tile_avx2(t: &Tile) {
     use std::arch::x86_64::*;
-    const V: usize = 3;
+    const V: usize = 2;
     unsafe {
         for q0 in (0..QT).step_by(8 * V) {
             let mut acc = [[_mm256_setzero_ps(); V]; MR];
