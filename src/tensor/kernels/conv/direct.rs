@@ -417,8 +417,8 @@ unsafe fn tile_avx512(t: &Tile) {
 /// The tile in six passes of `MR` channels × 16 positions (8 ymm accumulators, two input vectors
 /// and a broadcast), each over the whole reduction: the block's weights and input rows stay in L1
 /// between passes. (Passes of 24 positions, 12 accumulators, use all 16 registers and spill: 43
-/// against 95 GFLOP/s in L1, `examples/kprobe`.) Every element sees the same fused multiply–adds in the
-/// same order as in [`tile_avx512`], so the two agree bit for bit.
+/// against 95 GFLOP/s in L1, `examples/kprobe`.) Every element sees the same fused multiply–adds
+/// in the same order as in [`tile_avx512`], so the two agree bit for bit.
 ///
 /// # Safety
 /// As [`tile_scalar`], and the CPU must support AVX2 and FMA.

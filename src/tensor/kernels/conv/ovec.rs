@@ -15,8 +15,8 @@
 //! AVX-512 tile cut into passes: 12 ymm accumulators over the 2·`OV` 8-channel halves of the
 //! block's vectors × 6, 3 or 2 positions ([`tile_width`]), with the broadcasts held and the
 //! weights streamed (or, for one vector, the weights held), and blocks of two vectors. In L1
-//! (`examples/kprobe`, AMD EPYC) these run at 84–98 GFLOP/s of a ≈ 102 peak, where the previous
-//! 12-accumulator passes over the AVX-512 tile spilled registers and ran at ≈ 40. The weight
+//! (`examples/kprobe`, AMD EPYC) these run at 84–98 GFLOP/s of a ≈ 102 peak; 12-accumulator
+//! passes that hold all of a step's weight vectors spill registers and run at ≈ 40. The weight
 //! gradient's AVX2 tile is one vector × 6 pairs ([`PJ_AVX2`]).
 //!
 //! Output channels come in blocks of 3, 2 or 1 vectors ([`blocks_of`]: threes, then 2 + 2 or
