@@ -11,8 +11,16 @@
 //! 2 × 12 and 1 × 24 cover the remaining 32 or 16 channels at ≈ 179 / 168), and its tiles follow
 //! the output rows, so the padding columns of the grid are never computed.
 //!
+//! AVX2 has 16 ymm registers of 8 lanes, so its tiles have their own shape rather than the
+//! AVX-512 tile cut into passes: 12 ymm accumulators over the 2·`OV` 8-channel halves of the
+//! block's vectors × 6, 3 or 2 positions ([`tile_width`]), with the broadcasts held and the
+//! weights streamed (or, for one vector, the weights held), and blocks of two vectors. In L1
+//! (`examples/kprobe`, AMD EPYC) these run at 84–98 GFLOP/s of a ≈ 102 peak; 12-accumulator
+//! passes that hold all of a step's weight vectors spill registers and run at ≈ 40. The weight
+//! gradient's AVX2 tile is one vector × 6 pairs ([`PJ_AVX2`]).
+//!
 //! Output channels come in blocks of 3, 2 or 1 vectors ([`blocks_of`]: threes, then 2 + 2 or
-//! a last 2 or 1). The
+//! a last 2 or 1; twos at AVX2). The
 //! accumulator buffer `y` is vector-major, `y[((v·rows + r)·rlp + x)·16 + lane]` for output
 //! channel `16·v + lane`, row `r` and column `x < rlp` (the row length rounded up to whole tiles
 //! of every block); callers transpose it into NCHW while cropping.
@@ -58,9 +66,17 @@ const ACC: usize = 24;
 /// Row lengths are rounded up to a multiple of this (every block's tile width divides it).
 const ROW_ROUND: usize = 24;
 
-/// Tile width (positions) of a block of `ov` vectors.
-const fn tile_width(ov: usize) -> usize {
-    ACC / ov
+/// Accumulators per AVX2 micro-tile (ymm registers: 16 in all, the rest hold operands).
+const AVX2_ACC: usize = 12;
+
+/// Tile width (positions) of a block of `ov` vectors at `isa`: `OV·P = 24` zmm accumulators
+/// for AVX-512 and the scalar oracle, `2·OV·P = 12` ymm ones for AVX2 (2, 3 or 6 positions;
+/// every width divides [`ROW_ROUND`]).
+const fn tile_width(isa: Isa, ov: usize) -> usize {
+    match isa {
+        Isa::Avx2 => AVX2_ACC / (2 * ov),
+        _ => ACC / ov,
+    }
 }
 
 /// Packed weights of an `no × nc × nt` product (see [`pack`]).
@@ -86,14 +102,17 @@ impl Packed {
 }
 
 /// Output-channel blocks (first vector, vectors) covering `nvec` vectors: threes, with a
-/// remainder of 4 as 2 + 2 (measured faster than 3 + 1 on 64 channels).
-fn blocks_of(nvec: usize) -> Vec<(usize, usize)> {
+/// remainder of 4 as 2 + 2 (measured faster than 3 + 1 on 64 channels); at AVX2, twos and a
+/// last one (a 3-vector block's 6 × 2 tile loads 6 weight vectors per step, and its 27 KiB of
+/// packed weights per reduction block crowd the 32 KiB L1: 128→128 at 48×160 forward 97 against
+/// 90 ms with twos).
+fn blocks_of(isa: Isa, nvec: usize) -> Vec<(usize, usize)> {
     let mut blocks = Vec::new();
     let mut v = 0;
     while v < nvec {
-        let nv = match nvec - v {
-            1 => 1,
-            2 | 4 => 2,
+        let nv = match (isa, nvec - v) {
+            (_, 1) => 1,
+            (Isa::Avx2, _) | (_, 2 | 4) => 2,
             _ => 3,
         };
         blocks.push((v, nv));
@@ -102,12 +121,12 @@ fn blocks_of(nvec: usize) -> Vec<(usize, usize)> {
     blocks
 }
 
-/// Packs the weights `w` for the micro-kernels, zero for the output channels
+/// Packs the weights `w` for the micro-kernels at `isa`, zero for the output channels
 /// `no ≤ o < 16·⌈no/16⌉`.
-pub(super) fn pack(w: Weights) -> Packed {
+pub(super) fn pack(isa: Isa, w: Weights) -> Packed {
     let (no, nc, nt) = (w.no, w.nc, w.nt);
     let nvec = no.div_ceil(16);
-    let blocks = blocks_of(nvec);
+    let blocks = blocks_of(isa, nvec);
     let mut p = Packed {
         a: Vec::new(),
         nvec,
@@ -264,44 +283,42 @@ unsafe fn tile_avx512<const OV: usize, const P: usize>(t: &Tile) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
-/// One pass of [`tile_avx2`]: `W` 8-channel vectors from vector `k0` (of the tile's `2·OV`) ×
-/// `Q` positions from `x0`, with `W·Q = 12` accumulators, `W` weight vectors and a broadcast in
-/// the 16 ymm registers.
+#[allow(clippy::needless_range_loop)] // acc[k][q] with both indices reads clearer in a micro-kernel
+/// The AVX2 tile of a block of 2 or 3 vectors: its `K = 2·OV` 8-channel vectors × `Q`
+/// positions (`K·Q = 12` accumulators), the `Q` broadcast inputs of a step held in registers and
+/// the weight vectors loaded one at a time (12 + `Q` + 1 ymm registers; holding the `K` weight
+/// vectors instead spills: 40 against 90–96 GFLOP/s in L1, `examples/kprobe`). Every element
+/// sees the same fused multiply–adds in the same order as in [`tile_scalar`].
 ///
 /// # Safety
 /// As [`tile_scalar`], and the CPU must support AVX2 and FMA.
-unsafe fn pass_avx2<const OV: usize, const W: usize, const Q: usize>(
-    t: &Tile,
-    k0: usize,
-    x0: usize,
-) {
+unsafe fn tile_avx2_inputs<const OV: usize, const K: usize, const Q: usize>(t: &Tile) {
     use std::arch::x86_64::*;
     unsafe {
         // Vector k of the tile: channels 8k.. of output vector k / 2, lanes 8·(k % 2)...
-        let yat = |k: usize, q: usize| t.y.add((k / 2) * t.ldv + (x0 + q) * 16 + (k % 2) * 8);
-        let mut acc = [[_mm256_setzero_ps(); Q]; W];
+        let yat = |k: usize, q: usize| t.y.add((k / 2) * t.ldv + q * 16 + (k % 2) * 8);
+        let mut acc = [[_mm256_setzero_ps(); Q]; K];
         if t.accum == Accum::Add {
-            for w in 0..W {
+            for k in 0..K {
                 for q in 0..Q {
-                    acc[w][q] = _mm256_loadu_ps(yat(k0 + w, q));
+                    acc[k][q] = _mm256_loadu_ps(yat(k, q));
                 }
             }
         }
         for (p, &off) in t.boffs.iter().enumerate() {
-            let bp = t.b.add(off + x0);
-            let ap = t.a.add(p * OV * 16 + k0 * 8);
-            let wv: [__m256; W] = std::array::from_fn(|w| _mm256_loadu_ps(ap.add(8 * w)));
-            for q in 0..Q {
-                let x = _mm256_broadcast_ss(&*bp.add(q));
-                for w in 0..W {
-                    acc[w][q] = _mm256_fmadd_ps(wv[w], x, acc[w][q]);
+            let bp = t.b.add(off);
+            let ap = t.a.add(p * OV * 16);
+            let x: [__m256; Q] = std::array::from_fn(|q| _mm256_broadcast_ss(&*bp.add(q)));
+            for k in 0..K {
+                let wv = _mm256_loadu_ps(ap.add(8 * k));
+                for q in 0..Q {
+                    acc[k][q] = _mm256_fmadd_ps(wv, x[q], acc[k][q]);
                 }
             }
         }
-        for w in 0..W {
+        for k in 0..K {
             for q in 0..Q {
-                _mm256_storeu_ps(yat(k0 + w, q), acc[w][q]);
+                _mm256_storeu_ps(yat(k, q), acc[k][q]);
             }
         }
     }
@@ -309,18 +326,38 @@ unsafe fn pass_avx2<const OV: usize, const W: usize, const Q: usize>(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-/// The tile as passes of `W` channel vectors × `Q` positions ([`pass_avx2`]), each over the
-/// whole reduction block (its weights and input row stay in L1 between passes): 3 × 4 for the
-/// 48-channel blocks, 4 × 3 for 32, 2 × 6 for 16 — four passes each. Every element sees the same
-/// fused multiply–adds in the same order as in [`tile_avx512`], so the two agree bit for bit.
+#[allow(clippy::needless_range_loop)] // acc[k][q] with both indices reads clearer in a micro-kernel
+/// The AVX2 tile of a one-vector block: its 2 weight vectors held in registers against `Q` = 6
+/// broadcasts (84 GFLOP/s in L1; holding the broadcasts instead, 39). Same order as
+/// [`tile_scalar`].
 ///
 /// # Safety
 /// As [`tile_scalar`], and the CPU must support AVX2 and FMA.
-unsafe fn tile_avx2<const OV: usize, const P: usize, const W: usize, const Q: usize>(t: &Tile) {
+unsafe fn tile_avx2_weights<const Q: usize>(t: &Tile) {
+    use std::arch::x86_64::*;
     unsafe {
-        for k0 in (0..2 * OV).step_by(W) {
-            for x0 in (0..P).step_by(Q) {
-                pass_avx2::<OV, W, Q>(t, k0, x0);
+        let mut acc = [[_mm256_setzero_ps(); Q]; 2];
+        if t.accum == Accum::Add {
+            for k in 0..2 {
+                for q in 0..Q {
+                    acc[k][q] = _mm256_loadu_ps(t.y.add(q * 16 + k * 8));
+                }
+            }
+        }
+        for (p, &off) in t.boffs.iter().enumerate() {
+            let bp = t.b.add(off);
+            let ap = t.a.add(p * 16);
+            let wv = [_mm256_loadu_ps(ap), _mm256_loadu_ps(ap.add(8))];
+            for q in 0..Q {
+                let x = _mm256_broadcast_ss(&*bp.add(q));
+                for k in 0..2 {
+                    acc[k][q] = _mm256_fmadd_ps(wv[k], x, acc[k][q]);
+                }
+            }
+        }
+        for k in 0..2 {
+            for q in 0..Q {
+                _mm256_storeu_ps(t.y.add(q * 16 + k * 8), acc[k][q]);
             }
         }
     }
@@ -334,24 +371,24 @@ unsafe fn tile(isa: Isa, ov: usize, t: &Tile) {
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx512 {
             return match ov {
-                3 => tile_avx512::<3, { tile_width(3) }>(t),
-                2 => tile_avx512::<2, { tile_width(2) }>(t),
-                _ => tile_avx512::<1, { tile_width(1) }>(t),
+                3 => tile_avx512::<3, { ACC / 3 }>(t),
+                2 => tile_avx512::<2, { ACC / 2 }>(t),
+                _ => tile_avx512::<1, { ACC }>(t),
             };
         }
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx2 {
             return match ov {
-                3 => tile_avx2::<3, { tile_width(3) }, 3, 4>(t),
-                2 => tile_avx2::<2, { tile_width(2) }, 4, 3>(t),
-                _ => tile_avx2::<1, { tile_width(1) }, 2, 6>(t),
+                3 => tile_avx2_inputs::<3, 6, { AVX2_ACC / 6 }>(t),
+                2 => tile_avx2_inputs::<2, 4, { AVX2_ACC / 4 }>(t),
+                _ => tile_avx2_weights::<{ AVX2_ACC / 2 }>(t),
             };
         }
         let _ = isa;
         match ov {
-            3 => tile_scalar::<3, { tile_width(3) }>(t),
-            2 => tile_scalar::<2, { tile_width(2) }>(t),
-            _ => tile_scalar::<1, { tile_width(1) }>(t),
+            3 => tile_scalar::<3, { ACC / 3 }>(t),
+            2 => tile_scalar::<2, { ACC / 2 }>(t),
+            _ => tile_scalar::<1, { ACC }>(t),
         }
     }
 }
@@ -399,12 +436,19 @@ pub(super) fn gemm_rows(isa: Isa, p: &Packed, input: Input, grid: Grid, y: &mut 
     // Several rows per task reuse each block's weights (loaded into L1 once per task) across
     // more tiles: 512→512 d4 186–193 ms with 4–8 rows against 192–204 with 2 and 212 with 1;
     // at least three tasks per thread are kept for balance. The sums do not depend on it.
-    let rpt = (grid.rows / (3 * threads)).clamp(1, 8);
+    let mut rpt = (grid.rows / (3 * threads)).clamp(1, 8);
+    if isa == Isa::Avx2 {
+        // AVX2 blocks are two vectors, so a task sweeps its input rows (all channels) once per
+        // 32 output channels: keep them within the L2 budget of the smaller AVX2 L2s (64→64 at
+        // 96×320 95 ms with 2–4 rows against 106 with 8, 128→128 at 48×160 89 against 110).
+        let row_bytes = nc * grid.stride * 4;
+        rpt = rpt.min((l2_budget(isa) / row_bytes.max(1)).clamp(1, 8));
+    }
     let tasks = grid.rows.div_ceil(rpt);
     let run = |task: usize| {
         let (r0, r1) = (task * rpt, ((task + 1) * rpt).min(grid.rows));
         for &(v0, nv) in &p.blocks {
-            let pw = tile_width(nv);
+            let pw = tile_width(isa, nv);
             for c0 in (0..nc).step_by(kcb) {
                 let kc = kcb.min(nc - c0);
                 let a = p.a[p.offset(v0, nv, c0)..].as_ptr();
@@ -439,11 +483,23 @@ pub(super) fn gemm_rows(isa: Isa, p: &Packed, input: Input, grid: Grid, y: &mut 
 
 // ------------------------------------------------------------------------------- weight gradient
 
-/// (channel, tap) pairs per weight-gradient micro-tile.
+/// (channel, tap) pairs per weight-gradient micro-tile (AVX-512 and the scalar oracle).
 const PJ: usize = 8;
+/// (channel, tap) pairs per AVX2 weight-gradient micro-tile: 2 ymm of cotangent × 6 pairs, 12
+/// accumulators (see [`wtile_avx2`]).
+const PJ_AVX2: usize = 6;
+
+/// Pairs per weight-gradient micro-tile at `isa`.
+fn pairs_per_tile(isa: Isa) -> usize {
+    match isa {
+        Isa::Avx2 => PJ_AVX2,
+        _ => PJ,
+    }
+}
 
 /// Weight-gradient micro-tile: `acc[i·lda + j·16 + lane] += Σ_{r,x} gt[i·ldv + (r·len + x)·16 +
-/// lane] · xb[poff[j] + r·xs + x]` over `rows` rows of `len` positions.
+/// lane] · xb[poff[j] + r·xs + x]` over `rows` rows of `len` positions, for the first
+/// [`pairs_per_tile`] pairs `j` of `poff`.
 struct WTile {
     gt: *const f32,
     ldv: usize,
@@ -533,61 +589,46 @@ unsafe fn wtile_avx512<const OV: usize>(t: &WTile) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::needless_range_loop)] // acc[i][j] with both indices reads clearer in a micro-kernel
-/// One pass of [`wtile_avx2`]: `W` 8-channel vectors from vector `k0` × `J` pairs from `j0`
-/// over all rows and positions of the tile.
+#[allow(clippy::needless_range_loop)] // acc[k][j] with both indices reads clearer in a micro-kernel
+/// The AVX2 weight-gradient tile of a one-vector block: the 2 cotangent ymm of a position held
+/// in registers against [`PJ_AVX2`] broadcast inputs, 12 accumulators. The cotangent streams
+/// from L2 (a chunk of rows shared by all pair tiles), so few cotangent loads per multiply–add
+/// matter more here than in the forward: 2 per 12 (blocks of 2 or 3 vectors at 12
+/// accumulators would need 4 or 6). Per element the same fused multiply–adds in the same order
+/// as [`wtile_scalar`].
 ///
 /// # Safety
 /// As [`wtile_scalar`], and the CPU must support AVX2 and FMA.
-unsafe fn wpass_avx2<const W: usize, const J: usize>(t: &WTile, k0: usize, j0: usize) {
+unsafe fn wtile_avx2(t: &WTile) {
     use std::arch::x86_64::*;
+    const J: usize = PJ_AVX2;
     unsafe {
-        let aat = |k: usize, j: usize| t.acc.add((k / 2) * t.lda + (j0 + j) * 16 + (k % 2) * 8);
-        let gat = |k: usize| (k / 2) * t.ldv + (k % 2) * 8;
-        let mut acc = [[_mm256_setzero_ps(); J]; W];
-        for w in 0..W {
+        let mut acc = [[_mm256_setzero_ps(); J]; 2];
+        for k in 0..2 {
             for j in 0..J {
-                acc[w][j] = _mm256_loadu_ps(aat(k0 + w, j));
+                acc[k][j] = _mm256_loadu_ps(t.acc.add(j * 16 + k * 8));
             }
         }
-        let poff: [usize; J] = std::array::from_fn(|j| t.poff[j0 + j]);
-        let goff: [usize; W] = std::array::from_fn(|w| gat(k0 + w));
+        let poff: [usize; J] = std::array::from_fn(|j| t.poff[j]);
         for r in 0..t.rows {
             let g = t.gt.add(r * t.len * 16);
             let xp = t.xb.add(r * t.xs);
             for x in 0..t.len {
-                let gv: [__m256; W] =
-                    std::array::from_fn(|w| _mm256_loadu_ps(g.add(goff[w] + x * 16)));
+                let gv = [
+                    _mm256_loadu_ps(g.add(x * 16)),
+                    _mm256_loadu_ps(g.add(x * 16 + 8)),
+                ];
                 for j in 0..J {
                     let b = _mm256_broadcast_ss(&*xp.add(poff[j] + x));
-                    for w in 0..W {
-                        acc[w][j] = _mm256_fmadd_ps(gv[w], b, acc[w][j]);
+                    for k in 0..2 {
+                        acc[k][j] = _mm256_fmadd_ps(gv[k], b, acc[k][j]);
                     }
                 }
             }
         }
-        for w in 0..W {
+        for k in 0..2 {
             for j in 0..J {
-                _mm256_storeu_ps(aat(k0 + w, j), acc[w][j]);
-            }
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-/// The weight-gradient tile as passes of `W` channel vectors × `J` pairs ([`wpass_avx2`]): 3 × 4
-/// (12 accumulators) for 48-channel blocks, 2 × 4 for 32 and 16. The cotangent rows a pass
-/// reads stay in L1/L2 for the next. Per element the same fused multiply–adds in the same order
-/// as [`wtile_avx512`].
-///
-/// # Safety
-/// As [`wtile_scalar`], and the CPU must support AVX2 and FMA.
-unsafe fn wtile_avx2<const OV: usize, const W: usize, const J: usize>(t: &WTile) {
-    unsafe {
-        for k0 in (0..2 * OV).step_by(W) {
-            for j0 in (0..PJ).step_by(J) {
-                wpass_avx2::<W, J>(t, k0, j0);
+                _mm256_storeu_ps(t.acc.add(j * 16 + k * 8), acc[k][j]);
             }
         }
     }
@@ -608,11 +649,9 @@ unsafe fn wtile(isa: Isa, ov: usize, t: &WTile) {
         }
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx2 {
-            return match ov {
-                3 => wtile_avx2::<3, 3, 4>(t),
-                2 => wtile_avx2::<2, 2, 4>(t),
-                _ => wtile_avx2::<1, 2, 4>(t),
-            };
+            // Blocks of one vector at AVX2 (`WeightGrad::new`).
+            debug_assert_eq!(ov, 1);
+            return wtile_avx2(t);
         }
         let _ = isa;
         match ov {
@@ -626,8 +665,12 @@ unsafe fn wtile(isa: Isa, ov: usize, t: &WTile) {
 /// Weight-gradient accumulator over images: `dW[o, p]` for output channel `o` and (channel,
 /// tap) pair `p`, vector-major like the forward's `y`.
 pub(super) struct WeightGrad {
+    /// The level every call runs at (its tile shape decides the blocks and pair tiles).
+    isa: Isa,
     no: usize,
     npairs: usize,
+    /// Pairs per tile ([`pairs_per_tile`]).
+    pj: usize,
     /// Pairs rounded up to whole tiles.
     npp: usize,
     nvec: usize,
@@ -636,16 +679,25 @@ pub(super) struct WeightGrad {
 }
 
 impl WeightGrad {
-    /// A zero accumulator for `no` output channels and `npairs` (channel, tap) pairs.
-    pub fn new(no: usize, npairs: usize) -> WeightGrad {
+    /// A zero accumulator for `no` output channels and `npairs` (channel, tap) pairs, for
+    /// tiles at `isa`.
+    pub fn new(isa: Isa, no: usize, npairs: usize) -> WeightGrad {
         let nvec = no.div_ceil(16);
-        let npp = npairs.div_ceil(PJ) * PJ;
+        let pj = pairs_per_tile(isa);
+        let npp = npairs.div_ceil(pj) * pj;
+        let blocks = if isa == Isa::Avx2 {
+            (0..nvec).map(|v| (v, 1)).collect()
+        } else {
+            blocks_of(isa, nvec)
+        };
         WeightGrad {
+            isa,
             no,
             npairs,
+            pj,
             npp,
             nvec,
-            blocks: blocks_of(nvec),
+            blocks,
             acc: Scratch::zeroed(nvec * npp * 16),
         }
     }
@@ -656,7 +708,8 @@ impl WeightGrad {
     ///
     /// # Panics
     /// If the buffers are too short for the described reads.
-    pub fn add_image(&mut self, isa: Isa, gy: &[f32], grid: Grid, xb: &[f32], poff: &[usize]) {
+    pub fn add_image(&mut self, gy: &[f32], grid: Grid, xb: &[f32], poff: &[usize]) {
+        let (isa, pj) = (self.isa, self.pj);
         let (rows, len, xs) = (grid.rows, grid.len, grid.stride);
         let xb = &xb[grid.start.min(xb.len())..];
         let op = rows * len;
@@ -709,7 +762,7 @@ impl WeightGrad {
         // Row chunks whose cotangent (all output vectors) fits in about half the L2: each
         // chunk is reused by every pair tile of the task while its input rows stay in L1.
         let rows_per_chunk = (l2_budget(isa) / (self.nvec * len * 64).max(1)).clamp(1, rows);
-        let ptiles = self.npp / PJ;
+        let ptiles = self.npp / pj;
         let threads = rayon::current_num_threads();
         let per_task = ptiles.div_ceil(4 * threads).max(1);
         let tasks = ptiles.div_ceil(per_task);
@@ -721,7 +774,7 @@ impl WeightGrad {
                 let nr = rows_per_chunk.min(rows - r0);
                 for pt in p0..p1 {
                     let mut po = [0usize; PJ];
-                    po.copy_from_slice(&pofs[pt * PJ..][..PJ]);
+                    po[..pj].copy_from_slice(&pofs[pt * pj..][..pj]);
                     for &(v0, nv) in blocks {
                         let t = WTile {
                             gt: gt[v0 * ldv + r0 * len * 16..].as_ptr(),
@@ -731,9 +784,9 @@ impl WeightGrad {
                             poff: po,
                             rows: nr,
                             len,
-                            // SAFETY: vectors v0..v0+nv, pairs pt·PJ..+PJ of acc: inside acc
+                            // SAFETY: vectors v0..v0+nv, pairs pt·pj..+pj of acc: inside acc
                             // and owned by this task (its pair tiles).
-                            acc: unsafe { accp.get().add((v0 * npp + pt * PJ) * 16) },
+                            acc: unsafe { accp.get().add((v0 * npp + pt * pj) * 16) },
                             lda: npp * 16,
                         };
                         // SAFETY: gt reads stay below nvec·ldv; xb reads below
@@ -752,7 +805,8 @@ impl WeightGrad {
     }
 
     /// Adds the accumulated gradient into `dw` (`[no][npairs]`).
-    pub fn finish(&self, isa: Isa, dw: &mut [f32]) {
+    pub fn finish(&self, dw: &mut [f32]) {
+        let isa = self.isa;
         assert_eq!(
             dw.len(),
             self.no * self.npairs,
