@@ -78,16 +78,18 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
     let gy = rand(g.n * g.o * g.oh * g.ow, 4);
     let want = conv::reference(&g, &to64(&xv), &to64(&wv), Some(&to64(&bv)));
     let (wdx, wdw) = conv_backward_reference(&g, &to64(&xv), &to64(&wv), &to64(&gy));
-    // The direct kernels' results at each SIMD level, to compare the levels with each other.
-    let mut direct: Vec<(Isa, Outputs)> = Vec::new();
-    for (algo, level) in [
-        (Algo::Im2col, isa()),
-        (Algo::Shifted, isa()),
-        (Algo::Direct, Isa::Scalar),
-        (Algo::Direct, Isa::Avx2),
-        (Algo::Direct, Isa::Avx512),
-        (Algo::Winograd, isa()),
-    ] {
+    // The results of the algorithms run at each SIMD level, to compare the levels with each
+    // other.
+    let mut per_level: Vec<(Algo, Isa, Outputs)> = Vec::new();
+    let levels = [Isa::Scalar, Isa::Avx2, Isa::Avx512];
+    let runs = [(Algo::Im2col, isa()), (Algo::Shifted, isa())]
+        .into_iter()
+        .chain(
+            [Algo::Direct, Algo::Winograd, Algo::Winograd4]
+                .into_iter()
+                .flat_map(|a| levels.map(|l| (a, l))),
+        );
+    for (algo, level) in runs {
         if !Isa::available().contains(&level) {
             // A lower level would run in its place and be checked twice; say so instead.
             skip_once(level);
@@ -111,37 +113,47 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
             y1 == y2 && dx1 == dx2 && dw1 == dw2,
             "{ctx}: 1 vs 2 threads differ"
         );
+        let tol = if algo == Algo::Winograd4 {
+            WINO4_TOL
+        } else {
+            1e-5
+        };
         assert!(
-            rel_err(&y1, &want) < 1e-5,
+            rel_err(&y1, &want) < tol,
             "{ctx}: forward {}",
             rel_err(&y1, &want)
         );
         let wdx1: Vec<f64> = wdx.iter().map(|v| v + 0.5).collect();
         let wdw1: Vec<f64> = wdw.iter().map(|v| v + 0.25).collect();
         assert!(
-            rel_err(&dx1, &wdx1) < 1e-5,
+            rel_err(&dx1, &wdx1) < tol,
             "{ctx}: dx {}",
             rel_err(&dx1, &wdx1)
         );
         assert!(
-            rel_err(&dw1, &wdw1) < 1e-5,
+            rel_err(&dw1, &wdw1) < tol,
             "{ctx}: dw {}",
             rel_err(&dw1, &wdw1)
         );
-        if algo == Algo::Direct {
-            direct.push((level, (y1, dx1, dw1)));
+        if matches!(algo, Algo::Direct | Algo::Winograd | Algo::Winograd4) {
+            per_level.push((algo, level, (y1, dx1, dw1)));
         }
     }
-    // Every level runs the same fused multiply–adds in the same order per element (only the
-    // register tiling differs), so the direct kernels agree bit for bit across levels.
-    for (isa, r) in &direct[1..] {
+    // Every level runs the same operations in the same order per element (the direct kernels'
+    // fused multiply–adds, the Winograd transforms' unfused adds and products, faer's GEMMs; only
+    // the register tiling differs), so each algorithm agrees bit for bit across levels.
+    for (algo, isa, r) in &per_level {
+        let (_, first, r0) = per_level.iter().find(|(a, _, _)| a == algo).unwrap();
         assert!(
-            *r == direct[0].1,
-            "{isa:?} and {:?} direct kernels differ: x {x:?} w {w:?} s{s} p{p} d{d}",
-            direct[0].0
+            r == r0,
+            "{isa:?} and {first:?} {algo:?} kernels differ: x {x:?} w {w:?} s{s} p{p} d{d}"
         );
     }
 }
+
+/// Bound on F(4×4, 3×3)'s relative error (max |error| over max |reference|) at the small shapes
+/// of these tests (inputs and weights uniform in [−1, 1]).
+const WINO4_TOL: f64 = 1e-3;
 
 /// Prints once per level that its direct-kernel checks are skipped on this CPU.
 fn skip_once(isa: Isa) {

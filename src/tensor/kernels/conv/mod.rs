@@ -77,6 +77,7 @@ pub use geom::Geom;
 use super::simd::isa;
 use geom::is_pointwise;
 pub(crate) use shared::SyncPtr;
+use winograd::Tile;
 
 /// Convolution algorithm (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -92,6 +93,9 @@ pub enum Algo {
     /// 3×3 stride-1 layers (the default for ≥ 256 input and output channels); other shapes use
     /// [`Algo::choose`]'s algorithm.
     Winograd,
+    /// Winograd F(4×4, 3×3) ([`winograd`]): as [`Algo::Winograd`] with 4×4 output tiles (36
+    /// products per 16 outputs instead of 16 per 4).
+    Winograd4,
 }
 
 impl Algo {
@@ -159,7 +163,7 @@ impl Algo {
     fn usable(self, g: &Geom) -> Algo {
         match self {
             Algo::Shifted if g.stride != (1, 1) => Algo::Im2col,
-            Algo::Winograd if !winograd::supports(g) => Algo::choose(g),
+            Algo::Winograd | Algo::Winograd4 if !winograd::supports(g) => Algo::choose(g),
             a => a,
         }
     }
@@ -178,7 +182,8 @@ pub fn forward_with(algo: Algo, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[
         Algo::Im2col => im2col::forward(g, x, wt, bias),
         Algo::Shifted => shifted::forward(g, x, wt, bias),
         Algo::Direct => direct::forward(isa, g, x, wt, bias),
-        Algo::Winograd => winograd::forward(isa, g, x, wt, bias),
+        Algo::Winograd => winograd::forward(isa, Tile::F2, g, x, wt, bias),
+        Algo::Winograd4 => winograd::forward(isa, Tile::F4, g, x, wt, bias),
     }
 }
 
@@ -196,9 +201,12 @@ pub fn backward_input_with(algo: Algo, g: &Geom, gy: &[f32], wt: &[f32], dx: &mu
         Algo::Direct if g.stride != (1, 1) => im2col::backward_input(g, gy, wt, dx),
         Algo::Direct => direct::backward_input(isa, g, gy, wt, dx),
         Algo::Winograd if winograd::supports_input_grad(g) => {
-            winograd::backward_input(isa, g, gy, wt, dx)
+            winograd::backward_input(isa, Tile::F2, g, gy, wt, dx)
         }
-        Algo::Winograd => backward_input_with(Algo::choose(g), g, gy, wt, dx),
+        Algo::Winograd4 if winograd::supports_input_grad(g) => {
+            winograd::backward_input(isa, Tile::F4, g, gy, wt, dx)
+        }
+        Algo::Winograd | Algo::Winograd4 => backward_input_with(Algo::choose(g), g, gy, wt, dx),
     }
 }
 
@@ -214,8 +222,8 @@ pub fn backward_weight_with(algo: Algo, g: &Geom, gy: &[f32], x: &[f32], dw: &mu
         Algo::Im2col => im2col::backward_weight(g, gy, x, dw),
         Algo::Shifted => shifted::backward_weight(g, gy, x, dw),
         Algo::Direct => direct::backward_weight(isa, g, gy, x, dw),
-        Algo::Winograd if winograd::supports(g) => winograd::backward_weight(isa, g, gy, x, dw),
-        Algo::Winograd => backward_weight_with(Algo::choose_weight_grad(g), g, gy, x, dw),
+        Algo::Winograd => winograd::backward_weight(isa, Tile::F2, g, gy, x, dw),
+        Algo::Winograd4 => winograd::backward_weight(isa, Tile::F4, g, gy, x, dw),
     }
 }
 

@@ -56,10 +56,141 @@ pub fn applicable(g: &Geom) -> bool {
 /// and every 512-channel case gains (48×160 b1 178 vs 250 ms, 12×40 b1 12–14 vs 18).
 const MIN_CHANNELS: usize = 256;
 
-/// Tile origins along one axis of `n` outputs with dilation `d`: positions `a + 2d·k` for every
-/// phase `a < d` (each tile covers the origin and the origin + `d`).
-fn origins(n: usize, d: usize) -> Vec<usize> {
-    (0..n).filter(|&p| p % (2 * d) < d).collect()
+/// The output tile of the minimal filtering.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Tile {
+    /// F(2×2, 3×3): 4×4 transformed values per 2×2 outputs.
+    F2,
+    /// F(4×4, 3×3): 6×6 transformed values per 4×4 outputs.
+    F4,
+}
+
+impl Tile {
+    /// Outputs per tile along one axis.
+    fn m(self) -> usize {
+        match self {
+            Tile::F2 => 2,
+            Tile::F4 => 4,
+        }
+    }
+
+    /// Transformed values per tile along one axis (`m + 2`).
+    fn alpha(self) -> usize {
+        self.m() + 2
+    }
+
+    /// Transformed values per tile: the number of GEMMs.
+    fn planes(self) -> usize {
+        self.alpha() * self.alpha()
+    }
+
+    /// [`weight_transform_body`] at `isa`.
+    ///
+    /// # Safety
+    /// As [`weight_transform_body`].
+    unsafe fn weight_transform(self, isa: Isa, w: &[f32], nc: usize, u: SyncPtr, ld: usize) {
+        // SAFETY: the contract.
+        unsafe {
+            match self {
+                Tile::F2 => weight_transform2(isa, w, nc, u, ld),
+                Tile::F4 => weight_transform4(isa, w, nc, u, ld),
+            }
+        }
+    }
+
+    /// [`input_body`] at `isa`.
+    ///
+    /// # Safety
+    /// As [`input_body`].
+    #[allow(clippy::too_many_arguments)] // input_body's arguments, the tile and the level
+    unsafe fn input(
+        self,
+        isa: Isa,
+        xb: &[f32],
+        wb: usize,
+        dil: (usize, usize),
+        tiles: &[(usize, usize)],
+        v: SyncPtr,
+        vs: TileStrides,
+    ) {
+        // SAFETY: the contract.
+        unsafe {
+            match self {
+                Tile::F2 => input2(isa, xb, wb, dil, tiles, v, vs),
+                Tile::F4 => input4(isa, xb, wb, dil, tiles, v, vs),
+            }
+        }
+    }
+
+    /// [`output_body`] at `isa`.
+    #[allow(clippy::too_many_arguments)] // output_body's arguments, the tile and the level
+    fn output(
+        self,
+        isa: Isa,
+        m: &[f32],
+        ms: TileStrides,
+        tiles: &[(usize, usize)],
+        dil: (usize, usize),
+        oh_ow: (usize, usize),
+        y: &mut [f32],
+    ) {
+        match self {
+            Tile::F2 => output2(isa, m, ms, tiles, dil, oh_ow, y),
+            Tile::F4 => output4(isa, m, ms, tiles, dil, oh_ow, y),
+        }
+    }
+
+    /// [`grad_body`] at `isa`.
+    ///
+    /// # Safety
+    /// As [`grad_body`].
+    #[allow(clippy::too_many_arguments)] // grad_body's arguments, the tile and the level
+    unsafe fn grad(
+        self,
+        isa: Isa,
+        yb: &[f32],
+        oh_ow: (usize, usize),
+        dil: (usize, usize),
+        tiles: &[(usize, usize)],
+        v: SyncPtr,
+        vs: TileStrides,
+    ) {
+        // SAFETY: the contract.
+        unsafe {
+            match self {
+                Tile::F2 => grad2(isa, yb, oh_ow, dil, tiles, v, vs),
+                Tile::F4 => grad4(isa, yb, oh_ow, dil, tiles, v, vs),
+            }
+        }
+    }
+
+    /// `dw += Gᵀ·du·G` of one kernel, `du(i, j)` its transformed gradient.
+    fn weight_grad(self, du: impl Fn(usize, usize) -> f32, k: &mut [f32]) {
+        match self {
+            Tile::F2 => weight_grad_body::<4>(du, k),
+            Tile::F4 => weight_grad_body::<6>(du, k),
+        }
+    }
+}
+
+/// `k[ky·3 + kx] += (Gᵀ·du·G)[ky][kx]` for the `A × A` transformed gradient `du(i, j)`.
+#[inline(always)]
+fn weight_grad_body<const A: usize>(du: impl Fn(usize, usize) -> f32, k: &mut [f32]) {
+    let m: [[f32; A]; A] = std::array::from_fn(|i| std::array::from_fn(|j| du(i, j)));
+    let cols: [[f32; 3]; A] = std::array::from_fn(|i| gt_col(m[i]));
+    for kx in 0..3 {
+        let r = gt_col::<A>(std::array::from_fn(|i| cols[i][kx]));
+        for (ky, &e) in r.iter().enumerate() {
+            k[ky * 3 + kx] += e;
+        }
+    }
+}
+
+/// Tile origins along one axis of `n` outputs with dilation `d` and `m` outputs per tile:
+/// positions `a + m·d·k` for every phase `a < d` (each tile covers the origin and the next
+/// `m − 1` positions `d` apart).
+fn origins(n: usize, d: usize, m: usize) -> Vec<usize> {
+    (0..n).filter(|&p| p % (m * d) < d).collect()
 }
 
 /// Sizes shared by the passes.
@@ -76,8 +207,8 @@ struct Dims {
 }
 
 impl Dims {
-    fn of(g: &Geom) -> Dims {
-        let tiles = tiles_of(g);
+    fn of(g: &Geom, t: Tile) -> Dims {
+        let tiles = tiles_of(g, t);
         let tpi = tiles.len();
         let nob = g.o.div_ceil(16);
         Dims {
@@ -92,39 +223,38 @@ impl Dims {
 }
 
 /// The tile origins `(row, column)` of one image's output, row-major.
-fn tiles_of(g: &Geom) -> Vec<(usize, usize)> {
-    let (rs, cs) = (origins(g.oh, g.dil.0), origins(g.ow, g.dil.1));
+fn tiles_of(g: &Geom, t: Tile) -> Vec<(usize, usize)> {
+    let m = t.m();
+    let (rs, cs) = (origins(g.oh, g.dil.0, m), origins(g.ow, g.dil.1, m));
     rs.iter()
         .flat_map(|&r| cs.iter().map(move |&c| (r, c)))
         .collect()
 }
 
-/// `u[ξ·ld + r·nc + c]` (the transformed 3×3 kernels of output rows `r < w.len() / (9·nc)`)
-/// from `w[r][c][3][3]`.
+/// `u[ξ·ld + r·nc + c]` (the transformed 3×3 kernels `G·g·Gᵀ`, `A × A` values, of output rows
+/// `r < w.len() / (9·nc)`) from `w[r][c][3][3]`.
 ///
 /// # Safety
 /// Those elements of `u` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
-#[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
-unsafe fn weight_transform_body(w: &[f32], nc: usize, u: SyncPtr, ld: usize) {
+#[allow(clippy::needless_range_loop)] // cols[·][i] picks row i of every column
+unsafe fn weight_transform_body<const A: usize>(w: &[f32], nc: usize, u: SyncPtr, ld: usize) {
     for (r, wr) in w.chunks_exact(9 * nc).enumerate() {
         for (c, k) in wr.chunks_exact(9).enumerate() {
-            // G·g (4 × 3), then (G·g)·Gᵀ (4 × 4); g0 + g2 first, as in the 1-D formula.
-            let gt = |g0: f32, g1: f32, g2: f32| {
-                [g0, 0.5 * ((g0 + g2) + g1), 0.5 * ((g0 + g2) - g1), g2]
-            };
-            let cols: [[f32; 4]; 3] = std::array::from_fn(|j| gt(k[j], k[3 + j], k[6 + j]));
-            for i in 0..4 {
-                let row = gt(cols[0][i], cols[1][i], cols[2][i]);
+            // G·g (A × 3), then (G·g)·Gᵀ (A × A).
+            let cols: [[f32; A]; 3] = std::array::from_fn(|j| g_col(k[j], k[3 + j], k[6 + j]));
+            for i in 0..A {
+                let row: [f32; A] = g_col(cols[0][i], cols[1][i], cols[2][i]);
                 for (j, &e) in row.iter().enumerate() {
                     // SAFETY: the contract.
-                    unsafe { *u.get().add((i * 4 + j) * ld + r * nc + c) = e };
+                    unsafe { *u.get().add((i * A + j) * ld + r * nc + c) = e };
                 }
             }
         }
     }
 }
-multiversion!(unsafe fn weight_transform_isa(w: &[f32], nc: usize, u: SyncPtr, ld: usize) => weight_transform_body);
+multiversion!(unsafe fn weight_transform2(w: &[f32], nc: usize, u: SyncPtr, ld: usize) => weight_transform_body::<4>);
+multiversion!(unsafe fn weight_transform4(w: &[f32], nc: usize, u: SyncPtr, ld: usize) => weight_transform_body::<6>);
 
 type Lanes = [f32; 16];
 
@@ -143,29 +273,136 @@ impl TileStrides {
     }
 }
 
-/// `(d0 − d2, d1 + d2, d2 − d1, d1 − d3)` lane-wise.
+/// `Bᵀ·d` along one axis, lane-wise: `A` inputs `d` apart to `A` transformed values. F(2, 3):
+/// `(d0 − d2, d1 + d2, d2 − d1, d1 − d3)`; F(4, 3) (points 0, ±1, ±2, ∞):
+/// `(4d0 − 5d2 + d4, −4d1 − 4d2 + d3 + d4, 4d1 − 4d2 − d3 + d4, −2d1 − d2 + 2d3 + d4,
+/// 2d1 − d2 − 2d3 + d4, 4d1 − 5d3 + d5)`, grouped so that each product is by 2 or 4 (exact).
 #[inline(always)]
-fn bt(d: [&Lanes; 4]) -> [Lanes; 4] {
-    let mut r = [[0.0f32; 16]; 4];
+fn bt<const A: usize>(d: [&Lanes; A]) -> [Lanes; A] {
+    let mut r = [[0.0f32; 16]; A];
     for l in 0..16 {
-        let (d0, d1, d2, d3) = (d[0][l], d[1][l], d[2][l], d[3][l]);
-        r[0][l] = d0 - d2;
-        r[1][l] = d1 + d2;
-        r[2][l] = d2 - d1;
-        r[3][l] = d1 - d3;
+        if A == 4 {
+            let (d0, d1, d2, d3) = (d[0][l], d[1][l], d[2][l], d[3][l]);
+            r[0][l] = d0 - d2;
+            r[1][l] = d1 + d2;
+            r[2][l] = d2 - d1;
+            r[3][l] = d1 - d3;
+        } else {
+            let (d0, d1, d2, d3, d4, d5) = (d[0][l], d[1][l], d[2][l], d[3][l], d[4][l], d[5][l]);
+            let (e, f) = (d4 - d2, d3 - d1);
+            r[0][l] = e + 4.0 * (d0 - d2);
+            r[1][l] = (d3 + d4) - 4.0 * (d1 + d2);
+            r[2][l] = (d4 - d3) + 4.0 * (d1 - d2);
+            r[3][l] = e + 2.0 * f;
+            r[4][l] = e - 2.0 * f;
+            r[5][l] = (d5 - d3) + 4.0 * (d1 - d3);
+        }
     }
     r
 }
 
-/// The input transform of the tiles `tiles` (origins `(row, col)` in the padded, channel-blocked
-/// image `xb`: position `(r, c)` holds 16 channel lanes at `xb[(r·wb + c)·16..]`), tile `k`'s
-/// value `ξ` into `v[vs.at(ξ, k)..][..16]`.
+/// `Aᵀ·m` along one axis, lane-wise: `A` products to `M` outputs. F(2, 3):
+/// `(m0 + m1 + m2, m1 − m2 − m3)`; F(4, 3): with `p, q = m1 ± m2`, `r, s = m3 ± m4`,
+/// `(m0 + p + r, q + 2s, p + 4r, q + 8s + m5)`.
+#[inline(always)]
+fn atr<const M: usize, const A: usize>(m: [&Lanes; A]) -> [Lanes; M] {
+    let mut y = [[0.0f32; 16]; M];
+    for l in 0..16 {
+        if A == 4 {
+            let (m0, m1, m2, m3) = (m[0][l], m[1][l], m[2][l], m[3][l]);
+            y[0][l] = (m0 + m1) + m2;
+            y[1][l] = (m1 - m2) - m3;
+        } else {
+            let (p, q) = (m[1][l] + m[2][l], m[1][l] - m[2][l]);
+            let (r, s) = (m[3][l] + m[4][l], m[3][l] - m[4][l]);
+            y[0][l] = (m[0][l] + p) + r;
+            y[1][l] = q + 2.0 * s;
+            y[2][l] = p + 4.0 * r;
+            y[3][l] = (q + 8.0 * s) + m[5][l];
+        }
+    }
+    y
+}
+
+/// `A·g` along one axis, lane-wise (the adjoint of [`atr`]): `M` cotangents to `A` values.
+/// F(2, 3): `(g0, g0 + g1, g0 − g1, −g1)`; F(4, 3): with `p = g0 + g2`, `q = g1 + g3`,
+/// `p′ = g0 + 4g2`, `q′ = 2g1 + 8g3`, `(g0, p + q, p − q, p′ + q′, p′ − q′, g3)`.
+#[inline(always)]
+fn a_col<const M: usize, const A: usize>(g: [&Lanes; M]) -> [Lanes; A] {
+    let mut r = [[0.0f32; 16]; A];
+    for l in 0..16 {
+        if A == 4 {
+            let (g0, g1) = (g[0][l], g[1][l]);
+            r[0][l] = g0;
+            r[1][l] = g0 + g1;
+            r[2][l] = g0 - g1;
+            r[3][l] = -g1;
+        } else {
+            let (g0, g1, g2, g3) = (g[0][l], g[1][l], g[2][l], g[3][l]);
+            let (p, q) = (g0 + g2, g1 + g3);
+            let (p4, q4) = (g0 + 4.0 * g2, 2.0 * g1 + 8.0 * g3);
+            r[0][l] = g0;
+            r[1][l] = p + q;
+            r[2][l] = p - q;
+            r[3][l] = p4 + q4;
+            r[4][l] = p4 - q4;
+            r[5][l] = g3;
+        }
+    }
+    r
+}
+
+/// `G·g` of one 3-tap filter: F(2, 3) `(g0, (g0 + g2 + g1)/2, (g0 + g2 − g1)/2, g2)` (exact
+/// halving); F(4, 3) `(g0/4, −(g0 + g1 + g2)/6, −(g0 − g1 + g2)/6, (g0 + 2g1 + 4g2)/24,
+/// (g0 − 2g1 + 4g2)/24, g2)`, divided rather than multiplied by a rounded reciprocal.
+#[inline(always)]
+fn g_col<const A: usize>(g0: f32, g1: f32, g2: f32) -> [f32; A] {
+    let mut r = [0.0f32; A];
+    let s = g0 + g2;
+    if A == 4 {
+        r[0] = g0;
+        r[1] = 0.5 * (s + g1);
+        r[2] = 0.5 * (s - g1);
+        r[3] = g2;
+    } else {
+        let t = g0 + 4.0 * g2;
+        r[0] = 0.25 * g0;
+        r[1] = -(s + g1) / 6.0;
+        r[2] = -(s - g1) / 6.0;
+        r[3] = (t + 2.0 * g1) / 24.0;
+        r[4] = (t - 2.0 * g1) / 24.0;
+        r[5] = g2;
+    }
+    r
+}
+
+/// `Gᵀ·m` of one axis of a transformed kernel gradient (the adjoint of [`g_col`]). F(2, 3):
+/// `(m0 + (m1 + m2)/2, (m1 − m2)/2, (m1 + m2)/2 + m3)`; F(4, 3): with `p = m1 + m2`,
+/// `r = m3 + m4`, `(m0/4 − p/6 + r/24, (m2 − m1)/6 + (m3 − m4)/12, (r − p)/6 + m5)`.
+#[inline(always)]
+fn gt_col<const A: usize>(m: [f32; A]) -> [f32; 3] {
+    if A == 4 {
+        let (p, q) = (0.5 * (m[1] + m[2]), 0.5 * (m[1] - m[2]));
+        [m[0] + p, q, p + m[3]]
+    } else {
+        let (p, r) = (m[1] + m[2], m[3] + m[4]);
+        [
+            (0.25 * m[0] - p / 6.0) + r / 24.0,
+            (m[2] - m[1]) / 6.0 + (m[3] - m[4]) / 12.0,
+            (r - p) / 6.0 + m[5],
+        ]
+    }
+}
+
+/// The input transform `Bᵀ·d·B` of the tiles `tiles` (origins `(row, col)` in the padded,
+/// channel-blocked image `xb`: position `(r, c)` holds 16 channel lanes at `xb[(r·wb + c)·16..]`),
+/// tile `k`'s value `ξ` into `v[vs.at(ξ, k)..][..16]`.
 ///
 /// # Safety
 /// Those elements of `v` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
-unsafe fn input_body(
+unsafe fn input_body<const A: usize>(
     xb: &[f32],
     wb: usize,
     dil: (usize, usize),
@@ -179,27 +416,27 @@ unsafe fn input_body(
             let p = ((r0 + dh * i) * wb + c0 + dw * j) * 16;
             xb[p..p + 16].try_into().unwrap()
         };
-        // Column transform of each of the four rows, then the same combination of the rows.
-        let rows: [[Lanes; 4]; 4] =
-            std::array::from_fn(|i| bt([at(i, 0), at(i, 1), at(i, 2), at(i, 3)]));
-        for j in 0..4 {
-            let t = bt([&rows[0][j], &rows[1][j], &rows[2][j], &rows[3][j]]);
+        // Column transform of each of the rows, then the same combination of the rows.
+        let rows: [[Lanes; A]; A] = std::array::from_fn(|i| bt(std::array::from_fn(|j| at(i, j))));
+        for j in 0..A {
+            let t = bt::<A>(std::array::from_fn(|i| &rows[i][j]));
             for (i, ti) in t.iter().enumerate() {
                 // SAFETY: the contract.
                 unsafe {
-                    std::ptr::copy_nonoverlapping(ti.as_ptr(), v.get().add(vs.at(i * 4 + j, k)), 16)
+                    std::ptr::copy_nonoverlapping(ti.as_ptr(), v.get().add(vs.at(i * A + j, k)), 16)
                 };
             }
         }
     }
 }
-multiversion!(unsafe fn input_isa(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => input_body);
+multiversion!(unsafe fn input2(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => input_body::<4>);
+multiversion!(unsafe fn input4(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => input_body::<6>);
 
 /// The output transform `Aᵀ·m·A` of the tiles `tiles` (origins in output coordinates): tile
-/// `k`'s 16 values are `m[ms.at(ξ, k)..][..16]` (16 output-channel lanes); its 2×2 outputs go
-/// to `y[(oy·ow + ox)·16..]` when inside the `oh × ow` output.
+/// `k`'s `A²` values are `m[ms.at(ξ, k)..][..16]` (16 output-channel lanes); its `M × M`
+/// outputs go to `y[(oy·ow + ox)·16..]` when inside the `oh × ow` output.
 #[inline(always)]
-fn output_body(
+fn output_body<const M: usize, const A: usize>(
     m: &[f32],
     ms: TileStrides,
     tiles: &[(usize, usize)],
@@ -210,36 +447,26 @@ fn output_body(
     let (dh, dw) = dil;
     for (k, &(r0, c0)) in tiles.iter().enumerate() {
         let at = |xi: usize| -> &Lanes { m[ms.at(xi, k)..][..16].try_into().unwrap() };
-        // (s0, s1) = (m0 + m1 + m2, m1 − m2 − m3) along each row, then along the columns.
-        let mut s = [[[0.0f32; 16]; 2]; 4];
-        for (i, si) in s.iter_mut().enumerate() {
-            let (m0, m1, m2, m3) = (at(4 * i), at(4 * i + 1), at(4 * i + 2), at(4 * i + 3));
-            for l in 0..16 {
-                si[0][l] = (m0[l] + m1[l]) + m2[l];
-                si[1][l] = (m1[l] - m2[l]) - m3[l];
-            }
-        }
-        #[allow(clippy::needless_range_loop)] // s[·][j] picks column j of every row
-        for j in 0..2 {
+        // Along each row, then along the columns.
+        let s: [[Lanes; M]; A] =
+            std::array::from_fn(|i| atr::<M, A>(std::array::from_fn(|j| at(A * i + j))));
+        for j in 0..M {
             let ox = c0 + dw * j;
-            for r in 0..2 {
+            if ox >= ow {
+                continue;
+            }
+            let col = atr::<M, A>(std::array::from_fn(|i| &s[i][j]));
+            for (r, cr) in col.iter().enumerate() {
                 let oy = r0 + dh * r;
-                if oy >= oh || ox >= ow {
-                    continue;
-                }
-                let d = &mut y[(oy * ow + ox) * 16..][..16];
-                for l in 0..16 {
-                    d[l] = if r == 0 {
-                        (s[0][j][l] + s[1][j][l]) + s[2][j][l]
-                    } else {
-                        (s[1][j][l] - s[2][j][l]) - s[3][j][l]
-                    };
+                if oy < oh {
+                    y[(oy * ow + ox) * 16..][..16].copy_from_slice(cr);
                 }
             }
         }
     }
 }
-multiversion!(fn output_isa(m: &[f32], ms: TileStrides, tiles: &[(usize, usize)], dil: (usize, usize), oh_ow: (usize, usize), y: &mut [f32]) => output_body);
+multiversion!(fn output2(m: &[f32], ms: TileStrides, tiles: &[(usize, usize)], dil: (usize, usize), oh_ow: (usize, usize), y: &mut [f32]) => output_body::<2, 4>);
+multiversion!(fn output4(m: &[f32], ms: TileStrides, tiles: &[(usize, usize)], dil: (usize, usize), oh_ow: (usize, usize), y: &mut [f32]) => output_body::<4, 6>);
 
 /// Runs `f(0..n)`, in parallel when there are several threads.
 fn each(n: usize, f: &(dyn Fn(usize) + Sync)) {
@@ -250,11 +477,18 @@ fn each(n: usize, f: &(dyn Fn(usize) + Sync)) {
     }
 }
 
-/// The input transform of image batch `x` into `v`: 16 planes of `n·tiles × 16⌈c/16⌉` (lanes of
-/// channels past `c` zero), one task per (image, 16-channel block). The block is first
-/// transposed into a zero-padded position-major image (16 lanes per position), extended by one
-/// dilation beyond the padding for the last tiles' reads.
-fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &mut [f32]) {
+/// The input transform of image batch `x` into `v`: `A²` planes of `n·tiles × 16⌈c/16⌉` (lanes
+/// of channels past `c` zero), one task per (image, 16-channel block). The block is first
+/// transposed into a zero-padded position-major image (16 lanes per position), extended by
+/// `m − 1` dilations beyond the padding for the last tiles' reads.
+fn input_transform(
+    isa: Isa,
+    t: Tile,
+    g: &Geom,
+    x: &[f32],
+    tiles: &[(usize, usize)],
+    v: &mut [f32],
+) {
     let (dh, dw) = g.dil;
     let nc = g.c;
     let ip = g.h * g.w;
@@ -262,8 +496,13 @@ fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &
     let ncp = 16 * ncb;
     let tpi = tiles.len();
     let tall = g.n * tpi;
-    assert_eq!(v.len(), 16 * tall * ncp, "conv::winograd: transform buffer");
-    let (hb, wb) = (g.h + 2 * g.pad.0 + dh, g.w + 2 * g.pad.1 + dw);
+    assert_eq!(
+        v.len(),
+        t.planes() * tall * ncp,
+        "conv::winograd: transform buffer"
+    );
+    let ext = t.m() - 1;
+    let (hb, wb) = (g.h + 2 * g.pad.0 + ext * dh, g.w + 2 * g.pad.1 + ext * dw);
     let vptr = SyncPtr(v.as_mut_ptr());
     let vs = TileStrides {
         plane: tall * ncp,
@@ -288,7 +527,7 @@ fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &
         // v, as asserted above), which are its alone.
         unsafe {
             let at = vptr.add(n * tpi * ncp + 16 * cb);
-            input_isa(isa, &xb, wb, g.dil, tiles, at, vs)
+            t.input(isa, &xb, wb, g.dil, tiles, at, vs)
         };
     };
     each(g.n * ncb, &f);
@@ -332,20 +571,21 @@ fn retile_planes(
     }
 }
 
-/// Plane `xi` of 16 row-major `rows × cols` planes in `s`.
+/// Plane `xi` of the row-major `rows × cols` planes in `s`.
 fn plane(s: &[f32], xi: usize, rows: usize, cols: usize) -> MatRef<'_, f32> {
     MatRef::from_row_major_slice(&s[xi * rows * cols..][..rows * cols], rows, cols)
 }
 
-/// `dst[ξ] = a(ξ) · b(ξ)` for the 16 row-major `m × n` planes of `dst`, one faer GEMM per task
-/// (each reduces in faer's fixed order, so the sums do not depend on the thread count).
+/// `dst[ξ] = a(ξ) · b(ξ)` for the `planes` row-major `m × n` planes of `dst`, one faer GEMM per
+/// task (each reduces in faer's fixed order, so the sums do not depend on the thread count).
 fn plane_gemms<'a>(
     dst: &mut [f32],
+    planes: usize,
     (m, n): (usize, usize),
     a: impl Fn(usize) -> MatRef<'a, f32> + Sync,
     b: impl Fn(usize) -> MatRef<'a, f32> + Sync,
 ) {
-    assert_eq!(dst.len(), 16 * m * n, "conv::winograd: GEMM planes");
+    assert_eq!(dst.len(), planes * m * n, "conv::winograd: GEMM planes");
     if m * n == 0 {
         return;
     }
@@ -371,7 +611,14 @@ fn aligned(buf: &mut [f32], n: usize) -> &mut [f32] {
 ///
 /// # Panics
 /// If `g` is not a 3×3 stride-1 convolution or the slices do not match it.
-pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+pub fn forward(
+    isa: Isa,
+    t: Tile,
+    g: &Geom,
+    x: &[f32],
+    wt: &[f32],
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
     check(g, x.len(), wt.len(), bias.map(|b| b.len()));
     let len = g.n * g.o * g.oh * g.ow;
     let mut out: Vec<f32> = Vec::with_capacity(len);
@@ -380,6 +627,7 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     unsafe {
         run(
             isa,
+            t,
             g,
             x,
             wt,
@@ -404,7 +652,7 @@ pub fn supports_input_grad(g: &Geom) -> bool {
 ///
 /// # Panics
 /// If `g` is not supported or the slices do not match it.
-pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
+pub fn backward_input(isa: Isa, t: Tile, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
     assert!(
         supports_input_grad(g),
         "conv::winograd::backward_input: needs 3×3, stride 1, pad ≤ 2·dil, got {g:?}"
@@ -443,6 +691,7 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
     unsafe {
         run(
             isa,
+            t,
             &gt,
             gy,
             &wtt,
@@ -473,8 +722,10 @@ fn check(g: &Geom, x: usize, wt: usize, bias: Option<usize>) {
 /// # Safety
 /// `optr` must be valid for `g.n·g.o·oh·ow` writes (and reads for `Add`, initialised), accessed
 /// by no one else during the call; the slices must match `g` ([`check`]).
+#[allow(clippy::too_many_arguments)] // the convolution, its operands and where the output goes
 unsafe fn run(
     isa: Isa,
+    t: Tile,
     g: &Geom,
     x: &[f32],
     wt: &[f32],
@@ -491,13 +742,14 @@ unsafe fn run(
         nob,
         ncp,
         nop,
-    } = Dims::of(g);
-    // Weight transform: 16 planes of nop × ncp (padding rows and columns zero).
+    } = Dims::of(g, t);
+    let planes = t.planes();
+    // Weight transform: A² planes of nop × ncp (padding rows and columns zero).
     // Zeroed only when there are padding rows or columns (every other element is written).
     let mut u = if (nop, ncp) == (no, nc) {
-        Scratch::stale(16 * nop * ncp)
+        Scratch::stale(planes * nop * ncp)
     } else {
-        Scratch::zeroed(16 * nop * ncp)
+        Scratch::zeroed(planes * nop * ncp)
     };
     {
         let uptr = SyncPtr(u.as_mut_ptr());
@@ -509,14 +761,14 @@ unsafe fn run(
                 // which are its alone.
                 unsafe {
                     let at = uptr.add(o0 * ncp);
-                    weight_transform_isa(isa, &wt[o0 * nc * 9..][..rows * nc * 9], nc, at, ld)
+                    t.weight_transform(isa, &wt[o0 * nc * 9..][..rows * nc * 9], nc, at, ld)
                 };
             } else {
                 for r in 0..rows {
                     // SAFETY: as above, one row at a time (the padded row length differs).
                     unsafe {
                         let at = uptr.add((o0 + r) * ncp);
-                        weight_transform_isa(isa, &wt[(o0 + r) * nc * 9..][..nc * 9], nc, at, ld)
+                        t.weight_transform(isa, &wt[(o0 + r) * nc * 9..][..nc * 9], nc, at, ld)
                     };
                 }
             }
@@ -524,15 +776,16 @@ unsafe fn run(
         each(nob, &f);
     }
 
-    let mut vbuf = Scratch::stale(16 * tall * ncp + 16);
-    let v = aligned(&mut vbuf, 16 * tall * ncp);
-    input_transform(isa, g, x, &tiles, v);
+    let mut vbuf = Scratch::stale(planes * tall * ncp + 16);
+    let v = aligned(&mut vbuf, planes * tall * ncp);
+    input_transform(isa, t, g, x, &tiles, v);
 
-    // The 16 GEMMs M[ξ] (tall × nop) = V[ξ] (tall × ncp) · U[ξ]ᵀ.
-    let mut mbuf = Scratch::stale(16 * tall * nop + 16);
-    let m = aligned(&mut mbuf, 16 * tall * nop);
+    // The A² GEMMs M[ξ] (tall × nop) = V[ξ] (tall × ncp) · U[ξ]ᵀ.
+    let mut mbuf = Scratch::stale(planes * tall * nop + 16);
+    let m = aligned(&mut mbuf, planes * tall * nop);
     plane_gemms(
         m,
+        planes,
         (tall, nop),
         |xi| plane(v, xi, tall, ncp),
         |xi| plane(&u, xi, nop, ncp).transpose(),
@@ -554,7 +807,7 @@ unsafe fn run(
                 bv[..nl].copy_from_slice(&b[16 * ob..][..nl]);
             }
             let mut yb = Scratch::stale(op * 16);
-            output_isa(
+            t.output(
                 isa,
                 &m[n * tpi * nop + 16 * ob..],
                 ms,
@@ -580,21 +833,6 @@ unsafe fn run(
     }
 }
 
-/// `(g0, g0 + g1, g0 − g1, −g1)` lane-wise: the transform `A·gy·Aᵀ` along one axis of a 2×2
-/// cotangent tile.
-#[inline(always)]
-fn at(g: [&Lanes; 2]) -> [Lanes; 4] {
-    let mut r = [[0.0f32; 16]; 4];
-    for l in 0..16 {
-        let (g0, g1) = (g[0][l], g[1][l]);
-        r[0][l] = g0;
-        r[1][l] = g0 + g1;
-        r[2][l] = g0 - g1;
-        r[3][l] = -g1;
-    }
-    r
-}
-
 /// The cotangent transform `A·gy·Aᵀ` of the tiles `tiles` (origins in output coordinates) of a
 /// position-major 16-lane cotangent block `yb` (`oh × ow` positions; outside positions count as
 /// zero): tile `k`'s value `ξ` into `v[vs.at(ξ, k)..][..16]`.
@@ -603,7 +841,7 @@ fn at(g: [&Lanes; 2]) -> [Lanes; 4] {
 /// Those elements of `v` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
-unsafe fn grad_body(
+unsafe fn grad_body<const M: usize, const A: usize>(
     yb: &[f32],
     (oh, ow): (usize, usize),
     dil: (usize, usize),
@@ -622,19 +860,21 @@ unsafe fn grad_body(
                 &zero
             }
         };
-        let rows: [[Lanes; 4]; 2] = std::array::from_fn(|r| at([gy(r, 0), gy(r, 1)]));
-        for j in 0..4 {
-            let t = at([&rows[0][j], &rows[1][j]]);
+        let rows: [[Lanes; A]; M] =
+            std::array::from_fn(|r| a_col::<M, A>(std::array::from_fn(|s| gy(r, s))));
+        for j in 0..A {
+            let t = a_col::<M, A>(std::array::from_fn(|r| &rows[r][j]));
             for (i, ti) in t.iter().enumerate() {
                 // SAFETY: the contract.
                 unsafe {
-                    std::ptr::copy_nonoverlapping(ti.as_ptr(), v.get().add(vs.at(i * 4 + j, k)), 16)
+                    std::ptr::copy_nonoverlapping(ti.as_ptr(), v.get().add(vs.at(i * A + j, k)), 16)
                 };
             }
         }
     }
 }
-multiversion!(unsafe fn grad_isa(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => grad_body);
+multiversion!(unsafe fn grad2(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => grad_body::<2, 4>);
+multiversion!(unsafe fn grad4(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => grad_body::<4, 6>);
 
 /// Weight gradient `dw += Σ_n gy ⋆ x` of a [`supports`]ed convolution: with `Y = Aᵀ[(G·g·Gᵀ) ⊙
 /// V]A` per tile, `∂⟨gy, Y⟩/∂g = Gᵀ[(A·gy·Aᵀ) ⊙ V]G`, so `dU[ξ] = Σ_tiles Ĝ[ξ]ᵀ·V[ξ]` (16 GEMMs
@@ -643,7 +883,7 @@ multiversion!(unsafe fn grad_isa(yb: &[f32], oh_ow: (usize, usize), dil: (usize,
 ///
 /// # Panics
 /// If `g` is not supported or the slices do not match it.
-pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
+pub fn backward_weight(isa: Isa, t: Tile, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
     check(g, x.len(), dw.len(), None);
     let (nc, no) = (g.c, g.o);
     let op = g.oh * g.ow;
@@ -659,14 +899,15 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
         nob,
         ncp,
         nop,
-    } = Dims::of(g);
-    let mut vbuf = Scratch::stale(16 * tall * ncp + 16);
-    let v = aligned(&mut vbuf, 16 * tall * ncp);
-    input_transform(isa, g, x, &tiles, v);
+    } = Dims::of(g, t);
+    let planes = t.planes();
+    let mut vbuf = Scratch::stale(planes * tall * ncp + 16);
+    let v = aligned(&mut vbuf, planes * tall * ncp);
+    input_transform(isa, t, g, x, &tiles, v);
 
-    // Cotangent transform: 16 planes of tall × nop, one task per (image, 16-channel block).
-    let mut gbuf = Scratch::stale(16 * tall * nop + 16);
-    let gt = aligned(&mut gbuf, 16 * tall * nop);
+    // Cotangent transform: A² planes of tall × nop, one task per (image, 16-channel block).
+    let mut gbuf = Scratch::stale(planes * tall * nop + 16);
+    let gt = aligned(&mut gbuf, planes * tall * nop);
     {
         let gptr = SyncPtr(gt.as_mut_ptr());
         let vs = TileStrides {
@@ -683,40 +924,27 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
             // gt), which are its alone.
             unsafe {
                 let at = gptr.add(n * tpi * nop + 16 * ob);
-                grad_isa(isa, &yb, (g.oh, g.ow), g.dil, &tiles, at, vs)
+                t.grad(isa, &yb, (g.oh, g.ow), g.dil, &tiles, at, vs)
             };
         };
         each(g.n * nob, &f);
     }
 
     // dU[ξ] (nop × ncp) = Ĝ[ξ]ᵀ · V[ξ].
-    let mut du = Scratch::stale(16 * nop * ncp);
+    let mut du = Scratch::stale(planes * nop * ncp);
     plane_gemms(
         &mut du,
+        planes,
         (nop, ncp),
         |xi| plane(gt, xi, tall, nop).transpose(),
         |xi| plane(v, xi, tall, ncp),
     );
 
     // dw[o][c] += Gᵀ·dU·G, one task per output channel.
-    let ld = nop * ncp;
+    let (ld, a) = (nop * ncp, t.alpha());
     let f = |(o, dwo): (usize, &mut [f32])| {
-        // (m0 + (m1 + m2)/2, (m1 − m2)/2, (m1 + m2)/2 + m3) along one axis.
-        let gtr = |m: [f32; 4]| {
-            let (p, q) = (0.5 * (m[1] + m[2]), 0.5 * (m[1] - m[2]));
-            [m[0] + p, q, p + m[3]]
-        };
         for (c, k) in dwo.chunks_exact_mut(9).enumerate() {
-            let m: [[f32; 4]; 4] = std::array::from_fn(|i| {
-                std::array::from_fn(|j| du[(i * 4 + j) * ld + o * ncp + c])
-            });
-            let cols: [[f32; 3]; 4] = std::array::from_fn(|i| gtr(m[i]));
-            for kx in 0..3 {
-                let r = gtr([cols[0][kx], cols[1][kx], cols[2][kx], cols[3][kx]]);
-                for (ky, &e) in r.iter().enumerate() {
-                    k[ky * 3 + kx] += e;
-                }
-            }
+            t.weight_grad(|i, j| du[(i * a + j) * ld + o * ncp + c], k);
         }
     };
     if rayon::current_num_threads() > 1 {
