@@ -3,11 +3,13 @@
 //! steal the core, so wall time overstates the kernel's cost; on-CPU time does not (cache
 //! contention from the other jobs still shows).
 //!
-//! `[THREADS=n] [FWD_ONLY=1] cargo run --release --example conv_cputime [filter]`
+//! `[THREADS=n] [FWD_ONLY=1] [ALGO=direct|winograd|winograd4] cargo run --release --example
+//! conv_cputime [filter]`: `ALGO` forces one algorithm for all three passes (where a shape
+//! cannot use it, the default runs), else each pass runs the default (`conv::forward`, …).
 
 use std::time::Instant;
 use tcdepth::Tensor;
-use tcdepth::tensor::kernels::conv::{self, Geom};
+use tcdepth::tensor::kernels::conv::{self, Algo, Geom};
 
 fn cpu_ns() -> u64 {
     std::fs::read_to_string("/proc/thread-self/schedstat")
@@ -25,6 +27,16 @@ fn main() {
     let filter = std::env::args().nth(1).unwrap_or_default();
     // `FWD_ONLY=1`: time the forward alone (for profiling it with `perf record`).
     let fwd_only = std::env::var("FWD_ONLY").is_ok_and(|v| v == "1");
+    let algo = match std::env::var("ALGO").as_deref() {
+        Err(_) | Ok("") => None,
+        Ok("direct") => Some(Algo::Direct),
+        Ok("winograd") => Some(Algo::Winograd),
+        Ok("winograd4") => Some(Algo::Winograd4),
+        Ok(other) => {
+            eprintln!("ALGO={other} is not one of direct, winograd, winograd4");
+            std::process::exit(2);
+        }
+    };
     #[rustfmt::skip]
     let shapes: &[Shape] = &[
         ("3x3_64-64_96x320_b3", [3, 64, 96, 320], [64, 64, 3, 3], 1, 1, 1),
@@ -74,12 +86,23 @@ fn main() {
         let x = Tensor::rand_uniform(&xs, -1.0, 1.0, 1);
         let w = Tensor::rand_uniform(&ws, -0.1, 0.1, 2);
         let gy = Tensor::rand_uniform(&[g.n, g.o, g.oh, g.ow], -1.0, 1.0, 4);
-        let fwd = || conv::forward(&g, x.data(), w.data(), None);
+        let fwd = || match algo {
+            Some(a) => conv::forward_with(a, &g, x.data(), w.data(), None),
+            None => conv::forward(&g, x.data(), w.data(), None),
+        };
+        let bwd_input = |dx: &mut [f32]| match algo {
+            Some(a) => conv::backward_input_with(a, &g, gy.data(), w.data(), dx),
+            None => conv::backward_input(&g, gy.data(), w.data(), dx),
+        };
+        let bwd_weight = |dw: &mut [f32]| match algo {
+            Some(a) => conv::backward_weight_with(a, &g, gy.data(), x.data(), dw),
+            None => conv::backward_weight(&g, gy.data(), x.data(), dw),
+        };
         let bwd = || {
             let mut dx = vec![0.0f32; x.numel()];
             let mut dw = vec![0.0f32; w.numel()];
-            conv::backward_input(&g, gy.data(), w.data(), &mut dx);
-            conv::backward_weight(&g, gy.data(), x.data(), &mut dw);
+            bwd_input(&mut dx);
+            bwd_weight(&mut dw);
         };
         let time = |f: &(dyn Fn() + Sync)| {
             pool.install(|| {
@@ -110,11 +133,11 @@ fn main() {
         let (bw, bc) = time(&bwd);
         let (_, dxc) = time(&|| {
             let mut dx = vec![0.0f32; x.numel()];
-            conv::backward_input(&g, gy.data(), w.data(), &mut dx);
+            bwd_input(&mut dx);
         });
         let (_, dwc) = time(&|| {
             let mut dw = vec![0.0f32; w.numel()];
-            conv::backward_weight(&g, gy.data(), x.data(), &mut dw);
+            bwd_weight(&mut dw);
         });
         let gf = |flops: f64, ms: f64| flops / ms / 1e6;
         let m = g.macs() as f64;

@@ -164,8 +164,8 @@ impl Tile {
         }
     }
 
-    /// `dw += Gᵀ·du·G` of one kernel, `du(i, j)` its transformed gradient.
-    fn weight_grad(self, du: impl Fn(usize, usize) -> f32, k: &mut [f32]) {
+    /// [`weight_grad_body`].
+    fn weight_grad<'a>(self, du: impl Fn(usize) -> &'a [f32], k: &mut [f32]) {
         match self {
             Tile::F2 => weight_grad_body::<4>(du, k),
             Tile::F4 => weight_grad_body::<6>(du, k),
@@ -173,15 +173,29 @@ impl Tile {
     }
 }
 
-/// `k[ky·3 + kx] += (Gᵀ·du·G)[ky][kx]` for the `A × A` transformed gradient `du(i, j)`.
+/// `k[l·9 + ky·3 + kx] += (Gᵀ·dU_l·G)[ky][kx]` for the kernels `l < k.len() / 9` (at most 16, one
+/// per lane) of the `A × A` transformed gradients `dU_l[ξ] = du(ξ)[l]`.
 #[inline(always)]
-fn weight_grad_body<const A: usize>(du: impl Fn(usize, usize) -> f32, k: &mut [f32]) {
-    let m: [[f32; A]; A] = std::array::from_fn(|i| std::array::from_fn(|j| du(i, j)));
-    let cols: [[f32; 3]; A] = std::array::from_fn(|i| gt_col(m[i]));
-    for kx in 0..3 {
-        let r = gt_col::<A>(std::array::from_fn(|i| cols[i][kx]));
-        for (ky, &e) in r.iter().enumerate() {
-            k[ky * 3 + kx] += e;
+fn weight_grad_body<'a, const A: usize>(du: impl Fn(usize) -> &'a [f32], k: &mut [f32]) {
+    let nl = k.len() / 9;
+    let mut m = [[[0.0f32; 16]; A]; A];
+    for (xi, v) in m.as_flattened_mut().iter_mut().enumerate() {
+        v[..nl].copy_from_slice(&du(xi)[..nl]);
+    }
+    let mut out = [[0.0f32; 16]; 9];
+    for l in 0..16 {
+        let cols: [[f32; 3]; A] =
+            std::array::from_fn(|i| gt_col::<A>(std::array::from_fn(|j| m[i][j][l])));
+        for kx in 0..3 {
+            let r = gt_col::<A>(std::array::from_fn(|i| cols[i][kx]));
+            for (ky, &e) in r.iter().enumerate() {
+                out[ky * 3 + kx][l] = e;
+            }
+        }
+    }
+    for (l, kl) in k.chunks_exact_mut(9).enumerate() {
+        for (t, e) in kl.iter_mut().enumerate() {
+            *e += out[t][l];
         }
     }
 }
@@ -239,15 +253,36 @@ fn tiles_of(g: &Geom, t: Tile) -> Vec<(usize, usize)> {
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // cols[·][i] picks row i of every column
 unsafe fn weight_transform_body<const A: usize>(w: &[f32], nc: usize, u: SyncPtr, ld: usize) {
+    // 16 channels at a time, one per lane, so that the products vectorise and each plane
+    // receives whole runs of 16 values instead of one value per kernel.
     for (r, wr) in w.chunks_exact(9 * nc).enumerate() {
-        for (c, k) in wr.chunks_exact(9).enumerate() {
-            // G·g (A × 3), then (G·g)·Gᵀ (A × A).
-            let cols: [[f32; A]; 3] = std::array::from_fn(|j| g_col(k[j], k[3 + j], k[6 + j]));
+        for c0 in (0..nc).step_by(16) {
+            let nl = 16.min(nc - c0);
+            let mut taps = [[0.0f32; 16]; 9];
+            for (l, k) in wr[c0 * 9..][..nl * 9].chunks_exact(9).enumerate() {
+                for t in 0..9 {
+                    taps[t][l] = k[t];
+                }
+            }
+            let mut out = [[[0.0f32; 16]; A]; A];
+            for l in 0..16 {
+                // G·g (A × 3), then (G·g)·Gᵀ (A × A).
+                let cols: [[f32; A]; 3] =
+                    std::array::from_fn(|j| g_col(taps[j][l], taps[3 + j][l], taps[6 + j][l]));
+                for i in 0..A {
+                    let row: [f32; A] = g_col(cols[0][i], cols[1][i], cols[2][i]);
+                    for j in 0..A {
+                        out[i][j][l] = row[j];
+                    }
+                }
+            }
             for i in 0..A {
-                let row: [f32; A] = g_col(cols[0][i], cols[1][i], cols[2][i]);
-                for (j, &e) in row.iter().enumerate() {
+                for j in 0..A {
                     // SAFETY: the contract.
-                    unsafe { *u.get().add((i * A + j) * ld + r * nc + c) = e };
+                    unsafe {
+                        let at = u.get().add((i * A + j) * ld + r * nc + c0);
+                        std::ptr::copy_nonoverlapping(out[i][j].as_ptr(), at, nl)
+                    };
                 }
             }
         }
@@ -278,8 +313,8 @@ impl TileStrides {
 /// `(4d0 − 5d2 + d4, −4d1 − 4d2 + d3 + d4, 4d1 − 4d2 − d3 + d4, −2d1 − d2 + 2d3 + d4,
 /// 2d1 − d2 − 2d3 + d4, 4d1 − 5d3 + d5)`, grouped so that each product is by 2 or 4 (exact).
 #[inline(always)]
-fn bt<const A: usize>(d: [&Lanes; A]) -> [Lanes; A] {
-    let mut r = [[0.0f32; 16]; A];
+fn bt<'a, const A: usize>(d: impl Fn(usize) -> &'a Lanes, r: &mut [Lanes; A]) {
+    let d: [&Lanes; A] = std::array::from_fn(d);
     for l in 0..16 {
         if A == 4 {
             let (d0, d1, d2, d3) = (d[0][l], d[1][l], d[2][l], d[3][l]);
@@ -298,15 +333,14 @@ fn bt<const A: usize>(d: [&Lanes; A]) -> [Lanes; A] {
             r[5][l] = (d5 - d3) + 4.0 * (d1 - d3);
         }
     }
-    r
 }
 
 /// `Aᵀ·m` along one axis, lane-wise: `A` products to `M` outputs. F(2, 3):
 /// `(m0 + m1 + m2, m1 − m2 − m3)`; F(4, 3): with `p, q = m1 ± m2`, `r, s = m3 ± m4`,
 /// `(m0 + p + r, q + 2s, p + 4r, q + 8s + m5)`.
 #[inline(always)]
-fn atr<const M: usize, const A: usize>(m: [&Lanes; A]) -> [Lanes; M] {
-    let mut y = [[0.0f32; 16]; M];
+fn atr<'a, const M: usize, const A: usize>(m: impl Fn(usize) -> &'a Lanes, y: &mut [Lanes; M]) {
+    let m: [&Lanes; A] = std::array::from_fn(m);
     for l in 0..16 {
         if A == 4 {
             let (m0, m1, m2, m3) = (m[0][l], m[1][l], m[2][l], m[3][l]);
@@ -321,15 +355,14 @@ fn atr<const M: usize, const A: usize>(m: [&Lanes; A]) -> [Lanes; M] {
             y[3][l] = (q + 8.0 * s) + m[5][l];
         }
     }
-    y
 }
 
 /// `A·g` along one axis, lane-wise (the adjoint of [`atr`]): `M` cotangents to `A` values.
 /// F(2, 3): `(g0, g0 + g1, g0 − g1, −g1)`; F(4, 3): with `p = g0 + g2`, `q = g1 + g3`,
 /// `p′ = g0 + 4g2`, `q′ = 2g1 + 8g3`, `(g0, p + q, p − q, p′ + q′, p′ − q′, g3)`.
 #[inline(always)]
-fn a_col<const M: usize, const A: usize>(g: [&Lanes; M]) -> [Lanes; A] {
-    let mut r = [[0.0f32; 16]; A];
+fn a_col<'a, const M: usize, const A: usize>(g: impl Fn(usize) -> &'a Lanes, r: &mut [Lanes; A]) {
+    let g: [&Lanes; M] = std::array::from_fn(g);
     for l in 0..16 {
         if A == 4 {
             let (g0, g1) = (g[0][l], g[1][l]);
@@ -349,12 +382,17 @@ fn a_col<const M: usize, const A: usize>(g: [&Lanes; M]) -> [Lanes; A] {
             r[5][l] = g3;
         }
     }
-    r
 }
+
+// F(4, 3)'s weight-transform factors, rounded once (a division per element would cost more than
+// the rest of the weight transform).
+const SIXTH: f32 = 1.0 / 6.0;
+const TWELFTH: f32 = 1.0 / 12.0;
+const TWENTY_FOURTH: f32 = 1.0 / 24.0;
 
 /// `G·g` of one 3-tap filter: F(2, 3) `(g0, (g0 + g2 + g1)/2, (g0 + g2 − g1)/2, g2)` (exact
 /// halving); F(4, 3) `(g0/4, −(g0 + g1 + g2)/6, −(g0 − g1 + g2)/6, (g0 + 2g1 + 4g2)/24,
-/// (g0 − 2g1 + 4g2)/24, g2)`, divided rather than multiplied by a rounded reciprocal.
+/// (g0 − 2g1 + 4g2)/24, g2)`, the divisions as products with the rounded reciprocals.
 #[inline(always)]
 fn g_col<const A: usize>(g0: f32, g1: f32, g2: f32) -> [f32; A] {
     let mut r = [0.0f32; A];
@@ -367,10 +405,10 @@ fn g_col<const A: usize>(g0: f32, g1: f32, g2: f32) -> [f32; A] {
     } else {
         let t = g0 + 4.0 * g2;
         r[0] = 0.25 * g0;
-        r[1] = -(s + g1) / 6.0;
-        r[2] = -(s - g1) / 6.0;
-        r[3] = (t + 2.0 * g1) / 24.0;
-        r[4] = (t - 2.0 * g1) / 24.0;
+        r[1] = -(s + g1) * SIXTH;
+        r[2] = -(s - g1) * SIXTH;
+        r[3] = (t + 2.0 * g1) * TWENTY_FOURTH;
+        r[4] = (t - 2.0 * g1) * TWENTY_FOURTH;
         r[5] = g2;
     }
     r
@@ -387,9 +425,9 @@ fn gt_col<const A: usize>(m: [f32; A]) -> [f32; 3] {
     } else {
         let (p, r) = (m[1] + m[2], m[3] + m[4]);
         [
-            (0.25 * m[0] - p / 6.0) + r / 24.0,
-            (m[2] - m[1]) / 6.0 + (m[3] - m[4]) / 12.0,
-            (r - p) / 6.0 + m[5],
+            (0.25 * m[0] - p * SIXTH) + r * TWENTY_FOURTH,
+            (m[2] - m[1]) * SIXTH + (m[3] - m[4]) * TWELFTH,
+            (r - p) * SIXTH + m[5],
         ]
     }
 }
@@ -417,9 +455,13 @@ unsafe fn input_body<const A: usize>(
             xb[p..p + 16].try_into().unwrap()
         };
         // Column transform of each of the rows, then the same combination of the rows.
-        let rows: [[Lanes; A]; A] = std::array::from_fn(|i| bt(std::array::from_fn(|j| at(i, j))));
+        let mut rows = [[[0.0f32; 16]; A]; A];
+        for (i, ri) in rows.iter_mut().enumerate() {
+            bt(|j| at(i, j), ri);
+        }
+        let mut t = [[0.0f32; 16]; A];
         for j in 0..A {
-            let t = bt::<A>(std::array::from_fn(|i| &rows[i][j]));
+            bt(|i| &rows[i][j], &mut t);
             for (i, ti) in t.iter().enumerate() {
                 // SAFETY: the contract.
                 unsafe {
@@ -448,14 +490,17 @@ fn output_body<const M: usize, const A: usize>(
     for (k, &(r0, c0)) in tiles.iter().enumerate() {
         let at = |xi: usize| -> &Lanes { m[ms.at(xi, k)..][..16].try_into().unwrap() };
         // Along each row, then along the columns.
-        let s: [[Lanes; M]; A] =
-            std::array::from_fn(|i| atr::<M, A>(std::array::from_fn(|j| at(A * i + j))));
+        let mut s = [[[0.0f32; 16]; M]; A];
+        for (i, si) in s.iter_mut().enumerate() {
+            atr::<M, A>(|j| at(A * i + j), si);
+        }
+        let mut col = [[0.0f32; 16]; M];
         for j in 0..M {
             let ox = c0 + dw * j;
             if ox >= ow {
                 continue;
             }
-            let col = atr::<M, A>(std::array::from_fn(|i| &s[i][j]));
+            atr::<M, A>(|i| &s[i][j], &mut col);
             for (r, cr) in col.iter().enumerate() {
                 let oy = r0 + dh * r;
                 if oy < oh {
@@ -860,10 +905,13 @@ unsafe fn grad_body<const M: usize, const A: usize>(
                 &zero
             }
         };
-        let rows: [[Lanes; A]; M] =
-            std::array::from_fn(|r| a_col::<M, A>(std::array::from_fn(|s| gy(r, s))));
+        let mut rows = [[[0.0f32; 16]; A]; M];
+        for (r, rr) in rows.iter_mut().enumerate() {
+            a_col::<M, A>(|s| gy(r, s), rr);
+        }
+        let mut t = [[0.0f32; 16]; A];
         for j in 0..A {
-            let t = a_col::<M, A>(std::array::from_fn(|r| &rows[r][j]));
+            a_col::<M, A>(|r| &rows[r][j], &mut t);
             for (i, ti) in t.iter().enumerate() {
                 // SAFETY: the contract.
                 unsafe {
@@ -941,10 +989,10 @@ pub fn backward_weight(isa: Isa, t: Tile, g: &Geom, gy: &[f32], x: &[f32], dw: &
     );
 
     // dw[o][c] += Gᵀ·dU·G, one task per output channel.
-    let (ld, a) = (nop * ncp, t.alpha());
+    let ld = nop * ncp;
     let f = |(o, dwo): (usize, &mut [f32])| {
-        for (c, k) in dwo.chunks_exact_mut(9).enumerate() {
-            t.weight_grad(|i, j| du[(i * a + j) * ld + o * ncp + c], k);
+        for (cb, k) in dwo.chunks_mut(16 * 9).enumerate() {
+            t.weight_grad(|xi| &du[xi * ld + o * ncp + 16 * cb..], k);
         }
     };
     if rayon::current_num_threads() > 1 {
