@@ -151,9 +151,12 @@ fn check_conv(x: [usize; 4], w: [usize; 4], s: usize, p: usize, d: usize) {
     }
 }
 
-/// Bound on F(4×4, 3×3)'s relative error (max |error| over max |reference|) at the small shapes
-/// of these tests (inputs and weights uniform in [−1, 1]).
-const WINO4_TOL: f64 = 1e-3;
+/// Bound on F(4×4, 3×3)'s relative error (max |error| over max |reference|), inputs, weights
+/// and cotangents uniform in [−1, 1]. Measured (`examples/wino_accuracy.rs`): at most 2.9e-5 at
+/// the network's 512-channel shapes (forward, d1), 1.3e-5 at this file's small ones, against
+/// 3e-6 for the direct kernels; the bound leaves a factor 3.4 over the worst of those, and a
+/// transform that is wrong anywhere is off by O(1).
+const WINO4_TOL: f64 = 1e-4;
 
 /// Prints once per level that its direct-kernel checks are skipped on this CPU.
 fn skip_once(isa: Isa) {
@@ -214,6 +217,11 @@ fn conv_paths_match_reference_at_awkward_widths() {
     check_conv([2, 128, 7, 10], [130, 128, 3, 3], 1, 1, 3);
     check_conv([1, 128, 6, 5], [128, 128, 3, 3], 1, 0, 1);
     check_conv([1, 128, 5, 41], [129, 128, 3, 3], 1, 4, 4);
+    // Winograd F(4×4) with the network's reduction length (512 channels · 9 taps), ragged tiles
+    // (10 rows: two full tiles and one of 2; dilated phase planes of 5 and 3 rows).
+    check_conv([1, 512, 10, 21], [16, 512, 3, 3], 1, 1, 1);
+    check_conv([1, 512, 10, 21], [17, 512, 3, 3], 1, 2, 2);
+    check_conv([1, 16, 12, 22], [512, 16, 3, 3], 1, 4, 4);
     // Empty batch (every path must return an empty output and leave the gradients alone).
     check_conv([0, 20, 5, 7], [18, 20, 3, 3], 1, 1, 1);
     // Wide enough that the direct forward gives each task a single grid tile (L2 budget).
