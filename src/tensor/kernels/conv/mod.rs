@@ -11,8 +11,11 @@
 //!
 //! * **Winograd** (forward, input and weight gradient of 3×3 stride-1 layers with ≥ 256 input
 //!   and output channels, any dilation: DRN layers 5–8 and the wide decoder convolutions):
-//!   F(2×2, 3×3) minimal filtering, 16 faer GEMMs on transformed tiles, 2.25× fewer
-//!   multiply–adds — see [`winograd`].
+//!   minimal filtering, faer GEMMs on transformed tiles. Forwards use F(2×2, 3×3) (16 GEMMs,
+//!   2.25× fewer multiply–adds); the input and weight gradients F(4×4, 3×3) (36 GEMMs, 4×
+//!   fewer) on maps with at least 64 4×4 tiles, which F(4×4)'s larger error allows there and
+//!   not in the forward — see [`winograd`], [`winograd::forward_tile`] and
+//!   [`winograd::gradient_tile`].
 //! * **Direct** (default on AVX2 and AVX-512 CPUs): register-blocked implicit GEMM with
 //!   hand-written AVX-512 and AVX2 + FMA micro-kernels (the AVX2 ones shaped for 16 ymm
 //!   registers, bit-identical to the AVX-512 ones), any stride for forward and weight gradient (strided inputs are split
@@ -90,11 +93,13 @@ pub enum Algo {
     /// (backward-data for strides > 1 falls back to `Im2col`).
     Direct,
     /// Winograd F(2×2, 3×3) ([`winograd`]): forward, input and weight gradient of
-    /// 3×3 stride-1 layers (the default for ≥ 256 input and output channels); other shapes use
-    /// [`Algo::choose`]'s algorithm.
+    /// 3×3 stride-1 layers (the default for the forwards of layers with ≥ 256 input and output
+    /// channels, and for their gradients on small maps); other shapes use [`Algo::choose`]'s
+    /// algorithm.
     Winograd,
     /// Winograd F(4×4, 3×3) ([`winograd`]): as [`Algo::Winograd`] with 4×4 output tiles (36
-    /// products per 16 outputs instead of 16 per 4).
+    /// products per 16 outputs instead of 16 per 4; the default for the gradients of layers
+    /// with ≥ 256 channels and ≥ 64 tiles).
     Winograd4,
 }
 
@@ -119,9 +124,12 @@ impl Algo {
     /// (a 64-float-aligned panel per reduction block): 512→64 at 24×80 1.01 vs 1.17 ms on one
     /// thread, 0.58 vs 0.65 on two (medians of five runs each). Wider ones stay on faer
     /// (512→512 b3 22.5 vs 22.8 ms, no clear gain; 1024→512 17.1 vs 15.1 ms).
+    ///
+    /// 3×3 stride-1 layers with at least 256 input and output channels take Winograd F(2×2)
+    /// ([`winograd::forward_tile`], which says why not F(4×4)).
     pub fn choose_forward(g: &Geom) -> Algo {
-        if winograd::applicable(g) {
-            return Algo::Winograd;
+        if let Some(a) = Algo::winograd(winograd::forward_tile(g)) {
+            return a;
         }
         if is_pointwise(g) && g.o <= 128 {
             return Algo::Direct;
@@ -130,16 +138,26 @@ impl Algo {
     }
 
     /// The algorithm [`backward_input`] uses: Winograd where [`Algo::choose_forward`] picks it
-    /// and the transposed convolution exists (padding ≤ 2·dilation), else [`Algo::choose`].
+    /// and the transposed convolution exists (padding ≤ 2·dilation), F(4×4) on maps with
+    /// enough tiles ([`winograd::gradient_tile`]); else [`Algo::choose`].
     pub fn choose_input_grad(g: &Geom) -> Algo {
-        if winograd::applicable(g) && winograd::supports_input_grad(g) {
-            return Algo::Winograd;
+        match Algo::winograd(winograd::gradient_tile(g)) {
+            Some(a) if winograd::supports_input_grad(g) => a,
+            _ => Algo::choose(g),
         }
-        Algo::choose(g)
+    }
+
+    /// The Winograd algorithm of `tile`, if any.
+    fn winograd(tile: Option<Tile>) -> Option<Algo> {
+        tile.map(|t| match t {
+            Tile::F2 => Algo::Winograd,
+            Tile::F4 => Algo::Winograd4,
+        })
     }
 
     /// The algorithm [`backward_weight`] uses: Winograd where [`Algo::choose_forward`] picks it
-    /// (3×3 stride 1, ≥ 256 channels), else as [`Algo::choose`], except for pointwise layers
+    /// (3×3 stride 1, ≥ 256 channels), F(4×4) on maps with enough tiles
+    /// ([`winograd::gradient_tile`]), else as [`Algo::choose`], except for pointwise layers
     /// (below). (Wide stride-1
     /// layers used to go through faer on shifted views, whose long-reduction GEMMs beat the
     /// 4-channel dot-product tiles; the output-channel-vector tiles of the direct path now beat
@@ -151,8 +169,8 @@ impl Algo {
     /// 14.6 ms, 512→512 b3 23–24 vs 21 ms: no clear gain), as do all pointwise input
     /// gradients.
     pub fn choose_weight_grad(g: &Geom) -> Algo {
-        if winograd::applicable(g) {
-            return Algo::Winograd;
+        if let Some(a) = Algo::winograd(winograd::gradient_tile(g)) {
+            return a;
         }
         if is_pointwise(g) && g.o < 128 && direct::pointwise_in_place(g) {
             return Algo::Direct;

@@ -1,35 +1,58 @@
-//! Winograd F(2×2, 3×3) forward of wide 3×3 stride-1 convolutions, any dilation: 16 products
-//! per 2×2 output tile instead of 36, so the reduction's multiply–adds drop by 2.25×.
+//! Winograd minimal filtering of wide 3×3 stride-1 convolutions, any dilation — forward, input
+//! gradient and weight gradient — with two output tiles ([`Tile`]): F(2×2, 3×3), 16 products
+//! per 2×2 outputs instead of 36 (2.25× fewer multiply–adds in the reduction), and F(4×4, 3×3),
+//! 36 products per 4×4 outputs instead of 144 (4×, i.e. 1.78× fewer than F(2×2)).
 //!
 //! # Scheme (Lavin & Gray's minimal filtering, correlation form)
-//! In one dimension, outputs `y0 = Σ g_k d_k`, `y1 = Σ g_k d_{k+1}` of a 3-tap filter on four
-//! inputs are `y0 = m0 + m1 + m2`, `y1 = m1 − m2 − m3` with `m = u ⊙ v`,
-//! `v = (d0 − d2, d1 + d2, d2 − d1, d1 − d3)` and `u = (g0, (g0+g2+g1)/2, (g0+g2−g1)/2, g2)`;
-//! the 2-D transform applies it along rows and columns. For every one of the 16 transformed
-//! positions `ξ`, `M[ξ] = V[ξ] · U[ξ]ᵀ` is one GEMM (`tiles × c` by `c × o`, through faer), and
-//! the output transform turns the 16 `M` values of a tile into its 2×2 outputs.
+//! In one dimension, the `m` outputs `y_i = Σ_k g_k d_{i+k}` of a 3-tap filter on `A = m + 2`
+//! inputs are `y = Aᵀ·[(G·g) ⊙ (Bᵀ·d)]`. F(2, 3): `Bᵀ·d = (d0 − d2, d1 + d2, d2 − d1, d1 − d3)`,
+//! `G·g = (g0, (g0+g2+g1)/2, (g0+g2−g1)/2, g2)`, `y = (m0 + m1 + m2, m1 − m2 − m3)`.
+//! F(4, 3) uses the interpolation points 0, ±1, ±2 and ∞ (the formulas are at `bt`, `g_col` and
+//! `atr`). The 2-D transforms apply them along rows and columns. For every one of the `A²`
+//! transformed positions `ξ`, `M[ξ] = V[ξ] · U[ξ]ᵀ` is one GEMM (`tiles × c` by `c × o`, through
+//! faer), and the output transform turns the `A²` values of a tile into its `m × m` outputs.
 //!
-//! With dilation `d` a tile covers outputs `(r, c)`, `(r, c + d)`, `(r + d, c)`, `(r + d, c + d)`
-//! and reads the 4×4 inputs `d` apart; tile origins are the positions `p` with `p mod 2d < d`
-//! (per axis), which cover every output once.
+//! With dilation `d` a tile covers outputs `(r + d·i, c + d·j)`, `i, j < m`, and reads the
+//! `A × A` inputs `d` apart; tile origins are the positions `p` with `p mod m·d < d` (per axis),
+//! which cover every output once (the last tile of a phase may overhang the output: its extra
+//! outputs are dropped, and its cotangents count as zero).
 //!
 //! # Layout
 //! Transforms run 16 channels at a time, one per vector lane: each image's 16-channel block is
 //! transposed (16 × 16 register transposes, `retile`) into a zero-padded
-//! position-major image, the 16 transformed values of a tile are 16 lane-rows of `V[ξ]`
+//! position-major image, the `A²` transformed values of a tile are lane-rows of `V[ξ]`
 //! (`tiles × c`, row-major), and the output transform reads lane-rows of `M[ξ]` and transposes
-//! its 2×2 results back into the NCHW planes with the bias (`untile`). `V` and `M`
-//! start on 64-byte boundaries so that no lane-row straddles two cache lines.
+//! its results back into the NCHW planes with the bias (`untile`). `V` and `M`
+//! start on 64-byte boundaries so that no lane-row straddles two cache lines. The weight
+//! transforms also take 16 channels per lane, so that each plane of `U` receives runs of 16.
 //!
-//! Against the direct kernels on this CPU (one thread): 512→512 d4 at 24×80 b3 ≈ 190 → 136–145 ms,
-//! 256→256 d2 b1 15.2 → 11–12 ms (BENCHMARKS.md, "Convolution").
+//! # Determinism and accuracy
+//! The transforms are additions, subtractions and products by constants in a fixed order, never
+//! fused (F(2×2)'s halving is exact; F(4×4)'s weight transform multiplies by the rounded
+//! 1/6, 1/12 and 1/24), the GEMMs reduce over channels in faer's fixed order and run one per
+//! task, so results do not depend on the thread count or the instruction set
+//! (`tests/kernels_cnn.rs` checks every level the CPU has, bit for bit).
 //!
-//! All sums are additions and subtractions in a fixed order (the weight transform's halving is
-//! exact), the GEMMs reduce over channels in faer's fixed order and run one per task, so results
-//! do not depend on the thread count or the instruction set. The error is of the same order as a
-//! direct convolution's (the transforms only add and subtract neighbouring values);
-//! `tests/kernels_cnn.rs` holds it to the same 1e-5 relative bound against the f64 reference,
-//! and the network parity tests to their PyTorch noise floors.
+//! Against the f64 reference (`examples/wino_accuracy.rs`; inputs, weights, cotangents uniform
+//! in [−1, 1]; max |error| / max |reference|, and mean |error| / mean |reference|), 512→512 at
+//! [3, 512, 24, 80]:
+//!
+//! | | forward max / mean | input grad max / mean | weight grad max / mean |
+//! |---|---|---|---|
+//! | direct, d1 | 3.0e-6 / 1.05e-6 | 2.9e-6 / 1.05e-6 | 3.1e-6 / 1.17e-6 |
+//! | F(2×2), d1 | 9.8e-7 / 6.7e-7 | 8.9e-7 / 6.7e-7 | 9.4e-7 / 6.5e-7 |
+//! | F(4×4), d1 | 2.9e-5 / 3.3e-6 | 2.0e-5 / 3.3e-6 | 1.5e-5 / 3.0e-6 |
+//! | F(4×4), d2 | 2.0e-5 / 3.4e-6 | 1.9e-5 / 3.4e-6 | 1.4e-5 / 3.1e-6 |
+//! | F(4×4), d4 | 1.7e-5 / 3.0e-6 | 1.6e-5 / 3.0e-6 | 9.1e-6 / 3.2e-6 |
+//!
+//! (256→256 d2 at [1, 256, 24, 80]: F(4×4) 1.6e-5 / 2.4e-6, 1.3e-5 / 2.4e-6, 6.0e-6 / 1.8e-6;
+//! F(2×2) and direct as at 512.) F(2×2) is more accurate than the direct kernels (its GEMMs
+//! sum in blocks); F(4×4) has 3× the direct kernels' mean error and 5–10× their worst, from
+//! the ±8 and ±4 of `Aᵀ` and the 1/24 of `G`. `tests/kernels_cnn.rs` bounds F(2×2) by 1e-5 and
+//! F(4×4) by 1e-4; the network parity tests (`tests/parity.rs`) pass at their PyTorch noise
+//! floors with the default choice of [`super::Algo`].
+//!
+//! Speed: see [`super::Algo::choose_forward`] and BENCHMARKS.md ("Convolution").
 
 use faer::{MatMut, MatRef, Par};
 use rayon::prelude::*;
@@ -43,18 +66,53 @@ pub fn supports(g: &Geom) -> bool {
     g.kh == 3 && g.kw == 3 && g.stride == (1, 1)
 }
 
-/// True when the forward uses this path by default: [`supports`] and at least [`MIN_CHANNELS`]
-/// input and output channels.
-pub fn applicable(g: &Geom) -> bool {
-    supports(g) && g.c >= MIN_CHANNELS && g.o >= MIN_CHANNELS
+/// The tile the forward of `g` uses by default, if any ([`super::Algo::choose_forward`]):
+/// F(2×2) for 3×3 stride-1 layers with at least [`MIN_CHANNELS`] input and output channels.
+/// F(4×4) is not used for forwards: its error (module docs) takes the whole network's
+/// forward outputs past the 1e-4 relative tolerance of `tests/parity.rs` (`full_forward_eval`:
+/// `ref_disp` 1.4e-4, `temp_attn` 7.6e-3 against 5.7e-3).
+pub fn forward_tile(g: &Geom) -> Option<Tile> {
+    (supports(g) && g.c.min(g.o) >= MIN_CHANNELS).then_some(Tile::F2)
 }
 
-/// Channel threshold of [`applicable`]. Narrower layers have GEMMs with a short reduction and
-/// relatively more transform traffic (`V` and `M` are 16 × tiles × channels each): against the
-/// direct kernels, one thread, 128→128 at 48×160 b3 73 vs 46 ms and 256→128 123 vs 90 ms (though
-/// 128→128 at 24×80 b3 10.7 vs 11.9), while 256→256 d2 at 48×160 b1 is level (58–62 vs 62–63)
-/// and every 512-channel case gains (48×160 b1 178 vs 250 ms, 12×40 b1 12–14 vs 18).
+/// The tile the input and weight gradients of `g` use by default, if any
+/// ([`super::Algo::choose_input_grad`], [`super::Algo::choose_weight_grad`]): as
+/// [`forward_tile`], but F(4×4) where the batch has at least [`MIN_TILES_F4`] 4×4 tiles. The
+/// gradients are held to about 1e-3 (`tests/parity.rs`), which F(4×4) meets at these widths.
+/// Depends on the shape only, never on the instruction set or the thread count.
+pub fn gradient_tile(g: &Geom) -> Option<Tile> {
+    forward_tile(g)?;
+    let m = Tile::F4.m();
+    let tiles4 = origins(g.oh, g.dil.0, m).len() * origins(g.ow, g.dil.1, m).len();
+    Some(if g.n.saturating_mul(tiles4) >= MIN_TILES_F4 {
+        Tile::F4
+    } else {
+        Tile::F2
+    })
+}
+
+/// Channel threshold of [`forward_tile`] and [`gradient_tile`]. Narrower layers have GEMMs with
+/// a short reduction and relatively more transform traffic (`V` and `M` are `A²` × tiles ×
+/// channels each). With AVX-512, against the direct kernels, one thread, 128→128 at 48×160 b3
+/// F(2×2) 73 vs 46 ms and 256→128 123 vs 90 ms (though 128→128 at 24×80 b3 10.7 vs 11.9), while
+/// 256→256 d2 at 48×160 b1 is level (58–62 vs 62–63) and every 512-channel case gains (48×160
+/// b1 178 vs 250 ms, 12×40 b1 12–14 vs 18).
+///
+/// On the AVX2 EPYC Winograd wins far below 256 channels (one thread, on-CPU time,
+/// forward + backward, BENCHMARKS.md "Convolution"; F(2×2) / F(4×4) / direct): 64→64 at 96×320
+/// b3 252 / 251 / 494 ms, 128→128 at 48×160 b3 184 / 153 / 531, 256→128 at 48×160 b3
+/// 405 / 276 / 1051. The threshold stays: F(2×2) is known to lose there with AVX-512 (above),
+/// and F(4×4) on the 64- and 128-channel layers takes the ResNet encoders' training gradients
+/// past their parity floors (`teacher_encoder_train`, `pose_encoder_train`: up to 1.45× the
+/// tolerance).
 const MIN_CHANNELS: usize = 256;
+
+/// Fewest 4×4 tiles (over the batch) for which [`gradient_tile`] picks F(4×4). Each of its 36
+/// GEMMs streams a `c × o` transformed weight plane (2.25× F(2×2)'s weight traffic) for only
+/// `tiles` rows: 512→512 at 6×20 b1 (10 tiles) takes 56 ms forward + backward against
+/// F(2×2)'s 31, at 12×40 b1 (30 tiles) 65 against 61, while 256→256 d2 at 24×80 b1 (120 tiles)
+/// gains, 36 against 52.
+const MIN_TILES_F4: usize = 64;
 
 /// The output tile of the minimal filtering.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -293,8 +351,8 @@ multiversion!(unsafe fn weight_transform4(w: &[f32], nc: usize, u: SyncPtr, ld: 
 
 type Lanes = [f32; 16];
 
-/// Where the 16 transformed values of each tile live: value `ξ` of tile `k` is the 16-lane row
-/// at `ξ·plane + k·tile` (the 16 GEMM operand planes `V[ξ]`, `Ĝ[ξ]`, `M[ξ]`, row-major).
+/// Where the `A²` transformed values of each tile live: value `ξ` of tile `k` is the 16-lane
+/// row at `ξ·plane + k·tile` (the GEMM operand planes `V[ξ]`, `Ĝ[ξ]`, `M[ξ]`, row-major).
 #[derive(Clone, Copy)]
 struct TileStrides {
     plane: usize,
@@ -802,7 +860,7 @@ unsafe fn run(
         let f = |ob: usize| {
             let (o0, rows) = (16 * ob, 16.min(no - 16 * ob));
             if ncp == nc {
-                // SAFETY: the task writes rows o0..o0+rows of every plane of u (16·nop·ncp),
+                // SAFETY: the task writes rows o0..o0+rows of every plane of u (A²·nop·ncp),
                 // which are its alone.
                 unsafe {
                     let at = uptr.add(o0 * ncp);
@@ -925,7 +983,7 @@ multiversion!(unsafe fn grad2(yb: &[f32], oh_ow: (usize, usize), dil: (usize, us
 multiversion!(unsafe fn grad4(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => grad_body::<4, 6>);
 
 /// Weight gradient `dw += Σ_n gy ⋆ x` of a [`supports`]ed convolution: with `Y = Aᵀ[(G·g·Gᵀ) ⊙
-/// V]A` per tile, `∂⟨gy, Y⟩/∂g = Gᵀ[(A·gy·Aᵀ) ⊙ V]G`, so `dU[ξ] = Σ_tiles Ĝ[ξ]ᵀ·V[ξ]` (16 GEMMs
+/// V]A` per tile, `∂⟨gy, Y⟩/∂g = Gᵀ[(A·gy·Aᵀ) ⊙ V]G`, so `dU[ξ] = Σ_tiles Ĝ[ξ]ᵀ·V[ξ]` (`A²` GEMMs
 /// reducing over all tiles of all images, `o × tiles` by `tiles × c`) with the forward's input
 /// transform `V` and the transformed cotangent `Ĝ`, then `dw += Gᵀ·dU·G` per kernel.
 ///
