@@ -49,10 +49,23 @@
 //! F(2×2) and direct as at 512.) F(2×2) is more accurate than the direct kernels (its GEMMs
 //! sum in blocks); F(4×4) has 3× the direct kernels' mean error and 5–10× their worst, from
 //! the ±8 and ±4 of `Aᵀ` and the 1/24 of `G`. `tests/kernels_cnn.rs` bounds F(2×2) by 1e-5 and
-//! F(4×4) by 1e-4; the network parity tests (`tests/parity.rs`) pass at their PyTorch noise
-//! floors with the default choice of [`super::Algo`].
+//! F(4×4) by 1e-4. With F(4×4) forwards the whole network's outputs miss the 1e-4 floor of
+//! `tests/parity.rs` (`full_forward_eval`), so the defaults ([`forward_tile`],
+//! [`gradient_tile`]) use it for the input and weight gradients only, whose ≈ 1e-3 floors it
+//! meets.
 //!
-//! Speed: see [`super::Algo::choose_forward`] and BENCHMARKS.md ("Convolution").
+//! Speed on the AVX2 EPYC (one thread, on-CPU time, ms, medians of three rounds on a loaded
+//! machine; BENCHMARKS.md "Convolution"), 512→512 at [3, 512, 24, 80], F(2×2) → F(4×4):
+//!
+//! | dilation | forward | input gradient | weight gradient |
+//! |---|---|---|---|
+//! | 4 | 213 → 171 | 196 → 163 | 313 → 218 |
+//! | 2 | 175 → 125 | 182 → 127 | 259 → 150 |
+//! | 1 | 212 → 121 | 189 → 126 | 250 → 141 |
+//!
+//! At d4 the 6×20 phase planes waste a quarter of the 4×4 tiles' rows (8 computed for 6) and
+//! F(4×4) still does 1.33× fewer products than F(2×2); it loses only where the batch has few
+//! tiles ([`MIN_TILES_F4`]).
 
 use faer::{MatMut, MatRef, Par};
 use rayon::prelude::*;
@@ -100,8 +113,8 @@ pub fn gradient_tile(g: &Geom) -> Option<Tile> {
 ///
 /// On the AVX2 EPYC Winograd wins far below 256 channels (one thread, on-CPU time,
 /// forward + backward, BENCHMARKS.md "Convolution"; F(2×2) / F(4×4) / direct): 64→64 at 96×320
-/// b3 252 / 251 / 494 ms, 128→128 at 48×160 b3 184 / 153 / 531, 256→128 at 48×160 b3
-/// 405 / 276 / 1051. The threshold stays: F(2×2) is known to lose there with AVX-512 (above),
+/// b3 252 / 250 / 494 ms, 128→128 at 48×160 b3 194 / 158 / 531, 256→128 at 48×160 b3
+/// 458 / 276 / 1051. The threshold stays: F(2×2) is known to lose there with AVX-512 (above),
 /// and F(4×4) on the 64- and 128-channel layers takes the ResNet encoders' training gradients
 /// past their parity floors (`teacher_encoder_train`, `pose_encoder_train`: up to 1.45× the
 /// tolerance).
@@ -109,9 +122,9 @@ const MIN_CHANNELS: usize = 256;
 
 /// Fewest 4×4 tiles (over the batch) for which [`gradient_tile`] picks F(4×4). Each of its 36
 /// GEMMs streams a `c × o` transformed weight plane (2.25× F(2×2)'s weight traffic) for only
-/// `tiles` rows: 512→512 at 6×20 b1 (10 tiles) takes 56 ms forward + backward against
-/// F(2×2)'s 31, at 12×40 b1 (30 tiles) 65 against 61, while 256→256 d2 at 24×80 b1 (120 tiles)
-/// gains, 36 against 52.
+/// `tiles` rows. On the AVX2 EPYC (one thread, on-CPU time, forward + backward), 512→512 at
+/// 6×20 b1 (10 tiles) takes 56 ms against F(2×2)'s 34, at 12×40 b1 (30 tiles) 90 against 74,
+/// while 256→256 d2 at 24×80 b1 (120 tiles) gains, 40 against 55.
 const MIN_TILES_F4: usize = 64;
 
 /// The output tile of the minimal filtering.
@@ -536,6 +549,7 @@ multiversion!(unsafe fn input4(xb: &[f32], wb: usize, dil: (usize, usize), tiles
 /// `k`'s `A²` values are `m[ms.at(ξ, k)..][..16]` (16 output-channel lanes); its `M × M`
 /// outputs go to `y[(oy·ow + ox)·16..]` when inside the `oh × ow` output.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // s[·][j] picks column j of every row
 fn output_body<const M: usize, const A: usize>(
     m: &[f32],
     ms: TileStrides,
