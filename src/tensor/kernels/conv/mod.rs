@@ -6,7 +6,7 @@
 //!   the backward kernels **accumulate** into their destination.
 //! * [`reference`] is the naive seven-loop definition (the oracle), generic over the float type.
 //!
-//! Four algorithms ([`Algo`], chosen per shape by [`Algo::choose_forward`],
+//! Four algorithms, Winograd with two tiles ([`Algo`], chosen per shape by [`Algo::choose_forward`],
 //! [`Algo::choose_input_grad`] and [`Algo::choose_weight_grad`]):
 //!
 //! * **Winograd** (forward, input and weight gradient of 3×3 stride-1 layers with ≥ 256 input
