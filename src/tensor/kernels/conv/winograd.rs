@@ -1,35 +1,71 @@
-//! Winograd F(2×2, 3×3) forward of wide 3×3 stride-1 convolutions, any dilation: 16 products
-//! per 2×2 output tile instead of 36, so the reduction's multiply–adds drop by 2.25×.
+//! Winograd minimal filtering of wide 3×3 stride-1 convolutions, any dilation — forward, input
+//! gradient and weight gradient — with two output tiles ([`Tile`]): F(2×2, 3×3), 16 products
+//! per 2×2 outputs instead of 36 (2.25× fewer multiply–adds in the reduction), and F(4×4, 3×3),
+//! 36 products per 4×4 outputs instead of 144 (4×, i.e. 1.78× fewer than F(2×2)).
 //!
 //! # Scheme (Lavin & Gray's minimal filtering, correlation form)
-//! In one dimension, outputs `y0 = Σ g_k d_k`, `y1 = Σ g_k d_{k+1}` of a 3-tap filter on four
-//! inputs are `y0 = m0 + m1 + m2`, `y1 = m1 − m2 − m3` with `m = u ⊙ v`,
-//! `v = (d0 − d2, d1 + d2, d2 − d1, d1 − d3)` and `u = (g0, (g0+g2+g1)/2, (g0+g2−g1)/2, g2)`;
-//! the 2-D transform applies it along rows and columns. For every one of the 16 transformed
-//! positions `ξ`, `M[ξ] = V[ξ] · U[ξ]ᵀ` is one GEMM (`tiles × c` by `c × o`, through faer), and
-//! the output transform turns the 16 `M` values of a tile into its 2×2 outputs.
+//! In one dimension, the `m` outputs `y_i = Σ_k g_k d_{i+k}` of a 3-tap filter on `A = m + 2`
+//! inputs are `y = Aᵀ·[(G·g) ⊙ (Bᵀ·d)]`. F(2, 3): `Bᵀ·d = (d0 − d2, d1 + d2, d2 − d1, d1 − d3)`,
+//! `G·g = (g0, (g0+g2+g1)/2, (g0+g2−g1)/2, g2)`, `y = (m0 + m1 + m2, m1 − m2 − m3)`.
+//! F(4, 3) uses the interpolation points 0, ±1, ±2 and ∞ (the formulas are at `bt`, `g_col` and
+//! `atr`). The 2-D transforms apply them along rows and columns. For every one of the `A²`
+//! transformed positions `ξ`, `M[ξ] = V[ξ] · U[ξ]ᵀ` is one GEMM (`tiles × c` by `c × o`, through
+//! faer), and the output transform turns the `A²` values of a tile into its `m × m` outputs.
 //!
-//! With dilation `d` a tile covers outputs `(r, c)`, `(r, c + d)`, `(r + d, c)`, `(r + d, c + d)`
-//! and reads the 4×4 inputs `d` apart; tile origins are the positions `p` with `p mod 2d < d`
-//! (per axis), which cover every output once.
+//! With dilation `d` a tile covers outputs `(r + d·i, c + d·j)`, `i, j < m`, and reads the
+//! `A × A` inputs `d` apart; tile origins are the positions `p` with `p mod m·d < d` (per axis),
+//! which cover every output once (the last tile of a phase may overhang the output: its extra
+//! outputs are dropped, and its cotangents count as zero).
 //!
 //! # Layout
 //! Transforms run 16 channels at a time, one per vector lane: each image's 16-channel block is
 //! transposed (16 × 16 register transposes, `retile`) into a zero-padded
-//! position-major image, the 16 transformed values of a tile are 16 lane-rows of `V[ξ]`
+//! position-major image, the `A²` transformed values of a tile are lane-rows of `V[ξ]`
 //! (`tiles × c`, row-major), and the output transform reads lane-rows of `M[ξ]` and transposes
-//! its 2×2 results back into the NCHW planes with the bias (`untile`). `V` and `M`
-//! start on 64-byte boundaries so that no lane-row straddles two cache lines.
+//! its results back into the NCHW planes with the bias (`untile`). `V` and `M`
+//! start on 64-byte boundaries so that no lane-row straddles two cache lines. The weight
+//! transforms also take 16 channels per lane, so that each plane of `U` receives runs of 16.
 //!
-//! Against the direct kernels on this CPU (one thread): 512→512 d4 at 24×80 b3 ≈ 190 → 136–145 ms,
-//! 256→256 d2 b1 15.2 → 11–12 ms (BENCHMARKS.md, "Convolution").
+//! # Determinism and accuracy
+//! The transforms are additions, subtractions and products by constants in a fixed order, never
+//! fused (F(2×2)'s halving is exact; F(4×4)'s weight transform multiplies by the rounded
+//! 1/6, 1/12 and 1/24), the GEMMs reduce over channels in faer's fixed order and run one per
+//! task, so results do not depend on the thread count or the instruction set
+//! (`tests/kernels_cnn.rs` checks every level the CPU has, bit for bit).
 //!
-//! All sums are additions and subtractions in a fixed order (the weight transform's halving is
-//! exact), the GEMMs reduce over channels in faer's fixed order and run one per task, so results
-//! do not depend on the thread count or the instruction set. The error is of the same order as a
-//! direct convolution's (the transforms only add and subtract neighbouring values);
-//! `tests/kernels_cnn.rs` holds it to the same 1e-5 relative bound against the f64 reference,
-//! and the network parity tests to their PyTorch noise floors.
+//! Against the f64 reference (`examples/wino_accuracy.rs`; inputs, weights, cotangents uniform
+//! in [−1, 1]; max |error| / max |reference|, and mean |error| / mean |reference|), 512→512 at
+//! [3, 512, 24, 80]:
+//!
+//! | | forward max / mean | input grad max / mean | weight grad max / mean |
+//! |---|---|---|---|
+//! | direct, d1 | 3.0e-6 / 1.05e-6 | 2.9e-6 / 1.05e-6 | 3.1e-6 / 1.17e-6 |
+//! | F(2×2), d1 | 9.8e-7 / 6.7e-7 | 8.9e-7 / 6.7e-7 | 9.4e-7 / 6.5e-7 |
+//! | F(4×4), d1 | 2.9e-5 / 3.3e-6 | 2.0e-5 / 3.3e-6 | 1.5e-5 / 3.0e-6 |
+//! | F(4×4), d2 | 2.0e-5 / 3.4e-6 | 1.9e-5 / 3.4e-6 | 1.4e-5 / 3.1e-6 |
+//! | F(4×4), d4 | 1.7e-5 / 3.0e-6 | 1.6e-5 / 3.0e-6 | 9.1e-6 / 3.2e-6 |
+//!
+//! (256→256 d2 at [1, 256, 24, 80]: F(4×4) 1.6e-5 / 2.4e-6, 1.3e-5 / 2.4e-6, 6.0e-6 / 1.8e-6;
+//! F(2×2) and direct as at 512.) F(2×2) is more accurate than the direct kernels (its GEMMs
+//! sum in blocks); F(4×4) has 3× the direct kernels' mean error and 5–10× their worst, from
+//! the ±8 and ±4 of `Aᵀ` and the 1/24 of `G`. `tests/kernels_cnn.rs` bounds F(2×2) by 1e-5 and
+//! F(4×4) by 1e-4. With F(4×4) forwards the whole network's outputs miss the 1e-4 floor of
+//! `tests/parity.rs` (`full_forward_eval`), so the defaults ([`forward_tile`],
+//! [`gradient_tile`]) use it for the input and weight gradients only, whose ≈ 1e-3 floors it
+//! meets.
+//!
+//! Speed on the AVX2 EPYC (one thread, on-CPU time, ms, medians of three rounds on a loaded
+//! machine; BENCHMARKS.md "Convolution"), 512→512 at [3, 512, 24, 80], F(2×2) → F(4×4):
+//!
+//! | dilation | forward | input gradient | weight gradient |
+//! |---|---|---|---|
+//! | 4 | 213 → 171 | 196 → 163 | 313 → 218 |
+//! | 2 | 175 → 125 | 182 → 127 | 259 → 150 |
+//! | 1 | 212 → 121 | 189 → 126 | 250 → 141 |
+//!
+//! At d4 the 6×20 phase planes waste a quarter of the 4×4 tiles' rows (8 computed for 6) and
+//! F(4×4) still does 1.33× fewer products than F(2×2); it loses only where the batch has few
+//! tiles ([`MIN_TILES_F4`]).
 
 use faer::{MatMut, MatRef, Par};
 use rayon::prelude::*;
@@ -43,23 +79,203 @@ pub fn supports(g: &Geom) -> bool {
     g.kh == 3 && g.kw == 3 && g.stride == (1, 1)
 }
 
-/// True when the forward uses this path by default: [`supports`] and at least [`MIN_CHANNELS`]
-/// input and output channels.
-pub fn applicable(g: &Geom) -> bool {
-    supports(g) && g.c >= MIN_CHANNELS && g.o >= MIN_CHANNELS
+/// The tile the forward of `g` uses by default, if any ([`super::Algo::choose_forward`]):
+/// F(2×2) for 3×3 stride-1 layers with at least [`MIN_CHANNELS`] input and output channels.
+/// F(4×4) is not used for forwards: its error (module docs) takes the whole network's
+/// forward outputs past the 1e-4 relative tolerance of `tests/parity.rs` (`full_forward_eval`:
+/// `ref_disp` 1.4e-4, `temp_attn` 7.6e-3 against 5.7e-3).
+pub fn forward_tile(g: &Geom) -> Option<Tile> {
+    (supports(g) && g.c.min(g.o) >= MIN_CHANNELS).then_some(Tile::F2)
 }
 
-/// Channel threshold of [`applicable`]. Narrower layers have GEMMs with a short reduction and
-/// relatively more transform traffic (`V` and `M` are 16 × tiles × channels each): against the
-/// direct kernels, one thread, 128→128 at 48×160 b3 73 vs 46 ms and 256→128 123 vs 90 ms (though
-/// 128→128 at 24×80 b3 10.7 vs 11.9), while 256→256 d2 at 48×160 b1 is level (58–62 vs 62–63)
-/// and every 512-channel case gains (48×160 b1 178 vs 250 ms, 12×40 b1 12–14 vs 18).
+/// The tile the input and weight gradients of `g` use by default, if any
+/// ([`super::Algo::choose_input_grad`], [`super::Algo::choose_weight_grad`]): as
+/// [`forward_tile`], but F(4×4) where the batch has at least [`MIN_TILES_F4`] 4×4 tiles. The
+/// gradients are held to about 1e-3 (`tests/parity.rs`), which F(4×4) meets at these widths.
+/// Depends on the shape only, never on the instruction set or the thread count.
+pub fn gradient_tile(g: &Geom) -> Option<Tile> {
+    forward_tile(g)?;
+    let m = Tile::F4.m();
+    let tiles4 = origins(g.oh, g.dil.0, m).len() * origins(g.ow, g.dil.1, m).len();
+    Some(if g.n.saturating_mul(tiles4) >= MIN_TILES_F4 {
+        Tile::F4
+    } else {
+        Tile::F2
+    })
+}
+
+/// Channel threshold of [`forward_tile`] and [`gradient_tile`]. Narrower layers have GEMMs with
+/// a short reduction and relatively more transform traffic (`V` and `M` are `A²` × tiles ×
+/// channels each). With AVX-512, against the direct kernels, one thread, 128→128 at 48×160 b3
+/// F(2×2) 73 vs 46 ms and 256→128 123 vs 90 ms (though 128→128 at 24×80 b3 10.7 vs 11.9), while
+/// 256→256 d2 at 48×160 b1 is level (58–62 vs 62–63) and every 512-channel case gains (48×160
+/// b1 178 vs 250 ms, 12×40 b1 12–14 vs 18).
+///
+/// On the AVX2 EPYC Winograd wins far below 256 channels (one thread, on-CPU time,
+/// forward + backward, BENCHMARKS.md "Convolution"; F(2×2) / F(4×4) / direct): 64→64 at 96×320
+/// b3 252 / 250 / 494 ms, 128→128 at 48×160 b3 194 / 158 / 531, 256→128 at 48×160 b3
+/// 458 / 276 / 1051. The threshold stays: F(2×2) is known to lose there with AVX-512 (above),
+/// and F(4×4) on the 64- and 128-channel layers takes the ResNet encoders' training gradients
+/// past their parity floors (`teacher_encoder_train`, `pose_encoder_train`: up to 1.45× the
+/// tolerance).
 const MIN_CHANNELS: usize = 256;
 
-/// Tile origins along one axis of `n` outputs with dilation `d`: positions `a + 2d·k` for every
-/// phase `a < d` (each tile covers the origin and the origin + `d`).
-fn origins(n: usize, d: usize) -> Vec<usize> {
-    (0..n).filter(|&p| p % (2 * d) < d).collect()
+/// Fewest 4×4 tiles (over the batch) for which [`gradient_tile`] picks F(4×4). Each of its 36
+/// GEMMs streams a `c × o` transformed weight plane (2.25× F(2×2)'s weight traffic) for only
+/// `tiles` rows. On the AVX2 EPYC (one thread, on-CPU time, forward + backward), 512→512 at
+/// 6×20 b1 (10 tiles) takes 56 ms against F(2×2)'s 34, at 12×40 b1 (30 tiles) 90 against 74,
+/// while 256→256 d2 at 24×80 b1 (120 tiles) gains, 40 against 55.
+const MIN_TILES_F4: usize = 64;
+
+/// The output tile of the minimal filtering.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Tile {
+    /// F(2×2, 3×3): 4×4 transformed values per 2×2 outputs.
+    F2,
+    /// F(4×4, 3×3): 6×6 transformed values per 4×4 outputs.
+    F4,
+}
+
+impl Tile {
+    /// Outputs per tile along one axis.
+    fn m(self) -> usize {
+        match self {
+            Tile::F2 => 2,
+            Tile::F4 => 4,
+        }
+    }
+
+    /// Transformed values per tile along one axis (`m + 2`).
+    fn alpha(self) -> usize {
+        self.m() + 2
+    }
+
+    /// Transformed values per tile: the number of GEMMs.
+    fn planes(self) -> usize {
+        self.alpha() * self.alpha()
+    }
+
+    /// [`weight_transform_body`] at `isa`.
+    ///
+    /// # Safety
+    /// As [`weight_transform_body`].
+    unsafe fn weight_transform(self, isa: Isa, w: &[f32], nc: usize, u: SyncPtr, ld: usize) {
+        // SAFETY: the contract.
+        unsafe {
+            match self {
+                Tile::F2 => weight_transform2(isa, w, nc, u, ld),
+                Tile::F4 => weight_transform4(isa, w, nc, u, ld),
+            }
+        }
+    }
+
+    /// [`input_body`] at `isa`.
+    ///
+    /// # Safety
+    /// As [`input_body`].
+    #[allow(clippy::too_many_arguments)] // input_body's arguments, the tile and the level
+    unsafe fn input(
+        self,
+        isa: Isa,
+        xb: &[f32],
+        wb: usize,
+        dil: (usize, usize),
+        tiles: &[(usize, usize)],
+        v: SyncPtr,
+        vs: TileStrides,
+    ) {
+        // SAFETY: the contract.
+        unsafe {
+            match self {
+                Tile::F2 => input2(isa, xb, wb, dil, tiles, v, vs),
+                Tile::F4 => input4(isa, xb, wb, dil, tiles, v, vs),
+            }
+        }
+    }
+
+    /// [`output_body`] at `isa`.
+    #[allow(clippy::too_many_arguments)] // output_body's arguments, the tile and the level
+    fn output(
+        self,
+        isa: Isa,
+        m: &[f32],
+        ms: TileStrides,
+        tiles: &[(usize, usize)],
+        dil: (usize, usize),
+        oh_ow: (usize, usize),
+        y: &mut [f32],
+    ) {
+        match self {
+            Tile::F2 => output2(isa, m, ms, tiles, dil, oh_ow, y),
+            Tile::F4 => output4(isa, m, ms, tiles, dil, oh_ow, y),
+        }
+    }
+
+    /// [`grad_body`] at `isa`.
+    ///
+    /// # Safety
+    /// As [`grad_body`].
+    #[allow(clippy::too_many_arguments)] // grad_body's arguments, the tile and the level
+    unsafe fn grad(
+        self,
+        isa: Isa,
+        yb: &[f32],
+        oh_ow: (usize, usize),
+        dil: (usize, usize),
+        tiles: &[(usize, usize)],
+        v: SyncPtr,
+        vs: TileStrides,
+    ) {
+        // SAFETY: the contract.
+        unsafe {
+            match self {
+                Tile::F2 => grad2(isa, yb, oh_ow, dil, tiles, v, vs),
+                Tile::F4 => grad4(isa, yb, oh_ow, dil, tiles, v, vs),
+            }
+        }
+    }
+
+    /// [`weight_grad_body`].
+    fn weight_grad<'a>(self, du: impl Fn(usize) -> &'a [f32], k: &mut [f32]) {
+        match self {
+            Tile::F2 => weight_grad_body::<4>(du, k),
+            Tile::F4 => weight_grad_body::<6>(du, k),
+        }
+    }
+}
+
+/// `k[l·9 + ky·3 + kx] += (Gᵀ·dU_l·G)[ky][kx]` for the kernels `l < k.len() / 9` (at most 16, one
+/// per lane) of the `A × A` transformed gradients `dU_l[ξ] = du(ξ)[l]`.
+#[inline(always)]
+fn weight_grad_body<'a, const A: usize>(du: impl Fn(usize) -> &'a [f32], k: &mut [f32]) {
+    let nl = k.len() / 9;
+    let mut m = [[[0.0f32; 16]; A]; A];
+    for (xi, v) in m.as_flattened_mut().iter_mut().enumerate() {
+        v[..nl].copy_from_slice(&du(xi)[..nl]);
+    }
+    let mut out = [[0.0f32; 16]; 9];
+    for l in 0..16 {
+        let cols: [[f32; 3]; A] =
+            std::array::from_fn(|i| gt_col::<A>(std::array::from_fn(|j| m[i][j][l])));
+        for kx in 0..3 {
+            let r = gt_col::<A>(std::array::from_fn(|i| cols[i][kx]));
+            for (ky, &e) in r.iter().enumerate() {
+                out[ky * 3 + kx][l] = e;
+            }
+        }
+    }
+    for (l, kl) in k.chunks_exact_mut(9).enumerate() {
+        for (t, e) in kl.iter_mut().enumerate() {
+            *e += out[t][l];
+        }
+    }
+}
+
+/// Tile origins along one axis of `n` outputs with dilation `d` and `m` outputs per tile:
+/// positions `a + m·d·k` for every phase `a < d` (each tile covers the origin and the next
+/// `m − 1` positions `d` apart).
+fn origins(n: usize, d: usize, m: usize) -> Vec<usize> {
+    (0..n).filter(|&p| p % (m * d) < d).collect()
 }
 
 /// Sizes shared by the passes.
@@ -76,8 +292,8 @@ struct Dims {
 }
 
 impl Dims {
-    fn of(g: &Geom) -> Dims {
-        let tiles = tiles_of(g);
+    fn of(g: &Geom, t: Tile) -> Dims {
+        let tiles = tiles_of(g, t);
         let tpi = tiles.len();
         let nob = g.o.div_ceil(16);
         Dims {
@@ -92,44 +308,64 @@ impl Dims {
 }
 
 /// The tile origins `(row, column)` of one image's output, row-major.
-fn tiles_of(g: &Geom) -> Vec<(usize, usize)> {
-    let (rs, cs) = (origins(g.oh, g.dil.0), origins(g.ow, g.dil.1));
+fn tiles_of(g: &Geom, t: Tile) -> Vec<(usize, usize)> {
+    let m = t.m();
+    let (rs, cs) = (origins(g.oh, g.dil.0, m), origins(g.ow, g.dil.1, m));
     rs.iter()
         .flat_map(|&r| cs.iter().map(move |&c| (r, c)))
         .collect()
 }
 
-/// `u[ξ·ld + r·nc + c]` (the transformed 3×3 kernels of output rows `r < w.len() / (9·nc)`)
-/// from `w[r][c][3][3]`.
+/// `u[ξ·ld + r·nc + c]` (the transformed 3×3 kernels `G·g·Gᵀ`, `A × A` values, of output rows
+/// `r < w.len() / (9·nc)`) from `w[r][c][3][3]`.
 ///
 /// # Safety
 /// Those elements of `u` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
-#[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
-unsafe fn weight_transform_body(w: &[f32], nc: usize, u: SyncPtr, ld: usize) {
+#[allow(clippy::needless_range_loop)] // cols[·][i] picks row i of every column
+unsafe fn weight_transform_body<const A: usize>(w: &[f32], nc: usize, u: SyncPtr, ld: usize) {
+    // 16 channels at a time, one per lane, so that the products vectorise and each plane
+    // receives whole runs of 16 values instead of one value per kernel.
     for (r, wr) in w.chunks_exact(9 * nc).enumerate() {
-        for (c, k) in wr.chunks_exact(9).enumerate() {
-            // G·g (4 × 3), then (G·g)·Gᵀ (4 × 4); g0 + g2 first, as in the 1-D formula.
-            let gt = |g0: f32, g1: f32, g2: f32| {
-                [g0, 0.5 * ((g0 + g2) + g1), 0.5 * ((g0 + g2) - g1), g2]
-            };
-            let cols: [[f32; 4]; 3] = std::array::from_fn(|j| gt(k[j], k[3 + j], k[6 + j]));
-            for i in 0..4 {
-                let row = gt(cols[0][i], cols[1][i], cols[2][i]);
-                for (j, &e) in row.iter().enumerate() {
+        for c0 in (0..nc).step_by(16) {
+            let nl = 16.min(nc - c0);
+            let mut taps = [[0.0f32; 16]; 9];
+            for (l, k) in wr[c0 * 9..][..nl * 9].chunks_exact(9).enumerate() {
+                for t in 0..9 {
+                    taps[t][l] = k[t];
+                }
+            }
+            let mut out = [[[0.0f32; 16]; A]; A];
+            for l in 0..16 {
+                // G·g (A × 3), then (G·g)·Gᵀ (A × A).
+                let cols: [[f32; A]; 3] =
+                    std::array::from_fn(|j| g_col(taps[j][l], taps[3 + j][l], taps[6 + j][l]));
+                for i in 0..A {
+                    let row: [f32; A] = g_col(cols[0][i], cols[1][i], cols[2][i]);
+                    for j in 0..A {
+                        out[i][j][l] = row[j];
+                    }
+                }
+            }
+            for i in 0..A {
+                for j in 0..A {
                     // SAFETY: the contract.
-                    unsafe { *u.get().add((i * 4 + j) * ld + r * nc + c) = e };
+                    unsafe {
+                        let at = u.get().add((i * A + j) * ld + r * nc + c0);
+                        std::ptr::copy_nonoverlapping(out[i][j].as_ptr(), at, nl)
+                    };
                 }
             }
         }
     }
 }
-multiversion!(unsafe fn weight_transform_isa(w: &[f32], nc: usize, u: SyncPtr, ld: usize) => weight_transform_body);
+multiversion!(unsafe fn weight_transform2(w: &[f32], nc: usize, u: SyncPtr, ld: usize) => weight_transform_body::<4>);
+multiversion!(unsafe fn weight_transform4(w: &[f32], nc: usize, u: SyncPtr, ld: usize) => weight_transform_body::<6>);
 
 type Lanes = [f32; 16];
 
-/// Where the 16 transformed values of each tile live: value `ξ` of tile `k` is the 16-lane row
-/// at `ξ·plane + k·tile` (the 16 GEMM operand planes `V[ξ]`, `Ĝ[ξ]`, `M[ξ]`, row-major).
+/// Where the `A²` transformed values of each tile live: value `ξ` of tile `k` is the 16-lane
+/// row at `ξ·plane + k·tile` (the GEMM operand planes `V[ξ]`, `Ĝ[ξ]`, `M[ξ]`, row-major).
 #[derive(Clone, Copy)]
 struct TileStrides {
     plane: usize,
@@ -143,29 +379,139 @@ impl TileStrides {
     }
 }
 
-/// `(d0 − d2, d1 + d2, d2 − d1, d1 − d3)` lane-wise.
+/// `Bᵀ·d` along one axis, lane-wise: `A` inputs `d` apart to `A` transformed values. F(2, 3):
+/// `(d0 − d2, d1 + d2, d2 − d1, d1 − d3)`; F(4, 3) (points 0, ±1, ±2, ∞):
+/// `(4d0 − 5d2 + d4, −4d1 − 4d2 + d3 + d4, 4d1 − 4d2 − d3 + d4, −2d1 − d2 + 2d3 + d4,
+/// 2d1 − d2 − 2d3 + d4, 4d1 − 5d3 + d5)`, grouped so that each product is by 2 or 4 (exact).
 #[inline(always)]
-fn bt(d: [&Lanes; 4]) -> [Lanes; 4] {
-    let mut r = [[0.0f32; 16]; 4];
+fn bt<'a, const A: usize>(d: impl Fn(usize) -> &'a Lanes, r: &mut [Lanes; A]) {
+    let d: [&Lanes; A] = std::array::from_fn(d);
     for l in 0..16 {
-        let (d0, d1, d2, d3) = (d[0][l], d[1][l], d[2][l], d[3][l]);
-        r[0][l] = d0 - d2;
-        r[1][l] = d1 + d2;
-        r[2][l] = d2 - d1;
-        r[3][l] = d1 - d3;
+        if A == 4 {
+            let (d0, d1, d2, d3) = (d[0][l], d[1][l], d[2][l], d[3][l]);
+            r[0][l] = d0 - d2;
+            r[1][l] = d1 + d2;
+            r[2][l] = d2 - d1;
+            r[3][l] = d1 - d3;
+        } else {
+            let (d0, d1, d2, d3, d4, d5) = (d[0][l], d[1][l], d[2][l], d[3][l], d[4][l], d[5][l]);
+            let (e, f) = (d4 - d2, d3 - d1);
+            r[0][l] = e + 4.0 * (d0 - d2);
+            r[1][l] = (d3 + d4) - 4.0 * (d1 + d2);
+            r[2][l] = (d4 - d3) + 4.0 * (d1 - d2);
+            r[3][l] = e + 2.0 * f;
+            r[4][l] = e - 2.0 * f;
+            r[5][l] = (d5 - d3) + 4.0 * (d1 - d3);
+        }
+    }
+}
+
+/// `Aᵀ·m` along one axis, lane-wise: `A` products to `M` outputs. F(2, 3):
+/// `(m0 + m1 + m2, m1 − m2 − m3)`; F(4, 3): with `p, q = m1 ± m2`, `r, s = m3 ± m4`,
+/// `(m0 + p + r, q + 2s, p + 4r, q + 8s + m5)`.
+#[inline(always)]
+fn atr<'a, const M: usize, const A: usize>(m: impl Fn(usize) -> &'a Lanes, y: &mut [Lanes; M]) {
+    let m: [&Lanes; A] = std::array::from_fn(m);
+    for l in 0..16 {
+        if A == 4 {
+            let (m0, m1, m2, m3) = (m[0][l], m[1][l], m[2][l], m[3][l]);
+            y[0][l] = (m0 + m1) + m2;
+            y[1][l] = (m1 - m2) - m3;
+        } else {
+            let (p, q) = (m[1][l] + m[2][l], m[1][l] - m[2][l]);
+            let (r, s) = (m[3][l] + m[4][l], m[3][l] - m[4][l]);
+            y[0][l] = (m[0][l] + p) + r;
+            y[1][l] = q + 2.0 * s;
+            y[2][l] = p + 4.0 * r;
+            y[3][l] = (q + 8.0 * s) + m[5][l];
+        }
+    }
+}
+
+/// `A·g` along one axis, lane-wise (the adjoint of [`atr`]): `M` cotangents to `A` values.
+/// F(2, 3): `(g0, g0 + g1, g0 − g1, −g1)`; F(4, 3): with `p = g0 + g2`, `q = g1 + g3`,
+/// `p′ = g0 + 4g2`, `q′ = 2g1 + 8g3`, `(g0, p + q, p − q, p′ + q′, p′ − q′, g3)`.
+#[inline(always)]
+fn a_col<'a, const M: usize, const A: usize>(g: impl Fn(usize) -> &'a Lanes, r: &mut [Lanes; A]) {
+    let g: [&Lanes; M] = std::array::from_fn(g);
+    for l in 0..16 {
+        if A == 4 {
+            let (g0, g1) = (g[0][l], g[1][l]);
+            r[0][l] = g0;
+            r[1][l] = g0 + g1;
+            r[2][l] = g0 - g1;
+            r[3][l] = -g1;
+        } else {
+            let (g0, g1, g2, g3) = (g[0][l], g[1][l], g[2][l], g[3][l]);
+            let (p, q) = (g0 + g2, g1 + g3);
+            let (p4, q4) = (g0 + 4.0 * g2, 2.0 * g1 + 8.0 * g3);
+            r[0][l] = g0;
+            r[1][l] = p + q;
+            r[2][l] = p - q;
+            r[3][l] = p4 + q4;
+            r[4][l] = p4 - q4;
+            r[5][l] = g3;
+        }
+    }
+}
+
+// F(4, 3)'s weight-transform factors, rounded once (a division per element would cost more than
+// the rest of the weight transform).
+const SIXTH: f32 = 1.0 / 6.0;
+const TWELFTH: f32 = 1.0 / 12.0;
+const TWENTY_FOURTH: f32 = 1.0 / 24.0;
+
+/// `G·g` of one 3-tap filter: F(2, 3) `(g0, (g0 + g2 + g1)/2, (g0 + g2 − g1)/2, g2)` (exact
+/// halving); F(4, 3) `(g0/4, −(g0 + g1 + g2)/6, −(g0 − g1 + g2)/6, (g0 + 2g1 + 4g2)/24,
+/// (g0 − 2g1 + 4g2)/24, g2)`, the divisions as products with the rounded reciprocals.
+#[inline(always)]
+fn g_col<const A: usize>(g0: f32, g1: f32, g2: f32) -> [f32; A] {
+    let mut r = [0.0f32; A];
+    let s = g0 + g2;
+    if A == 4 {
+        r[0] = g0;
+        r[1] = 0.5 * (s + g1);
+        r[2] = 0.5 * (s - g1);
+        r[3] = g2;
+    } else {
+        let t = g0 + 4.0 * g2;
+        r[0] = 0.25 * g0;
+        r[1] = -(s + g1) * SIXTH;
+        r[2] = -(s - g1) * SIXTH;
+        r[3] = (t + 2.0 * g1) * TWENTY_FOURTH;
+        r[4] = (t - 2.0 * g1) * TWENTY_FOURTH;
+        r[5] = g2;
     }
     r
 }
 
-/// The input transform of the tiles `tiles` (origins `(row, col)` in the padded, channel-blocked
-/// image `xb`: position `(r, c)` holds 16 channel lanes at `xb[(r·wb + c)·16..]`), tile `k`'s
-/// value `ξ` into `v[vs.at(ξ, k)..][..16]`.
+/// `Gᵀ·m` of one axis of a transformed kernel gradient (the adjoint of [`g_col`]). F(2, 3):
+/// `(m0 + (m1 + m2)/2, (m1 − m2)/2, (m1 + m2)/2 + m3)`; F(4, 3): with `p = m1 + m2`,
+/// `r = m3 + m4`, `(m0/4 − p/6 + r/24, (m2 − m1)/6 + (m3 − m4)/12, (r − p)/6 + m5)`.
+#[inline(always)]
+fn gt_col<const A: usize>(m: [f32; A]) -> [f32; 3] {
+    if A == 4 {
+        let (p, q) = (0.5 * (m[1] + m[2]), 0.5 * (m[1] - m[2]));
+        [m[0] + p, q, p + m[3]]
+    } else {
+        let (p, r) = (m[1] + m[2], m[3] + m[4]);
+        [
+            (0.25 * m[0] - p * SIXTH) + r * TWENTY_FOURTH,
+            (m[2] - m[1]) * SIXTH + (m[3] - m[4]) * TWELFTH,
+            (r - p) * SIXTH + m[5],
+        ]
+    }
+}
+
+/// The input transform `Bᵀ·d·B` of the tiles `tiles` (origins `(row, col)` in the padded,
+/// channel-blocked image `xb`: position `(r, c)` holds 16 channel lanes at `xb[(r·wb + c)·16..]`),
+/// tile `k`'s value `ξ` into `v[vs.at(ξ, k)..][..16]`.
 ///
 /// # Safety
 /// Those elements of `v` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
-unsafe fn input_body(
+unsafe fn input_body<const A: usize>(
     xb: &[f32],
     wb: usize,
     dil: (usize, usize),
@@ -179,27 +525,32 @@ unsafe fn input_body(
             let p = ((r0 + dh * i) * wb + c0 + dw * j) * 16;
             xb[p..p + 16].try_into().unwrap()
         };
-        // Column transform of each of the four rows, then the same combination of the rows.
-        let rows: [[Lanes; 4]; 4] =
-            std::array::from_fn(|i| bt([at(i, 0), at(i, 1), at(i, 2), at(i, 3)]));
-        for j in 0..4 {
-            let t = bt([&rows[0][j], &rows[1][j], &rows[2][j], &rows[3][j]]);
+        // Column transform of each of the rows, then the same combination of the rows.
+        let mut rows = [[[0.0f32; 16]; A]; A];
+        for (i, ri) in rows.iter_mut().enumerate() {
+            bt(|j| at(i, j), ri);
+        }
+        let mut t = [[0.0f32; 16]; A];
+        for j in 0..A {
+            bt(|i| &rows[i][j], &mut t);
             for (i, ti) in t.iter().enumerate() {
                 // SAFETY: the contract.
                 unsafe {
-                    std::ptr::copy_nonoverlapping(ti.as_ptr(), v.get().add(vs.at(i * 4 + j, k)), 16)
+                    std::ptr::copy_nonoverlapping(ti.as_ptr(), v.get().add(vs.at(i * A + j, k)), 16)
                 };
             }
         }
     }
 }
-multiversion!(unsafe fn input_isa(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => input_body);
+multiversion!(unsafe fn input2(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => input_body::<4>);
+multiversion!(unsafe fn input4(xb: &[f32], wb: usize, dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => input_body::<6>);
 
 /// The output transform `Aᵀ·m·A` of the tiles `tiles` (origins in output coordinates): tile
-/// `k`'s 16 values are `m[ms.at(ξ, k)..][..16]` (16 output-channel lanes); its 2×2 outputs go
-/// to `y[(oy·ow + ox)·16..]` when inside the `oh × ow` output.
+/// `k`'s `A²` values are `m[ms.at(ξ, k)..][..16]` (16 output-channel lanes); its `M × M`
+/// outputs go to `y[(oy·ow + ox)·16..]` when inside the `oh × ow` output.
 #[inline(always)]
-fn output_body(
+#[allow(clippy::needless_range_loop)] // s[·][j] picks column j of every row
+fn output_body<const M: usize, const A: usize>(
     m: &[f32],
     ms: TileStrides,
     tiles: &[(usize, usize)],
@@ -210,36 +561,29 @@ fn output_body(
     let (dh, dw) = dil;
     for (k, &(r0, c0)) in tiles.iter().enumerate() {
         let at = |xi: usize| -> &Lanes { m[ms.at(xi, k)..][..16].try_into().unwrap() };
-        // (s0, s1) = (m0 + m1 + m2, m1 − m2 − m3) along each row, then along the columns.
-        let mut s = [[[0.0f32; 16]; 2]; 4];
+        // Along each row, then along the columns.
+        let mut s = [[[0.0f32; 16]; M]; A];
         for (i, si) in s.iter_mut().enumerate() {
-            let (m0, m1, m2, m3) = (at(4 * i), at(4 * i + 1), at(4 * i + 2), at(4 * i + 3));
-            for l in 0..16 {
-                si[0][l] = (m0[l] + m1[l]) + m2[l];
-                si[1][l] = (m1[l] - m2[l]) - m3[l];
-            }
+            atr::<M, A>(|j| at(A * i + j), si);
         }
-        #[allow(clippy::needless_range_loop)] // s[·][j] picks column j of every row
-        for j in 0..2 {
+        let mut col = [[0.0f32; 16]; M];
+        for j in 0..M {
             let ox = c0 + dw * j;
-            for r in 0..2 {
+            if ox >= ow {
+                continue;
+            }
+            atr::<M, A>(|i| &s[i][j], &mut col);
+            for (r, cr) in col.iter().enumerate() {
                 let oy = r0 + dh * r;
-                if oy >= oh || ox >= ow {
-                    continue;
-                }
-                let d = &mut y[(oy * ow + ox) * 16..][..16];
-                for l in 0..16 {
-                    d[l] = if r == 0 {
-                        (s[0][j][l] + s[1][j][l]) + s[2][j][l]
-                    } else {
-                        (s[1][j][l] - s[2][j][l]) - s[3][j][l]
-                    };
+                if oy < oh {
+                    y[(oy * ow + ox) * 16..][..16].copy_from_slice(cr);
                 }
             }
         }
     }
 }
-multiversion!(fn output_isa(m: &[f32], ms: TileStrides, tiles: &[(usize, usize)], dil: (usize, usize), oh_ow: (usize, usize), y: &mut [f32]) => output_body);
+multiversion!(fn output2(m: &[f32], ms: TileStrides, tiles: &[(usize, usize)], dil: (usize, usize), oh_ow: (usize, usize), y: &mut [f32]) => output_body::<2, 4>);
+multiversion!(fn output4(m: &[f32], ms: TileStrides, tiles: &[(usize, usize)], dil: (usize, usize), oh_ow: (usize, usize), y: &mut [f32]) => output_body::<4, 6>);
 
 /// Runs `f(0..n)`, in parallel when there are several threads.
 fn each(n: usize, f: &(dyn Fn(usize) + Sync)) {
@@ -250,11 +594,18 @@ fn each(n: usize, f: &(dyn Fn(usize) + Sync)) {
     }
 }
 
-/// The input transform of image batch `x` into `v`: 16 planes of `n·tiles × 16⌈c/16⌉` (lanes of
-/// channels past `c` zero), one task per (image, 16-channel block). The block is first
-/// transposed into a zero-padded position-major image (16 lanes per position), extended by one
-/// dilation beyond the padding for the last tiles' reads.
-fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &mut [f32]) {
+/// The input transform of image batch `x` into `v`: `A²` planes of `n·tiles × 16⌈c/16⌉` (lanes
+/// of channels past `c` zero), one task per (image, 16-channel block). The block is first
+/// transposed into a zero-padded position-major image (16 lanes per position), extended by
+/// `m − 1` dilations beyond the padding for the last tiles' reads.
+fn input_transform(
+    isa: Isa,
+    t: Tile,
+    g: &Geom,
+    x: &[f32],
+    tiles: &[(usize, usize)],
+    v: &mut [f32],
+) {
     let (dh, dw) = g.dil;
     let nc = g.c;
     let ip = g.h * g.w;
@@ -262,8 +613,13 @@ fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &
     let ncp = 16 * ncb;
     let tpi = tiles.len();
     let tall = g.n * tpi;
-    assert_eq!(v.len(), 16 * tall * ncp, "conv::winograd: transform buffer");
-    let (hb, wb) = (g.h + 2 * g.pad.0 + dh, g.w + 2 * g.pad.1 + dw);
+    assert_eq!(
+        v.len(),
+        t.planes() * tall * ncp,
+        "conv::winograd: transform buffer"
+    );
+    let ext = t.m() - 1;
+    let (hb, wb) = (g.h + 2 * g.pad.0 + ext * dh, g.w + 2 * g.pad.1 + ext * dw);
     let vptr = SyncPtr(v.as_mut_ptr());
     let vs = TileStrides {
         plane: tall * ncp,
@@ -288,7 +644,7 @@ fn input_transform(isa: Isa, g: &Geom, x: &[f32], tiles: &[(usize, usize)], v: &
         // v, as asserted above), which are its alone.
         unsafe {
             let at = vptr.add(n * tpi * ncp + 16 * cb);
-            input_isa(isa, &xb, wb, g.dil, tiles, at, vs)
+            t.input(isa, &xb, wb, g.dil, tiles, at, vs)
         };
     };
     each(g.n * ncb, &f);
@@ -332,20 +688,21 @@ fn retile_planes(
     }
 }
 
-/// Plane `xi` of 16 row-major `rows × cols` planes in `s`.
+/// Plane `xi` of the row-major `rows × cols` planes in `s`.
 fn plane(s: &[f32], xi: usize, rows: usize, cols: usize) -> MatRef<'_, f32> {
     MatRef::from_row_major_slice(&s[xi * rows * cols..][..rows * cols], rows, cols)
 }
 
-/// `dst[ξ] = a(ξ) · b(ξ)` for the 16 row-major `m × n` planes of `dst`, one faer GEMM per task
-/// (each reduces in faer's fixed order, so the sums do not depend on the thread count).
+/// `dst[ξ] = a(ξ) · b(ξ)` for the `planes` row-major `m × n` planes of `dst`, one faer GEMM per
+/// task (each reduces in faer's fixed order, so the sums do not depend on the thread count).
 fn plane_gemms<'a>(
     dst: &mut [f32],
+    planes: usize,
     (m, n): (usize, usize),
     a: impl Fn(usize) -> MatRef<'a, f32> + Sync,
     b: impl Fn(usize) -> MatRef<'a, f32> + Sync,
 ) {
-    assert_eq!(dst.len(), 16 * m * n, "conv::winograd: GEMM planes");
+    assert_eq!(dst.len(), planes * m * n, "conv::winograd: GEMM planes");
     if m * n == 0 {
         return;
     }
@@ -371,7 +728,14 @@ fn aligned(buf: &mut [f32], n: usize) -> &mut [f32] {
 ///
 /// # Panics
 /// If `g` is not a 3×3 stride-1 convolution or the slices do not match it.
-pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+pub fn forward(
+    isa: Isa,
+    t: Tile,
+    g: &Geom,
+    x: &[f32],
+    wt: &[f32],
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
     check(g, x.len(), wt.len(), bias.map(|b| b.len()));
     let len = g.n * g.o * g.oh * g.ow;
     let mut out: Vec<f32> = Vec::with_capacity(len);
@@ -380,6 +744,7 @@ pub fn forward(isa: Isa, g: &Geom, x: &[f32], wt: &[f32], bias: Option<&[f32]>) 
     unsafe {
         run(
             isa,
+            t,
             g,
             x,
             wt,
@@ -404,7 +769,7 @@ pub fn supports_input_grad(g: &Geom) -> bool {
 ///
 /// # Panics
 /// If `g` is not supported or the slices do not match it.
-pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
+pub fn backward_input(isa: Isa, t: Tile, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]) {
     assert!(
         supports_input_grad(g),
         "conv::winograd::backward_input: needs 3×3, stride 1, pad ≤ 2·dil, got {g:?}"
@@ -443,6 +808,7 @@ pub fn backward_input(isa: Isa, g: &Geom, gy: &[f32], wt: &[f32], dx: &mut [f32]
     unsafe {
         run(
             isa,
+            t,
             &gt,
             gy,
             &wtt,
@@ -473,8 +839,10 @@ fn check(g: &Geom, x: usize, wt: usize, bias: Option<usize>) {
 /// # Safety
 /// `optr` must be valid for `g.n·g.o·oh·ow` writes (and reads for `Add`, initialised), accessed
 /// by no one else during the call; the slices must match `g` ([`check`]).
+#[allow(clippy::too_many_arguments)] // the convolution, its operands and where the output goes
 unsafe fn run(
     isa: Isa,
+    t: Tile,
     g: &Geom,
     x: &[f32],
     wt: &[f32],
@@ -491,13 +859,14 @@ unsafe fn run(
         nob,
         ncp,
         nop,
-    } = Dims::of(g);
-    // Weight transform: 16 planes of nop × ncp (padding rows and columns zero).
+    } = Dims::of(g, t);
+    let planes = t.planes();
+    // Weight transform: A² planes of nop × ncp (padding rows and columns zero).
     // Zeroed only when there are padding rows or columns (every other element is written).
     let mut u = if (nop, ncp) == (no, nc) {
-        Scratch::stale(16 * nop * ncp)
+        Scratch::stale(planes * nop * ncp)
     } else {
-        Scratch::zeroed(16 * nop * ncp)
+        Scratch::zeroed(planes * nop * ncp)
     };
     {
         let uptr = SyncPtr(u.as_mut_ptr());
@@ -505,18 +874,18 @@ unsafe fn run(
         let f = |ob: usize| {
             let (o0, rows) = (16 * ob, 16.min(no - 16 * ob));
             if ncp == nc {
-                // SAFETY: the task writes rows o0..o0+rows of every plane of u (16·nop·ncp),
+                // SAFETY: the task writes rows o0..o0+rows of every plane of u (A²·nop·ncp),
                 // which are its alone.
                 unsafe {
                     let at = uptr.add(o0 * ncp);
-                    weight_transform_isa(isa, &wt[o0 * nc * 9..][..rows * nc * 9], nc, at, ld)
+                    t.weight_transform(isa, &wt[o0 * nc * 9..][..rows * nc * 9], nc, at, ld)
                 };
             } else {
                 for r in 0..rows {
                     // SAFETY: as above, one row at a time (the padded row length differs).
                     unsafe {
                         let at = uptr.add((o0 + r) * ncp);
-                        weight_transform_isa(isa, &wt[(o0 + r) * nc * 9..][..nc * 9], nc, at, ld)
+                        t.weight_transform(isa, &wt[(o0 + r) * nc * 9..][..nc * 9], nc, at, ld)
                     };
                 }
             }
@@ -524,15 +893,16 @@ unsafe fn run(
         each(nob, &f);
     }
 
-    let mut vbuf = Scratch::stale(16 * tall * ncp + 16);
-    let v = aligned(&mut vbuf, 16 * tall * ncp);
-    input_transform(isa, g, x, &tiles, v);
+    let mut vbuf = Scratch::stale(planes * tall * ncp + 16);
+    let v = aligned(&mut vbuf, planes * tall * ncp);
+    input_transform(isa, t, g, x, &tiles, v);
 
-    // The 16 GEMMs M[ξ] (tall × nop) = V[ξ] (tall × ncp) · U[ξ]ᵀ.
-    let mut mbuf = Scratch::stale(16 * tall * nop + 16);
-    let m = aligned(&mut mbuf, 16 * tall * nop);
+    // The A² GEMMs M[ξ] (tall × nop) = V[ξ] (tall × ncp) · U[ξ]ᵀ.
+    let mut mbuf = Scratch::stale(planes * tall * nop + 16);
+    let m = aligned(&mut mbuf, planes * tall * nop);
     plane_gemms(
         m,
+        planes,
         (tall, nop),
         |xi| plane(v, xi, tall, ncp),
         |xi| plane(&u, xi, nop, ncp).transpose(),
@@ -554,7 +924,7 @@ unsafe fn run(
                 bv[..nl].copy_from_slice(&b[16 * ob..][..nl]);
             }
             let mut yb = Scratch::stale(op * 16);
-            output_isa(
+            t.output(
                 isa,
                 &m[n * tpi * nop + 16 * ob..],
                 ms,
@@ -580,21 +950,6 @@ unsafe fn run(
     }
 }
 
-/// `(g0, g0 + g1, g0 − g1, −g1)` lane-wise: the transform `A·gy·Aᵀ` along one axis of a 2×2
-/// cotangent tile.
-#[inline(always)]
-fn at(g: [&Lanes; 2]) -> [Lanes; 4] {
-    let mut r = [[0.0f32; 16]; 4];
-    for l in 0..16 {
-        let (g0, g1) = (g[0][l], g[1][l]);
-        r[0][l] = g0;
-        r[1][l] = g0 + g1;
-        r[2][l] = g0 - g1;
-        r[3][l] = -g1;
-    }
-    r
-}
-
 /// The cotangent transform `A·gy·Aᵀ` of the tiles `tiles` (origins in output coordinates) of a
 /// position-major 16-lane cotangent block `yb` (`oh × ow` positions; outside positions count as
 /// zero): tile `k`'s value `ξ` into `v[vs.at(ξ, k)..][..16]`.
@@ -603,7 +958,7 @@ fn at(g: [&Lanes; 2]) -> [Lanes; 4] {
 /// Those elements of `v` must be valid for writes and written by no one else meanwhile.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // rows[·][j] picks column j of every row
-unsafe fn grad_body(
+unsafe fn grad_body<const M: usize, const A: usize>(
     yb: &[f32],
     (oh, ow): (usize, usize),
     dil: (usize, usize),
@@ -622,28 +977,33 @@ unsafe fn grad_body(
                 &zero
             }
         };
-        let rows: [[Lanes; 4]; 2] = std::array::from_fn(|r| at([gy(r, 0), gy(r, 1)]));
-        for j in 0..4 {
-            let t = at([&rows[0][j], &rows[1][j]]);
+        let mut rows = [[[0.0f32; 16]; A]; M];
+        for (r, rr) in rows.iter_mut().enumerate() {
+            a_col::<M, A>(|s| gy(r, s), rr);
+        }
+        let mut t = [[0.0f32; 16]; A];
+        for j in 0..A {
+            a_col::<M, A>(|r| &rows[r][j], &mut t);
             for (i, ti) in t.iter().enumerate() {
                 // SAFETY: the contract.
                 unsafe {
-                    std::ptr::copy_nonoverlapping(ti.as_ptr(), v.get().add(vs.at(i * 4 + j, k)), 16)
+                    std::ptr::copy_nonoverlapping(ti.as_ptr(), v.get().add(vs.at(i * A + j, k)), 16)
                 };
             }
         }
     }
 }
-multiversion!(unsafe fn grad_isa(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => grad_body);
+multiversion!(unsafe fn grad2(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => grad_body::<2, 4>);
+multiversion!(unsafe fn grad4(yb: &[f32], oh_ow: (usize, usize), dil: (usize, usize), tiles: &[(usize, usize)], v: SyncPtr, vs: TileStrides) => grad_body::<4, 6>);
 
 /// Weight gradient `dw += Σ_n gy ⋆ x` of a [`supports`]ed convolution: with `Y = Aᵀ[(G·g·Gᵀ) ⊙
-/// V]A` per tile, `∂⟨gy, Y⟩/∂g = Gᵀ[(A·gy·Aᵀ) ⊙ V]G`, so `dU[ξ] = Σ_tiles Ĝ[ξ]ᵀ·V[ξ]` (16 GEMMs
+/// V]A` per tile, `∂⟨gy, Y⟩/∂g = Gᵀ[(A·gy·Aᵀ) ⊙ V]G`, so `dU[ξ] = Σ_tiles Ĝ[ξ]ᵀ·V[ξ]` (`A²` GEMMs
 /// reducing over all tiles of all images, `o × tiles` by `tiles × c`) with the forward's input
 /// transform `V` and the transformed cotangent `Ĝ`, then `dw += Gᵀ·dU·G` per kernel.
 ///
 /// # Panics
 /// If `g` is not supported or the slices do not match it.
-pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
+pub fn backward_weight(isa: Isa, t: Tile, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]) {
     check(g, x.len(), dw.len(), None);
     let (nc, no) = (g.c, g.o);
     let op = g.oh * g.ow;
@@ -659,14 +1019,15 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
         nob,
         ncp,
         nop,
-    } = Dims::of(g);
-    let mut vbuf = Scratch::stale(16 * tall * ncp + 16);
-    let v = aligned(&mut vbuf, 16 * tall * ncp);
-    input_transform(isa, g, x, &tiles, v);
+    } = Dims::of(g, t);
+    let planes = t.planes();
+    let mut vbuf = Scratch::stale(planes * tall * ncp + 16);
+    let v = aligned(&mut vbuf, planes * tall * ncp);
+    input_transform(isa, t, g, x, &tiles, v);
 
-    // Cotangent transform: 16 planes of tall × nop, one task per (image, 16-channel block).
-    let mut gbuf = Scratch::stale(16 * tall * nop + 16);
-    let gt = aligned(&mut gbuf, 16 * tall * nop);
+    // Cotangent transform: A² planes of tall × nop, one task per (image, 16-channel block).
+    let mut gbuf = Scratch::stale(planes * tall * nop + 16);
+    let gt = aligned(&mut gbuf, planes * tall * nop);
     {
         let gptr = SyncPtr(gt.as_mut_ptr());
         let vs = TileStrides {
@@ -683,16 +1044,17 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
             // gt), which are its alone.
             unsafe {
                 let at = gptr.add(n * tpi * nop + 16 * ob);
-                grad_isa(isa, &yb, (g.oh, g.ow), g.dil, &tiles, at, vs)
+                t.grad(isa, &yb, (g.oh, g.ow), g.dil, &tiles, at, vs)
             };
         };
         each(g.n * nob, &f);
     }
 
     // dU[ξ] (nop × ncp) = Ĝ[ξ]ᵀ · V[ξ].
-    let mut du = Scratch::stale(16 * nop * ncp);
+    let mut du = Scratch::stale(planes * nop * ncp);
     plane_gemms(
         &mut du,
+        planes,
         (nop, ncp),
         |xi| plane(gt, xi, tall, nop).transpose(),
         |xi| plane(v, xi, tall, ncp),
@@ -701,22 +1063,8 @@ pub fn backward_weight(isa: Isa, g: &Geom, gy: &[f32], x: &[f32], dw: &mut [f32]
     // dw[o][c] += Gᵀ·dU·G, one task per output channel.
     let ld = nop * ncp;
     let f = |(o, dwo): (usize, &mut [f32])| {
-        // (m0 + (m1 + m2)/2, (m1 − m2)/2, (m1 + m2)/2 + m3) along one axis.
-        let gtr = |m: [f32; 4]| {
-            let (p, q) = (0.5 * (m[1] + m[2]), 0.5 * (m[1] - m[2]));
-            [m[0] + p, q, p + m[3]]
-        };
-        for (c, k) in dwo.chunks_exact_mut(9).enumerate() {
-            let m: [[f32; 4]; 4] = std::array::from_fn(|i| {
-                std::array::from_fn(|j| du[(i * 4 + j) * ld + o * ncp + c])
-            });
-            let cols: [[f32; 3]; 4] = std::array::from_fn(|i| gtr(m[i]));
-            for kx in 0..3 {
-                let r = gtr([cols[0][kx], cols[1][kx], cols[2][kx], cols[3][kx]]);
-                for (ky, &e) in r.iter().enumerate() {
-                    k[ky * 3 + kx] += e;
-                }
-            }
+        for (cb, k) in dwo.chunks_mut(16 * 9).enumerate() {
+            t.weight_grad(|xi| &du[xi * ld + o * ncp + 16 * cb..], k);
         }
     };
     if rayon::current_num_threads() > 1 {
