@@ -5,12 +5,12 @@
 //! One tiny synthetic drive (64×32, 6 frames) and one tiny Monodepth2 checkpoint (64×64, 1 step)
 //! are shared; every case writes its broken copy into a folder of its own.
 
-mod scratch;
+use crate::scratch;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-mod common;
+use crate::common;
 use common::{ok, refused, s};
 
 use proptest::prelude::*;

@@ -3,7 +3,7 @@
 //! triplets, camera-JSON intrinsics of the cropped frame, the hood crop in the loader, the 30-frame
 //! blocks, clear errors, and one training step through the binary.
 
-mod scratch;
+use crate::scratch;
 use scratch::Scratch;
 
 use std::path::{Path, PathBuf};

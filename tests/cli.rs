@@ -4,13 +4,13 @@
 //! naming the file or value. One synthetic drive (160×48, 14 frames) and two tiny checkpoints
 //! (2 steps, width ×0.0625) are shared by all tests.
 
-mod scratch;
+use crate::scratch;
 use scratch::Scratch;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-mod common;
+use crate::common;
 use common::{fails, ok, s};
 
 use tcdepth::Tensor;

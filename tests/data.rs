@@ -2,7 +2,7 @@
 //! depth, format round trips, bad inputs, and the real fixtures in tests/data/ (ViSP Castle as a
 //! folder data set, KITTI odometry sequence 00 poses).
 
-mod scratch;
+use crate::scratch;
 use scratch::Scratch;
 
 use std::path::{Path, PathBuf};

@@ -2,7 +2,7 @@
 //! at every SIMD level the CPU has (`TCDEPTH_SIMD=scalar|avx2|avx512`). Each configuration runs
 //! the built binary in its own process, so no test changes another's thread pool or ISA choice.
 
-mod scratch;
+use crate::scratch;
 use scratch::Scratch;
 
 use std::path::Path;

@@ -3,12 +3,12 @@
 //! rows, perturbed poses score worse the larger the perturbation, bad rows fail naming the file
 //! and line. The checkpoint path is tested in `tests/cli.rs` with its shared tiny checkpoint.
 
-mod scratch;
+use crate::scratch;
 use scratch::Scratch;
 
 use std::path::Path;
 
-mod common;
+use crate::common;
 use common::{run, s};
 
 use nalgebra::Matrix4;

@@ -3,7 +3,7 @@
 //! flipped samples) against the drive's known motion and against the photometric error, and a
 //! two-step run that reloads and predicts.
 
-mod scratch;
+use crate::scratch;
 use scratch::Scratch;
 
 use std::path::{Path, PathBuf};

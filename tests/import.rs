@@ -3,12 +3,12 @@
 //! and mixed-dtype storages, and the bad inputs (truncated file, foreign global, missing and
 //! mis-shaped tensors) that must fail naming the file and the tensor.
 
-mod scratch;
+use crate::scratch;
 use scratch::Scratch;
 
 use std::path::{Path, PathBuf};
 
-mod common;
+use crate::common;
 use common::{fails, ok, s};
 
 use safetensors::SafeTensors;

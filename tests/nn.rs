@@ -1,6 +1,6 @@
 //! Layers, parameter naming, safetensors I/O and model shapes (spec Appendix A, Appendix B).
 
-mod scratch;
+use crate::scratch;
 
 use tcdepth::autograd::Tape;
 use tcdepth::model::decoders::RefDepthDecoder;

@@ -6,7 +6,7 @@
 //! source frames warped into the target (§5.2–5.3) — so what it learns is the rotation's gradient
 //! path, not a depth network's quality. The check is on the drive it trained on.
 
-mod scratch;
+use crate::scratch;
 use scratch::Scratch;
 
 use nalgebra::Matrix4;

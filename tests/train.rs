@@ -1,7 +1,7 @@
 //! Training: the loss goes down on a tiny synthetic drive, resume is bit-exact, checkpoints are
 //! atomic, and a non-finite loss is named and stops the step.
 
-mod scratch;
+use crate::scratch;
 use scratch::Scratch;
 
 use std::path::{Path, PathBuf};

@@ -326,7 +326,14 @@ impl Tensor {
 
     /// True if every element is finite.
     pub fn all_finite(&self) -> bool {
-        self.data.iter().all(|x| x.is_finite())
+        // A branch-free fold per chunk vectorises; `all` stops at every element.
+        let finite = |c: &[f32]| c.iter().fold(true, |ok, x| ok & x.is_finite());
+        if self.data.len() >= kernels::PAR_MIN_ELEMS {
+            use rayon::prelude::*;
+            self.data.par_chunks(kernels::CHUNK).all(finite)
+        } else {
+            finite(&self.data)
+        }
     }
 
     /// Largest absolute value (0 for an empty tensor).

@@ -2,7 +2,7 @@
 //! tests/bad_input.rs): every invocation printed with its output, success and clean refusal
 //! checked the same way everywhere.
 
-// Each test crate compiles this module on its own and uses a subset of it.
+// The suite and the MPI test binary each use a subset of it.
 #![allow(dead_code)]
 
 use std::path::Path;

@@ -8,7 +8,7 @@ use tcdepth::autograd::gradcheck::{Case, Gen, Input};
 use tcdepth::autograd::ops::attention as att;
 use tcdepth::tensor::numel;
 
-use crate::CaseGen;
+use super::CaseGen;
 
 pub fn cases() -> Vec<CaseGen> {
     vec![

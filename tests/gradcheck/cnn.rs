@@ -7,7 +7,7 @@ use tcdepth::autograd::ops::norm::{self, BnMode};
 use tcdepth::autograd::ops::{pool, resize};
 use tcdepth::tensor::{Tensor, numel};
 
-use crate::CaseGen;
+use super::CaseGen;
 
 pub fn cases() -> Vec<CaseGen> {
     vec![

@@ -7,7 +7,7 @@ use tcdepth::autograd::ops::{binary, elementwise, matmul, reduce, softmax};
 use tcdepth::tensor::kernels::elementwise::{Binary, Unary};
 use tcdepth::tensor::{Tensor, broadcast_index_map, broadcast_shape, numel, strides};
 
-use crate::CaseGen;
+use super::CaseGen;
 
 pub fn cases() -> Vec<CaseGen> {
     vec![

@@ -12,7 +12,7 @@ use tcdepth::autograd::ops::{pad, ssim};
 use tcdepth::geometry;
 use tcdepth::tensor::numel;
 
-use crate::CaseGen;
+use super::CaseGen;
 
 pub fn cases() -> Vec<CaseGen> {
     vec![

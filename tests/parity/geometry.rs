@@ -5,7 +5,7 @@ use tcdepth::geometry::{self, Padding, PoseRotation};
 use tcdepth::parity::{CaseFile, Check};
 use tcdepth::{Error, Result, Tape, Var};
 
-use crate::Runner;
+use super::Runner;
 
 /// Default tolerances of the parity README: outputs 1e-4, gradients 1e-3 (relative to the
 /// tensor's largest magnitude; `compare` raises them to 4·f64_rel_dev where that is larger).

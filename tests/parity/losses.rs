@@ -6,7 +6,7 @@ use tcdepth::loss::{self, LossInputs, LossOptions, SourcePose, TieNoise};
 use tcdepth::parity::{CaseFile, Check};
 use tcdepth::{Tape, Tensor, Var};
 
-use crate::Runner;
+use super::Runner;
 
 /// Output/gradient tolerance of the standalone loss cases (MANIFEST §4: well conditioned).
 const TOL: f64 = 1e-4;

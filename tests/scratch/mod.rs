@@ -3,7 +3,7 @@
 //! again. So a test's directory is removed when the test ends, and a directory shared by the
 //! tests of one process is removed by the next run of the same test binary.
 
-// Each test crate compiles this module on its own and uses a subset of it.
+// The suite and the MPI test binary each use a subset of it.
 #![allow(dead_code)]
 
 use std::ops::Deref;

@@ -11,7 +11,7 @@ train-mode BatchNorm backward misreads a batch-1 gradient that arrives through
     --fd                  float64 central difference of dL/dgamma0
     --bn-grad-contiguous  hook that makes each BN output's gradient contiguous (the workaround)
     --write-corrected DIR a one-case parity dir with the workaround's float32 gradients, for
-                          TCDEPTH_PARITY_DIR=DIR TCDEPTH_PARITY_ONLY=spa_temp_grad cargo test --test parity
+                          TCDEPTH_PARITY_DIR=DIR TCDEPTH_PARITY_ONLY=spa_temp_grad cargo test --release --test suite parity::
     --write-reference DIR write (only) the workaround's gradients, same names and sampling as the
                           fixture, into the corrected-reference dir DIR (implies --fd); this is how
                           tests/data/parity_corrected/spa_temp_grad.safetensors was made

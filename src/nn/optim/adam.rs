@@ -15,12 +15,17 @@
 //! `lerp_` with weight w < 0.5 evaluates `m + w·(g − m)`; weight ≥ 0.5 uses `g − (g − m)·(1 − w)`
 //! (PyTorch's formula; only reachable with β₁ ≤ 0.5).
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::autograd::Grads;
 use crate::error::{Error, Result};
 use crate::nn::{ParamId, ParamStore};
 use crate::tensor::Tensor;
+use crate::tensor::kernels::{CHUNK, PAR_MIN_ELEMS};
+
+/// One chunk of a parameter with its two moments and its gradient, as `zip` nests them.
+type Chunks<'a> = (((&'a mut [f32], &'a mut [f32]), &'a mut [f32]), &'a [f32]);
 
 /// Adam's hyper-parameters (reference: lr 1e-4, β = (0.9, 0.999), ε = 1e-8).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -121,12 +126,11 @@ impl Adam {
                 )));
             }
         }
-        let owned: Vec<(ParamId, Tensor)> = list.into_iter().map(|(i, g)| (i, g.clone())).collect();
-        self.apply(store, &owned);
+        self.apply(store, &list);
         Ok(())
     }
 
-    fn apply(&mut self, store: &mut ParamStore, grads: &[(ParamId, Tensor)]) {
+    fn apply(&mut self, store: &mut ParamStore, grads: &[(ParamId, &Tensor)]) {
         self.step += 1;
         let c = &self.config;
         let t = self.step as f64;
@@ -146,16 +150,28 @@ impl Adam {
                 .get_or_insert_with(|| (Tensor::zeros(&shape), Tensor::zeros(&shape)));
             let p = store.get_mut(*id);
             let (pd, md, vd, gd) = (p.data_mut(), m.data_mut(), v.data_mut(), g.data());
-            for i in 0..pd.len() {
-                let gi = gd[i];
-                md[i] = if w1f < 0.5 {
-                    md[i] + w1f * (gi - md[i])
-                } else {
-                    gi - (gi - md[i]) * (1.0 - w1f)
-                };
-                vd[i] = vd[i] * b2f + one_m_b2f * gi * gi;
-                let denom = vd[i].sqrt() / bc2s + epsf;
-                pd[i] += neg_step * md[i] / denom;
+            let update = |(((p, m), v), g): Chunks<'_>| {
+                for i in 0..p.len() {
+                    let gi = g[i];
+                    m[i] = if w1f < 0.5 {
+                        m[i] + w1f * (gi - m[i])
+                    } else {
+                        gi - (gi - m[i]) * (1.0 - w1f)
+                    };
+                    v[i] = v[i] * b2f + one_m_b2f * gi * gi;
+                    let denom = v[i].sqrt() / bc2s + epsf;
+                    p[i] += neg_step * m[i] / denom;
+                }
+            };
+            // Every element is updated on its own, so splitting the parameter changes no byte.
+            if pd.len() >= PAR_MIN_ELEMS {
+                pd.par_chunks_mut(CHUNK)
+                    .zip(md.par_chunks_mut(CHUNK))
+                    .zip(vd.par_chunks_mut(CHUNK))
+                    .zip(gd.par_chunks(CHUNK))
+                    .for_each(update);
+            } else {
+                update((((pd, md), vd), gd));
             }
         }
     }

@@ -6,7 +6,7 @@ the outputs are checked in).
 
 The networks are the official ones at width x1/64, so the files are small: the tensor names and
 shapes come from shapes.txt (what tcdepth builds for a TC-Depth model with teacher at that width;
-regenerate it with `cargo test --release --test import -- --ignored`), plus everything the
+regenerate it with `cargo test --release --test suite import:: -- --ignored`), plus everything the
 official files hold that tcdepth does not keep (spec Appendix A): `num_batches_tracked` of every
 BatchNorm, the classification heads `encoder.fc.*`, the DRN aliases `conv.{0,1}.*` and
 `degrid.{0,1,2}.*` and `f_query.*` (the same tensors, sharing their storage, as in a real
