@@ -12,6 +12,8 @@ encoders start from random weights (no downloads), and `.cuda()` is the identity
 is a warm-up; the median of the rest is printed with the peak RSS.
 """
 import sys, types, time, argparse, os, resource
+# the checkout's modules (networks, trainer, ...) from the working directory, wherever this file is
+sys.path.insert(0, os.getcwd())
 ap = argparse.ArgumentParser()
 ap.add_argument("--threads", type=int, default=1)
 ap.add_argument("--steps", type=int, default=6)
