@@ -12,51 +12,27 @@
 mod common;
 mod scratch;
 
-#[path = "attention.rs"]
 mod attention;
-#[path = "bad_input.rs"]
 mod bad_input;
-#[path = "castle.rs"]
 mod castle;
-#[path = "cityscapes.rs"]
 mod cityscapes;
-#[path = "cli.rs"]
 mod cli;
-#[path = "data.rs"]
 mod data;
-#[path = "determinism.rs"]
 mod determinism;
-#[path = "eval_pose.rs"]
 mod eval_pose;
-#[path = "gradcheck.rs"]
 mod gradcheck;
-#[path = "gradcheck_losses.rs"]
 mod gradcheck_losses;
-#[path = "gradcheck_modules.rs"]
 mod gradcheck_modules;
-#[path = "gt_pose.rs"]
 mod gt_pose;
-#[path = "import.rs"]
 mod import;
-#[path = "kernels.rs"]
 mod kernels;
-#[path = "kernels_cnn.rs"]
 mod kernels_cnn;
-#[path = "layering.rs"]
 mod layering;
-#[path = "losses.rs"]
 mod losses;
-#[path = "metrics.rs"]
 mod metrics;
-#[path = "nn.rs"]
 mod nn;
-#[path = "parity.rs"]
 mod parity;
-#[path = "pose.rs"]
 mod pose;
-#[path = "ssim.rs"]
 mod ssim;
-#[path = "train.rs"]
 mod train;
-#[path = "vision.rs"]
 mod vision;

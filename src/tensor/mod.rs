@@ -326,7 +326,7 @@ impl Tensor {
 
     /// True if every element is finite.
     pub fn all_finite(&self) -> bool {
-        // A branch-free fold per chunk vectorises; `all` stops at every element.
+        // A branch-free fold per chunk vectorises; `all` tests and branches at every element.
         let finite = |c: &[f32]| c.iter().fold(true, |ok, x| ok & x.is_finite());
         if self.data.len() >= kernels::PAR_MIN_ELEMS {
             use rayon::prelude::*;
